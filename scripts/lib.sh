@@ -1,0 +1,61 @@
+# Shared helpers for Tandem's scripts. Source it; do not run it.
+#
+# Every step is idempotent: a machine that has what a step installs skips it.
+
+log() { printf '\033[1m==> %s\033[0m\n' "$*" >&2; }
+die() { printf 'error: %s\n' "$*" >&2; exit 1; }
+
+# The Rust toolchain comes by rustup on these machines.
+need_rust() {
+    if ! command -v cargo >/dev/null 2>&1 && [ -x "$HOME/.cargo/bin/cargo" ]; then
+        export PATH="$HOME/.cargo/bin:$PATH"
+    fi
+    command -v cargo >/dev/null 2>&1 \
+        || die "cargo not found: install Rust with rustup (https://rustup.rs), then run this again"
+}
+
+# apt-get, with the package lists fetched once per run.
+APT_UPDATED=
+apt_install() {
+    command -v apt-get >/dev/null 2>&1 || die "apt-get not found; install by hand: $*"
+    if [ -z "$APT_UPDATED" ]; then
+        log "apt-get update"
+        apt-get update -qq
+        APT_UPDATED=1
+    fi
+    log "apt-get install $*"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
+}
+
+# The wasm32 target: rustup's if it can be had, else Debian's rustc-web with
+# a std built from source (`WASM_TOOLCHAIN` says which, for `wasm_cargo`).
+WASM_TOOLCHAIN=
+ensure_wasm_target() {
+    if command -v rustup >/dev/null 2>&1; then
+        if rustup target list --installed 2>/dev/null | grep -qx wasm32-unknown-unknown \
+            || rustup target add wasm32-unknown-unknown >/dev/null 2>&1; then
+            WASM_TOOLCHAIN=rustup
+            return
+        fi
+    fi
+    log "rustup cannot provide wasm32-unknown-unknown; using Debian's rustc-web"
+    if ! [ -x /usr/bin/rustc ] || ! command -v wasm-ld-16 >/dev/null 2>&1 \
+        || ! [ -d /usr/lib/rustlib/src ]; then
+        apt_install rustc-web cargo-web rust-web-src lld-16
+    fi
+    WASM_TOOLCHAIN=debian
+}
+
+# `cargo <args>` for the wasm32 target with whichever toolchain was found.
+wasm_cargo() {
+    local subcommand=$1; shift
+    case "$WASM_TOOLCHAIN" in
+        rustup) cargo "$subcommand" --target wasm32-unknown-unknown "$@" ;;
+        debian)
+            RUSTC=/usr/bin/rustc RUSTDOC=/usr/bin/rustdoc RUSTC_BOOTSTRAP=1 \
+            CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_LINKER=wasm-ld-16 \
+                /usr/bin/cargo "$subcommand" --target wasm32-unknown-unknown \
+                -Zbuild-std=std,panic_abort --target-dir target/wasm-debian "$@" ;;
+        *) die "ensure_wasm_target has not run" ;;
+    esac
+}

@@ -1,0 +1,72 @@
+//! Loading the command-line tools' files: trees (JSON), cells, thresholds
+//! and behaviour parameters (TOML). Each loader validates what it read and
+//! reports errors with the file name and the field.
+//!
+//! Data flow: files → typed, validated values from `tandem-shared`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow};
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+use tandem_shared::cell::{Region, validate_regions};
+use tandem_shared::{BehaviorParams, IntentionTree, Thresholds};
+
+fn read(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))
+}
+
+/// Parses a TOML file; an error is one line, `file:line:column: message`.
+fn parse_toml<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = read(path)?;
+    toml::from_str(&text).map_err(|e| {
+        let at = e.span().map_or(String::new(), |span| {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+            format!(":{line}:{column}")
+        });
+        anyhow!("{}{at}: {}", path.display(), e.message().trim_end())
+    })
+}
+
+/// An intention tree from its JSON file.
+pub fn load_tree(path: &Path) -> Result<IntentionTree> {
+    let text = read(path)?;
+    IntentionTree::from_json(&text).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// Behaviour model parameters; any field left out keeps its default.
+pub fn load_params(path: Option<&Path>) -> Result<BehaviorParams> {
+    let Some(path) = path else {
+        return Ok(BehaviorParams::default());
+    };
+    let params: BehaviorParams = parse_toml(path)?;
+    params.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(params)
+}
+
+/// Thresholds; any field left out keeps its default.
+pub fn load_thresholds(path: Option<&Path>) -> Result<Thresholds> {
+    let Some(path) = path else {
+        return Ok(Thresholds::default());
+    };
+    let thresholds: Thresholds = parse_toml(path)?;
+    thresholds.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(thresholds)
+}
+
+/// The part of a workcell file that the decision flow needs. Other tables
+/// (robot, cameras, human) belong to the simulator and are not read here.
+#[derive(Debug, Deserialize)]
+struct CellFile {
+    #[serde(default)]
+    region: Vec<Region>,
+}
+
+/// The goal regions of a workcell file (`[[region]]` tables).
+pub fn load_regions(path: &Path) -> Result<Vec<Region>> {
+    let cell: CellFile = parse_toml(path)?;
+    validate_regions(&cell.region).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(cell.region)
+}

@@ -1,0 +1,64 @@
+//! `tandem`: the command-line entry point. Each subcommand lives in
+//! [`commands`]; this file only parses arguments and reports errors.
+//!
+//! Errors go to stderr as one line, `error: <what went wrong>`, with the
+//! file, line or field and what was expected, and the exit code is 1
+//! (2 for a command line that does not parse). Nothing panics on bad input.
+
+mod commands;
+mod config;
+mod format;
+mod input;
+
+use std::io::{BufWriter, Write};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Tandem: human-robot collaboration with Hierarchical Intention Tracking (HIT-ITVT).
+#[derive(Debug, Parser)]
+#[command(name = "tandem", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Track one intention tree along a wrist trajectory; prints every node's posterior as CSV.
+    Track(commands::track::TrackArgs),
+    /// Run the full IT/VT decision flow over a trial; prints events as JSON lines.
+    Itvt(commands::itvt::ItvtArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stdout = std::io::stdout().lock();
+    let mut out = BufWriter::new(stdout);
+    let result = match &cli.command {
+        Command::Track(args) => commands::track::run(args, &mut out),
+        Command::Itvt(args) => commands::itvt::run(args, &mut out),
+    }
+    .and_then(|()| Ok(out.flush()?));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        // A closed pipe (`tandem track ... | head`) is the reader's choice, not an error.
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn is_broken_pipe(error: &anyhow::Error) -> bool {
+    error.chain().any(|cause| {
+        let io = cause.downcast_ref::<std::io::Error>().or_else(|| {
+            cause.downcast_ref::<csv::Error>().and_then(|e| match e.kind() {
+                csv::ErrorKind::Io(io) => Some(io),
+                _ => None,
+            })
+        });
+        io.is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}

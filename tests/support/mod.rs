@@ -1,0 +1,64 @@
+//! Helpers for the end-to-end tests: run the real `tandem` binary on files,
+//! as a user would, and read what it printed.
+
+#![allow(dead_code)] // each test binary uses a different part
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The repository's root (the tests run from `server/`).
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_owned()
+}
+
+pub fn example(name: &str) -> PathBuf {
+    repo().join("examples").join(name)
+}
+
+/// What one run printed.
+pub struct Output {
+    pub code: i32,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+pub fn tandem(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(args.iter().map(|a| a.as_ref()))
+        .output()
+        .expect("the tandem binary runs");
+    Output {
+        code: out.status.code().unwrap_or(-1),
+        stdout: String::from_utf8(out.stdout).unwrap(),
+        stderr: String::from_utf8(out.stderr).unwrap(),
+    }
+}
+
+/// A scratch directory that is removed at the end of the test.
+pub struct Scratch(tempfile::TempDir);
+
+impl Scratch {
+    pub fn new() -> Self {
+        Scratch(tempfile::tempdir().unwrap())
+    }
+
+    pub fn file(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.0.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+}
+
+/// Asserts a clean failure: exit code 1, one `error:` line naming `file`
+/// and containing each of `fragments`, and no panic.
+pub fn assert_fails_clearly(out: &Output, file: &str, fragments: &[&str]) {
+    assert_eq!(out.code, 1, "exit code; stderr: {}", out.stderr);
+    assert!(!out.stderr.contains("panicked"), "{}", out.stderr);
+    let line = out.stderr.trim_end();
+    assert_eq!(line.lines().count(), 1, "one line: {line}");
+    assert!(line.starts_with("error: "), "{line}");
+    assert!(line.contains(file), "names {file}: {line}");
+    for fragment in fragments {
+        assert!(line.contains(fragment), "says '{fragment}': {line}");
+    }
+}
