@@ -205,7 +205,7 @@ fn densities_that_underflow_over_a_long_run_never_reach_zero_over_zero() {
             NodeSpec::leaf("right", Goal::Fixed(Point3::new(1.2, 0.0, 0.0))),
         ],
     );
-    let wrist = |k: usize| Point3::new(if k % 2 == 0 { 100.0 } else { -100.0 }, 0.0, 0.0);
+    let wrist = |k: usize| Point3::new(if k.is_multiple_of(2) { 100.0 } else { -100.0 }, 0.0, 0.0);
     let params = BehaviorParams::default();
     let ll = behavior::log_likelihood(&params, &wrist(1), &wrist(2), &Point3::new(1.2, 0.0, 0.0), 6000.0, 1.0 / 30.0);
     assert_eq!(ll.exp(), 0.0, "the test needs densities that underflow (ln p = {ll})");
