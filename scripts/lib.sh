@@ -29,9 +29,10 @@ apt_install() {
 
 # The wasm32 target: rustup's if it can be had, else Debian's rustc-web with
 # a std built from source (`WASM_TOOLCHAIN` says which, for `wasm_cargo`).
+# Set TANDEM_WASM_TOOLCHAIN=debian to force the fallback (to test it).
 WASM_TOOLCHAIN=
 ensure_wasm_target() {
-    if command -v rustup >/dev/null 2>&1; then
+    if [ "${TANDEM_WASM_TOOLCHAIN:-}" != debian ] && command -v rustup >/dev/null 2>&1; then
         if rustup target list --installed 2>/dev/null | grep -qx wasm32-unknown-unknown \
             || rustup target add wasm32-unknown-unknown >/dev/null 2>&1; then
             WASM_TOOLCHAIN=rustup

@@ -8,11 +8,11 @@ use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Point3;
+use tandem_shared::BehaviorParams;
 use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, default_regions};
 use tandem_shared::motion::MotionStep;
-use tandem_shared::tracker::step_filter;
+use tandem_shared::tracker::TreeTracker;
 use tandem_shared::tree::{Goal, IntentionTree, NodeSpec};
-use tandem_shared::{BehaviorParams, HitFilter};
 
 /// A tree with `leaves` leaves under groups of at most 10, three levels deep.
 fn balanced_tree(leaves: usize) -> IntentionTree {
@@ -68,13 +68,13 @@ fn bench_step(c: &mut Criterion) {
     }
     for (name, tree) in trees {
         group.throughput(Throughput::Elements(tree.len() as u64));
-        let mut filter = HitFilter::new(tree.clone());
+        let mut tracker = TreeTracker::new(tree.clone(), params);
         let mut k = 0;
         group.bench_function(BenchmarkId::new(name, format!("{}_nodes", tree.len())), |b| {
             b.iter(|| {
                 k = (k + 1) % motions.len();
-                step_filter(&mut filter, &params, black_box(&motions[k]), ee);
-                black_box(filter.marginals()[1])
+                black_box(tracker.advance(black_box(&motions[k]), ee));
+                black_box(tracker.filter().marginals()[1])
             })
         });
     }

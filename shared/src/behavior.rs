@@ -15,6 +15,12 @@
 //!   `v_t < 0.2 m/s`, else `0.5` (Eq. 17);
 //! - the likelihood is the 3-D normal density of `x_{t+1}` (Eq. 15).
 //!
+//! With a horizon of `T_p > 1` samples (a parameter, 1 by default) the
+//! predictive distribution is iterated from the last measurement with the
+//! full Eq. 14, covariance term included, and the horizon's likelihood is the
+//! product of the samples' densities (Eq. 16). For `T_p = 1` that is exactly
+//! the one-step form above.
+//!
 //! Everything is returned as a natural logarithm: a far goal has a density
 //! that underflows `f64`, but its logarithm is an ordinary number.
 //!
@@ -41,6 +47,9 @@ pub struct BehaviorParams {
     pub speed_window: usize,
     /// Below this wrist-to-goal distance the wrist is at the goal (`a = 1`), m.
     pub at_goal_distance_m: f64,
+    /// `T_p`: samples per filter step. The intention is taken to stay the
+    /// same over them, and their likelihoods multiply (Eq. 4, 16).
+    pub horizon_samples: usize,
 }
 
 impl Default for BehaviorParams {
@@ -52,6 +61,7 @@ impl Default for BehaviorParams {
             moving_noise_var_m2: 0.5,
             speed_window: 5,
             at_goal_distance_m: 1e-9,
+            horizon_samples: 1,
         }
     }
 }
@@ -92,27 +102,59 @@ impl BehaviorParams {
                 expected: "a whole number of intervals in 1..=1000",
             });
         }
+        if !(1..=1000).contains(&self.horizon_samples) {
+            return Err(ParamError {
+                field: "horizon_samples",
+                value: self.horizon_samples.to_string(),
+                expected: "a whole number of samples in 1..=1000",
+            });
+        }
         Ok(())
     }
 }
 
-/// The predicted distribution of the next wrist sample for one goal (Eq. 14).
+/// The predictive distribution of the wrist for one goal (Eq. 14), one or
+/// more samples ahead of the last measurement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
     pub mean: Point3<f64>,
     /// Isotropic: the same variance on each axis (m²).
     pub var_m2: f64,
+    /// `Cov(X, G)` per axis (m²): 0 at a measurement, grows over a horizon.
+    pub cov_goal_m2: f64,
+}
+
+impl Prediction {
+    /// The wrist as measured: mean `x_t`, variance `Σ_t`, independent of the goal.
+    pub fn at_measurement(params: &BehaviorParams, x_t: &Point3<f64>) -> Self {
+        Prediction { mean: *x_t, var_m2: params.wrist_var_m2, cov_goal_m2: 0.0 }
+    }
+
+    /// One sample further (Eq. 14 in full): with `d` the distance from the
+    /// current mean to the goal, `a = clamp(v_t dt / d, 0, 1)` (1 when at the
+    /// goal), `Σ_W` from Eq. 17 with that `d`, and
+    /// `Σ' = (1-a)² Σ + a² Σ_G + Σ_W + 2a(1-a) Cov(X, G)`,
+    /// `Cov' = (1-a) Cov + a Σ_G`, `μ' = (1-a) μ + a μ_G`.
+    pub fn advance(&self, params: &BehaviorParams, goal: &Point3<f64>, v_t: f64, dt: f64) -> Self {
+        let to_goal = goal - self.mean;
+        let d = to_goal.norm();
+        let a = if d < params.at_goal_distance_m { 1.0 } else { (v_t * dt / d).clamp(0.0, 1.0) };
+        let process_noise = if v_t < params.slow_speed_mps { d * d } else { params.moving_noise_var_m2 };
+        let stay = 1.0 - a;
+        let var_m2 =
+            stay * stay * self.var_m2 + a * a * params.goal_var_m2 + process_noise + 2.0 * a * stay * self.cov_goal_m2;
+        Prediction {
+            mean: self.mean + to_goal * a,
+            var_m2,
+            cov_goal_m2: stay * self.cov_goal_m2 + a * params.goal_var_m2,
+        }
+    }
 }
 
 /// Eq. 14 under the pinned conventions: where the wrist is expected one
-/// sample from now if it is heading for `goal`.
+/// sample after `x_t` if it is heading for `goal`.
 pub fn predict(params: &BehaviorParams, x_t: &Point3<f64>, goal: &Point3<f64>, v_t: f64, dt: f64) -> Prediction {
-    let to_goal = goal - x_t;
-    let d = to_goal.norm();
-    let a = if d < params.at_goal_distance_m { 1.0 } else { (v_t * dt / d).clamp(0.0, 1.0) };
-    let process_noise = if v_t < params.slow_speed_mps { d * d } else { params.moving_noise_var_m2 };
-    let var_m2 = (1.0 - a) * (1.0 - a) * params.wrist_var_m2 + a * a * params.goal_var_m2 + process_noise;
-    Prediction { mean: x_t + to_goal * a, var_m2 }
+    Prediction::at_measurement(params, x_t).advance(params, goal, v_t, dt)
 }
 
 /// ln of the isotropic 3-D normal density at `x` (Eq. 15).
@@ -145,6 +187,7 @@ mod tests {
         moving_noise_var_m2: 0.5,
         speed_window: 5,
         at_goal_distance_m: 1e-9,
+        horizon_samples: 1,
     };
 
     #[test]
@@ -192,7 +235,7 @@ mod tests {
 
     #[test]
     fn log_density_matches_the_closed_form() {
-        let pred = Prediction { mean: Point3::new(0.0, 0.0, 0.0), var_m2: 0.1 };
+        let pred = Prediction { mean: Point3::new(0.0, 0.0, 0.0), var_m2: 0.1, cov_goal_m2: 0.0 };
         let x = Point3::new(0.1, 0.2, -0.2); // r² = 0.09
         let density = (2.0 * std::f64::consts::PI * 0.1_f64).powf(-1.5) * (-0.09_f64 / 0.2).exp();
         assert!((log_density(&pred, &x) - density.ln()).abs() < 1e-12);
@@ -209,12 +252,32 @@ mod tests {
     }
 
     #[test]
+    fn advancing_twice_follows_eq_14_with_the_covariance_term() {
+        let x = Point3::new(0.0, 0.0, 0.0);
+        let g = Point3::new(1.0, 0.0, 0.0);
+        let (v, dt) = (0.3, 0.1); // moving: Σ_W = 0.5
+        let one = predict(&P, &x, &g, v, dt);
+        let two = one.advance(&P, &g, v, dt);
+        let a1: f64 = 0.03; // v dt / 1.0
+        let a2: f64 = 0.03 / 0.97; // v dt / (1 - 0.03)
+        let cov1 = a1 * 0.05;
+        assert!((one.cov_goal_m2 - cov1).abs() < 1e-15);
+        let var1 = (1.0 - a1).powi(2) * 0.05 + a1 * a1 * 0.05 + 0.5;
+        assert!((one.var_m2 - var1).abs() < 1e-15);
+        let var2 = (1.0 - a2).powi(2) * var1 + a2 * a2 * 0.05 + 0.5 + 2.0 * a2 * (1.0 - a2) * cov1;
+        assert!((two.var_m2 - var2).abs() < 1e-15);
+        assert!((two.mean.x - 0.06).abs() < 1e-15, "two steps of v dt towards the goal");
+    }
+
+    #[test]
     fn validate_names_the_field() {
         let bad = BehaviorParams { goal_var_m2: 0.0, ..P };
         let err = bad.validate().unwrap_err();
         assert_eq!(err.field, "goal_var_m2");
         let bad = BehaviorParams { speed_window: 0, ..P };
         assert_eq!(bad.validate().unwrap_err().field, "speed_window");
+        let bad = BehaviorParams { horizon_samples: 0, ..P };
+        assert_eq!(bad.validate().unwrap_err().field, "horizon_samples");
         assert!(P.validate().is_ok());
     }
 }

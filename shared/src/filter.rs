@@ -83,13 +83,18 @@ impl HitFilter {
         &self.tree
     }
 
-    /// One tracking step. `leaf_log_likelihood` gives `ln p(x_{t+1} | x_{1:t}, g)`
-    /// for a leaf's goal; it is called once per leaf.
-    pub fn step(&mut self, mut leaf_log_likelihood: impl FnMut(&Goal) -> f64) {
+    /// The leaves, in breadth-first order.
+    pub fn leaves(&self) -> &[NodeId] {
+        &self.leaves
+    }
+
+    /// One tracking step. `leaf_log_likelihood(leaf, goal)` gives
+    /// `ln p(x_{t+1:t+T_p} | x_{1:t}, g)` for a leaf; it is called once per leaf.
+    pub fn step(&mut self, mut leaf_log_likelihood: impl FnMut(NodeId, &Goal) -> f64) {
         self.predict();
         for &leaf in &self.leaves {
             let goal = self.tree.node(leaf).goal.as_ref().expect("leaves have goals");
-            self.log_likelihood[leaf.0] = leaf_log_likelihood(goal);
+            self.log_likelihood[leaf.0] = leaf_log_likelihood(leaf, goal);
         }
         self.propagate_up();
         self.propagate_down();
@@ -267,13 +272,13 @@ mod tests {
         let mut f = HitFilter::new(tree);
         let likelihood = |g: &Goal| if goal_x(g) == 0.0 { 0.2_f64.ln() } else { 0.6_f64.ln() };
         let (a, b) = (f.tree().find("a").unwrap(), f.tree().find("b").unwrap());
-        f.step(likelihood);
+        f.step(|_, g| likelihood(g));
         assert!((f.prediction(a) - 0.5).abs() < 1e-15);
         assert!((f.marginal(a) - 0.25).abs() < 1e-15);
         assert!((f.marginal(b) - 0.75).abs() < 1e-15);
         // ln L(root) = ln(0.2·0.5 + 0.6·0.5) = ln 0.4 (Eq. 11).
         assert!((f.log_likelihood(NodeId::ROOT) - 0.4_f64.ln()).abs() < 1e-15);
-        f.step(likelihood);
+        f.step(|_, g| likelihood(g));
         assert!((f.prediction(a) - 0.3).abs() < 1e-15);
         assert!((f.marginal(a) - 0.125).abs() < 1e-15);
         assert!((f.marginal(b) - 0.875).abs() < 1e-15);
@@ -294,7 +299,7 @@ mod tests {
         .unwrap();
         let mut f = HitFilter::new(tree);
         let lik = [0.1_f64, 0.5, 0.3];
-        f.step(|g| lik[goal_x(g) as usize].ln());
+        f.step(|_, g| lik[goal_x(g) as usize].ln());
         let t = f.tree();
         let id = |n| t.find(n).unwrap();
         // Predictions from a uniform prior are uniform: 0.5 in each group.
@@ -314,7 +319,7 @@ mod tests {
         ))
         .unwrap();
         let mut f = HitFilter::new(tree);
-        f.step(|g| if goal_x(g) == 0.0 { -1.0 } else { -2.0 });
+        f.step(|_, g| if goal_x(g) == 0.0 { -1.0 } else { -2.0 });
         let x = f.tree().find("x").unwrap();
         assert_eq!(f.prediction(x), 1.0);
         assert_eq!(f.conditional(x), 1.0);
@@ -326,7 +331,7 @@ mod tests {
         let tree = IntentionTree::from_spec(&NodeSpec::group("r", vec![leaf("a", 0.0), leaf("b", 1.0)])).unwrap();
         let mut f = HitFilter::new(tree);
         for _ in 0..1000 {
-            f.step(|g| if goal_x(g) == 0.0 { -1e6 } else { -1e6 - 3.0 });
+            f.step(|_, g| if goal_x(g) == 0.0 { -1e6 } else { -1e6 - 3.0 });
         }
         let a = f.tree().find("a").unwrap();
         assert!(f.marginal(a).is_finite() && f.marginal(a) > 0.9);
@@ -339,12 +344,12 @@ mod tests {
                 .unwrap();
         let mut f = HitFilter::new(tree);
         for _ in 0..100 {
-            f.step(|g| if goal_x(g) == 0.0 { 0.0 } else { -100.0 });
+            f.step(|_, g| if goal_x(g) == 0.0 { 0.0 } else { -100.0 });
         }
         let b = f.tree().find("b").unwrap();
         assert_eq!(f.marginal(b), 0.0);
         // Now b is overwhelmingly likely, but a κ of 1 forbids any switch.
-        f.step(|g| if goal_x(g) == 0.0 { -1e4 } else { 0.0 });
+        f.step(|_, g| if goal_x(g) == 0.0 { -1e4 } else { 0.0 });
         assert_eq!(f.marginal(b), 0.0);
         assert!(f.marginals().iter().all(|p| p.is_finite()));
     }

@@ -47,7 +47,7 @@ use crate::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_vt_tree, n
 use crate::filter::HitFilter;
 use crate::motion::{MotionError, WristMotion};
 use crate::thresholds::{ThresholdError, Thresholds};
-use crate::tracker::{Observation, TrackError, check_end_effector, step_filter};
+use crate::tracker::{Observation, TrackError, TreeTracker, check_end_effector};
 use crate::tree::NodeId;
 
 /// Tolerance on dwell comparisons, for rounding in sample times (s).
@@ -256,14 +256,13 @@ pub struct Snapshot {
 #[derive(Debug, Clone)]
 pub struct Itvt {
     regions: Vec<Region>,
-    it: HitFilter,
-    vt: HitFilter,
+    it: TreeTracker,
+    vt: TreeTracker,
     /// The leaf of each region, by region index, in each tree.
     it_region_leaves: Vec<NodeId>,
     vt_region_leaves: Vec<NodeId>,
     cooperation: NodeId,
     abnormal: NodeId,
-    behavior: BehaviorParams,
     thresholds: Thresholds,
     motion: WristMotion,
     tree: Tree,
@@ -285,21 +284,21 @@ impl Itvt {
     pub fn new(config: ItvtConfig) -> Result<Self, ConfigError> {
         config.thresholds.validate()?;
         config.behavior.validate()?;
-        let it = HitFilter::new(build_it_tree(&config.regions, config.kappa)?);
-        let vt = HitFilter::new(build_vt_tree(&config.regions, config.kappa)?);
-        let leaves_of = |f: &HitFilter| -> Vec<NodeId> {
-            config.regions.iter().map(|r| f.tree().find(&r.name).expect("every region is a leaf")).collect()
+        let it = TreeTracker::new(build_it_tree(&config.regions, config.kappa)?, config.behavior);
+        let vt = TreeTracker::new(build_vt_tree(&config.regions, config.kappa)?, config.behavior);
+        let leaves_of = |t: &TreeTracker| -> Vec<NodeId> {
+            let tree = t.filter().tree();
+            config.regions.iter().map(|r| tree.find(&r.name).expect("every region is a leaf")).collect()
         };
         let n = config.regions.len();
         Ok(Itvt {
             it_region_leaves: leaves_of(&it),
             vt_region_leaves: leaves_of(&vt),
-            cooperation: it.tree().find(names::COOPERATION).expect("IT has cooperation"),
-            abnormal: vt.tree().find(names::ABNORMAL).expect("VT has abnormal"),
+            cooperation: it.filter().tree().find(names::COOPERATION).expect("IT has cooperation"),
+            abnormal: vt.filter().tree().find(names::ABNORMAL).expect("VT has abnormal"),
             it,
             vt,
             regions: config.regions,
-            behavior: config.behavior,
             thresholds: config.thresholds,
             motion: WristMotion::new(config.behavior.speed_window),
             tree: Tree::It,
@@ -335,14 +334,14 @@ impl Itvt {
     /// The filter of the active tree.
     pub fn active_filter(&self) -> &HitFilter {
         match self.tree {
-            Tree::It => &self.it,
-            Tree::Vt => &self.vt,
+            Tree::It => self.it.filter(),
+            Tree::Vt => self.vt.filter(),
         }
     }
 
     /// Both filters, IT then VT.
     pub fn filters(&self) -> [&HitFilter; 2] {
-        [&self.it, &self.vt]
+        [self.it.filter(), self.vt.filter()]
     }
 
     /// Replaces the thresholds; they apply from the next input on.
@@ -392,6 +391,7 @@ impl Itvt {
                     self.switch_to(Tree::It);
                     self.mode = Mode::Coexistence;
                     self.motion.restart();
+                    self.it.restart_horizon();
                 }
             }
         }
@@ -402,7 +402,7 @@ impl Itvt {
     /// paused tracking, then applies the decision flow; pushes any resulting
     /// events onto `events`. A rejected sample changes nothing.
     pub fn track(&mut self, obs: &Observation, events: &mut Vec<Event>) -> Result<(), TrackError> {
-        check_end_effector(self.it.tree(), obs.end_effector)?;
+        check_end_effector(self.it.filter().tree(), obs.end_effector)?;
         if !obs.t.is_finite() {
             return Err(MotionError::NotFinite { what: "t" }.into());
         }
@@ -417,12 +417,13 @@ impl Itvt {
                 return Err(MotionError::NotFinite { what: "the wrist position" }.into());
             }
         } else if let Some(step) = self.motion.push(obs.t, obs.wrist)? {
-            let filter = match self.tree {
+            let tracker = match self.tree {
                 Tree::It => &mut self.it,
                 Tree::Vt => &mut self.vt,
             };
-            step_filter(filter, &self.behavior, &step, obs.end_effector);
-            self.decide(obs.t, events);
+            if tracker.advance(&step, obs.end_effector) {
+                self.decide(obs.t, events);
+            }
         }
         self.last_t = Some(obs.t);
         self.last_end_effector = obs.end_effector;
@@ -432,8 +433,8 @@ impl Itvt {
     /// The flow after one tracking step of the active tree.
     fn decide(&mut self, t: f64, events: &mut Vec<Event>) {
         let (filter, leaves) = match self.tree {
-            Tree::It => (&self.it, &self.it_region_leaves),
-            Tree::Vt => (&self.vt, &self.vt_region_leaves),
+            Tree::It => (self.it.filter(), &self.it_region_leaves),
+            Tree::Vt => (self.vt.filter(), &self.vt_region_leaves),
         };
         for (p, &leaf) in self.region_posterior.iter_mut().zip(leaves) {
             *p = filter.marginal(leaf);
@@ -453,7 +454,7 @@ impl Itvt {
         let th = self.thresholds;
         match self.mode {
             Mode::Coexistence => {
-                let p = self.it.marginal(self.cooperation);
+                let p = self.it.filter().marginal(self.cooperation);
                 if self.cooperation_timer.update(t, p > th.coop_enter, th.coop_dwell_s) {
                     events.push(Event { t, kind: EventKind::CooperationDetected });
                     self.switch_to(Tree::Vt);
@@ -461,7 +462,7 @@ impl Itvt {
                 }
             }
             Mode::Approach => {
-                let p = self.vt.marginal(self.abnormal);
+                let p = self.vt.filter().marginal(self.abnormal);
                 if self.abnormal_timer.update(t, p > th.abnormal_enter, th.abnormal_dwell_s) {
                     events.push(Event { t, kind: EventKind::AbnormalDetected });
                     self.switch_to(Tree::It);
@@ -485,10 +486,11 @@ impl Itvt {
             return;
         }
         let (from, to) = match tree {
-            Tree::It => (&self.vt, &mut self.it),
-            Tree::Vt => (&self.it, &mut self.vt),
+            Tree::It => (self.vt.filter(), &mut self.it),
+            Tree::Vt => (self.it.filter(), &mut self.vt),
         };
-        to.set_leaf_marginals(|name| from.tree().find(name).map_or(0.0, |id| from.marginal(id)));
+        to.filter_mut().set_leaf_marginals(|name| from.tree().find(name).map_or(0.0, |id| from.marginal(id)));
+        to.restart_horizon();
         self.tree = tree;
         self.cooperation_timer = Dwell::default();
         self.abnormal_timer = Dwell::default();
@@ -605,6 +607,20 @@ mod tests {
     }
 
     #[test]
+    fn a_longer_horizon_decides_at_the_end_of_each_horizon() {
+        let config = ItvtConfig {
+            behavior: BehaviorParams { horizon_samples: 3, ..BehaviorParams::default() },
+            ..ItvtConfig::new(default_regions())
+        };
+        let mut f = Itvt::new(config).unwrap();
+        let (_, events) = hold(&mut f, 0.0, 4.0, region("1"), EE_PARKED, 0.0);
+        assert_eq!(names_of(&events), ["alignment_started:1"]);
+        // Sample 0 primes; steps complete at samples 3, 6, 9, ...
+        let k = (events[0].t * 30.0).round() as usize;
+        assert_eq!(k % 3, 0, "decided at sample {k}");
+    }
+
+    #[test]
     fn a_short_visit_is_not_an_alignment() {
         let mut f = itvt();
         let (_, events) = hold(&mut f, 0.0, 1.5, region("2"), EE_PARKED, 0.0);
@@ -662,10 +678,11 @@ mod tests {
     fn switching_trees_carries_the_leaf_posterior() {
         let mut f = itvt();
         hold(&mut f, 0.0, 1.0, region("2"), EE_PARKED, 0.0);
+        let it = f.it.filter();
         let it_leaves: Vec<(String, f64)> =
-            f.it.tree().leaves().map(|l| (f.it.tree().node(l).name.clone(), f.it.marginal(l))).collect();
+            it.tree().leaves().map(|l| (it.tree().node(l).name.clone(), it.marginal(l))).collect();
         f.switch_to(Tree::Vt);
-        let vt = &f.vt;
+        let vt = f.vt.filter();
         let mut abnormal_mass = 0.0;
         for (name, p) in &it_leaves {
             let in_vt = vt.marginal(vt.tree().find(name).unwrap());
