@@ -20,3 +20,6 @@ wasm_cargo build -p tandem-shared --locked
 
 log "cargo test --workspace"
 cargo test --workspace --locked
+
+log "same decisions natively and in wasm"
+bash scripts/wasm-determinism.sh

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The browser and the server must make the same decisions from the same
+# inputs. This builds `tandem` for wasm32 (WASI), runs it under Node on the
+# example files, and compares its output with the native binary's byte for
+# byte. `itvt --frames` prints every posterior with full f64 precision
+# (shortest round-trip), so any difference in the last bit shows.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/lib.sh
+need_rust
+
+if ! command -v node >/dev/null 2>&1; then
+    apt_install nodejs
+fi
+if ! rustup target list --installed 2>/dev/null | grep -qx wasm32-wasip1 \
+    && ! rustup target add wasm32-wasip1 >/dev/null 2>&1; then
+    log "SKIPPED wasm determinism: rustup cannot provide wasm32-wasip1 on this machine"
+    exit 0
+fi
+
+log "cargo build --release (native and wasm32-wasip1)"
+cargo build -q --release --locked -p tandem-server
+cargo build -q --release --locked -p tandem-server --target wasm32-wasip1
+native=target/release/tandem
+wasm=target/wasm32-wasip1/release/tandem.wasm
+ex="$PWD/examples"
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+
+compare() {
+    local name=$1; shift
+    "$native" "$@" > "$out/$name.native"
+    node --no-warnings scripts/wasi-run.mjs "$wasm" "$@" > "$out/$name.wasm"
+    if ! cmp -s "$out/$name.native" "$out/$name.wasm"; then
+        diff "$out/$name.native" "$out/$name.wasm" | head -n 20 >&2
+        die "wasm and native differ on: tandem $*"
+    fi
+    log "identical: tandem $1 ... ($(wc -l < "$out/$name.native") lines)"
+}
+
+compare itvt-frames itvt --cell "$ex/cell.toml" --input "$ex/trial.csv" --frames
+compare track-deep track --tree "$ex/deep_tree.json" --input "$ex/trial.csv"
+compare track-vt track --tree "$ex/vt_tree.json" --input "$ex/trial.csv"
+echo "wasm determinism: 3 passed, 0 failed"
