@@ -19,6 +19,8 @@ use crate::tree::{DEFAULT_KAPPA, Goal, IntentionTree, NodeSpec, TreeError};
 pub mod names {
     pub const IT: &str = "it";
     pub const VT: &str = "vt";
+    /// Root of the task-only tree of the Coexistence baseline.
+    pub const TASK: &str = "task";
     pub const COEXISTENCE: &str = "coexistence";
     pub const COOPERATION: &str = "cooperation";
     pub const NORMAL: &str = "normal";
@@ -26,7 +28,7 @@ pub mod names {
     pub const FAILURE_RECOVERY: &str = "failure_recovery";
     /// The region where the human picks parts: never queued for a push.
     pub const PREP: &str = "prep";
-    pub const RESERVED: [&str; 7] = [IT, VT, COEXISTENCE, COOPERATION, NORMAL, ABNORMAL, FAILURE_RECOVERY];
+    pub const RESERVED: [&str; 8] = [IT, VT, TASK, COEXISTENCE, COOPERATION, NORMAL, ABNORMAL, FAILURE_RECOVERY];
 }
 
 /// What a region is for.
@@ -148,6 +150,13 @@ pub fn build_vt_tree(regions: &[Region], kappa: f64) -> Result<IntentionTree, Ce
         [(names::NORMAL, vec![failure_recovery()]), (names::ABNORMAL, region_leaves(regions))],
         kappa,
     )
+}
+
+/// The tree of low-level tracking alone (the Coexistence baseline): `task`
+/// over the regions.
+pub fn build_task_tree(regions: &[Region], kappa: f64) -> Result<IntentionTree, CellError> {
+    validate_regions(regions)?;
+    Ok(IntentionTree::from_spec(&NodeSpec::group(names::TASK, region_leaves(regions)).with_kappa(kappa))?)
 }
 
 /// The paper's layout: four assembly regions and prep (metres, base frame).

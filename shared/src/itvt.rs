@@ -30,8 +30,13 @@
 //! - Tracking pauses during guidance. *Chosen:* when it resumes, the wrist
 //!   history restarts, so no step spans the pause.
 //! - *Chosen:* the release region is the task region nearest the
-//!   end-effector; it is re-opened (may be queued again) and a pending push
-//!   there is dropped from the queue, since the recovery push does it.
+//!   end-effector, horizontally, within `release_radius_m` (none beyond: a
+//!   human who pushes the robot away is not asking for a push). It is
+//!   re-opened (may be queued again) and a pending push there is dropped
+//!   from the queue, since the recovery push does it.
+//! - [`Flow`] selects the paper's system or an ablation: without the VT tree
+//!   (HIT-IT) the approach lasts until contact; with task-level tracking
+//!   alone (the Coexistence baseline) there is no cooperation at all.
 //! - *Chosen:* force samples of a time are processed before the tracking
 //!   step of that time, as the 500 Hz stream runs ahead of the 30 Hz one.
 //! - Dwell comparisons allow 1 ns of rounding in sample times, so that a
@@ -43,7 +48,7 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use crate::behavior::BehaviorParams;
-use crate::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_vt_tree, names};
+use crate::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_task_tree, build_vt_tree, names};
 use crate::filter::HitFilter;
 use crate::motion::{MotionError, WristMotion};
 use crate::thresholds::{ThresholdError, Thresholds};
@@ -52,6 +57,10 @@ use crate::tree::NodeId;
 
 /// Tolerance on dwell comparisons, for rounding in sample times (s).
 const TIME_EPS_S: f64 = 1e-9;
+
+/// Default of [`ItvtConfig::release_radius_m`]: a region's half diagonal
+/// plus room for where a hand leaves the tool above it (m).
+pub const DEFAULT_RELEASE_RADIUS_M: f64 = 0.15;
 
 /// Which tree is tracked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -121,6 +130,20 @@ impl EventKind {
     }
 }
 
+/// Which decision flow runs: the paper's system and its ablations (Sec. VI-A).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Flow {
+    /// IT and VT trees: cooperation is verified until contact.
+    HitItvt,
+    /// The IT tree alone: a false cooperation lasts until the human makes
+    /// contact and pushes the robot away.
+    HitIt,
+    /// Low-level tracking only (the Coexistence baseline): alignments and the
+    /// queue, never cooperation.
+    TaskOnly,
+}
+
 /// Configuration of the flow.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ItvtConfig {
@@ -129,6 +152,10 @@ pub struct ItvtConfig {
     pub behavior: BehaviorParams,
     /// κ of every group of both trees.
     pub kappa: f64,
+    pub flow: Flow,
+    /// A release counts as a recovery at a task region only within this
+    /// horizontal distance of the region's centre (m).
+    pub release_radius_m: f64,
 }
 
 impl ItvtConfig {
@@ -138,6 +165,8 @@ impl ItvtConfig {
             thresholds: Thresholds::default(),
             behavior: BehaviorParams::default(),
             kappa: ITVT_KAPPA,
+            flow: Flow::HitItvt,
+            release_radius_m: DEFAULT_RELEASE_RADIUS_M,
         }
     }
 }
@@ -261,8 +290,11 @@ pub struct Itvt {
     /// The leaf of each region, by region index, in each tree.
     it_region_leaves: Vec<NodeId>,
     vt_region_leaves: Vec<NodeId>,
-    cooperation: NodeId,
+    /// `None` in the task-only flow.
+    cooperation: Option<NodeId>,
     abnormal: NodeId,
+    flow: Flow,
+    release_radius_m: f64,
     thresholds: Thresholds,
     motion: WristMotion,
     tree: Tree,
@@ -284,7 +316,11 @@ impl Itvt {
     pub fn new(config: ItvtConfig) -> Result<Self, ConfigError> {
         config.thresholds.validate()?;
         config.behavior.validate()?;
-        let it = TreeTracker::new(build_it_tree(&config.regions, config.kappa)?, config.behavior);
+        let it_tree = match config.flow {
+            Flow::TaskOnly => build_task_tree(&config.regions, config.kappa)?,
+            Flow::HitIt | Flow::HitItvt => build_it_tree(&config.regions, config.kappa)?,
+        };
+        let it = TreeTracker::new(it_tree, config.behavior);
         let vt = TreeTracker::new(build_vt_tree(&config.regions, config.kappa)?, config.behavior);
         let leaves_of = |t: &TreeTracker| -> Vec<NodeId> {
             let tree = t.filter().tree();
@@ -294,7 +330,9 @@ impl Itvt {
         Ok(Itvt {
             it_region_leaves: leaves_of(&it),
             vt_region_leaves: leaves_of(&vt),
-            cooperation: it.filter().tree().find(names::COOPERATION).expect("IT has cooperation"),
+            cooperation: it.filter().tree().find(names::COOPERATION),
+            flow: config.flow,
+            release_radius_m: config.release_radius_m,
             abnormal: vt.filter().tree().find(names::ABNORMAL).expect("VT has abnormal"),
             it,
             vt,
@@ -454,13 +492,17 @@ impl Itvt {
         let th = self.thresholds;
         match self.mode {
             Mode::Coexistence => {
-                let p = self.it.filter().marginal(self.cooperation);
+                let Some(cooperation) = self.cooperation else { return };
+                let p = self.it.filter().marginal(cooperation);
                 if self.cooperation_timer.update(t, p > th.coop_enter, th.coop_dwell_s) {
                     events.push(Event { t, kind: EventKind::CooperationDetected });
-                    self.switch_to(Tree::Vt);
+                    if self.flow == Flow::HitItvt {
+                        self.switch_to(Tree::Vt);
+                    }
                     self.mode = Mode::Approach;
                 }
             }
+            Mode::Approach if self.flow != Flow::HitItvt => {}
             Mode::Approach => {
                 let p = self.vt.filter().marginal(self.abnormal);
                 if self.abnormal_timer.update(t, p > th.abnormal_enter, th.abnormal_dwell_s) {
@@ -497,14 +539,16 @@ impl Itvt {
         self.release_timer = Dwell::default();
     }
 
+    /// The task region under the end-effector, if one is within
+    /// `release_radius_m` horizontally.
     fn nearest_task_region(&self) -> Option<usize> {
         let ee = self.last_end_effector?;
+        let horizontal = |r: &Region| (r.center.xy() - ee.xy()).norm();
         self.regions
             .iter()
             .enumerate()
-            .filter(|(_, r)| r.is_task())
-            .map(|(i, r)| (i, (r.center - ee).norm_squared()))
-            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .filter(|(_, r)| r.is_task() && horizontal(r) <= self.release_radius_m)
+            .min_by(|a, b| horizontal(a.1).total_cmp(&horizontal(b.1)))
             .map(|(i, _)| i)
     }
 
@@ -695,6 +739,48 @@ mod tests {
         assert!((abnormal - abnormal_mass).abs() < 1e-15, "a parent's mass is the sum of its leaves");
         let normal = vt.marginal(vt.tree().find("normal").unwrap());
         assert!((normal + abnormal - 1.0).abs() < 1e-15);
+    }
+
+    fn with_flow(flow: Flow) -> Itvt {
+        Itvt::new(ItvtConfig { flow, ..ItvtConfig::new(default_regions()) }).unwrap()
+    }
+
+    #[test]
+    fn without_verification_the_approach_lasts_until_contact() {
+        let mut f = with_flow(Flow::HitIt);
+        let ee = Point3::new(0.30, 0.10, 0.25);
+        let (t, ev) = hold(&mut f, 0.0, 3.0, ee, ee, 0.0);
+        assert_eq!(names_of(&ev), ["cooperation_detected"]);
+        assert_eq!((f.tree(), f.mode()), (Tree::It, Mode::Approach));
+        let (_, ev) = hold(&mut f, t, 4.0, region("prep"), ee, 0.0);
+        assert!(!names_of(&ev).contains(&"abnormal_detected".to_owned()), "{:?}", names_of(&ev));
+        assert_eq!(f.mode(), Mode::Approach);
+    }
+
+    #[test]
+    fn task_only_tracking_never_detects_cooperation() {
+        let mut f = with_flow(Flow::TaskOnly);
+        let ee = Point3::new(0.30, 0.10, 0.25);
+        // A hand resting at the robot has no leaf of its own here, so the
+        // nearest region takes it; what matters is that nothing cooperates.
+        let (t, ev) = hold(&mut f, 0.0, 3.0, ee, ee, 0.0);
+        assert!(!names_of(&ev).iter().any(|e| e.starts_with("cooperation")), "{:?}", names_of(&ev));
+        assert_eq!(f.mode(), Mode::Coexistence);
+        let (_, ev) = hold(&mut f, t, 4.0, region("2"), ee, 0.0);
+        assert!(names_of(&ev).contains(&"alignment_started:2".to_owned()), "{:?}", names_of(&ev));
+        assert_eq!(f.mode(), Mode::Coexistence);
+        assert_eq!(f.active_filter().tree().root().name, "task");
+    }
+
+    #[test]
+    fn a_release_away_from_every_region_names_none() {
+        let mut f = itvt();
+        let ee = Point3::new(0.25, 0.45, 0.30); // far from every task region
+        let (t, _) = hold(&mut f, 0.0, 3.0, ee, ee, 0.0);
+        let (t, _) = hold(&mut f, t, 0.5, ee, ee, 30.0);
+        let (_, ev) = hold(&mut f, t, 2.0, ee, ee, 0.0);
+        assert_eq!(names_of(&ev), ["release"]);
+        assert_eq!(ev[0].kind.region(), None);
     }
 
     #[test]

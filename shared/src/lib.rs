@@ -34,7 +34,7 @@ pub mod xyz;
 pub use behavior::BehaviorParams;
 pub use cell::Region;
 pub use filter::HitFilter;
-pub use itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Snapshot, Tree};
+pub use itvt::{Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Snapshot, Tree};
 pub use thresholds::Thresholds;
 pub use tracker::{Observation, Tracker};
 pub use tree::{Goal, IntentionTree, NodeId, NodeSpec};
