@@ -19,6 +19,7 @@
 //! | [`cell`] | goal regions and the IT/VT trees built from them |
 //! | [`thresholds`] | every threshold of Sec. V-B, validated |
 //! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
+//! | [`sim`] | the simulated workcell: UR5e, controllers, human, cameras, fusion |
 
 pub mod behavior;
 pub mod cell;
@@ -26,6 +27,7 @@ pub mod filter;
 pub mod itvt;
 pub mod motion;
 pub mod ordered_map;
+pub mod sim;
 pub mod thresholds;
 pub mod tracker;
 pub mod tree;

@@ -78,9 +78,8 @@ impl CameraConfig {
         let up = if forward.z.abs() > 0.9 { Vector3::x() } else { Vector3::z() };
         let right = forward.cross(&up).normalize();
         let down = forward.cross(&right);
-        let rotation = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[
-            right, down, forward,
-        ]));
+        let rotation =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[right, down, forward]));
         Isometry3::from_parts(self.position.coords.into(), rotation)
     }
 
@@ -142,13 +141,7 @@ pub struct SimCamera {
 impl SimCamera {
     /// `phase_s` offsets the first frame, so that cameras are not in lockstep.
     pub fn new(index: usize, config: CameraConfig, phase_s: f64) -> Self {
-        SimCamera {
-            index,
-            pose: config.pose(),
-            config,
-            next_frame_s: phase_s,
-            in_flight: Vec::new(),
-        }
+        SimCamera { index, pose: config.pose(), config, next_frame_s: phase_s, in_flight: Vec::new() }
     }
 
     pub fn pose(&self) -> &Isometry3<f64> {
@@ -175,12 +168,7 @@ impl SimCamera {
             p_camera[axis] += gauss(rng, *sigma);
         }
         let latency = (self.config.latency_s + gauss(rng, self.config.latency_jitter_s)).max(0.0);
-        self.in_flight.push(CameraPoint {
-            camera: self.index,
-            stamp: t,
-            arrival: t + latency,
-            p_camera,
-        });
+        self.in_flight.push(CameraPoint { camera: self.index, stamp: t, arrival: t + latency, p_camera });
     }
 
     /// The reports that have arrived by `t`.
@@ -205,9 +193,7 @@ impl SimCamera {
         }
         // The last few centimetres before the wrist are the hand itself.
         let stop = eye + sight * ((length - 0.08).max(0.0) / length);
-        links
-            .windows(2)
-            .any(|link| segment_distance(&eye, &stop, &link[0], &link[1]) < self.config.link_radius_m)
+        links.windows(2).any(|link| segment_distance(&eye, &stop, &link[0], &link[1]) < self.config.link_radius_m)
     }
 }
 
@@ -311,9 +297,15 @@ mod tests {
     #[test]
     fn segment_distance_of_crossing_and_parallel_segments() {
         let o = Point3::origin();
-        let d = segment_distance(&o, &Point3::new(1.0, 0.0, 0.0), &Point3::new(0.5, -1.0, 0.3), &Point3::new(0.5, 1.0, 0.3));
+        let d = segment_distance(
+            &o,
+            &Point3::new(1.0, 0.0, 0.0),
+            &Point3::new(0.5, -1.0, 0.3),
+            &Point3::new(0.5, 1.0, 0.3),
+        );
         assert!((d - 0.3).abs() < 1e-12);
-        let d = segment_distance(&o, &Point3::new(1.0, 0.0, 0.0), &Point3::new(2.0, 0.0, 0.0), &Point3::new(3.0, 0.0, 0.0));
+        let d =
+            segment_distance(&o, &Point3::new(1.0, 0.0, 0.0), &Point3::new(2.0, 0.0, 0.0), &Point3::new(3.0, 0.0, 0.0));
         assert!((d - 1.0).abs() < 1e-12);
     }
 }

@@ -73,7 +73,8 @@ pub struct WristEstimate {
     pub age_s: f64,
 }
 
-/// Counters, for monitoring.
+/// Counters, for monitoring. A detection is counted once it is older than
+/// the lag window (until then it may be re-run).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct FusionStats {
     pub accepted: u64,
@@ -102,10 +103,7 @@ pub struct WristFusion {
 
 impl WristFusion {
     pub fn new(params: FusionParams) -> Self {
-        WristFusion {
-            params,
-            ..WristFusion::default()
-        }
+        WristFusion { params, ..WristFusion::default() }
     }
 
     pub fn stats(&self) -> FusionStats {
@@ -131,21 +129,29 @@ impl WristFusion {
     /// The wrist at `t`, from every detection captured up to `t`. Detections
     /// older than `t - lag_window_s` become part of the anchor for good.
     pub fn estimate(&mut self, t: f64) -> Option<WristEstimate> {
-        self.pending.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.sort_by(|a, b| a.stamp.total_cmp(&b.stamp));
         let commit_until = t - self.params.lag_window_s;
         let mut state = self.anchor;
         let mut committed = 0;
-        for (i, det) in self.pending.iter().enumerate() {
+        for (i, det) in pending.iter().enumerate() {
             if det.stamp > t {
                 break;
             }
-            state = Some(self.update(state, det));
+            let (next, outcome) = self.update(state, det);
+            state = Some(next);
             if det.stamp <= commit_until {
+                // Counted once, when it becomes part of the anchor for good.
+                match outcome {
+                    Outcome::Accepted => self.stats.accepted += 1,
+                    Outcome::Rejected => self.stats.rejected_outliers += 1,
+                }
                 self.anchor = state;
                 committed = i + 1;
             }
         }
-        self.pending.drain(..committed);
+        pending.drain(..committed);
+        self.pending = pending;
         let state = state?;
         if t - state.last_accepted > self.params.lost_after_s {
             // Lost: restart from the next detection.
@@ -164,29 +170,22 @@ impl WristFusion {
         })
     }
 
-    /// One Kalman update (or the start of a track).
-    fn update(&mut self, state: Option<State>, det: &Detection) -> State {
+    /// One Kalman update (or the start of a track), and whether the
+    /// detection passed the gate.
+    fn update(&self, state: Option<State>, det: &Detection) -> (State, Outcome) {
         let Some(state) = state else {
             let mut p = Matrix6::identity() * self.params.initial_velocity_var;
             p.fixed_view_mut::<3, 3>(0, 0).copy_from(&det.covariance);
-            self.stats.accepted += 1;
-            return State {
-                t: det.stamp,
-                x: Vector6::new(det.position.x, det.position.y, det.position.z, 0.0, 0.0, 0.0),
-                p,
-                last_accepted: det.stamp,
-            };
+            let x = Vector6::new(det.position.x, det.position.y, det.position.z, 0.0, 0.0, 0.0);
+            return (State { t: det.stamp, x, p, last_accepted: det.stamp }, Outcome::Accepted);
         };
         let (x, p) = predict(&state, det.stamp, self.params.accel_noise_mps2);
+        let rejected = (State { t: det.stamp, x, p, ..state }, Outcome::Rejected);
         let innovation = det.position.coords - x.fixed_rows::<3>(0);
         let s = p.fixed_view::<3, 3>(0, 0) + det.covariance;
-        let Some(s_inv) = s.try_inverse() else {
-            self.stats.rejected_outliers += 1;
-            return State { t: det.stamp, x, p, ..state };
-        };
+        let Some(s_inv) = s.try_inverse() else { return rejected };
         if (innovation.transpose() * s_inv * innovation)[0] > self.params.gate_chi2 {
-            self.stats.rejected_outliers += 1;
-            return State { t: det.stamp, x, p, ..state };
+            return rejected;
         }
         // K = P Hᵀ S⁻¹ with H = [I 0].
         let k = p.fixed_view::<6, 3>(0, 0) * s_inv;
@@ -196,14 +195,14 @@ impl WristFusion {
         // Joseph form keeps P symmetric and positive definite.
         let i_kh = Matrix6::identity() - kh;
         let p = i_kh * p * i_kh.transpose() + k * det.covariance * k.transpose();
-        self.stats.accepted += 1;
-        State {
-            t: det.stamp,
-            x,
-            p,
-            last_accepted: det.stamp,
-        }
+        (State { t: det.stamp, x, p, last_accepted: det.stamp }, Outcome::Accepted)
     }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Outcome {
+    Accepted,
+    Rejected,
 }
 
 /// The constant-velocity prediction from the state's time to `t`.
@@ -230,12 +229,7 @@ mod tests {
     use super::*;
 
     fn det(camera: usize, stamp: f64, p: Point3<f64>, sigma: f64) -> Detection {
-        Detection {
-            camera,
-            stamp,
-            position: p,
-            covariance: Matrix3::identity() * sigma * sigma,
-        }
+        Detection { camera, stamp, position: p, covariance: Matrix3::identity() * sigma * sigma }
     }
 
     fn circle(t: f64) -> Point3<f64> {
@@ -275,6 +269,11 @@ mod tests {
         f.add(det(1, 2.01, Point3::new(1.2, 0.4, 0.1), 0.01));
         let e = f.estimate(2.02).unwrap();
         assert!((e.position - Point3::new(0.5, 0.0, 0.1)).norm() < 0.01);
+        for k in 0..30 {
+            let t = 2.05 + k as f64 / 30.0;
+            f.add(det(0, t, Point3::new(0.5, 0.0, 0.1), 0.01));
+            f.estimate(t);
+        }
         assert_eq!(f.stats().rejected_outliers, 1);
     }
 

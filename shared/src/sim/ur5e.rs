@@ -19,14 +19,8 @@ pub const D: [f64; 6] = [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996];
 /// Link lengths `a` (m).
 pub const A: [f64; 6] = [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0];
 /// Link twists `α` (rad).
-pub const ALPHA: [f64; 6] = [
-    std::f64::consts::FRAC_PI_2,
-    0.0,
-    0.0,
-    std::f64::consts::FRAC_PI_2,
-    -std::f64::consts::FRAC_PI_2,
-    0.0,
-];
+pub const ALPHA: [f64; 6] =
+    [std::f64::consts::FRAC_PI_2, 0.0, 0.0, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2, 0.0];
 
 /// The UR5e's maximum joint speed, every joint (rad/s): 180 °/s.
 pub const MAX_JOINT_SPEED_RAD_S: f64 = std::f64::consts::PI;
@@ -92,9 +86,7 @@ pub struct Ur5e {
 
 impl Default for Ur5e {
     fn default() -> Self {
-        Ur5e {
-            base: Isometry3::identity(),
-        }
+        Ur5e { base: Isometry3::identity() }
     }
 }
 
