@@ -14,5 +14,7 @@
 
 pub mod camera;
 pub mod fusion;
+pub mod human;
 pub mod safety;
 pub mod ur5e;
+pub mod workcell;

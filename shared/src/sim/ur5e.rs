@@ -121,6 +121,39 @@ impl Ur5e {
     }
 }
 
+impl Ur5e {
+    /// Joint positions that put the tool point at `target` with
+    /// `orientation`, found by iterating damped least squares from `seed`.
+    /// `None` if it does not converge to 0.1 mm (out of reach, or a seed on
+    /// the wrong side of a singularity).
+    pub fn inverse(
+        &self,
+        target: &Point3<f64>,
+        orientation: &UnitQuaternion<f64>,
+        tcp_offset_m: f64,
+        seed: &Joints,
+    ) -> Option<Joints> {
+        let mut q = *seed;
+        for _ in 0..500 {
+            let k = self.forward_tcp(&q, tcp_offset_m);
+            let twist = twist_towards(k.tool(), target, orientation, 1.0, 0.2);
+            if twist.fixed_rows::<3>(0).norm() < 1e-4 && twist.fixed_rows::<3>(3).norm() < 1e-4 {
+                return Some(q);
+            }
+            q += self.dls(&k, &twist, 0.01);
+        }
+        None
+    }
+
+    /// Like [`Ur5e::forward`], with the tool point `tcp_offset_m` along the
+    /// flange's z axis (the gripper's fingertips for the Hand-E).
+    pub fn forward_tcp(&self, q: &Joints, tcp_offset_m: f64) -> Kinematics {
+        let mut k = self.forward(q);
+        k.frames[6] *= Translation3::new(0.0, 0.0, tcp_offset_m);
+        k
+    }
+}
+
 /// The twist that moves the tool towards `target` at up to `max_speed_mps`
 /// while turning it towards `orientation`: a proportional law with gains in
 /// 1/s, saturated in speed.
@@ -240,6 +273,18 @@ mod tests {
         let k = robot.forward(&Joints::zeros());
         let qd = robot.dls(&k, &Vector6::new(-0.5, 0.0, 0.0, 0.0, 0.0, 0.0), 0.05);
         assert!(qd.iter().all(|v| v.is_finite()) && qd.norm() < 50.0, "{qd}");
+    }
+
+    #[test]
+    fn inverse_kinematics_reaches_a_pose_in_front_of_the_robot() {
+        let robot = Ur5e::default();
+        let target = Point3::new(0.30, 0.05, 0.30);
+        let seed = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
+        let q = robot.inverse(&target, &tool_down(), 0.15, &seed).expect("reachable");
+        let k = robot.forward_tcp(&q, 0.15);
+        assert!((k.tool_position() - target).norm() < 2e-4);
+        let z = k.tool().rotation * Vector3::z();
+        assert!((z - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3);
     }
 
     #[test]

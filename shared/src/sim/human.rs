@@ -1,0 +1,641 @@
+//! The simulated human: a seeded, stochastic co-worker with a ground-truth
+//! intention at every sample.
+//!
+//! Data flow: what the robot visibly does ([`RobotView`]) and the parts →
+//! [`Human::step`] (500 Hz) → the true wrist, the hand's force on the tool,
+//! and the true intention → cameras, force sensor, metrics.
+//!
+//! The human assembles the four pairs: picks a male part at prep, aligns it
+//! at a region (in an order of its own), and moves on while the robot
+//! pushes. It reacts only to what it can see, never to which system drives
+//! the robot, so its behaviour is the same whoever it works with:
+//! - A failed push is noticed after a moment; the human re-aligns the part
+//!   and reaches for the robot to ask for help.
+//! - It grabs the tool once the tool is within reach and either comes to
+//!   the hand or stands still (a robot that moves away is not ready), guides
+//!   it above the part, and lets go. If the robot then does not push, the
+//!   human pushes down through it.
+//! - An aligned part that an idle robot leaves alone for `expect_push_s` is
+//!   pushed the same way: the human fetches the robot.
+//! - It gives up on a part when the robot does not respond within
+//!   `patience_s`.
+//! - Sometimes it fools a tracker: a reach passes by the tool on its way
+//!   somewhere else, or a request for help is abandoned halfway to fix an
+//!   alignment first. A robot that comes at the hand when not asked to is
+//!   pushed away.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::cell::Region;
+use crate::sim::workcell::HumanParams;
+
+/// What the human truly intends (the ground truth of the task layer).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Intent {
+    /// Reaching for, or working at, a region (index into the regions).
+    Region(usize),
+    /// Asking the robot for help, or guiding it: *failure recovery*.
+    Help,
+}
+
+/// The true state of one part (one per task region).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PartState {
+    Unaligned,
+    Aligned,
+    Assembled,
+    /// Pushed off its alignment: it must be aligned again.
+    Failed,
+    /// The human gave up on it.
+    Abandoned,
+}
+
+impl PartState {
+    pub fn settled(self) -> bool {
+        matches!(self, PartState::Assembled | PartState::Abandoned)
+    }
+}
+
+/// What the human can see of the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotView {
+    pub tool: Point3<f64>,
+    pub tool_velocity: Vector3<f64>,
+}
+
+/// One sample of the human.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HumanSample {
+    pub wrist: Point3<f64>,
+    /// Force of the hand on the tool (N, base frame); zero unless gripping.
+    pub hand_force: Vector3<f64>,
+    pub intent: Intent,
+}
+
+/// A minimum-jerk path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Path {
+    from: Point3<f64>,
+    to: Point3<f64>,
+    t0: f64,
+    duration: f64,
+}
+
+impl Path {
+    fn at(&self, t: f64) -> Point3<f64> {
+        let s = ((t - self.t0) / self.duration).clamp(0.0, 1.0);
+        let blend = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+        self.from + (self.to - self.from) * blend
+    }
+
+    fn done(&self, t: f64) -> bool {
+        t >= self.t0 + self.duration
+    }
+}
+
+/// What to do next, one step of a job.
+#[derive(Debug, Clone, PartialEq)]
+enum Step {
+    MoveTo {
+        target: Point3<f64>,
+        intent: Intent,
+    },
+    /// Pass by the tool and linger a moment (then carry on to the intent).
+    PassTool {
+        intent: Intent,
+    },
+    Dwell {
+        range: [f64; 2],
+        intent: Intent,
+        then: DwellDone,
+    },
+    AskHelp {
+        part: usize,
+        may_change_mind: bool,
+    },
+    Guide {
+        part: usize,
+    },
+    WaitPush {
+        part: usize,
+    },
+    PressDown {
+        part: usize,
+    },
+    /// Shove an unwanted robot away, then carry on with what was interrupted.
+    PushAway {
+        intent: Intent,
+    },
+    Rest,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum DwellDone {
+    Nothing,
+    Aligned(usize),
+}
+
+/// The step under way, with its timing.
+#[derive(Debug, Clone, PartialEq)]
+struct Active {
+    step: Step,
+    since: f64,
+    path: Option<Path>,
+    /// When a dwell or wait ends, or a change of mind happens.
+    deadline: f64,
+    /// For a grip: when the grab started.
+    grabbed_at: Option<f64>,
+}
+
+/// The simulated human.
+#[derive(Debug, Clone)]
+pub struct Human {
+    params: HumanParams,
+    regions: Vec<Region>,
+    prep: usize,
+    rng: ChaCha8Rng,
+    hand: Point3<f64>,
+    /// The steps left of the job under way; a job runs to its end before the
+    /// next one starts.
+    job: VecDeque<Step>,
+    /// Jobs to do, first first.
+    agenda: VecDeque<Vec<Step>>,
+    active: Option<Active>,
+    /// A step interrupted to push an unwanted robot away.
+    interrupted: Option<Active>,
+    /// What the human last saw of each part, and when it will notice a change.
+    seen: Vec<PartState>,
+    noticing: Vec<Option<f64>>,
+    /// When an aligned part should have been pushed by an idle robot, and
+    /// when the human stops waiting for a busy one.
+    expect_push: Vec<Option<(f64, f64)>>,
+    /// When the human first asked for help with a part: patience runs from
+    /// there, across every retry.
+    help_since: Vec<Option<f64>>,
+    sway_phase: [f64; 3],
+    done_at: Option<f64>,
+}
+
+/// Distance from the tool at which the hand can grab it (m).
+const REACH_M: f64 = 0.10;
+/// Where the hand holds itself next to the tool when asking for help (m).
+const STANDOFF_M: f64 = 0.07;
+/// Height of the wrist above a part while aligning it (m).
+const WRIST_ABOVE_PART_M: f64 = 0.04;
+/// Height above a part where the human leaves the tool for a push (m).
+const GUIDE_HEIGHT_M: f64 = 0.10;
+
+impl Human {
+    /// `regions` in the base frame; parts sit at the task regions.
+    pub fn new(params: HumanParams, regions: Vec<Region>, rng: ChaCha8Rng) -> Self {
+        let mut rng = rng;
+        let prep = regions.iter().position(|r| !r.is_task()).unwrap_or(0);
+        let mut tasks: Vec<usize> = (0..regions.len()).filter(|&i| regions[i].is_task()).collect();
+        // The human's own order: a random permutation.
+        for i in (1..tasks.len()).rev() {
+            tasks.swap(i, rng.random_range(0..=i));
+        }
+        let mut human = Human {
+            hand: params.rest,
+            params,
+            prep,
+            job: VecDeque::new(),
+            agenda: VecDeque::new(),
+            active: None,
+            interrupted: None,
+            seen: vec![PartState::Unaligned; regions.len()],
+            noticing: vec![None; regions.len()],
+            expect_push: vec![None; regions.len()],
+            help_since: vec![None; regions.len()],
+            sway_phase: [rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3],
+            regions,
+            rng,
+            done_at: None,
+        };
+        for r in tasks {
+            human.plan_place(r);
+        }
+        human
+    }
+
+    /// When the human finished: every part assembled or given up.
+    pub fn done_at(&self) -> Option<f64> {
+        self.done_at
+    }
+
+    fn uniform(&mut self, [lo, hi]: [f64; 2]) -> f64 {
+        if hi > lo { self.rng.random_range(lo..hi) } else { lo }
+    }
+
+    fn part_point(&self, r: usize) -> Point3<f64> {
+        self.regions[r].center + Vector3::new(0.0, 0.0, WRIST_ABOVE_PART_M)
+    }
+
+    fn plan_place(&mut self, r: usize) {
+        let prep = self.part_point(self.prep);
+        let at_part = self.part_point(r);
+        let pick = Intent::Region(self.prep);
+        let mut job = vec![
+            Step::MoveTo { target: prep, intent: pick },
+            Step::Dwell { range: self.params.pick_s, intent: pick, then: DwellDone::Nothing },
+        ];
+        if self.rng.random::<f64>() < self.params.pass_near_prob {
+            job.push(Step::PassTool { intent: Intent::Region(r) });
+        }
+        job.extend([
+            Step::MoveTo { target: at_part, intent: Intent::Region(r) },
+            Step::Dwell { range: self.params.align_s, intent: Intent::Region(r), then: DwellDone::Aligned(r) },
+        ]);
+        self.agenda.push_back(job);
+    }
+
+    fn fix_steps(&self, r: usize, may_change_mind: bool) -> [Step; 3] {
+        [
+            Step::MoveTo { target: self.part_point(r), intent: Intent::Region(r) },
+            Step::Dwell { range: self.params.realign_s, intent: Intent::Region(r), then: DwellDone::Aligned(r) },
+            Step::AskHelp { part: r, may_change_mind },
+        ]
+    }
+
+    /// Re-align a part, then ask for help with it: the next job.
+    fn plan_fix(&mut self, r: usize) {
+        let job = self.fix_steps(r, true).to_vec();
+        self.agenda.push_front(job);
+    }
+
+    /// Fetch the robot to push a part it left alone: the next job.
+    fn plan_fetch_robot(&mut self, r: usize) {
+        self.agenda.push_front(vec![Step::AskHelp { part: r, may_change_mind: false }]);
+    }
+
+    /// What the job under way does next (before its remaining steps).
+    fn then_do(&mut self, step: Step) {
+        self.job.push_front(step);
+    }
+
+    /// Advances the human to `t`. `parts` is the world's truth; the human
+    /// changes it only by aligning and by giving up.
+    pub fn step(&mut self, t: f64, robot: &RobotView, parts: &mut [PartState]) -> HumanSample {
+        self.watch_parts(t, robot, parts);
+        if self.active.is_none() {
+            self.start_next(t, robot, parts);
+        }
+        if let Some(intent) = self.unwanted_approach(robot) {
+            self.interrupted = self.active.take();
+            self.begin(t, Step::PushAway { intent }, robot);
+        }
+        let (intent, hand_force) = self.act(t, robot, parts);
+        let sway = Vector3::from(std::array::from_fn(|i| {
+            0.003 * (t * (0.7 + 0.2 * i as f64) * std::f64::consts::TAU + self.sway_phase[i]).sin()
+        }));
+        HumanSample { wrist: self.hand + sway, hand_force, intent }
+    }
+
+    /// Notices failed pushes and parts an idle robot leaves alone.
+    fn watch_parts(&mut self, t: f64, robot: &RobotView, parts: &[PartState]) {
+        for r in 0..parts.len() {
+            if parts[r] != self.seen[r] {
+                if parts[r] == PartState::Failed && self.noticing[r].is_none() {
+                    self.noticing[r] = Some(t + self.uniform(self.params.inspect_s));
+                }
+                if parts[r] != PartState::Aligned {
+                    self.expect_push[r] = None;
+                }
+                if parts[r] != PartState::Failed {
+                    self.seen[r] = parts[r];
+                }
+            }
+            if let Some(at) = self.noticing[r]
+                && t >= at
+            {
+                self.noticing[r] = None;
+                self.seen[r] = PartState::Failed;
+                if parts[r] == PartState::Failed && !self.busy_with(r) {
+                    self.plan_fix(r);
+                }
+            }
+            if let Some((at, give_up)) = self.expect_push[r]
+                && t >= at
+            {
+                let idle = robot.tool_velocity.norm() < 0.02;
+                if parts[r] == PartState::Aligned && (idle || t >= give_up) && !self.busy_with(r) {
+                    self.expect_push[r] = None;
+                    self.plan_fetch_robot(r);
+                } else {
+                    self.expect_push[r] = Some((t + 1.0, give_up));
+                }
+            }
+        }
+    }
+
+    /// A tool coming at the hand when the human has not asked for it: the
+    /// intention of the step it interrupts.
+    fn unwanted_approach(&self, robot: &RobotView) -> Option<Intent> {
+        let active = self.active.as_ref()?;
+        let intent = match active.step {
+            Step::MoveTo { intent, .. } | Step::PassTool { intent } | Step::Dwell { intent, .. } => intent,
+            _ => return None,
+        };
+        let to_hand = self.hand - robot.tool;
+        let coming = robot.tool_velocity.dot(&to_hand) > 0.02 * to_hand.norm();
+        (to_hand.norm() < 0.12 && coming).then_some(intent)
+    }
+
+    /// True when the current step or the agenda already deals with part `r`.
+    fn busy_with(&self, r: usize) -> bool {
+        let about = |s: &Step| match s {
+            Step::AskHelp { part, .. } | Step::Guide { part } | Step::WaitPush { part } | Step::PressDown { part } => {
+                *part == r
+            }
+            _ => false,
+        };
+        self.active.iter().chain(self.interrupted.iter()).any(|a| about(&a.step))
+            || self.job.iter().any(about)
+            || self.agenda.iter().flatten().any(about)
+    }
+
+    fn start_next(&mut self, t: f64, robot: &RobotView, parts: &[PartState]) {
+        if self.job.is_empty()
+            && let Some(next) = self.agenda.pop_front()
+        {
+            self.job = next.into();
+        }
+        let step = match self.job.pop_front() {
+            Some(step) => step,
+            None if parts.iter().zip(&self.regions).all(|(p, r)| !r.is_task() || p.settled()) => {
+                self.done_at.get_or_insert(t);
+                Step::Rest
+            }
+            None => Step::Rest,
+        };
+        self.begin(t, step, robot);
+    }
+
+    fn path_to(&self, t: f64, target: Point3<f64>, speed: f64) -> Path {
+        let d = (target - self.hand).norm();
+        Path { from: self.hand, to: target, t0: t, duration: (1.875 * d / speed).max(0.3) }
+    }
+
+    fn begin(&mut self, t: f64, step: Step, robot: &RobotView) {
+        let mut active = Active { step: step.clone(), since: t, path: None, deadline: f64::INFINITY, grabbed_at: None };
+        match step {
+            Step::MoveTo { target, .. } => active.path = Some(self.path_to(t, target, self.params.peak_speed_mps)),
+            Step::PassTool { .. } => {
+                let near = self.beside_tool(robot);
+                active.path = Some(self.path_to(t, near, self.params.peak_speed_mps));
+                active.deadline = active.path.unwrap().t0 + active.path.unwrap().duration;
+                active.deadline += self.uniform(self.params.linger_s);
+            }
+            Step::Dwell { range, .. } => active.deadline = t + self.uniform(range),
+            Step::AskHelp { may_change_mind, .. } => {
+                active.path = Some(self.path_to(t, self.beside_tool(robot), self.params.peak_speed_mps));
+                if may_change_mind && self.rng.random::<f64>() < self.params.change_mind_prob {
+                    let reach = active.path.unwrap().duration;
+                    active.deadline = t + reach + self.uniform([0.6, 1.2]);
+                }
+            }
+            Step::Guide { part } => {
+                let noise = Normal::new(0.0, self.params.placement_error_m.max(1e-9)).unwrap();
+                let above = self.regions[part].center
+                    + Vector3::new(noise.sample(&mut self.rng), noise.sample(&mut self.rng), GUIDE_HEIGHT_M);
+                active.path = Some(self.path_to(t, above, self.params.guide_speed_mps));
+                active.grabbed_at = Some(t);
+            }
+            Step::WaitPush { part } => {
+                let back = self.hand + (self.params.rest - self.hand).normalize() * 0.15;
+                active.path = Some(self.path_to(t, back, self.params.peak_speed_mps));
+                active.deadline = t + 1.5 + self.params.expect_push_s + 3.0;
+                let _ = part;
+            }
+            Step::PressDown { part } => {
+                let below = self.regions[part].center - Vector3::new(0.0, 0.0, 0.03);
+                let start = Point3::new(robot.tool.x, robot.tool.y, robot.tool.z);
+                active.path = Some(Path { from: start, to: below, t0: t + 0.5, duration: 2.0 });
+                active.grabbed_at = Some(t);
+            }
+            Step::PushAway { .. } => {
+                let away = robot.tool - self.hand;
+                let dir = if away.norm() > 1e-6 { away.normalize() } else { -Vector3::x() };
+                active.path = Some(self.path_to(t, robot.tool + dir * 0.2, self.params.guide_speed_mps * 2.0));
+                active.grabbed_at = Some(t);
+            }
+            Step::Rest => {
+                active.path = Some(self.path_to(t, self.params.rest, self.params.peak_speed_mps));
+                active.deadline = t + 0.5;
+            }
+        }
+        self.active = Some(active);
+    }
+
+    /// A point next to the tool, on the side of the hand.
+    fn beside_tool(&self, robot: &RobotView) -> Point3<f64> {
+        let away = self.hand - robot.tool;
+        let dir = if away.norm() > 1e-6 { away.normalize() } else { Vector3::x() };
+        robot.tool + dir * STANDOFF_M
+    }
+
+    /// Carries out the active step; returns the intention and the hand force.
+    fn act(&mut self, t: f64, robot: &RobotView, parts: &mut [PartState]) -> (Intent, Vector3<f64>) {
+        let mut active = self.active.take().expect("start_next ran");
+        if let Some(path) = &active.path {
+            self.hand = path.at(t);
+        }
+        let arrived = active.path.is_none_or(|p| p.done(t));
+        let mut finished = false;
+        let mut force = Vector3::zeros();
+        let intent = match active.step.clone() {
+            Step::MoveTo { intent, .. } => {
+                finished = arrived;
+                intent
+            }
+            Step::PassTool { intent } => {
+                finished = t >= active.deadline;
+                intent
+            }
+            Step::Dwell { intent, then, .. } => {
+                if t >= active.deadline {
+                    finished = true;
+                    if let DwellDone::Aligned(r) = then
+                        && matches!(parts[r], PartState::Unaligned | PartState::Failed | PartState::Aligned)
+                    {
+                        parts[r] = PartState::Aligned;
+                        self.seen[r] = PartState::Aligned;
+                        let give_up = t + 2.0 * self.params.patience_s;
+                        self.expect_push[r] = Some((t + self.params.expect_push_s, give_up));
+                    }
+                }
+                intent
+            }
+            Step::AskHelp { part, .. } => {
+                let asked_at = *self.help_since[part].get_or_insert(active.since);
+                if parts[part].settled() {
+                    self.help_since[part] = None;
+                    finished = true;
+                } else if t >= active.deadline {
+                    // A change of mind: fix the alignment first, then ask again.
+                    for step in self.fix_steps(part, false).into_iter().rev() {
+                        self.then_do(step);
+                    }
+                    finished = true;
+                } else if t - asked_at > self.params.patience_s {
+                    parts[part] = PartState::Abandoned;
+                    self.help_since[part] = None;
+                    finished = true;
+                } else if arrived {
+                    // Stay beside the tool as it moves.
+                    self.hand += (self.beside_tool(robot) - self.hand) * 0.02;
+                    active.path = None;
+                    let to_hand = self.hand - robot.tool;
+                    let coming = robot.tool_velocity.dot(&to_hand) > 0.01 * to_hand.norm();
+                    let still = robot.tool_velocity.norm() < 0.02;
+                    if to_hand.norm() < REACH_M && (coming || still) {
+                        self.then_do(Step::Guide { part });
+                        finished = true;
+                    }
+                }
+                Intent::Help
+            }
+            Step::Guide { part } => {
+                force = self.grip_force(t, &active, robot);
+                let lagging = (self.hand - robot.tool).norm() > 0.15;
+                if lagging && t - active.since > 1.0 {
+                    // The robot does not follow: let go and wait for it again.
+                    self.then_do(Step::AskHelp { part, may_change_mind: false });
+                    force = Vector3::zeros();
+                    finished = true;
+                } else if arrived && t > active.path.unwrap().t0 + active.path.unwrap().duration + 0.5 {
+                    self.then_do(Step::WaitPush { part });
+                    force = Vector3::zeros();
+                    finished = true;
+                }
+                Intent::Help
+            }
+            Step::WaitPush { part } => {
+                // The robot responded: a later request starts a new patience.
+                self.help_since[part] = None;
+                if parts[part].settled() || parts[part] == PartState::Failed {
+                    finished = true;
+                } else if t >= active.deadline {
+                    self.then_do(Step::PressDown { part });
+                    finished = true;
+                }
+                Intent::Region(part)
+            }
+            Step::PressDown { part } => {
+                force = self.grip_force(t, &active, robot);
+                if parts[part] != PartState::Aligned || t - active.since > self.params.patience_s {
+                    if parts[part] == PartState::Aligned {
+                        parts[part] = PartState::Abandoned;
+                    }
+                    force = Vector3::zeros();
+                    finished = true;
+                }
+                Intent::Help
+            }
+            Step::PushAway { intent } => {
+                force = self.grip_force(t, &active, robot);
+                if arrived {
+                    force = Vector3::zeros();
+                    finished = true;
+                }
+                intent
+            }
+            Step::Rest => {
+                finished = arrived && t >= active.deadline;
+                Intent::Region(self.prep)
+            }
+        };
+        if !finished {
+            self.active = Some(active);
+        } else if let Some(interrupted) = self.interrupted.take() {
+            // Start the interrupted step again from where the hand is now.
+            self.begin(t, interrupted.step, robot);
+        }
+        (intent, force)
+    }
+
+    /// The hand's pull on a gripped tool: a spring to where the hand is, plus
+    /// the firm pull with which the grab starts.
+    fn grip_force(&self, t: f64, active: &Active, robot: &RobotView) -> Vector3<f64> {
+        let mut force = (self.hand - robot.tool) * self.params.grip_stiffness_n_m;
+        if active.grabbed_at.is_some_and(|at| t - at < 0.4) {
+            let toward = active.path.map_or(Vector3::zeros(), |p| p.to - robot.tool);
+            if toward.norm() > 1e-6 {
+                force += toward.normalize() * self.params.grab_force_n;
+            }
+        }
+        let magnitude = force.norm();
+        if magnitude > self.params.max_force_n {
+            force *= self.params.max_force_n / magnitude;
+        }
+        force
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::default_regions;
+    use rand::SeedableRng;
+
+    fn run(seed: u64, robot: RobotView, seconds: f64) -> (Human, Vec<PartState>, Vec<HumanSample>) {
+        let regions = default_regions();
+        let mut parts = vec![PartState::Unaligned; regions.len()];
+        let mut human = Human::new(HumanParams::default(), regions, ChaCha8Rng::seed_from_u64(seed));
+        let mut samples = Vec::new();
+        for k in 0..(seconds * 500.0) as usize {
+            samples.push(human.step(k as f64 / 500.0, &robot, &mut parts));
+        }
+        (human, parts, samples)
+    }
+
+    const PARKED: RobotView =
+        RobotView { tool: Point3::new(0.30, 0.05, 0.30), tool_velocity: Vector3::new(0.0, 0.0, 0.0) };
+
+    #[test]
+    fn aligns_every_part_in_an_order_of_its_own() {
+        let (_, parts, samples) = run(3, PARKED, 45.0);
+        // The parked robot never pushes: every part ends aligned, or the human
+        // is fetching the robot for it.
+        assert!(parts.iter().take(4).all(|p| *p != PartState::Unaligned), "{parts:?}");
+        let first_region = |seed| {
+            let (_, _, s) = run(seed, PARKED, 6.0);
+            s.iter().find_map(|s| match s.intent {
+                Intent::Region(r) if r != 4 => Some(r),
+                _ => None,
+            })
+        };
+        let firsts: std::collections::BTreeSet<_> = (0..12).map(first_region).collect();
+        assert!(firsts.len() > 1, "different seeds, different orders: {firsts:?}");
+        assert!(samples.iter().any(|s| s.intent == Intent::Help), "an idle robot gets fetched");
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_human() {
+        let (_, _, a) = run(9, PARKED, 10.0);
+        let (_, _, b) = run(9, PARKED, 10.0);
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn an_unresponsive_robot_is_given_up_on() {
+        // The tool keeps running away from the hand: never ready to be grabbed.
+        let fleeing = RobotView { tool_velocity: Vector3::new(-0.1, 0.0, 0.0), ..PARKED };
+        let (human, parts, _) = run(5, fleeing, 150.0);
+        assert!(parts.iter().take(4).all(|p| *p == PartState::Abandoned), "{parts:?}");
+        assert!(human.done_at().is_some());
+    }
+
+    #[test]
+    fn the_hand_moves_smoothly() {
+        let (_, _, samples) = run(1, PARKED, 20.0);
+        let fastest = samples.windows(2).map(|w| (w[1].wrist - w[0].wrist).norm() * 500.0).fold(0.0, f64::max);
+        assert!(fastest < 1.2, "peak hand speed {fastest} m/s");
+    }
+}

@@ -1,0 +1,372 @@
+//! The workcell configuration: one TOML file for the regions, the robot,
+//! the cameras, the simulated human and the perception filter. Every field
+//! has a default (the paper's setup), and [`Workcell::validate`] names the
+//! field and its range.
+//!
+//! Data flow: `workcell.toml` → [`Workcell`] → the simulator, the server and
+//! `tandem itvt --cell` (which reads the regions from the same file).
+//!
+//! Frames: positions in the file are in the *workcell* frame (the table).
+//! `robot.base` places the robot in it; [`Workcell::in_base_frame`] turns the
+//! whole cell into the robot base frame, where the tracker and the
+//! controllers work. With the default identity base the two frames agree.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::cell::{Region, default_regions, validate_regions};
+use crate::sim::camera::CameraConfig;
+use crate::sim::fusion::FusionParams;
+use crate::sim::safety::VelocityLimit;
+
+/// Where the robot stands, in the workcell frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BasePose {
+    #[serde(with = "crate::xyz::point")]
+    pub position: Point3<f64>,
+    /// Rotation about the vertical axis (degrees).
+    pub yaw_deg: f64,
+}
+
+impl Default for BasePose {
+    fn default() -> Self {
+        BasePose { position: Point3::origin(), yaw_deg: 0.0 }
+    }
+}
+
+impl BasePose {
+    /// Base frame to workcell frame.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::from(self.position.coords),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw_deg.to_radians()),
+        )
+    }
+}
+
+/// Admittance control for hand guidance: `M a + D v = F` (Sec. V-B).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Admittance {
+    pub mass_kg: f64,
+    pub damping_ns_m: f64,
+    /// Forces below this are ignored (sensor noise and the hand's weight), N.
+    pub dead_band_n: f64,
+    /// The fastest the tool may be guided (m/s).
+    pub max_speed_mps: f64,
+}
+
+impl Default for Admittance {
+    fn default() -> Self {
+        Admittance { mass_kg: 11.25, damping_ns_m: 12.5, dead_band_n: 3.0, max_speed_mps: 0.5 }
+    }
+}
+
+/// The push that assembles a part: force-controlled, with the paper's small
+/// uniform error in its position (Sec. V-B) so that some pushes fail.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PushConfig {
+    /// Half-width of the uniform error in x and y of an autonomous push (m).
+    pub error_m: f64,
+    /// A push assembles the part when within this of its centre, in x and y (m).
+    pub tolerance_m: f64,
+    /// Contact force that ends a push (N).
+    pub complete_force_n: f64,
+    /// Stiffness of a part under the tool (N/m).
+    pub contact_stiffness_n_m: f64,
+    /// Height above the part where the descent starts (m).
+    pub approach_height_m: f64,
+    pub descend_speed_mps: f64,
+}
+
+impl Default for PushConfig {
+    fn default() -> Self {
+        PushConfig {
+            error_m: 0.012,
+            tolerance_m: 0.009,
+            complete_force_n: 15.0,
+            contact_stiffness_n_m: 5000.0,
+            approach_height_m: 0.08,
+            descend_speed_mps: 0.04,
+        }
+    }
+}
+
+/// The Cartesian behaviours of the controllers (Sec. V-B).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotionConfig {
+    /// Where the tool waits (m, workcell frame).
+    #[serde(with = "crate::xyz::point")]
+    pub home: Point3<f64>,
+    /// Proportional gain of Cartesian servoing (1/s).
+    pub servo_gain_per_s: f64,
+    /// Fastest Cartesian speed in coexistence (m/s).
+    pub max_speed_mps: f64,
+    /// Repulsive field: range (m) and strength (m³/s, `v = k (1/d - 1/d0) / d²`).
+    pub repulsion_range_m: f64,
+    pub repulsion_gain: f64,
+    /// Attractive field: gain (1/s), top speed (m/s), and how close to the
+    /// wrist the tool stops (m).
+    pub attraction_gain_per_s: f64,
+    pub attraction_max_speed_mps: f64,
+    pub attraction_standoff_m: f64,
+    /// Window of the running mean of joint velocities that smooths every
+    /// switch between modes (s).
+    pub smoothing_window_s: f64,
+    /// Tool point along the flange's z axis (m).
+    pub tcp_offset_m: f64,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        MotionConfig {
+            home: Point3::new(0.30, 0.05, 0.30),
+            servo_gain_per_s: 3.0,
+            max_speed_mps: 0.4,
+            repulsion_range_m: 0.30,
+            repulsion_gain: 0.004,
+            attraction_gain_per_s: 1.5,
+            attraction_max_speed_mps: 0.20,
+            attraction_standoff_m: 0.06,
+            smoothing_window_s: 0.1,
+            tcp_offset_m: 0.15,
+        }
+    }
+}
+
+/// Everything about the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotConfig {
+    pub base: BasePose,
+    pub limit: VelocityLimit,
+    pub admittance: Admittance,
+    pub push: PushConfig,
+    pub motion: MotionConfig,
+    /// Standard deviation of the force sensor's noise (N).
+    pub force_noise_n: f64,
+}
+
+/// The simulated human's habits. Times are ranges `[min, max]` drawn
+/// uniformly; probabilities are per occasion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HumanParams {
+    /// Where the hand rests between actions (m, workcell frame).
+    #[serde(with = "crate::xyz::point")]
+    pub rest: Point3<f64>,
+    /// Peak speed of a reach (m/s); reaches follow minimum-jerk profiles.
+    pub peak_speed_mps: f64,
+    /// Speed while guiding the robot by hand (m/s).
+    pub guide_speed_mps: f64,
+    pub pick_s: [f64; 2],
+    pub align_s: [f64; 2],
+    pub realign_s: [f64; 2],
+    /// Delay before a failed push is noticed (s).
+    pub inspect_s: [f64; 2],
+    /// How long the hand lingers when it passes near the robot (s).
+    pub linger_s: [f64; 2],
+    /// Chance that a reach passes by the end-effector on its way.
+    pub pass_near_prob: f64,
+    /// Chance that a request for help is abandoned halfway (the human
+    /// goes back to fix the alignment first).
+    pub change_mind_prob: f64,
+    /// How long the human waits for the robot to react before doing the
+    /// push itself or giving up (s).
+    pub patience_s: f64,
+    /// After an alignment, how long the human gives an idle robot before
+    /// concluding that it will not push on its own (s).
+    pub expect_push_s: f64,
+    /// Stiffness of the grip between hand and tool (N/m).
+    pub grip_stiffness_n_m: f64,
+    /// The pull with which a grab starts (N).
+    pub grab_force_n: f64,
+    /// Largest force the hand applies (N).
+    pub max_force_n: f64,
+    /// Standard deviation of where the hand places the tool for a recovery (m).
+    pub placement_error_m: f64,
+}
+
+impl Default for HumanParams {
+    fn default() -> Self {
+        HumanParams {
+            rest: Point3::new(0.75, 0.25, 0.20),
+            peak_speed_mps: 0.7,
+            guide_speed_mps: 0.2,
+            pick_s: [0.8, 1.6],
+            align_s: [3.0, 4.5],
+            realign_s: [2.6, 3.4],
+            inspect_s: [0.5, 1.2],
+            linger_s: [0.6, 1.0],
+            pass_near_prob: 0.12,
+            change_mind_prob: 0.2,
+            patience_s: 8.0,
+            expect_push_s: 2.5,
+            grip_stiffness_n_m: 400.0,
+            grab_force_n: 26.0,
+            max_force_n: 45.0,
+            placement_error_m: 0.002,
+        }
+    }
+}
+
+/// The whole workcell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Workcell {
+    pub region: Vec<Region>,
+    pub robot: RobotConfig,
+    pub camera: Vec<CameraConfig>,
+    pub human: HumanParams,
+    pub fusion: FusionParams,
+    /// The longest a simulated trial may run before it counts as unfinished (s).
+    pub max_trial_s: f64,
+}
+
+impl Default for Workcell {
+    fn default() -> Self {
+        Workcell {
+            region: default_regions(),
+            robot: RobotConfig { force_noise_n: 0.3, ..RobotConfig::default() },
+            camera: default_cameras(),
+            human: HumanParams::default(),
+            fusion: FusionParams::default(),
+            max_trial_s: 400.0,
+        }
+    }
+}
+
+/// The paper's two views: top-down and side (Sec. V-A, Fig. 6).
+pub fn default_cameras() -> Vec<CameraConfig> {
+    let camera = |name: &str, position: [f64; 3], look_at: [f64; 3]| CameraConfig {
+        name: name.into(),
+        position: Point3::from(position),
+        look_at: Point3::from(look_at),
+        noise_m: [0.008, 0.008, 0.02],
+        latency_s: 0.05,
+        latency_jitter_s: 0.008,
+        dropout: 0.03,
+        outlier: 0.01,
+        rate_hz: 30.0,
+        link_radius_m: 0.05,
+    };
+    vec![camera("top", [0.55, 0.0, 1.6], [0.55, 0.0, 0.0]), camera("side", [0.55, 1.3, 0.45], [0.55, 0.0, 0.1])]
+}
+
+/// A field outside its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct WorkcellError(pub String);
+
+impl Workcell {
+    pub fn validate(&self) -> Result<(), WorkcellError> {
+        let err = |s: String| Err(WorkcellError(s));
+        validate_regions(&self.region).map_err(|e| WorkcellError(e.to_string()))?;
+        if !self.region.iter().any(|r| r.is_task()) {
+            return err("the cell needs at least one task region (not prep)".into());
+        }
+        for camera in &self.camera {
+            camera.validate().map_err(WorkcellError)?;
+        }
+        let positive = [
+            ("robot.admittance.mass_kg", self.robot.admittance.mass_kg),
+            ("robot.admittance.damping_ns_m", self.robot.admittance.damping_ns_m),
+            ("robot.push.tolerance_m", self.robot.push.tolerance_m),
+            ("robot.push.complete_force_n", self.robot.push.complete_force_n),
+            ("robot.push.contact_stiffness_n_m", self.robot.push.contact_stiffness_n_m),
+            ("robot.push.descend_speed_mps", self.robot.push.descend_speed_mps),
+            ("robot.motion.servo_gain_per_s", self.robot.motion.servo_gain_per_s),
+            ("robot.motion.max_speed_mps", self.robot.motion.max_speed_mps),
+            ("robot.motion.smoothing_window_s", self.robot.motion.smoothing_window_s),
+            ("human.peak_speed_mps", self.human.peak_speed_mps),
+            ("human.guide_speed_mps", self.human.guide_speed_mps),
+            ("human.patience_s", self.human.patience_s),
+            ("max_trial_s", self.max_trial_s),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return err(format!("{field} = {value} is out of range: expected a number > 0"));
+            }
+        }
+        let fraction = self.robot.limit.speed_fraction;
+        if !(fraction > 0.0 && fraction <= 1.0) {
+            return err(format!("robot.limit.speed_fraction = {fraction} is out of range: expected (0, 1]"));
+        }
+        for (field, p) in [
+            ("human.pass_near_prob", self.human.pass_near_prob),
+            ("human.change_mind_prob", self.human.change_mind_prob),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return err(format!("{field} = {p} is out of range: expected a probability in [0, 1]"));
+            }
+        }
+        for (field, [lo, hi]) in [
+            ("human.pick_s", self.human.pick_s),
+            ("human.align_s", self.human.align_s),
+            ("human.realign_s", self.human.realign_s),
+            ("human.inspect_s", self.human.inspect_s),
+            ("human.linger_s", self.human.linger_s),
+        ] {
+            if !(lo >= 0.0 && hi >= lo && hi.is_finite()) {
+                return err(format!("{field} = [{lo}, {hi}] is not a range [min, max] of seconds >= 0"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The same cell with every position in the robot base frame.
+    pub fn in_base_frame(&self) -> Workcell {
+        let to_base = self.robot.base.isometry().inverse();
+        let mut cell = self.clone();
+        for r in &mut cell.region {
+            r.center = to_base * r.center;
+        }
+        for c in &mut cell.camera {
+            c.position = to_base * c.position;
+            c.look_at = to_base * c.look_at;
+        }
+        cell.human.rest = to_base * cell.human.rest;
+        cell.robot.motion.home = to_base * cell.robot.motion.home;
+        cell.robot.base = BasePose::default();
+        cell
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip_through_toml_shape() {
+        let cell = Workcell::default();
+        cell.validate().unwrap();
+        let json = serde_json::to_string(&cell).unwrap();
+        let back: Workcell = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, cell);
+    }
+
+    #[test]
+    fn base_pose_moves_everything_into_the_base_frame() {
+        let mut cell = Workcell::default();
+        cell.robot.base = BasePose { position: Point3::new(1.0, 0.0, 0.0), yaw_deg: 90.0 };
+        let base = cell.in_base_frame();
+        // A point 1 m along workcell x is at the base's origin.
+        let r0 = cell.region[0].center;
+        let expected = Point3::new(r0.y, -(r0.x - 1.0), r0.z);
+        assert!((base.region[0].center - expected).norm() < 1e-12, "{}", base.region[0].center);
+        assert_eq!(base.robot.base, BasePose::default());
+    }
+
+    #[test]
+    fn validate_names_the_field() {
+        let mut cell = Workcell::default();
+        cell.robot.limit.speed_fraction = 1.5;
+        assert!(cell.validate().unwrap_err().0.contains("robot.limit.speed_fraction = 1.5"));
+        let mut cell = Workcell::default();
+        cell.human.align_s = [4.0, 3.0];
+        assert!(cell.validate().unwrap_err().0.contains("human.align_s"));
+    }
+}
