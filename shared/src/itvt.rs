@@ -409,8 +409,7 @@ impl Itvt {
             Mode::Coexistence => {}
             Mode::Approach => {
                 if force_n > self.thresholds.contact_force_n {
-                    self.mode = Mode::Guidance;
-                    self.release_timer = Dwell::default();
+                    self.set_mode(Mode::Guidance);
                     events.push(Event { t, kind: EventKind::Contact { force_n } });
                 }
             }
@@ -427,7 +426,7 @@ impl Itvt {
                         kind: EventKind::Release { region: region.map(|r| self.regions[r].name.clone()) },
                     });
                     self.switch_to(Tree::It);
-                    self.mode = Mode::Coexistence;
+                    self.set_mode(Mode::Coexistence);
                     self.motion.restart();
                     self.it.restart_horizon();
                 }
@@ -499,7 +498,7 @@ impl Itvt {
                     if self.flow == Flow::HitItvt {
                         self.switch_to(Tree::Vt);
                     }
-                    self.mode = Mode::Approach;
+                    self.set_mode(Mode::Approach);
                 }
             }
             Mode::Approach if self.flow != Flow::HitItvt => {}
@@ -508,7 +507,7 @@ impl Itvt {
                 if self.abnormal_timer.update(t, p > th.abnormal_enter, th.abnormal_dwell_s) {
                     events.push(Event { t, kind: EventKind::AbnormalDetected });
                     self.switch_to(Tree::It);
-                    self.mode = Mode::Coexistence;
+                    self.set_mode(Mode::Coexistence);
                 }
             }
             Mode::Guidance => unreachable!("tracking is paused during guidance"),
@@ -521,8 +520,16 @@ impl Itvt {
         Event { t, kind }
     }
 
-    /// Switches the active tree, carrying the leaf posterior over, and
-    /// restarts the mode timers.
+    /// Enters a mode; every timer starts afresh, so that no dwell carries
+    /// over from one mode into the next.
+    fn set_mode(&mut self, mode: Mode) {
+        self.mode = mode;
+        self.cooperation_timer = Dwell::default();
+        self.abnormal_timer = Dwell::default();
+        self.release_timer = Dwell::default();
+    }
+
+    /// Switches the active tree, carrying the leaf posterior over.
     fn switch_to(&mut self, tree: Tree) {
         if tree == self.tree {
             return;
@@ -534,9 +541,6 @@ impl Itvt {
         to.filter_mut().set_leaf_marginals(|name| from.tree().find(name).map_or(0.0, |id| from.marginal(id)));
         to.restart_horizon();
         self.tree = tree;
-        self.cooperation_timer = Dwell::default();
-        self.abnormal_timer = Dwell::default();
-        self.release_timer = Dwell::default();
     }
 
     /// The task region under the end-effector, if one is within
@@ -755,6 +759,22 @@ mod tests {
         let (_, ev) = hold(&mut f, t, 4.0, region("prep"), ee, 0.0);
         assert!(!names_of(&ev).contains(&"abnormal_detected".to_owned()), "{:?}", names_of(&ev));
         assert_eq!(f.mode(), Mode::Approach);
+    }
+
+    #[test]
+    fn no_dwell_carries_over_into_the_next_mode() {
+        // Without VT the tree never switches; the cooperation timer must
+        // still start afresh after a release.
+        let mut f = with_flow(Flow::HitIt);
+        let ee = Point3::new(0.30, 0.10, 0.25);
+        let (t, _) = hold(&mut f, 0.0, 3.0, ee, ee, 0.0);
+        let (t, _) = hold(&mut f, t, 0.5, ee, ee, 30.0);
+        let (t, ev) = hold(&mut f, t, 1.6, ee, ee, 0.0);
+        assert_eq!(names_of(&ev), ["release"]);
+        let released = ev[0].t;
+        let (_, ev) = hold(&mut f, t, 2.0, ee, ee, 0.0);
+        let again = ev.iter().find(|e| e.kind == EventKind::CooperationDetected).expect("the hand is still there");
+        assert!(again.t - released >= 0.5 - 1e-9, "a fresh 0.5 s dwell: {} after {released}", again.t);
     }
 
     #[test]

@@ -49,7 +49,7 @@ pub struct CameraConfig {
 }
 
 fn default_noise() -> [f64; 3] {
-    [0.008, 0.008, 0.02]
+    [0.004, 0.004, 0.010]
 }
 fn default_latency() -> f64 {
     0.05
@@ -281,7 +281,7 @@ mod tests {
         let det = to_detection(cam.pose(), &cam.config.covariance_camera(), &out[0]);
         assert!((det.position - wrist).norm() < 0.1);
         // Depth noise is along the view, which is the base frame's z here.
-        assert!((det.covariance[(2, 2)] - 0.02 * 0.02).abs() < 1e-12);
+        assert!((det.covariance[(2, 2)] - 0.010 * 0.010).abs() < 1e-12);
     }
 
     #[test]

@@ -26,7 +26,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FusionParams {
-    /// Standard deviation of the wrist's acceleration (m/s²).
+    /// Standard deviation of the wrist's acceleration (m/s²). Low enough
+    /// that a still hand looks still to the behaviour model (its speed
+    /// switch is at 0.2 m/s), high enough to follow a reach.
     pub accel_noise_mps2: f64,
     /// Squared Mahalanobis gate; 16.27 is χ²(3) at 0.999.
     pub gate_chi2: f64,
@@ -41,7 +43,7 @@ pub struct FusionParams {
 impl Default for FusionParams {
     fn default() -> Self {
         FusionParams {
-            accel_noise_mps2: 4.0,
+            accel_noise_mps2: 0.8,
             gate_chi2: 16.27,
             lag_window_s: 0.25,
             lost_after_s: 0.5,

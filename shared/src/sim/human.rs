@@ -151,6 +151,8 @@ struct Active {
     deadline: f64,
     /// For a grip: when the grab started.
     grabbed_at: Option<f64>,
+    /// Where the hand is relative to its path (the human's corrections).
+    offset: Vector3<f64>,
 }
 
 /// The simulated human.
@@ -161,6 +163,8 @@ pub struct Human {
     prep: usize,
     rng: ChaCha8Rng,
     hand: Point3<f64>,
+    hand_velocity: Vector3<f64>,
+    last_t: Option<f64>,
     /// The steps left of the job under way; a job runs to its end before the
     /// next one starts.
     job: VecDeque<Step>,
@@ -172,6 +176,8 @@ pub struct Human {
     /// What the human last saw of each part, and when it will notice a change.
     seen: Vec<PartState>,
     noticing: Vec<Option<f64>>,
+    /// Failed parts the human has noticed and will fix when free.
+    to_fix: Vec<bool>,
     /// When an aligned part should have been pushed by an idle robot, and
     /// when the human stops waiting for a busy one.
     expect_push: Vec<Option<(f64, f64)>>,
@@ -188,6 +194,8 @@ const REACH_M: f64 = 0.10;
 const STANDOFF_M: f64 = 0.07;
 /// Height of the wrist above a part while aligning it (m).
 const WRIST_ABOVE_PART_M: f64 = 0.04;
+/// A tool below this height is working on a part, not waiting for a hand (m).
+const WORKING_HEIGHT_M: f64 = 0.12;
 /// Height above a part where the human leaves the tool for a push (m).
 const GUIDE_HEIGHT_M: f64 = 0.10;
 
@@ -203,6 +211,8 @@ impl Human {
         }
         let mut human = Human {
             hand: params.rest,
+            hand_velocity: Vector3::zeros(),
+            last_t: None,
             params,
             prep,
             job: VecDeque::new(),
@@ -211,6 +221,7 @@ impl Human {
             interrupted: None,
             seen: vec![PartState::Unaligned; regions.len()],
             noticing: vec![None; regions.len()],
+            to_fix: vec![false; regions.len()],
             expect_push: vec![None; regions.len()],
             help_since: vec![None; regions.len()],
             sway_phase: [rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3],
@@ -227,6 +238,25 @@ impl Human {
     /// When the human finished: every part assembled or given up.
     pub fn done_at(&self) -> Option<f64> {
         self.done_at
+    }
+
+    /// What the human is doing, in a few words (for displays and logs).
+    pub fn activity(&self) -> String {
+        let Some(active) = &self.active else { return "idle".into() };
+        let name = |r: &usize| self.regions[*r].name.clone();
+        match &active.step {
+            Step::MoveTo { intent: Intent::Region(r), .. } => format!("reaching {}", name(r)),
+            Step::MoveTo { .. } => "reaching".into(),
+            Step::PassTool { .. } => "passing the robot".into(),
+            Step::Dwell { then: DwellDone::Aligned(r), .. } => format!("aligning {}", name(r)),
+            Step::Dwell { .. } => "picking a part".into(),
+            Step::AskHelp { part, .. } => format!("asking help with {}", name(part)),
+            Step::Guide { part } => format!("guiding the robot to {}", name(part)),
+            Step::WaitPush { part } => format!("waiting for a push at {}", name(part)),
+            Step::PressDown { part } => format!("pushing {} through the robot", name(part)),
+            Step::PushAway { .. } => "pushing the robot away".into(),
+            Step::Rest => "resting".into(),
+        }
     }
 
     fn uniform(&mut self, [lo, hi]: [f64; 2]) -> f64 {
@@ -290,7 +320,14 @@ impl Human {
             self.interrupted = self.active.take();
             self.begin(t, Step::PushAway { intent }, robot);
         }
+        let before = self.hand;
         let (intent, hand_force) = self.act(t, robot, parts);
+        if let Some(last) = self.last_t
+            && t > last
+        {
+            self.hand_velocity = (self.hand - before) / (t - last);
+        }
+        self.last_t = Some(t);
         let sway = Vector3::from(std::array::from_fn(|i| {
             0.003 * (t * (0.7 + 0.2 * i as f64) * std::f64::consts::TAU + self.sway_phase[i]).sin()
         }));
@@ -316,7 +353,11 @@ impl Human {
             {
                 self.noticing[r] = None;
                 self.seen[r] = PartState::Failed;
-                if parts[r] == PartState::Failed && !self.busy_with(r) {
+                self.to_fix[r] = true;
+            }
+            if self.to_fix[r] && !self.busy_with(r) {
+                self.to_fix[r] = false;
+                if parts[r] == PartState::Failed {
                     self.plan_fix(r);
                 }
             }
@@ -338,13 +379,15 @@ impl Human {
     /// intention of the step it interrupts.
     fn unwanted_approach(&self, robot: &RobotView) -> Option<Intent> {
         let active = self.active.as_ref()?;
+        // Passing by the tool is the human's own doing; other steps are not.
         let intent = match active.step {
-            Step::MoveTo { intent, .. } | Step::PassTool { intent } | Step::Dwell { intent, .. } => intent,
+            Step::MoveTo { intent, .. } | Step::Dwell { intent, .. } => intent,
             _ => return None,
         };
         let to_hand = self.hand - robot.tool;
-        let coming = robot.tool_velocity.dot(&to_hand) > 0.02 * to_hand.norm();
-        (to_hand.norm() < 0.12 && coming).then_some(intent)
+        let distance = to_hand.norm();
+        let closing_speed = robot.tool_velocity.dot(&to_hand) / distance.max(1e-6);
+        (distance < 0.12 && closing_speed > 0.05).then_some(intent)
     }
 
     /// True when the current step or the agenda already deals with part `r`.
@@ -383,7 +426,14 @@ impl Human {
     }
 
     fn begin(&mut self, t: f64, step: Step, robot: &RobotView) {
-        let mut active = Active { step: step.clone(), since: t, path: None, deadline: f64::INFINITY, grabbed_at: None };
+        let mut active = Active {
+            step: step.clone(),
+            since: t,
+            path: None,
+            deadline: f64::INFINITY,
+            grabbed_at: None,
+            offset: Vector3::zeros(),
+        };
         match step {
             Step::MoveTo { target, .. } => active.path = Some(self.path_to(t, target, self.params.peak_speed_mps)),
             Step::PassTool { .. } => {
@@ -414,9 +464,9 @@ impl Human {
                 let _ = part;
             }
             Step::PressDown { part } => {
-                let below = self.regions[part].center - Vector3::new(0.0, 0.0, 0.03);
-                let start = Point3::new(robot.tool.x, robot.tool.y, robot.tool.z);
-                active.path = Some(Path { from: start, to: below, t0: t + 0.5, duration: 2.0 });
+                // First line the tool up over the part; pressing comes after.
+                let above = self.regions[part].center + Vector3::new(0.0, 0.0, GUIDE_HEIGHT_M);
+                active.path = Some(self.path_to(t, above, self.params.guide_speed_mps));
                 active.grabbed_at = Some(t);
             }
             Step::PushAway { .. } => {
@@ -444,7 +494,7 @@ impl Human {
     fn act(&mut self, t: f64, robot: &RobotView, parts: &mut [PartState]) -> (Intent, Vector3<f64>) {
         let mut active = self.active.take().expect("start_next ran");
         if let Some(path) = &active.path {
-            self.hand = path.at(t);
+            self.hand = path.at(t) + active.offset;
         }
         let arrived = active.path.is_none_or(|p| p.done(t));
         let mut finished = false;
@@ -474,7 +524,8 @@ impl Human {
             }
             Step::AskHelp { part, .. } => {
                 let asked_at = *self.help_since[part].get_or_insert(active.since);
-                if parts[part].settled() {
+                // Help is for an aligned part; a failed one is re-aligned first.
+                if parts[part] != PartState::Aligned {
                     self.help_since[part] = None;
                     finished = true;
                 } else if t >= active.deadline {
@@ -492,9 +543,12 @@ impl Human {
                     self.hand += (self.beside_tool(robot) - self.hand) * 0.02;
                     active.path = None;
                     let to_hand = self.hand - robot.tool;
-                    let coming = robot.tool_velocity.dot(&to_hand) > 0.01 * to_hand.norm();
+                    // Ready to be taken: coming to the hand, or waiting still;
+                    // a tool low over the parts is working, whatever it does.
+                    let coming = robot.tool_velocity.dot(&to_hand) > 0.03 * to_hand.norm();
                     let still = robot.tool_velocity.norm() < 0.02;
-                    if to_hand.norm() < REACH_M && (coming || still) {
+                    let working = robot.tool.z < WORKING_HEIGHT_M;
+                    if to_hand.norm() < REACH_M && (coming || still) && !working {
                         self.then_do(Step::Guide { part });
                         finished = true;
                     }
@@ -502,14 +556,24 @@ impl Human {
                 Intent::Help
             }
             Step::Guide { part } => {
+                let target = active.path.expect("a guide has a path").to;
+                if arrived {
+                    // Watch the tool, not the hand: nudge it the last bit (slowly,
+                    // and never far from the path's end, or hand and robot chase
+                    // each other).
+                    let offset = active.offset + (target - robot.tool) * 0.002;
+                    active.offset = offset * (0.05 / offset.norm().max(0.05));
+                    self.hand = target + active.offset;
+                }
                 force = self.grip_force(t, &active, robot);
                 let lagging = (self.hand - robot.tool).norm() > 0.15;
+                let placed = (robot.tool - target).norm() < 0.004 && robot.tool_velocity.norm() < 0.01;
                 if lagging && t - active.since > 1.0 {
                     // The robot does not follow: let go and wait for it again.
                     self.then_do(Step::AskHelp { part, may_change_mind: false });
                     force = Vector3::zeros();
                     finished = true;
-                } else if arrived && t > active.path.unwrap().t0 + active.path.unwrap().duration + 0.5 {
+                } else if arrived && placed {
                     self.then_do(Step::WaitPush { part });
                     force = Vector3::zeros();
                     finished = true;
@@ -528,6 +592,20 @@ impl Human {
                 Intent::Region(part)
             }
             Step::PressDown { part } => {
+                let centre = self.regions[part].center;
+                let pressing = active.deadline.is_finite();
+                if arrived && !pressing {
+                    let target = centre + Vector3::new(0.0, 0.0, GUIDE_HEIGHT_M);
+                    let offset = active.offset + (target - robot.tool) * 0.002;
+                    active.offset = offset * (0.05 / offset.norm().max(0.05));
+                    self.hand = target + active.offset;
+                    if (robot.tool.xy() - centre.xy()).norm() < 0.004 && robot.tool_velocity.norm() < 0.01 {
+                        let below = Point3::new(self.hand.x, self.hand.y, centre.z - 0.03);
+                        active.path = Some(Path { from: self.hand, to: below, t0: t, duration: 1.5 });
+                        active.offset = Vector3::zeros();
+                        active.deadline = t;
+                    }
+                }
                 force = self.grip_force(t, &active, robot);
                 if parts[part] != PartState::Aligned || t - active.since > self.params.patience_s {
                     if parts[part] == PartState::Aligned {
@@ -560,10 +638,11 @@ impl Human {
         (intent, force)
     }
 
-    /// The hand's pull on a gripped tool: a spring to where the hand is, plus
-    /// the firm pull with which the grab starts.
+    /// The hand's pull on a gripped tool: the arm's impedance (a spring and a
+    /// damper to where the hand is), plus the firm pull that starts a grab.
     fn grip_force(&self, t: f64, active: &Active, robot: &RobotView) -> Vector3<f64> {
-        let mut force = (self.hand - robot.tool) * self.params.grip_stiffness_n_m;
+        let mut force = (self.hand - robot.tool) * self.params.grip_stiffness_n_m
+            + (self.hand_velocity - robot.tool_velocity) * self.params.grip_damping_ns_m;
         if active.grabbed_at.is_some_and(|at| t - at < 0.4) {
             let toward = active.path.map_or(Vector3::zeros(), |p| p.to - robot.tool);
             if toward.norm() > 1e-6 {

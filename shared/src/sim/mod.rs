@@ -13,8 +13,10 @@
 //! ```
 
 pub mod camera;
+pub mod controller;
 pub mod fusion;
 pub mod human;
 pub mod safety;
+pub mod trial;
 pub mod ur5e;
 pub mod workcell;

@@ -180,8 +180,11 @@ pub struct HumanParams {
     /// After an alignment, how long the human gives an idle robot before
     /// concluding that it will not push on its own (s).
     pub expect_push_s: f64,
-    /// Stiffness of the grip between hand and tool (N/m).
+    /// Impedance of the arm holding the tool: stiffness (N/m) and damping
+    /// (N s/m). Human arms hold ~200-400 N/m with enough damping to guide an
+    /// admittance-controlled robot without oscillating.
     pub grip_stiffness_n_m: f64,
+    pub grip_damping_ns_m: f64,
     /// The pull with which a grab starts (N).
     pub grab_force_n: f64,
     /// Largest force the hand applies (N).
@@ -205,7 +208,8 @@ impl Default for HumanParams {
             change_mind_prob: 0.2,
             patience_s: 8.0,
             expect_push_s: 2.5,
-            grip_stiffness_n_m: 400.0,
+            grip_stiffness_n_m: 250.0,
+            grip_damping_ns_m: 40.0,
             grab_force_n: 26.0,
             max_force_n: 45.0,
             placement_error_m: 0.002,
@@ -245,7 +249,7 @@ pub fn default_cameras() -> Vec<CameraConfig> {
         name: name.into(),
         position: Point3::from(position),
         look_at: Point3::from(look_at),
-        noise_m: [0.008, 0.008, 0.02],
+        noise_m: [0.004, 0.004, 0.010],
         latency_s: 0.05,
         latency_jitter_s: 0.008,
         dropout: 0.03,
