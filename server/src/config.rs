@@ -7,9 +7,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
-use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use tandem_shared::cell::{Region, validate_regions};
+use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::{BehaviorParams, IntentionTree, Thresholds};
 
 fn read(path: &Path) -> Result<String> {
@@ -56,17 +56,17 @@ pub fn load_thresholds(path: Option<&Path>) -> Result<Thresholds> {
     Ok(thresholds)
 }
 
-/// The part of a workcell file that the decision flow needs. Other tables
-/// (robot, cameras, human) belong to the simulator and are not read here.
-#[derive(Debug, Deserialize)]
-struct CellFile {
-    #[serde(default)]
-    region: Vec<Region>,
+/// A workcell file: regions, robot, cameras, human (every table optional).
+pub fn load_workcell(path: &Path) -> Result<Workcell> {
+    let cell: Workcell = parse_toml(path)?;
+    cell.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(cell)
 }
 
-/// The goal regions of a workcell file (`[[region]]` tables).
+/// The goal regions of a workcell file (`[[region]]` tables), in the robot
+/// base frame (the file's `robot.base` places the robot in the workcell).
 pub fn load_regions(path: &Path) -> Result<Vec<Region>> {
-    let cell: CellFile = parse_toml(path)?;
+    let cell: Workcell = parse_toml(path)?;
     validate_regions(&cell.region).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(cell.region)
+    Ok(cell.in_base_frame().region)
 }

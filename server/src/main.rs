@@ -9,6 +9,7 @@ mod commands;
 mod config;
 mod format;
 mod input;
+mod plots;
 
 use std::io::{BufWriter, Write};
 use std::process::ExitCode;
@@ -29,6 +30,8 @@ enum Command {
     Track(commands::track::TrackArgs),
     /// Run the full IT/VT decision flow over a trial; prints events as JSON lines.
     Itvt(commands::itvt::ItvtArgs),
+    /// Run the paper's experiment on the simulated workcell; prints Table I.
+    Eval(commands::eval::EvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Track(args) => commands::track::run(args, &mut out),
         Command::Itvt(args) => commands::itvt::run(args, &mut out),
+        Command::Eval(args) => commands::eval::run(args, &mut out),
     }
     .and_then(|()| Ok(out.flush()?));
     match result {

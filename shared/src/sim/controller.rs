@@ -100,6 +100,17 @@ pub struct Push {
     phase: PushPhase,
 }
 
+impl Push {
+    /// The phase, in a word (for displays and logs).
+    pub fn phase_name(&self) -> &'static str {
+        match self.phase {
+            PushPhase::Above => "above",
+            PushPhase::Descend => "descend",
+            PushPhase::Retract => "retract",
+        }
+    }
+}
+
 /// The controller of one robot.
 #[derive(Debug, Clone)]
 pub struct Controller {
@@ -115,6 +126,8 @@ pub struct Controller {
     smoothing: RunningMean,
     /// Pushes completed, for metrics: (region, target).
     completed: Vec<Push>,
+    /// Lowest height of the tool outside a push's descent (m).
+    travel_floor_z: f64,
 }
 
 impl Controller {
@@ -130,7 +143,14 @@ impl Controller {
             admittance_velocity: Vector3::zeros(),
             smoothing: RunningMean::new(window),
             completed: Vec::new(),
+            travel_floor_z: f64::NEG_INFINITY,
         }
+    }
+
+    /// Keeps the tool at least `z` high except while it descends onto a part:
+    /// the fields must never drive it into the table or the parts.
+    pub fn set_travel_floor(&mut self, z: f64) {
+        self.travel_floor_z = z;
     }
 
     pub fn robot(&self) -> &Ur5e {
@@ -188,9 +208,20 @@ impl Controller {
             Mode::Approach => self.approach(input, &tool_position),
             Mode::Guidance => self.guidance(input, &tool_position),
         };
+        let descending = self.push.is_some_and(|p| p.phase == PushPhase::Descend) || input.mode == Mode::Guidance;
+        let twist = if descending { twist } else { self.floor_guard(twist, &tool_position) };
         let desired = self.robot.dls(input.kinematics, &twist, 0.05);
         let smoothed = self.smoothing.push(desired);
         self.limit.apply(input.q, &smoothed, input.dt_s, input.speed_scaling)
+    }
+
+    /// No downward motion below the travel floor; climb back if below it.
+    fn floor_guard(&self, mut twist: Vector6<f64>, tool: &Point3<f64>) -> Vector6<f64> {
+        let below = self.travel_floor_z - tool.z;
+        if below >= 0.0 {
+            twist[2] = twist[2].max(below * self.config.motion.servo_gain_per_s);
+        }
+        twist
     }
 
     fn servo(&self, input: &ControlInput, target: &Point3<f64>, max_speed: f64) -> Vector6<f64> {

@@ -110,7 +110,9 @@ enum Step {
     PassTool {
         intent: Intent,
     },
+    /// Stay at `at` (returning there first if the hand was taken away).
     Dwell {
+        at: Point3<f64>,
         range: [f64; 2],
         intent: Intent,
         then: DwellDone,
@@ -186,6 +188,12 @@ pub struct Human {
     help_since: Vec<Option<f64>>,
     sway_phase: [f64; 3],
     done_at: Option<f64>,
+    /// What the human has learnt of this robot: whether it pushes aligned
+    /// parts on its own. Unknown at first; it is learnt from what the robot
+    /// did, never from what system it runs.
+    robot_pushes: Option<bool>,
+    /// Since when the tool has stood still.
+    tool_still_since: Option<f64>,
 }
 
 /// Distance from the tool at which the hand can grab it (m).
@@ -194,7 +202,10 @@ const REACH_M: f64 = 0.10;
 const STANDOFF_M: f64 = 0.07;
 /// Height of the wrist above a part while aligning it (m).
 const WRIST_ABOVE_PART_M: f64 = 0.04;
-/// A tool below this height is working on a part, not waiting for a hand (m).
+/// How close to its target the human places the tool before letting go or
+/// pressing: well inside a push's tolerance (m).
+const PLACED_M: f64 = 0.006;
+/// A tool moving below this height is working on a part, not coming to a hand (m).
 const WORKING_HEIGHT_M: f64 = 0.12;
 /// Height above a part where the human leaves the tool for a push (m).
 const GUIDE_HEIGHT_M: f64 = 0.10;
@@ -228,6 +239,8 @@ impl Human {
             regions,
             rng,
             done_at: None,
+            robot_pushes: None,
+            tool_still_since: None,
         };
         for r in tasks {
             human.plan_place(r);
@@ -273,14 +286,19 @@ impl Human {
         let pick = Intent::Region(self.prep);
         let mut job = vec![
             Step::MoveTo { target: prep, intent: pick },
-            Step::Dwell { range: self.params.pick_s, intent: pick, then: DwellDone::Nothing },
+            Step::Dwell { at: prep, range: self.params.pick_s, intent: pick, then: DwellDone::Nothing },
         ];
         if self.rng.random::<f64>() < self.params.pass_near_prob {
             job.push(Step::PassTool { intent: Intent::Region(r) });
         }
         job.extend([
             Step::MoveTo { target: at_part, intent: Intent::Region(r) },
-            Step::Dwell { range: self.params.align_s, intent: Intent::Region(r), then: DwellDone::Aligned(r) },
+            Step::Dwell {
+                at: at_part,
+                range: self.params.align_s,
+                intent: Intent::Region(r),
+                then: DwellDone::Aligned(r),
+            },
         ]);
         self.agenda.push_back(job);
     }
@@ -288,7 +306,12 @@ impl Human {
     fn fix_steps(&self, r: usize, may_change_mind: bool) -> [Step; 3] {
         [
             Step::MoveTo { target: self.part_point(r), intent: Intent::Region(r) },
-            Step::Dwell { range: self.params.realign_s, intent: Intent::Region(r), then: DwellDone::Aligned(r) },
+            Step::Dwell {
+                at: self.part_point(r),
+                range: self.params.realign_s,
+                intent: Intent::Region(r),
+                then: DwellDone::Aligned(r),
+            },
             Step::AskHelp { part: r, may_change_mind },
         ]
     }
@@ -312,6 +335,11 @@ impl Human {
     /// Advances the human to `t`. `parts` is the world's truth; the human
     /// changes it only by aligning and by giving up.
     pub fn step(&mut self, t: f64, robot: &RobotView, parts: &mut [PartState]) -> HumanSample {
+        if robot.tool_velocity.norm() < 0.02 {
+            self.tool_still_since.get_or_insert(t);
+        } else {
+            self.tool_still_since = None;
+        }
         self.watch_parts(t, robot, parts);
         if self.active.is_none() {
             self.start_next(t, robot, parts);
@@ -342,6 +370,10 @@ impl Human {
                     self.noticing[r] = Some(t + self.uniform(self.params.inspect_s));
                 }
                 if parts[r] != PartState::Aligned {
+                    // A push the human did not make: the robot pushes on its own.
+                    if self.seen[r] == PartState::Aligned && !self.pressing(r) {
+                        self.robot_pushes = Some(true);
+                    }
                     self.expect_push[r] = None;
                 }
                 if parts[r] != PartState::Failed {
@@ -367,6 +399,9 @@ impl Human {
                 let idle = robot.tool_velocity.norm() < 0.02;
                 if parts[r] == PartState::Aligned && (idle || t >= give_up) && !self.busy_with(r) {
                     self.expect_push[r] = None;
+                    if idle {
+                        self.robot_pushes.get_or_insert(false);
+                    }
                     self.plan_fetch_robot(r);
                 } else {
                     self.expect_push[r] = Some((t + 1.0, give_up));
@@ -388,6 +423,20 @@ impl Human {
         let distance = to_hand.norm();
         let closing_speed = robot.tool_velocity.dot(&to_hand) / distance.max(1e-6);
         (distance < 0.12 && closing_speed > 0.05).then_some(intent)
+    }
+
+    /// True when the human itself is pressing part `r` through the robot.
+    fn pressing(&self, r: usize) -> bool {
+        self.active.as_ref().is_some_and(|a| a.step == Step::PressDown { part: r })
+    }
+
+    /// How long to give the robot to push on its own: less once the human
+    /// has seen that it does not.
+    fn expect_push_s(&self) -> f64 {
+        match self.robot_pushes {
+            Some(false) => 0.5,
+            _ => self.params.expect_push_s,
+        }
     }
 
     /// True when the current step or the agenda already deals with part `r`.
@@ -442,7 +491,13 @@ impl Human {
                 active.deadline = active.path.unwrap().t0 + active.path.unwrap().duration;
                 active.deadline += self.uniform(self.params.linger_s);
             }
-            Step::Dwell { range, .. } => active.deadline = t + self.uniform(range),
+            Step::Dwell { at, range, .. } => {
+                if (at - self.hand).norm() > 0.01 {
+                    active.path = Some(self.path_to(t, at, self.params.peak_speed_mps));
+                }
+                let arrive = active.path.map_or(t, |p| p.t0 + p.duration);
+                active.deadline = arrive + self.uniform(range);
+            }
             Step::AskHelp { may_change_mind, .. } => {
                 active.path = Some(self.path_to(t, self.beside_tool(robot), self.params.peak_speed_mps));
                 if may_change_mind && self.rng.random::<f64>() < self.params.change_mind_prob {
@@ -460,8 +515,12 @@ impl Human {
             Step::WaitPush { part } => {
                 let back = self.hand + (self.params.rest - self.hand).normalize() * 0.15;
                 active.path = Some(self.path_to(t, back, self.params.peak_speed_mps));
-                active.deadline = t + 1.5 + self.params.expect_push_s + 3.0;
+                // The release takes 1.5 s to register, the push a few more.
                 let _ = part;
+                active.deadline = match self.robot_pushes {
+                    Some(false) => t + 1.0,
+                    _ => t + 1.5 + self.params.expect_push_s + 3.0,
+                };
             }
             Step::PressDown { part } => {
                 // First line the tool up over the part; pressing comes after.
@@ -470,8 +529,9 @@ impl Human {
                 active.grabbed_at = Some(t);
             }
             Step::PushAway { .. } => {
-                let away = robot.tool - self.hand;
-                let dir = if away.norm() > 1e-6 { away.normalize() } else { -Vector3::x() };
+                // Back towards where the robot stands (its base), level.
+                let back = Vector3::new(-robot.tool.x, -robot.tool.y, 0.0);
+                let dir = if back.norm() > 1e-6 { back.normalize() } else { -Vector3::x() };
                 active.path = Some(self.path_to(t, robot.tool + dir * 0.2, self.params.guide_speed_mps * 2.0));
                 active.grabbed_at = Some(t);
             }
@@ -517,7 +577,7 @@ impl Human {
                         parts[r] = PartState::Aligned;
                         self.seen[r] = PartState::Aligned;
                         let give_up = t + 2.0 * self.params.patience_s;
-                        self.expect_push[r] = Some((t + self.params.expect_push_s, give_up));
+                        self.expect_push[r] = Some((t + self.expect_push_s(), give_up));
                     }
                 }
                 intent
@@ -543,12 +603,13 @@ impl Human {
                     self.hand += (self.beside_tool(robot) - self.hand) * 0.02;
                     active.path = None;
                     let to_hand = self.hand - robot.tool;
-                    // Ready to be taken: coming to the hand, or waiting still;
-                    // a tool low over the parts is working, whatever it does.
-                    let coming = robot.tool_velocity.dot(&to_hand) > 0.03 * to_hand.norm();
-                    let still = robot.tool_velocity.norm() < 0.02;
-                    let working = robot.tool.z < WORKING_HEIGHT_M;
-                    if to_hand.norm() < REACH_M && (coming || still) && !working {
+                    // Ready to be taken: coming to the hand (not descending onto
+                    // a part), or standing still for a moment (not just pausing
+                    // at the bottom of a push).
+                    let coming =
+                        robot.tool_velocity.dot(&to_hand) > 0.03 * to_hand.norm() && robot.tool.z > WORKING_HEIGHT_M;
+                    let waiting = self.tool_still_since.is_some_and(|since| t - since > 0.5);
+                    if to_hand.norm() < REACH_M && (coming || waiting) {
                         self.then_do(Step::Guide { part });
                         finished = true;
                     }
@@ -567,7 +628,7 @@ impl Human {
                 }
                 force = self.grip_force(t, &active, robot);
                 let lagging = (self.hand - robot.tool).norm() > 0.15;
-                let placed = (robot.tool - target).norm() < 0.004 && robot.tool_velocity.norm() < 0.01;
+                let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < 0.02;
                 if lagging && t - active.since > 1.0 {
                     // The robot does not follow: let go and wait for it again.
                     self.then_do(Step::AskHelp { part, may_change_mind: false });
@@ -585,7 +646,11 @@ impl Human {
                 self.help_since[part] = None;
                 if parts[part].settled() || parts[part] == PartState::Failed {
                     finished = true;
+                } else if robot.tool_velocity.norm() > 0.01 && self.robot_pushes != Some(false) {
+                    // The robot is doing something: give it time.
+                    active.deadline = active.deadline.max(t + 0.5);
                 } else if t >= active.deadline {
+                    self.robot_pushes = Some(false);
                     self.then_do(Step::PressDown { part });
                     finished = true;
                 }
@@ -599,7 +664,7 @@ impl Human {
                     let offset = active.offset + (target - robot.tool) * 0.002;
                     active.offset = offset * (0.05 / offset.norm().max(0.05));
                     self.hand = target + active.offset;
-                    if (robot.tool.xy() - centre.xy()).norm() < 0.004 && robot.tool_velocity.norm() < 0.01 {
+                    if (robot.tool.xy() - centre.xy()).norm() < PLACED_M && robot.tool_velocity.norm() < 0.02 {
                         let below = Point3::new(self.hand.x, self.hand.y, centre.z - 0.03);
                         active.path = Some(Path { from: self.hand, to: below, t0: t, duration: 1.5 });
                         active.offset = Vector3::zeros();

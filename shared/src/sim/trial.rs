@@ -61,6 +61,8 @@ pub struct TrialMetrics {
     pub human_energy_j: f64,
     /// Parts not assembled at the end.
     pub failures: u32,
+    /// Of those, parts the human gave up on (the robot did not respond).
+    pub abandoned: u32,
     /// Recovery pushes after hand guidance (HIT systems only).
     pub failure_recoveries: Option<u32>,
     /// Cooperation detections when the human did not want to cooperate.
@@ -161,6 +163,8 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
     let mut human = Human::new(cell.human, regions.clone(), human_seed);
 
     let mut controller = Controller::new(cell.robot, CONTROL_PERIOD_S);
+    let highest_part = regions.iter().filter(|r| r.is_task()).map(|r| r.center.z).fold(f64::NEG_INFINITY, f64::max);
+    controller.set_travel_floor(highest_part + cell.robot.push.approach_height_m - 0.01);
     let tcp = cell.robot.motion.tcp_offset_m;
     let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
     let mut q = controller
@@ -193,6 +197,7 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
         human_force_n: 0.0,
         human_energy_j: 0.0,
         failures: 0,
+        abandoned: 0,
         failure_recoveries: None,
         abnormal: None,
         abnormal_detected: None,
@@ -393,21 +398,6 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
         previous_tool = Some(tool);
         previous_wrist = Some(sample.wrist);
 
-        if std::env::var_os("TANDEM_TRACE").is_some()
-            && tick % std::env::var("TANDEM_TRACE").ok().and_then(|v| v.parse().ok()).unwrap_or(500) == 0
-        {
-            eprintln!(
-                "{t:6.1} {:<34} {:?} mode={:?} tool=({:.2},{:.2},{:.2}) F={:.1} push={:?}",
-                human.activity(),
-                parts,
-                mode,
-                tool.x,
-                tool.y,
-                tool.z,
-                sensed.norm(),
-                controller.current_push().map(|p| (p.region, p.target.x, p.target.y))
-            );
-        }
         if let Some(done) = human.done_at() {
             m.completion_s = done;
             m.finished = true;
@@ -417,6 +407,7 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
 
     m.human_force_n = force_integral / m.completion_s.max(CONTROL_PERIOD_S);
     m.failures = regions.iter().zip(&parts).filter(|(r, p)| r.is_task() && **p != PartState::Assembled).count() as u32;
+    m.abandoned = parts.iter().filter(|p| **p == PartState::Abandoned).count() as u32;
     let tracks = spec.system.flow().is_some();
     let hit = matches!(spec.system, System::HitIt | System::HitItvt);
     m.failure_recoveries = hit.then_some(recoveries);
@@ -435,19 +426,36 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
 mod tests {
     use super::*;
 
+    fn trial(system: System, seed: u64, record: bool) -> Trial {
+        run_trial(&Workcell::default(), &Thresholds::default(), &TrialSpec { system, seed, index: 0, record }).unwrap()
+    }
+
     #[test]
-    fn quick_look() {
-        let only = std::env::var("TANDEM_SYSTEM").ok();
-        for system in System::ALL.into_iter().filter(|s| only.as_deref().is_none_or(|o| o == s.name())) {
-            let spec = TrialSpec { system, seed: 1, index: 0, record: false };
-            let trial = run_trial(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
-            eprintln!("{:?}: {:?}", system, trial.metrics);
-            let labels: Vec<String> = trial
-                .events
-                .iter()
-                .map(|e| format!("{:.1}:{}", e.t, serde_json::to_value(e).unwrap()["event"].as_str().unwrap()))
-                .collect();
-            eprintln!("  {}", labels.join(" "));
+    fn the_same_seed_gives_the_same_trial() {
+        let a = trial(System::HitItvt, 11, true);
+        let b = trial(System::HitItvt, 11, true);
+        assert_eq!(a, b);
+        assert_eq!(a.trace, b.trace);
+        let c = trial(System::HitItvt, 12, false);
+        assert_ne!(a.metrics, c.metrics, "another seed, another trial");
+    }
+
+    #[test]
+    fn stream_seeds_differ_by_stream_and_trial() {
+        let seeds = [stream_seed(1, 0, 1), stream_seed(1, 0, 2), stream_seed(1, 1, 1), stream_seed(2, 0, 1)];
+        for i in 0..seeds.len() {
+            for j in i + 1..seeds.len() {
+                assert_ne!(seeds[i], seeds[j]);
+            }
         }
+    }
+
+    #[test]
+    fn a_recorded_trial_keeps_a_30_hz_trace() {
+        let t = trial(System::HitItvt, 3, true);
+        let frames = t.trace.len() as f64;
+        let expected = t.metrics.completion_s * 30.0;
+        assert!((frames - expected).abs() < 2.0, "{frames} frames for {} s", t.metrics.completion_s);
+        assert!(trial(System::HitItvt, 3, false).trace.is_empty());
     }
 }
