@@ -1,1 +1,82 @@
+//! `tandem eval` end to end: the paper's experiment on the simulated
+//! workcell, through the real binary.
 
+mod support;
+
+use support::{Scratch, assert_fails_clearly, example, tandem};
+use tandem_shared::sim::workcell::Workcell;
+
+#[test]
+fn the_shipped_workcell_file_is_the_default() {
+    let text = std::fs::read_to_string(example("workcell.toml")).unwrap();
+    let shipped: Workcell = toml::from_str(&text).unwrap();
+    assert_eq!(shipped, Workcell::default(), "examples/workcell.toml and Workcell::default() disagree");
+}
+
+fn eval_json(dir: &Scratch, name: &str, extra: &[&str]) -> String {
+    let json = dir.file(name, "");
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> =
+        vec![&"eval", &"--system", &"all", &"--trials", &"2", &"--json", &json];
+    for a in extra {
+        args.push(a);
+    }
+    let out = tandem(&args);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    std::fs::read_to_string(&json).unwrap()
+}
+
+#[test]
+fn the_same_seed_gives_byte_identical_json_whatever_the_thread_count() {
+    let dir = Scratch::new();
+    let one = eval_json(&dir, "a.json", &["--seed", "7", "--jobs", "1"]);
+    let two = eval_json(&dir, "b.json", &["--seed", "7", "--jobs", "2"]);
+    assert_eq!(one, two);
+    let other = eval_json(&dir, "c.json", &["--seed", "8"]);
+    assert_ne!(one, other, "another seed, other trials");
+    let report: serde_json::Value = serde_json::from_str(&one).unwrap();
+    let systems: Vec<&str> =
+        report["systems"].as_array().unwrap().iter().map(|s| s["system"].as_str().unwrap()).collect();
+    assert_eq!(systems, ["coexistence", "cooperation", "hit-it", "hit-itvt"]);
+    for s in report["systems"].as_array().unwrap() {
+        assert_eq!(s["trials"].as_array().unwrap().len(), 2);
+        assert_eq!(s["summary"]["completion_s"]["n"], 2);
+    }
+}
+
+#[test]
+fn prints_table_one_with_n_a_where_a_system_has_no_such_measure() {
+    let out = tandem(&[&"eval", &"--system", &"all", &"--trials", &"1", &"--seed", &"3"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let table = out.stdout;
+    for heading in ["coexistence", "cooperation", "hit-it", "hit-itvt", "completion time (s)", "human energy (J)"] {
+        assert!(table.contains(heading), "{heading} missing:\n{table}");
+    }
+    let recoveries = table.lines().find(|l| l.starts_with("failure recoveries")).unwrap();
+    assert_eq!(recoveries.matches("N/A").count(), 2, "baselines have no recoveries: {recoveries}");
+}
+
+#[test]
+fn plots_are_written_as_svg_for_each_system() {
+    let dir = tempfile::tempdir().unwrap();
+    let plots = dir.path().join("figures");
+    let out = tandem(&[&"eval", &"--system", &"hit-itvt", &"--trials", &"1", &"--plots", &plots]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    for kind in ["trajectory", "force", "ribbon"] {
+        let svg = std::fs::read_to_string(plots.join(format!("hit-itvt_{kind}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{kind} is an SVG document");
+        assert!(svg.matches("<polyline").count() + svg.matches("<rect").count() > 20, "{kind} has drawn content");
+    }
+}
+
+#[test]
+fn bad_arguments_fail_clearly() {
+    let out = tandem(&[&"eval", &"--trials", &"0"]);
+    assert_fails_clearly(&out, "--trials", &["at least 1"]);
+    let dir = Scratch::new();
+    let cell = dir
+        .file("cell.toml", "[[region]]\nname = \"0\"\ncenter = [0.5, 0, 0.05]\n[robot.limit]\nspeed_fraction = 2.0\n");
+    let out = tandem(&[&"eval", &"--cell", &cell, &"--trials", &"1"]);
+    assert_fails_clearly(&out, "cell.toml", &["robot.limit.speed_fraction = 2", "(0, 1]"]);
+    let out = tandem(&[&"eval", &"--system", &"optimal"]);
+    assert_eq!(out.code, 2, "clap rejects an unknown system: {}", out.stderr);
+}

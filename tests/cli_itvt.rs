@@ -136,3 +136,10 @@ fn bad_cells_and_trials_fail_clearly() {
     let out = tandem(&[&"itvt", &"--cell", &example("cell.toml"), &"--input", &bad_force]);
     assert_fails_clearly(&out, "bad_force.csv:2", &["force", "not a finite number"]);
 }
+
+#[test]
+fn the_full_workcell_file_serves_as_a_cell_too() {
+    let out = tandem(&[&"itvt", &"--cell", &example("workcell.toml"), &"--input", &example("trial.csv")]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert_eq!(out.stdout, run_example(&[]).stdout, "the same regions, the same decisions");
+}

@@ -56,17 +56,29 @@ pub fn load_thresholds(path: Option<&Path>) -> Result<Thresholds> {
     Ok(thresholds)
 }
 
-/// A workcell file: regions, robot, cameras, human (every table optional).
-pub fn load_workcell(path: &Path) -> Result<Workcell> {
+/// A workcell file: its `[[region]]` tables, and optionally the robot,
+/// cameras and human (tables left out keep the paper's setup). The regions
+/// are never defaulted: a cell without them is a mistake, not a wish.
+fn parse_cell(path: &Path) -> Result<Workcell> {
     let cell: Workcell = parse_toml(path)?;
+    let table: toml::Table = parse_toml(path)?;
+    if !table.contains_key("region") {
+        return Err(anyhow!("{}: no regions: the cell needs at least one [[region]] table", path.display()));
+    }
+    Ok(cell)
+}
+
+/// A whole workcell, validated.
+pub fn load_workcell(path: &Path) -> Result<Workcell> {
+    let cell = parse_cell(path)?;
     cell.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
     Ok(cell)
 }
 
-/// The goal regions of a workcell file (`[[region]]` tables), in the robot
-/// base frame (the file's `robot.base` places the robot in the workcell).
+/// The goal regions of a workcell file, in the robot base frame (the file's
+/// `robot.base` places the robot in the workcell).
 pub fn load_regions(path: &Path) -> Result<Vec<Region>> {
-    let cell: Workcell = parse_toml(path)?;
+    let cell = parse_cell(path)?;
     validate_regions(&cell.region).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     Ok(cell.in_base_frame().region)
 }

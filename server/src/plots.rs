@@ -151,7 +151,7 @@ fn ribbon(path: &Path, trial: &Trial) -> Result<()> {
         ("verification: HIT", Box::new(move |f: &TraceFrame| f.predicted_normal.map(coop))),
         ("verification: truth", Box::new(move |f: &TraceFrame| f.predicted_normal.map(|_| coop(f.truth_cooperation)))),
     ];
-    let root = SVGBackend::new(path, (900, 60 + 36 * rows.len() as u32)).into_drawing_area();
+    let root = SVGBackend::new(path, (900, 90 + 36 * rows.len() as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let end = trial.trace.last().map_or(1.0, |f| f.t);
     let mut chart = ChartBuilder::on(&root)
@@ -160,21 +160,31 @@ fn ribbon(path: &Path, trial: &Trial) -> Result<()> {
             ("sans-serif", 18),
         )
         .margin(12)
+        .margin_top(40)
         .x_label_area_size(30)
         .y_label_area_size(150)
         .build_cartesian_2d(0.0..end, 0.0..rows.len() as f64)
         .map_err(err)?;
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .y_labels(rows.len())
-        .y_label_formatter(&|y| {
-            let i = rows.len().saturating_sub(1 + y.floor() as usize);
-            rows.get(i).map_or(String::new(), |r| r.0.to_owned())
-        })
-        .x_desc("t (s)")
-        .draw()
-        .map_err(err)?;
+    chart.configure_mesh().disable_mesh().disable_y_axis().x_desc("t (s)").draw().map_err(err)?;
+    // Row names at each row's middle (tick labels would sit on the edges).
+    for (i, (name, _)) in rows.iter().enumerate() {
+        let (x, y) = chart.backend_coord(&(0.0, (rows.len() - 1 - i) as f64 + 0.5));
+        root.draw(&Text::new(name.to_string(), (x - 140, y - 7), ("sans-serif", 13))).map_err(err)?;
+    }
+    // A key for the task labels, and for the two-valued rows.
+    let mut x = 170;
+    for (label, colour) in labels.iter().zip(&palette) {
+        root.draw(&Rectangle::new([(x, 6), (x + 12, 18)], colour.filled())).map_err(err)?;
+        root.draw(&Text::new(label.clone(), (x + 16, 6), ("sans-serif", 12))).map_err(err)?;
+        x += 22 + 7 * label.len() as i32;
+    }
+    for (label, colour) in
+        [("cooperation / normal", RGBColor(255, 127, 14)), ("coexistence / abnormal", RGBColor(31, 119, 180))]
+    {
+        root.draw(&Rectangle::new([(x, 6), (x + 12, 18)], colour.filled())).map_err(err)?;
+        root.draw(&Text::new(label, (x + 16, 6), ("sans-serif", 12))).map_err(err)?;
+        x += 30 + 7 * label.len() as i32;
+    }
     let two = [RGBColor(31, 119, 180), RGBColor(255, 127, 14)];
     for (i, (name, label_of)) in rows.iter().enumerate() {
         let y = (rows.len() - 1 - i) as f64;

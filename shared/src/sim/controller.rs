@@ -171,18 +171,16 @@ impl Controller {
     /// Reacts to the decision flow's events.
     pub fn on_event(&mut self, event: &Event, tool: &Point3<f64>, part_top_z: f64) {
         match &event.kind {
-            EventKind::CooperationDetected => {
-                // A push that has reached the part is finished first; one
-                // still on its way waits until coexistence resumes.
-                if self.push.is_some_and(|p| p.phase == PushPhase::Above) {
-                    self.suspended = self.push.take().or(self.suspended.take());
-                }
+            // A push that has reached the part is finished first; one still
+            // on its way waits until coexistence resumes.
+            EventKind::CooperationDetected if self.push.is_some_and(|p| p.phase == PushPhase::Above) => {
+                self.suspended = self.push.take().or(self.suspended.take());
             }
-            EventKind::Release { .. } => {
+            EventKind::Release { region } => {
                 // The recovery push: straight down from where the human left
                 // the tool. A release away from every region pushes nothing.
                 self.admittance_velocity = Vector3::zeros();
-                if let EventKind::Release { region: Some(_) } = &event.kind {
+                if region.is_some() {
                     let target = Point3::new(tool.x, tool.y, part_top_z);
                     self.push = Some(Push { region: None, target, phase: PushPhase::Descend });
                 }

@@ -364,20 +364,20 @@ impl Human {
 
     /// Notices failed pushes and parts an idle robot leaves alone.
     fn watch_parts(&mut self, t: f64, robot: &RobotView, parts: &[PartState]) {
-        for r in 0..parts.len() {
-            if parts[r] != self.seen[r] {
-                if parts[r] == PartState::Failed && self.noticing[r].is_none() {
+        for (r, &part) in parts.iter().enumerate() {
+            if part != self.seen[r] {
+                if part == PartState::Failed && self.noticing[r].is_none() {
                     self.noticing[r] = Some(t + self.uniform(self.params.inspect_s));
                 }
-                if parts[r] != PartState::Aligned {
+                if part != PartState::Aligned {
                     // A push the human did not make: the robot pushes on its own.
                     if self.seen[r] == PartState::Aligned && !self.pressing(r) {
                         self.robot_pushes = Some(true);
                     }
                     self.expect_push[r] = None;
                 }
-                if parts[r] != PartState::Failed {
-                    self.seen[r] = parts[r];
+                if part != PartState::Failed {
+                    self.seen[r] = part;
                 }
             }
             if let Some(at) = self.noticing[r]
@@ -389,7 +389,7 @@ impl Human {
             }
             if self.to_fix[r] && !self.busy_with(r) {
                 self.to_fix[r] = false;
-                if parts[r] == PartState::Failed {
+                if part == PartState::Failed {
                     self.plan_fix(r);
                 }
             }
@@ -397,7 +397,7 @@ impl Human {
                 && t >= at
             {
                 let idle = robot.tool_velocity.norm() < 0.02;
-                if parts[r] == PartState::Aligned && (idle || t >= give_up) && !self.busy_with(r) {
+                if part == PartState::Aligned && (idle || t >= give_up) && !self.busy_with(r) {
                     self.expect_push[r] = None;
                     if idle {
                         self.robot_pushes.get_or_insert(false);
