@@ -3,7 +3,8 @@
 # inputs. This builds `tandem` for wasm32 (WASI), runs it under Node on the
 # example files, and compares its output with the native binary's byte for
 # byte. `itvt --frames` prints every posterior with full f64 precision
-# (shortest round-trip), so any difference in the last bit shows.
+# (shortest round-trip), so any difference in the last bit shows; `eval
+# --json` does the same for whole simulated trials.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
@@ -41,4 +42,13 @@ compare() {
 compare itvt-frames itvt --cell "$ex/cell.toml" --input "$ex/trial.csv" --frames
 compare track-deep track --tree "$ex/deep_tree.json" --input "$ex/trial.csv"
 compare track-vt track --tree "$ex/vt_tree.json" --input "$ex/trial.csv"
-echo "wasm determinism: 3 passed, 0 failed"
+# The simulator too: whole trials of every system, every metric at full precision.
+"$native" eval --system all --trials 2 --seed 5 --jobs 1 --json "$out/eval.native.json" > /dev/null
+node --no-warnings scripts/wasi-run.mjs "$wasm" eval --system all --trials 2 --seed 5 --jobs 1 \
+    --json "$out/eval.wasm.json" > /dev/null
+if ! cmp -s "$out/eval.native.json" "$out/eval.wasm.json"; then
+    diff "$out/eval.native.json" "$out/eval.wasm.json" | head -n 20 >&2
+    die "wasm and native differ on: tandem eval --seed 5"
+fi
+log "identical: tandem eval ... ($(wc -c < "$out/eval.native.json") bytes of JSON)"
+echo "wasm determinism: 4 passed, 0 failed"

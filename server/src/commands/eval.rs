@@ -206,6 +206,20 @@ fn run_all(cell: &Workcell, thresholds: &Thresholds, specs: &[TrialSpec], jobs: 
             .expect("a valid template")
             .progress_chars("=> "),
     );
+    if jobs == 1 {
+        // No threads at all: this also runs where there are none (wasm32-wasip1).
+        let trials = specs
+            .iter()
+            .map(|spec| {
+                let trial = run_trial(cell, thresholds, spec)
+                    .map_err(|e| anyhow!("{} trial {}: {e}", spec.system.name(), spec.index));
+                bar.inc(1);
+                trial
+            })
+            .collect();
+        bar.finish_and_clear();
+        return trials;
+    }
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<Trial>>>> = Mutex::new((0..specs.len()).map(|_| None).collect());
     std::thread::scope(|scope| {

@@ -10,7 +10,6 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 use rand::Rng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::sim::fusion::Detection;
@@ -197,12 +196,7 @@ impl SimCamera {
     }
 }
 
-fn gauss(rng: &mut impl Rng, sigma: f64) -> f64 {
-    if sigma <= 0.0 {
-        return 0.0;
-    }
-    Normal::new(0.0, sigma).map_or(0.0, |n| n.sample(rng))
-}
+use crate::sim::noise::gauss;
 
 /// The shortest distance between segments `p0-p1` and `q0-q1`.
 pub fn segment_distance(p0: &Point3<f64>, p1: &Point3<f64>, q0: &Point3<f64>, q1: &Point3<f64>) -> f64 {

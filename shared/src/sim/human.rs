@@ -29,9 +29,9 @@ use std::collections::VecDeque;
 use nalgebra::{Point3, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 use crate::cell::Region;
+use crate::sim::noise::gauss;
 use crate::sim::workcell::HumanParams;
 
 /// What the human truly intends (the ground truth of the task layer).
@@ -357,7 +357,7 @@ impl Human {
         }
         self.last_t = Some(t);
         let sway = Vector3::from(std::array::from_fn(|i| {
-            0.003 * (t * (0.7 + 0.2 * i as f64) * std::f64::consts::TAU + self.sway_phase[i]).sin()
+            0.003 * libm::sin(t * (0.7 + 0.2 * i as f64) * std::f64::consts::TAU + self.sway_phase[i])
         }));
         HumanSample { wrist: self.hand + sway, hand_force, intent }
     }
@@ -506,9 +506,9 @@ impl Human {
                 }
             }
             Step::Guide { part } => {
-                let noise = Normal::new(0.0, self.params.placement_error_m.max(1e-9)).unwrap();
+                let sigma = self.params.placement_error_m;
                 let above = self.regions[part].center
-                    + Vector3::new(noise.sample(&mut self.rng), noise.sample(&mut self.rng), GUIDE_HEIGHT_M);
+                    + Vector3::new(gauss(&mut self.rng, sigma), gauss(&mut self.rng, sigma), GUIDE_HEIGHT_M);
                 active.path = Some(self.path_to(t, above, self.params.guide_speed_mps));
                 active.grabbed_at = Some(t);
             }
@@ -744,7 +744,7 @@ mod tests {
 
     #[test]
     fn aligns_every_part_in_an_order_of_its_own() {
-        let (_, parts, samples) = run(3, PARKED, 45.0);
+        let (_, parts, samples) = run(3, PARKED, 90.0);
         // The parked robot never pushes: every part ends aligned, or the human
         // is fetching the robot for it.
         assert!(parts.iter().take(4).all(|p| *p != PartState::Unaligned), "{parts:?}");

@@ -16,6 +16,7 @@ pub mod camera;
 pub mod controller;
 pub mod fusion;
 pub mod human;
+pub mod noise;
 pub mod safety;
 pub mod trial;
 pub mod ur5e;

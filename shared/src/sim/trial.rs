@@ -16,7 +16,6 @@
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
 use crate::cell::names;
@@ -25,6 +24,7 @@ use crate::sim::camera::{SimCamera, to_detection};
 use crate::sim::controller::{ControlInput, Controller, System};
 use crate::sim::fusion::WristFusion;
 use crate::sim::human::{Human, Intent, PartState, RobotView};
+use crate::sim::noise::gauss;
 use crate::sim::ur5e::{Joints, tool_down};
 use crate::sim::workcell::Workcell;
 use crate::thresholds::Thresholds;
@@ -185,7 +185,7 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
     let mut parts: Vec<PartState> =
         regions.iter().map(|r| if r.is_task() { PartState::Unaligned } else { PartState::Assembled }).collect();
 
-    let force_noise = Normal::new(0.0, cell.robot.force_noise_n.max(1e-12)).expect("positive");
+    let force_noise = cell.robot.force_noise_n;
     let push_cfg = cell.robot.push;
     let part_top_z = regions.iter().find(|r| r.is_task()).map_or(0.0, |r| r.center.z);
 
@@ -259,9 +259,9 @@ pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> 
         let external = sample.hand_force + part_force;
         let sensed = external
             + Vector3::new(
-                force_noise.sample(&mut sensor_rng),
-                force_noise.sample(&mut sensor_rng),
-                force_noise.sample(&mut sensor_rng),
+                gauss(&mut sensor_rng, force_noise),
+                gauss(&mut sensor_rng, force_noise),
+                gauss(&mut sensor_rng, force_noise),
             );
         if let Some(itvt) = &mut itvt {
             itvt.observe_force(t, sensed.norm(), &mut events).expect("finite force");
