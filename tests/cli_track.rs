@@ -23,6 +23,14 @@ fn prints_every_node_in_preorder_one_row_per_input_row() {
     assert_eq!(rows.len(), input_rows);
     // Row 0 is the prior: uniform inside every group.
     assert_eq!(rows[0][1..], [0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5]);
+    // Every posterior shows at least 9 significant digits.
+    for line in out.stdout.lines().skip(1).take(50) {
+        for field in line.split(',').skip(1) {
+            let digits = field.split('e').next().unwrap().replace('.', "");
+            let digits = digits.trim_start_matches('0');
+            assert!(digits.len() >= 9, "{field} in {line}");
+        }
+    }
     for row in &rows {
         let leaves: f64 = row[2..7].iter().sum();
         assert!((row[1] - leaves).abs() < 1e-9, "coexistence is the sum of its leaves: {row:?}");

@@ -1,6 +1,6 @@
 //! Number formatting for CSV output: a fixed number of significant digits,
 //! plain decimals where they read well and exponents where they do not
-//! (like C's `%.12g`, which Rust's formatter lacks).
+//! (like C's `%#.12g`, which Rust's formatter lacks).
 
 /// Significant digits of every posterior `tandem track` prints. Twelve
 /// keeps round-off far below the 1e-9 at which outputs are compared.
@@ -18,9 +18,15 @@ pub fn significant(value: f64, digits: usize) -> String {
     if exponent < -5 || exponent >= digits as i32 {
         return scientific;
     }
+    // Trailing zeros are kept: every value shows all its significant digits.
     let decimals = (digits as i32 - 1 - exponent).max(0) as usize;
-    let fixed = format!("{value:.decimals$}");
-    if fixed.contains('.') { fixed.trim_end_matches('0').trim_end_matches('.').to_owned() } else { fixed }
+    format!("{value:.decimals$}")
+}
+
+/// A time stamp as read: the shortest text that parses back to the same
+/// number (`0.033333` stays `0.033333`).
+pub fn time(value: f64) -> String {
+    value.to_string()
 }
 
 #[cfg(test)]
@@ -30,10 +36,11 @@ mod tests {
     #[test]
     fn plain_decimals_with_twelve_significant_digits() {
         assert_eq!(significant(1.0 / 3.0, 12), "0.333333333333");
-        assert_eq!(significant(0.5, 12), "0.5");
-        assert_eq!(significant(1.0, 12), "1");
+        assert_eq!(significant(0.5, 12), "0.500000000000");
+        assert_eq!(significant(1.0, 12), "1.00000000000");
         assert_eq!(significant(0.012345678901234, 12), "0.0123456789012");
         assert_eq!(significant(0.0, 12), "0");
+        assert_eq!(time(0.033333), "0.033333");
     }
 
     #[test]

@@ -12,7 +12,7 @@ use anyhow::{Result, anyhow};
 use tandem_shared::{Observation, Tracker};
 
 use crate::config::{load_params, load_tree};
-use crate::format::{SIGNIFICANT_DIGITS, significant};
+use crate::format::{SIGNIFICANT_DIGITS, significant, time};
 use crate::input::{Needs, TrajectoryReader};
 
 #[derive(Debug, clap::Args)]
@@ -46,7 +46,7 @@ pub fn run(args: &TrackArgs, out: &mut impl Write) -> Result<()> {
         let obs = Observation { t: row.t, wrist: row.wrist, end_effector: row.end_effector };
         tracker.observe(&obs).map_err(|e| anyhow!("{}:{}: {e}", args.input.display(), row.line))?;
         record.clear();
-        record.push(significant(row.t, 15));
+        record.push(time(row.t));
         let filter = tracker.filter();
         record.extend(columns.iter().map(|&id| significant(filter.marginal(id), SIGNIFICANT_DIGITS)));
         csv.write_record(&record)?;

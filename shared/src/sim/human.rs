@@ -513,7 +513,8 @@ impl Human {
                 active.grabbed_at = Some(t);
             }
             Step::WaitPush { part } => {
-                let back = self.hand + (self.params.rest - self.hand).normalize() * 0.15;
+                // Step back from a tool that is about to move, and watch.
+                let back = self.hand + (self.params.rest - self.hand).normalize() * 0.3;
                 active.path = Some(self.path_to(t, back, self.params.peak_speed_mps));
                 // The release takes 1.5 s to register, the push a few more.
                 let _ = part;
