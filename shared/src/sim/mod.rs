@@ -5,7 +5,7 @@
 //! Everything here is seeded and pure: the same seed gives the same trial,
 //! natively and in the browser.
 //!
-//! Data flow inside one trial ([`trial`]):
+//! Data flow inside one trial ([`world`], stepped to the end by [`trial`]):
 //!
 //! ```text
 //! human ──wrist──▶ cameras ──▶ fusion ──▶ ITVT flow ──▶ controller ──▶ limit ──▶ UR5e
@@ -21,3 +21,4 @@ pub mod safety;
 pub mod trial;
 pub mod ur5e;
 pub mod workcell;
+pub mod world;

@@ -1,0 +1,518 @@
+//! The simulated workcell as a steppable world: one call, one control
+//! period (2 ms). `run_trial` loops it to the end; the live server (and the
+//! browser) step it in real time and read its state between steps.
+//!
+//! Data flow of one [`World::step`]:
+//!
+//! ```text
+//! human ─wrist─▶ cameras ─(30 Hz)─▶ fusion ─▶ ITVT ─mode, events─▶ controller ─▶ limit ─▶ UR5e
+//!   ▲ ◀── hand force, parts, what the tool does ─────────────────────────────────────────┘
+//! ```
+//!
+//! Randomness comes from separate seeded streams (human, robot, cameras,
+//! force sensor) derived from the trial's seed, so that a system change
+//! never reshuffles, say, the human's plan. The same seed gives the same
+//! world, bit for bit, natively and in wasm.
+
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::cell::{Region, names};
+use crate::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::sim::camera::{CameraPoint, SimCamera, to_detection};
+use crate::sim::controller::{ControlInput, Controller, System};
+use crate::sim::fusion::WristFusion;
+use crate::sim::human::{Human, HumanSample, Intent, PartState, RobotView};
+use crate::sim::noise::gauss;
+use crate::sim::trial::{CONTROL_PERIOD_S, SimError, TRACKING_PERIOD_S, TraceFrame, Trial, TrialMetrics, TrialSpec};
+use crate::sim::ur5e::{Joints, Kinematics, tool_down};
+use crate::sim::workcell::{PushConfig, Workcell};
+use crate::thresholds::Thresholds;
+use crate::tracker::Observation;
+
+/// A fused wrist older than this is not given to the controller (s).
+const WRIST_STALE_S: f64 = 0.3;
+
+/// A seed for one stream of one trial (SplitMix64 of the three numbers).
+pub(crate) fn stream_seed(seed: u64, index: u64, stream: u64) -> u64 {
+    let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Counts of right and total for an accuracy.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tally {
+    right: u64,
+    total: u64,
+}
+
+impl Tally {
+    fn add(&mut self, right: bool) {
+        self.right += right as u64;
+        self.total += 1;
+    }
+
+    fn ratio(&self) -> Option<f64> {
+        (self.total > 0).then(|| self.right as f64 / self.total as f64)
+    }
+}
+
+/// What the metrics accumulate along the way.
+#[derive(Debug, Clone, Default)]
+struct Score {
+    robot_path_m: f64,
+    human_path_m: f64,
+    force_integral: f64,
+    human_energy_j: f64,
+    pushes: u32,
+    successful_pushes: u32,
+    recoveries: u32,
+    abnormal: u32,
+    abnormal_detected: u32,
+    task: Tally,
+    interaction: Tally,
+    verification: Tally,
+    fusion_error_sum: f64,
+    fusion_frames: u64,
+}
+
+/// The separate random streams of one trial (the human owns its own).
+#[derive(Debug, Clone)]
+struct Streams {
+    robot: ChaCha8Rng,
+    camera: ChaCha8Rng,
+    sensor: ChaCha8Rng,
+}
+
+/// The last control period's state, for readers between steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldState {
+    pub t: f64,
+    pub human: HumanSample,
+    pub tool: Point3<f64>,
+    /// The force the sensor measured (N, base frame).
+    pub sensed_force: Vector3<f64>,
+    pub mode: Mode,
+}
+
+/// The simulated workcell.
+#[derive(Debug, Clone)]
+pub struct World {
+    spec: TrialSpec,
+    max_trial_s: f64,
+    regions: Vec<Region>,
+    push: PushConfig,
+    force_noise_n: f64,
+    part_top_z: f64,
+    tcp_offset_m: f64,
+    streams: Streams,
+    human: Human,
+    controller: Controller,
+    q: Joints,
+    qd: Joints,
+    itvt: Option<Itvt>,
+    cameras: Vec<SimCamera>,
+    fusion: WristFusion,
+    parts: Vec<PartState>,
+    tick: u64,
+    next_track_t: f64,
+    fused_wrist: Option<(f64, Point3<f64>)>,
+    previous_tool: Option<Point3<f64>>,
+    previous_wrist: Option<Point3<f64>>,
+    /// The part the tool is pressing, so that one press counts once.
+    pressing: Option<usize>,
+    state: Option<WorldState>,
+    score: Score,
+    completion_s: Option<f64>,
+    tick_events: Vec<Event>,
+    events: Vec<Event>,
+    trace: Vec<TraceFrame>,
+    points: Vec<CameraPoint>,
+}
+
+impl World {
+    /// A world at time 0, the robot at home, the human about to start.
+    pub fn new(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Self, SimError> {
+        cell.validate().map_err(|e| SimError::Workcell(e.0))?;
+        thresholds.validate().map_err(|e| SimError::Workcell(e.to_string()))?;
+        let cell = cell.in_base_frame();
+        let regions = cell.region.clone();
+        let mut human_rng = ChaCha8Rng::seed_from_u64(stream_seed(spec.seed, spec.index, 1));
+        let streams = Streams {
+            robot: ChaCha8Rng::seed_from_u64(stream_seed(spec.seed, spec.index, 2)),
+            camera: ChaCha8Rng::seed_from_u64(stream_seed(spec.seed, spec.index, 3)),
+            sensor: ChaCha8Rng::seed_from_u64(stream_seed(spec.seed, spec.index, 4)),
+        };
+        let human = Human::new(cell.human, regions.clone(), ChaCha8Rng::from_rng(&mut human_rng));
+
+        let mut controller = Controller::new(cell.robot, CONTROL_PERIOD_S);
+        let highest_part = regions.iter().filter(|r| r.is_task()).map(|r| r.center.z).fold(f64::NEG_INFINITY, f64::max);
+        controller.set_travel_floor(highest_part + cell.robot.push.approach_height_m - 0.01);
+        let tcp_offset_m = cell.robot.motion.tcp_offset_m;
+        let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
+        let q = controller
+            .robot()
+            .inverse(&cell.robot.motion.home, &tool_down(), tcp_offset_m, &seed_q)
+            .ok_or(SimError::HomeUnreachable(cell.robot.motion.home))?;
+
+        let itvt = match spec.system.flow() {
+            Some(flow) => Some(
+                Itvt::new(ItvtConfig { thresholds: *thresholds, flow, ..ItvtConfig::new(regions.clone()) })
+                    .map_err(|e| SimError::Workcell(e.to_string()))?,
+            ),
+            None => None,
+        };
+        let cameras =
+            cell.camera.iter().enumerate().map(|(i, c)| SimCamera::new(i, c.clone(), 0.011 * i as f64)).collect();
+        let parts =
+            regions.iter().map(|r| if r.is_task() { PartState::Unaligned } else { PartState::Assembled }).collect();
+        let part_top_z = regions.iter().find(|r| r.is_task()).map_or(0.0, |r| r.center.z);
+        Ok(World {
+            spec: *spec,
+            max_trial_s: cell.max_trial_s,
+            push: cell.robot.push,
+            force_noise_n: cell.robot.force_noise_n,
+            part_top_z,
+            tcp_offset_m,
+            streams,
+            human,
+            controller,
+            q,
+            qd: Joints::zeros(),
+            itvt,
+            cameras,
+            fusion: WristFusion::new(cell.fusion),
+            parts,
+            regions,
+            tick: 0,
+            next_track_t: 0.0,
+            fused_wrist: None,
+            previous_tool: None,
+            previous_wrist: None,
+            pressing: None,
+            state: None,
+            score: Score::default(),
+            completion_s: None,
+            tick_events: Vec::new(),
+            events: Vec::new(),
+            trace: Vec::new(),
+            points: Vec::new(),
+        })
+    }
+
+    /// The time of the next step (s).
+    pub fn t(&self) -> f64 {
+        self.tick as f64 * CONTROL_PERIOD_S
+    }
+
+    /// True once the human has finished, or the trial ran out of time.
+    pub fn done(&self) -> bool {
+        self.completion_s.is_some() || self.t() > self.max_trial_s + 1e-9
+    }
+
+    /// The last step's state (`None` before the first step).
+    pub fn state(&self) -> Option<&WorldState> {
+        self.state.as_ref()
+    }
+
+    pub fn joints(&self) -> &Joints {
+        &self.q
+    }
+
+    /// The last joint velocity command, after the velocity limit (rad/s).
+    pub fn joint_velocities(&self) -> &Joints {
+        &self.qd
+    }
+
+    /// The decision flow, for systems that track intentions.
+    pub fn itvt(&self) -> Option<&Itvt> {
+        self.itvt.as_ref()
+    }
+
+    pub fn parts(&self) -> &[PartState] {
+        &self.parts
+    }
+
+    pub fn regions(&self) -> &[Region] {
+        &self.regions
+    }
+
+    /// What the simulated human is doing, in a few words.
+    pub fn human_activity(&self) -> String {
+        self.human.activity()
+    }
+
+    /// One control period. Returns the decision flow's events of this period.
+    pub fn step(&mut self) -> &[Event] {
+        self.tick_events.clear();
+        if self.done() {
+            return &self.tick_events;
+        }
+        let t = self.t();
+        let kinematics = self.controller.robot().forward_tcp(&self.q, self.tcp_offset_m);
+        let tool = kinematics.tool_position();
+        let tool_velocity = self.previous_tool.map_or(Vector3::zeros(), |p| (tool - p) / CONTROL_PERIOD_S);
+        let sample = self.human.step(t, &RobotView { tool, tool_velocity }, &mut self.parts);
+
+        let sensed = self.sense_force(&tool, &sample);
+        if let Some(itvt) = &mut self.itvt {
+            itvt.observe_force(t, sensed.norm(), &mut self.tick_events).expect("finite force");
+        }
+        let links = kinematics.joint_positions();
+        for camera in &mut self.cameras {
+            camera.capture(t, &sample.wrist, &links, &mut self.streams.camera);
+        }
+        if t + 1e-12 >= self.next_track_t {
+            self.next_track_t += TRACKING_PERIOD_S;
+            self.track(t, &tool, &sample, &sensed);
+        }
+        self.dispatch_events(&tool, &sample);
+        let mode = self.serve_queue();
+        self.control(t, &kinematics, sensed, mode);
+        self.account(&tool, &tool_velocity, &sample);
+        self.state = Some(WorldState { t, human: sample, tool, sensed_force: sensed, mode });
+        self.tick += 1;
+        if let Some(done) = self.human.done_at() {
+            self.completion_s = Some(done);
+        }
+        &self.tick_events
+    }
+
+    /// The contact between the tool and a part (or the table), the pushes it
+    /// completes, and the force the sensor reads.
+    fn sense_force(&mut self, tool: &Point3<f64>, sample: &HumanSample) -> Vector3<f64> {
+        let push = self.push;
+        let under = self.regions.iter().position(|r| {
+            let h = r.half_size.unwrap_or(Vector3::new(0.03, 0.03, 0.0));
+            r.is_task() && (tool.x - r.center.x).abs() <= h.x + 0.01 && (tool.y - r.center.y).abs() <= h.y + 0.01
+        });
+        let surface_z = under.map_or(0.0, |r| self.regions[r].center.z);
+        let part_force = Vector3::new(0.0, 0.0, push.contact_stiffness_n_m * (surface_z - tool.z).max(0.0));
+        match (under, part_force.z > push.complete_force_n) {
+            (Some(r), true) if self.pressing != Some(r) => {
+                self.pressing = Some(r);
+                if self.parts[r] == PartState::Aligned {
+                    self.score.pushes += 1;
+                    let c = self.regions[r].center;
+                    let inside = (tool.x - c.x).abs() <= push.tolerance_m && (tool.y - c.y).abs() <= push.tolerance_m;
+                    self.parts[r] = if inside { PartState::Assembled } else { PartState::Failed };
+                    self.score.successful_pushes += inside as u32;
+                }
+            }
+            (_, false) => self.pressing = None,
+            _ => {}
+        }
+        let noise = self.force_noise_n;
+        let sensor = &mut self.streams.sensor;
+        sample.hand_force + part_force + Vector3::new(gauss(sensor, noise), gauss(sensor, noise), gauss(sensor, noise))
+    }
+
+    /// The 30 Hz tick: camera reports → fusion → tracking, and the
+    /// frame-wise score against the human's true intention.
+    fn track(&mut self, t: f64, tool: &Point3<f64>, sample: &HumanSample, sensed: &Vector3<f64>) {
+        self.points.clear();
+        for camera in &mut self.cameras {
+            camera.deliver(t, &mut self.points);
+        }
+        for point in &self.points {
+            let camera = &self.cameras[point.camera];
+            self.fusion.add(to_detection(camera.pose(), &camera.config.covariance_camera(), point));
+        }
+        if let Some(estimate) = self.fusion.estimate(t) {
+            self.fused_wrist = Some((t, estimate.position));
+            self.score.fusion_error_sum += (estimate.position - sample.wrist).norm();
+            self.score.fusion_frames += 1;
+            if let Some(itvt) = &mut self.itvt {
+                let obs = Observation { t, wrist: estimate.position, end_effector: Some(*tool) };
+                itvt.track(&obs, &mut self.tick_events).expect("fused samples are finite and in time order");
+            }
+        }
+        let frame = self.score_frame(t, tool, sample, sensed);
+        if self.spec.record {
+            self.trace.push(frame);
+        }
+    }
+
+    fn score_frame(&mut self, t: f64, tool: &Point3<f64>, sample: &HumanSample, sensed: &Vector3<f64>) -> TraceFrame {
+        let help_label = self.regions.len();
+        let truth_task = match sample.intent {
+            Intent::Region(r) => r,
+            Intent::Help => help_label,
+        };
+        let truth_cooperation = sample.intent == Intent::Help;
+        let mut frame = TraceFrame {
+            t,
+            wrist: sample.wrist.coords.into(),
+            fused: self.fused_wrist.map(|(_, p)| p.coords.into()),
+            tool: tool.coords.into(),
+            mode: self.itvt.as_ref().map_or(Mode::Guidance, |i| i.mode()),
+            tree: self.itvt.as_ref().map(|i| i.tree()),
+            force_n: sensed.norm(),
+            truth_task,
+            predicted_task: None,
+            truth_cooperation,
+            predicted_cooperation: None,
+            predicted_normal: None,
+        };
+        let Some(itvt) = &self.itvt else { return frame };
+        let filter = itvt.active_filter();
+        let tree = filter.tree();
+        let best_leaf = tree
+            .leaves()
+            .max_by(|a, b| filter.marginal(*a).total_cmp(&filter.marginal(*b)))
+            .expect("trees have leaves");
+        let best = &tree.node(best_leaf).name;
+        frame.predicted_task = if best == names::FAILURE_RECOVERY {
+            Some(help_label)
+        } else {
+            self.regions.iter().position(|r| &r.name == best)
+        };
+        self.score.task.add(frame.predicted_task == Some(truth_task));
+        let marginal = |name| tree.find(name).map(|id| filter.marginal(id));
+        let above = |a, b| marginal(a).zip(marginal(b)).map(|(a, b)| a > b);
+        frame.predicted_cooperation = match (itvt.mode(), itvt.tree()) {
+            (Mode::Guidance, _) => Some(true),
+            (_, Tree::It) => above(names::COOPERATION, names::COEXISTENCE),
+            (_, Tree::Vt) => above(names::NORMAL, names::ABNORMAL),
+        };
+        if let Some(p) = frame.predicted_cooperation {
+            self.score.interaction.add(p == truth_cooperation);
+        }
+        if itvt.tree() == Tree::Vt && itvt.mode() == Mode::Approach {
+            frame.predicted_normal = above(names::NORMAL, names::ABNORMAL);
+            if let Some(n) = frame.predicted_normal {
+                self.score.verification.add(n == truth_cooperation);
+            }
+        }
+        frame
+    }
+
+    /// Hands this period's events to the controller, and counts them.
+    fn dispatch_events(&mut self, tool: &Point3<f64>, sample: &HumanSample) {
+        for event in &self.tick_events {
+            match &event.kind {
+                EventKind::CooperationDetected if sample.intent != Intent::Help => self.score.abnormal += 1,
+                EventKind::AbnormalDetected => self.score.abnormal_detected += 1,
+                EventKind::Release { region: Some(_) } => self.score.recoveries += 1,
+                _ => {}
+            }
+            self.controller.on_event(event, tool, self.part_top_z);
+        }
+        self.events.extend_from_slice(&self.tick_events);
+    }
+
+    /// The controller takes the next queued push when it is free; returns
+    /// the mode to control in.
+    fn serve_queue(&mut self) -> Mode {
+        let Some(itvt) = &mut self.itvt else { return Mode::Guidance };
+        if itvt.mode() == Mode::Coexistence
+            && self.controller.current_push().is_none()
+            && let Some(region) = itvt.pop_task()
+        {
+            let r = self.regions.iter().position(|x| x.name == region.name).expect("a region of the cell");
+            let e = self.push.error_m;
+            let rng = &mut self.streams.robot;
+            let error = if e > 0.0 { [rng.random_range(-e..=e), rng.random_range(-e..=e)] } else { [0.0; 2] };
+            self.controller.queue_push(r, self.regions[r].center, error);
+        }
+        itvt.mode()
+    }
+
+    fn control(&mut self, t: f64, kinematics: &Kinematics, sensed: Vector3<f64>, mode: Mode) {
+        let wrist = self.fused_wrist.filter(|(at, _)| t - at < WRIST_STALE_S).map(|(_, p)| p);
+        let input = ControlInput {
+            dt_s: CONTROL_PERIOD_S,
+            q: &self.q,
+            kinematics,
+            wrist,
+            force: sensed,
+            mode,
+            speed_scaling: 1.0,
+        };
+        self.qd = self.controller.step(&input);
+        self.controller.take_completed();
+        self.q += self.qd * CONTROL_PERIOD_S;
+    }
+
+    fn account(&mut self, tool: &Point3<f64>, tool_velocity: &Vector3<f64>, sample: &HumanSample) {
+        if let Some(p) = self.previous_tool {
+            self.score.robot_path_m += (tool - p).norm();
+        }
+        if let Some(p) = self.previous_wrist {
+            self.score.human_path_m += (sample.wrist - p).norm();
+        }
+        self.score.force_integral += sample.hand_force.norm() * CONTROL_PERIOD_S;
+        self.score.human_energy_j += sample.hand_force.dot(tool_velocity).abs() * CONTROL_PERIOD_S;
+        self.previous_tool = Some(*tool);
+        self.previous_wrist = Some(sample.wrist);
+    }
+
+    /// Ends the trial: its metrics, events and (if recorded) trace.
+    pub fn into_trial(self) -> Trial {
+        let system = self.spec.system;
+        let s = &self.score;
+        let completion_s = self.completion_s.unwrap_or(self.max_trial_s);
+        let task_regions = self.regions.iter().zip(&self.parts).filter(|(r, _)| r.is_task());
+        let tracks = system.flow().is_some();
+        let hit = matches!(system, System::HitIt | System::HitItvt);
+        let itvt = system == System::HitItvt;
+        let metrics = TrialMetrics {
+            completion_s,
+            finished: self.completion_s.is_some(),
+            robot_path_m: s.robot_path_m,
+            human_path_m: s.human_path_m,
+            human_force_n: s.force_integral / completion_s.max(CONTROL_PERIOD_S),
+            human_energy_j: s.human_energy_j,
+            failures: task_regions.filter(|(_, p)| **p != PartState::Assembled).count() as u32,
+            abandoned: self.parts.iter().filter(|p| **p == PartState::Abandoned).count() as u32,
+            failure_recoveries: hit.then_some(s.recoveries),
+            abnormal: hit.then_some(s.abnormal),
+            abnormal_detected: itvt.then_some(s.abnormal_detected),
+            pushes: s.pushes,
+            successful_pushes: s.successful_pushes,
+            task_accuracy: if tracks { s.task.ratio() } else { None },
+            interaction_accuracy: if hit { s.interaction.ratio() } else { None },
+            verification_accuracy: if itvt { s.verification.ratio() } else { None },
+            fusion_error_m: if s.fusion_frames > 0 { s.fusion_error_sum / s.fusion_frames as f64 } else { 0.0 },
+        };
+        let mut labels: Vec<String> = self.regions.iter().map(|r| r.name.clone()).collect();
+        labels.push(names::FAILURE_RECOVERY.to_owned());
+        Trial { system, index: self.spec.index, metrics, events: self.events, trace: self.trace, labels }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stream_seeds_differ_by_stream_and_trial() {
+        let seeds = [stream_seed(1, 0, 1), stream_seed(1, 0, 2), stream_seed(1, 1, 1), stream_seed(2, 0, 1)];
+        for i in 0..seeds.len() {
+            for j in i + 1..seeds.len() {
+                assert_ne!(seeds[i], seeds[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn stepping_exposes_the_state_between_steps() {
+        let spec = TrialSpec { system: System::HitItvt, seed: 4, index: 0, record: false };
+        let mut world = World::new(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
+        assert!(world.state().is_none());
+        let mut events = 0;
+        for _ in 0..2500 {
+            events += world.step().len();
+        }
+        let state = world.state().unwrap();
+        assert!((state.t - 2499.0 * CONTROL_PERIOD_S).abs() < 1e-9);
+        assert!((world.t() - 5.0).abs() < 1e-9);
+        assert!(world.joint_velocities().iter().all(|v| v.abs() <= 0.3 * std::f64::consts::PI + 1e-12));
+        assert!(world.itvt().is_some());
+        assert!(!world.human_activity().is_empty());
+        assert!(events <= world.clone().into_trial().events.len());
+    }
+}
