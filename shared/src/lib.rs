@@ -20,6 +20,7 @@
 //! | [`thresholds`] | every threshold of Sec. V-B, validated |
 //! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
 //! | [`sim`] | the simulated workcell: UR5e, controllers, human, cameras, fusion |
+//! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
 
 pub mod behavior;
 pub mod cell;
@@ -27,6 +28,7 @@ pub mod filter;
 pub mod itvt;
 pub mod motion;
 pub mod ordered_map;
+pub mod protocol;
 pub mod sim;
 pub mod thresholds;
 pub mod tracker;

@@ -144,9 +144,14 @@ impl Range {
         Range { field, min: 0.0, max: MAX_FORCE_N, min_inclusive, unit: "N" }
     }
 
-    fn check(&self, value: f64) -> Result<(), ThresholdError> {
+    /// Whether `value` is inside this field's own range.
+    pub fn contains(&self, value: f64) -> bool {
         let above_min = if self.min_inclusive { value >= self.min } else { value > self.min };
-        if value.is_finite() && above_min && value <= self.max {
+        value.is_finite() && above_min && value <= self.max
+    }
+
+    fn check(&self, value: f64) -> Result<(), ThresholdError> {
+        if self.contains(value) {
             return Ok(());
         }
         let open = if self.min_inclusive { '[' } else { '(' };

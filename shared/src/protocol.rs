@@ -1,0 +1,635 @@
+//! The websocket protocol between `tandem serve` and its clients (the
+//! operator UI, scripts, tests): JSON text frames, one message each, tagged
+//! by `"type"`. `docs/protocol.md` documents every message and field.
+//!
+//! Data flow: server loops → [`ServerMessage`] → clients; client frames →
+//! [`parse_client_message`] → a typed, validated [`ClientMessage`] → the
+//! server's one command path.
+//!
+//! Parsing is strict and total: any frame, however malformed, yields either a
+//! command or a [`ProtocolError`] that names what was wrong (the field, and
+//! the allowed range for values out of range). Nothing here panics on input.
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::itvt::{Event, Mode, Timers, Tree};
+use crate::thresholds::{Range, ThresholdError, Thresholds};
+use crate::tree::NodeSpec;
+
+/// Bumped on any incompatible change to the messages.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Client frames larger than this are refused unread (bytes).
+pub const MAX_CLIENT_MESSAGE_BYTES: usize = 64 * 1024;
+
+/// What a client may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Watches; may trigger an e-stop, nothing else.
+    Observer,
+    /// Has signed in with the operator token: may change things.
+    Operator,
+}
+
+// ----------------------------------------------------------------------------
+// Server to client
+
+/// Every message the server sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// The first frame on every connection.
+    Hello(Box<Hello>),
+    /// The system's state, at the client's rate (30 Hz by default).
+    State(Box<StateFrame>),
+    /// A decision of the ITVT flow.
+    Event(EventMessage),
+    /// The thresholds, whenever they change.
+    Thresholds(ThresholdsMessage),
+    /// The answer to one client command.
+    Reply(Reply),
+}
+
+/// The first frame: everything a client needs to draw the workcell and
+/// interpret the states that follow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Hello {
+    pub protocol: u32,
+    pub role: Role,
+    /// `true` on the simulated workcell, `false` with a real robot.
+    pub simulated: bool,
+    pub workcell: WorkcellLayout,
+    pub trees: Trees,
+    pub thresholds: Thresholds,
+    /// The valid range of every threshold, for sliders.
+    pub threshold_ranges: Vec<ThresholdRange>,
+    /// The rate of state frames, unless the client subscribes to a lower one.
+    pub state_rate_hz: f64,
+}
+
+/// The valid range of one threshold (the cross-field bounds
+/// `align_exit < align_enter` and `release_force_n < contact_force_n` apply
+/// on top).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdRange {
+    pub field: String,
+    pub min: f64,
+    pub max: f64,
+    pub min_inclusive: bool,
+    pub unit: String,
+}
+
+impl ThresholdRange {
+    /// Every threshold's range.
+    pub fn all() -> Vec<ThresholdRange> {
+        Thresholds::RANGES.iter().map(ThresholdRange::from).collect()
+    }
+}
+
+impl From<&Range> for ThresholdRange {
+    fn from(r: &Range) -> Self {
+        ThresholdRange {
+            field: r.field.to_owned(),
+            min: r.min,
+            max: r.max,
+            min_inclusive: r.min_inclusive,
+            unit: r.unit.to_owned(),
+        }
+    }
+}
+
+/// The geometry a client draws.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorkcellLayout {
+    pub regions: Vec<crate::cell::Region>,
+    pub cameras: Vec<CameraLayout>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraLayout {
+    pub name: String,
+    pub position: [f64; 3],
+    pub look_at: [f64; 3],
+}
+
+/// The two trees of the flow, in their JSON form.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Trees {
+    pub it: NodeSpec,
+    pub vt: NodeSpec,
+}
+
+/// One state frame. Positions are metres in the robot base frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateFrame {
+    /// Counts state frames from 0 for this connection's stream.
+    pub seq: u64,
+    /// Sample time (s, the system's clock).
+    pub t: f64,
+    /// The fused wrist, when the track is fresh.
+    pub wrist: Option<[f64; 3]>,
+    /// Each camera's raw detections since the last frame.
+    pub detections: Vec<DetectionReport>,
+    pub end_effector: [f64; 3],
+    pub joints: JointState,
+    pub tree: Tree,
+    pub mode: Mode,
+    /// Marginal posterior of every node of the active tree but its root, in
+    /// depth-first pre-order.
+    #[serde(with = "crate::ordered_map")]
+    pub posteriors: Vec<(String, f64)>,
+    pub timers: Timers,
+    /// Regions waiting for a push, first in line first.
+    pub queue: Vec<String>,
+    /// The 500 Hz force samples since the last frame.
+    pub forces: Vec<ForceSample>,
+    /// True while an e-stop holds the robot.
+    pub estopped: bool,
+    /// State frames this client missed because it read too slowly.
+    pub dropped: u64,
+    /// In simulation, what the simulated human truly intends.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<Truth>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionReport {
+    pub camera: String,
+    pub stamp: f64,
+    pub position: [f64; 3],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    /// Base to wrist 3 (rad).
+    pub position: [f64; 6],
+    /// The commanded velocity, after the limit (rad/s).
+    pub velocity: [f64; 6],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ForceSample {
+    pub t: f64,
+    pub force_n: f64,
+}
+
+/// The simulated human's true intentions (simulation only).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// A region name, or `failure_recovery`.
+    pub task: String,
+    pub cooperation: bool,
+    /// What the human is doing, in words.
+    pub activity: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventMessage {
+    #[serde(flatten)]
+    pub event: Event,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdsMessage {
+    pub thresholds: Thresholds,
+    /// Who changed them: `"config"` at start, else the client's name.
+    pub changed_by: String,
+    pub t: f64,
+}
+
+/// The answer to a command: `ok`, or an error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    /// The command's `id`, when it had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<u64>,
+    pub ok: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ProtocolError>,
+}
+
+impl Reply {
+    pub fn ok(id: Option<u64>) -> Self {
+        Reply { id, ok: true, error: None }
+    }
+
+    pub fn error(id: Option<u64>, error: ProtocolError) -> Self {
+        Reply { id, ok: false, error: Some(error) }
+    }
+}
+
+// ----------------------------------------------------------------------------
+// Client to server
+
+/// Every command a client may send, each with an optional `id` that its
+/// reply repeats.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ClientMessage {
+    /// Sign in as operator.
+    Auth {
+        #[serde(default)]
+        id: Option<u64>,
+        token: String,
+    },
+    /// Change some thresholds; the others keep their values.
+    SetThresholds {
+        #[serde(default)]
+        id: Option<u64>,
+        thresholds: ThresholdsPatch,
+    },
+    /// Stop the robot now (allowed to every client).
+    Estop {
+        #[serde(default)]
+        id: Option<u64>,
+    },
+    /// Release an e-stop.
+    Resume {
+        #[serde(default)]
+        id: Option<u64>,
+    },
+    /// Start the trial afresh.
+    ResetTrial {
+        #[serde(default)]
+        id: Option<u64>,
+    },
+    /// Control the simulated workcell's clock: `pause`, `play`, `step` (with
+    /// `periods`) or `speed` (with `factor`).
+    SimControl {
+        #[serde(default)]
+        id: Option<u64>,
+        action: SimAction,
+        /// For `step`: how many control periods (2 ms each) to advance.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        periods: Option<u32>,
+        /// For `speed`: the multiple of real time.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        factor: Option<f64>,
+    },
+    /// Receive state frames at a lower rate.
+    Subscribe {
+        #[serde(default)]
+        id: Option<u64>,
+        state_rate_hz: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimAction {
+    Pause,
+    Play,
+    /// Advance by `periods` control periods while paused.
+    Step,
+    /// Run at `factor` times real time.
+    Speed,
+}
+
+/// Ranges of the commands' own numbers.
+pub const MAX_STEP_PERIODS: u32 = 500_000;
+pub const SPEED_RANGE: (f64, f64) = (0.01, 100.0);
+pub const STATE_RATE_RANGE: (f64, f64) = (0.1, 30.0);
+
+impl ClientMessage {
+    pub fn id(&self) -> Option<u64> {
+        match self {
+            ClientMessage::Auth { id, .. }
+            | ClientMessage::SetThresholds { id, .. }
+            | ClientMessage::Estop { id }
+            | ClientMessage::Resume { id }
+            | ClientMessage::ResetTrial { id }
+            | ClientMessage::SimControl { id, .. }
+            | ClientMessage::Subscribe { id, .. } => *id,
+        }
+    }
+
+    /// Whether the command changes anything (and so needs an operator).
+    pub fn needs_operator(&self) -> bool {
+        !matches!(self, ClientMessage::Auth { .. } | ClientMessage::Estop { .. } | ClientMessage::Subscribe { .. })
+    }
+
+    /// Checks the command's own numbers.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        let range = |field: &str, v: f64, (lo, hi): (f64, f64)| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(ProtocolError::out_of_range(field, v, format!("[{lo}, {hi}]")))
+            }
+        };
+        match self {
+            ClientMessage::SimControl { action, periods, factor, .. } => match (action, periods, factor) {
+                (SimAction::Step, Some(p), None) if (1..=MAX_STEP_PERIODS).contains(p) => Ok(()),
+                (SimAction::Step, Some(p), None) => {
+                    Err(ProtocolError::out_of_range("periods", *p as f64, format!("1..={MAX_STEP_PERIODS}")))
+                }
+                (SimAction::Speed, None, Some(f)) => range("factor", *f, SPEED_RANGE),
+                (SimAction::Pause | SimAction::Play, None, None) => Ok(()),
+                (SimAction::Step, _, _) => Err(bad_field("periods", "is required with step (and factor is not)")),
+                (SimAction::Speed, _, _) => Err(bad_field("factor", "is required with speed (and periods is not)")),
+                _ => Err(bad_field("action", "pause and play take neither periods nor factor")),
+            },
+            ClientMessage::Subscribe { state_rate_hz, .. } => range("state_rate_hz", *state_rate_hz, STATE_RATE_RANGE),
+            ClientMessage::SetThresholds { thresholds, .. } => {
+                thresholds.apply(&Thresholds::default()).map(|_| ()).or_else(|e| {
+                    // Cross-field bounds depend on the live values; only a
+                    // field outside its own range is an error here.
+                    if Thresholds::RANGES.iter().any(|r| r.field == e.field && !r.contains(e.value)) {
+                        Err(e.into())
+                    } else {
+                        Ok(())
+                    }
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A partial threshold update: the fields given replace the current ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdsPatch {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_exit: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coop_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coop_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abnormal_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abnormal_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_force_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub release_force_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub release_dwell_s: Option<f64>,
+}
+
+impl ThresholdsPatch {
+    /// `current` with the given fields replaced, validated as a whole.
+    pub fn apply(&self, current: &Thresholds) -> Result<Thresholds, ThresholdError> {
+        let t = Thresholds {
+            align_enter: self.align_enter.unwrap_or(current.align_enter),
+            align_dwell_s: self.align_dwell_s.unwrap_or(current.align_dwell_s),
+            align_exit: self.align_exit.unwrap_or(current.align_exit),
+            coop_enter: self.coop_enter.unwrap_or(current.coop_enter),
+            coop_dwell_s: self.coop_dwell_s.unwrap_or(current.coop_dwell_s),
+            abnormal_enter: self.abnormal_enter.unwrap_or(current.abnormal_enter),
+            abnormal_dwell_s: self.abnormal_dwell_s.unwrap_or(current.abnormal_dwell_s),
+            contact_force_n: self.contact_force_n.unwrap_or(current.contact_force_n),
+            release_force_n: self.release_force_n.unwrap_or(current.release_force_n),
+            release_dwell_s: self.release_dwell_s.unwrap_or(current.release_dwell_s),
+        };
+        t.validate()?;
+        Ok(t)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        *self == ThresholdsPatch::default()
+    }
+}
+
+/// What kind of error a reply carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// Not JSON, or not an object.
+    BadJson,
+    TooLarge,
+    /// No `type`, or one the server does not know.
+    UnknownType,
+    /// A field missing, unknown, or of the wrong type.
+    BadField,
+    OutOfRange,
+    /// The command needs the operator role.
+    Forbidden,
+    /// A wrong operator token.
+    BadToken,
+    /// The command does not apply here (e.g. `sim_control` with a real robot).
+    Unavailable,
+}
+
+/// An error, as sent in a reply and as returned by the parser.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, thiserror::Error)]
+#[error("{message}")]
+pub struct ProtocolError {
+    pub code: ErrorCode,
+    /// The field at fault, when there is one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// The allowed range or values, when the field has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub allowed: Option<String>,
+    pub message: String,
+}
+
+impl ProtocolError {
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        ProtocolError { code, field: None, allowed: None, message: message.into() }
+    }
+
+    pub fn out_of_range(field: &str, value: f64, allowed: String) -> Self {
+        ProtocolError {
+            code: ErrorCode::OutOfRange,
+            field: Some(field.to_owned()),
+            message: format!("{field} = {value} is out of range: expected {allowed}"),
+            allowed: Some(allowed),
+        }
+    }
+
+    pub fn forbidden(command: &str) -> Self {
+        ProtocolError::new(
+            ErrorCode::Forbidden,
+            format!("{command} needs the operator role: send an auth message first"),
+        )
+    }
+}
+
+impl From<ThresholdError> for ProtocolError {
+    fn from(e: ThresholdError) -> Self {
+        ProtocolError {
+            code: ErrorCode::OutOfRange,
+            field: Some(e.field.to_owned()),
+            message: e.to_string(),
+            allowed: Some(e.expected),
+        }
+    }
+}
+
+/// The command types a client may send, for error messages.
+pub const CLIENT_MESSAGE_TYPES: [&str; 7] =
+    ["auth", "set_thresholds", "estop", "resume", "reset_trial", "sim_control", "subscribe"];
+
+/// Parses and validates one client frame.
+pub fn parse_client_message(text: &str) -> Result<ClientMessage, ProtocolError> {
+    if text.len() > MAX_CLIENT_MESSAGE_BYTES {
+        return Err(ProtocolError::new(
+            ErrorCode::TooLarge,
+            format!("a message of {} bytes is over the limit of {MAX_CLIENT_MESSAGE_BYTES}", text.len()),
+        ));
+    }
+    let value: Value =
+        serde_json::from_str(text).map_err(|e| ProtocolError::new(ErrorCode::BadJson, format!("not JSON: {e}")))?;
+    let Some(object) = value.as_object() else {
+        return Err(ProtocolError::new(ErrorCode::BadJson, "a message must be a JSON object"));
+    };
+    let kind = match object.get("type") {
+        Some(Value::String(kind)) => kind.clone(),
+        Some(_) => return Err(bad_field("type", "must be a string")),
+        None => return Err(ProtocolError::new(ErrorCode::UnknownType, "the message has no \"type\"")),
+    };
+    if !CLIENT_MESSAGE_TYPES.contains(&kind.as_str()) {
+        return Err(ProtocolError {
+            code: ErrorCode::UnknownType,
+            field: Some("type".into()),
+            allowed: Some(CLIENT_MESSAGE_TYPES.join(", ")),
+            message: format!("unknown message type \"{kind}\"; expected one of {}", CLIENT_MESSAGE_TYPES.join(", ")),
+        });
+    }
+    let message: ClientMessage = serde_json::from_value(value).map_err(|e| {
+        let text = e.to_string();
+        let field = text.split('`').nth(1).map(str::to_owned);
+        ProtocolError { code: ErrorCode::BadField, field, allowed: None, message: format!("{kind}: {text}") }
+    })?;
+    message.validate()?;
+    Ok(message)
+}
+
+fn bad_field(field: &str, problem: &str) -> ProtocolError {
+    ProtocolError {
+        code: ErrorCode::BadField,
+        field: Some(field.to_owned()),
+        allowed: None,
+        message: format!("{field} {problem}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn error_of(text: &str) -> ProtocolError {
+        parse_client_message(text).unwrap_err()
+    }
+
+    #[test]
+    fn commands_parse_with_and_without_ids() {
+        assert_eq!(parse_client_message(r#"{"type":"estop"}"#).unwrap(), ClientMessage::Estop { id: None });
+        let m = parse_client_message(r#"{"type":"set_thresholds","id":7,"thresholds":{"align_enter":0.7}}"#).unwrap();
+        assert_eq!(m.id(), Some(7));
+        assert!(m.needs_operator());
+        let m = parse_client_message(r#"{"type":"sim_control","action":"speed","factor":4}"#).unwrap();
+        assert_eq!(
+            m,
+            ClientMessage::SimControl { id: None, action: SimAction::Speed, periods: None, factor: Some(4.0) }
+        );
+        let e = error_of(r#"{"type":"sim_control","action":"step"}"#);
+        assert_eq!(e.field.as_deref(), Some("periods"));
+        let e = error_of(r#"{"type":"sim_control","action":"rewind"}"#);
+        assert_eq!(e.code, ErrorCode::BadField, "{e}");
+        assert!(!parse_client_message(r#"{"type":"estop"}"#).unwrap().needs_operator(), "e-stop is for everyone");
+    }
+
+    #[test]
+    fn malformed_frames_say_what_is_wrong() {
+        assert_eq!(error_of("not json").code, ErrorCode::BadJson);
+        assert_eq!(error_of("[1, 2]").code, ErrorCode::BadJson);
+        assert_eq!(error_of(r#"{"id": 1}"#).code, ErrorCode::UnknownType);
+        let e = error_of(r#"{"type":"launch"}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::UnknownType, Some("type")));
+        assert!(e.message.contains("set_thresholds"), "{e}");
+        let e = error_of(r#"{"type":"auth"}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("token")), "{e}");
+        let e = error_of(r#"{"type":"set_thresholds","thresholds":{"align_enter":"high"}}"#);
+        assert_eq!(e.code, ErrorCode::BadField, "{e}");
+        let e = error_of(r#"{"type":"set_thresholds","thresholds":{"align_entr":0.5}}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("align_entr")), "{e}");
+        assert_eq!(error_of(&"x".repeat(MAX_CLIENT_MESSAGE_BYTES + 1)).code, ErrorCode::TooLarge);
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_field_and_range() {
+        let e = error_of(r#"{"type":"set_thresholds","thresholds":{"coop_enter":1.5}}"#);
+        assert_eq!(
+            (e.code, e.field.as_deref(), e.allowed.as_deref()),
+            (ErrorCode::OutOfRange, Some("coop_enter"), Some("a number in (0, 1]"))
+        );
+        let e = error_of(r#"{"type":"sim_control","action":"speed","factor":1000}"#);
+        assert_eq!((e.field.as_deref(), e.allowed.as_deref()), (Some("factor"), Some("[0.01, 100]")));
+        let e = error_of(r#"{"type":"subscribe","state_rate_hz":0}"#);
+        assert_eq!(e.field.as_deref(), Some("state_rate_hz"));
+        let e = error_of(r#"{"type":"sim_control","action":"step","periods":0}"#);
+        assert_eq!(e.field.as_deref(), Some("periods"));
+    }
+
+    #[test]
+    fn a_patch_changes_only_its_fields_and_keeps_cross_field_bounds() {
+        let current = Thresholds::default();
+        let patch = ThresholdsPatch { align_dwell_s: Some(3.0), ..Default::default() };
+        let next = patch.apply(&current).unwrap();
+        assert_eq!(next, Thresholds { align_dwell_s: 3.0, ..current });
+        // Fine on its own, but not against the live align_enter of 0.8.
+        let patch = ThresholdsPatch { align_exit: Some(0.85), ..Default::default() };
+        assert!(parse_client_message(r#"{"type":"set_thresholds","thresholds":{"align_exit":0.85}}"#).is_ok());
+        assert_eq!(patch.apply(&current).unwrap_err().field, "align_exit");
+    }
+
+    #[test]
+    fn server_messages_are_tagged_by_type() {
+        let reply = ServerMessage::Reply(Reply::error(Some(3), ProtocolError::forbidden("set_thresholds")));
+        let json = serde_json::to_value(&reply).unwrap();
+        assert_eq!(json["type"], "reply");
+        assert_eq!(json["id"], 3);
+        assert_eq!(json["ok"], false);
+        assert_eq!(json["error"]["code"], "forbidden");
+        let back: ServerMessage = serde_json::from_value(json).unwrap();
+        assert_eq!(back, reply);
+        let event = ServerMessage::Event(EventMessage {
+            event: Event { t: 1.5, kind: crate::itvt::EventKind::TaskQueued { region: "2".into() } },
+        });
+        assert_eq!(
+            serde_json::to_string(&event).unwrap(),
+            r#"{"type":"event","t":1.5,"event":"task_queued","region":"2"}"#
+        );
+    }
+
+    #[test]
+    fn threshold_ranges_cover_every_field() {
+        let ranges = ThresholdRange::all();
+        assert_eq!(ranges.len(), 10);
+        let json = serde_json::to_string(&ranges).unwrap();
+        let back: Vec<ThresholdRange> = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, ranges);
+        assert!(ranges.iter().any(|r| r.field == "contact_force_n" && r.unit == "N" && r.max == 500.0));
+    }
+
+    #[test]
+    fn no_frame_panics_the_parser() {
+        // A crude fuzz over mutations of valid frames.
+        let seeds = [
+            r#"{"type":"set_thresholds","id":1,"thresholds":{"align_enter":0.7,"release_force_n":2}}"#,
+            r#"{"type":"sim_control","action":"step","periods":10}"#,
+            r#"{"type":"auth","token":"abc"}"#,
+        ];
+        let junk = ["", "null", "1e999", "-", "{", "}", "\"", "[]", "true", "\u{0}", "💥"];
+        for seed in seeds {
+            for cut in 0..seed.len() {
+                if seed.is_char_boundary(cut) {
+                    for j in junk {
+                        let frame = format!("{}{}{}", &seed[..cut], j, &seed[cut..]);
+                        let _ = parse_client_message(&frame);
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! Golden files for the websocket protocol: one example of each message,
+//! built here and compared with `docs/protocol/*.json` byte for byte, so that
+//! a change of the wire format is always a deliberate one (and the examples
+//! in the documentation are always true). Run with `BLESS=1` to rewrite them
+//! after an intended change, and say so in `docs/protocol.md`.
+
+use std::path::PathBuf;
+
+use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
+use tandem_shared::itvt::{Event, EventKind, Mode, Timers, Tree};
+use tandem_shared::protocol::*;
+use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::thresholds::Thresholds;
+
+fn golden(name: &str, message: &impl serde::Serialize) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/protocol").join(name);
+    let text = serde_json::to_string_pretty(message).unwrap() + "\n";
+    if std::env::var_os("BLESS").is_some() {
+        std::fs::write(&path, &text).unwrap();
+        return;
+    }
+    let stored = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}; run with BLESS=1 to create it", path.display()));
+    assert_eq!(stored, text, "{} changed; if intended, run with BLESS=1", path.display());
+}
+
+#[test]
+fn hello() {
+    let cell = Workcell::default();
+    let message = ServerMessage::Hello(Box::new(Hello {
+        protocol: PROTOCOL_VERSION,
+        role: Role::Observer,
+        simulated: true,
+        workcell: WorkcellLayout {
+            regions: cell.region.clone(),
+            cameras: cell
+                .camera
+                .iter()
+                .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
+                .collect(),
+        },
+        trees: Trees {
+            it: build_it_tree(&cell.region, ITVT_KAPPA).unwrap().to_spec(),
+            vt: build_vt_tree(&cell.region, ITVT_KAPPA).unwrap().to_spec(),
+        },
+        thresholds: Thresholds::default(),
+        threshold_ranges: ThresholdRange::all(),
+        state_rate_hz: 30.0,
+    }));
+    golden("hello.json", &message);
+}
+
+#[test]
+fn state() {
+    let message = ServerMessage::State(Box::new(StateFrame {
+        seq: 41,
+        t: 12.5,
+        wrist: Some([0.45, -0.1, 0.09]),
+        detections: vec![DetectionReport { camera: "top".into(), stamp: 12.45, position: [0.452, -0.101, 0.094] }],
+        end_effector: [0.3, 0.05, 0.3],
+        joints: JointState { position: [3.1, -1.4, 1.6, -1.77, -1.57, 0.0], velocity: [0.0; 6] },
+        tree: Tree::It,
+        mode: Mode::Coexistence,
+        posteriors: vec![
+            ("coexistence".into(), 0.97),
+            ("0".into(), 0.01),
+            ("1".into(), 0.93),
+            ("2".into(), 0.01),
+            ("3".into(), 0.01),
+            ("prep".into(), 0.01),
+            ("cooperation".into(), 0.03),
+            ("failure_recovery".into(), 0.03),
+        ],
+        timers: Timers {
+            alignment_region: Some("1".into()),
+            alignment_s: 1.2,
+            aligning: None,
+            cooperation_s: 0.0,
+            abnormal_s: 0.0,
+            release_s: 0.0,
+        },
+        queue: vec!["2".into()],
+        forces: vec![ForceSample { t: 12.498, force_n: 0.4 }, ForceSample { t: 12.5, force_n: 0.3 }],
+        estopped: false,
+        dropped: 0,
+        truth: Some(Truth { task: "1".into(), cooperation: false, activity: "aligning 1".into() }),
+    }));
+    golden("state.json", &message);
+}
+
+#[test]
+fn event_thresholds_and_replies() {
+    golden(
+        "event.json",
+        &ServerMessage::Event(EventMessage {
+            event: Event { t: 14.1, kind: EventKind::AlignmentStarted { region: "1".into() } },
+        }),
+    );
+    golden(
+        "thresholds.json",
+        &ServerMessage::Thresholds(ThresholdsMessage {
+            thresholds: Thresholds { align_dwell_s: 2.5, ..Thresholds::default() },
+            changed_by: "operator@127.0.0.1:50122".into(),
+            t: 30.0,
+        }),
+    );
+    golden("reply_ok.json", &ServerMessage::Reply(Reply::ok(Some(7))));
+    let error =
+        parse_client_message(r#"{"type":"set_thresholds","id":8,"thresholds":{"coop_enter":1.5}}"#).unwrap_err();
+    golden("reply_error.json", &ServerMessage::Reply(Reply::error(Some(8), error)));
+}
+
+#[test]
+fn client_commands() {
+    let commands = vec![
+        ClientMessage::Auth { id: Some(1), token: "s3cret".into() },
+        ClientMessage::SetThresholds {
+            id: Some(2),
+            thresholds: ThresholdsPatch { align_dwell_s: Some(2.5), ..Default::default() },
+        },
+        ClientMessage::Estop { id: Some(3) },
+        ClientMessage::Resume { id: Some(4) },
+        ClientMessage::ResetTrial { id: Some(5) },
+        ClientMessage::SimControl { id: Some(6), action: SimAction::Speed, periods: None, factor: Some(2.0) },
+        ClientMessage::Subscribe { id: Some(7), state_rate_hz: 10.0 },
+    ];
+    // Every example parses back to itself through the real parser.
+    for command in &commands {
+        let text = serde_json::to_string(command).unwrap();
+        assert_eq!(&parse_client_message(&text).unwrap(), command, "{text}");
+    }
+    golden("commands.json", &commands);
+}
