@@ -9,6 +9,8 @@ mod commands;
 mod config;
 mod format;
 mod input;
+#[allow(dead_code)] // the live runtime is used by its tests until `tandem serve` wraps it
+mod live;
 mod plots;
 
 use std::io::{BufWriter, Write};

@@ -252,7 +252,7 @@ impl AlignmentMonitor {
 }
 
 /// The state of every timer, for display.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timers {
     /// The region whose alignment timer runs, and for how long (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -130,7 +130,10 @@ pub struct World {
     tick_events: Vec<Event>,
     events: Vec<Event>,
     trace: Vec<TraceFrame>,
+    /// The camera reports of the last tracking tick.
     points: Vec<CameraPoint>,
+    /// While true, every joint velocity command is zero.
+    estopped: bool,
 }
 
 impl World {
@@ -200,6 +203,7 @@ impl World {
             events: Vec::new(),
             trace: Vec::new(),
             points: Vec::new(),
+            estopped: false,
         })
     }
 
@@ -238,6 +242,37 @@ impl World {
 
     pub fn regions(&self) -> &[Region] {
         &self.regions
+    }
+
+    /// Holds (or releases) the robot: while held, every joint velocity
+    /// command is zero from the next control period on. The world goes on.
+    pub fn set_estop(&mut self, estopped: bool) {
+        self.estopped = estopped;
+    }
+
+    pub fn estopped(&self) -> bool {
+        self.estopped
+    }
+
+    /// Replaces the decision flow's thresholds from the next tracking step.
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::thresholds::ThresholdError> {
+        match &mut self.itvt {
+            Some(itvt) => itvt.set_thresholds(thresholds),
+            None => thresholds.validate(),
+        }
+    }
+
+    /// The camera reports of the last tracking tick, in the base frame.
+    pub fn detections(&self) -> impl Iterator<Item = (&str, crate::sim::fusion::Detection)> + '_ {
+        self.points.iter().map(|p| {
+            let camera = &self.cameras[p.camera];
+            (camera.config.name.as_str(), to_detection(camera.pose(), &camera.config.covariance_camera(), p))
+        })
+    }
+
+    /// The fused wrist, while the track is fresh.
+    pub fn fused_wrist(&self) -> Option<Point3<f64>> {
+        self.fused_wrist.filter(|(at, _)| self.t() - at < WRIST_STALE_S).map(|(_, p)| p)
     }
 
     /// What the simulated human is doing, in a few words.
@@ -433,6 +468,9 @@ impl World {
             speed_scaling: 1.0,
         };
         self.qd = self.controller.step(&input);
+        if self.estopped {
+            self.qd = Joints::zeros();
+        }
         self.controller.take_completed();
         self.q += self.qd * CONTROL_PERIOD_S;
     }
@@ -496,6 +534,31 @@ mod tests {
                 assert_ne!(seeds[i], seeds[j]);
             }
         }
+    }
+
+    #[test]
+    fn an_estop_stops_every_joint_in_the_next_period_and_resume_restores_motion() {
+        let spec = TrialSpec { system: System::HitItvt, seed: 4, index: 0, record: false };
+        let mut world = World::new(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
+        // Run until the robot moves.
+        while world.joint_velocities().amax() < 0.05 {
+            world.step();
+            assert!(world.t() < 60.0, "the robot never moved");
+        }
+        world.set_estop(true);
+        let q = *world.joints();
+        for _ in 0..500 {
+            world.step();
+            assert_eq!(*world.joint_velocities(), Joints::zeros());
+        }
+        assert_eq!(*world.joints(), q, "held in place");
+        world.set_estop(false);
+        let mut moved = false;
+        for _ in 0..5000 {
+            world.step();
+            moved |= world.joint_velocities().amax() > 0.0;
+        }
+        assert!(moved, "motion resumes");
     }
 
     #[test]

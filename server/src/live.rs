@@ -1,0 +1,450 @@
+//! The live simulated workcell: a [`World`] stepped in real time on its own
+//! thread, at the UR5e's 500 Hz, taking commands and publishing its state.
+//! This is the core that `tandem serve` puts a network around.
+//!
+//! Data flow: commands (one channel, typed and validated) → the control
+//! thread → state frames (a latest-value cell, 30 Hz of simulated time) and
+//! events and threshold changes (a broadcast) → readers.
+//!
+//! Real-time rules: the control thread never waits on a reader. It only
+//! polls its command channel (`try_recv`), publishes a frame by swapping a
+//! pointer (`arc-swap`: lock-free for readers and writer), and sends on a
+//! broadcast channel that never blocks (a reader that falls behind loses the
+//! oldest messages and is told how many).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use arc_swap::ArcSwapOption;
+use tandem_shared::Thresholds;
+use tandem_shared::cell::names;
+use tandem_shared::itvt::{Event, Mode, Tree};
+use tandem_shared::protocol::{
+    DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
+    ThresholdsPatch, Truth,
+};
+use tandem_shared::sim::controller::System;
+use tandem_shared::sim::human::Intent;
+use tandem_shared::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S, TrialSpec};
+use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::sim::world::World;
+use tokio::sync::broadcast;
+
+/// What the live workcell is built from.
+#[derive(Debug, Clone)]
+pub struct LiveConfig {
+    pub cell: Workcell,
+    pub thresholds: Thresholds,
+    pub system: System,
+    pub seed: u64,
+}
+
+/// A command for the control thread. Validated there as well: the thread
+/// trusts no caller.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    SetThresholds {
+        patch: ThresholdsPatch,
+        by: String,
+    },
+    Estop,
+    Resume,
+    ResetTrial,
+    Pause,
+    Play,
+    /// Advance this many control periods while paused.
+    Step(u32),
+    /// Run at this multiple of real time.
+    Speed(f64),
+}
+
+/// What the control thread broadcasts besides state frames.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Published {
+    Event(Event),
+    Thresholds(ThresholdsMessage),
+}
+
+struct Request {
+    command: Command,
+    reply: Sender<Result<(), ProtocolError>>,
+}
+
+/// Capacity of the broadcast of events: a reader more than this far behind
+/// loses the oldest.
+const PUBLISHED_CAPACITY: usize = 4096;
+
+/// Handle to the running control thread.
+pub struct Live {
+    requests: Sender<Request>,
+    latest: Arc<ArcSwapOption<StateFrame>>,
+    published: broadcast::Sender<Published>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Live {
+    /// Builds the world and starts its control thread.
+    pub fn start(config: LiveConfig) -> anyhow::Result<Live> {
+        let world = new_world(&config, 0)?;
+        let (requests, inbox) = mpsc::channel();
+        let latest = Arc::new(ArcSwapOption::empty());
+        let (published, _) = broadcast::channel(PUBLISHED_CAPACITY);
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut control = ControlLoop {
+            config,
+            world,
+            trial: 0,
+            inbox,
+            latest: latest.clone(),
+            published: published.clone(),
+            stop: stop.clone(),
+            speed: 1.0,
+            paused: false,
+            pending_steps: 0,
+            forces: Vec::new(),
+            seq: 0,
+            next_frame_t: 0.0,
+        };
+        let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || control.run())?;
+        Ok(Live { requests, latest, published, stop, thread: Some(thread) })
+    }
+
+    /// Sends a command and waits (briefly) for the control thread's answer.
+    pub fn command(&self, command: Command) -> Result<(), ProtocolError> {
+        let (reply, answer) = mpsc::channel();
+        let unavailable = || ProtocolError::new(ErrorCode::Unavailable, "the control loop is not running");
+        self.requests.send(Request { command, reply }).map_err(|_| unavailable())?;
+        answer.recv_timeout(Duration::from_secs(2)).map_err(|_| unavailable())?
+    }
+
+    /// The newest state frame.
+    pub fn latest(&self) -> Option<Arc<StateFrame>> {
+        // Lock-free: readers never hold up the control thread.
+        self.latest.load_full()
+    }
+
+    /// Events and threshold changes from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Published> {
+        self.published.subscribe()
+    }
+
+    /// Stops the control thread: the robot is commanded to zero first.
+    pub fn shutdown(mut self) {
+        self.stop_thread();
+    }
+
+    fn stop_thread(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        self.stop_thread();
+    }
+}
+
+fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
+    let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
+    World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The control thread's state.
+struct ControlLoop {
+    config: LiveConfig,
+    world: World,
+    trial: u64,
+    inbox: Receiver<Request>,
+    latest: Arc<ArcSwapOption<StateFrame>>,
+    published: broadcast::Sender<Published>,
+    stop: Arc<AtomicBool>,
+    speed: f64,
+    paused: bool,
+    pending_steps: u32,
+    /// Force samples since the last frame.
+    forces: Vec<ForceSample>,
+    seq: u64,
+    next_frame_t: f64,
+}
+
+/// Sleep this close to a deadline, then spin: thread sleeps overshoot by
+/// tens of microseconds, a 500 Hz loop cannot afford more.
+const SPIN_BEFORE_DEADLINE: Duration = Duration::from_micros(300);
+
+impl ControlLoop {
+    fn run(&mut self) {
+        let mut deadline = Instant::now();
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                // Zero velocity before leaving.
+                self.world.set_estop(true);
+                self.step();
+                self.publish_frame();
+                return;
+            }
+            self.serve_requests();
+            let running = !self.paused || self.pending_steps > 0;
+            if !running {
+                std::thread::sleep(Duration::from_millis(1));
+                deadline = Instant::now();
+                continue;
+            }
+            self.pending_steps = self.pending_steps.saturating_sub(1);
+            self.step();
+            if self.world.done() {
+                // The human has finished: the next trial starts.
+                self.trial += 1;
+                if let Ok(world) = new_world(&self.config, self.trial) {
+                    let estopped = self.world.estopped();
+                    self.world = world;
+                    self.world.set_estop(estopped);
+                    self.next_frame_t = 0.0;
+                }
+            }
+            if !self.paused {
+                deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
+                wait_until(deadline);
+                // Never try to catch up more than 0.1 s: a late loop resyncs.
+                let now = Instant::now();
+                if now > deadline + Duration::from_millis(100) {
+                    deadline = now;
+                }
+            }
+        }
+    }
+
+    fn step(&mut self) {
+        let events = self.world.step().to_vec();
+        if let Some(state) = self.world.state() {
+            self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
+        }
+        for event in events {
+            let _ = self.published.send(Published::Event(event));
+        }
+        if self.world.t() + 1e-12 >= self.next_frame_t {
+            self.next_frame_t += TRACKING_PERIOD_S;
+            self.publish_frame();
+        }
+    }
+
+    fn serve_requests(&mut self) {
+        loop {
+            match self.inbox.try_recv() {
+                Ok(request) => {
+                    let answer = self.apply(request.command);
+                    let _ = request.reply.send(answer);
+                }
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
+            }
+        }
+    }
+
+    fn apply(&mut self, command: Command) -> Result<(), ProtocolError> {
+        match command {
+            Command::SetThresholds { patch, by } => {
+                let current = self.world.itvt().map_or(self.config.thresholds, |i| *i.thresholds());
+                let next = patch.apply(&current)?;
+                self.world.set_thresholds(next)?;
+                self.config.thresholds = next;
+                let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.world.t() };
+                let _ = self.published.send(Published::Thresholds(message));
+            }
+            Command::Estop => self.world.set_estop(true),
+            Command::Resume => self.world.set_estop(false),
+            Command::ResetTrial => {
+                let estopped = self.world.estopped();
+                self.world = new_world(&self.config, self.trial)
+                    .map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))?;
+                self.world.set_estop(estopped);
+                self.next_frame_t = 0.0;
+            }
+            Command::Pause => self.paused = true,
+            Command::Play => {
+                self.paused = false;
+                self.pending_steps = 0;
+            }
+            Command::Step(periods) => {
+                if !self.paused {
+                    return Err(ProtocolError::new(ErrorCode::Unavailable, "step needs a paused simulation"));
+                }
+                self.pending_steps = self.pending_steps.saturating_add(periods);
+            }
+            Command::Speed(factor) => {
+                let (lo, hi) = SPEED_RANGE;
+                if !(factor.is_finite() && (lo..=hi).contains(&factor)) {
+                    return Err(ProtocolError::out_of_range("factor", factor, format!("[{lo}, {hi}]")));
+                }
+                self.speed = factor;
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_frame(&mut self) {
+        let frame = Arc::new(self.frame());
+        self.seq += 1;
+        self.latest.store(Some(frame));
+    }
+
+    /// The protocol's view of the world now.
+    fn frame(&mut self) -> StateFrame {
+        let world = &self.world;
+        let state = world.state();
+        let (tree, mode, posteriors, timers, queue) = match world.itvt() {
+            Some(itvt) => {
+                let s = itvt.snapshot();
+                (s.tree, s.mode, s.posteriors, s.timers, s.queue)
+            }
+            None => (Tree::It, Mode::Guidance, Vec::new(), tandem_shared::itvt::Timers::default(), Vec::new()),
+        };
+        let labels = world.regions();
+        let truth = state.map(|s| Truth {
+            task: match s.human.intent {
+                Intent::Region(r) => labels[r].name.clone(),
+                Intent::Help => names::FAILURE_RECOVERY.to_owned(),
+            },
+            cooperation: s.human.intent == Intent::Help,
+            activity: world.human_activity(),
+        });
+        StateFrame {
+            seq: self.seq,
+            t: state.map_or(0.0, |s| s.t),
+            wrist: world.fused_wrist().map(|p| p.coords.into()),
+            detections: world
+                .detections()
+                .map(|(camera, d)| DetectionReport {
+                    camera: camera.to_owned(),
+                    stamp: d.stamp,
+                    position: d.position.coords.into(),
+                })
+                .collect(),
+            end_effector: state.map_or([0.0; 3], |s| s.tool.coords.into()),
+            joints: JointState { position: (*world.joints()).into(), velocity: (*world.joint_velocities()).into() },
+            tree,
+            mode,
+            posteriors,
+            timers,
+            queue,
+            forces: std::mem::take(&mut self.forces),
+            estopped: world.estopped(),
+            dropped: 0,
+            truth,
+        }
+    }
+}
+
+fn wait_until(deadline: Instant) {
+    let now = Instant::now();
+    if deadline <= now {
+        return;
+    }
+    if deadline - now > SPIN_BEFORE_DEADLINE {
+        std::thread::sleep(deadline - now - SPIN_BEFORE_DEADLINE);
+    }
+    while Instant::now() < deadline {
+        std::hint::spin_loop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn live(speed: f64) -> Live {
+        let live = Live::start(LiveConfig {
+            cell: Workcell::default(),
+            thresholds: Thresholds::default(),
+            system: System::HitItvt,
+            seed: 1,
+        })
+        .unwrap();
+        live.command(Command::Speed(speed)).unwrap();
+        live
+    }
+
+    /// Waits (bounded) until a frame satisfies `ok`.
+    fn wait_for(live: &Live, what: &str, ok: impl Fn(&StateFrame) -> bool) -> Arc<StateFrame> {
+        let start = Instant::now();
+        loop {
+            if let Some(frame) = live.latest()
+                && ok(&frame)
+            {
+                return frame;
+            }
+            assert!(start.elapsed() < Duration::from_secs(20), "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn frames_flow_with_time_and_the_robot_moves() {
+        let live = live(10.0);
+        let first = wait_for(&live, "a first frame", |_| true);
+        let later = wait_for(&live, "5 s of simulated time", |f| f.t > first.t + 5.0);
+        assert!(later.seq > first.seq);
+        assert_eq!(later.posteriors.len(), 8, "every IT node but the root");
+        assert!(later.truth.is_some());
+        assert!(!later.forces.is_empty(), "500 Hz force samples batched into frames");
+        live.shutdown();
+    }
+
+    #[test]
+    fn estop_zeroes_every_joint_and_resume_restores_motion() {
+        let live = live(10.0);
+        wait_for(&live, "the robot to move", |f| f.joints.velocity.iter().any(|v| v.abs() > 0.02));
+        live.command(Command::Estop).unwrap();
+        let held = wait_for(&live, "an e-stopped frame", |f| f.estopped);
+        assert_eq!(held.joints.velocity, [0.0; 6]);
+        let later = wait_for(&live, "time to pass", |f| f.t > held.t + 1.0);
+        assert_eq!(later.joints.velocity, [0.0; 6], "held while e-stopped");
+        assert_eq!(later.joints.position, held.joints.position);
+        live.command(Command::Resume).unwrap();
+        wait_for(&live, "motion after resume", |f| !f.estopped && f.joints.velocity.iter().any(|v| v.abs() > 0.0));
+        live.shutdown();
+    }
+
+    #[test]
+    fn threshold_changes_are_validated_applied_and_published() {
+        let live = live(1.0);
+        let mut published = live.subscribe();
+        let patch = ThresholdsPatch { align_dwell_s: Some(3.0), ..Default::default() };
+        live.command(Command::SetThresholds { patch, by: "test".into() }).unwrap();
+        let message = loop {
+            if let Published::Thresholds(m) = published.blocking_recv().unwrap() {
+                break m;
+            }
+        };
+        assert_eq!(message.thresholds.align_dwell_s, 3.0);
+        assert_eq!(message.changed_by, "test");
+        let bad = ThresholdsPatch { release_force_n: Some(50.0), ..Default::default() };
+        let error = live.command(Command::SetThresholds { patch: bad, by: "test".into() }).unwrap_err();
+        assert_eq!(error.field.as_deref(), Some("release_force_n"));
+        live.shutdown();
+    }
+
+    #[test]
+    fn pause_holds_time_and_step_advances_exactly() {
+        let live = live(1.0);
+        wait_for(&live, "a first frame", |_| true);
+        live.command(Command::Pause).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let paused = live.latest().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(live.latest().unwrap().seq, paused.seq, "no frames while paused");
+        // 1 s of simulated time is 500 periods and 30 frames.
+        live.command(Command::Step(500)).unwrap();
+        let stepped = wait_for(&live, "the steps", |f| f.seq >= paused.seq + 30);
+        assert!((stepped.t - paused.t - 1.0).abs() < 0.05, "{} -> {}", paused.t, stepped.t);
+        assert!(live.command(Command::Speed(1000.0)).is_err());
+        live.command(Command::Play).unwrap();
+        assert!(live.command(Command::Step(1)).is_err(), "step needs a pause");
+        live.shutdown();
+    }
+}
