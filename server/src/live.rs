@@ -18,6 +18,7 @@ use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use arc_swap::ArcSwap;
 use arc_swap::ArcSwapOption;
 use tandem_shared::Thresholds;
 use tandem_shared::cell::names;
@@ -31,7 +32,7 @@ use tandem_shared::sim::human::Intent;
 use tandem_shared::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S, TrialSpec};
 use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::sim::world::World;
-use tokio::sync::broadcast;
+use tokio::sync::{broadcast, oneshot};
 
 /// What the live workcell is built from.
 #[derive(Debug, Clone)]
@@ -70,8 +71,11 @@ pub enum Published {
 
 struct Request {
     command: Command,
-    reply: Sender<Result<(), ProtocolError>>,
+    reply: oneshot::Sender<Result<(), ProtocolError>>,
 }
+
+/// How long a caller waits for the control thread to answer a command.
+const COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// Capacity of the broadcast of events: a reader more than this far behind
 /// loses the oldest.
@@ -81,7 +85,11 @@ const PUBLISHED_CAPACITY: usize = 4096;
 pub struct Live {
     requests: Sender<Request>,
     latest: Arc<ArcSwapOption<StateFrame>>,
+    thresholds: Arc<ArcSwap<Thresholds>>,
     published: broadcast::Sender<Published>,
+    /// The sequence number of each new frame: a wake-up for readers, who
+    /// then load the newest frame. A reader that lags just skips frames.
+    frames: broadcast::Sender<u64>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -94,7 +102,11 @@ impl Live {
         let latest = Arc::new(ArcSwapOption::empty());
         let (published, _) = broadcast::channel(PUBLISHED_CAPACITY);
         let stop = Arc::new(AtomicBool::new(false));
+        let thresholds = Arc::new(ArcSwap::from_pointee(config.thresholds));
+        let (frames, _) = broadcast::channel(4);
         let mut control = ControlLoop {
+            thresholds: thresholds.clone(),
+            frames: frames.clone(),
             config,
             world,
             trial: 0,
@@ -110,15 +122,46 @@ impl Live {
             next_frame_t: 0.0,
         };
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || control.run())?;
-        Ok(Live { requests, latest, published, stop, thread: Some(thread) })
+        Ok(Live { requests, latest, thresholds, published, frames, stop, thread: Some(thread) })
+    }
+
+    fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
+        let (reply, answer) = oneshot::channel();
+        self.requests.send(Request { command, reply }).map_err(|_| not_running())?;
+        Ok(answer)
     }
 
     /// Sends a command and waits (briefly) for the control thread's answer.
+    /// For threads (the tests); async code uses [`Live::command_async`].
+    #[cfg(test)]
     pub fn command(&self, command: Command) -> Result<(), ProtocolError> {
-        let (reply, answer) = mpsc::channel();
-        let unavailable = || ProtocolError::new(ErrorCode::Unavailable, "the control loop is not running");
-        self.requests.send(Request { command, reply }).map_err(|_| unavailable())?;
-        answer.recv_timeout(Duration::from_secs(2)).map_err(|_| unavailable())?
+        let answer = self.send(command)?;
+        let start = Instant::now();
+        let mut answer = answer;
+        loop {
+            match answer.try_recv() {
+                Ok(result) => return result,
+                Err(oneshot::error::TryRecvError::Closed) => return Err(not_running()),
+                Err(oneshot::error::TryRecvError::Empty) if start.elapsed() > COMMAND_TIMEOUT => {
+                    return Err(not_running());
+                }
+                Err(oneshot::error::TryRecvError::Empty) => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+    }
+
+    /// Sends a command and awaits the control thread's answer.
+    pub async fn command_async(&self, command: Command) -> Result<(), ProtocolError> {
+        let answer = self.send(command)?;
+        match tokio::time::timeout(COMMAND_TIMEOUT, answer).await {
+            Ok(Ok(result)) => result,
+            _ => Err(not_running()),
+        }
+    }
+
+    /// The thresholds in force.
+    pub fn thresholds(&self) -> Thresholds {
+        **self.thresholds.load()
     }
 
     /// The newest state frame.
@@ -130,6 +173,11 @@ impl Live {
     /// Events and threshold changes from now on.
     pub fn subscribe(&self) -> broadcast::Receiver<Published> {
         self.published.subscribe()
+    }
+
+    /// A wake-up (the frame's `seq`) each time a new frame is published.
+    pub fn subscribe_frames(&self) -> broadcast::Receiver<u64> {
+        self.frames.subscribe()
     }
 
     /// Stops the control thread: the robot is commanded to zero first.
@@ -151,6 +199,10 @@ impl Drop for Live {
     }
 }
 
+fn not_running() -> ProtocolError {
+    ProtocolError::new(ErrorCode::Unavailable, "the control loop is not running")
+}
+
 fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
     let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
     World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))
@@ -163,7 +215,9 @@ struct ControlLoop {
     trial: u64,
     inbox: Receiver<Request>,
     latest: Arc<ArcSwapOption<StateFrame>>,
+    thresholds: Arc<ArcSwap<Thresholds>>,
     published: broadcast::Sender<Published>,
+    frames: broadcast::Sender<u64>,
     stop: Arc<AtomicBool>,
     speed: f64,
     paused: bool,
@@ -253,6 +307,7 @@ impl ControlLoop {
                 let next = patch.apply(&current)?;
                 self.world.set_thresholds(next)?;
                 self.config.thresholds = next;
+                self.thresholds.store(Arc::new(next));
                 let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.world.t() };
                 let _ = self.published.send(Published::Thresholds(message));
             }
@@ -289,8 +344,10 @@ impl ControlLoop {
 
     fn publish_frame(&mut self) {
         let frame = Arc::new(self.frame());
+        let seq = frame.seq;
         self.seq += 1;
         self.latest.store(Some(frame));
+        let _ = self.frames.send(seq);
     }
 
     /// The protocol's view of the world now.

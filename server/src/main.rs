@@ -9,9 +9,9 @@ mod commands;
 mod config;
 mod format;
 mod input;
-#[allow(dead_code)] // the live runtime is used by its tests until `tandem serve` wraps it
 mod live;
 mod plots;
+mod serve;
 
 use std::io::{BufWriter, Write};
 use std::process::ExitCode;
@@ -34,6 +34,8 @@ enum Command {
     Itvt(commands::itvt::ItvtArgs),
     /// Run the paper's experiment on the simulated workcell; prints Table I.
     Eval(commands::eval::EvalArgs),
+    /// Serve the live system (the simulated workcell) with its API and operator UI.
+    Serve(serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +46,10 @@ fn main() -> ExitCode {
         Command::Track(args) => commands::track::run(args, &mut out),
         Command::Itvt(args) => commands::itvt::run(args, &mut out),
         Command::Eval(args) => commands::eval::run(args, &mut out),
+        Command::Serve(args) => {
+            init_logging();
+            serve::run(args)
+        }
     }
     .and_then(|()| Ok(out.flush()?));
     match result {
@@ -55,6 +61,12 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Logs to stderr; `RUST_LOG` sets the level (default `info`).
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 
 fn is_broken_pipe(error: &anyhow::Error) -> bool {

@@ -1,0 +1,170 @@
+//! `tandem serve`: the live system (the simulated workcell by default) with
+//! its websocket API, REST API and the operator UI on one port.
+//!
+//! Data flow: [`crate::live::Live`] (its own 500 Hz thread) → this tokio
+//! runtime → clients. Commands come back through one typed path:
+//! [`tandem_shared::protocol::parse_client_message`] → role check →
+//! `Live::command_async`.
+
+mod rest;
+mod ws;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, anyhow};
+use axum::Router;
+use axum::routing::get;
+use axum::serve::ListenerExt;
+use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
+use tandem_shared::protocol::{CameraLayout, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::sim::controller::System;
+use tandem_shared::sim::workcell::Workcell;
+use tower_http::services::ServeDir;
+
+use crate::config::{load_thresholds, load_workcell};
+use crate::live::{Live, LiveConfig};
+
+/// Kernel send buffer of each connection: about ten state frames.
+const SEND_BUFFER_BYTES: usize = 32 * 1024;
+
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// Run on the simulated workcell (the default).
+    #[arg(long, conflicts_with = "ros")]
+    pub sim: bool,
+    /// Run with a real UR5e and cameras over ROS 2 (not yet available).
+    #[arg(long)]
+    pub ros: bool,
+    /// Address to listen on; loopback unless told otherwise. Port 0 picks a free one.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// Workcell file (TOML); defaults to the paper's layout.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Thresholds (TOML); any left out keep the paper's values.
+    #[arg(long, value_name = "T.toml")]
+    pub thresholds: Option<PathBuf>,
+    /// Seed of the simulated workcell.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where sessions are recorded (recording is not yet available).
+    #[arg(long, default_value = "sessions")]
+    pub sessions: PathBuf,
+    /// The operator token; generated if not given.
+    #[arg(long)]
+    pub operator_token: Option<String>,
+    /// Origins allowed on the websocket besides the server's own.
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    pub allowed_origins: Vec<String>,
+    /// Folder of the operator UI.
+    #[arg(long, default_value = "static")]
+    pub static_dir: PathBuf,
+}
+
+/// What every handler shares.
+pub struct AppState {
+    pub live: Live,
+    pub token: String,
+    pub layout: WorkcellLayout,
+    pub trees: Trees,
+    pub threshold_ranges: Vec<ThresholdRange>,
+    pub allowed_origins: Vec<String>,
+    pub cell: Workcell,
+    pub started: std::time::Instant,
+}
+
+pub fn run(args: &ServeArgs) -> Result<()> {
+    if args.ros {
+        return Err(anyhow!("--ros is not available yet: the ROS 2 bridge is a later issue; run with --sim"));
+    }
+    let cell = match &args.config {
+        Some(path) => load_workcell(path)?,
+        None => Workcell::default(),
+    };
+    let thresholds = load_thresholds(args.thresholds.as_deref())?;
+    let token = match &args.operator_token {
+        Some(token) if token.len() >= 8 => token.clone(),
+        Some(_) => return Err(anyhow!("--operator-token must be at least 8 characters")),
+        None => generate_token()?,
+    };
+    let base = cell.in_base_frame();
+    let layout = WorkcellLayout {
+        regions: base.region.clone(),
+        cameras: base
+            .camera
+            .iter()
+            .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
+            .collect(),
+    };
+    let trees = Trees {
+        it: build_it_tree(&base.region, ITVT_KAPPA)?.to_spec(),
+        vt: build_vt_tree(&base.region, ITVT_KAPPA)?.to_spec(),
+    };
+    let live = Live::start(LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed })?;
+    let state = Arc::new(AppState {
+        live,
+        token,
+        layout,
+        trees,
+        threshold_ranges: ThresholdRange::all(),
+        allowed_origins: args.allowed_origins.clone(),
+        cell,
+        started: std::time::Instant::now(),
+    });
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(serve(state, args))
+}
+
+async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
+    let listener =
+        tokio::net::TcpListener::bind(args.bind).await.with_context(|| format!("cannot listen on {}", args.bind))?;
+    let address = listener.local_addr()?;
+    let listener = listener.tap_io(|tcp| {
+        // Small kernel buffers: a client that stops reading pushes back on its
+        // writer within a fraction of a second, and then skips to the newest
+        // frame instead of receiving seconds of stale ones later.
+        let _ = tcp.set_nodelay(true);
+        let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
+    });
+    // The first line is the URL, so that scripts and tests can find the port.
+    println!("http://{address}/");
+    println!("operator token: {}", state.token);
+    tracing::info!(%address, "serving the simulated workcell");
+    let app = router(state.clone(), &args.static_dir);
+    axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
+        .with_graceful_shutdown(async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
+        .await?;
+    // Ctrl-C: the robot to zero velocity, then stop the loop.
+    let _ = state.live.command_async(crate::live::Command::Estop).await;
+    match Arc::try_unwrap(state) {
+        Ok(state) => state.live.shutdown(),
+        Err(_) => tracing::warn!("connections still open at shutdown; the control loop stops with the process"),
+    }
+    Ok(())
+}
+
+fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
+    Router::new()
+        .route("/ws", get(ws::upgrade))
+        .route("/api/health", get(rest::health))
+        .route("/api/config", get(rest::config))
+        .route("/api/thresholds", get(rest::get_thresholds).put(rest::put_thresholds))
+        .fallback_service(ServeDir::new(static_dir).fallback(get(rest::no_ui)))
+        .with_state(state)
+}
+
+fn generate_token() -> Result<String> {
+    let mut bytes = [0u8; 16];
+    getrandom::fill(&mut bytes).map_err(|e| anyhow!("cannot draw a random operator token: {e}"))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Compares tokens in time independent of where they differ.
+pub fn token_matches(expected: &str, given: &str) -> bool {
+    let (a, b) = (expected.as_bytes(), given.as_bytes());
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}

@@ -1,0 +1,69 @@
+//! The REST API: health, configuration and thresholds. Changes need the
+//! operator token as `Authorization: Bearer <token>`.
+
+use std::sync::Arc;
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode};
+use axum::response::{Html, IntoResponse, Response};
+use serde_json::json;
+use tandem_shared::protocol::{ErrorCode, ProtocolError, ThresholdsPatch};
+
+use super::{AppState, token_matches};
+use crate::live::Command;
+
+pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
+    let frame = state.live.latest();
+    Json(json!({
+        "status": if frame.is_some() { "ok" } else { "starting" },
+        "t": frame.as_ref().map(|f| f.t),
+        "estopped": frame.as_ref().is_some_and(|f| f.estopped),
+        "uptime_s": state.started.elapsed().as_secs_f64(),
+    }))
+}
+
+pub async fn config(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
+    Json(json!({
+        "simulated": true,
+        "workcell": state.cell,
+        "trees": state.trees,
+        "thresholds": state.live.thresholds(),
+        "threshold_ranges": state.threshold_ranges,
+    }))
+}
+
+pub async fn get_thresholds(State(state): State<Arc<AppState>>) -> Json<tandem_shared::Thresholds> {
+    Json(state.live.thresholds())
+}
+
+pub async fn put_thresholds(State(state): State<Arc<AppState>>, headers: HeaderMap, body: String) -> Response {
+    let bearer = headers
+        .get(axum::http::header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    if !bearer.is_some_and(|token| token_matches(&state.token, token)) {
+        let message = "PUT /api/thresholds needs the operator token: Authorization: Bearer <token>";
+        return error(StatusCode::FORBIDDEN, ProtocolError::new(ErrorCode::Forbidden, message));
+    }
+    let patch: ThresholdsPatch = match serde_json::from_str(&body) {
+        Ok(patch) => patch,
+        Err(e) => return error(StatusCode::BAD_REQUEST, ProtocolError::new(ErrorCode::BadField, e.to_string())),
+    };
+    match state.live.command_async(Command::SetThresholds { patch, by: "rest".into() }).await {
+        Ok(()) => Json(state.live.thresholds()).into_response(),
+        Err(e) => error(StatusCode::BAD_REQUEST, e),
+    }
+}
+
+/// The UI folder has no `index.html`: say how to build it.
+pub async fn no_ui() -> Response {
+    let page = "<!doctype html><title>Tandem</title><h1>The operator UI is not built</h1>\
+                <p>The server runs: the API is at <code>/api/health</code> and <code>/ws</code>. \
+                The Leptos UI is built into <code>static/</code> by the UI's setup step.</p>";
+    (StatusCode::SERVICE_UNAVAILABLE, Html(page)).into_response()
+}
+
+fn error(status: StatusCode, error: ProtocolError) -> Response {
+    (status, Json(json!({ "ok": false, "error": error }))).into_response()
+}

@@ -1,0 +1,205 @@
+//! One websocket session: `hello` first, then state frames, events and
+//! threshold changes; commands in, one reply each.
+//!
+//! Each session has its own writer task. A client that reads slowly only
+//! slows its own writer: it skips state frames (and is told how many in
+//! `dropped`), while events and replies wait for it in order.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{ConnectInfo, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
+use tandem_shared::protocol::{
+    ClientMessage, ErrorCode, EventMessage, Hello, MAX_CLIENT_MESSAGE_BYTES, PROTOCOL_VERSION, ProtocolError, Reply,
+    Role, ServerMessage, SimAction, parse_client_message,
+};
+use tokio::sync::{broadcast, mpsc, watch};
+
+use super::{AppState, token_matches};
+use crate::live::{Command, Published};
+
+/// Frames up to this size are read (and answered with `too_large` when over
+/// the protocol's 64 KiB); larger ones close the connection.
+const READ_LIMIT_BYTES: usize = 1 << 20;
+/// Replies waiting for a slow client.
+const REPLY_QUEUE: usize = 256;
+
+pub async fn upgrade(
+    ws: WebSocketUpgrade,
+    State(state): State<Arc<AppState>>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+) -> Response {
+    if let Err(reason) = check_origin(&headers, &state.allowed_origins) {
+        return (StatusCode::FORBIDDEN, reason).into_response();
+    }
+    ws.max_message_size(READ_LIMIT_BYTES)
+        .max_frame_size(READ_LIMIT_BYTES)
+        .on_upgrade(move |socket| session(socket, state, peer))
+}
+
+/// Browsers send `Origin`: it must be this server (or an allowed origin).
+/// Other clients (scripts, tests) send none and are let in.
+fn check_origin(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
+    let Some(origin) = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok()) else { return Ok(()) };
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
+    let own = [format!("http://{host}"), format!("https://{host}")];
+    if own.iter().any(|o| o == origin) || allowed.iter().any(|a| a == origin) {
+        Ok(())
+    } else {
+        Err(format!("origin {origin} is not allowed; start the server with --allow-origin {origin} to allow it"))
+    }
+}
+
+async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
+    let (sink, mut stream) = socket.split();
+    let (replies, reply_queue) = mpsc::channel(REPLY_QUEUE);
+    let (rate, rate_watch) = watch::channel(30.0f64);
+    let hello = ServerMessage::Hello(Box::new(Hello {
+        protocol: PROTOCOL_VERSION,
+        role: Role::Observer,
+        simulated: true,
+        workcell: state.layout.clone(),
+        trees: state.trees.clone(),
+        thresholds: state.live.thresholds(),
+        threshold_ranges: state.threshold_ranges.clone(),
+        state_rate_hz: 30.0,
+    }));
+    let writer = tokio::spawn(write_loop(
+        sink,
+        hello,
+        state.clone(),
+        state.live.subscribe(),
+        state.live.subscribe_frames(),
+        reply_queue,
+        rate_watch,
+    ));
+    let mut role = Role::Observer;
+    while let Some(Ok(message)) = stream.next().await {
+        let reply = match message {
+            Message::Text(text) => handle(text.as_str(), &mut role, &state, &rate, peer).await,
+            Message::Binary(_) => {
+                Reply::error(None, ProtocolError::new(ErrorCode::BadJson, "messages are JSON text frames, not binary"))
+            }
+            Message::Close(_) => break,
+            Message::Ping(_) | Message::Pong(_) => continue,
+        };
+        if replies.send(reply).await.is_err() {
+            break;
+        }
+    }
+    writer.abort();
+}
+
+/// One client frame → one reply.
+async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sender<f64>, peer: SocketAddr) -> Reply {
+    if text.len() > MAX_CLIENT_MESSAGE_BYTES {
+        let message = format!("a message of {} bytes is over the limit of {MAX_CLIENT_MESSAGE_BYTES}", text.len());
+        return Reply::error(None, ProtocolError::new(ErrorCode::TooLarge, message));
+    }
+    let command = match parse_client_message(text) {
+        Ok(command) => command,
+        Err(e) => return Reply::error(None, e),
+    };
+    let id = command.id();
+    if command.needs_operator() && *role != Role::Operator {
+        let kind = serde_json::to_value(&command).ok().and_then(|v| v["type"].as_str().map(str::to_owned));
+        return Reply::error(id, ProtocolError::forbidden(kind.as_deref().unwrap_or("this command")));
+    }
+    let live = match command {
+        ClientMessage::Auth { token, .. } => {
+            if token_matches(&state.token, &token) {
+                *role = Role::Operator;
+                return Reply::ok(id);
+            }
+            return Reply::error(id, ProtocolError::new(ErrorCode::BadToken, "wrong operator token"));
+        }
+        ClientMessage::Subscribe { state_rate_hz, .. } => {
+            let _ = rate.send(state_rate_hz);
+            return Reply::ok(id);
+        }
+        ClientMessage::SetThresholds { thresholds, .. } => {
+            Command::SetThresholds { patch: thresholds, by: format!("operator@{peer}") }
+        }
+        ClientMessage::Estop { .. } => Command::Estop,
+        ClientMessage::Resume { .. } => Command::Resume,
+        ClientMessage::ResetTrial { .. } => Command::ResetTrial,
+        ClientMessage::SimControl { action, periods, factor, .. } => match action {
+            SimAction::Pause => Command::Pause,
+            SimAction::Play => Command::Play,
+            SimAction::Step => Command::Step(periods.unwrap_or(1)),
+            SimAction::Speed => Command::Speed(factor.unwrap_or(1.0)),
+        },
+    };
+    match state.live.command_async(live).await {
+        Ok(()) => Reply::ok(id),
+        Err(e) => Reply::error(id, e),
+    }
+}
+
+type Sink = futures_util::stream::SplitSink<WebSocket, Message>;
+
+async fn send(sink: &mut Sink, message: &ServerMessage) -> bool {
+    match serde_json::to_string(message) {
+        Ok(text) => sink.send(Message::Text(text.into())).await.is_ok(),
+        Err(_) => true,
+    }
+}
+
+async fn write_loop(
+    mut sink: Sink,
+    hello: ServerMessage,
+    state: Arc<AppState>,
+    mut published: broadcast::Receiver<Published>,
+    mut frames: broadcast::Receiver<u64>,
+    mut replies: mpsc::Receiver<Reply>,
+    mut rate: watch::Receiver<f64>,
+) {
+    if !send(&mut sink, &hello).await {
+        return;
+    }
+    let (mut sent, mut dropped) = (0u64, 0u64);
+    let mut last_sent = tokio::time::Instant::now() - Duration::from_secs(1);
+    loop {
+        tokio::select! {
+            biased;
+            Some(reply) = replies.recv() => {
+                if !send(&mut sink, &ServerMessage::Reply(reply)).await { return; }
+            }
+            message = published.recv() => {
+                let message = match message {
+                    Ok(Published::Event(event)) => ServerMessage::Event(EventMessage { event }),
+                    Ok(Published::Thresholds(t)) => ServerMessage::Thresholds(t),
+                    Err(broadcast::error::RecvError::Lagged(n)) => {
+                        tracing::warn!(lost = n, "a client fell behind the event stream");
+                        continue;
+                    }
+                    Err(broadcast::error::RecvError::Closed) => return,
+                };
+                if !send(&mut sink, &message).await { return; }
+            }
+            tick = frames.recv() => {
+                match tick {
+                    Ok(_) => {}
+                    // Frames published while this client was busy: skipped.
+                    Err(broadcast::error::RecvError::Lagged(n)) => { dropped += n; continue; }
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+                let period = Duration::from_secs_f64(1.0 / *rate.borrow_and_update());
+                if last_sent.elapsed() + Duration::from_millis(2) < period { continue; }
+                let Some(frame) = state.live.latest() else { continue };
+                let mut frame = (*frame).clone();
+                frame.seq = sent;
+                frame.dropped = dropped;
+                if !send(&mut sink, &ServerMessage::State(Box::new(frame))).await { return; }
+                sent += 1;
+                last_sent = tokio::time::Instant::now();
+            }
+        }
+    }
+}

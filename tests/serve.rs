@@ -1,0 +1,336 @@
+//! `tandem serve` end to end: the real server process, a real websocket
+//! client (tokio-tungstenite) and plain HTTP, all on loopback.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio_tungstenite::tungstenite::Message;
+
+/// A running server, killed when dropped.
+struct Server {
+    child: Child,
+    address: String,
+    token: String,
+}
+
+impl Server {
+    fn start() -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
+            .args(["serve", "--bind", "127.0.0.1:0"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("tandem serve starts");
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let url = lines.next().unwrap().unwrap();
+        let token = lines.next().unwrap().unwrap().rsplit(' ').next().unwrap().to_owned();
+        let address = url.trim_start_matches("http://").trim_end_matches('/').to_owned();
+        Server { child, address, token }
+    }
+
+    async fn connect(&self) -> Client {
+        let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", self.address)).await.unwrap();
+        Client { socket }
+    }
+
+    /// A client whose socket takes in almost nothing unread (4 KiB), so that
+    /// the server's writer for it blocks within moments.
+    async fn connect_tiny_buffer(&self) -> Client {
+        let socket = tokio::net::TcpSocket::new_v4().unwrap();
+        socket.set_recv_buffer_size(4096).unwrap();
+        let stream = socket.connect(self.address.parse().unwrap()).await.unwrap();
+        let stream = tokio_tungstenite::MaybeTlsStream::Plain(stream);
+        let (socket, _) = tokio_tungstenite::client_async(format!("ws://{}/ws", self.address), stream).await.unwrap();
+        Client { socket }
+    }
+
+    /// A plain HTTP/1.1 request; returns (status, body).
+    async fn http(&self, method: &str, path: &str, headers: &[(&str, &str)], body: &str) -> (u16, String) {
+        let mut stream = tokio::net::TcpStream::connect(&self.address).await.unwrap();
+        let mut request = format!("{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n", self.address);
+        for (k, v) in headers {
+            request += &format!("{k}: {v}\r\n");
+        }
+        request += &format!("Content-Length: {}\r\n\r\n{body}", body.len());
+        stream.write_all(request.as_bytes()).await.unwrap();
+        let mut response = String::new();
+        stream.read_to_string(&mut response).await.unwrap();
+        let status = response[9..12].parse().unwrap();
+        let body = response.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_owned();
+        (status, body)
+    }
+
+    fn rss_kib(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap();
+        let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+        line.split_whitespace().nth(1).unwrap().parse().unwrap()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+struct Client {
+    socket: tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>,
+}
+
+impl Client {
+    async fn next(&mut self) -> Value {
+        loop {
+            let message = tokio::time::timeout(Duration::from_secs(10), self.socket.next())
+                .await
+                .expect("a message within 10 s")
+                .expect("the connection stays open")
+                .unwrap();
+            if let Message::Text(text) = message {
+                return serde_json::from_str(&text).unwrap();
+            }
+        }
+    }
+
+    /// The next message of `kind`, skipping others.
+    async fn next_of(&mut self, kind: &str) -> Value {
+        loop {
+            let m = self.next().await;
+            if m["type"] == kind {
+                return m;
+            }
+        }
+    }
+
+    async fn send(&mut self, message: Value) {
+        self.socket.send(Message::Text(message.to_string().into())).await.unwrap();
+    }
+
+    async fn send_text(&mut self, text: String) {
+        self.socket.send(Message::Text(text.into())).await.unwrap();
+    }
+
+    async fn command(&mut self, message: Value) -> Value {
+        self.send(message).await;
+        self.next_of("reply").await
+    }
+}
+
+#[tokio::test]
+async fn hello_comes_first_then_at_least_29_states_a_second() {
+    let server = Server::start();
+    let mut client = server.connect().await;
+    let hello = client.next().await;
+    assert_eq!(hello["type"], "hello");
+    assert_eq!(hello["protocol"], 1);
+    assert_eq!(hello["role"], "observer");
+    assert_eq!(hello["workcell"]["regions"].as_array().unwrap().len(), 5);
+    assert_eq!(hello["trees"]["vt"]["name"], "vt");
+    client.next_of("state").await;
+    let start = Instant::now();
+    let mut states = 0;
+    while start.elapsed() < Duration::from_secs(3) {
+        if client.next().await["type"] == "state" {
+            states += 1;
+        }
+    }
+    let rate = states as f64 / start.elapsed().as_secs_f64();
+    assert!(rate >= 29.0, "{rate:.1} state frames per second");
+}
+
+#[tokio::test]
+async fn an_observer_is_refused_and_the_operator_changes_thresholds() {
+    let server = Server::start();
+    let mut observer = server.connect().await;
+    observer.next_of("hello").await;
+    let reply =
+        observer.command(json!({"type": "set_thresholds", "id": 1, "thresholds": {"align_dwell_s": 2.7}})).await;
+    assert_eq!((reply["ok"].clone(), reply["error"]["code"].clone()), (json!(false), json!("forbidden")));
+    assert_eq!(reply["id"], 1);
+
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    let reply = operator.command(json!({"type": "auth", "id": 2, "token": "wrong-token"})).await;
+    assert_eq!(reply["error"]["code"], "bad_token");
+    let reply = operator.command(json!({"type": "auth", "id": 3, "token": server.token})).await;
+    assert_eq!(reply["ok"], true);
+    let reply =
+        operator.command(json!({"type": "set_thresholds", "id": 4, "thresholds": {"align_dwell_s": 2.7}})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    // Broadcast to everyone, with who changed it.
+    let change = observer.next_of("thresholds").await;
+    assert_eq!(change["thresholds"]["align_dwell_s"], 2.7);
+    assert!(change["changed_by"].as_str().unwrap().starts_with("operator@127.0.0.1"));
+    let (status, body) = server.http("GET", "/api/thresholds", &[], "").await;
+    assert_eq!(status, 200);
+    assert_eq!(serde_json::from_str::<Value>(&body).unwrap()["align_dwell_s"], 2.7);
+    // Out of range: the reply names the field and the range.
+    let reply = operator.command(json!({"type": "set_thresholds", "id": 5, "thresholds": {"coop_enter": 3}})).await;
+    assert_eq!(reply["error"]["field"], "coop_enter");
+    assert_eq!(reply["error"]["allowed"], "a number in (0, 1]");
+    // REST needs the token too.
+    let (status, _) = server.http("PUT", "/api/thresholds", &[], r#"{"align_dwell_s": 3}"#).await;
+    assert_eq!(status, 403);
+    let bearer = format!("Bearer {}", server.token);
+    let (status, body) =
+        server.http("PUT", "/api/thresholds", &[("Authorization", &bearer)], r#"{"align_dwell_s": 3}"#).await;
+    assert_eq!(status, 200, "{body}");
+}
+
+#[tokio::test]
+async fn estop_stops_every_joint_and_resume_restores_motion() {
+    let server = Server::start();
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    // Wait for the robot to move.
+    let start = Instant::now();
+    loop {
+        let state = client.next_of("state").await;
+        if state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.02) {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "the robot never moved");
+    }
+    // E-stop is allowed to an observer.
+    let reply = client.command(json!({"type": "estop", "id": 1})).await;
+    assert_eq!(reply["ok"], true);
+    // The control thread applies it at its next period; the first frame it
+    // publishes after the reply already shows every joint at 0.
+    let state = client.next_of("state").await;
+    assert_eq!(state["estopped"], true);
+    assert!(state["joints"]["velocity"].as_array().unwrap().iter().all(|v| v == 0.0), "{state}");
+    for _ in 0..15 {
+        let state = client.next_of("state").await;
+        assert!(state["joints"]["velocity"].as_array().unwrap().iter().all(|v| v == 0.0));
+    }
+    // Resume needs the operator.
+    let reply = client.command(json!({"type": "resume", "id": 2})).await;
+    assert_eq!(reply["error"]["code"], "forbidden");
+    client.command(json!({"type": "auth", "id": 3, "token": server.token})).await;
+    assert_eq!(client.command(json!({"type": "resume", "id": 4})).await["ok"], true);
+    let start = Instant::now();
+    loop {
+        let state = client.next_of("state").await;
+        if state["estopped"] == false
+            && state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap() != 0.0)
+        {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no motion after resume");
+    }
+}
+
+/// A small deterministic generator for junk frames.
+struct Junk(u64);
+
+impl Junk {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    fn frame(&mut self) -> String {
+        let valid = [
+            r#"{"type":"set_thresholds","id":1,"thresholds":{"align_enter":0.7}}"#,
+            r#"{"type":"sim_control","action":"speed","factor":2}"#,
+            r#"{"type":"subscribe","state_rate_hz":30}"#,
+            r#"{"type":"auth","token":"nope"}"#,
+        ];
+        match self.next() % 6 {
+            0 => "not json at all".into(),
+            1 => format!("{{\"type\":\"{}\"}}", self.next()),
+            2 => r#"{"type":"set_thresholds","thresholds":{"coop_enter":"x"}}"#.into(),
+            3 => r#"{"type":"sim_control","action":"speed","factor":1e9}"#.into(),
+            _ => {
+                // A valid frame with a byte replaced.
+                let mut bytes = valid[(self.next() % 4) as usize].as_bytes().to_vec();
+                let at = (self.next() as usize) % bytes.len();
+                bytes[at] = b"{}[]\":,x0 "[(self.next() % 10) as usize];
+                String::from_utf8(bytes).unwrap()
+            }
+        }
+    }
+}
+
+#[tokio::test]
+async fn ten_thousand_bad_frames_leave_the_server_healthy() {
+    let server = Server::start();
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    client.next_of("state").await;
+    let rss_before = server.rss_kib();
+    let mut junk = Junk(0x9E37_79B9_7F4A_7C15);
+    let mut sent = 0;
+    let mut replies = 0;
+    let mut errors = 0;
+    for i in 0..10_000 {
+        let frame = if i % 1000 == 0 { "x".repeat(70 * 1024) } else { junk.frame() };
+        client.send_text(frame).await;
+        sent += 1;
+        // Keep the reply queue short: read what has come.
+        while replies < sent - 64 {
+            let m = client.next().await;
+            if m["type"] == "reply" {
+                replies += 1;
+                errors += (m["ok"] == false) as u32;
+            }
+        }
+    }
+    while replies < sent {
+        let m = client.next().await;
+        if m["type"] == "reply" {
+            replies += 1;
+            errors += (m["ok"] == false) as u32;
+        }
+    }
+    assert_eq!(replies, 10_000, "one reply per frame");
+    assert!(errors >= 9_000, "{errors} errors of 10,000 junk frames");
+    // Still serving, and memory did not run away.
+    let (status, body) = server.http("GET", "/api/health", &[], "").await;
+    assert_eq!(status, 200);
+    assert_eq!(serde_json::from_str::<Value>(&body).unwrap()["status"], "ok");
+    client.next_of("state").await;
+    let growth = server.rss_kib().saturating_sub(rss_before);
+    assert!(growth < 64 * 1024, "RSS grew by {growth} KiB");
+}
+
+#[tokio::test]
+async fn a_client_that_never_reads_does_not_delay_the_others() {
+    let server = Server::start();
+    // This one connects and does not read for 4 s.
+    let mut stuck = server.connect_tiny_buffer().await;
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    client.next_of("state").await;
+    let start = Instant::now();
+    let mut states = 0;
+    let mut last_t = 0.0;
+    while start.elapsed() < Duration::from_secs(4) {
+        let m = client.next().await;
+        if m["type"] == "state" {
+            states += 1;
+            last_t = m["t"].as_f64().unwrap();
+        }
+    }
+    let rate = states as f64 / start.elapsed().as_secs_f64();
+    assert!(rate >= 29.0, "{rate:.1} frames per second next to a stuck client");
+    assert!(last_t > 3.0, "simulated time went on: {last_t}");
+    // The stuck client lost state frames, and is told so.
+    let mut dropped = 0;
+    for _ in 0..400 {
+        let m = stuck.next().await;
+        if m["type"] == "state" {
+            dropped = dropped.max(m["dropped"].as_u64().unwrap());
+        }
+        if dropped > 0 {
+            break;
+        }
+    }
+    assert!(dropped > 0, "a client that fell behind is told how many frames it missed");
+}
