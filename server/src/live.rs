@@ -13,7 +13,7 @@
 //! oldest messages and is told how many).
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -81,6 +81,35 @@ const COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
 /// loses the oldest.
 const PUBLISHED_CAPACITY: usize = 4096;
 
+/// How many control periods of lateness the loop remembers (8 s at 500 Hz).
+const TIMING_RING: usize = 4096;
+
+/// The control loop's lateness, period by period: how long after its
+/// deadline each period started (µs). Lock-free: the loop writes, any
+/// reader copies.
+pub struct LoopTiming {
+    lateness_us: Vec<AtomicU32>,
+    next: AtomicUsize,
+}
+
+impl LoopTiming {
+    fn new() -> Self {
+        LoopTiming { lateness_us: (0..TIMING_RING).map(|_| AtomicU32::new(0)).collect(), next: AtomicUsize::new(0) }
+    }
+
+    fn record(&self, lateness: Duration) {
+        let i = self.next.fetch_add(1, Ordering::Relaxed) % TIMING_RING;
+        self.lateness_us[i].store(lateness.as_micros().min(u32::MAX as u128) as u32, Ordering::Relaxed);
+    }
+
+    /// The last (up to) `TIMING_RING` latenesses, oldest first (µs).
+    pub fn recent_us(&self) -> Vec<u32> {
+        let n = self.next.load(Ordering::Relaxed);
+        let count = n.min(TIMING_RING);
+        (n - count..n).map(|i| self.lateness_us[i % TIMING_RING].load(Ordering::Relaxed)).collect()
+    }
+}
+
 /// Handle to the running control thread.
 pub struct Live {
     requests: Sender<Request>,
@@ -90,6 +119,7 @@ pub struct Live {
     /// The sequence number of each new frame: a wake-up for readers, who
     /// then load the newest frame. A reader that lags just skips frames.
     frames: broadcast::Sender<u64>,
+    timing: Arc<LoopTiming>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -104,7 +134,9 @@ impl Live {
         let stop = Arc::new(AtomicBool::new(false));
         let thresholds = Arc::new(ArcSwap::from_pointee(config.thresholds));
         let (frames, _) = broadcast::channel(4);
+        let timing = Arc::new(LoopTiming::new());
         let mut control = ControlLoop {
+            timing: timing.clone(),
             thresholds: thresholds.clone(),
             frames: frames.clone(),
             config,
@@ -122,7 +154,7 @@ impl Live {
             next_frame_t: 0.0,
         };
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || control.run())?;
-        Ok(Live { requests, latest, thresholds, published, frames, stop, thread: Some(thread) })
+        Ok(Live { requests, latest, thresholds, published, frames, timing, stop, thread: Some(thread) })
     }
 
     fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
@@ -157,6 +189,11 @@ impl Live {
             Ok(Ok(result)) => result,
             _ => Err(not_running()),
         }
+    }
+
+    /// How late the control loop's recent periods started.
+    pub fn timing(&self) -> &LoopTiming {
+        &self.timing
     }
 
     /// The thresholds in force.
@@ -218,6 +255,7 @@ struct ControlLoop {
     thresholds: Arc<ArcSwap<Thresholds>>,
     published: broadcast::Sender<Published>,
     frames: broadcast::Sender<u64>,
+    timing: Arc<LoopTiming>,
     stop: Arc<AtomicBool>,
     speed: f64,
     paused: bool,
@@ -265,6 +303,7 @@ impl ControlLoop {
             if !self.paused {
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
                 wait_until(deadline);
+                self.timing.record(Instant::now().saturating_duration_since(deadline));
                 // Never try to catch up more than 0.1 s: a late loop resyncs.
                 let now = Instant::now();
                 if now > deadline + Duration::from_millis(100) {
@@ -370,9 +409,12 @@ impl ControlLoop {
             cooperation: s.human.intent == Intent::Help,
             activity: world.human_activity(),
         });
+        let created_us =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64);
         StateFrame {
             seq: self.seq,
             t: state.map_or(0.0, |s| s.t),
+            created_us,
             wrist: world.fused_wrist().map(|p| p.coords.into()),
             detections: world
                 .detections()

@@ -128,6 +128,9 @@ pub struct StateFrame {
     pub seq: u64,
     /// Sample time (s, the system's clock).
     pub t: f64,
+    /// When the control loop made this frame: microseconds since the Unix
+    /// epoch on the server's wall clock (for latency displays).
+    pub created_us: u64,
     /// The fused wrist, when the track is fresh.
     pub wrist: Option<[f64; 3]>,
     /// Each camera's raw detections since the last frame.

@@ -55,6 +55,7 @@ fn state() {
     let message = ServerMessage::State(Box::new(StateFrame {
         seq: 41,
         t: 12.5,
+        created_us: 1_797_000_000_000_000,
         wrist: Some([0.45, -0.1, 0.09]),
         detections: vec![DetectionReport { camera: "top".into(), stamp: 12.45, position: [0.452, -0.101, 0.094] }],
         end_effector: [0.3, 0.05, 0.3],

@@ -15,11 +15,21 @@ use crate::live::Command;
 
 pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
     let frame = state.live.latest();
+    let mut lateness = state.live.timing().recent_us();
+    lateness.sort_unstable();
+    let percentile = |p: f64| lateness.get(((lateness.len() as f64 - 1.0) * p).round() as usize).copied();
     Json(json!({
         "status": if frame.is_some() { "ok" } else { "starting" },
         "t": frame.as_ref().map(|f| f.t),
         "estopped": frame.as_ref().is_some_and(|f| f.estopped),
         "uptime_s": state.started.elapsed().as_secs_f64(),
+        // How late the last ~8 s of 500 Hz control periods started (µs).
+        "control_lateness_us": {
+            "periods": lateness.len(),
+            "p50": percentile(0.5),
+            "p99": percentile(0.99),
+            "max": lateness.last(),
+        },
     }))
 }
 
