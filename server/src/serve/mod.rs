@@ -73,6 +73,9 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     pub cell: Workcell,
     pub started: std::time::Instant,
+    /// The newest state frame as JSON, made once and shared by every
+    /// client's writer.
+    pub frame_text: ws::FrameText,
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {
@@ -112,6 +115,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         allowed_origins: args.allowed_origins.clone(),
         cell,
         started: std::time::Instant::now(),
+        frame_text: ws::FrameText::default(),
     });
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(serve(state, args))

@@ -16,7 +16,7 @@ use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use tandem_shared::protocol::{
     ClientMessage, ErrorCode, EventMessage, Hello, MAX_CLIENT_MESSAGE_BYTES, PROTOCOL_VERSION, ProtocolError, Reply,
-    Role, ServerMessage, SimAction, parse_client_message,
+    Role, ServerMessage, SimAction, StateFrame, parse_client_message,
 };
 use tokio::sync::{broadcast, mpsc, watch};
 
@@ -142,6 +142,39 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
     }
 }
 
+/// The newest state frame serialised once, with placeholders where each
+/// client's own `seq` and `dropped` go. With fifty clients this is one
+/// serialisation per frame instead of fifty.
+#[derive(Default)]
+pub struct FrameText(arc_swap::ArcSwapOption<(u64, String)>);
+
+impl FrameText {
+    /// The JSON of `frame` (whose `seq` is the global one).
+    fn get(&self, frame: &StateFrame) -> Arc<(u64, String)> {
+        if let Some(cached) = self.0.load_full()
+            && cached.0 == frame.seq
+        {
+            return cached;
+        }
+        let mut shared = frame.clone();
+        shared.seq = 0;
+        shared.dropped = 0;
+        let text = serde_json::to_string(&ServerMessage::State(Box::new(shared))).expect("frames serialise");
+        let made = Arc::new((frame.seq, text));
+        self.0.store(Some(made.clone()));
+        made
+    }
+}
+
+/// `text` (a state frame with `seq` and `dropped` at 0) for one client.
+fn personalise(text: &str, seq: u64, dropped: u64) -> String {
+    const SEQ: &str = r#"{"type":"state","seq":0,"#;
+    const DROPPED: &str = r#","dropped":0"#;
+    let rest = text.strip_prefix(SEQ).expect("the frame starts with its type and seq");
+    let rest = rest.replacen(DROPPED, &format!(r#","dropped":{dropped}"#), 1);
+    format!(r#"{{"type":"state","seq":{seq},{rest}"#)
+}
+
 type Sink = futures_util::stream::SplitSink<WebSocket, Message>;
 
 async fn send(sink: &mut Sink, message: &ServerMessage) -> bool {
@@ -193,13 +226,34 @@ async fn write_loop(
                 let period = Duration::from_secs_f64(1.0 / *rate.borrow_and_update());
                 if last_sent.elapsed() + Duration::from_millis(2) < period { continue; }
                 let Some(frame) = state.live.latest() else { continue };
-                let mut frame = (*frame).clone();
-                frame.seq = sent;
-                frame.dropped = dropped;
-                if !send(&mut sink, &ServerMessage::State(Box::new(frame))).await { return; }
+                let shared = state.frame_text.get(&frame);
+                let text = personalise(&shared.1, sent, dropped);
+                if sink.send(Message::Text(text.into())).await.is_err() { return; }
                 sent += 1;
                 last_sent = tokio::time::Instant::now();
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shared_frame_is_personalised_exactly() {
+        let frame: StateFrame =
+            match serde_json::from_str::<ServerMessage>(include_str!("../../../docs/protocol/state.json")) {
+                Ok(ServerMessage::State(frame)) => *frame,
+                other => panic!("{other:?}"),
+            };
+        let cache = FrameText::default();
+        let shared = cache.get(&frame);
+        let text = personalise(&shared.1, 7, 3);
+        let mut expected = frame.clone();
+        expected.seq = 7;
+        expected.dropped = 3;
+        assert_eq!(text, serde_json::to_string(&ServerMessage::State(Box::new(expected))).unwrap());
+        assert!(Arc::ptr_eq(&shared, &cache.get(&frame)), "made once per frame");
     }
 }
