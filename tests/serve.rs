@@ -10,15 +10,21 @@ use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_tungstenite::tungstenite::Message;
 
+/// One server at a time: each runs a 500 Hz control thread, and several at
+/// once on a 2-core machine would measure the machine, not the server.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A running server, killed when dropped.
 struct Server {
     child: Child,
     address: String,
     token: String,
+    _turn: std::sync::MutexGuard<'static, ()>,
 }
 
 impl Server {
     fn start() -> Server {
+        let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
             .args(["serve", "--bind", "127.0.0.1:0"])
             .stdout(Stdio::piped())
@@ -29,7 +35,7 @@ impl Server {
         let url = lines.next().unwrap().unwrap();
         let token = lines.next().unwrap().unwrap().rsplit(' ').next().unwrap().to_owned();
         let address = url.trim_start_matches("http://").trim_end_matches('/').to_owned();
-        Server { child, address, token }
+        Server { child, address, token, _turn: turn }
     }
 
     async fn connect(&self) -> Client {
@@ -333,4 +339,55 @@ async fn a_client_that_never_reads_does_not_delay_the_others() {
         }
     }
     assert!(dropped > 0, "a client that fell behind is told how many frames it missed");
+}
+
+#[tokio::test]
+async fn a_foreign_origin_is_refused_and_the_own_origin_accepted() {
+    let server = Server::start();
+    let request = |origin: &str| {
+        let mut request = tokio_tungstenite::tungstenite::client::IntoClientRequest::into_client_request(format!(
+            "ws://{}/ws",
+            server.address
+        ))
+        .unwrap();
+        request.headers_mut().insert("Origin", origin.parse().unwrap());
+        request
+    };
+    let refused = tokio_tungstenite::connect_async(request("http://evil.example")).await;
+    assert!(refused.is_err(), "a foreign origin gets no websocket");
+    let own = format!("http://{}", server.address);
+    let (mut socket, _) = tokio_tungstenite::connect_async(request(&own)).await.unwrap();
+    let first = socket.next().await.unwrap().unwrap();
+    assert!(first.to_text().unwrap().contains("\"type\":\"hello\""));
+}
+
+#[tokio::test]
+async fn the_operator_pauses_steps_and_resets_the_simulation() {
+    let server = Server::start();
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let reply = client.command(json!({"type": "sim_control", "id": 1, "action": "pause"})).await;
+    assert_eq!(reply["error"]["code"], "forbidden", "observers cannot");
+    client.command(json!({"type": "auth", "id": 2, "token": server.token})).await;
+    assert_eq!(client.command(json!({"type": "sim_control", "id": 3, "action": "pause"})).await["ok"], true);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let paused = server.http("GET", "/api/health", &[], "").await.1;
+    let paused_t = serde_json::from_str::<Value>(&paused).unwrap()["t"].as_f64().unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let still = server.http("GET", "/api/health", &[], "").await.1;
+    assert_eq!(serde_json::from_str::<Value>(&still).unwrap()["t"].as_f64().unwrap(), paused_t, "time holds");
+    // One simulated second, in 500 steps of 2 ms.
+    let reply = client.command(json!({"type": "sim_control", "id": 4, "action": "step", "periods": 500})).await;
+    assert_eq!(reply["ok"], true);
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let stepped = server.http("GET", "/api/health", &[], "").await.1;
+    let stepped_t = serde_json::from_str::<Value>(&stepped).unwrap()["t"].as_f64().unwrap();
+    assert!((stepped_t - paused_t - 1.0).abs() < 0.05, "{paused_t} -> {stepped_t}");
+    let reply = client.command(json!({"type": "sim_control", "id": 5, "action": "speed", "factor": 1000})).await;
+    assert_eq!(reply["error"]["field"], "factor");
+    // A reset starts the trial again from time 0.
+    assert_eq!(client.command(json!({"type": "sim_control", "id": 6, "action": "play"})).await["ok"], true);
+    assert_eq!(client.command(json!({"type": "reset_trial", "id": 7})).await["ok"], true);
+    let state = client.next_of("state").await;
+    assert!(state["t"].as_f64().unwrap() < stepped_t, "after a reset time starts again: {}", state["t"]);
 }

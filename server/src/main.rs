@@ -9,8 +9,10 @@ mod commands;
 mod config;
 mod format;
 mod input;
+#[cfg(not(target_arch = "wasm32"))]
 mod live;
 mod plots;
+#[cfg(not(target_arch = "wasm32"))]
 mod serve;
 
 use std::io::{BufWriter, Write};
@@ -35,6 +37,7 @@ enum Command {
     /// Run the paper's experiment on the simulated workcell; prints Table I.
     Eval(commands::eval::EvalArgs),
     /// Serve the live system (the simulated workcell) with its API and operator UI.
+    #[cfg(not(target_arch = "wasm32"))]
     Serve(serve::ServeArgs),
 }
 
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         Command::Track(args) => commands::track::run(args, &mut out),
         Command::Itvt(args) => commands::itvt::run(args, &mut out),
         Command::Eval(args) => commands::eval::run(args, &mut out),
+        #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
             init_logging();
             serve::run(args)
@@ -64,6 +68,7 @@ fn main() -> ExitCode {
 }
 
 /// Logs to stderr; `RUST_LOG` sets the level (default `info`).
+#[cfg(not(target_arch = "wasm32"))]
 fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
