@@ -139,13 +139,14 @@ async fn hello_comes_first_then_at_least_29_states_a_second() {
     client.next_of("state").await;
     let start = Instant::now();
     let mut states = 0;
-    while start.elapsed() < Duration::from_secs(3) {
+    while start.elapsed() < Duration::from_secs(5) {
         if client.next().await["type"] == "state" {
             states += 1;
         }
     }
     let rate = states as f64 / start.elapsed().as_secs_f64();
-    assert!(rate >= 29.0, "{rate:.1} state frames per second");
+    eprintln!("state frames: {rate:.2} per second");
+    assert!(rate >= 29.0, "{rate:.2} state frames per second");
 }
 
 #[tokio::test]
@@ -390,4 +391,23 @@ async fn the_operator_pauses_steps_and_resets_the_simulation() {
     assert_eq!(client.command(json!({"type": "reset_trial", "id": 7})).await["ok"], true);
     let state = client.next_of("state").await;
     assert!(state["t"].as_f64().unwrap() < stepped_t, "after a reset time starts again: {}", state["t"]);
+}
+
+#[tokio::test]
+async fn a_client_may_subscribe_to_fewer_state_frames() {
+    let server = Server::start();
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let reply = client.command(json!({"type": "subscribe", "id": 1, "state_rate_hz": 10})).await;
+    assert_eq!(reply["ok"], true, "observers may subscribe");
+    client.next_of("state").await;
+    let start = Instant::now();
+    let mut states = 0;
+    while start.elapsed() < Duration::from_secs(3) {
+        if client.next().await["type"] == "state" {
+            states += 1;
+        }
+    }
+    let rate = states as f64 / start.elapsed().as_secs_f64();
+    assert!((8.5..=11.5).contains(&rate), "{rate:.2} frames per second at a 10 Hz subscription");
 }

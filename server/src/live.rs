@@ -266,6 +266,9 @@ struct ControlLoop {
     next_frame_t: f64,
 }
 
+/// The most simulated time the loop catches up on after a stall.
+const MAX_BACKLOG: Duration = Duration::from_secs(1);
+
 /// Sleep this close to a deadline, then spin: thread sleeps overshoot by
 /// tens of microseconds, a 500 Hz loop cannot afford more.
 const SPIN_BEFORE_DEADLINE: Duration = Duration::from_micros(300);
@@ -304,9 +307,11 @@ impl ControlLoop {
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
                 wait_until(deadline);
                 self.timing.record(Instant::now().saturating_duration_since(deadline));
-                // Never try to catch up more than 0.1 s: a late loop resyncs.
+                // A loop that fell behind (the process was descheduled) catches
+                // up, its steps take microseconds: frames keep their count. Only
+                // past a whole second of backlog does it give the time up.
                 let now = Instant::now();
-                if now > deadline + Duration::from_millis(100) {
+                if now > deadline + MAX_BACKLOG {
                     deadline = now;
                 }
             }

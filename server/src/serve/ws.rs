@@ -28,6 +28,8 @@ use crate::live::{Command, Published};
 const READ_LIMIT_BYTES: usize = 1 << 20;
 /// Replies waiting for a slow client.
 const REPLY_QUEUE: usize = 256;
+/// The rate of state frames the control loop publishes (Hz).
+const FULL_RATE_HZ: f64 = 30.0;
 
 pub async fn upgrade(
     ws: WebSocketUpgrade,
@@ -59,7 +61,7 @@ fn check_origin(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
 async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
     let (sink, mut stream) = socket.split();
     let (replies, reply_queue) = mpsc::channel(REPLY_QUEUE);
-    let (rate, rate_watch) = watch::channel(30.0f64);
+    let (rate, rate_watch) = watch::channel(FULL_RATE_HZ);
     let hello = ServerMessage::Hello(Box::new(Hello {
         protocol: PROTOCOL_VERSION,
         role: Role::Observer,
@@ -68,7 +70,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         trees: state.trees.clone(),
         thresholds: state.live.thresholds(),
         threshold_ranges: state.threshold_ranges.clone(),
-        state_rate_hz: 30.0,
+        state_rate_hz: FULL_RATE_HZ,
     }));
     let writer = tokio::spawn(write_loop(
         sink,
@@ -223,8 +225,11 @@ async fn write_loop(
                     Err(broadcast::error::RecvError::Lagged(n)) => { dropped += n; continue; }
                     Err(broadcast::error::RecvError::Closed) => return,
                 }
-                let period = Duration::from_secs_f64(1.0 / *rate.borrow_and_update());
-                if last_sent.elapsed() + Duration::from_millis(2) < period { continue; }
+                // Thin the stream only for a client that asked for fewer
+                // frames (with 10 % slack for jitter): at the full rate every
+                // frame goes out, however early it arrives.
+                let wanted_hz = *rate.borrow_and_update();
+                if wanted_hz < FULL_RATE_HZ && last_sent.elapsed().as_secs_f64() < 0.9 / wanted_hz { continue; }
                 let Some(frame) = state.live.latest() else { continue };
                 let shared = state.frame_text.get(&frame);
                 let text = personalise(&shared.1, sent, dropped);
