@@ -110,17 +110,23 @@ impl LoopTiming {
     }
 }
 
-/// Handle to the running control thread.
-pub struct Live {
-    requests: Sender<Request>,
-    latest: Arc<ArcSwapOption<StateFrame>>,
-    thresholds: Arc<ArcSwap<Thresholds>>,
+/// What the control thread shares with its readers. The thread writes;
+/// readers only load, subscribe and (for `stop`) set the flag.
+struct Outlets {
+    latest: ArcSwapOption<StateFrame>,
+    thresholds: ArcSwap<Thresholds>,
     published: broadcast::Sender<Published>,
     /// The sequence number of each new frame: a wake-up for readers, who
     /// then load the newest frame. A reader that lags just skips frames.
     frames: broadcast::Sender<u64>,
-    timing: Arc<LoopTiming>,
-    stop: Arc<AtomicBool>,
+    timing: LoopTiming,
+    stop: AtomicBool,
+}
+
+/// Handle to the running control thread.
+pub struct Live {
+    requests: Sender<Request>,
+    outlets: Arc<Outlets>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -129,23 +135,20 @@ impl Live {
     pub fn start(config: LiveConfig) -> anyhow::Result<Live> {
         let world = new_world(&config, 0)?;
         let (requests, inbox) = mpsc::channel();
-        let latest = Arc::new(ArcSwapOption::empty());
-        let (published, _) = broadcast::channel(PUBLISHED_CAPACITY);
-        let stop = Arc::new(AtomicBool::new(false));
-        let thresholds = Arc::new(ArcSwap::from_pointee(config.thresholds));
-        let (frames, _) = broadcast::channel(4);
-        let timing = Arc::new(LoopTiming::new());
+        let outlets = Arc::new(Outlets {
+            latest: ArcSwapOption::empty(),
+            thresholds: ArcSwap::from_pointee(config.thresholds),
+            published: broadcast::channel(PUBLISHED_CAPACITY).0,
+            frames: broadcast::channel(4).0,
+            timing: LoopTiming::new(),
+            stop: AtomicBool::new(false),
+        });
         let mut control = ControlLoop {
-            timing: timing.clone(),
-            thresholds: thresholds.clone(),
-            frames: frames.clone(),
+            outlets: outlets.clone(),
             config,
             world,
             trial: 0,
             inbox,
-            latest: latest.clone(),
-            published: published.clone(),
-            stop: stop.clone(),
             speed: 1.0,
             paused: false,
             pending_steps: 0,
@@ -154,7 +157,7 @@ impl Live {
             next_frame_t: 0.0,
         };
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || control.run())?;
-        Ok(Live { requests, latest, thresholds, published, frames, timing, stop, thread: Some(thread) })
+        Ok(Live { requests, outlets, thread: Some(thread) })
     }
 
     fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
@@ -193,28 +196,28 @@ impl Live {
 
     /// How late the control loop's recent periods started.
     pub fn timing(&self) -> &LoopTiming {
-        &self.timing
+        &self.outlets.timing
     }
 
     /// The thresholds in force.
     pub fn thresholds(&self) -> Thresholds {
-        **self.thresholds.load()
+        **self.outlets.thresholds.load()
     }
 
     /// The newest state frame.
     pub fn latest(&self) -> Option<Arc<StateFrame>> {
         // Lock-free: readers never hold up the control thread.
-        self.latest.load_full()
+        self.outlets.latest.load_full()
     }
 
     /// Events and threshold changes from now on.
     pub fn subscribe(&self) -> broadcast::Receiver<Published> {
-        self.published.subscribe()
+        self.outlets.published.subscribe()
     }
 
     /// A wake-up (the frame's `seq`) each time a new frame is published.
     pub fn subscribe_frames(&self) -> broadcast::Receiver<u64> {
-        self.frames.subscribe()
+        self.outlets.frames.subscribe()
     }
 
     /// Stops the control thread: the robot is commanded to zero first.
@@ -223,7 +226,7 @@ impl Live {
     }
 
     fn stop_thread(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
+        self.outlets.stop.store(true, Ordering::SeqCst);
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
@@ -251,12 +254,7 @@ struct ControlLoop {
     world: World,
     trial: u64,
     inbox: Receiver<Request>,
-    latest: Arc<ArcSwapOption<StateFrame>>,
-    thresholds: Arc<ArcSwap<Thresholds>>,
-    published: broadcast::Sender<Published>,
-    frames: broadcast::Sender<u64>,
-    timing: Arc<LoopTiming>,
-    stop: Arc<AtomicBool>,
+    outlets: Arc<Outlets>,
     speed: f64,
     paused: bool,
     pending_steps: u32,
@@ -277,7 +275,7 @@ impl ControlLoop {
     fn run(&mut self) {
         let mut deadline = Instant::now();
         loop {
-            if self.stop.load(Ordering::SeqCst) {
+            if self.outlets.stop.load(Ordering::SeqCst) {
                 // Zero velocity before leaving.
                 self.world.set_estop(true);
                 self.step();
@@ -306,7 +304,7 @@ impl ControlLoop {
             if !self.paused {
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
                 wait_until(deadline);
-                self.timing.record(Instant::now().saturating_duration_since(deadline));
+                self.outlets.timing.record(Instant::now().saturating_duration_since(deadline));
                 // A loop that fell behind (the process was descheduled) catches
                 // up, its steps take microseconds: frames keep their count. Only
                 // past a whole second of backlog does it give the time up.
@@ -324,7 +322,7 @@ impl ControlLoop {
             self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
         }
         for event in events {
-            let _ = self.published.send(Published::Event(event));
+            let _ = self.outlets.published.send(Published::Event(event));
         }
         if self.world.t() + 1e-12 >= self.next_frame_t {
             self.next_frame_t += TRACKING_PERIOD_S;
@@ -351,9 +349,9 @@ impl ControlLoop {
                 let next = patch.apply(&current)?;
                 self.world.set_thresholds(next)?;
                 self.config.thresholds = next;
-                self.thresholds.store(Arc::new(next));
+                self.outlets.thresholds.store(Arc::new(next));
                 let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.world.t() };
-                let _ = self.published.send(Published::Thresholds(message));
+                let _ = self.outlets.published.send(Published::Thresholds(message));
             }
             Command::Estop => self.world.set_estop(true),
             Command::Resume => self.world.set_estop(false),
@@ -390,8 +388,8 @@ impl ControlLoop {
         let frame = Arc::new(self.frame());
         let seq = frame.seq;
         self.seq += 1;
-        self.latest.store(Some(frame));
-        let _ = self.frames.send(seq);
+        self.outlets.latest.store(Some(frame));
+        let _ = self.outlets.frames.send(seq);
     }
 
     /// The protocol's view of the world now.

@@ -308,6 +308,19 @@ impl ClientMessage {
         }
     }
 
+    /// The message's `"type"`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ClientMessage::Auth { .. } => "auth",
+            ClientMessage::SetThresholds { .. } => "set_thresholds",
+            ClientMessage::Estop { .. } => "estop",
+            ClientMessage::Resume { .. } => "resume",
+            ClientMessage::ResetTrial { .. } => "reset_trial",
+            ClientMessage::SimControl { .. } => "sim_control",
+            ClientMessage::Subscribe { .. } => "subscribe",
+        }
+    }
+
     /// Whether the command changes anything (and so needs an operator).
     pub fn needs_operator(&self) -> bool {
         !matches!(self, ClientMessage::Auth { .. } | ClientMessage::Estop { .. } | ClientMessage::Subscribe { .. })
@@ -603,6 +616,19 @@ mod tests {
             serde_json::to_string(&event).unwrap(),
             r#"{"type":"event","t":1.5,"event":"task_queued","region":"2"}"#
         );
+    }
+
+    #[test]
+    fn kind_is_the_serialised_type() {
+        let commands = [
+            ClientMessage::Estop { id: None },
+            ClientMessage::ResetTrial { id: None },
+            ClientMessage::Subscribe { id: None, state_rate_hz: 5.0 },
+        ];
+        for command in commands {
+            assert_eq!(serde_json::to_value(&command).unwrap()["type"], command.kind());
+            assert!(CLIENT_MESSAGE_TYPES.contains(&command.kind()));
+        }
     }
 
     #[test]

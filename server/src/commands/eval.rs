@@ -211,8 +211,7 @@ fn run_all(cell: &Workcell, thresholds: &Thresholds, specs: &[TrialSpec], jobs: 
         let trials = specs
             .iter()
             .map(|spec| {
-                let trial = run_trial(cell, thresholds, spec)
-                    .map_err(|e| anyhow!("{} trial {}: {e}", spec.system.name(), spec.index));
+                let trial = run_one(cell, thresholds, spec);
                 bar.inc(1);
                 trial
             })
@@ -228,8 +227,7 @@ fn run_all(cell: &Workcell, thresholds: &Thresholds, specs: &[TrialSpec], jobs: 
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(spec) = specs.get(i) else { break };
-                    let trial = run_trial(cell, thresholds, spec)
-                        .map_err(|e| anyhow!("{} trial {}: {e}", spec.system.name(), spec.index));
+                    let trial = run_one(cell, thresholds, spec);
                     results.lock().expect("no worker panics")[i] = Some(trial);
                     bar.inc(1);
                 }
@@ -238,6 +236,10 @@ fn run_all(cell: &Workcell, thresholds: &Thresholds, specs: &[TrialSpec], jobs: 
     });
     bar.finish_and_clear();
     results.into_inner().expect("no worker panics").into_iter().map(|r| r.expect("every trial ran")).collect()
+}
+
+fn run_one(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Trial> {
+    run_trial(cell, thresholds, spec).map_err(|e| anyhow!("{} trial {}: {e}", spec.system.name(), spec.index))
 }
 
 fn print_table(report: &Report, out: &mut impl Write) -> Result<()> {

@@ -110,8 +110,7 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
     };
     let id = command.id();
     if command.needs_operator() && *role != Role::Operator {
-        let kind = serde_json::to_value(&command).ok().and_then(|v| v["type"].as_str().map(str::to_owned));
-        return Reply::error(id, ProtocolError::forbidden(kind.as_deref().unwrap_or("this command")));
+        return Reply::error(id, ProtocolError::forbidden(command.kind()));
     }
     let live = match command {
         ClientMessage::Auth { token, .. } => {

@@ -124,8 +124,6 @@ pub struct Controller {
     pending: VecDeque<Push>,
     admittance_velocity: Vector3<f64>,
     smoothing: RunningMean,
-    /// Pushes completed, for metrics: (region, target).
-    completed: Vec<Push>,
     /// Lowest height of the tool outside a push's descent (m).
     travel_floor_z: f64,
 }
@@ -142,7 +140,6 @@ impl Controller {
             pending: VecDeque::new(),
             admittance_velocity: Vector3::zeros(),
             smoothing: RunningMean::new(window),
-            completed: Vec::new(),
             travel_floor_z: f64::NEG_INFINITY,
         }
     }
@@ -188,11 +185,6 @@ impl Controller {
             EventKind::Contact { .. } => self.admittance_velocity = Vector3::zeros(),
             _ => {}
         }
-    }
-
-    /// Drains the pushes completed since the last call.
-    pub fn take_completed(&mut self) -> Vec<Push> {
-        std::mem::take(&mut self.completed)
     }
 
     /// One control period: the joint velocities to command.
@@ -247,7 +239,6 @@ impl Controller {
                 // Force control: down at a set speed until the part pushes back.
                 if input.force.z > push_cfg.complete_force_n {
                     push.phase = PushPhase::Retract;
-                    self.completed.push(push);
                 }
                 let mut twist = self.servo(input, &Point3::new(push.target.x, push.target.y, tool.z), 0.05);
                 twist[2] = -push_cfg.descend_speed_mps;

@@ -471,7 +471,6 @@ impl World {
         if self.estopped {
             self.qd = Joints::zeros();
         }
-        self.controller.take_completed();
         self.q += self.qd * CONTROL_PERIOD_S;
     }
 
