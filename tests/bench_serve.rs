@@ -8,10 +8,11 @@
 //! server process on loopback; latency uses the frames' `created_us` (the
 //! server's wall clock) against this process's wall clock, the same clock.
 
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use futures_util::StreamExt;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -63,7 +64,7 @@ async fn run(clients: usize) {
                 if let (Ok(created), true) =
                     (digits.parse::<u64>(), measuring.load(std::sync::atomic::Ordering::Relaxed))
                 {
-                    latencies.lock().unwrap().push(received.saturating_sub(created) as f64 / 1000.0);
+                    latencies.lock().unwrap().push((created, received.saturating_sub(created) as f64 / 1000.0));
                 }
             }
         }));
@@ -79,12 +80,25 @@ async fn run(clients: usize) {
     let _ = server.kill();
     let _ = server.wait();
 
-    let mut latencies = latencies.lock().unwrap().clone();
+    // Per frame, the first and the last client to receive it: the gap is
+    // the cost of the fan-out to every client.
+    let samples = latencies.lock().unwrap().clone();
+    let mut by_frame: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for &(created, latency) in &samples {
+        by_frame.entry(created).or_default().push(latency);
+    }
+    let mut spreads: Vec<f64> = by_frame
+        .values()
+        .map(|l| l.iter().copied().fold(0.0, f64::max) - l.iter().copied().fold(f64::MAX, f64::min))
+        .collect();
+    spreads.sort_by(f64::total_cmp);
+    let mut latencies: Vec<f64> = samples.iter().map(|&(_, latency)| latency).collect();
     latencies.sort_by(f64::total_cmp);
     let per_client_rate = latencies.len() as f64 / clients as f64 / MEASURE.as_secs_f64();
     println!(
         "{clients:>2} client(s): control period lateness p50 {} µs, p99 {} µs, max {} µs (over {} periods); \
-         state latency p50 {:.3} ms, p99 {:.3} ms ({} frames, {per_client_rate:.1}/s per client)",
+         state latency p50 {:.3} ms, p99 {:.3} ms ({} frames, {per_client_rate:.1}/s per client; \
+         first to last client p50 {:.3} ms)",
         lateness["p50"],
         lateness["p99"],
         lateness["max"],
@@ -92,13 +106,56 @@ async fn run(clients: usize) {
         percentile(&latencies, 0.5),
         percentile(&latencies, 0.99),
         latencies.len(),
+        percentile(&spreads, 0.5),
+    );
+}
+
+/// What this machine allows at all: the control loop's own sleep-then-spin
+/// wait at the same real-time priority, doing no work, for as long as one
+/// measurement. The server's jitter cannot beat this.
+fn machine_baseline() {
+    use thread_priority::*;
+    let measured = std::thread::spawn(|| {
+        let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+        let real_time = set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(40.try_into().unwrap()),
+            policy,
+        )
+        .is_ok();
+        let (period, spin) = (Duration::from_millis(2), Duration::from_micros(300));
+        let mut deadline = Instant::now();
+        let mut lateness = Vec::new();
+        while lateness.len() < (MEASURE.as_millis() / 2) as usize {
+            deadline += period;
+            if let Some(left) = deadline.checked_duration_since(Instant::now())
+                && left > spin
+            {
+                std::thread::sleep(left - spin);
+            }
+            while Instant::now() < deadline {
+                std::hint::spin_loop();
+            }
+            lateness.push(deadline.elapsed().as_micros() as f64);
+        }
+        lateness.sort_by(f64::total_cmp);
+        (real_time, lateness)
+    });
+    let (real_time, lateness) = measured.join().unwrap();
+    println!(
+        "machine baseline (an idle 500 Hz loop, {}): lateness p50 {} µs, p99 {} µs, max {} µs",
+        if real_time { "SCHED_FIFO" } else { "normal priority" },
+        percentile(&lateness, 0.5),
+        percentile(&lateness, 0.99),
+        lateness.last().unwrap(),
     );
 }
 
 fn main() {
+    machine_baseline();
     // `cargo bench` passes `--bench`; `cargo test --benches` passes nothing
     // useful either: this always runs the full benchmark.
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     for clients in [1, 50] {
         runtime.block_on(run(clients));
     }

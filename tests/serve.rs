@@ -411,3 +411,42 @@ async fn a_client_may_subscribe_to_fewer_state_frames() {
     let rate = states as f64 / start.elapsed().as_secs_f64();
     assert!((8.5..=11.5).contains(&rate), "{rate:.2} frames per second at a 10 Hz subscription");
 }
+
+#[tokio::test]
+async fn ctrl_c_holds_the_robot_shows_it_and_exits_cleanly() {
+    let mut server = Server::start();
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let start = Instant::now();
+    loop {
+        let state = client.next_of("state").await;
+        if state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.02) {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "the robot never moved");
+    }
+    let pid = server.child.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    // The clients see the robot held before the server goes away.
+    let mut last_state = None;
+    while let Ok(Some(Ok(message))) = tokio::time::timeout(Duration::from_secs(10), client.socket.next()).await {
+        if let Message::Text(text) = message {
+            let message: Value = serde_json::from_str(&text).unwrap();
+            if message["type"] == "state" {
+                last_state = Some(message);
+            }
+        }
+    }
+    let last_state = last_state.expect("state frames until the end");
+    assert_eq!(last_state["estopped"], true, "{last_state}");
+    assert!(last_state["joints"]["velocity"].as_array().unwrap().iter().all(|v| v == 0.0), "{last_state}");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(status) = server.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "the server did not exit within 10 s of Ctrl-C");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "exit status {status}");
+}

@@ -6,20 +6,27 @@
 //! thread → state frames (a latest-value cell, 30 Hz of simulated time) and
 //! events and threshold changes (a broadcast) → readers.
 //!
-//! Real-time rules: the control thread never waits on a reader. It only
-//! polls its command channel (`try_recv`), publishes a frame by swapping a
-//! pointer (`arc-swap`: lock-free for readers and writer), and sends on a
-//! broadcast channel that never blocks (a reader that falls behind loses the
-//! oldest messages and is told how many).
+//! Real-time rules: the control thread runs at real-time priority and
+//! touches nothing that a reader could hold. It polls its command channel
+//! (`try_recv`), publishes a frame by swapping a pointer (`arc-swap`:
+//! lock-free for readers and writer), and pushes everything else (frame
+//! wake-ups, events, threshold changes, command replies) onto a lock-free
+//! queue, then rings a doorbell (one byte on a socket pair). A relay task
+//! on the tokio runtime wakes on the doorbell and drains the queue into the
+//! tokio channels, whose internal mutexes the web tasks also take: were the
+//! control thread to take them itself, a preempted web task holding one
+//! would stall the robot (priority inversion). The doorbell is a plain
+//! syscall, so the frame reaches the web workers in one wake-up.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use arc_swap::ArcSwap;
 use arc_swap::ArcSwapOption;
+use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::cell::names;
 use tandem_shared::itvt::{Event, Mode, Tree};
@@ -110,9 +117,29 @@ impl LoopTiming {
     }
 }
 
+/// What the control thread hands to the relay thread.
+enum Outgoing {
+    /// A new frame is in `latest`: its `seq`.
+    Frame(u64),
+    Published(Published),
+    Reply(oneshot::Sender<Result<(), ProtocolError>>, Result<(), ProtocolError>),
+}
+
+/// Room in the control thread's outbox: seconds of traffic, so only a relay
+/// stalled for that long loses (the oldest) messages.
+const OUTBOX_CAPACITY: usize = 8192;
+
 /// What the control thread shares with its readers. The thread writes;
 /// readers only load, subscribe and (for `stop`) set the flag.
 struct Outlets {
+    /// The control thread's lock-free outbox, drained by the relay thread.
+    outbox: ArrayQueue<Outgoing>,
+    /// Rung after each push: wakes the relay task.
+    doorbell: std::os::unix::net::UnixStream,
+    /// Messages lost because the relay fell more than the outbox behind.
+    outbox_lost: AtomicU64,
+    /// Set by the control thread after its last push.
+    finished: AtomicBool,
     latest: ArcSwapOption<StateFrame>,
     thresholds: ArcSwap<Thresholds>,
     published: broadcast::Sender<Published>,
@@ -123,19 +150,80 @@ struct Outlets {
     stop: AtomicBool,
 }
 
+impl Outlets {
+    /// From the control thread: lock-free, never blocks. A full outbox
+    /// loses its oldest message rather than wait.
+    fn emit(&self, message: Outgoing) {
+        if self.outbox.force_push(message).is_some() {
+            self.outbox_lost.fetch_add(1, Ordering::Relaxed);
+        }
+        self.ring();
+    }
+
+    fn ring(&self) {
+        use std::io::Write;
+        // WouldBlock means the bell is already full of rings: enough.
+        let _ = (&self.doorbell).write(&[1]);
+    }
+
+    /// The relay task: outbox → tokio channels, until the control thread
+    /// has finished and the outbox is empty.
+    async fn relay(self: Arc<Self>, bell: std::os::unix::net::UnixStream) {
+        let Ok(bell) = tokio::net::UnixStream::from_std(bell) else {
+            tracing::error!("the relay cannot watch its doorbell: no state reaches the clients");
+            return;
+        };
+        let mut rings = [0u8; 256];
+        loop {
+            while let Some(message) = self.outbox.pop() {
+                match message {
+                    Outgoing::Frame(seq) => {
+                        let _ = self.frames.send(seq);
+                    }
+                    Outgoing::Published(message) => {
+                        let _ = self.published.send(message);
+                    }
+                    Outgoing::Reply(to, answer) => {
+                        let _ = to.send(answer);
+                    }
+                }
+            }
+            if self.finished.load(Ordering::SeqCst) && self.outbox.is_empty() {
+                return;
+            }
+            // Rung after every push, so nothing pushed is left waiting.
+            if bell.readable().await.is_err() {
+                return;
+            }
+            let _ = bell.try_read(&mut rings);
+        }
+    }
+}
+
 /// Handle to the running control thread.
 pub struct Live {
     requests: Sender<Request>,
     outlets: Arc<Outlets>,
     thread: Option<JoinHandle<()>>,
+    relay: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl Live {
-    /// Builds the world and starts its control thread.
-    pub fn start(config: LiveConfig) -> anyhow::Result<Live> {
+    /// Builds the world and starts its control thread, and on `runtime`
+    /// the task that relays its output.
+    pub fn start(config: LiveConfig, runtime: &tokio::runtime::Handle) -> anyhow::Result<Live> {
         let world = new_world(&config, 0)?;
+        let (doorbell, bell) = std::os::unix::net::UnixStream::pair()?;
+        // The control thread must never block on a full doorbell: a bell
+        // already full of rings wakes the relay anyway.
+        doorbell.set_nonblocking(true)?;
+        bell.set_nonblocking(true)?;
         let (requests, inbox) = mpsc::channel();
         let outlets = Arc::new(Outlets {
+            outbox: ArrayQueue::new(OUTBOX_CAPACITY),
+            doorbell,
+            outbox_lost: AtomicU64::new(0),
+            finished: AtomicBool::new(false),
             latest: ArcSwapOption::empty(),
             thresholds: ArcSwap::from_pointee(config.thresholds),
             published: broadcast::channel(PUBLISHED_CAPACITY).0,
@@ -156,8 +244,12 @@ impl Live {
             seq: 0,
             next_frame_t: 0.0,
         };
-        let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || control.run())?;
-        Ok(Live { requests, outlets, thread: Some(thread) })
+        let relay = runtime.spawn(outlets.clone().relay(bell));
+        let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {
+            raise_to_real_time();
+            control.run()
+        })?;
+        Ok(Live { requests, outlets, thread: Some(thread), relay: Some(relay) })
     }
 
     fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
@@ -199,6 +291,11 @@ impl Live {
         &self.outlets.timing
     }
 
+    /// Messages the control thread's outbox lost to a stalled relay.
+    pub fn outbox_lost(&self) -> u64 {
+        self.outlets.outbox_lost.load(Ordering::Relaxed)
+    }
+
     /// The thresholds in force.
     pub fn thresholds(&self) -> Thresholds {
         **self.outlets.thresholds.load()
@@ -230,6 +327,9 @@ impl Live {
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
+        // The control thread has pushed its last frame: the relay delivers
+        // it and ends on its own.
+        drop(self.relay.take());
     }
 }
 
@@ -280,6 +380,8 @@ impl ControlLoop {
                 self.world.set_estop(true);
                 self.step();
                 self.publish_frame();
+                self.outlets.finished.store(true, Ordering::SeqCst);
+                self.outlets.ring();
                 return;
             }
             self.serve_requests();
@@ -322,7 +424,7 @@ impl ControlLoop {
             self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
         }
         for event in events {
-            let _ = self.outlets.published.send(Published::Event(event));
+            self.outlets.emit(Outgoing::Published(Published::Event(event)));
         }
         if self.world.t() + 1e-12 >= self.next_frame_t {
             self.next_frame_t += TRACKING_PERIOD_S;
@@ -335,7 +437,7 @@ impl ControlLoop {
             match self.inbox.try_recv() {
                 Ok(request) => {
                     let answer = self.apply(request.command);
-                    let _ = request.reply.send(answer);
+                    self.outlets.emit(Outgoing::Reply(request.reply, answer));
                 }
                 Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
             }
@@ -351,7 +453,7 @@ impl ControlLoop {
                 self.config.thresholds = next;
                 self.outlets.thresholds.store(Arc::new(next));
                 let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.world.t() };
-                let _ = self.outlets.published.send(Published::Thresholds(message));
+                self.outlets.emit(Outgoing::Published(Published::Thresholds(message)));
             }
             Command::Estop => self.world.set_estop(true),
             Command::Resume => self.world.set_estop(false),
@@ -389,7 +491,7 @@ impl ControlLoop {
         let seq = frame.seq;
         self.seq += 1;
         self.outlets.latest.store(Some(frame));
-        let _ = self.outlets.frames.send(seq);
+        self.outlets.emit(Outgoing::Frame(seq));
     }
 
     /// The protocol's view of the world now.
@@ -442,6 +544,30 @@ impl ControlLoop {
     }
 }
 
+/// Real-time priority for the control thread (SCHED_FIFO, as the UR driver's
+/// own control thread runs): without it, on a small machine, the web workers
+/// and the clients preempt the loop and periods start hundreds of
+/// microseconds late. Where the system refuses (no CAP_SYS_NICE), the loop
+/// runs at normal priority and says so once.
+fn raise_to_real_time() {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let priority = ThreadPriority::Crossplatform(CONTROL_PRIORITY.try_into().expect("a valid priority"));
+    let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+    match set_thread_priority_and_policy(thread_native_id(), priority, policy) {
+        Ok(()) => tracing::debug!("control loop runs at SCHED_FIFO priority {CONTROL_PRIORITY}"),
+        Err(e) => {
+            tracing::warn!("control loop runs at normal priority ({e:?}): grant CAP_SYS_NICE for steadier periods")
+        }
+    }
+}
+
+/// The control thread's SCHED_FIFO priority: above the kernel's threaded
+/// interrupt handlers' default of 50 would starve them, so below.
+const CONTROL_PRIORITY: u8 = 40;
+
 fn wait_until(deadline: Instant) {
     let now = Instant::now();
     if deadline <= now {
@@ -459,14 +585,18 @@ fn wait_until(deadline: Instant) {
 mod tests {
     use super::*;
 
+    /// Where the relay tasks of the tests' live workcells run.
+    static RUNTIME: std::sync::LazyLock<tokio::runtime::Runtime> =
+        std::sync::LazyLock::new(|| tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap());
+
     fn live(speed: f64) -> Live {
-        let live = Live::start(LiveConfig {
+        let config = LiveConfig {
             cell: Workcell::default(),
             thresholds: Thresholds::default(),
             system: System::HitItvt,
             seed: 1,
-        })
-        .unwrap();
+        };
+        let live = Live::start(config, RUNTIME.handle()).unwrap();
         live.command(Command::Speed(speed)).unwrap();
         live
     }

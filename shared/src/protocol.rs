@@ -126,6 +126,10 @@ pub struct Trees {
 pub struct StateFrame {
     /// Counts state frames from 0 for this connection's stream.
     pub seq: u64,
+    /// State frames this client missed because it read too slowly. Next to
+    /// `seq` so that the server can write both per client in front of a
+    /// frame serialised once for all.
+    pub dropped: u64,
     /// Sample time (s, the system's clock).
     pub t: f64,
     /// When the control loop made this frame: microseconds since the Unix
@@ -150,8 +154,6 @@ pub struct StateFrame {
     pub forces: Vec<ForceSample>,
     /// True while an e-stop holds the robot.
     pub estopped: bool,
-    /// State frames this client missed because it read too slowly.
-    pub dropped: u64,
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,

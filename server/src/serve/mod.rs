@@ -9,6 +9,7 @@
 mod rest;
 mod ws;
 
+use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -105,7 +106,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         it: build_it_tree(&base.region, ITVT_KAPPA)?.to_spec(),
         vt: build_vt_tree(&base.region, ITVT_KAPPA)?.to_spec(),
     };
-    let live = Live::start(LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed })?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
+    let live = Live::start(config, runtime.handle())?;
     let state = Arc::new(AppState {
         live,
         token,
@@ -117,7 +120,6 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),
     });
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(serve(state, args))
 }
 
@@ -133,22 +135,52 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
         let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
     });
     // The first line is the URL, so that scripts and tests can find the port.
-    println!("http://{address}/");
-    println!("operator token: {}", state.token);
+    // A closed stdout (a script that read only the URL) is no reason to stop.
+    let mut stdout = std::io::stdout().lock();
+    let _ = writeln!(stdout, "http://{address}/").and_then(|()| writeln!(stdout, "operator token: {}", state.token));
+    let _ = stdout.flush();
+    drop(stdout);
     tracing::info!(%address, "serving the simulated workcell");
     let app = router(state.clone(), &args.static_dir);
     axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
-        .with_graceful_shutdown(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
+        .with_graceful_shutdown(stop_signal())
         .await?;
-    // Ctrl-C: the robot to zero velocity, then stop the loop.
+    // The robot to zero velocity first, and the clients shown it, then stop.
+    tracing::info!("stopping: the robot is commanded to zero velocity");
     let _ = state.live.command_async(crate::live::Command::Estop).await;
+    wait_until_held(&state.live).await;
     match Arc::try_unwrap(state) {
         Ok(state) => state.live.shutdown(),
         Err(_) => tracing::warn!("connections still open at shutdown; the control loop stops with the process"),
     }
     Ok(())
+}
+
+/// Ctrl-C (SIGINT) or SIGTERM (what service managers send).
+async fn stop_signal() {
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(term) => term,
+        Err(e) => {
+            tracing::warn!("cannot watch SIGTERM ({e}); Ctrl-C still stops the server");
+            let _ = tokio::signal::ctrl_c().await;
+            return;
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+/// Waits (up to a second) for a frame that shows the robot held, and a
+/// moment more for the clients' writers to send it.
+async fn wait_until_held(live: &Live) {
+    let held = |f: &tandem_shared::protocol::StateFrame| f.estopped && f.joints.velocity.iter().all(|v| *v == 0.0);
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(1);
+    while !live.latest().is_some_and(|f| held(&f)) && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
 }
 
 fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {

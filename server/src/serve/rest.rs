@@ -30,6 +30,8 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
             "p99": percentile(0.99),
             "max": lateness.last(),
         },
+        // Messages the control thread's outbox lost (0 unless a relay stall).
+        "outbox_lost": state.live.outbox_lost(),
     }))
 }
 

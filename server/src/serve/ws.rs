@@ -5,6 +5,7 @@
 //! slows its own writer: it skips state frames (and is told how many in
 //! `dropped`), while events and replies wait for it in order.
 
+use std::fmt::Write;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -167,13 +168,16 @@ impl FrameText {
     }
 }
 
-/// `text` (a state frame with `seq` and `dropped` at 0) for one client.
+/// `text` (a state frame with `seq` and `dropped` at 0) for one client:
+/// the two counters lead the frame, so this is a new head on the shared
+/// body, one allocation and one copy.
 fn personalise(text: &str, seq: u64, dropped: u64) -> String {
-    const SEQ: &str = r#"{"type":"state","seq":0,"#;
-    const DROPPED: &str = r#","dropped":0"#;
-    let rest = text.strip_prefix(SEQ).expect("the frame starts with its type and seq");
-    let rest = rest.replacen(DROPPED, &format!(r#","dropped":{dropped}"#), 1);
-    format!(r#"{{"type":"state","seq":{seq},{rest}"#)
+    const HEAD: &str = r#"{"type":"state","seq":0,"dropped":0,"#;
+    let body = text.strip_prefix(HEAD).expect("a state frame starts with its type, seq and dropped");
+    let mut out = String::with_capacity(text.len() + 40);
+    let _ = write!(out, r#"{{"type":"state","seq":{seq},"dropped":{dropped},"#);
+    out.push_str(body);
+    out
 }
 
 type Sink = futures_util::stream::SplitSink<WebSocket, Message>;
