@@ -7,7 +7,6 @@
 
 mod commands;
 mod config;
-mod format;
 mod input;
 #[cfg(not(target_arch = "wasm32"))]
 mod live;

@@ -16,6 +16,8 @@
 //! | [`motion`] | wrist history: `dt` and the windowed speed `v_t` |
 //! | [`filter`] | the HIT filter (Eq. 6-11, Algorithm 1) |
 //! | [`tracker`] | one tree over one trajectory (`tandem track`) |
+//! | [`trajectory`] | the trajectory CSV format, read from any bytes |
+//! | [`format`] | numbers as `tandem track` prints them (12 significant digits) |
 //! | [`cell`] | goal regions and the IT/VT trees built from them |
 //! | [`thresholds`] | every threshold of Sec. V-B, validated |
 //! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
@@ -25,6 +27,7 @@
 pub mod behavior;
 pub mod cell;
 pub mod filter;
+pub mod format;
 pub mod itvt;
 pub mod motion;
 pub mod ordered_map;
@@ -32,6 +35,7 @@ pub mod protocol;
 pub mod sim;
 pub mod thresholds;
 pub mod tracker;
+pub mod trajectory;
 pub mod tree;
 pub mod xyz;
 

@@ -13,7 +13,9 @@ use serde::Serialize;
 use tandem_shared::{Itvt, ItvtConfig, Observation, Snapshot};
 
 use crate::config::{load_regions, load_thresholds};
-use crate::input::{Needs, TrajectoryReader};
+use tandem_shared::trajectory::Needs;
+
+use crate::input::open_trajectory;
 
 #[derive(Debug, clap::Args)]
 pub struct ItvtArgs {
@@ -49,7 +51,7 @@ pub fn run(args: &ItvtArgs, out: &mut impl Write) -> Result<()> {
     let needs = Needs { end_effector: true, force: true };
     let mut events = Vec::new();
     let mut rows = 0usize;
-    for row in TrajectoryReader::open(&args.input, needs)? {
+    for row in open_trajectory(&args.input, needs)? {
         let row = row?;
         let at_line = |e| anyhow!("{}:{}: {e}", args.input.display(), row.line);
         let force_n = row.force_n.expect("the reader requires the force column");

@@ -12,8 +12,10 @@ use anyhow::{Result, anyhow};
 use tandem_shared::{Observation, Tracker};
 
 use crate::config::{load_params, load_tree};
-use crate::format::{SIGNIFICANT_DIGITS, significant, time};
-use crate::input::{Needs, TrajectoryReader};
+use tandem_shared::format::{SIGNIFICANT_DIGITS, significant, time};
+use tandem_shared::trajectory::Needs;
+
+use crate::input::open_trajectory;
 
 #[derive(Debug, clap::Args)]
 pub struct TrackArgs {
@@ -33,7 +35,7 @@ pub fn run(args: &TrackArgs, out: &mut impl Write) -> Result<()> {
     let tree = load_tree(&args.tree)?;
     let params = load_params(args.params.as_deref())?;
     let needs = Needs { end_effector: tree.needs_end_effector(), force: false };
-    let reader = TrajectoryReader::open(&args.input, needs)?;
+    let reader = open_trajectory(&args.input, needs)?;
 
     let columns: Vec<_> = tree.preorder().to_vec();
     let mut csv = csv::Writer::from_writer(out);
