@@ -60,3 +60,19 @@ wasm_cargo() {
         *) die "ensure_wasm_target has not run" ;;
     esac
 }
+
+# The wasm-bindgen CLI at the version of the wasm-bindgen crate in
+# Cargo.lock (they must match exactly); built once, cached. Prints its path.
+ensure_wasm_bindgen() {
+    local version root
+    version=$(awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' Cargo.lock)
+    [ -n "$version" ] || die "no wasm-bindgen in Cargo.lock"
+    root="${XDG_CACHE_HOME:-$HOME/.cache}/tandem/wasm-bindgen-$version"
+    if ! [ -x "$root/bin/wasm-bindgen" ]; then
+        log "installing wasm-bindgen-cli $version (once; a few minutes)"
+        # --locked first; the registry mirror may lack a locked dependency.
+        cargo install --quiet wasm-bindgen-cli --version "$version" --locked --root "$root" >&2 \
+            || cargo install --quiet wasm-bindgen-cli --version "$version" --root "$root" >&2
+    fi
+    echo "$root/bin/wasm-bindgen"
+}

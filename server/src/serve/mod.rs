@@ -59,9 +59,9 @@ pub struct ServeArgs {
     /// Origins allowed on the websocket besides the server's own.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     pub allowed_origins: Vec<String>,
-    /// Folder of the operator UI.
-    #[arg(long, default_value = "static")]
-    pub static_dir: PathBuf,
+    /// Folder of the operator UI: `./static`, else the source tree's.
+    #[arg(long, value_name = "DIR")]
+    pub static_dir: Option<PathBuf>,
 }
 
 /// What every handler shares.
@@ -77,6 +77,8 @@ pub struct AppState {
     /// The newest state frame as JSON, made once and shared by every
     /// client's writer.
     pub frame_text: ws::FrameText,
+    /// The operator UI's folder (`index.html`, `style.css`, `pkg/`).
+    pub ui: PathBuf,
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {
@@ -119,6 +121,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         cell,
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),
+        ui: ui_folder(args.static_dir.as_deref()),
     });
     runtime.block_on(serve(state, args))
 }
@@ -141,7 +144,7 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
     let _ = stdout.flush();
     drop(stdout);
     tracing::info!(%address, "serving the simulated workcell");
-    let app = router(state.clone(), &args.static_dir);
+    let app = router(state.clone(), &state.ui);
     axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
         .with_graceful_shutdown(stop_signal())
         .await?;
@@ -183,12 +186,35 @@ async fn wait_until_held(live: &Live) {
     tokio::time::sleep(std::time::Duration::from_millis(100)).await;
 }
 
+/// The bundle `scripts/build-web.sh` writes; without it the page is a 503
+/// that says how to build it.
+pub const UI_BUNDLE: &str = "pkg/tandem_web_bg.wasm";
+
+/// Where the UI is served from, and a clear warning if it is not built.
+fn ui_folder(given: Option<&std::path::Path>) -> PathBuf {
+    let source_tree = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../static"));
+    let folder = match given {
+        Some(dir) => dir.to_owned(),
+        None if std::path::Path::new("static").join(UI_BUNDLE).exists() => PathBuf::from("static"),
+        None => source_tree,
+    };
+    if !folder.join(UI_BUNDLE).exists() {
+        tracing::warn!(
+            "the operator UI is not built ({} is missing): run scripts/build-web.sh; the API still runs",
+            folder.join(UI_BUNDLE).display()
+        );
+    }
+    folder
+}
+
 fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
     Router::new()
         .route("/ws", get(ws::upgrade))
         .route("/api/health", get(rest::health))
         .route("/api/config", get(rest::config))
         .route("/api/thresholds", get(rest::get_thresholds).put(rest::put_thresholds))
+        .route("/", get(rest::index))
+        .route("/index.html", get(rest::index))
         .fallback_service(ServeDir::new(static_dir).fallback(get(rest::no_ui)))
         .with_state(state)
 }

@@ -69,10 +69,22 @@ pub async fn put_thresholds(State(state): State<Arc<AppState>>, headers: HeaderM
 }
 
 /// The UI folder has no `index.html`: say how to build it.
+/// The page, once the bundle it loads is there.
+pub async fn index(State(state): State<Arc<AppState>>) -> Response {
+    if !state.ui.join(super::UI_BUNDLE).exists() {
+        return no_ui().await;
+    }
+    match tokio::fs::read_to_string(state.ui.join("index.html")).await {
+        Ok(page) => Html(page).into_response(),
+        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("cannot read the UI's index.html: {e}")).into_response(),
+    }
+}
+
 pub async fn no_ui() -> Response {
     let page = "<!doctype html><title>Tandem</title><h1>The operator UI is not built</h1>\
                 <p>The server runs: the API is at <code>/api/health</code> and <code>/ws</code>. \
-                The Leptos UI is built into <code>static/</code> by the UI's setup step.</p>";
+                Build the Leptos UI into <code>static/pkg/</code> with <code>scripts/build-web.sh</code> \
+                (the README's setup does it), then reload.</p>";
     (StatusCode::SERVICE_UNAVAILABLE, Html(page)).into_response()
 }
 

@@ -1,0 +1,183 @@
+//! The operator UI in real headless Chromium against a real `tandem serve`:
+//! the live page, operator sign-in and thresholds, e-stop, and the tree lab
+//! against `tandem track`.
+//!
+//! Needs chromium and chromium-driver (scripts/setup.sh installs them) and
+//! the UI bundle (scripts/build-web.sh).
+
+mod support;
+
+use std::time::{Duration, Instant};
+
+use fantoccini::{Client, Locator};
+use serde_json::Value;
+use support::browser::{Driver, by_test_id, text_of, wait_for_script};
+use support::server::Server;
+use support::{example, tandem};
+
+async fn open(server: &Server, driver: &Driver, page: &str) -> Client {
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/{page}", server.address)).await.unwrap();
+    wait_for_script(
+        &browser,
+        "return document.querySelector(\"[data-testid='connection']\")?.textContent === 'connected'",
+        30,
+    )
+    .await;
+    browser
+}
+
+async fn sim_time(browser: &Client) -> f64 {
+    let script = "return document.querySelector(\"[data-testid='sim-time']\")?.textContent";
+    wait_for_script(browser, script, 20).await.as_str().unwrap().parse().unwrap()
+}
+
+async fn thresholds(server: &Server) -> Value {
+    let (status, body) = server.http("GET", "/api/thresholds", &[], "").await;
+    assert_eq!(status, 200);
+    serde_json::from_str(&body).unwrap()
+}
+
+#[tokio::test]
+async fn the_live_page_mounts_and_its_numbers_change_as_frames_arrive() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    let first = sim_time(&browser).await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let later = sim_time(&browser).await;
+    assert!(later > first + 0.5, "the clock moved from {first} to {later}");
+    let nodes = browser.find_all(Locator::Css(".tree-box .node .value")).await.unwrap();
+    assert_eq!(nodes.len(), 8, "every IT node but the root");
+    let posterior: f64 = nodes[0].text().await.unwrap().parse().unwrap();
+    assert!((0.0..=1.0).contains(&posterior));
+    let regions = browser.find_all(Locator::Css("svg.cell .region rect")).await.unwrap();
+    assert_eq!(regions.len(), 10, "four regions and prep, in two views");
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn the_operator_signs_in_and_moves_a_threshold() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    browser.find(Locator::Css(&by_test_id("token"))).await.unwrap().send_keys(&server.token).await.unwrap();
+    browser.find(Locator::Css(&by_test_id("sign-in"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='role']\").textContent === 'operator'", 10)
+        .await;
+
+    let field = browser.find(Locator::Css("tr[data-field='align_dwell_s'] input.number")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys("3.5\u{E004}").await.unwrap(); // typed, then Tab: the change event
+    browser.find(Locator::Css(&by_test_id("apply"))).await.unwrap().click().await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while thresholds(&server).await["align_dwell_s"] != 3.5 {
+        assert!(Instant::now() < deadline, "the server never took the new value");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let log = wait_for_script(
+        &browser,
+        "return document.querySelector(\"[data-testid='threshold-changes']\").textContent",
+        10,
+    )
+    .await;
+    assert!(log.as_str().unwrap().contains("align_dwell_s 2 → 3.5"), "{log}");
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn an_observer_cannot_change_thresholds() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    wait_for_script(&browser, "return document.querySelector(\"tr[data-field='align_dwell_s'] input.number\")", 10)
+        .await;
+    let disabled = "return document.querySelector(\"tr[data-field='align_dwell_s'] input.number\").disabled \
+                    && document.querySelector(\"[data-testid='apply']\").disabled";
+    assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "read-only for observers");
+    // Even a page tampered with gets a refusal from the server.
+    let tamper = "const input = document.querySelector(\"tr[data-field='align_dwell_s'] input.number\");
+                  input.disabled = false; input.value = '4'; input.dispatchEvent(new Event('change'));
+                  const apply = document.querySelector(\"[data-testid='apply']\");
+                  apply.disabled = false; apply.click();";
+    browser.execute(tamper, vec![]).await.unwrap();
+    let error =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='threshold-error']\").textContent", 10)
+            .await;
+    assert!(error.as_str().unwrap().contains("operator"), "{error}");
+    assert_eq!(thresholds(&server).await["align_dwell_s"], 2.0);
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn e_stop_from_the_page_stops_the_robot() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    sim_time(&browser).await;
+    browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='estopped']\")", 5).await;
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    assert_eq!(serde_json::from_str::<Value>(&health).unwrap()["estopped"], true);
+    let mut client = server.connect().await;
+    for _ in 0..5 {
+        let state = client.next_of("state").await;
+        assert_eq!(state["estopped"], true);
+        assert!(state["joints"]["velocity"].as_array().unwrap().iter().all(|v| v == 0.0), "{state}");
+    }
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn the_tree_lab_computes_what_tandem_track_prints() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "#/lab").await;
+    let (tree, trajectory) = (example("it_tree.json"), example("trial.csv"));
+    let upload = |id: &'static str, path: std::path::PathBuf| {
+        let browser = browser.clone();
+        async move {
+            let input = browser.find(Locator::Css(&by_test_id(id))).await.unwrap();
+            input.send_keys(path.to_str().unwrap()).await.unwrap();
+        }
+    };
+    upload("tree-file", tree.clone()).await;
+    upload("csv-file", trajectory.clone()).await;
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='source-csv']\").checked", 10).await;
+    browser.find(Locator::Css(&by_test_id("run"))).await.unwrap().click().await.unwrap();
+    let lab_csv = wait_for_script(&browser, "return window.__tandem && window.__tandem.lab_csv", 20).await;
+
+    let expected = tandem(&[&"track", &"--tree", &tree, &"--input", &trajectory]);
+    assert_eq!(expected.code, 0, "{}", expected.stderr);
+    let expected = expected.stdout;
+    let (lab, cli): (Vec<&str>, Vec<&str>) = (lab_csv.as_str().unwrap().lines().collect(), expected.lines().collect());
+    assert_eq!(lab[0], cli[0], "the same columns");
+    assert_eq!(lab.len(), cli.len(), "the same samples");
+    for (row, (a, b)) in lab.iter().zip(&cli).enumerate().skip(1) {
+        for (x, y) in a.split(',').zip(b.split(',')) {
+            let (x, y): (f64, f64) = (x.parse().unwrap(), y.parse().unwrap());
+            assert!((x - y).abs() <= 1e-9, "row {row}: browser {x}, tandem track {y}");
+        }
+    }
+
+    // Walking through the samples: jump to a time, then step.
+    let jump = browser.find(Locator::Css(&by_test_id("jump"))).await.unwrap();
+    jump.send_keys("2\u{E004}").await.unwrap();
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='sample-t']\").textContent === '2.000'", 5)
+        .await;
+    let sample: u64 = text_of(&browser, "sample").await.parse().unwrap();
+    browser.find(Locator::Css(&by_test_id("forward"))).await.unwrap().click().await.unwrap();
+    let next: u64 = text_of(&browser, "sample").await.parse().unwrap();
+    assert_eq!(next, sample + 1);
+    let rows = browser.find_all(Locator::Css("[data-testid='node-table'] tbody tr")).await.unwrap();
+    assert_eq!(rows.len(), 8, "prediction, likelihood, conditional and marginal of every node");
+
+    // A broken tree is refused inline.
+    let broken = "const t = document.querySelector(\"[data-testid='tree-json']\");
+                  t.value = '{\"name\": \"r\", \"children\": [}'; t.dispatchEvent(new Event('input'));";
+    browser.execute(broken, vec![]).await.unwrap();
+    let error =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='tree-error']\").textContent", 5).await;
+    assert!(error.as_str().unwrap().contains("line 1"), "{error}");
+    browser.close().await.unwrap();
+}

@@ -1,0 +1,116 @@
+//! What the live views remember of past frames: the last 30 s for trails,
+//! ribbons and the force plot, and the last minutes of the wrist for the
+//! tree lab. A new trial (time going backwards) starts it afresh.
+
+use std::collections::VecDeque;
+
+use tandem_shared::cell::names;
+use tandem_shared::itvt::Tree;
+use tandem_shared::protocol::{ForceSample, StateFrame, Trees};
+use tandem_shared::tree::NodeSpec;
+
+/// The window of the ribbons, trails and force plot (s).
+pub const WINDOW_S: f64 = 30.0;
+/// The window the tree lab may take as a trajectory (s).
+pub const LAB_WINDOW_S: f64 = 300.0;
+
+/// The most likely intention of each layer at one frame, and the truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Beliefs {
+    pub t: f64,
+    pub task: Option<String>,
+    pub interaction: Option<String>,
+    /// Only while the VT tree is active.
+    pub verification: Option<String>,
+    pub truth_task: Option<String>,
+    pub truth_interaction: Option<String>,
+    pub truth_verification: Option<String>,
+}
+
+/// One sample of the tree lab's "live session" trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WristSample {
+    pub t: f64,
+    pub wrist: [f64; 3],
+    pub end_effector: [f64; 3],
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct History {
+    pub beliefs: VecDeque<Beliefs>,
+    pub forces: VecDeque<ForceSample>,
+    /// (t, fused wrist) for the trail.
+    pub wrist: VecDeque<(f64, [f64; 3])>,
+    pub end_effector: VecDeque<(f64, [f64; 3])>,
+    pub lab: VecDeque<WristSample>,
+}
+
+impl History {
+    pub fn push(&mut self, frame: &StateFrame, trees: Option<&Trees>) {
+        if self.beliefs.back().is_some_and(|b| frame.t < b.t) {
+            *self = History::default();
+        }
+        self.beliefs.push_back(beliefs(frame, trees));
+        self.forces.extend(frame.forces.iter().copied());
+        if let Some(wrist) = frame.wrist {
+            self.wrist.push_back((frame.t, wrist));
+            self.lab.push_back(WristSample { t: frame.t, wrist, end_effector: frame.end_effector });
+        }
+        self.end_effector.push_back((frame.t, frame.end_effector));
+        let since = frame.t - WINDOW_S;
+        trim(&mut self.beliefs, |b| b.t < since);
+        trim(&mut self.forces, |f| f.t < since);
+        trim(&mut self.wrist, |w| w.0 < since);
+        trim(&mut self.end_effector, |e| e.0 < since);
+        trim(&mut self.lab, |s| s.t < frame.t - LAB_WINDOW_S);
+    }
+}
+
+fn trim<T>(queue: &mut VecDeque<T>, old: impl Fn(&T) -> bool) {
+    while queue.front().is_some_and(&old) {
+        queue.pop_front();
+    }
+}
+
+/// The most likely of `names` by the frame's posteriors.
+fn most_likely<'a>(frame: &StateFrame, names: impl Iterator<Item = &'a str>) -> Option<String> {
+    let posterior = |name: &str| frame.posteriors.iter().find(|(n, _)| n == name).map(|(_, p)| *p);
+    names.filter_map(|n| posterior(n).map(|p| (n, p))).max_by(|a, b| a.1.total_cmp(&b.1)).map(|(n, _)| n.to_owned())
+}
+
+fn leaf_names(node: &NodeSpec, out: &mut Vec<String>) {
+    if node.children.is_empty() {
+        out.push(node.name.clone());
+    }
+    for child in &node.children {
+        leaf_names(child, out);
+    }
+}
+
+fn beliefs(frame: &StateFrame, trees: Option<&Trees>) -> Beliefs {
+    let mut tasks = Vec::new();
+    if let Some(trees) = trees {
+        leaf_names(&trees.it, &mut tasks);
+    }
+    let in_it = frame.tree == Tree::It;
+    let truth = frame.truth.as_ref();
+    Beliefs {
+        t: frame.t,
+        // In VT the task layer is not tracked: the ribbon shows a gap.
+        task: if in_it { most_likely(frame, tasks.iter().map(String::as_str)) } else { None },
+        interaction: if in_it {
+            most_likely(frame, [names::COEXISTENCE, names::COOPERATION].into_iter())
+        } else {
+            None
+        },
+        verification: if in_it { None } else { most_likely(frame, [names::NORMAL, names::ABNORMAL].into_iter()) },
+        truth_task: truth.map(|t| t.task.clone()),
+        truth_interaction: truth
+            .map(|t| if t.cooperation { names::COOPERATION } else { names::COEXISTENCE }.to_owned()),
+        // While verifying, the approach is "normal" exactly when the human
+        // truly wants help.
+        truth_verification: truth
+            .filter(|_| !in_it)
+            .map(|t| if t.cooperation { names::NORMAL } else { names::ABNORMAL }.to_owned()),
+    }
+}

@@ -1,0 +1,111 @@
+//! Tandem's operator UI, a Leptos client-side app compiled to WebAssembly
+//! and served by `tandem serve` from `static/`.
+//!
+//! Two pages on one websocket [`link::Link`]: the live view (`#/`) and the
+//! tree lab (`#/lab`). The lab runs the shared tracker crate in the browser,
+//! so what it computes is what the server computes.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`link`] | the websocket: reconnection, signals, commands |
+//! | [`history`] | the last 30 s of frames (trails, ribbons, force) |
+//! | [`live`] | the live page's views |
+//! | [`thresholds`] | the threshold panel and operator sign-in |
+//! | [`lab`], [`lab_run`] | the tree lab's page, and its computation |
+//! | [`perf`] | figures the browser tests read off `window.__tandem` |
+
+pub mod history;
+pub mod lab;
+pub mod lab_run;
+pub mod link;
+pub mod live;
+pub mod perf;
+pub mod thresholds;
+
+use leptos::prelude::*;
+use tandem_shared::protocol::ClientMessage;
+
+use crate::link::{Link, Status};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Page {
+    Live,
+    Lab,
+}
+
+fn page_from_hash() -> Page {
+    let hash = window().location().hash().unwrap_or_default();
+    if hash.starts_with("#/lab") { Page::Lab } else { Page::Live }
+}
+
+#[component]
+fn App() -> impl IntoView {
+    let link = Link::connect();
+    let page = RwSignal::new(page_from_hash());
+    let listener = window_event_listener(leptos::ev::hashchange, move |_| page.set(page_from_hash()));
+    on_cleanup(move || listener.remove());
+    view! {
+        <header>
+            <h1>"Tandem"</h1>
+            <nav>
+                <a href="#/" class:current=move || page.get() == Page::Live>"live"</a>
+                <a href="#/lab" class:current=move || page.get() == Page::Lab>"tree lab"</a>
+            </nav>
+            <StatusBar link=link />
+            <button class="estop" data-testid="estop" title="stop the robot now (any client may)"
+                on:click=move |_| { link.send(|id| ClientMessage::Estop { id }); }>"E-STOP"</button>
+        </header>
+        <Banner link=link />
+        <main>
+            {move || match page.get() {
+                Page::Live => view! { <live::LivePage link=link /> }.into_any(),
+                Page::Lab => view! { <lab::LabPage link=link /> }.into_any(),
+            }}
+        </main>
+    }
+}
+
+#[component]
+fn StatusBar(link: Link) -> impl IntoView {
+    let status = move || match link.status.get() {
+        Status::Connecting => "connecting".to_owned(),
+        Status::Open => "connected".to_owned(),
+        Status::Lost { .. } => "disconnected".to_owned(),
+    };
+    let estopped = move || link.frame.with(|f| f.as_ref().is_some_and(|f| f.estopped));
+    view! {
+        <div class="status" data-testid="status">
+            <span class="connection" data-testid="connection">{status}</span>
+            <span>{move || format!("{:.0} frames/s", link.frame_rate.get())}</span>
+            <span>{move || link.latency_ms.get().map(|l| format!("latency {l:.1} ms")).unwrap_or_default()}</span>
+            <Show when=estopped><span class="estopped" data-testid="estopped">"E-STOPPED"</span>
+                <button data-testid="resume" disabled=move || link.role.get() != tandem_shared::protocol::Role::Operator
+                    on:click=move |_| { link.send(|id| ClientMessage::Resume { id }); }>"resume"</button></Show>
+        </div>
+    }
+}
+
+/// A clear banner while the server is away.
+#[component]
+fn Banner(link: Link) -> impl IntoView {
+    let lost = move || match link.status.get() {
+        Status::Lost { retry_ms } => Some(format!(
+            "The server is unreachable. Retrying in {:.1} s; the views show the last state received.",
+            retry_ms as f64 / 1000.0
+        )),
+        _ => None,
+    };
+    view! { <Show when=move || lost().is_some()><div class="banner" data-testid="banner">{lost}</div></Show> }
+}
+
+/// The entry point wasm-bindgen calls when the module loads.
+#[wasm_bindgen::prelude::wasm_bindgen(start)]
+pub fn start() {
+    console_error_panic_hook_lite();
+    leptos::mount::mount_to_body(App);
+}
+
+/// Panics go to the browser console with their message.
+fn console_error_panic_hook_lite() {
+    std::panic::set_hook(Box::new(|info| leptos::logging::error!("tandem UI panicked: {info}")));
+}
