@@ -76,3 +76,10 @@ ensure_wasm_bindgen() {
     fi
     echo "$root/bin/wasm-bindgen"
 }
+
+# Headless Chromium and its WebDriver, for the browser tests.
+ensure_browser() {
+    if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then
+        apt_install chromium chromium-driver
+    fi
+}

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Sets up the machine, then runs every check and every test of the workspace:
-# formatting, clippy, the unit, property and end-to-end tests, and the wasm32
-# build of the tracker crate (the browser runs the same code).
+# Sets up the machine (toolchains, Chromium, the UI bundle), then runs every
+# check and every test of the workspace: formatting, clippy (natively and for
+# the wasm32 UI), the unit, property, end-to-end and browser tests, and the
+# native-versus-wasm determinism check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
 
+bash scripts/setup.sh
 need_rust
 ensure_wasm_target
 
@@ -15,8 +17,12 @@ cargo fmt --all --check
 log "cargo clippy --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-log "wasm32 build of tandem-shared ($WASM_TOOLCHAIN)"
-wasm_cargo build -p tandem-shared --locked
+log "clippy of the UI for wasm32 ($WASM_TOOLCHAIN)"
+if [ "$WASM_TOOLCHAIN" = rustup ]; then
+    wasm_cargo clippy -p tandem-web --locked -- -D warnings
+else
+    wasm_cargo check -p tandem-web --locked # Debian's rustc-web has no clippy
+fi
 
 log "cargo test --workspace"
 cargo test --workspace --locked

@@ -27,6 +27,13 @@ async fn open(server: &Server, driver: &Driver, page: &str) -> Client {
     browser
 }
 
+/// Keeps a picture of the page in target/screenshots, for people to look at.
+async fn screenshot(browser: &Client, name: &str) {
+    let folder = support::repo().join("target/screenshots");
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join(format!("{name}.png")), browser.screenshot().await.unwrap()).unwrap();
+}
+
 async fn sim_time(browser: &Client) -> f64 {
     let script = "return document.querySelector(\"[data-testid='sim-time']\")?.textContent";
     wait_for_script(browser, script, 20).await.as_str().unwrap().parse().unwrap()
@@ -53,6 +60,7 @@ async fn the_live_page_mounts_and_its_numbers_change_as_frames_arrive() {
     assert!((0.0..=1.0).contains(&posterior));
     let regions = browser.find_all(Locator::Css("svg.cell .region rect")).await.unwrap();
     assert_eq!(regions.len(), 10, "four regions and prep, in two views");
+    screenshot(&browser, "live").await;
     browser.close().await.unwrap();
 }
 
@@ -171,6 +179,7 @@ async fn the_tree_lab_computes_what_tandem_track_prints() {
     assert_eq!(next, sample + 1);
     let rows = browser.find_all(Locator::Css("[data-testid='node-table'] tbody tr")).await.unwrap();
     assert_eq!(rows.len(), 8, "prediction, likelihood, conditional and marginal of every node");
+    screenshot(&browser, "lab").await;
 
     // A broken tree is refused inline.
     let broken = "const t = document.querySelector(\"[data-testid='tree-json']\");

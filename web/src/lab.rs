@@ -49,6 +49,7 @@ pub fn LabPage(link: Link) -> impl IntoView {
             error.set(Some("fix the tree first".into()));
             return;
         };
+        let read_started = perf::now_ms();
         let samples = match source.get_untracked() {
             Source::Synthetic => synthesise(seed.get_untracked(), seconds.get_untracked()),
             Source::Csv => match csv.get_untracked() {
@@ -66,6 +67,7 @@ pub fn LabPage(link: Link) -> impl IntoView {
                     .collect()
             })),
         };
+        perf::record("lab_read_ms", perf::now_ms() - read_started);
         let started = perf::now_ms();
         let result = samples.and_then(|s| {
             if s.is_empty() {

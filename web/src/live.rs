@@ -285,25 +285,25 @@ fn ModeMachine(link: Link) -> impl IntoView {
     let state = move |m: Mode, x: f64| {
         let class = move || if mode.get() == Some(m) { "state lit" } else { "state" };
         view! {
-            <g class=class>
-                <rect x=format!("{x}") y="10" width="130" height="40" rx="8" />
-                <text x=format!("{}", x + 65.0) y="35" text-anchor="middle">{mode_name(m)}</text>
+            <g class=class data-mode=mode_name(m)>
+                <rect x=format!("{x}") y="40" width="150" height="40" rx="8" />
+                <text x=format!("{}", x + 75.0) y="65" text-anchor="middle">{mode_name(m)}</text>
             </g>
         }
     };
     view! {
-        <svg viewBox="0 0 560 150" class="mode-machine" data-testid="mode-machine">
+        <svg viewBox="0 0 620 180" class="mode-machine" data-testid="mode-machine">
             {state(Mode::Coexistence, 10.0)}
-            {state(Mode::Approach, 215.0)}
-            {state(Mode::Guidance, 420.0)}
-            <path class="arrow" d="M140,24 H215" />
-            <text class="edge" x="177" y="18" text-anchor="middle">{move || format!("P(coop) > {} for {} s", t().coop_enter, t().coop_dwell_s)}</text>
-            <path class="arrow" d="M345,24 H420" />
-            <text class="edge" x="382" y="18" text-anchor="middle">{move || format!("force > {} N", t().contact_force_n)}</text>
-            <path class="arrow" d="M280,50 V80 H75 V50" />
-            <text class="edge" x="177" y="95" text-anchor="middle">{move || format!("P(abnormal) > {} for {} s", t().abnormal_enter, t().abnormal_dwell_s)}</text>
-            <path class="arrow" d="M485,50 V125 H75 V50" />
-            <text class="edge" x="280" y="140" text-anchor="middle">{move || format!("force < {} N for {} s: release", t().release_force_n, t().release_dwell_s)}</text>
+            {state(Mode::Approach, 235.0)}
+            {state(Mode::Guidance, 460.0)}
+            <path class="arrow" d="M160,60 H235" />
+            <text class="edge" x="197" y="25" text-anchor="middle">{move || format!("P(coop) > {} for {} s", t().coop_enter, t().coop_dwell_s)}</text>
+            <path class="arrow" d="M385,60 H460" />
+            <text class="edge" x="422" y="25" text-anchor="middle">{move || format!("force > {} N", t().contact_force_n)}</text>
+            <path class="arrow" d="M310,80 V110 H85 V80" />
+            <text class="edge" x="197" y="128" text-anchor="middle">{move || format!("P(abnormal) > {} for {} s", t().abnormal_enter, t().abnormal_dwell_s)}</text>
+            <path class="arrow" d="M535,80 V150 H60 V80" />
+            <text class="edge" x="300" y="170" text-anchor="middle">{move || format!("release: force < {} N for {} s", t().release_force_n, t().release_dwell_s)}</text>
         </svg>
     }
 }

@@ -3,7 +3,7 @@
 # trial that ships in examples/: the full HIT-ITVT decision flow (events as
 # JSON lines), the posteriors of the IT tree (first rows of the CSV), and the
 # paper's experiment on the simulated workcell (figures in target/figures).
-# (The live dashboard, `tandem serve`, arrives with the server issue.)
+# (The live dashboard is scripts/run.sh.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
