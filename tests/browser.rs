@@ -190,3 +190,22 @@ async fn the_tree_lab_computes_what_tandem_track_prints() {
     assert!(error.as_str().unwrap().contains("line 1"), "{error}");
     browser.close().await.unwrap();
 }
+
+#[tokio::test]
+async fn the_page_says_when_the_server_is_gone_and_reconnects_when_it_returns() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let bind = format!("127.0.0.1:{port}");
+    let server = Server::start_with(&["--bind", &bind]);
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    sim_time(&browser).await;
+    drop(server);
+    let banner = wait_for_script(&browser, "return document.querySelector(\"[data-testid='banner']\")?.textContent", 10).await;
+    assert!(banner.as_str().unwrap().contains("unreachable"), "{banner}");
+    assert_eq!(text_of(&browser, "connection").await, "disconnected");
+    let _back = Server::start_with(&["--bind", &bind]);
+    // Backoff tops out at 8 s: the page is back within that and a frame.
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='connection']\").textContent === 'connected'", 20).await;
+    wait_for_script(&browser, "return !document.querySelector(\"[data-testid='banner']\")", 5).await;
+    browser.close().await.unwrap();
+}

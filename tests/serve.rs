@@ -335,3 +335,14 @@ async fn ctrl_c_holds_the_robot_shows_it_and_exits_cleanly() {
     };
     assert!(status.success(), "exit status {status}");
 }
+
+#[tokio::test]
+async fn a_missing_ui_bundle_is_a_clear_error_and_the_api_still_runs() {
+    let empty = tempfile::tempdir().unwrap();
+    let server = Server::start_with(&["--static-dir", empty.path().to_str().unwrap()]);
+    let (status, page) = server.http("GET", "/", &[], "").await;
+    assert_eq!(status, 503);
+    assert!(page.contains("not built") && page.contains("scripts/build-web.sh"), "{page}");
+    let (status, _) = server.http("GET", "/api/health", &[], "").await;
+    assert_eq!(status, 200);
+}
