@@ -76,7 +76,8 @@ async fn run() {
     wait_for_script(&browser, "return document.querySelector(\"[data-testid='source-csv']\").checked", 30).await;
     browser.find(Locator::Css(&by_test_id("run"))).await.unwrap().click().await.unwrap();
     let samples = wait_for_script(&browser, "return window.__tandem.lab_samples", 60).await;
-    let figures = browser.execute("return [window.__tandem.lab_read_ms, window.__tandem.lab_run_ms]", vec![]).await.unwrap();
+    let figures =
+        browser.execute("return [window.__tandem.lab_read_ms, window.__tandem.lab_run_ms]", vec![]).await.unwrap();
     println!(
         "tree lab, IT tree over {} samples (1 h at 30 Hz): tracker run {:.0} ms (CSV parse before it {:.0} ms)",
         samples,

@@ -200,12 +200,18 @@ async fn the_page_says_when_the_server_is_gone_and_reconnects_when_it_returns() 
     let browser = open(&server, &driver, "").await;
     sim_time(&browser).await;
     drop(server);
-    let banner = wait_for_script(&browser, "return document.querySelector(\"[data-testid='banner']\")?.textContent", 10).await;
+    let banner =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='banner']\")?.textContent", 10).await;
     assert!(banner.as_str().unwrap().contains("unreachable"), "{banner}");
     assert_eq!(text_of(&browser, "connection").await, "disconnected");
     let _back = Server::start_with(&["--bind", &bind]);
     // Backoff tops out at 8 s: the page is back within that and a frame.
-    wait_for_script(&browser, "return document.querySelector(\"[data-testid='connection']\").textContent === 'connected'", 20).await;
+    wait_for_script(
+        &browser,
+        "return document.querySelector(\"[data-testid='connection']\").textContent === 'connected'",
+        20,
+    )
+    .await;
     wait_for_script(&browser, "return !document.querySelector(\"[data-testid='banner']\")", 5).await;
     browser.close().await.unwrap();
 }
