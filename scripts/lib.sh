@@ -83,3 +83,13 @@ ensure_browser() {
         apt_install chromium chromium-driver
     fi
 }
+
+# A Python virtual environment with the test peers' packages (the `mcap`
+# reader), at target/venv.
+ensure_python_env() {
+    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap" 2>/dev/null; then
+        log "python venv with mcap (target/venv)"
+        python3 -m venv target/venv
+        target/venv/bin/pip install --quiet mcap
+    fi
+}

@@ -9,5 +9,6 @@ source scripts/lib.sh
 need_rust
 ensure_wasm_target
 ensure_browser
+ensure_python_env
 log "toolchain: $(cargo --version); wasm32 via $WASM_TOOLCHAIN"
 bash scripts/build-web.sh

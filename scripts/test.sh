@@ -15,7 +15,7 @@ log "cargo fmt --check"
 cargo fmt --all --check
 
 log "cargo clippy --all-targets -- -D warnings"
-cargo clippy --workspace --all-targets --locked -- -D warnings
+cargo clippy --workspace --exclude tandem-web --all-targets --locked -- -D warnings
 
 log "clippy of the UI for wasm32 ($WASM_TOOLCHAIN)"
 if [ "$WASM_TOOLCHAIN" = rustup ]; then
@@ -24,8 +24,8 @@ else
     wasm_cargo check -p tandem-web --locked # Debian's rustc-web has no clippy
 fi
 
-log "cargo test --workspace"
-cargo test --workspace --locked
+log "cargo test --workspace (the UI is tested in Chromium: tests/browser.rs)"
+cargo test --workspace --exclude tandem-web --locked
 
 log "same decisions natively and in wasm"
 bash scripts/wasm-determinism.sh

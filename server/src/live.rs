@@ -41,6 +41,8 @@ use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::sim::world::World;
 use tokio::sync::{broadcast, oneshot};
 
+use crate::record::{Record, RecorderHandle};
+
 /// What the live workcell is built from.
 #[derive(Debug, Clone)]
 pub struct LiveConfig {
@@ -119,8 +121,8 @@ impl LoopTiming {
 
 /// What the control thread hands to the relay thread.
 enum Outgoing {
-    /// A new frame is in `latest`: its `seq`.
-    Frame(u64),
+    /// A new frame, also in `latest`.
+    Frame(Arc<StateFrame>),
     Published(Published),
     Reply(oneshot::Sender<Result<(), ProtocolError>>, Result<(), ProtocolError>),
 }
@@ -168,7 +170,8 @@ impl Outlets {
 
     /// The relay task: outbox → tokio channels, until the control thread
     /// has finished and the outbox is empty.
-    async fn relay(self: Arc<Self>, bell: std::os::unix::net::UnixStream) {
+    /// Everything also goes to the session recorder, if there is one.
+    async fn relay(self: Arc<Self>, bell: std::os::unix::net::UnixStream, recorder: Option<RecorderHandle>) {
         let Ok(bell) = tokio::net::UnixStream::from_std(bell) else {
             tracing::error!("the relay cannot watch its doorbell: no state reaches the clients");
             return;
@@ -177,10 +180,19 @@ impl Outlets {
         loop {
             while let Some(message) = self.outbox.pop() {
                 match message {
-                    Outgoing::Frame(seq) => {
-                        let _ = self.frames.send(seq);
+                    Outgoing::Frame(frame) => {
+                        let _ = self.frames.send(frame.seq);
+                        if let Some(recorder) = &recorder {
+                            recorder.record(Record::Frame(frame));
+                        }
                     }
                     Outgoing::Published(message) => {
+                        if let Some(recorder) = &recorder {
+                            recorder.record(match &message {
+                                Published::Event(e) => Record::Event(e.clone()),
+                                Published::Thresholds(t) => Record::Thresholds(t.clone()),
+                            });
+                        }
                         let _ = self.published.send(message);
                     }
                     Outgoing::Reply(to, answer) => {
@@ -204,14 +216,17 @@ impl Outlets {
 pub struct Live {
     requests: Sender<Request>,
     outlets: Arc<Outlets>,
-    thread: Option<JoinHandle<()>>,
-    relay: Option<tokio::task::JoinHandle<()>>,
+    thread: std::sync::Mutex<Option<JoinHandle<()>>>,
 }
 
 impl Live {
     /// Builds the world and starts its control thread, and on `runtime`
-    /// the task that relays its output.
-    pub fn start(config: LiveConfig, runtime: &tokio::runtime::Handle) -> anyhow::Result<Live> {
+    /// the task that relays its output (to the clients and the recorder).
+    pub fn start(
+        config: LiveConfig,
+        runtime: &tokio::runtime::Handle,
+        recorder: Option<RecorderHandle>,
+    ) -> anyhow::Result<Live> {
         let world = new_world(&config, 0)?;
         let (doorbell, bell) = std::os::unix::net::UnixStream::pair()?;
         // The control thread must never block on a full doorbell: a bell
@@ -244,12 +259,14 @@ impl Live {
             seq: 0,
             next_frame_t: 0.0,
         };
-        let relay = runtime.spawn(outlets.clone().relay(bell));
+        let relay = runtime.spawn(outlets.clone().relay(bell, recorder));
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {
             raise_to_real_time();
             control.run()
         })?;
-        Ok(Live { requests, outlets, thread: Some(thread), relay: Some(relay) })
+        // The relay ends by itself after the control thread's last push.
+        drop(relay);
+        Ok(Live { requests, outlets, thread: std::sync::Mutex::new(Some(thread)) })
     }
 
     fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
@@ -318,24 +335,20 @@ impl Live {
     }
 
     /// Stops the control thread: the robot is commanded to zero first.
-    pub fn shutdown(mut self) {
-        self.stop_thread();
-    }
-
-    fn stop_thread(&mut self) {
+    /// Through a shared reference (open connections may hold the server's
+    /// state); safe to repeat.
+    pub fn stop(&self) {
         self.outlets.stop.store(true, Ordering::SeqCst);
-        if let Some(thread) = self.thread.take() {
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(thread) = thread {
             let _ = thread.join();
         }
-        // The control thread has pushed its last frame: the relay delivers
-        // it and ends on its own.
-        drop(self.relay.take());
     }
 }
 
 impl Drop for Live {
     fn drop(&mut self) {
-        self.stop_thread();
+        self.stop();
     }
 }
 
@@ -488,10 +501,9 @@ impl ControlLoop {
 
     fn publish_frame(&mut self) {
         let frame = Arc::new(self.frame());
-        let seq = frame.seq;
         self.seq += 1;
-        self.outlets.latest.store(Some(frame));
-        self.outlets.emit(Outgoing::Frame(seq));
+        self.outlets.latest.store(Some(frame.clone()));
+        self.outlets.emit(Outgoing::Frame(frame));
     }
 
     /// The protocol's view of the world now.
@@ -596,7 +608,7 @@ mod tests {
             system: System::HitItvt,
             seed: 1,
         };
-        let live = Live::start(config, RUNTIME.handle()).unwrap();
+        let live = Live::start(config, RUNTIME.handle(), None).unwrap();
         live.command(Command::Speed(speed)).unwrap();
         live
     }
@@ -624,7 +636,7 @@ mod tests {
         assert_eq!(later.posteriors.len(), 8, "every IT node but the root");
         assert!(later.truth.is_some());
         assert!(!later.forces.is_empty(), "500 Hz force samples batched into frames");
-        live.shutdown();
+        live.stop();
     }
 
     #[test]
@@ -639,7 +651,7 @@ mod tests {
         assert_eq!(later.joints.position, held.joints.position);
         live.command(Command::Resume).unwrap();
         wait_for(&live, "motion after resume", |f| !f.estopped && f.joints.velocity.iter().any(|v| v.abs() > 0.0));
-        live.shutdown();
+        live.stop();
     }
 
     #[test]
@@ -658,7 +670,7 @@ mod tests {
         let bad = ThresholdsPatch { release_force_n: Some(50.0), ..Default::default() };
         let error = live.command(Command::SetThresholds { patch: bad, by: "test".into() }).unwrap_err();
         assert_eq!(error.field.as_deref(), Some("release_force_n"));
-        live.shutdown();
+        live.stop();
     }
 
     #[test]
@@ -677,6 +689,6 @@ mod tests {
         assert!(live.command(Command::Speed(1000.0)).is_err());
         live.command(Command::Play).unwrap();
         assert!(live.command(Command::Step(1)).is_err(), "step needs a pause");
-        live.shutdown();
+        live.stop();
     }
 }

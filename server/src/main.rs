@@ -12,6 +12,8 @@ mod input;
 mod live;
 mod plots;
 #[cfg(not(target_arch = "wasm32"))]
+mod record;
+#[cfg(not(target_arch = "wasm32"))]
 mod serve;
 
 use std::io::{BufWriter, Write};
@@ -38,6 +40,9 @@ enum Command {
     /// Serve the live system (the simulated workcell) with its API and operator UI.
     #[cfg(not(target_arch = "wasm32"))]
     Serve(serve::ServeArgs),
+    /// Recorded sessions: list, show, repair.
+    #[cfg(not(target_arch = "wasm32"))]
+    Sessions(commands::sessions::SessionsArgs),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +53,8 @@ fn main() -> ExitCode {
         Command::Track(args) => commands::track::run(args, &mut out),
         Command::Itvt(args) => commands::itvt::run(args, &mut out),
         Command::Eval(args) => commands::eval::run(args, &mut out),
+        #[cfg(not(target_arch = "wasm32"))]
+        Command::Sessions(args) => commands::sessions::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
             init_logging();

@@ -23,12 +23,14 @@
 //! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
 //! | [`sim`] | the simulated workcell: UR5e, controllers, human, cameras, fusion |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
+//! | [`lab`] | the tree lab's runs: every node's Eq. 6-8 and 11 at every sample |
 
 pub mod behavior;
 pub mod cell;
 pub mod filter;
 pub mod format;
 pub mod itvt;
+pub mod lab;
 pub mod motion;
 pub mod ordered_map;
 pub mod protocol;

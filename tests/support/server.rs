@@ -18,6 +18,9 @@ pub struct Server {
     pub child: Child,
     pub address: String,
     pub token: String,
+    /// Where this server records its session (a fresh folder, unless given).
+    pub sessions: std::path::PathBuf,
+    _sessions_dir: Option<tempfile::TempDir>,
     _turn: std::sync::MutexGuard<'static, ()>,
 }
 
@@ -29,10 +32,19 @@ impl Server {
     /// With extra arguments for `tandem serve` (a free port unless `--bind`).
     pub fn start_with(args: &[&str]) -> Server {
         let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let (sessions_dir, sessions) = match args.iter().position(|a| *a == "--sessions") {
+            Some(i) => (None, std::path::PathBuf::from(args[i + 1])),
+            None => {
+                let dir = tempfile::tempdir().unwrap();
+                let path = dir.path().to_owned();
+                (Some(dir), path)
+            }
+        };
         let mut child = Command::new(env!("CARGO_BIN_EXE_tandem"))
             .arg("serve")
             .args(if args.contains(&"--bind") { &[][..] } else { &["--bind", "127.0.0.1:0"][..] })
             .args(args)
+            .args(if sessions_dir.is_some() { vec!["--sessions", sessions.to_str().unwrap()] } else { vec![] })
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -41,7 +53,7 @@ impl Server {
         let url = lines.next().unwrap().unwrap();
         let token = lines.next().unwrap().unwrap().rsplit(' ').next().unwrap().to_owned();
         let address = url.trim_start_matches("http://").trim_end_matches('/').to_owned();
-        Server { child, address, token, _turn: turn }
+        Server { child, address, token, sessions, _sessions_dir: sessions_dir, _turn: turn }
     }
 
     pub async fn connect(&self) -> Client {
@@ -62,6 +74,18 @@ impl Server {
 
     /// A plain HTTP/1.1 request; returns (status, body).
     pub async fn http(&self, method: &str, path: &str, headers: &[(&str, &str)], body: &str) -> (u16, String) {
+        let (status, _, body) = self.http_bytes(method, path, headers, body).await;
+        (status, String::from_utf8(body).expect("a text body"))
+    }
+
+    /// A plain HTTP/1.1 request; returns (status, response head, body bytes).
+    pub async fn http_bytes(
+        &self,
+        method: &str,
+        path: &str,
+        headers: &[(&str, &str)],
+        body: &str,
+    ) -> (u16, String, Vec<u8>) {
         let mut stream = tokio::net::TcpStream::connect(&self.address).await.unwrap();
         let mut request = format!("{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n", self.address);
         for (k, v) in headers {
@@ -69,11 +93,12 @@ impl Server {
         }
         request += &format!("Content-Length: {}\r\n\r\n{body}", body.len());
         stream.write_all(request.as_bytes()).await.unwrap();
-        let mut response = String::new();
-        stream.read_to_string(&mut response).await.unwrap();
-        let status = response[9..12].parse().unwrap();
-        let body = response.split_once("\r\n\r\n").map_or("", |(_, b)| b).to_owned();
-        (status, body)
+        let mut response = Vec::new();
+        stream.read_to_end(&mut response).await.unwrap();
+        let split = response.windows(4).position(|w| w == b"\r\n\r\n").expect("a response head");
+        let head = String::from_utf8(response[..split].to_vec()).unwrap();
+        let status = head[9..12].parse().unwrap();
+        (status, head, response[split + 4..].to_vec())
     }
 
     pub fn rss_kib(&self) -> u64 {

@@ -2,7 +2,7 @@
 //! in the browser, and walk through the result sample by sample to watch
 //! the upward (likelihood) and downward (posterior) propagation.
 //!
-//! The run itself is [`crate::lab_run`]; this module is the page.
+//! The run itself is [`tandem_shared::lab`]; this module is the page.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -12,10 +12,10 @@ use tandem_shared::BehaviorParams;
 use tandem_shared::tree::{IntentionTree, NodeSpec};
 use wasm_bindgen::JsCast;
 
-use crate::lab_run::{LabRun, parse_csv, synthesise};
 use crate::link::Link;
 use crate::live::fixed;
 use crate::perf;
+use tandem_shared::lab::{LabRun, parse_csv, synthesise};
 
 const EXAMPLE_TREE: &str = include_str!("../../examples/it_tree.json");
 /// Chart resolution: points per node's line.

@@ -11,12 +11,11 @@
 //! | [`history`] | the last 30 s of frames (trails, ribbons, force) |
 //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
-//! | [`lab`], [`lab_run`] | the tree lab's page, and its computation |
+//! | [`lab`] | the tree lab's page (its computation: `tandem_shared::lab`) |
 //! | [`perf`] | figures the browser tests read off `window.__tandem` |
 
 pub mod history;
 pub mod lab;
-pub mod lab_run;
 pub mod link;
 pub mod live;
 pub mod perf;

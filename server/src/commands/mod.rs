@@ -3,4 +3,6 @@
 
 pub mod eval;
 pub mod itvt;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod sessions;
 pub mod track;

@@ -7,6 +7,7 @@
 //! `Live::command_async`.
 
 mod rest;
+mod sessions;
 mod ws;
 
 use std::io::Write;
@@ -26,6 +27,7 @@ use tower_http::services::ServeDir;
 
 use crate::config::{load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig};
+use crate::record::Recorder;
 
 /// Kernel send buffer of each connection: about ten state frames.
 const SEND_BUFFER_BYTES: usize = 32 * 1024;
@@ -50,8 +52,8 @@ pub struct ServeArgs {
     /// Seed of the simulated workcell.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Where sessions are recorded (recording is not yet available).
-    #[arg(long, default_value = "sessions")]
+    /// Where sessions are recorded, one MCAP file per run.
+    #[arg(long, value_name = "DIR", default_value = "sessions")]
     pub sessions: PathBuf,
     /// The operator token; generated if not given.
     #[arg(long)]
@@ -67,6 +69,9 @@ pub struct ServeArgs {
 /// What every handler shares.
 pub struct AppState {
     pub live: Live,
+    pub recorder: Recorder,
+    /// The folder of recorded sessions.
+    pub sessions: PathBuf,
     pub token: String,
     pub layout: WorkcellLayout,
     pub trees: Trees,
@@ -110,9 +115,24 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
-    let live = Live::start(config, runtime.handle())?;
+    let recorder = Recorder::start(
+        &args.sessions,
+        serde_json::json!({
+            "version": env!("CARGO_PKG_VERSION"),
+            "simulated": true,
+            "system": "hit-itvt",
+            "seed": args.seed,
+            "workcell": &cell,
+            "layout": &layout,
+            "trees": &trees,
+            "thresholds": thresholds,
+        }),
+    )?;
+    let live = Live::start(config, runtime.handle(), Some(recorder.handle()))?;
     let state = Arc::new(AppState {
         live,
+        recorder,
+        sessions: args.sessions.clone(),
         token,
         layout,
         trees,
@@ -152,10 +172,9 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
     tracing::info!("stopping: the robot is commanded to zero velocity");
     let _ = state.live.command_async(crate::live::Command::Estop).await;
     wait_until_held(&state.live).await;
-    match Arc::try_unwrap(state) {
-        Ok(state) => state.live.shutdown(),
-        Err(_) => tracing::warn!("connections still open at shutdown; the control loop stops with the process"),
-    }
+    // Open websockets still hold the state: stop through shared references.
+    state.live.stop();
+    state.recorder.stop();
     Ok(())
 }
 
@@ -213,6 +232,9 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .route("/api/health", get(rest::health))
         .route("/api/config", get(rest::config))
         .route("/api/thresholds", get(rest::get_thresholds).put(rest::put_thresholds))
+        .route("/api/sessions", get(sessions::list))
+        .route("/api/sessions/{id}", get(sessions::show).delete(sessions::delete))
+        .route("/api/sessions/{id}/file", get(sessions::file))
         .route("/", get(rest::index))
         .route("/index.html", get(rest::index))
         .fallback_service(ServeDir::new(static_dir).fallback(get(rest::no_ui)))

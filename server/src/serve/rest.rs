@@ -32,6 +32,7 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
         },
         // Messages the control thread's outbox lost (0 unless a relay stall).
         "outbox_lost": state.live.outbox_lost(),
+        "recording": state.recorder.status(),
     }))
 }
 
@@ -50,13 +51,8 @@ pub async fn get_thresholds(State(state): State<Arc<AppState>>) -> Json<tandem_s
 }
 
 pub async fn put_thresholds(State(state): State<Arc<AppState>>, headers: HeaderMap, body: String) -> Response {
-    let bearer = headers
-        .get(axum::http::header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
-    if !bearer.is_some_and(|token| token_matches(&state.token, token)) {
-        let message = "PUT /api/thresholds needs the operator token: Authorization: Bearer <token>";
-        return error(StatusCode::FORBIDDEN, ProtocolError::new(ErrorCode::Forbidden, message));
+    if let Err(refused) = require_operator(&state, &headers, "PUT /api/thresholds") {
+        return refused;
     }
     let patch: ThresholdsPatch = match serde_json::from_str(&body) {
         Ok(patch) => patch,
@@ -88,6 +84,19 @@ pub async fn no_ui() -> Response {
     (StatusCode::SERVICE_UNAVAILABLE, Html(page)).into_response()
 }
 
-fn error(status: StatusCode, error: ProtocolError) -> Response {
+/// `Authorization: Bearer <operator token>`, or a 403 that says so.
+pub fn require_operator(state: &AppState, headers: &HeaderMap, what: &str) -> Result<(), Response> {
+    let bearer = headers
+        .get(axum::http::header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    if bearer.is_some_and(|token| token_matches(&state.token, token)) {
+        return Ok(());
+    }
+    let message = format!("{what} needs the operator token: Authorization: Bearer <token>");
+    Err(error(StatusCode::FORBIDDEN, ProtocolError::new(ErrorCode::Forbidden, message)))
+}
+
+pub fn error(status: StatusCode, error: ProtocolError) -> Response {
     (status, Json(json!({ "ok": false, "error": error }))).into_response()
 }

@@ -1,19 +1,19 @@
-//! The tree lab's computation: one tree over one trajectory, keeping every
-//! node's prediction, likelihood, conditional and marginal posterior at
-//! every sample, so that the page can show any sample at once.
+//! The tree lab's computation (the browser's `#/lab` page): one tree over
+//! one trajectory, keeping every node's prediction, likelihood, conditional
+//! and marginal posterior at every sample, so that the page can show any
+//! sample at once. The page only draws.
 //!
-//! Pure Rust on the shared tracker (tested natively); the page only draws.
 //! Its posteriors are `tandem track`'s, and [`LabRun::track_csv`] prints them
 //! in `tandem track`'s format.
 
-use tandem_shared::format::{SIGNIFICANT_DIGITS, significant, time};
-use tandem_shared::sim::controller::System;
-use tandem_shared::sim::trial::{TRACKING_PERIOD_S, TrialSpec};
-use tandem_shared::sim::workcell::Workcell;
-use tandem_shared::sim::world::World;
-use tandem_shared::trajectory::{Needs, TrajectoryReader};
-use tandem_shared::tree::{IntentionTree, NodeId};
-use tandem_shared::{BehaviorParams, Observation, Thresholds, Tracker};
+use crate::format::{SIGNIFICANT_DIGITS, significant, time};
+use crate::sim::controller::System;
+use crate::sim::trial::{TRACKING_PERIOD_S, TrialSpec};
+use crate::sim::workcell::Workcell;
+use crate::sim::world::World;
+use crate::trajectory::{Needs, TrajectoryReader};
+use crate::tree::{IntentionTree, NodeId};
+use crate::{BehaviorParams, Observation, Thresholds, Tracker};
 
 /// What the filter held for one node after one sample.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,0 +1,469 @@
+//! Session recording: every input and output of the live loop into one MCAP
+//! file per run, on its own thread behind a bounded queue.
+//!
+//! Data flow: the relay task (never the control thread) → `try_send` on a
+//! bounded queue → the recorder thread → MCAP (chunked, indexed, JSON
+//! messages with JSON Schemas, so the file opens in Foxglove).
+//!
+//! Rules:
+//! - The recorder never slows the loops: a full queue loses the message
+//!   (counted in `lost`), a failed disk stops the recording (logged, and the
+//!   reason kept for `/api/health`), and the robot works on.
+//! - A chunk is closed and flushed at least every second, so a process
+//!   killed mid-run loses at most the last second: [`repair`] recovers the
+//!   rest.
+//! - Log times are the system's sample times in nanoseconds, on a session
+//!   clock that keeps counting across simulated trials (a trial's own time
+//!   restarts at 0; `t` inside each message is the trial's).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use serde_json::{Value, json};
+use tandem_shared::itvt::Event;
+use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
+
+/// Messages waiting for the disk: about ten seconds of a live session.
+const QUEUE: usize = 8192;
+/// A chunk is closed at least this often.
+const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+/// What the recorder is given.
+#[derive(Debug, Clone)]
+pub enum Record {
+    Frame(Arc<StateFrame>),
+    Event(Event),
+    Thresholds(ThresholdsMessage),
+}
+
+/// The recording's state, for `/api/health`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RecorderStatus {
+    pub file: Option<PathBuf>,
+    /// Set when recording stopped early (a full disk, say).
+    pub stopped: Option<String>,
+    pub messages: u64,
+    /// Messages the queue had no room for.
+    pub lost: u64,
+}
+
+/// The sending side, held by the relay task.
+#[derive(Clone)]
+pub struct RecorderHandle {
+    queue: SyncSender<Record>,
+    lost: Arc<AtomicU64>,
+}
+
+impl RecorderHandle {
+    /// Never blocks: a full queue loses the message.
+    pub fn record(&self, record: Record) {
+        if let Err(TrySendError::Full(_)) = self.queue.try_send(record) {
+            self.lost.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The running recorder.
+pub struct Recorder {
+    handle: RecorderHandle,
+    status: Arc<Mutex<RecorderStatus>>,
+    closing: Arc<AtomicBool>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+}
+
+impl Recorder {
+    /// Starts recording into a new file in `dir`, beginning with `config`.
+    pub fn start(dir: &Path, config: Value) -> Result<Recorder> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create the sessions folder {}", dir.display()))?;
+        let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
+        let path = dir.join(format!("session-{started_ms}.mcap"));
+        let mut session = SessionWriter::create(&path, started_ms as u64)?;
+        session.write_config(&config)?;
+        let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
+        let lost = Arc::new(AtomicU64::new(0));
+        let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path), ..Default::default() }));
+        let closing = Arc::new(AtomicBool::new(false));
+        let (thread_status, thread_closing) = (status.clone(), closing.clone());
+        let thread = std::thread::Builder::new()
+            .name("tandem-recorder".into())
+            .spawn(move || run(session, inbox, thread_status, thread_closing))?;
+        Ok(Recorder { handle: RecorderHandle { queue, lost }, status, closing, thread: Mutex::new(Some(thread)) })
+    }
+
+    pub fn handle(&self) -> RecorderHandle {
+        self.handle.clone()
+    }
+
+    pub fn status(&self) -> RecorderStatus {
+        let mut status = self.status.lock().map(|s| s.clone()).unwrap_or_default();
+        status.lost = self.handle.lost.load(Ordering::Relaxed);
+        status
+    }
+
+    /// Writes what is queued and closes the file (summary and indexes).
+    /// Later records are dropped. Safe to call more than once.
+    pub fn stop(&self) {
+        self.closing.store(true, Ordering::SeqCst);
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(thread) = thread {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn run(
+    mut session: SessionWriter,
+    inbox: Receiver<Record>,
+    status: Arc<Mutex<RecorderStatus>>,
+    closing: Arc<AtomicBool>,
+) {
+    let mut last_flush = Instant::now();
+    let fail = |why: String| {
+        tracing::error!("recording stopped: {why}; the robot keeps working");
+        if let Ok(mut s) = status.lock() {
+            s.stopped = Some(why);
+        }
+    };
+    loop {
+        if closing.load(Ordering::SeqCst) {
+            // Everything sent before `stop` is written, then the file closes.
+            while let Ok(record) = inbox.try_recv() {
+                if session.write(&record).is_err() {
+                    break;
+                }
+            }
+            break;
+        }
+        match inbox.recv_timeout(FLUSH_EVERY / 4) {
+            Ok(record) => {
+                if let Err(e) = session.write(&record) {
+                    fail(format!("cannot write {}: {e:#}", session.path.display()));
+                    return; // senders only ever try_send: they never block on us
+                }
+                if let Ok(mut s) = status.lock() {
+                    s.messages = session.messages;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            if let Err(e) = session.writer.flush() {
+                fail(format!("cannot flush {}: {e}", session.path.display()));
+                return;
+            }
+            last_flush = Instant::now();
+        }
+    }
+    if let Err(e) = session.writer.finish() {
+        fail(format!("cannot finish {}: {e}", session.path.display()));
+    }
+}
+
+/// The channels of a session: topic → (schema name, JSON Schema).
+pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
+    let xyz = json!({ "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3 });
+    let six = json!({ "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6 });
+    let t = json!({ "type": "number", "description": "sample time within the trial (s)" });
+    let object = |title: &str, properties: Value| json!({ "$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object", "properties": properties });
+    vec![
+        (
+            "/tandem/config",
+            "tandem.Config",
+            object(
+                "tandem.Config",
+                json!({
+            "workcell": { "type": "object" }, "trees": { "type": "object" }, "thresholds": { "type": "object" },
+            "seed": { "type": "integer" }, "system": { "type": "string" }, "version": { "type": "string" } }),
+            ),
+        ),
+        (
+            "/tandem/state",
+            "tandem.State",
+            object(
+                "tandem.State",
+                json!({
+            "t": t, "wrist": { "type": ["array", "null"] }, "tree": { "type": "string" }, "mode": { "type": "string" },
+            "posteriors": { "type": "object" }, "timers": { "type": "object" }, "queue": { "type": "array" },
+            "forces": { "type": "array" }, "estopped": { "type": "boolean" } }),
+            ),
+        ),
+        (
+            "/tandem/camera/detections",
+            "tandem.Detection",
+            object(
+                "tandem.Detection",
+                json!({
+            "camera": { "type": "string" }, "stamp": t, "position": xyz }),
+            ),
+        ),
+        ("/tandem/wrist", "tandem.Wrist", object("tandem.Wrist", json!({ "t": t, "position": xyz }))),
+        (
+            "/tandem/joint_states",
+            "tandem.JointStates",
+            object(
+                "tandem.JointStates",
+                json!({
+            "t": t, "position": six, "velocity": six }),
+            ),
+        ),
+        (
+            "/tandem/joint_velocity_command",
+            "tandem.JointVelocityCommand",
+            object("tandem.JointVelocityCommand", json!({ "t": t, "velocity": six })),
+        ),
+        (
+            "/tandem/wrench",
+            "tandem.Wrench",
+            object(
+                "tandem.Wrench",
+                json!({
+            "t": t, "force_n": { "type": "number", "description": "force magnitude at the tool (N), 500 Hz" } }),
+            ),
+        ),
+        (
+            "/tandem/end_effector",
+            "tandem.EndEffector",
+            object("tandem.EndEffector", json!({ "t": t, "position": xyz })),
+        ),
+        (
+            "/tandem/robot_status",
+            "tandem.RobotStatus",
+            object(
+                "tandem.RobotStatus",
+                json!({
+            "t": t, "estopped": { "type": "boolean" } }),
+            ),
+        ),
+        (
+            "/tandem/intentions",
+            "tandem.Intentions",
+            object(
+                "tandem.Intentions",
+                json!({
+            "t": t, "tree": { "type": "string" }, "mode": { "type": "string" }, "posteriors": { "type": "object" },
+            "timers": { "type": "object" }, "queue": { "type": "array" } }),
+            ),
+        ),
+        ("/tandem/events", "tandem.Event", object("tandem.Event", json!({ "t": t, "event": { "type": "string" } }))),
+        (
+            "/tandem/thresholds",
+            "tandem.Thresholds",
+            object(
+                "tandem.Thresholds",
+                json!({
+            "thresholds": { "type": "object" }, "changed_by": { "type": "string" }, "t": t }),
+            ),
+        ),
+    ]
+}
+
+/// An open session file, with its channel ids and the session clock.
+struct SessionWriter {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    channel: BTreeMap<&'static str, u16>,
+    sequence: u32,
+    messages: u64,
+    /// Session time at the start of the current trial (s), and the last
+    /// trial time seen (a smaller one means a new trial).
+    trial_offset_s: f64,
+    last_trial_t: f64,
+    started_ms: u64,
+}
+
+impl SessionWriter {
+    fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
+        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
+        let mut writer = options.create(BufWriter::new(file))?;
+        let mut channel = BTreeMap::new();
+        for (topic, schema, json_schema) in channels() {
+            let schema_id = writer.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes())?;
+            channel.insert(topic, writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?);
+        }
+        Ok(SessionWriter {
+            path: path.to_owned(),
+            writer,
+            channel,
+            sequence: 0,
+            messages: 0,
+            trial_offset_s: 0.0,
+            last_trial_t: 0.0,
+            started_ms,
+        })
+    }
+
+    fn write_config(&mut self, config: &Value) -> Result<()> {
+        let mut metadata = BTreeMap::new();
+        metadata.insert("started_unix_ms".to_owned(), self.started_ms.to_string());
+        self.writer.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata })?;
+        self.put("/tandem/config", 0.0, config)
+    }
+
+    /// Session time (s) of a trial time `t`, noticing new trials.
+    fn session_time(&mut self, t: f64) -> f64 {
+        if t + 1e-9 < self.last_trial_t {
+            self.trial_offset_s += self.last_trial_t;
+        }
+        self.last_trial_t = t;
+        self.trial_offset_s + t
+    }
+
+    fn put(&mut self, topic: &'static str, session_s: f64, message: &impl Serialize) -> Result<()> {
+        let data = serde_json::to_vec(message)?;
+        let channel_id = self.channel[topic];
+        let log_time = (session_s.max(0.0) * 1e9).round() as u64;
+        self.sequence = self.sequence.wrapping_add(1);
+        let header =
+            mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
+        self.writer.write_to_known_channel(&header, &data)?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    fn write(&mut self, record: &Record) -> Result<()> {
+        match record {
+            Record::Frame(frame) => self.write_frame(frame),
+            Record::Event(event) => {
+                let s = self.session_time(event.t);
+                self.put("/tandem/events", s, event)
+            }
+            Record::Thresholds(change) => {
+                let s = self.session_time(change.t.max(self.last_trial_t));
+                self.put("/tandem/thresholds", s, change)
+            }
+        }
+    }
+
+    /// A frame is both inputs and outputs: each goes to its own channel,
+    /// and the whole frame to `/tandem/state` for replay.
+    fn write_frame(&mut self, f: &StateFrame) -> Result<()> {
+        let offset = self.session_time(f.t) - f.t;
+        let s = f.t + offset;
+        for d in &f.detections {
+            self.put("/tandem/camera/detections", d.stamp + offset, d)?;
+        }
+        if let Some(w) = f.wrist {
+            self.put("/tandem/wrist", s, &json!({ "t": f.t, "position": w }))?;
+        }
+        self.put(
+            "/tandem/joint_states",
+            s,
+            &json!({ "t": f.t, "position": f.joints.position, "velocity": f.joints.velocity }),
+        )?;
+        self.put("/tandem/joint_velocity_command", s, &json!({ "t": f.t, "velocity": f.joints.velocity }))?;
+        for force in &f.forces {
+            self.put("/tandem/wrench", force.t + offset, force)?;
+        }
+        self.put("/tandem/end_effector", s, &json!({ "t": f.t, "position": f.end_effector }))?;
+        self.put("/tandem/robot_status", s, &json!({ "t": f.t, "estopped": f.estopped }))?;
+        let intentions = json!({
+            "t": f.t, "tree": f.tree, "mode": f.mode,
+            "posteriors": serde_json::to_value(f).ok().and_then(|v| v.get("posteriors").cloned()),
+            "timers": f.timers, "queue": f.queue,
+        });
+        self.put("/tandem/intentions", s, &intentions)?;
+        let mut frame = f.clone();
+        frame.dropped = 0;
+        frame.seq = 0;
+        self.put("/tandem/state", s, &frame)
+    }
+}
+
+/// What a session file holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionInfo {
+    pub id: String,
+    pub path: PathBuf,
+    pub size_bytes: u64,
+    /// Unix ms at the start, from the file's `session` metadata.
+    pub started_unix_ms: Option<u64>,
+    pub duration_s: f64,
+    /// Messages per topic.
+    pub counts: BTreeMap<String, u64>,
+    /// False for a file still being written, or cut short (see `repair`).
+    pub complete: bool,
+}
+
+/// Reads a session's summary; a file without one (still recording, or
+/// killed) is scanned message by message up to where it ends.
+pub fn inspect(path: &Path) -> Result<SessionInfo> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let id = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let summary = mcap::Summary::read(&bytes).ok().flatten();
+    let mut counts = BTreeMap::new();
+    let (mut first, mut last) = (u64::MAX, 0u64);
+    let complete = summary.as_ref().is_some_and(|s| s.stats.is_some());
+    match summary.as_ref().and_then(|s| s.stats.as_ref().map(|stats| (s, stats))) {
+        Some((summary, stats)) => {
+            for (id, count) in &stats.channel_message_counts {
+                if let Some(channel) = summary.channels.get(id) {
+                    counts.insert(channel.topic.clone(), *count);
+                }
+            }
+            (first, last) = (stats.message_start_time, stats.message_end_time);
+        }
+        None => {
+            for message in readable_messages(&bytes) {
+                *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
+                first = first.min(message.log_time);
+                last = last.max(message.log_time);
+            }
+        }
+    }
+    let started_unix_ms = started_unix_ms(&bytes, summary.as_ref());
+    Ok(SessionInfo {
+        id,
+        path: path.to_owned(),
+        size_bytes: bytes.len() as u64,
+        started_unix_ms,
+        duration_s: if last >= first { (last - first) as f64 / 1e9 } else { 0.0 },
+        counts,
+        complete,
+    })
+}
+
+fn started_unix_ms(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<u64> {
+    let index = summary?.metadata_indexes.iter().find(|m| m.name == "session")?;
+    let metadata = mcap::read::metadata(bytes, index).ok()?;
+    metadata.metadata.get("started_unix_ms")?.parse().ok()
+}
+
+/// Every message of a file up to the first damaged record.
+fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'static>> + '_ {
+    let stream =
+        mcap::MessageStream::new_with_options(bytes, enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic));
+    stream.into_iter().flatten().map_while(Result::ok)
+}
+
+/// Rewrites a session cut short (killed, power lost) as a complete file:
+/// every message up to the damage, with a summary and indexes. Returns how
+/// many messages it kept.
+pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
+    let bytes = std::fs::read(damaged).with_context(|| format!("cannot read {}", damaged.display()))?;
+    let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
+    let mut writer = options.create(BufWriter::new(file))?;
+    let mut kept = 0;
+    for message in readable_messages(&bytes) {
+        writer.write(&message)?;
+        kept += 1;
+    }
+    writer.finish()?;
+    Ok(kept)
+}

@@ -1,0 +1,154 @@
+//! Session recording end to end: a real `tandem serve` records, a second,
+//! independent reader (Python's `mcap` package) reads the file back, a
+//! SIGKILL mid-run is repaired, and the sessions API serves ranges and
+//! refuses observers.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use support::server::Server;
+use support::{repo, tandem};
+
+/// The one `.mcap` file in `dir`.
+fn session_file(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 1, "one session per run: {files:?}");
+    files[0].clone()
+}
+
+fn signal(server: &Server, name: &str) {
+    let pid = server.child.id().to_string();
+    assert!(Command::new("kill").args([&format!("-{name}"), &pid]).status().unwrap().success());
+}
+
+fn wait_for_exit(server: &mut Server) {
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while server.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "the server did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn show(file: &Path) -> Value {
+    let out = tandem(&[&"sessions", &"show", &file]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    serde_json::from_str(&out.stdout).unwrap()
+}
+
+async fn sim_time(server: &Server) -> f64 {
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    serde_json::from_str::<Value>(&health).unwrap()["t"].as_f64().unwrap_or(0.0)
+}
+
+#[tokio::test]
+async fn a_recorded_session_reads_back_in_an_independent_reader() {
+    let mut server = Server::start();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let bearer = format!("Bearer {}", server.token);
+    let (status, body) =
+        server.http("PUT", "/api/thresholds", &[("Authorization", &bearer)], r#"{"coop_enter": 0.85}"#).await;
+    assert_eq!(status, 200, "{body}");
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    signal(&server, "INT");
+    wait_for_exit(&mut server);
+
+    let file = session_file(&server.sessions);
+    let ours = show(&file);
+    assert_eq!(ours["complete"], true, "a clean stop writes the summary: {ours}");
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/read_session.py"))
+        .arg(&file)
+        .output()
+        .expect("target/venv has the mcap reader (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+    let theirs: Value = serde_json::from_slice(&python.stdout).unwrap();
+    assert_eq!(theirs["counts"], ours["counts"], "both readers count the same messages per channel");
+    for topic in [
+        "/tandem/config",
+        "/tandem/state",
+        "/tandem/intentions",
+        "/tandem/wrist",
+        "/tandem/camera/detections",
+        "/tandem/joint_states",
+        "/tandem/joint_velocity_command",
+        "/tandem/wrench",
+        "/tandem/end_effector",
+        "/tandem/robot_status",
+        "/tandem/thresholds",
+    ] {
+        assert!(theirs["counts"][topic].as_u64().unwrap_or(0) > 0, "{topic} recorded: {theirs}");
+        assert_eq!(theirs["encodings"][topic], serde_json::json!(["json", "jsonschema"]), "{topic}");
+    }
+    let states = theirs["counts"]["/tandem/state"].as_u64().unwrap();
+    assert!(states >= 75, "about 3 s at 30 Hz, got {states}");
+    let wrench = theirs["counts"]["/tandem/wrench"].as_u64().unwrap();
+    assert!(wrench >= states * 15, "500 Hz force samples: {wrench} for {states} frames");
+    assert_eq!(theirs["thresholds"].as_array().unwrap().len(), 1);
+    assert_eq!(theirs["thresholds"][0]["thresholds"]["coop_enter"], 0.85);
+    assert_eq!(theirs["thresholds"][0]["changed_by"], "rest");
+}
+
+#[tokio::test]
+async fn a_session_killed_mid_run_is_repaired_losing_at_most_a_second() {
+    let mut server = Server::start();
+    tokio::time::sleep(Duration::from_millis(3500)).await;
+    let t_before_kill = sim_time(&server).await;
+    signal(&server, "KILL");
+    wait_for_exit(&mut server);
+
+    let file = session_file(&server.sessions);
+    assert_eq!(show(&file)["complete"], false, "a killed recording has no summary");
+    let repaired = file.with_extension("repaired.mcap");
+    let out = tandem(&[&"sessions", &"repair", &file, &"--out", &repaired]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let info = show(&repaired);
+    assert_eq!(info["complete"], true);
+    // The session clock starts at 0 with the config: the duration is the
+    // time of the last message kept.
+    let kept_until = info["duration_s"].as_f64().unwrap();
+    assert!(
+        kept_until >= t_before_kill - 1.0,
+        "kept {kept_until} s of a session killed after {t_before_kill} s (at most 1 s may be lost)"
+    );
+    assert!(info["counts"]["/tandem/state"].as_u64().unwrap() as f64 >= (t_before_kill - 1.0) * 29.0);
+}
+
+#[tokio::test]
+async fn the_sessions_api_lists_serves_ranges_and_refuses_observers() {
+    let server = Server::start();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (status, list) = server.http("GET", "/api/sessions", &[], "").await;
+    assert_eq!(status, 200);
+    let list: Value = serde_json::from_str(&list).unwrap();
+    let id = list[0]["id"].as_str().unwrap().to_owned();
+    assert!(list[0]["size_bytes"].as_u64().unwrap() > 0);
+
+    let (status, head, body) =
+        server.http_bytes("GET", &format!("/api/sessions/{id}/file"), &[("Range", "bytes=0-7")], "").await;
+    assert_eq!(status, 206, "{head}");
+    assert_eq!(body, b"\x89MCAP0\r\n", "the first 8 bytes: MCAP's magic");
+    assert!(head.to_ascii_lowercase().contains("content-range: bytes 0-7/"), "{head}");
+
+    let (status, _) = server.http("DELETE", &format!("/api/sessions/{id}"), &[], "").await;
+    assert_eq!(status, 403, "an observer cannot delete");
+    let bearer = format!("Bearer {}", server.token);
+    let (status, body) = server.http("DELETE", &format!("/api/sessions/{id}"), &[("Authorization", &bearer)], "").await;
+    assert_eq!(status, 409, "not the session being recorded: {body}");
+    let (status, _) = server.http("GET", "/api/sessions/..%2F..%2Fetc%2Fpasswd", &[], "").await;
+    assert_eq!(status, 404);
+
+    // An older session, finished, is the operator's to delete.
+    let old = server.sessions.join("session-1.mcap");
+    std::fs::copy(server.sessions.join(format!("{id}.mcap")), &old).unwrap();
+    let (status, _) = server.http("DELETE", "/api/sessions/session-1", &[("Authorization", &bearer)], "").await;
+    assert_eq!(status, 204);
+    assert!(!old.exists());
+}
