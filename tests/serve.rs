@@ -73,20 +73,24 @@ async fn an_observer_is_refused_and_the_operator_changes_thresholds() {
     assert_eq!(status, 200, "{body}");
 }
 
+/// Reads state frames until some joint moves (bounded).
+async fn wait_for_motion(client: &mut support::server::Client) {
+    let start = Instant::now();
+    loop {
+        let state = client.next_of("state").await;
+        if state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.02) {
+            return;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "the robot never moved");
+    }
+}
+
 #[tokio::test]
 async fn estop_stops_every_joint_and_resume_restores_motion() {
     let server = Server::start();
     let mut client = server.connect().await;
     client.next_of("hello").await;
-    // Wait for the robot to move.
-    let start = Instant::now();
-    loop {
-        let state = client.next_of("state").await;
-        if state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.02) {
-            break;
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "the robot never moved");
-    }
+    wait_for_motion(&mut client).await;
     // E-stop is allowed to an observer.
     let reply = client.command(json!({"type": "estop", "id": 1})).await;
     assert_eq!(reply["ok"], true);
@@ -302,14 +306,7 @@ async fn ctrl_c_holds_the_robot_shows_it_and_exits_cleanly() {
     let mut server = Server::start();
     let mut client = server.connect().await;
     client.next_of("hello").await;
-    let start = Instant::now();
-    loop {
-        let state = client.next_of("state").await;
-        if state["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.02) {
-            break;
-        }
-        assert!(start.elapsed() < Duration::from_secs(60), "the robot never moved");
-    }
+    wait_for_motion(&mut client).await;
     let pid = server.child.id().to_string();
     assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
     // The clients see the robot held before the server goes away.

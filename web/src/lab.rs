@@ -241,17 +241,7 @@ fn lab_node(spec: NodeSpec, root: bool, run: RwSignal<Option<Arc<LabRun>>>, samp
             Some(r.at(sample.get().min(r.len() - 1))[column].marginal)
         })
     });
-    view! {
-        <li>
-            <div class="node">
-                <span class="name">{spec.name.clone()}</span>
-                <span class="bar"><span class="fill" style:width=move || format!("{:.1}%", 100.0 * value.get().unwrap_or(0.0))></span></span>
-                <span class="value">{move || fixed(value.get(), 3)}</span>
-            </div>
-            <ul>{children}</ul>
-        </li>
-    }
-    .into_any()
+    crate::live::tree_node(spec.name, value, children)
 }
 
 #[component]

@@ -265,10 +265,17 @@ fn node_view(link: Link, spec: NodeSpec, root: bool) -> AnyView {
     }
     let name = spec.name.clone();
     let value = Memo::new(move |_| link.frame.with(|f| f.as_ref().and_then(|f| posterior(f, &name))));
+    tree_node(spec.name, value, children)
+}
+
+/// One node of a drawn tree: its name, a bar for its posterior, the number,
+/// and its children below.
+pub fn tree_node(name: String, value: Memo<Option<f64>>, children: impl IntoView + 'static) -> AnyView {
+    let label = name.clone();
     view! {
         <li>
-            <div class="node" data-node=spec.name.clone()>
-                <span class="name">{spec.name.clone()}</span>
+            <div class="node" data-node=name>
+                <span class="name">{label}</span>
                 <span class="bar"><span class="fill" style:width=move || format!("{:.1}%", 100.0 * value.get().unwrap_or(0.0))></span></span>
                 <span class="value">{move || fixed(value.get(), 3)}</span>
             </div>
