@@ -21,7 +21,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -51,7 +51,7 @@ pub struct RecorderStatus {
     /// Set when recording stopped early (a full disk, say).
     pub stopped: Option<String>,
     pub messages: u64,
-    /// Messages the queue had no room for.
+    /// Messages not recorded: no room in the queue, or recording stopped.
     pub lost: u64,
 }
 
@@ -63,9 +63,10 @@ pub struct RecorderHandle {
 }
 
 impl RecorderHandle {
-    /// Never blocks: a full queue loses the message.
+    /// Never blocks: a full queue, or a recording that has stopped, loses
+    /// the message (and counts it).
     pub fn record(&self, record: Record) {
-        if let Err(TrySendError::Full(_)) = self.queue.try_send(record) {
+        if self.queue.try_send(record).is_err() {
             self.lost.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -82,20 +83,44 @@ pub struct Recorder {
 impl Recorder {
     /// Starts recording into a new file in `dir`, beginning with `config`.
     pub fn start(dir: &Path, config: Value) -> Result<Recorder> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create the sessions folder {}", dir.display()))?;
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
-        let mut session = SessionWriter::create(&path, started_ms as u64)?;
-        session.write_config(&config)?;
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            return Ok(Recorder::stopped(&path, format!("cannot create the sessions folder {}: {e}", dir.display())));
+        }
+        Recorder::start_at(&path, started_ms as u64, config)
+    }
+
+    /// A recorder that records nothing, and says why (and logs it).
+    fn stopped(path: &Path, why: String) -> Recorder {
+        tracing::error!("{why}; the robot keeps working, unrecorded");
+        let (queue, _) = std::sync::mpsc::sync_channel(1);
+        let status = RecorderStatus { file: Some(path.to_owned()), stopped: Some(why), ..Default::default() };
+        Recorder {
+            handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) },
+            status: Arc::new(Mutex::new(status)),
+            closing: Arc::new(AtomicBool::new(true)),
+            thread: Mutex::new(None),
+        }
+    }
+
+    /// A file that cannot even be started (a full disk) gives a recorder
+    /// that is already stopped and says why: the server runs on without.
+    fn start_at(path: &Path, started_ms: u64, config: Value) -> Result<Recorder> {
+        let session = SessionWriter::create(path, started_ms).and_then(|mut s| s.write_config(&config).map(|()| s));
+        let session = match session {
+            Ok(session) => session,
+            Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),
+        };
         let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
-        let lost = Arc::new(AtomicU64::new(0));
-        let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path), ..Default::default() }));
+        let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path.to_owned()), ..Default::default() }));
         let closing = Arc::new(AtomicBool::new(false));
+        let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
         let (thread_status, thread_closing) = (status.clone(), closing.clone());
         let thread = std::thread::Builder::new()
             .name("tandem-recorder".into())
             .spawn(move || run(session, inbox, thread_status, thread_closing))?;
-        Ok(Recorder { handle: RecorderHandle { queue, lost }, status, closing, thread: Mutex::new(Some(thread)) })
+        Ok(Recorder { handle, status, closing, thread: Mutex::new(Some(thread)) })
     }
 
     pub fn handle(&self) -> RecorderHandle {
@@ -162,15 +187,15 @@ fn run(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
-            if let Err(e) = session.writer.flush() {
-                fail(format!("cannot flush {}: {e}", session.path.display()));
+            if let Err(e) = session.flush() {
+                fail(format!("cannot flush {}: {e:#}", session.path.display()));
                 return;
             }
             last_flush = Instant::now();
         }
     }
-    if let Err(e) = session.writer.finish() {
-        fail(format!("cannot finish {}: {e}", session.path.display()));
+    if let Err(e) = session.finish() {
+        fail(format!("cannot finish {}: {e:#}", session.path.display()));
     }
 }
 
@@ -275,7 +300,10 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
 /// An open session file, with its channel ids and the session clock.
 struct SessionWriter {
     path: PathBuf,
-    writer: mcap::Writer<BufWriter<File>>,
+    /// `None` once a write failed: the mcap writer must then not be dropped
+    /// (its `Drop` finishes the file and panics on the broken state), so it
+    /// is forgotten, leaking its buffers once per failed session.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
     channel: BTreeMap<&'static str, u16>,
     sequence: u32,
     messages: u64,
@@ -290,28 +318,54 @@ impl SessionWriter {
     fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
         let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
-        let mut writer = options.create(BufWriter::new(file))?;
-        let mut channel = BTreeMap::new();
-        for (topic, schema, json_schema) in channels() {
-            let schema_id = writer.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes())?;
-            channel.insert(topic, writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?);
-        }
-        Ok(SessionWriter {
+        let writer = options.create(BufWriter::new(file))?;
+        let mut session = SessionWriter {
             path: path.to_owned(),
-            writer,
-            channel,
+            writer: Some(writer),
+            channel: BTreeMap::new(),
             sequence: 0,
             messages: 0,
             trial_offset_s: 0.0,
             last_trial_t: 0.0,
             started_ms,
-        })
+        };
+        for (topic, schema, json_schema) in channels() {
+            let schema_id = session.mcap(|w| w.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes()))?;
+            let channel_id = session.mcap(|w| w.add_channel(schema_id, topic, "json", &BTreeMap::new()))?;
+            session.channel.insert(topic, channel_id);
+        }
+        Ok(session)
+    }
+
+    /// One operation on the mcap writer; a failure retires it for good.
+    fn mcap<T>(
+        &mut self,
+        operation: impl FnOnce(&mut mcap::Writer<BufWriter<File>>) -> mcap::McapResult<T>,
+    ) -> Result<T> {
+        let writer = self.writer.as_mut().context("the recording has already stopped")?;
+        match operation(writer) {
+            Ok(value) => Ok(value),
+            Err(e) => {
+                std::mem::forget(self.writer.take());
+                Err(e.into())
+            }
+        }
+    }
+
+    /// Closes the current chunk and flushes it to the disk.
+    fn flush(&mut self) -> Result<()> {
+        self.mcap(|w| w.flush())
+    }
+
+    /// The summary and indexes: the file is complete.
+    fn finish(&mut self) -> Result<()> {
+        self.mcap(|w| w.finish().map(drop))
     }
 
     fn write_config(&mut self, config: &Value) -> Result<()> {
         let mut metadata = BTreeMap::new();
         metadata.insert("started_unix_ms".to_owned(), self.started_ms.to_string());
-        self.writer.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata })?;
+        self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
         self.put("/tandem/config", 0.0, config)
     }
 
@@ -331,7 +385,7 @@ impl SessionWriter {
         self.sequence = self.sequence.wrapping_add(1);
         let header =
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
-        self.writer.write_to_known_channel(&header, &data)?;
+        self.mcap(|w| w.write_to_known_channel(&header, &data))?;
         self.messages += 1;
         Ok(())
     }
@@ -466,4 +520,34 @@ pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
     }
     writer.finish()?;
     Ok(kept)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_stops_the_recording_and_says_why_without_blocking_anyone() {
+        // /dev/full accepts the file's creation and fails every write with
+        // ENOSPC, as a full disk does.
+        let recorder = Recorder::start_at(Path::new("/dev/full"), 0, json!({})).unwrap();
+        let handle = recorder.handle();
+        let event = Event { t: 0.5, kind: tandem_shared::itvt::EventKind::CooperationDetected };
+        let started = Instant::now();
+        while recorder.status().stopped.is_none() {
+            // The sender never blocks, whatever the disk does.
+            for _ in 0..100 {
+                handle.record(Record::Event(event.clone()));
+            }
+            assert!(started.elapsed() < Duration::from_secs(10), "the failure was never noticed");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let why = recorder.status().stopped.unwrap();
+        assert!(why.contains("No space left on device"), "{why}");
+        for _ in 0..2 * QUEUE {
+            handle.record(Record::Event(event.clone()));
+        }
+        assert!(recorder.status().lost > 0, "a stopped recorder loses, it does not block");
+        recorder.stop();
+    }
 }
