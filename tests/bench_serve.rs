@@ -39,8 +39,10 @@ async fn health(address: &str) -> serde_json::Value {
 }
 
 async fn run(clients: usize) {
+    let sessions = tempfile::tempdir().unwrap();
     let mut server = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args(["serve", "--bind", "127.0.0.1:0"])
+        .args(["serve", "--bind", "127.0.0.1:0", "--sessions"])
+        .arg(sessions.path())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
