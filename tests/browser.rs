@@ -193,8 +193,7 @@ async fn the_tree_lab_computes_what_tandem_track_prints() {
 
 #[tokio::test]
 async fn the_page_says_when_the_server_is_gone_and_reconnects_when_it_returns() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let bind = format!("127.0.0.1:{port}");
+    let bind = format!("127.0.0.1:{}", support::browser::free_port());
     let server = Server::start_with(&["--bind", &bind]);
     let driver = Driver::start();
     let browser = open(&server, &driver, "").await;

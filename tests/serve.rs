@@ -3,7 +3,6 @@
 
 mod support;
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
@@ -307,8 +306,7 @@ async fn ctrl_c_holds_the_robot_shows_it_and_exits_cleanly() {
     let mut client = server.connect().await;
     client.next_of("hello").await;
     wait_for_motion(&mut client).await;
-    let pid = server.child.id().to_string();
-    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    server.signal("INT");
     // The clients see the robot held before the server goes away.
     let mut last_state = None;
     while let Ok(Some(Ok(message))) = tokio::time::timeout(Duration::from_secs(10), client.socket.next()).await {
@@ -322,14 +320,7 @@ async fn ctrl_c_holds_the_robot_shows_it_and_exits_cleanly() {
     let last_state = last_state.expect("state frames until the end");
     assert_eq!(last_state["estopped"], true, "{last_state}");
     assert!(last_state["joints"]["velocity"].as_array().unwrap().iter().all(|v| v == 0.0), "{last_state}");
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let status = loop {
-        if let Some(status) = server.child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(Instant::now() < deadline, "the server did not exit within 10 s of Ctrl-C");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = server.wait_for_exit(Duration::from_secs(10));
     assert!(status.success(), "exit status {status}");
 }
 

@@ -7,7 +7,7 @@ mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
 use support::server::Server;
@@ -22,19 +22,6 @@ fn session_file(dir: &Path) -> PathBuf {
         .collect();
     assert_eq!(files.len(), 1, "one session per run: {files:?}");
     files[0].clone()
-}
-
-fn signal(server: &Server, name: &str) {
-    let pid = server.child.id().to_string();
-    assert!(Command::new("kill").args([&format!("-{name}"), &pid]).status().unwrap().success());
-}
-
-fn wait_for_exit(server: &mut Server) {
-    let deadline = Instant::now() + Duration::from_secs(15);
-    while server.child.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "the server did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn show(file: &Path) -> Value {
@@ -57,8 +44,8 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
         server.http("PUT", "/api/thresholds", &[("Authorization", &bearer)], r#"{"coop_enter": 0.85}"#).await;
     assert_eq!(status, 200, "{body}");
     tokio::time::sleep(Duration::from_secs(1)).await;
-    signal(&server, "INT");
-    wait_for_exit(&mut server);
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
 
     let file = session_file(&server.sessions);
     let ours = show(&file);
@@ -101,8 +88,8 @@ async fn a_session_killed_mid_run_is_repaired_losing_at_most_a_second() {
     let mut server = Server::start();
     tokio::time::sleep(Duration::from_millis(3500)).await;
     let t_before_kill = sim_time(&server).await;
-    signal(&server, "KILL");
-    wait_for_exit(&mut server);
+    server.signal("KILL");
+    server.wait_for_exit(Duration::from_secs(15));
 
     let file = session_file(&server.sessions);
     assert_eq!(show(&file)["complete"], false, "a killed recording has no summary");

@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use serde_json::{Value, json};
-use tandem_shared::itvt::Event;
+use tandem_shared::itvt::{Event, Snapshot};
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
@@ -426,17 +426,32 @@ impl SessionWriter {
         }
         self.put("/tandem/end_effector", s, &json!({ "t": f.t, "position": f.end_effector }))?;
         self.put("/tandem/robot_status", s, &json!({ "t": f.t, "estopped": f.estopped }))?;
-        let intentions = json!({
-            "t": f.t, "tree": f.tree, "mode": f.mode,
-            "posteriors": serde_json::to_value(f).ok().and_then(|v| v.get("posteriors").cloned()),
-            "timers": f.timers, "queue": f.queue,
-        });
+        let intentions = Snapshot {
+            t: f.t,
+            tree: f.tree,
+            mode: f.mode,
+            posteriors: f.posteriors.clone(),
+            timers: f.timers.clone(),
+            queue: f.queue.clone(),
+        };
         self.put("/tandem/intentions", s, &intentions)?;
         let mut frame = f.clone();
         frame.dropped = 0;
         frame.seq = 0;
         self.put("/tandem/state", s, &frame)
     }
+}
+
+/// The session files in `dir`, newest first.
+pub fn session_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(Result::ok)
+        .map(|entry| entry.path())
+        .filter(|path| path.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    files.reverse();
+    Ok(files)
 }
 
 /// What a session file holds.

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 
-use crate::record::{inspect, repair};
+use crate::record::{inspect, repair, session_files};
 
 #[derive(Debug, clap::Args)]
 pub struct SessionsArgs {
@@ -38,14 +38,8 @@ pub enum SessionsCommand {
 pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
     match &args.command {
         SessionsCommand::List { dir } => {
-            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-                .with_context(|| format!("cannot read the sessions folder {}", dir.display()))?
-                .filter_map(Result::ok)
-                .map(|e| e.path())
-                .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-                .collect();
-            files.sort();
-            files.reverse();
+            let files =
+                session_files(dir).with_context(|| format!("cannot read the sessions folder {}", dir.display()))?;
             writeln!(out, "{:<28} {:>10} {:>12} {:>9}  complete", "id", "seconds", "bytes", "messages")?;
             for file in files {
                 let info = inspect(&file)?;

@@ -15,7 +15,7 @@ use tower_http::services::ServeFile;
 
 use super::AppState;
 use super::rest::{error, require_operator};
-use crate::record::{SessionInfo, inspect};
+use crate::record::{SessionInfo, inspect, session_files};
 
 /// The file of session `id`, which must be a plain name (no path).
 fn session_file(state: &AppState, id: &str) -> Result<PathBuf, Response> {
@@ -32,14 +32,7 @@ fn session_file(state: &AppState, id: &str) -> Result<PathBuf, Response> {
 pub async fn list(State(state): State<Arc<AppState>>) -> Response {
     let folder = state.sessions.clone();
     let found = tokio::task::spawn_blocking(move || -> std::io::Result<Vec<SessionInfo>> {
-        let mut sessions: Vec<SessionInfo> = std::fs::read_dir(&folder)?
-            .filter_map(Result::ok)
-            .map(|entry| entry.path())
-            .filter(|path| path.extension().is_some_and(|e| e == "mcap"))
-            .filter_map(|path| inspect(&path).ok())
-            .collect();
-        sessions.sort_by(|a, b| b.id.cmp(&a.id));
-        Ok(sessions)
+        Ok(session_files(&folder)?.iter().filter_map(|path| inspect(path).ok()).collect())
     })
     .await;
     match found {
