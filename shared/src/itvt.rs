@@ -144,8 +144,9 @@ pub enum Flow {
     TaskOnly,
 }
 
-/// Configuration of the flow.
-#[derive(Debug, Clone, PartialEq)]
+/// Configuration of the flow. Serialisable, so that a recording can rebuild
+/// the flow exactly (`replay.rs`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ItvtConfig {
     pub regions: Vec<Region>,
     pub thresholds: Thresholds,

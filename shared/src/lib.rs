@@ -23,6 +23,7 @@
 //! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
 //! | [`sim`] | the simulated workcell: UR5e, controllers, human, cameras, fusion |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
+//! | [`replay`] | what-if replay: recorded flow inputs re-run with other thresholds |
 //! | [`lab`] | the tree lab's runs: every node's Eq. 6-8 and 11 at every sample |
 
 pub mod behavior;
@@ -34,6 +35,7 @@ pub mod lab;
 pub mod motion;
 pub mod ordered_map;
 pub mod protocol;
+pub mod replay;
 pub mod sim;
 pub mod thresholds;
 pub mod tracker;

@@ -20,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::cell::{Region, names};
 use crate::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::replay::FlowInput;
 use crate::sim::camera::{CameraPoint, SimCamera, to_detection};
 use crate::sim::controller::{ControlInput, Controller, System};
 use crate::sim::fusion::WristFusion;
@@ -134,6 +135,9 @@ pub struct World {
     points: Vec<CameraPoint>,
     /// While true, every joint velocity command is zero.
     estopped: bool,
+    /// Every call into the flow since the last take, while logging.
+    flow_log: Option<Vec<FlowInput>>,
+    itvt_config: Option<ItvtConfig>,
 }
 
 impl World {
@@ -161,11 +165,10 @@ impl World {
             .inverse(&cell.robot.motion.home, &tool_down(), tcp_offset_m, &seed_q)
             .ok_or(SimError::HomeUnreachable(cell.robot.motion.home))?;
 
-        let itvt = match spec.system.flow() {
-            Some(flow) => Some(
-                Itvt::new(ItvtConfig { thresholds: *thresholds, flow, ..ItvtConfig::new(regions.clone()) })
-                    .map_err(|e| SimError::Workcell(e.to_string()))?,
-            ),
+        let itvt_config =
+            spec.system.flow().map(|flow| ItvtConfig { thresholds: *thresholds, flow, ..ItvtConfig::new(regions.clone()) });
+        let itvt = match &itvt_config {
+            Some(config) => Some(Itvt::new(config.clone()).map_err(|e| SimError::Workcell(e.to_string()))?),
             None => None,
         };
         let cameras =
@@ -204,6 +207,8 @@ impl World {
             trace: Vec::new(),
             points: Vec::new(),
             estopped: false,
+            flow_log: None,
+            itvt_config,
         })
     }
 
@@ -257,8 +262,34 @@ impl World {
     /// Replaces the decision flow's thresholds from the next tracking step.
     pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::thresholds::ThresholdError> {
         match &mut self.itvt {
-            Some(itvt) => itvt.set_thresholds(thresholds),
-            None => thresholds.validate(),
+            Some(itvt) => itvt.set_thresholds(thresholds)?,
+            None => thresholds.validate()?,
+        }
+        self.log(FlowInput::Thresholds { t: self.t(), thresholds });
+        Ok(())
+    }
+
+    /// Starts logging every call into the decision flow, from its
+    /// configuration on, for recordings and what-if replay (`replay.rs`).
+    /// A world without a flow (the baselines) logs nothing.
+    pub fn log_flow_inputs(&mut self) {
+        if let Some(config) = &self.itvt_config {
+            let mut config = config.clone();
+            if let Some(itvt) = &self.itvt {
+                config.thresholds = *itvt.thresholds();
+            }
+            self.flow_log = Some(vec![FlowInput::Start { config }]);
+        }
+    }
+
+    /// The calls logged since the last take (empty unless logging).
+    pub fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
+        self.flow_log.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    fn log(&mut self, input: FlowInput) {
+        if let Some(log) = &mut self.flow_log {
+            log.push(input);
         }
     }
 
@@ -295,6 +326,7 @@ impl World {
         let sensed = self.sense_force(&tool, &sample);
         if let Some(itvt) = &mut self.itvt {
             itvt.observe_force(t, sensed.norm(), &mut self.tick_events).expect("finite force");
+            self.log(FlowInput::Force { t, force_n: sensed.norm() });
         }
         let links = kinematics.joint_positions();
         for camera in &mut self.cameras {
@@ -363,6 +395,8 @@ impl World {
             if let Some(itvt) = &mut self.itvt {
                 let obs = Observation { t, wrist: estimate.position, end_effector: Some(*tool) };
                 itvt.track(&obs, &mut self.tick_events).expect("fused samples are finite and in time order");
+                let (wrist, end_effector) = (estimate.position.coords.into(), Some(tool.coords.into()));
+                self.log(FlowInput::Track { t, wrist, end_effector });
             }
         }
         let frame = self.score_frame(t, tool, sample, sensed);
@@ -442,11 +476,15 @@ impl World {
     /// The controller takes the next queued push when it is free; returns
     /// the mode to control in.
     fn serve_queue(&mut self) -> Mode {
+        let t = self.t();
         let Some(itvt) = &mut self.itvt else { return Mode::Guidance };
         if itvt.mode() == Mode::Coexistence
             && self.controller.current_push().is_none()
             && let Some(region) = itvt.pop_task()
         {
+            if let Some(log) = &mut self.flow_log {
+                log.push(FlowInput::PopTask { t });
+            }
             let r = self.regions.iter().position(|x| x.name == region.name).expect("a region of the cell");
             let e = self.push.error_m;
             let rng = &mut self.streams.robot;

@@ -1,0 +1,438 @@
+//! What-if replay: the recorded calls into the ITVT flow, re-run with other
+//! thresholds, and the decisions compared with the recorded ones.
+//!
+//! The live loop logs every call it makes into the flow ([`FlowInput`]):
+//! the configuration at each trial's start, every force sample, every
+//! tracking observation, every task the controller took off the queue, and
+//! every threshold change. Recordings keep that log (`/tandem/flow_inputs`),
+//! so [`Rerun`] can feed the same calls, in the same order, to a new flow.
+//!
+//! Conventions:
+//! - **Open loop.** The re-run sees the recorded world: the wrist, the
+//!   forces and the robot's pose are what they were, whatever the re-run
+//!   decides. The controller takes a task at the recorded moments
+//!   ([`FlowInput::PopTask`]), from the re-run's own queue.
+//! - **What-if thresholds are a patch.** The fields the user sets hold for
+//!   the whole session; the other fields follow the recorded changes. An
+//!   empty patch re-runs the recording exactly, to the bit (JSON numbers
+//!   round-trip: `serde_json`'s `float_roundtrip` is on).
+//! - **Matching decisions.** A recorded and a re-run event match when they
+//!   are of the same kind, about the same region, in the same trial, and
+//!   within [`MATCH_WINDOW_S`] of each other (in order, greedily). An
+//!   unmatched recorded event is lost (an abnormal case missed); an
+//!   unmatched re-run event is gained (an abnormal case caught); a matched
+//!   pair at different times is earlier or later.
+
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+use crate::itvt::{ConfigError, Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::protocol::ThresholdsPatch;
+use crate::thresholds::{ThresholdError, Thresholds};
+use crate::tracker::{Observation, TrackError};
+
+/// Two decisions of the same kind this close in time are the same decision,
+/// made earlier or later (s).
+pub const MATCH_WINDOW_S: f64 = 3.0;
+
+/// One call of the live loop into the ITVT flow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "call", rename_all = "snake_case")]
+pub enum FlowInput {
+    /// A trial starts: a new flow with this configuration.
+    Start { config: ItvtConfig },
+    /// [`Itvt::observe_force`].
+    Force { t: f64, force_n: f64 },
+    /// [`Itvt::track`].
+    Track {
+        t: f64,
+        wrist: [f64; 3],
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        end_effector: Option<[f64; 3]>,
+    },
+    /// [`Itvt::pop_task`]: the controller took the next queued push.
+    PopTask { t: f64 },
+    /// [`Itvt::set_thresholds`].
+    Thresholds { t: f64, thresholds: Thresholds },
+}
+
+impl FlowInput {
+    /// The sample time of the call (0 for a trial's start).
+    pub fn t(&self) -> f64 {
+        match self {
+            FlowInput::Start { .. } => 0.0,
+            FlowInput::Force { t, .. }
+            | FlowInput::Track { t, .. }
+            | FlowInput::PopTask { t }
+            | FlowInput::Thresholds { t, .. } => *t,
+        }
+    }
+}
+
+/// One recorded batch of calls: the `/tandem/flow_inputs` message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlowInputs {
+    /// Session time at the start of the batch's trial (s): a call's session
+    /// time is this plus its `t`.
+    pub trial_start_s: f64,
+    pub inputs: Vec<FlowInput>,
+}
+
+/// Why a recording cannot be re-run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RerunError {
+    #[error("the flow inputs do not start with a trial's configuration")]
+    NoStart,
+    #[error("the what-if thresholds do not fit the thresholds recorded at t = {t} s: {source}")]
+    Thresholds { t: f64, source: ThresholdError },
+    #[error("the recorded configuration is invalid: {0}")]
+    Config(#[from] ConfigError),
+    #[error("a recorded input at t = {t} s was rejected: {source}")]
+    Input { t: f64, source: TrackError },
+}
+
+/// A decision with the session time it was made at.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    /// Session time (s).
+    pub session_s: f64,
+    /// Which trial of the session (0 is the first).
+    pub trial: usize,
+    pub event: Event,
+}
+
+/// The mode and tree from a session time on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModeSpan {
+    pub session_s: f64,
+    pub tree: Tree,
+    pub mode: Mode,
+}
+
+/// Re-runs recorded flow inputs, one call at a time (so a browser can feed
+/// a recording as it arrives).
+#[derive(Debug)]
+pub struct Rerun {
+    patch: ThresholdsPatch,
+    flow: Option<Itvt>,
+    trial: Option<usize>,
+    trial_start_s: f64,
+    scratch: Vec<Event>,
+    decisions: Vec<Decision>,
+    modes: Vec<ModeSpan>,
+}
+
+impl Rerun {
+    /// A re-run with `patch` over the recorded thresholds (empty: exact).
+    pub fn new(patch: ThresholdsPatch) -> Self {
+        Rerun {
+            patch,
+            flow: None,
+            trial: None,
+            trial_start_s: 0.0,
+            scratch: Vec::new(),
+            decisions: Vec::new(),
+            modes: Vec::new(),
+        }
+    }
+
+    /// Feeds one recorded batch.
+    pub fn feed_batch(&mut self, batch: &FlowInputs) -> Result<(), RerunError> {
+        batch.inputs.iter().try_for_each(|input| self.feed(batch.trial_start_s, input))
+    }
+
+    /// Feeds one call; `trial_start_s` places its trial on the session clock.
+    pub fn feed(&mut self, trial_start_s: f64, input: &FlowInput) -> Result<(), RerunError> {
+        if let FlowInput::Start { config } = input {
+            let thresholds = self.patched(0.0, &config.thresholds)?;
+            let flow = Itvt::new(ItvtConfig { thresholds, ..config.clone() })?;
+            self.trial = Some(self.trial.map_or(0, |n| n + 1));
+            self.trial_start_s = trial_start_s;
+            self.modes.push(ModeSpan { session_s: trial_start_s, tree: flow.tree(), mode: flow.mode() });
+            self.flow = Some(flow);
+            return Ok(());
+        }
+        let patched = match input {
+            FlowInput::Thresholds { t, thresholds } => Some(self.patched(*t, thresholds)?),
+            _ => None,
+        };
+        let Some(flow) = self.flow.as_mut() else { return Err(RerunError::NoStart) };
+        let t = input.t();
+        let rejected = |source| RerunError::Input { t, source };
+        self.scratch.clear();
+        match input {
+            FlowInput::Start { .. } => unreachable!("handled above"),
+            FlowInput::Force { t, force_n } => flow.observe_force(*t, *force_n, &mut self.scratch).map_err(rejected)?,
+            FlowInput::Track { t, wrist, end_effector } => {
+                let obs = Observation {
+                    t: *t,
+                    wrist: Point3::from(*wrist),
+                    end_effector: end_effector.map(Point3::from),
+                };
+                flow.track(&obs, &mut self.scratch).map_err(rejected)?;
+            }
+            FlowInput::PopTask { .. } => drop(flow.pop_task()),
+            FlowInput::Thresholds { .. } => {
+                let thresholds = patched.expect("patched above");
+                flow.set_thresholds(thresholds).map_err(|source| RerunError::Thresholds { t, source })?;
+            }
+        }
+        let trial = self.trial.expect("a flow exists only after a start");
+        let session_s = self.trial_start_s + t;
+        self.decisions.extend(self.scratch.drain(..).map(|event| Decision { session_s, trial, event }));
+        let (tree, mode) = (flow.tree(), flow.mode());
+        self.note_mode(tree, mode, t);
+        Ok(())
+    }
+
+    fn patched(&self, t: f64, recorded: &Thresholds) -> Result<Thresholds, RerunError> {
+        self.patch.apply(recorded).map_err(|source| RerunError::Thresholds { t, source })
+    }
+
+    fn note_mode(&mut self, tree: Tree, mode: Mode, t: f64) {
+        if self.modes.last().is_none_or(|last| (last.tree, last.mode) != (tree, mode)) {
+            self.modes.push(ModeSpan { session_s: self.trial_start_s + t, tree, mode });
+        }
+    }
+
+    /// The decisions so far, in order.
+    pub fn decisions(&self) -> &[Decision] {
+        &self.decisions
+    }
+
+    /// Every change of tree or mode so far, in order.
+    pub fn modes(&self) -> &[ModeSpan] {
+        &self.modes
+    }
+}
+
+/// How a re-run decision differs from the recorded one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Change {
+    /// Only the re-run made it.
+    Gained,
+    /// Only the recording made it.
+    Lost,
+    /// Both, the re-run sooner.
+    Earlier,
+    /// Both, the re-run later.
+    Later,
+}
+
+/// One difference between the recorded decisions and the re-run ones.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Difference {
+    pub change: Change,
+    pub trial: usize,
+    pub kind: EventKind,
+    /// Session times (s) of the recorded and the re-run decision.
+    pub recorded_s: Option<f64>,
+    pub rerun_s: Option<f64>,
+    /// In the words of a trial report: "abnormal case caught at 12.40 s".
+    pub summary: String,
+}
+
+impl Difference {
+    /// Where it sits on the session's timeline (s).
+    pub fn session_s(&self) -> f64 {
+        self.rerun_s.or(self.recorded_s).unwrap_or(0.0)
+    }
+}
+
+/// Every difference between two decision lists, in time order.
+pub fn differences(recorded: &[Decision], rerun: &[Decision]) -> Vec<Difference> {
+    let mut keys: Vec<(usize, &'static str, Option<&str>)> = recorded.iter().chain(rerun).map(key).collect();
+    keys.sort();
+    keys.dedup();
+    let mut out = Vec::new();
+    for k in keys {
+        let a: Vec<&Decision> = recorded.iter().filter(|d| key(d) == k).collect();
+        let b: Vec<&Decision> = rerun.iter().filter(|d| key(d) == k).collect();
+        match_in_order(&a, &b, &mut out);
+    }
+    out.sort_by(|x, y| x.session_s().total_cmp(&y.session_s()));
+    out
+}
+
+fn key(d: &Decision) -> (usize, &'static str, Option<&str>) {
+    (d.trial, kind_name(&d.event.kind), d.event.kind.region())
+}
+
+/// Greedy in-order matching of two time-sorted lists of one kind.
+fn match_in_order(recorded: &[&Decision], rerun: &[&Decision], out: &mut Vec<Difference>) {
+    let (mut i, mut j) = (0, 0);
+    while i < recorded.len() || j < rerun.len() {
+        match (recorded.get(i), rerun.get(j)) {
+            (Some(a), Some(b)) if (a.session_s - b.session_s).abs() <= MATCH_WINDOW_S => {
+                if a.session_s != b.session_s {
+                    let change = if b.session_s < a.session_s { Change::Earlier } else { Change::Later };
+                    out.push(difference(change, a, Some(a.session_s), Some(b.session_s)));
+                }
+                i += 1;
+                j += 1;
+            }
+            (Some(a), b) if b.is_none_or(|b| a.session_s < b.session_s) => {
+                out.push(difference(Change::Lost, a, Some(a.session_s), None));
+                i += 1;
+            }
+            (_, Some(b)) => {
+                out.push(difference(Change::Gained, b, None, Some(b.session_s)));
+                j += 1;
+            }
+            (_, None) => unreachable!("the loop runs while either list has more"),
+        }
+    }
+}
+
+fn difference(change: Change, d: &Decision, recorded_s: Option<f64>, rerun_s: Option<f64>) -> Difference {
+    let what = describe(&d.event.kind);
+    let summary = match (change, recorded_s, rerun_s) {
+        (Change::Earlier | Change::Later, Some(a), Some(b)) => {
+            let word = if change == Change::Earlier { "earlier" } else { "later" };
+            format!("{what} {:.2} s {word} ({b:.2} s instead of {a:.2} s)", (a - b).abs())
+        }
+        (Change::Gained, _, Some(b)) => format!("{what} {} at {b:.2} s", gained_word(&d.event.kind)),
+        (Change::Lost, Some(a), _) => format!("{what} {} (was at {a:.2} s)", lost_word(&d.event.kind)),
+        _ => unreachable!("a difference has the times its change needs"),
+    };
+    Difference { change, trial: d.trial, kind: d.event.kind.clone(), recorded_s, rerun_s, summary }
+}
+
+/// The event kind's name, as in the protocol.
+pub fn kind_name(kind: &EventKind) -> &'static str {
+    match kind {
+        EventKind::AlignmentStarted { .. } => "alignment_started",
+        EventKind::AlignmentEnded { .. } => "alignment_ended",
+        EventKind::TaskQueued { .. } => "task_queued",
+        EventKind::CooperationDetected => "cooperation_detected",
+        EventKind::AbnormalDetected => "abnormal_detected",
+        EventKind::Contact { .. } => "contact",
+        EventKind::Release { .. } => "release",
+    }
+}
+
+fn describe(kind: &EventKind) -> String {
+    let at = |r: &str| format!(" at {r}");
+    match kind {
+        EventKind::AlignmentStarted { region } => format!("alignment{}", at(region)),
+        EventKind::AlignmentEnded { region } => format!("end of alignment{}", at(region)),
+        EventKind::TaskQueued { region } => format!("task{} queued", at(region)),
+        EventKind::CooperationDetected => "cooperation detected".into(),
+        EventKind::AbnormalDetected => "abnormal case".into(),
+        EventKind::Contact { .. } => "contact".into(),
+        EventKind::Release { region } => format!("release{}", region.as_deref().map(at).unwrap_or_default()),
+    }
+}
+
+fn gained_word(kind: &EventKind) -> &'static str {
+    if matches!(kind, EventKind::AbnormalDetected) { "caught" } else { "gained" }
+}
+
+fn lost_word(kind: &EventKind) -> &'static str {
+    if matches!(kind, EventKind::AbnormalDetected) { "missed" } else { "lost" }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::controller::System;
+    use crate::sim::trial::TrialSpec;
+    use crate::sim::workcell::Workcell;
+    use crate::sim::world::World;
+
+    /// A simulated trial with its flow inputs logged, as the live server runs it.
+    fn logged_trial(seconds: f64) -> (Vec<FlowInput>, Vec<Event>) {
+        let spec = TrialSpec { system: System::HitItvt, seed: 7, index: 0, record: false };
+        let mut world = World::new(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
+        world.log_flow_inputs();
+        let mut events = Vec::new();
+        while world.t() < seconds && !world.done() {
+            events.extend_from_slice(world.step());
+        }
+        (world.take_flow_inputs(), events)
+    }
+
+    fn decisions(events: &[Event]) -> Vec<Decision> {
+        events.iter().map(|e| Decision { session_s: e.t, trial: 0, event: e.clone() }).collect()
+    }
+
+    fn rerun(inputs: &[FlowInput], patch: ThresholdsPatch) -> Rerun {
+        let mut rerun = Rerun::new(patch);
+        for input in inputs {
+            rerun.feed(0.0, input).unwrap();
+        }
+        rerun
+    }
+
+    #[test]
+    fn an_unchanged_rerun_reproduces_the_recorded_decisions_exactly() {
+        let (inputs, events) = logged_trial(40.0);
+        assert!(events.len() >= 5, "the trial should decide things: {events:?}");
+        // Through JSON, as a recording stores them.
+        let json = serde_json::to_string(&inputs).unwrap();
+        let inputs: Vec<FlowInput> = serde_json::from_str(&json).unwrap();
+        let rerun = rerun(&inputs, ThresholdsPatch::default());
+        let rerun_events: Vec<Event> = rerun.decisions().iter().map(|d| d.event.clone()).collect();
+        assert_eq!(rerun_events, events);
+        assert!(differences(&decisions(&events), rerun.decisions()).is_empty());
+    }
+
+    #[test]
+    fn stricter_alignment_thresholds_lose_or_delay_alignments() {
+        let (inputs, events) = logged_trial(40.0);
+        let patch = ThresholdsPatch { align_dwell_s: Some(4.0), ..Default::default() };
+        let rerun = rerun(&inputs, patch);
+        let diffs = differences(&decisions(&events), rerun.decisions());
+        assert!(!diffs.is_empty());
+        assert!(
+            diffs.iter().any(|d| matches!(d.kind, EventKind::AlignmentStarted { .. })
+                && matches!(d.change, Change::Lost | Change::Later)),
+            "{diffs:#?}"
+        );
+        assert!(diffs.iter().all(|d| d.change != Change::Earlier || d.rerun_s < d.recorded_s));
+    }
+
+    fn decision(t: f64, kind: EventKind) -> Decision {
+        Decision { session_s: t, trial: 0, event: Event { t, kind } }
+    }
+
+    #[test]
+    fn matching_names_each_change_in_the_words_of_a_report() {
+        let recorded = [
+            decision(1.0, EventKind::CooperationDetected),
+            decision(5.0, EventKind::AbnormalDetected),
+            decision(9.0, EventKind::AlignmentStarted { region: "part_1".into() }),
+        ];
+        let rerun = [
+            decision(0.5, EventKind::CooperationDetected),
+            decision(9.0, EventKind::AlignmentStarted { region: "part_1".into() }),
+            decision(20.0, EventKind::AbnormalDetected),
+        ];
+        let diffs = differences(&recorded, &rerun);
+        let summaries: Vec<&str> = diffs.iter().map(|d| d.summary.as_str()).collect();
+        assert_eq!(
+            summaries,
+            [
+                "cooperation detected 0.50 s earlier (0.50 s instead of 1.00 s)",
+                "abnormal case missed (was at 5.00 s)",
+                "abnormal case caught at 20.00 s",
+            ]
+        );
+    }
+
+    #[test]
+    fn inputs_before_any_start_are_refused() {
+        let mut rerun = Rerun::new(ThresholdsPatch::default());
+        assert_eq!(rerun.feed(0.0, &FlowInput::PopTask { t: 0.0 }), Err(RerunError::NoStart));
+    }
+
+    #[test]
+    fn a_patch_that_contradicts_the_recorded_thresholds_is_an_error_that_says_so() {
+        let (inputs, _) = logged_trial(0.1);
+        let patch = ThresholdsPatch { release_force_n: Some(25.0), ..Default::default() };
+        let mut rerun = Rerun::new(patch);
+        let error = rerun.feed(0.0, &inputs[0]).unwrap_err();
+        assert!(error.to_string().contains("what-if thresholds"), "{error}");
+    }
+}
