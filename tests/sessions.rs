@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use serde_json::Value;
+use serde_json::{Value, json};
 use support::server::Server;
 use support::{repo, tandem};
 
@@ -138,4 +138,54 @@ async fn the_sessions_api_lists_serves_ranges_and_refuses_observers() {
     let (status, _) = server.http("DELETE", "/api/sessions/session-1", &[("Authorization", &bearer)], "").await;
     assert_eq!(status, 204);
     assert!(!old.exists());
+}
+
+/// The replay's JSON lines, split into events, differences and the summary.
+fn replay(file: &Path, thresholds: Option<&Path>) -> (Vec<Value>, Vec<Value>, Value) {
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"replay", &file];
+    if let Some(t) = &thresholds {
+        args.extend([&"--thresholds" as &dyn AsRef<std::ffi::OsStr>, t]);
+    }
+    let out = tandem(&args);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let lines: Vec<Value> = out.stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (summary, rest) = lines.split_last().expect("a summary line");
+    assert_eq!(summary["event"], "summary");
+    let (differences, events) = rest.iter().cloned().partition(|l| l["event"] == "difference");
+    (events, differences, summary.clone())
+}
+
+#[tokio::test]
+async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one_marks_differences() {
+    let mut server = Server::start();
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    let reply = operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    // Ten times real time: a minute of the workcell in six seconds, with a
+    // threshold change in the middle that the replay must follow.
+    let reply = operator.command(json!({"type": "sim_control", "id": 2, "action": "speed", "factor": 10})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let reply = operator.command(json!({"type": "set_thresholds", "id": 3, "thresholds": {"align_enter": 0.75}})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    let file = session_file(&server.sessions);
+
+    let (events, differences, summary) = replay(&file, None);
+    assert!(events.len() >= 5, "a minute of work decides things: {summary}");
+    assert_eq!(summary["recorded_events"], events.len(), "{summary}");
+    assert!(differences.is_empty(), "the same inputs and thresholds give the same decisions: {differences:#?}");
+    assert_eq!(summary["differences"], 0);
+
+    let stricter = server.sessions.join("stricter.toml");
+    std::fs::write(&stricter, "align_dwell_s = 4.0\ncoop_dwell_s = 3.0\n").unwrap();
+    let (_, differences, summary) = replay(&file, Some(&stricter));
+    assert!(!differences.is_empty(), "longer dwells change the decisions: {summary}");
+    for d in &differences {
+        assert!(["gained", "lost", "earlier", "later"].contains(&d["change"].as_str().unwrap()), "{d}");
+        assert!(!d["summary"].as_str().unwrap().is_empty());
+    }
 }

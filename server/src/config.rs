@@ -9,6 +9,7 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use serde::de::DeserializeOwned;
 use tandem_shared::cell::{Region, validate_regions};
+use tandem_shared::protocol::ThresholdsPatch;
 use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::{BehaviorParams, IntentionTree, Thresholds};
 
@@ -54,6 +55,16 @@ pub fn load_thresholds(path: Option<&Path>) -> Result<Thresholds> {
     let thresholds: Thresholds = parse_toml(path)?;
     thresholds.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
     Ok(thresholds)
+}
+
+/// A partial thresholds file: only the thresholds to change (what-if replay).
+pub fn load_thresholds_patch(path: Option<&Path>) -> Result<ThresholdsPatch> {
+    let Some(path) = path else {
+        return Ok(ThresholdsPatch::default());
+    };
+    let patch: ThresholdsPatch = parse_toml(path)?;
+    patch.apply(&Thresholds::default()).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(patch)
 }
 
 /// A workcell file: its `[[region]]` tables, and optionally the robot,

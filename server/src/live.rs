@@ -30,6 +30,7 @@ use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::cell::names;
 use tandem_shared::itvt::{Event, Mode, Tree};
+use tandem_shared::replay::FlowInput;
 use tandem_shared::protocol::{
     DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
     ThresholdsPatch, Truth,
@@ -124,6 +125,9 @@ enum Outgoing {
     /// A new frame, also in `latest`.
     Frame(Arc<StateFrame>),
     Published(Published),
+    /// The world's calls into the decision flow since the last batch, for
+    /// the recorder (what-if replay re-runs them).
+    FlowInputs(Vec<FlowInput>),
     Reply(oneshot::Sender<Result<(), ProtocolError>>, Result<(), ProtocolError>),
 }
 
@@ -194,6 +198,11 @@ impl Outlets {
                             });
                         }
                         let _ = self.published.send(message);
+                    }
+                    Outgoing::FlowInputs(inputs) => {
+                        if let Some(recorder) = &recorder {
+                            recorder.record(Record::FlowInputs(inputs));
+                        }
                     }
                     Outgoing::Reply(to, answer) => {
                         let _ = to.send(answer);
@@ -358,7 +367,9 @@ fn not_running() -> ProtocolError {
 
 fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
     let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
-    World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))
+    let mut world = World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))?;
+    world.log_flow_inputs();
+    Ok(world)
 }
 
 /// The control thread's state.
@@ -411,6 +422,7 @@ impl ControlLoop {
                 self.trial += 1;
                 if let Ok(world) = new_world(&self.config, self.trial) {
                     let estopped = self.world.estopped();
+                    self.flush_flow_inputs();
                     self.world = world;
                     self.world.set_estop(estopped);
                     self.next_frame_t = 0.0;
@@ -435,6 +447,10 @@ impl ControlLoop {
         let events = self.world.step().to_vec();
         if let Some(state) = self.world.state() {
             self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
+        }
+        if !events.is_empty() {
+            // The calls that led to an event are recorded before it.
+            self.flush_flow_inputs();
         }
         for event in events {
             self.outlets.emit(Outgoing::Published(Published::Event(event)));
@@ -472,8 +488,10 @@ impl ControlLoop {
             Command::Resume => self.world.set_estop(false),
             Command::ResetTrial => {
                 let estopped = self.world.estopped();
-                self.world = new_world(&self.config, self.trial)
+                let world = new_world(&self.config, self.trial)
                     .map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))?;
+                self.flush_flow_inputs();
+                self.world = world;
                 self.world.set_estop(estopped);
                 self.next_frame_t = 0.0;
             }
@@ -499,7 +517,18 @@ impl ControlLoop {
         Ok(())
     }
 
+    /// Hands the flow calls logged so far to the recorder. Called before
+    /// every frame, every event and every change of world, so that a
+    /// recording keeps them in order (and each batch within one trial).
+    fn flush_flow_inputs(&mut self) {
+        let inputs = self.world.take_flow_inputs();
+        if !inputs.is_empty() {
+            self.outlets.emit(Outgoing::FlowInputs(inputs));
+        }
+    }
+
     fn publish_frame(&mut self) {
+        self.flush_flow_inputs();
         let frame = Arc::new(self.frame());
         self.seq += 1;
         self.outlets.latest.store(Some(frame.clone()));

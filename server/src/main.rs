@@ -43,6 +43,9 @@ enum Command {
     /// Recorded sessions: list, show, repair.
     #[cfg(not(target_arch = "wasm32"))]
     Sessions(commands::sessions::SessionsArgs),
+    /// Re-run a recorded session's decisions, with other thresholds if given; prints events and differences as JSON lines.
+    #[cfg(not(target_arch = "wasm32"))]
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +58,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Sessions(args) => commands::sessions::run(args, &mut out),
+        #[cfg(not(target_arch = "wasm32"))]
+        Command::Replay(args) => commands::replay::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
             init_logging();

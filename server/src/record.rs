@@ -30,6 +30,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use tandem_shared::itvt::{Event, Snapshot};
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
+use tandem_shared::replay::{FlowInput, FlowInputs, topic};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 const QUEUE: usize = 8192;
@@ -42,6 +43,8 @@ pub enum Record {
     Frame(Arc<StateFrame>),
     Event(Event),
     Thresholds(ThresholdsMessage),
+    /// The calls into the decision flow, in order (see `tandem_shared::replay`).
+    FlowInputs(Vec<FlowInput>),
 }
 
 /// The recording's state, for `/api/health`.
@@ -286,6 +289,17 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
         ),
         ("/tandem/events", "tandem.Event", object("tandem.Event", json!({ "t": t, "event": { "type": "string" } }))),
         (
+            topic::FLOW_INPUTS,
+            "tandem.FlowInputs",
+            object(
+                "tandem.FlowInputs",
+                json!({
+            "trial_start_s": { "type": "number", "description": "session time at the start of the trial (s)" },
+            "inputs": { "type": "array", "description": "calls into the decision flow, in order: start, force, track, pop_task, thresholds",
+                "items": { "type": "object", "properties": { "call": { "type": "string" } }, "required": ["call"] } } }),
+            ),
+        ),
+        (
             "/tandem/thresholds",
             "tandem.Thresholds",
             object(
@@ -401,7 +415,21 @@ impl SessionWriter {
                 let s = self.session_time(change.t.max(self.last_trial_t));
                 self.put("/tandem/thresholds", s, change)
             }
+            Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
         }
+    }
+
+    /// A batch is logged at its first call's time; a trial's start is
+    /// noticed here, before anything else of that trial arrives.
+    fn write_flow_inputs(&mut self, inputs: &[FlowInput]) -> Result<()> {
+        let Some(first) = inputs.first() else { return Ok(()) };
+        let s = self.session_time(first.t());
+        let trial_start_s = self.trial_offset_s;
+        for input in &inputs[1..] {
+            self.session_time(input.t());
+        }
+        let batch = FlowInputs { trial_start_s, inputs: inputs.to_vec() };
+        self.put(topic::FLOW_INPUTS, s, &batch)
     }
 
     /// A frame is both inputs and outputs: each goes to its own channel,
@@ -514,7 +542,7 @@ fn started_unix_ms(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<u64>
 }
 
 /// Every message of a file up to the first damaged record.
-fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'static>> + '_ {
+pub fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'static>> + '_ {
     let stream =
         mcap::MessageStream::new_with_options(bytes, enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic));
     stream.into_iter().flatten().map_while(Result::ok)

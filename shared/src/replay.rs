@@ -206,6 +206,88 @@ impl Rerun {
     }
 }
 
+/// The topics of a session recording that replay reads (`server/src/record.rs`
+/// writes them all).
+pub mod topic {
+    pub const CONFIG: &str = "/tandem/config";
+    pub const STATE: &str = "/tandem/state";
+    pub const EVENTS: &str = "/tandem/events";
+    pub const THRESHOLDS: &str = "/tandem/thresholds";
+    pub const FLOW_INPUTS: &str = "/tandem/flow_inputs";
+}
+
+/// A recording's flow inputs and decisions, gathered from its messages in
+/// any order (a file read front to back, or a browser's ranged reads).
+#[derive(Debug, Default, Clone)]
+pub struct RecordedFlow {
+    batches: Vec<(u64, FlowInputs)>,
+    events: Vec<(u64, Event)>,
+}
+
+impl RecordedFlow {
+    /// Takes one message; topics other than flow inputs and events are
+    /// ignored. `log_time_ns` is the message's MCAP log time.
+    pub fn add(&mut self, topic_name: &str, log_time_ns: u64, data: &[u8]) -> Result<(), serde_json::Error> {
+        match topic_name {
+            topic::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
+            topic::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Whether the recording logged its flow inputs (older ones did not).
+    pub fn has_inputs(&self) -> bool {
+        !self.batches.is_empty()
+    }
+
+    fn sorted_batches(&self) -> Vec<&FlowInputs> {
+        let mut batches: Vec<&(u64, FlowInputs)> = self.batches.iter().collect();
+        batches.sort_by_key(|(at, _)| *at);
+        batches.into_iter().map(|(_, b)| b).collect()
+    }
+
+    /// Session time (s) at which each trial starts.
+    pub fn trial_starts(&self) -> Vec<f64> {
+        let mut starts: Vec<f64> = self
+            .sorted_batches()
+            .into_iter()
+            .filter(|b| b.inputs.iter().any(|i| matches!(i, FlowInput::Start { .. })))
+            .map(|b| b.trial_start_s)
+            .collect();
+        starts.dedup();
+        starts
+    }
+
+    /// The recorded decisions, on the same session clock as a re-run's
+    /// (trial start + the event's own time, so that equal means equal).
+    pub fn decisions(&self) -> Vec<Decision> {
+        let starts = self.trial_starts();
+        let mut events: Vec<&(u64, Event)> = self.events.iter().collect();
+        events.sort_by_key(|(at, _)| *at);
+        events
+            .into_iter()
+            .map(|(at, event)| {
+                // The log time is rounded to the nanosecond: a microsecond of slack.
+                let logged_s = *at as f64 / 1e9 + 1e-6;
+                let trial = starts.iter().rposition(|&s| s <= logged_s).unwrap_or(0);
+                let session_s = starts.get(trial).copied().unwrap_or(0.0) + event.t;
+                Decision { session_s, trial, event: event.clone() }
+            })
+            .collect()
+    }
+
+    /// Every recorded call through a new flow, with `patch` over the
+    /// recorded thresholds.
+    pub fn rerun(&self, patch: ThresholdsPatch) -> Result<Rerun, RerunError> {
+        let mut rerun = Rerun::new(patch);
+        for batch in self.sorted_batches() {
+            rerun.feed_batch(batch)?;
+        }
+        Ok(rerun)
+    }
+}
+
 /// How a re-run decision differs from the recorded one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -4,5 +4,7 @@
 pub mod eval;
 pub mod itvt;
 #[cfg(not(target_arch = "wasm32"))]
+pub mod replay;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod sessions;
 pub mod track;

@@ -1,0 +1,99 @@
+//! `tandem replay`: a recorded session's decision flow re-run offline, with
+//! the recorded thresholds or other ones, as JSON lines.
+//!
+//! Data flow: SESSION.mcap (`/tandem/flow_inputs`, `/tandem/events`) (+
+//! T.toml, the thresholds to change) → [`RecordedFlow::rerun`] → on stdout,
+//! one line per re-run event (the `tandem itvt` format, plus `trial` and
+//! `session_s`), one per difference from the recording
+//! (`"event": "difference"`), and a last `"event": "summary"` line. Readers
+//! that dispatch on `event` skip the lines they do not know.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, anyhow};
+use serde::Serialize;
+use serde_json::json;
+use tandem_shared::replay::{Change, Decision, Difference, RecordedFlow, differences, topic};
+
+use crate::config::load_thresholds_patch;
+use crate::record::readable_messages;
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// A session recorded by `tandem serve` (or imported).
+    #[arg(value_name = "SESSION.mcap")]
+    pub file: PathBuf,
+    /// The thresholds to change (TOML); the ones left out follow the
+    /// recording, changes made during it included.
+    #[arg(long, value_name = "T.toml")]
+    pub thresholds: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct EventLine<'a> {
+    trial: usize,
+    session_s: f64,
+    #[serde(flatten)]
+    event: &'a tandem_shared::itvt::Event,
+}
+
+#[derive(Serialize)]
+struct DifferenceLine<'a> {
+    event: &'static str,
+    #[serde(flatten)]
+    difference: &'a Difference,
+}
+
+pub fn run(args: &ReplayArgs, out: &mut impl Write) -> Result<()> {
+    let patch = load_thresholds_patch(args.thresholds.as_deref())?;
+    let flow = read_flow(&args.file)?;
+    let rerun = flow.rerun(patch).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
+    for Decision { trial, session_s, event } in rerun.decisions() {
+        write_line(out, &EventLine { trial: *trial, session_s: *session_s, event })?;
+    }
+    let recorded = flow.decisions();
+    let diffs = differences(&recorded, rerun.decisions());
+    for difference in &diffs {
+        write_line(out, &DifferenceLine { event: "difference", difference })?;
+    }
+    let count = |change| diffs.iter().filter(|d| d.change == change).count();
+    let summary = json!({
+        "event": "summary",
+        "trials": flow.trial_starts().len(),
+        "recorded_events": recorded.len(),
+        "rerun_events": rerun.decisions().len(),
+        "differences": diffs.len(),
+        "gained": count(Change::Gained),
+        "lost": count(Change::Lost),
+        "earlier": count(Change::Earlier),
+        "later": count(Change::Later),
+    });
+    write_line(out, &summary)?;
+    out.flush()?;
+    Ok(())
+}
+
+fn write_line(out: &mut impl Write, line: &impl Serialize) -> Result<()> {
+    serde_json::to_writer(&mut *out, line)?;
+    out.write_all(b"\n")?;
+    Ok(())
+}
+
+/// The flow inputs and events of a session file, up to any damage.
+fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut flow = RecordedFlow::default();
+    for message in readable_messages(&bytes) {
+        flow.add(&message.channel.topic, message.log_time, &message.data)
+            .with_context(|| format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time))?;
+    }
+    if !flow.has_inputs() {
+        return Err(anyhow!(
+            "{}: no {} messages: the session was recorded without a decision flow (a baseline system) or by an older tandem",
+            path.display(),
+            topic::FLOW_INPUTS
+        ));
+    }
+    Ok(flow)
+}
