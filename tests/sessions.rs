@@ -98,6 +98,7 @@ async fn a_session_killed_mid_run_is_repaired_losing_at_most_a_second() {
     assert_eq!(out.code, 0, "{}", out.stderr);
     let info = show(&repaired);
     assert_eq!(info["complete"], true);
+    assert!(info["indexed_decisions"].is_u64(), "repair writes the session index: {info}");
     // The session clock starts at 0 with the config: the duration is the
     // time of the last message kept.
     let kept_until = info["duration_s"].as_f64().unwrap();
@@ -179,6 +180,7 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
     assert_eq!(summary["recorded_events"], events.len(), "{summary}");
     assert!(differences.is_empty(), "the same inputs and thresholds give the same decisions: {differences:#?}");
     assert_eq!(summary["differences"], 0);
+    assert_eq!(show(&file)["indexed_decisions"], summary["recorded_events"], "the index lists every decision");
 
     let stricter = server.sessions.join("stricter.toml");
     std::fs::write(&stricter, "align_dwell_s = 4.0\ncoop_dwell_s = 3.0\n").unwrap();

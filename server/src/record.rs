@@ -30,7 +30,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use tandem_shared::itvt::{Event, Snapshot};
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
-use tandem_shared::replay::{FlowInput, FlowInputs, topic};
+use tandem_shared::replay::{FlowInput, FlowInputs, INDEX_METADATA, RecordedFlow, SessionIndex, topic};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 const QUEUE: usize = 8192;
@@ -326,6 +326,8 @@ struct SessionWriter {
     trial_offset_s: f64,
     last_trial_t: f64,
     started_ms: u64,
+    /// Written as metadata when the file closes.
+    index: SessionIndex,
 }
 
 impl SessionWriter {
@@ -342,6 +344,7 @@ impl SessionWriter {
             trial_offset_s: 0.0,
             last_trial_t: 0.0,
             started_ms,
+            index: SessionIndex::default(),
         };
         for (topic, schema, json_schema) in channels() {
             let schema_id = session.mcap(|w| w.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes()))?;
@@ -371,8 +374,10 @@ impl SessionWriter {
         self.mcap(|w| w.flush())
     }
 
-    /// The summary and indexes: the file is complete.
+    /// The session index, the summary and the MCAP indexes: the file is complete.
     fn finish(&mut self) -> Result<()> {
+        let index = index_metadata(&self.index)?;
+        self.mcap(|w| w.write_metadata(&index))?;
         self.mcap(|w| w.finish().map(drop))
     }
 
@@ -409,6 +414,7 @@ impl SessionWriter {
             Record::Frame(frame) => self.write_frame(frame),
             Record::Event(event) => {
                 let s = self.session_time(event.t);
+                self.index.note_event(event);
                 self.put("/tandem/events", s, event)
             }
             Record::Thresholds(change) => {
@@ -429,6 +435,7 @@ impl SessionWriter {
             self.session_time(input.t());
         }
         let batch = FlowInputs { trial_start_s, inputs: inputs.to_vec() };
+        self.index.note_batch(&batch);
         self.put(topic::FLOW_INPUTS, s, &batch)
     }
 
@@ -470,6 +477,13 @@ impl SessionWriter {
     }
 }
 
+/// The session index as an MCAP metadata record (`tandem.index`, one JSON value).
+fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Metadata> {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("index".to_owned(), serde_json::to_string(index)?);
+    Ok(mcap::records::Metadata { name: INDEX_METADATA.into(), metadata })
+}
+
 /// The session files in `dir`, newest first.
 pub fn session_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
@@ -495,6 +509,8 @@ pub struct SessionInfo {
     pub counts: BTreeMap<String, u64>,
     /// False for a file still being written, or cut short (see `repair`).
     pub complete: bool,
+    /// Decisions in the file's `tandem.index` (none in a file cut short).
+    pub indexed_decisions: Option<usize>,
 }
 
 /// Reads a session's summary; a file without one (still recording, or
@@ -524,7 +540,9 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
         }
     }
     let started_unix_ms = started_unix_ms(&bytes, summary.as_ref());
+    let indexed_decisions = session_index(&bytes, summary.as_ref()).map(|i| i.decisions.len());
     Ok(SessionInfo {
+        indexed_decisions,
         id,
         path: path.to_owned(),
         size_bytes: bytes.len() as u64,
@@ -539,6 +557,12 @@ fn started_unix_ms(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<u64>
     let index = summary?.metadata_indexes.iter().find(|m| m.name == "session")?;
     let metadata = mcap::read::metadata(bytes, index).ok()?;
     metadata.metadata.get("started_unix_ms")?.parse().ok()
+}
+
+fn session_index(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<SessionIndex> {
+    let index = summary?.metadata_indexes.iter().find(|m| m.name == INDEX_METADATA)?;
+    let metadata = mcap::read::metadata(bytes, index).ok()?;
+    serde_json::from_str(metadata.metadata.get("index")?).ok()
 }
 
 /// Every message of a file up to the first damaged record.
@@ -557,10 +581,14 @@ pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
     let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
     let mut writer = options.create(BufWriter::new(file))?;
     let mut kept = 0;
+    let mut flow = RecordedFlow::default();
     for message in readable_messages(&bytes) {
+        // A message that does not parse is still kept; the index skips it.
+        let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
         writer.write(&message)?;
         kept += 1;
     }
+    writer.write_metadata(&index_metadata(&flow.index())?)?;
     writer.finish()?;
     Ok(kept)
 }

@@ -277,6 +277,11 @@ impl RecordedFlow {
             .collect()
     }
 
+    /// The index of what was gathered (to repair a file that lacks one).
+    pub fn index(&self) -> SessionIndex {
+        SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions() }
+    }
+
     /// Every recorded call through a new flow, with `patch` over the
     /// recorded thresholds.
     pub fn rerun(&self, patch: ThresholdsPatch) -> Result<Rerun, RerunError> {
@@ -285,6 +290,36 @@ impl RecordedFlow {
             rerun.feed_batch(batch)?;
         }
         Ok(rerun)
+    }
+}
+
+/// The name of the MCAP metadata record that indexes a session: what a
+/// replay needs before any message (every decision, each trial's start).
+pub const INDEX_METADATA: &str = "tandem.index";
+
+/// A session's index: small (decisions are rare), written once at the end
+/// of a recording so that a replay of an hour-long file can list and jump
+/// to its events without reading the file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionIndex {
+    /// Session time (s) at which each trial starts.
+    pub trial_starts: Vec<f64>,
+    pub decisions: Vec<Decision>,
+}
+
+impl SessionIndex {
+    /// Notes a recorded batch (a trial may start in it).
+    pub fn note_batch(&mut self, batch: &FlowInputs) {
+        if batch.inputs.iter().any(|i| matches!(i, FlowInput::Start { .. })) {
+            self.trial_starts.push(batch.trial_start_s);
+        }
+    }
+
+    /// Notes a recorded event of the current trial.
+    pub fn note_event(&mut self, event: &Event) {
+        let trial = self.trial_starts.len().saturating_sub(1);
+        let session_s = self.trial_starts.last().copied().unwrap_or(0.0) + event.t;
+        self.decisions.push(Decision { session_s, trial, event: event.clone() });
     }
 }
 
