@@ -1,8 +1,9 @@
 //! Tandem's operator UI, a Leptos client-side app compiled to WebAssembly
 //! and served by `tandem serve` from `static/`.
 //!
-//! Two pages on one websocket [`link::Link`]: the live view (`#/`) and the
-//! tree lab (`#/lab`). The lab runs the shared tracker crate in the browser,
+//! Three pages: the live view (`#/`) and the tree lab (`#/lab`) on one
+//! websocket [`link::Link`], and the replay of recorded sessions
+//! (`#/replay`), which drives the same views from a file. The lab runs the shared tracker crate in the browser,
 //! so what it computes is what the server computes.
 //!
 //! | module | what it is |
@@ -12,6 +13,8 @@
 //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
 //! | [`lab`] | the tree lab's page (its computation: `tandem_shared::lab`) |
+//! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
+//! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
 //! | [`perf`] | figures the browser tests read off `window.__tandem` |
 
 pub mod history;
@@ -19,6 +22,8 @@ pub mod lab;
 pub mod link;
 pub mod live;
 pub mod perf;
+pub mod recording;
+pub mod replay;
 pub mod thresholds;
 
 use leptos::prelude::*;
@@ -30,11 +35,18 @@ use crate::link::{Link, Status};
 enum Page {
     Live,
     Lab,
+    Replay,
 }
 
 fn page_from_hash() -> Page {
     let hash = window().location().hash().unwrap_or_default();
-    if hash.starts_with("#/lab") { Page::Lab } else { Page::Live }
+    if hash.starts_with("#/lab") {
+        Page::Lab
+    } else if hash.starts_with("#/replay") {
+        Page::Replay
+    } else {
+        Page::Live
+    }
 }
 
 #[component]
@@ -49,6 +61,7 @@ fn App() -> impl IntoView {
             <nav>
                 <a href="#/" class:current=move || page.get() == Page::Live>"live"</a>
                 <a href="#/lab" class:current=move || page.get() == Page::Lab>"tree lab"</a>
+                <a href="#/replay" class:current=move || page.get() == Page::Replay>"replay"</a>
             </nav>
             <StatusBar link=link />
             <button class="estop" data-testid="estop" title="stop the robot now (any client may)"
@@ -59,6 +72,7 @@ fn App() -> impl IntoView {
             {move || match page.get() {
                 Page::Live => view! { <live::LivePage link=link /> }.into_any(),
                 Page::Lab => view! { <lab::LabPage link=link /> }.into_any(),
+                Page::Replay => view! { <replay::ReplayPage /> }.into_any(),
             }}
         </main>
     }

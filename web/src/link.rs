@@ -94,7 +94,15 @@ thread_local! {
 impl Link {
     /// Connects to this page's own server and keeps reconnecting.
     pub fn connect() -> Link {
-        let link = Link {
+        let link = Link::detached();
+        link.open(FIRST_RETRY);
+        link
+    }
+
+    /// The signals without a socket: a replay drives them itself
+    /// ([`Link::show_frame`]), so every live view works on recordings too.
+    pub fn detached() -> Link {
+        Link {
             status: RwSignal::new(Status::Connecting),
             hello: RwSignal::new(None),
             frame: RwSignal::new(None),
@@ -108,9 +116,20 @@ impl Link {
             next_id: StoredValue::new(1),
             pending_auth: StoredValue::new(None),
             arrivals: StoredValue::new(Vec::new()),
-        };
-        link.open(FIRST_RETRY);
-        link
+        }
+    }
+
+    /// Shows a recorded frame as if it had just arrived (no latency, no
+    /// rate); `fresh` starts the 30 s history over (after a seek).
+    pub fn show_frame(self, frame: StateFrame, fresh: bool) {
+        let tree = self.hello.with_untracked(|h| h.as_ref().map(|h| h.trees.clone()));
+        self.history.update(|h| {
+            if fresh {
+                *h = History::default();
+            }
+            h.push(&frame, tree.as_ref());
+        });
+        self.frame.set(Some(frame));
     }
 
     fn url() -> String {

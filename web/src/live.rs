@@ -101,7 +101,7 @@ impl Projection {
 }
 
 #[component]
-fn WorkcellView(link: Link) -> impl IntoView {
+pub fn WorkcellView(link: Link) -> impl IntoView {
     let mode = Memo::new(move |_| link.frame.with(|f| f.as_ref().map(|f| f.mode)));
     let class = move || format!("views mode-{}", mode.get().map_or("none", mode_name));
     view! {
@@ -225,7 +225,7 @@ fn Projected(link: Link, projection: Projection, title: &'static str) -> impl In
 // --------------------------------------------------------------- intentions
 
 #[component]
-fn IntentionPanel(link: Link) -> impl IntoView {
+pub fn IntentionPanel(link: Link) -> impl IntoView {
     let active = Memo::new(move |_| link.frame.with(|f| f.as_ref().map(|f| f.tree)));
     let tree_view = move || {
         let tree = active.get()?;
@@ -374,7 +374,7 @@ type Pick = fn(&Beliefs) -> &Option<String>;
 type Layer = (&'static str, Pick, Pick);
 
 #[component]
-fn Ribbons(link: Link) -> impl IntoView {
+pub fn Ribbons(link: Link) -> impl IntoView {
     let rows: [Layer; 3] = [
         ("task", |b| &b.task, |b| &b.truth_task),
         ("interaction", |b| &b.interaction, |b| &b.truth_interaction),
@@ -442,7 +442,7 @@ const FORCE_H: f64 = 160.0;
 const FORCE_BINS: usize = 450;
 
 #[component]
-fn ForcePlot(link: Link) -> impl IntoView {
+pub fn ForcePlot(link: Link) -> impl IntoView {
     let top = move || {
         let contact = link.hello.with(|h| h.as_ref().map_or(20.0, |h| h.thresholds.contact_force_n));
         (contact * 1.5).max(link.history.with(|h| h.forces.iter().map(|f| f.force_n).fold(0.0, f64::max)) * 1.1)
@@ -491,7 +491,7 @@ fn ForcePlot(link: Link) -> impl IntoView {
 // ------------------------------------------------------------------- events
 
 #[component]
-fn EventLog(link: Link) -> impl IntoView {
+pub fn EventLog(link: Link) -> impl IntoView {
     view! {
         <ol class="event-log" data-testid="event-log" reversed>
             {move || link.events.with(|events| events.iter().rev().take(60).map(|e| {

@@ -11,7 +11,7 @@ use tandem_shared::protocol::{ClientMessage, Role, ThresholdRange, ThresholdsPat
 use crate::link::{Link, as_map};
 
 /// The fields of `draft` that differ from `current`, as a patch.
-fn patch(draft: &BTreeMap<String, f64>, current: &BTreeMap<String, f64>) -> Option<ThresholdsPatch> {
+pub fn patch(draft: &BTreeMap<String, f64>, current: &BTreeMap<String, f64>) -> Option<ThresholdsPatch> {
     let changed: serde_json::Map<String, serde_json::Value> = draft
         .iter()
         .filter(|(k, v)| current.get(*k) != Some(v))
@@ -23,7 +23,7 @@ fn patch(draft: &BTreeMap<String, f64>, current: &BTreeMap<String, f64>) -> Opti
     serde_json::from_value(serde_json::Value::Object(changed)).ok()
 }
 
-fn range_text(r: &ThresholdRange) -> String {
+pub fn range_text(r: &ThresholdRange) -> String {
     let open = if r.min_inclusive { "[" } else { "(" };
     format!("{open}{}, {}] {}", r.min, r.max, r.unit)
 }

@@ -1,0 +1,280 @@
+//! A session recording read in the browser, a byte range at a time: from
+//! the server (HTTP range requests) or from a local file (`Blob.slice`).
+//!
+//! Opening reads the footer, the summary (channels, chunk indexes) and the
+//! `tandem.index` metadata: a few hundred kilobytes of an hour-long file.
+//! After that, [`Recording::messages`] reads only the chunks that hold the
+//! time window asked for. The parsing is the `mcap` crate's sans-I/O readers;
+//! this module only moves bytes.
+//!
+//! A file without a summary (still being written, or cut short) is read
+//! whole, up to its damage.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use tandem_shared::replay::{INDEX_METADATA, SessionIndex};
+use wasm_bindgen::JsCast;
+use wasm_bindgen_futures::JsFuture;
+
+/// Where the bytes come from.
+#[derive(Clone)]
+pub enum Source {
+    /// A session on this page's server: `GET /api/sessions/{id}/file`.
+    Server { id: String },
+    /// A file the user picked.
+    Local(web_sys::File),
+}
+
+/// One message: its topic, MCAP log time (ns) and JSON payload.
+pub struct Message {
+    pub topic: String,
+    pub log_time: u64,
+    pub data: Vec<u8>,
+}
+
+/// What reading needs: the summary, or (for a file without one) every message.
+enum Layout {
+    Indexed(Box<mcap::Summary>),
+    Whole(Vec<Message>),
+}
+
+pub struct Recording {
+    source: Source,
+    size: u64,
+    layout: Layout,
+    pub index: SessionIndex,
+    /// First and last log times (ns).
+    pub start_ns: u64,
+    pub end_ns: u64,
+    /// Bytes fetched so far (for the figures).
+    pub fetched: std::cell::Cell<u64>,
+}
+
+/// The summary reader asks for small reads; fetch at least this much at once.
+const READ_AHEAD: u64 = 1 << 20;
+
+impl Recording {
+    pub async fn open(source: Source) -> Result<Recording, String> {
+        let size = size_of(&source).await?;
+        let mut recording = Recording {
+            source,
+            size,
+            layout: Layout::Whole(Vec::new()),
+            index: SessionIndex::default(),
+            start_ns: 0,
+            end_ns: 0,
+            fetched: std::cell::Cell::new(0),
+        };
+        match recording.read_summary().await? {
+            Some(summary) => {
+                if let Some(stats) = &summary.stats {
+                    (recording.start_ns, recording.end_ns) = (stats.message_start_time, stats.message_end_time);
+                }
+                recording.index = recording.read_index(&summary).await?.unwrap_or_default();
+                recording.layout = Layout::Indexed(Box::new(summary));
+            }
+            None => recording.read_whole().await?,
+        }
+        Ok(recording)
+    }
+
+    /// The file's size (bytes).
+    pub fn size(&self) -> u64 {
+        self.size
+    }
+
+    /// Whether the file had its index (a file cut short has none).
+    pub fn indexed(&self) -> bool {
+        matches!(self.layout, Layout::Indexed(_))
+    }
+
+    async fn read_summary(&self) -> Result<Option<mcap::Summary>, String> {
+        let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(self.size));
+        let mut pos = 0u64;
+        let mut buffered: (u64, Vec<u8>) = (0, Vec::new());
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| format!("not a readable MCAP file: {e}"))? {
+                SummaryReadEvent::SeekRequest(to) => {
+                    pos = match to {
+                        std::io::SeekFrom::Start(p) => p,
+                        std::io::SeekFrom::End(back) => self.size.saturating_add_signed(back),
+                        std::io::SeekFrom::Current(d) => pos.saturating_add_signed(d),
+                    };
+                    reader.notify_seeked(pos);
+                }
+                SummaryReadEvent::ReadRequest(n) => {
+                    let (at, bytes) = &buffered;
+                    let inside = pos >= *at && pos + n as u64 <= at + bytes.len() as u64;
+                    if !inside {
+                        let end = (pos + (n as u64).max(READ_AHEAD)).min(self.size);
+                        buffered = (pos, self.read(pos, end).await?);
+                    }
+                    let (at, bytes) = &buffered;
+                    let from = (pos - at) as usize;
+                    let n = n.min(bytes.len() - from);
+                    reader.insert(n).copy_from_slice(&bytes[from..from + n]);
+                    reader.notify_read(n);
+                    pos += n as u64;
+                }
+            }
+        }
+        Ok(reader.finish())
+    }
+
+    async fn read_index(&self, summary: &mcap::Summary) -> Result<Option<SessionIndex>, String> {
+        let Some(at) = summary.metadata_indexes.iter().find(|m| m.name == INDEX_METADATA) else { return Ok(None) };
+        let bytes = self.read(at.offset, at.offset + at.length).await?;
+        let record = match bytes.split_first() {
+            Some((&op, rest)) if rest.len() >= 8 => mcap::parse_record(op, &rest[8..]),
+            _ => return Err("the session index record is truncated".into()),
+        };
+        let Ok(mcap::records::Record::Metadata(metadata)) = record else {
+            return Err("the session index is not a metadata record".into());
+        };
+        let json = metadata.metadata.get("index").ok_or("the session index has no `index` entry")?;
+        serde_json::from_str(json).map(Some).map_err(|e| format!("the session index does not parse: {e}"))
+    }
+
+    /// A file without a summary: every message up to the damage, and an
+    /// index rebuilt from them.
+    async fn read_whole(&mut self) -> Result<(), String> {
+        let bytes = self.read(0, self.size).await?;
+        let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
+        let mut messages = Vec::new();
+        let mut flow = tandem_shared::replay::RecordedFlow::default();
+        for message in mcap::MessageStream::new_with_options(&bytes, options)
+            .map_err(|e| format!("not a readable MCAP file: {e}"))?
+            .map_while(Result::ok)
+        {
+            let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
+            messages.push(Message {
+                topic: message.channel.topic.clone(),
+                log_time: message.log_time,
+                data: message.data.into_owned(),
+            });
+        }
+        self.start_ns = messages.iter().map(|m| m.log_time).min().unwrap_or(0);
+        self.end_ns = messages.iter().map(|m| m.log_time).max().unwrap_or(0);
+        self.index = flow.index();
+        self.layout = Layout::Whole(messages);
+        Ok(())
+    }
+
+    /// The messages of `topics` logged in `[start_ns, end_ns)`, in log-time
+    /// order. Reads only the chunks that overlap the window.
+    pub async fn messages(&self, topics: &[&str], start_ns: u64, end_ns: u64) -> Result<Vec<Message>, String> {
+        let summary = match &self.layout {
+            Layout::Whole(all) => {
+                let wanted = |m: &&Message| topics.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
+                return Ok(all
+                    .iter()
+                    .filter(wanted)
+                    .map(|m| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() })
+                    .collect());
+            }
+            Layout::Indexed(summary) => summary,
+        };
+        let topic_of: BTreeMap<u16, String> = summary.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect();
+        let options = IndexedReaderOptions::new()
+            .include_topics(topics.iter().map(|t| t.to_string()).collect::<BTreeSet<_>>())
+            .log_time_on_or_after(start_ns)
+            .log_time_before(end_ns);
+        let mut reader = IndexedReader::new_with_options(summary, options).map_err(|e| e.to_string())?;
+        let mut out = Vec::new();
+        loop {
+            let request = match reader.next_event() {
+                None => return Ok(out),
+                Some(Err(e)) => return Err(format!("the recording is damaged: {e}")),
+                Some(Ok(IndexedReadEvent::Message { header, data })) => {
+                    let topic = topic_of.get(&header.channel_id).cloned().unwrap_or_default();
+                    out.push(Message { topic, log_time: header.log_time, data: data.to_vec() });
+                    continue;
+                }
+                Some(Ok(IndexedReadEvent::ReadChunkRequest { offset, length })) => (offset, length),
+            };
+            let (offset, length) = request;
+            let bytes = self.read(offset, offset + length as u64).await?;
+            reader.insert_chunk_record_data(offset, &bytes).map_err(|e| e.to_string())?;
+        }
+    }
+
+    /// Bytes `[from, to)` of the file.
+    async fn read(&self, from: u64, to: u64) -> Result<Vec<u8>, String> {
+        let bytes = read_range(&self.source, from, to).await?;
+        self.fetched.set(self.fetched.get() + bytes.len() as u64);
+        if bytes.len() as u64 != to - from {
+            return Err(format!("asked for bytes {from}..{to}, got {}", bytes.len()));
+        }
+        Ok(bytes)
+    }
+}
+
+async fn size_of(source: &Source) -> Result<u64, String> {
+    match source {
+        Source::Local(file) => Ok(file.size() as u64),
+        Source::Server { id } => {
+            // A one-byte range answers with the total in Content-Range.
+            let response = fetch(&file_url(id), Some("bytes=0-0")).await?;
+            let range = response.headers().get("content-range").ok().flatten().unwrap_or_default();
+            range
+                .rsplit('/')
+                .next()
+                .and_then(|total| total.parse().ok())
+                .ok_or_else(|| format!("the server did not say the file's size (Content-Range: {range:?})"))
+        }
+    }
+}
+
+fn file_url(id: &str) -> String {
+    format!("/api/sessions/{}/file", js_sys::encode_uri_component(id))
+}
+
+async fn read_range(source: &Source, from: u64, to: u64) -> Result<Vec<u8>, String> {
+    if to <= from {
+        return Ok(Vec::new());
+    }
+    let buffer = match source {
+        Source::Local(file) => {
+            let blob = file.slice_with_f64_and_f64(from as f64, to as f64).map_err(js_error)?;
+            JsFuture::from(blob.array_buffer()).await.map_err(js_error)?
+        }
+        Source::Server { id } => {
+            let range = format!("bytes={from}-{}", to - 1);
+            let response = fetch(&file_url(id), Some(&range)).await?;
+            if response.status() != 206 {
+                return Err(format!("the server answered {} to a range request", response.status()));
+            }
+            JsFuture::from(response.array_buffer().map_err(js_error)?).await.map_err(js_error)?
+        }
+    };
+    Ok(js_sys::Uint8Array::new(&buffer).to_vec())
+}
+
+async fn fetch(url: &str, range: Option<&str>) -> Result<web_sys::Response, String> {
+    let init = web_sys::RequestInit::new();
+    let headers = web_sys::Headers::new().map_err(js_error)?;
+    if let Some(range) = range {
+        headers.set("Range", range).map_err(js_error)?;
+    }
+    init.set_headers(&headers);
+    let request = web_sys::Request::new_with_str_and_init(url, &init).map_err(js_error)?;
+    let response = JsFuture::from(leptos::prelude::window().fetch_with_request(&request)).await.map_err(js_error)?;
+    let response: web_sys::Response = response.dyn_into().map_err(js_error)?;
+    if !response.ok() {
+        return Err(format!("{url}: HTTP {}", response.status()));
+    }
+    Ok(response)
+}
+
+/// A whole (small) response body as text, e.g. `/api/sessions`.
+pub async fn fetch_text(url: &str) -> Result<String, String> {
+    let response = fetch(url, None).await?;
+    let text = JsFuture::from(response.text().map_err(js_error)?).await.map_err(js_error)?;
+    text.as_string().ok_or_else(|| format!("{url}: the body is not text"))
+}
+
+fn js_error(e: wasm_bindgen::JsValue) -> String {
+    e.as_string().unwrap_or_else(|| format!("{e:?}"))
+}
