@@ -214,3 +214,93 @@ async fn the_page_says_when_the_server_is_gone_and_reconnects_when_it_returns() 
     wait_for_script(&browser, "return !document.querySelector(\"[data-testid='banner']\")", 5).await;
     browser.close().await.unwrap();
 }
+
+/// The session time the replay page shows.
+async fn replay_time(browser: &Client) -> f64 {
+    let text = text_of(browser, "replay-time").await;
+    text.trim_start_matches("session ").split(' ').next().unwrap().parse().unwrap()
+}
+
+async fn figure(browser: &Client, name: &str) -> f64 {
+    let script = format!("return window.__tandem && window.__tandem.{name}");
+    wait_for_script(browser, &script, 20).await.as_f64().unwrap()
+}
+
+#[tokio::test]
+async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differences() {
+    // A minute of the workcell, recorded at ten times real time.
+    let sessions = tempfile::tempdir().unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let mut recording = Server::start_with(&["--sessions", dir]);
+    let _operator = recording.speed_up(10.0).await;
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    recording.signal("INT");
+    recording.wait_for_exit(Duration::from_secs(15));
+    drop(recording);
+    let id = std::fs::read_dir(sessions.path()).unwrap().next().unwrap().unwrap().path();
+    let id = id.file_stem().unwrap().to_str().unwrap().to_owned();
+
+    let server = Server::start_with(&["--sessions", dir]);
+    let driver = Driver::start();
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    let open = by_test_id(&format!("open-{id}"));
+    wait_for_script(&browser, &format!("return document.querySelector(\"{open}\")"), 20).await;
+    browser.find(Locator::Css(&open)).await.unwrap().click().await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    let info = text_of(&browser, "replay-info").await;
+    assert!(info.contains("1 trial(s)"), "{info}");
+    let nodes = browser.find_all(Locator::Css(".tree-box .node .value")).await.unwrap();
+    assert_eq!(nodes.len(), 8, "the live views draw the recorded frames");
+
+    // Seek: jump to the fifth decision.
+    let jumps = browser.find_all(Locator::Css(&by_test_id("event-jump"))).await.unwrap();
+    assert!(jumps.len() >= 5, "a minute of work decides things: {} decisions", jumps.len());
+    let label = jumps[4].text().await.unwrap();
+    let event_s: f64 = label.split_whitespace().next().unwrap().parse().unwrap();
+    jumps[4].click().await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while (replay_time(&browser).await - event_s).abs() > 0.01 {
+        assert!(Instant::now() < deadline, "the cursor never reached {event_s} s");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // The frame shown is the one at the event (a trial's time is the session's in the first trial).
+    let trial_time = "const t = document.querySelector(\"[data-testid='replay-time']\").textContent.split('trial time ')[1]; \
+        return Math.abs(parseFloat(t) - EVENT) < 0.05";
+    wait_for_script(&browser, &trial_time.replace("EVENT", &event_s.to_string()), 10).await;
+    let seek_ms = figure(&browser, "replay_seek_ms").await;
+    assert!(seek_ms > 0.0);
+
+    // Play at 2x: the session clock runs twice as fast as the wall clock.
+    let speed = browser.find(Locator::Css(&by_test_id("speed"))).await.unwrap();
+    speed.select_by_value("2").await.unwrap();
+    let before = replay_time(&browser).await;
+    let started = Instant::now();
+    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
+    tokio::time::sleep(Duration::from_millis(2000)).await;
+    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    let advanced = replay_time(&browser).await - before;
+    assert!(
+        (advanced / wall - 2.0).abs() < 0.5,
+        "2x: {advanced:.2} s of session in {wall:.2} s of wall time"
+    );
+    browser.find(Locator::Css(&by_test_id("step"))).await.unwrap().click().await.unwrap();
+
+    // What-if: unchanged, the re-run makes the recorded decisions exactly.
+    browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    let summary = wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 30).await;
+    assert!(summary.as_str().unwrap().contains("exactly"), "{summary}");
+    // A longer alignment dwell changes them, and the differences are marked.
+    let field = browser.find(Locator::Css(&by_test_id("whatif-align_dwell_s"))).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys("4.5\u{E004}").await.unwrap();
+    browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, "return document.querySelectorAll(\"[data-testid='difference-mark']\").length > 0", 30).await;
+    let listed = browser.find_all(Locator::Css(&by_test_id("difference"))).await.unwrap();
+    assert!(!listed.is_empty());
+    let first = listed[0].text().await.unwrap();
+    assert!(["gained", "lost", "earlier", "later", "caught", "missed"].iter().any(|w| first.contains(w)), "{first}");
+    screenshot(&browser, "replay").await;
+    browser.close().await.unwrap();
+}

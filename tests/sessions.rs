@@ -159,14 +159,9 @@ fn replay(file: &Path, thresholds: Option<&Path>) -> (Vec<Value>, Vec<Value>, Va
 #[tokio::test]
 async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one_marks_differences() {
     let mut server = Server::start();
-    let mut operator = server.connect().await;
-    operator.next_of("hello").await;
-    let reply = operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
-    assert_eq!(reply["ok"], true, "{reply}");
     // Ten times real time: a minute of the workcell in six seconds, with a
     // threshold change in the middle that the replay must follow.
-    let reply = operator.command(json!({"type": "sim_control", "id": 2, "action": "speed", "factor": 10})).await;
-    assert_eq!(reply["ok"], true, "{reply}");
+    let mut operator = server.speed_up(10.0).await;
     tokio::time::sleep(Duration::from_secs(3)).await;
     let reply = operator.command(json!({"type": "set_thresholds", "id": 3, "thresholds": {"align_enter": 0.75}})).await;
     assert_eq!(reply["ok"], true, "{reply}");

@@ -56,6 +56,19 @@ impl Server {
         Server { child, address, token, sessions, _sessions_dir: sessions_dir, _turn: turn }
     }
 
+    /// Signs in as the operator on a new websocket and runs the simulated
+    /// workcell `factor` times faster than real time.
+    pub async fn speed_up(&self, factor: f64) -> Client {
+        let mut operator = self.connect().await;
+        operator.next_of("hello").await;
+        let reply = operator.command(serde_json::json!({"type": "auth", "id": 1, "token": self.token})).await;
+        assert_eq!(reply["ok"], true, "{reply}");
+        let speed = serde_json::json!({"type": "sim_control", "id": 2, "action": "speed", "factor": factor});
+        let reply = operator.command(speed).await;
+        assert_eq!(reply["ok"], true, "{reply}");
+        operator
+    }
+
     pub async fn connect(&self) -> Client {
         let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", self.address)).await.unwrap();
         Client { socket }
