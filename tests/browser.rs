@@ -281,22 +281,22 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
     let wall = started.elapsed().as_secs_f64();
     let advanced = replay_time(&browser).await - before;
-    assert!(
-        (advanced / wall - 2.0).abs() < 0.5,
-        "2x: {advanced:.2} s of session in {wall:.2} s of wall time"
-    );
+    assert!((advanced / wall - 2.0).abs() < 0.5, "2x: {advanced:.2} s of session in {wall:.2} s of wall time");
     browser.find(Locator::Css(&by_test_id("step"))).await.unwrap().click().await.unwrap();
 
     // What-if: unchanged, the re-run makes the recorded decisions exactly.
     browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
-    let summary = wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 30).await;
+    let summary =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 30)
+            .await;
     assert!(summary.as_str().unwrap().contains("exactly"), "{summary}");
     // A longer alignment dwell changes them, and the differences are marked.
     let field = browser.find(Locator::Css(&by_test_id("whatif-align_dwell_s"))).await.unwrap();
     field.clear().await.unwrap();
     field.send_keys("4.5\u{E004}").await.unwrap();
     browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
-    wait_for_script(&browser, "return document.querySelectorAll(\"[data-testid='difference-mark']\").length > 0", 30).await;
+    wait_for_script(&browser, "return document.querySelectorAll(\"[data-testid='difference-mark']\").length > 0", 30)
+        .await;
     let listed = browser.find_all(Locator::Css(&by_test_id("difference"))).await.unwrap();
     assert!(!listed.is_empty());
     let first = listed[0].text().await.unwrap();

@@ -30,11 +30,11 @@ use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::cell::names;
 use tandem_shared::itvt::{Event, Mode, Tree};
-use tandem_shared::replay::FlowInput;
 use tandem_shared::protocol::{
     DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
     ThresholdsPatch, Truth,
 };
+use tandem_shared::replay::FlowInput;
 use tandem_shared::sim::controller::System;
 use tandem_shared::sim::human::Intent;
 use tandem_shared::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S, TrialSpec};

@@ -513,15 +513,18 @@ pub struct SessionInfo {
     pub indexed_decisions: Option<usize>,
 }
 
-/// Reads a session's summary; a file without one (still recording, or
-/// killed) is scanned message by message up to where it ends.
+/// Reads a session's summary and metadata from the end of the file (an
+/// hour-long session is not read whole); a file without a summary (still
+/// recording, or killed) is scanned message by message up to where it ends.
 pub fn inspect(path: &Path) -> Result<SessionInfo> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let size_bytes = file.metadata()?.len();
     let id = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let summary = mcap::Summary::read(&bytes).ok().flatten();
+    let summary = read_summary(&mut file, size_bytes).ok().flatten();
     let mut counts = BTreeMap::new();
     let (mut first, mut last) = (u64::MAX, 0u64);
     let complete = summary.as_ref().is_some_and(|s| s.stats.is_some());
+    let (mut started_unix_ms, mut indexed_decisions) = (None, None);
     match summary.as_ref().and_then(|s| s.stats.as_ref().map(|stats| (s, stats))) {
         Some((summary, stats)) => {
             for (id, count) in &stats.channel_message_counts {
@@ -530,8 +533,14 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
                 }
             }
             (first, last) = (stats.message_start_time, stats.message_end_time);
+            started_unix_ms = read_metadata(&mut file, summary, "session")
+                .and_then(|m| m.metadata.get("started_unix_ms")?.parse().ok());
+            indexed_decisions = read_metadata(&mut file, summary, INDEX_METADATA)
+                .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok())
+                .map(|index| index.decisions.len());
         }
         None => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
             for message in readable_messages(&bytes) {
                 *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
                 first = first.min(message.log_time);
@@ -539,13 +548,11 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
             }
         }
     }
-    let started_unix_ms = started_unix_ms(&bytes, summary.as_ref());
-    let indexed_decisions = session_index(&bytes, summary.as_ref()).map(|i| i.decisions.len());
     Ok(SessionInfo {
         indexed_decisions,
         id,
         path: path.to_owned(),
-        size_bytes: bytes.len() as u64,
+        size_bytes,
         started_unix_ms,
         duration_s: if last >= first { (last - first) as f64 / 1e9 } else { 0.0 },
         counts,
@@ -553,16 +560,36 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
     })
 }
 
-fn started_unix_ms(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<u64> {
-    let index = summary?.metadata_indexes.iter().find(|m| m.name == "session")?;
-    let metadata = mcap::read::metadata(bytes, index).ok()?;
-    metadata.metadata.get("started_unix_ms")?.parse().ok()
+/// The summary section, through mcap's sans-I/O reader: a seek to the
+/// footer, a seek to the summary, and reads of just those bytes.
+fn read_summary(file: &mut File, size: u64) -> Result<Option<mcap::Summary>> {
+    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+    use std::io::{Read, Seek};
+    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
+    while let Some(event) = reader.next_event() {
+        match event? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n))?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => reader.notify_seeked(file.seek(to)?),
+        }
+    }
+    Ok(reader.finish())
 }
 
-fn session_index(bytes: &[u8], summary: Option<&mcap::Summary>) -> Option<SessionIndex> {
-    let index = summary?.metadata_indexes.iter().find(|m| m.name == INDEX_METADATA)?;
-    let metadata = mcap::read::metadata(bytes, index).ok()?;
-    serde_json::from_str(metadata.metadata.get("index")?).ok()
+/// One metadata record, by name, read where the summary says it is.
+fn read_metadata(file: &mut File, summary: &mcap::Summary, name: &str) -> Option<mcap::records::Metadata> {
+    use std::io::{Read, Seek, SeekFrom};
+    let index = summary.metadata_indexes.iter().find(|m| m.name == name)?;
+    let mut record = vec![0u8; usize::try_from(index.length).ok()?];
+    file.seek(SeekFrom::Start(index.offset)).ok()?;
+    file.read_exact(&mut record).ok()?;
+    let (&op, rest) = record.split_first()?;
+    match mcap::parse_record(op, rest.get(8..)?).ok()? {
+        mcap::records::Record::Metadata(metadata) => Some(metadata),
+        _ => None,
+    }
 }
 
 /// Every message of a file up to the first damaged record.

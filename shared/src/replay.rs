@@ -164,11 +164,8 @@ impl Rerun {
             FlowInput::Start { .. } => unreachable!("handled above"),
             FlowInput::Force { t, force_n } => flow.observe_force(*t, *force_n, &mut self.scratch).map_err(rejected)?,
             FlowInput::Track { t, wrist, end_effector } => {
-                let obs = Observation {
-                    t: *t,
-                    wrist: Point3::from(*wrist),
-                    end_effector: end_effector.map(Point3::from),
-                };
+                let obs =
+                    Observation { t: *t, wrist: Point3::from(*wrist), end_effector: end_effector.map(Point3::from) };
                 flow.track(&obs, &mut self.scratch).map_err(rejected)?;
             }
             FlowInput::PopTask { .. } => drop(flow.pop_task()),

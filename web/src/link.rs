@@ -100,7 +100,7 @@ impl Link {
     }
 
     /// The signals without a socket: a replay drives them itself
-    /// ([`Link::show_frame`]), so every live view works on recordings too.
+    /// ([`Link::show_frames`]), so every live view works on recordings too.
     pub fn detached() -> Link {
         Link {
             status: RwSignal::new(Status::Connecting),
@@ -119,17 +119,22 @@ impl Link {
         }
     }
 
-    /// Shows a recorded frame as if it had just arrived (no latency, no
-    /// rate); `fresh` starts the 30 s history over (after a seek).
-    pub fn show_frame(self, frame: StateFrame, fresh: bool) {
+    /// Shows recorded frames, oldest first, as if they had just arrived (no
+    /// latency, no rate): one history update and one frame for the views,
+    /// however many frames. `fresh` starts the 30 s history over (a seek).
+    pub fn show_frames(self, frames: Vec<StateFrame>, fresh: bool) {
         let tree = self.hello.with_untracked(|h| h.as_ref().map(|h| h.trees.clone()));
         self.history.update(|h| {
             if fresh {
                 *h = History::default();
             }
-            h.push(&frame, tree.as_ref());
+            for frame in &frames {
+                h.push(frame, tree.as_ref());
+            }
         });
-        self.frame.set(Some(frame));
+        if let Some(newest) = frames.into_iter().next_back() {
+            self.frame.set(Some(newest));
+        }
     }
 
     fn url() -> String {

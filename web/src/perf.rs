@@ -47,6 +47,21 @@ pub fn record(name: &str, value: f64) {
     set(name, &JsValue::from_f64(value));
 }
 
+/// Adds one to a named counter on `window.__tandem` (so a test can wait
+/// for the next occurrence of something).
+pub fn count(name: &str) {
+    thread_local! {
+        static COUNTS: RefCell<std::collections::BTreeMap<String, f64>> = const { RefCell::new(std::collections::BTreeMap::new()) };
+    }
+    let n = COUNTS.with(|c| {
+        let mut c = c.borrow_mut();
+        let n = c.entry(name.to_owned()).or_insert(0.0);
+        *n += 1.0;
+        *n
+    });
+    record(name, n);
+}
+
 fn publish() {
     let frames = FRAME_MS.with(|f| f.borrow().iter().map(|&v| JsValue::from_f64(v)).collect::<js_sys::Array>());
     set("frame_ms", &frames);

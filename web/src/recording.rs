@@ -167,7 +167,8 @@ impl Recording {
     pub async fn messages(&self, topics: &[&str], start_ns: u64, end_ns: u64) -> Result<Vec<Message>, String> {
         let summary = match &self.layout {
             Layout::Whole(all) => {
-                let wanted = |m: &&Message| topics.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
+                let wanted =
+                    |m: &&Message| topics.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
                 return Ok(all
                     .iter()
                     .filter(wanted)

@@ -121,7 +121,11 @@ impl Replay {
         self.busy.set(Some(format!("opening {name}")));
         leptos::task::spawn_local(async move {
             match self.load(source, name).await {
-                Ok(()) => perf::record("replay_open_ms", perf::now_ms() - started),
+                Ok(()) => {
+                    perf::record("replay_open_ms", perf::now_ms() - started);
+                    // performance.now() counts from the page's navigation.
+                    perf::record("replay_first_frame_since_load_ms", perf::now_ms());
+                }
                 Err(e) => self.error.set(Some(e)),
             }
             self.busy.set(None);
@@ -209,8 +213,12 @@ impl Replay {
         self.ensure_window(self.window_of(ns)).await?;
         self.show(ns, true);
         perf::record("replay_seek_ms", perf::now_ms() - started);
+        perf::count("replay_seeks");
         let first = self.window_of(ns.saturating_sub(HISTORY_NS));
         for window in (first..self.window_of(ns)).rev() {
+            if self.cursor_ns.get_untracked() != ns {
+                return Ok(()); // a newer seek (or playback) has moved on
+            }
             self.ensure_window(window).await?;
         }
         if self.cursor_ns.get_untracked() == ns {
@@ -231,13 +239,14 @@ impl Replay {
             (false, Some(shown)) if shown <= ns => shown + 1,
             _ => ns.saturating_sub(HISTORY_NS),
         };
-        let frames: Vec<(u64, StateFrame)> =
-            self.cache.with_value(|c| c.frames.range(from..=ns).map(|(k, f)| (*k, f.clone())).collect());
-        let restart = from == ns.saturating_sub(HISTORY_NS);
-        for (i, (at, frame)) in frames.into_iter().enumerate() {
-            self.link.show_frame(frame, restart && i == 0);
-            self.shown_ns.set_value(Some(at));
+        let (frames, newest) = self.cache.with_value(|c| {
+            let range = c.frames.range(from..=ns);
+            (range.clone().map(|(_, f)| f.clone()).collect::<Vec<_>>(), range.last().map(|(k, _)| *k))
+        });
+        if newest.is_some() {
+            self.shown_ns.set_value(newest);
         }
+        self.link.show_frames(frames, from == ns.saturating_sub(HISTORY_NS));
         let session_s = ns as f64 / 1e9;
         let events = self.opened.with_untracked(|o| {
             o.as_ref().map_or_else(Vec::new, |o| {
@@ -312,7 +321,8 @@ impl Replay {
         leptos::task::spawn_local(async move {
             let started = perf::now_ms();
             // A millisecond either side: log times are rounded to the nanosecond.
-            let messages = recording.messages(&[topic::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
+            let messages =
+                recording.messages(&[topic::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
             let result = match messages.await {
                 Ok(messages) => rerun_trial(&messages, trial, trial_start_s, patch, &opened.decisions),
                 Err(e) => Err(e),
@@ -347,8 +357,7 @@ fn rerun_trial(
             rerun.feed_batch(&batch).map_err(|e| e.to_string())?;
         }
     }
-    let rerun_decisions: Vec<Decision> =
-        rerun.decisions().iter().cloned().map(|d| Decision { trial, ..d }).collect();
+    let rerun_decisions: Vec<Decision> = rerun.decisions().iter().cloned().map(|d| Decision { trial, ..d }).collect();
     let recorded: Vec<Decision> = recorded.iter().filter(|d| d.trial == trial).cloned().collect();
     let diffs = differences(&recorded, &rerun_decisions);
     Ok((rerun, diffs))
@@ -525,28 +534,35 @@ const TIMELINE_W: f64 = 1000.0;
 
 #[component]
 fn Timeline(replay: Replay) -> impl IntoView {
-    let span = move || replay.opened.with(|o| o.as_ref().map_or((0, 1), |o| (o.start_ns, o.end_ns.max(o.start_ns + 1))));
+    let span =
+        move || replay.opened.with(|o| o.as_ref().map_or((0, 1), |o| (o.start_ns, o.end_ns.max(o.start_ns + 1))));
     let x_of_s = move |s: f64| {
         let (a, b) = span();
         ((s * 1e9 - a as f64) / (b - a) as f64 * TIMELINE_W).clamp(0.0, TIMELINE_W)
     };
+    // One path per mode, not one element per span: an hour has thousands.
     let lane = move |modes: Vec<(f64, Mode)>, end_s: f64, y: f64| {
-        let mut bars = Vec::new();
-        for (i, (from, mode)) in modes.iter().enumerate() {
-            let to = modes.get(i + 1).map_or(end_s, |m| m.0);
-            let (x0, x1) = (x_of_s(*from), x_of_s(to));
-            bars.push(view! { <rect x=format!("{x0:.1}") y=y width=format!("{:.1}", (x1 - x0).max(0.5)) height="14" class=mode_class(*mode) /> });
-        }
-        bars.collect_view()
+        [Mode::Coexistence, Mode::Approach, Mode::Guidance]
+            .into_iter()
+            .map(|wanted| {
+                let mut d = String::new();
+                for (i, (from, mode)) in modes.iter().enumerate() {
+                    if *mode == wanted {
+                        let to = modes.get(i + 1).map_or(end_s, |m| m.0);
+                        let (x0, x1) = (x_of_s(*from), x_of_s(to));
+                        d.push_str(&format!("M{x0:.1},{y}h{:.1}v14h{:.1}z", (x1 - x0).max(0.5), -(x1 - x0).max(0.5)));
+                    }
+                }
+                view! { <path d=d class=mode_class(wanted) /> }
+            })
+            .collect_view()
     };
     let recorded = move || {
         replay.opened.with(|o| {
             o.as_ref().map(|o| {
                 let end_s = o.end_ns as f64 / 1e9;
-                let ticks = o.decisions.iter().map(|d| {
-                    let x = x_of_s(d.session_s);
-                    view! { <line x1=x x2=x y1="0" y2="34" class="event-tick" /> }
-                }).collect_view();
+                let ticks: String = o.decisions.iter().map(|d| format!("M{:.1},0v34", x_of_s(d.session_s))).collect();
+                let ticks = view! { <path d=ticks class="event-tick" /> };
                 view! { {lane(recorded_modes(o), end_s, 4.0)} {ticks} }
             })
         })
@@ -565,17 +581,17 @@ fn Timeline(replay: Replay) -> impl IntoView {
         })
     };
     let cursor = move || x_of_s(replay.cursor_ns.get() as f64 / 1e9);
+    // The svg itself: a click may land on a bar inside it.
+    let svg = NodeRef::<leptos::svg::Svg>::new();
     let on_click = move |ev: leptos::ev::MouseEvent| {
-        use wasm_bindgen::JsCast;
-        // The svg itself (a click may land on a bar inside it).
-        let Some(svg) = ev.current_target().and_then(|t| t.dyn_into::<web_sys::Element>().ok()) else { return };
+        let Some(svg) = svg.get_untracked() else { return };
         let rect = svg.get_bounding_client_rect();
         let fraction = ((ev.client_x() as f64 - rect.left()) / rect.width().max(1.0)).clamp(0.0, 1.0);
         let (a, b) = span();
         replay.seek(a + ((b - a) as f64 * fraction) as u64);
     };
     view! {
-        <svg class="timeline" data-testid="timeline" viewBox=format!("0 0 {TIMELINE_W} 60") preserveAspectRatio="none" on:click=on_click>
+        <svg node_ref=svg class="timeline" data-testid="timeline" viewBox=format!("0 0 {TIMELINE_W} 60") preserveAspectRatio="none" on:click=on_click>
             <rect x="0" y="0" width=TIMELINE_W height="60" class="timeline-bg" />
             {recorded}
             {rerun}
@@ -590,16 +606,21 @@ fn DecisionList(replay: Replay) -> impl IntoView {
     let rows = move || {
         replay.opened.with(|o| {
             o.as_ref().map(|o| {
-                o.decisions.iter().map(|d| {
-                    let ns = (d.session_s * 1e9) as u64;
-                    let what = serde_json::to_value(&d.event.kind).ok()
-                        .and_then(|v| v.get("event").and_then(|e| e.as_str()).map(str::to_owned)).unwrap_or_default();
-                    let region = d.event.kind.region().map(|r| format!(" {r}")).unwrap_or_default();
-                    view! {
-                        <li><button data-testid="event-jump" on:click=move |_| replay.seek(ns)>
-                            {format!("{:.2} s  {what}{region}", d.session_s)}</button></li>
-                    }
-                }).collect_view()
+                o.decisions
+                    .iter()
+                    .map(|d| {
+                        let ns = (d.session_s * 1e9) as u64;
+                        let what = serde_json::to_value(&d.event.kind)
+                            .ok()
+                            .and_then(|v| v.get("event").and_then(|e| e.as_str()).map(str::to_owned))
+                            .unwrap_or_default();
+                        let region = d.event.kind.region().map(|r| format!(" {r}")).unwrap_or_default();
+                        view! {
+                            <li><button data-testid="event-jump" on:click=move |_| replay.seek(ns)>
+                                {format!("{:.2} s  {what}{region}", d.session_s)}</button></li>
+                        }
+                    })
+                    .collect_view()
             })
         })
     };
@@ -608,7 +629,9 @@ fn DecisionList(replay: Replay) -> impl IntoView {
 
 #[component]
 fn WhatIfPanel(replay: Replay) -> impl IntoView {
-    let recorded = Memo::new(move |_| replay.opened.with(|o| o.as_ref().map(|o| as_map(&o.recorded_thresholds))).unwrap_or_default());
+    let recorded = Memo::new(move |_| {
+        replay.opened.with(|o| o.as_ref().map(|o| as_map(&o.recorded_thresholds))).unwrap_or_default()
+    });
     let draft = RwSignal::new(BTreeMap::<String, f64>::new());
     Effect::new(move |_| draft.set(recorded.get()));
     let rows = ThresholdRange::all().into_iter().map(|r| {

@@ -85,8 +85,9 @@ fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut flow = RecordedFlow::default();
     for message in readable_messages(&bytes) {
-        flow.add(&message.channel.topic, message.log_time, &message.data)
-            .with_context(|| format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time))?;
+        flow.add(&message.channel.topic, message.log_time, &message.data).with_context(|| {
+            format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time)
+        })?;
     }
     if !flow.has_inputs() {
         return Err(anyhow!(

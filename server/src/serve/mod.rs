@@ -29,8 +29,11 @@ use crate::config::{load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig};
 use crate::record::Recorder;
 
-/// Kernel send buffer of each connection: about ten state frames.
-const SEND_BUFFER_BYTES: usize = 32 * 1024;
+/// Kernel send buffer of each connection: about a second of state frames.
+/// Not smaller: with room for a single loopback segment (64 KiB) in flight,
+/// the receiver's delayed ACK stalls every large response (a session
+/// chunk) by 40 ms at a time.
+const SEND_BUFFER_BYTES: usize = 256 * 1024;
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {

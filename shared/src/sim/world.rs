@@ -165,8 +165,11 @@ impl World {
             .inverse(&cell.robot.motion.home, &tool_down(), tcp_offset_m, &seed_q)
             .ok_or(SimError::HomeUnreachable(cell.robot.motion.home))?;
 
-        let itvt_config =
-            spec.system.flow().map(|flow| ItvtConfig { thresholds: *thresholds, flow, ..ItvtConfig::new(regions.clone()) });
+        let itvt_config = spec.system.flow().map(|flow| ItvtConfig {
+            thresholds: *thresholds,
+            flow,
+            ..ItvtConfig::new(regions.clone())
+        });
         let itvt = match &itvt_config {
             Some(config) => Some(Itvt::new(config.clone()).map_err(|e| SimError::Workcell(e.to_string()))?),
             None => None,

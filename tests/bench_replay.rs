@@ -1,0 +1,150 @@
+//! Benchmark of replay in headless Chromium on a generated 1-hour session:
+//! time from navigation to the first frame on screen, and the time from a
+//! seek anywhere (a click on the timeline) to its frame on screen, plus a
+//! what-if re-run of one trial. Targets: first frame < 2 s, seek < 100 ms.
+//!
+//! The hour is recorded by a real `tandem serve` running the simulated
+//! workcell at 100 times real time (about 40 s), through the same recorder
+//! as a live session.
+//!
+//! Run: `cargo bench -p tandem-server --bench replay` (needs the UI bundle
+//! and chromium-driver: scripts/setup.sh).
+
+#[path = "support/mod.rs"]
+mod support;
+
+use std::time::{Duration, Instant};
+
+use support::browser::{Driver, by_test_id, wait_for_script};
+use support::server::Server;
+use support::tandem;
+
+const SESSION_S: f64 = 3600.0;
+const SPEED: f64 = 100.0;
+const LOADS: usize = 3;
+const SEEKS: usize = 20;
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
+}
+
+/// Records an hour of the simulated workcell into `dir`; returns its id.
+async fn record_one_hour(dir: &str) -> String {
+    let started = Instant::now();
+    let mut server = Server::start_with(&["--sessions", dir]);
+    let _operator = server.speed_up(SPEED).await;
+    tokio::time::sleep(Duration::from_secs_f64(SESSION_S / SPEED + 3.0)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(120));
+    let file = std::fs::read_dir(dir).unwrap().next().unwrap().unwrap().path();
+    let show = tandem(&[&"sessions", &"show", &file]);
+    let info: serde_json::Value = serde_json::from_str(&show.stdout).unwrap();
+    println!(
+        "generated session: {:.0} s of session time, {:.0} MB, {} decisions, recorded in {:.0} s",
+        info["duration_s"].as_f64().unwrap(),
+        info["size_bytes"].as_f64().unwrap() / 1e6,
+        info["indexed_decisions"],
+        started.elapsed().as_secs_f64()
+    );
+    file.file_stem().unwrap().to_str().unwrap().to_owned()
+}
+
+async fn figure(browser: &fantoccini::Client, name: &str) -> f64 {
+    let script = format!("return window.__tandem && window.__tandem.{name}");
+    wait_for_script(browser, &script, 60).await.as_f64().unwrap()
+}
+
+async fn run() {
+    // TANDEM_BENCH_SESSIONS=DIR replays the largest session already there.
+    let sessions = tempfile::tempdir().unwrap();
+    let given = std::env::var("TANDEM_BENCH_SESSIONS").ok();
+    let dir = given.as_deref().unwrap_or(sessions.path().to_str().unwrap());
+    let id = match &given {
+        Some(dir) => {
+            let files = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path());
+            let largest = files.max_by_key(|f| f.metadata().unwrap().len()).unwrap();
+            largest.file_stem().unwrap().to_str().unwrap().to_owned()
+        }
+        None => record_one_hour(dir).await,
+    };
+    let server = Server::start_with(&["--sessions", dir]);
+    let driver = Driver::start();
+    let url = format!("http://{}/#/replay/{id}", server.address);
+
+    let (mut firsts, mut opens) = (Vec::new(), Vec::new());
+    for _ in 0..LOADS {
+        let browser = driver.browser().await;
+        browser.goto(&url).await.unwrap();
+        firsts.push(figure(&browser, "replay_first_frame_since_load_ms").await);
+        opens.push(figure(&browser, "replay_open_ms").await);
+        browser.close().await.unwrap();
+    }
+    firsts.sort_by(f64::total_cmp);
+    println!(
+        "first frame on screen after navigation: median {:.0} ms, worst {:.0} ms; of which opening the file {:.0} ms (over {LOADS} fresh loads)",
+        percentile(&firsts, 0.5),
+        firsts.last().unwrap(),
+        percentile(&opens, 0.5)
+    );
+
+    let browser = driver.browser().await;
+    browser.goto(&url).await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    let fetched_at_open = figure(&browser, "replay_fetched_bytes").await;
+    let mut seeks = Vec::new();
+    let mut position = 0.37_f64;
+    for k in 1..=SEEKS {
+        // Spread over the hour, in no order (a golden-ratio walk).
+        position = (position + 0.618_034) % 1.0;
+        let click = format!(
+            "const svg = document.querySelector(\"{}\"); const r = svg.getBoundingClientRect(); \
+             svg.dispatchEvent(new MouseEvent('click', {{ clientX: r.left + r.width * {position}, clientY: r.top + 5, bubbles: true }}));",
+            by_test_id("timeline")
+        );
+        browser.execute(&click, vec![]).await.unwrap();
+        // One more than the seeks so far (the open's own seek is the first).
+        wait_for_script(&browser, &format!("return window.__tandem.replay_seeks >= {}", k + 1), 30).await;
+        seeks.push(figure(&browser, "replay_seek_ms").await);
+    }
+    let fetched = figure(&browser, "replay_fetched_bytes").await;
+    let timings = browser
+        .execute(
+            "return performance.getEntriesByType('resource').filter(e => e.name.includes('/file')) \
+             .map(e => [e.duration, e.responseStart - e.requestStart, e.encodedBodySize])",
+            vec![],
+        )
+        .await
+        .unwrap();
+    let mut durations: Vec<f64> = timings.as_array().unwrap().iter().map(|t| t[0].as_f64().unwrap()).collect();
+    durations.sort_by(f64::total_cmp);
+    println!(
+        "range requests: {}, duration p50 {:.1} ms, max {:.1} ms",
+        durations.len(),
+        percentile(&durations, 0.5),
+        durations.last().unwrap()
+    );
+    seeks.sort_by(f64::total_cmp);
+    println!(
+        "seek anywhere to its frame on screen: p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms (over {SEEKS} seeks)",
+        percentile(&seeks, 0.5),
+        percentile(&seeks, 0.95),
+        seeks.last().unwrap()
+    );
+    println!(
+        "bytes read: {:.2} MB to open, {:.1} MB after the seeks (each also reads the 30 s of history behind it)",
+        fetched_at_open / 1e6,
+        fetched / 1e6
+    );
+
+    browser.find(fantoccini::Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    let whatif = figure(&browser, "whatif_ms").await;
+    let summary =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 60)
+            .await;
+    println!("what-if re-run of the trial under the cursor: {whatif:.0} ms ({})", summary.as_str().unwrap());
+    browser.close().await.unwrap();
+}
+
+fn main() {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap().block_on(run());
+}
