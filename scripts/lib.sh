@@ -85,11 +85,11 @@ ensure_browser() {
 }
 
 # A Python virtual environment with the test peers' packages (the `mcap`
-# reader), at target/venv.
+# reader, and `mcap-ros2-support` to write rosbag2 files), at target/venv.
 ensure_python_env() {
-    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap" 2>/dev/null; then
-        log "python venv with mcap (target/venv)"
+    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer" 2>/dev/null; then
+        log "python venv with mcap and mcap-ros2-support (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap
+        target/venv/bin/pip install --quiet mcap mcap-ros2-support
     fi
 }

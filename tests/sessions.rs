@@ -186,3 +186,39 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
         assert!(!d["summary"].as_str().unwrap().is_empty());
     }
 }
+
+#[test]
+fn a_rosbag2_recording_imports_as_a_session_that_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("ur5e_trial.mcap");
+    let target = tandem_shared::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/write_rosbag.py"))
+        .arg(&bag)
+        .args([target.x, target.y, target.z].map(|v| v.to_string()))
+        .output()
+        .expect("target/venv has mcap-ros2-support (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+
+    let session = dir.path().join("session-imported.mcap");
+    let out = tandem(&[&"sessions", &"import", &bag, &"--out", &session]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let info = show(&session);
+    assert_eq!(info["complete"], true, "{info}");
+    let states = info["counts"]["/tandem/state"].as_u64().unwrap();
+    assert!((400..=425).contains(&states), "14 s at 30 Hz: {states} frames");
+    assert_eq!(info["counts"]["/tandem/wrench"], 7000, "every 500 Hz wrench sample");
+
+    // The wrist dwelt over region 1: an alignment there, and the replay
+    // re-runs the imported decisions exactly.
+    let (events, differences, summary) = replay(&session, None);
+    assert!(events.iter().any(|e| e["event"] == "alignment_started" && e["region"] == "1"), "{events:#?}");
+    assert!(differences.is_empty() && summary["recorded_events"] == events.len(), "{summary}");
+
+    let wrong = dir.path().join("topics.toml");
+    std::fs::write(&wrong, "joint_states = \"/nothing\"\nwrench = \"/nothing\"\nwrist = \"/nothing/{camera}\"\n")
+        .unwrap();
+    let out = tandem(&[&"sessions", &"import", &bag, &"--topics", &wrong, &"--out", &session]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("none of the topics"), "{}", out.stderr);
+}

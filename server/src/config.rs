@@ -67,6 +67,11 @@ pub fn load_thresholds_patch(path: Option<&Path>) -> Result<ThresholdsPatch> {
     Ok(patch)
 }
 
+/// The ROS 2 topic names (a TOML file of `Topics` fields); default the UR driver's.
+pub fn load_topics(path: Option<&Path>) -> Result<crate::ros::Topics> {
+    path.map_or_else(|| Ok(crate::ros::Topics::default()), parse_toml)
+}
+
 /// A workcell file: its `[[region]]` tables, and optionally the robot,
 /// cameras and human (tables left out keep the paper's setup). The regions
 /// are never defaulted: a cell without them is a mistake, not a wish.

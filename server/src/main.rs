@@ -7,12 +7,16 @@
 
 mod commands;
 mod config;
+#[cfg(not(target_arch = "wasm32"))]
+mod import;
 mod input;
 #[cfg(not(target_arch = "wasm32"))]
 mod live;
 mod plots;
 #[cfg(not(target_arch = "wasm32"))]
 mod record;
+#[cfg(not(target_arch = "wasm32"))]
+mod ros;
 #[cfg(not(target_arch = "wasm32"))]
 mod serve;
 

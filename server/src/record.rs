@@ -312,7 +312,7 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
 }
 
 /// An open session file, with its channel ids and the session clock.
-struct SessionWriter {
+pub struct SessionWriter {
     path: PathBuf,
     /// `None` once a write failed: the mcap writer must then not be dropped
     /// (its `Drop` finishes the file and panics on the broken state), so it
@@ -331,7 +331,7 @@ struct SessionWriter {
 }
 
 impl SessionWriter {
-    fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
+    pub fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
         let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
         let writer = options.create(BufWriter::new(file))?;
@@ -375,13 +375,13 @@ impl SessionWriter {
     }
 
     /// The session index, the summary and the MCAP indexes: the file is complete.
-    fn finish(&mut self) -> Result<()> {
+    pub fn finish(&mut self) -> Result<()> {
         let index = index_metadata(&self.index)?;
         self.mcap(|w| w.write_metadata(&index))?;
         self.mcap(|w| w.finish().map(drop))
     }
 
-    fn write_config(&mut self, config: &Value) -> Result<()> {
+    pub fn write_config(&mut self, config: &Value) -> Result<()> {
         let mut metadata = BTreeMap::new();
         metadata.insert("started_unix_ms".to_owned(), self.started_ms.to_string());
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
@@ -409,7 +409,7 @@ impl SessionWriter {
         Ok(())
     }
 
-    fn write(&mut self, record: &Record) -> Result<()> {
+    pub fn write(&mut self, record: &Record) -> Result<()> {
         match record {
             Record::Frame(frame) => self.write_frame(frame),
             Record::Event(event) => {

@@ -1,14 +1,26 @@
 //! `tandem sessions`: the recorded sessions of `tandem serve`.
 //!
 //! `list` (a folder), `show` (one file: duration, message counts per topic),
-//! `repair` (rewrite a file cut short by a crash as a complete one).
+//! `repair` (rewrite a file cut short by a crash as a complete one),
+//! `import` (a rosbag2 recording as a session: `import.rs`).
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 
+use tandem_shared::sim::workcell::Workcell;
+
+use crate::config::{load_thresholds, load_topics, load_workcell};
 use crate::record::{inspect, repair, session_files};
+
+/// `sessions/session-imported-<bag name>.mcap`, the name kept to what the
+/// sessions API accepts as an id.
+fn default_import_path(bag: &std::path::Path) -> PathBuf {
+    let stem = bag.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem: String = stem.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
+    PathBuf::from("sessions").join(format!("session-imported-{stem}.mcap"))
+}
 
 #[derive(Debug, clap::Args)]
 pub struct SessionsArgs {
@@ -30,6 +42,24 @@ pub enum SessionsCommand {
     Repair {
         file: PathBuf,
         /// Where to write it; default FILE with `.repaired.mcap`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Turn a rosbag2 recording (MCAP, CDR: sensor_msgs/JointState,
+    /// geometry_msgs/WrenchStamped, one geometry_msgs/PointStamped wrist
+    /// topic per camera) into a session that replays like a recorded one.
+    Import {
+        bag: PathBuf,
+        /// The workcell (regions, cameras and their poses); default the paper's.
+        #[arg(long, value_name = "CELL.toml")]
+        cell: Option<PathBuf>,
+        /// The topic names (joint_states, wrench, wrist with `{camera}`); default the UR driver's.
+        #[arg(long, value_name = "TOPICS.toml")]
+        topics: Option<PathBuf>,
+        /// The thresholds to run the flow with; default the paper's.
+        #[arg(long, value_name = "T.toml")]
+        thresholds: Option<PathBuf>,
+        /// Where to write the session; default `sessions/session-imported-<bag name>.mcap`.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -62,6 +92,29 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
             }
             let kept = repair(file, &target)?;
             writeln!(out, "{}: {kept} messages recovered into {}", file.display(), target.display())?;
+        }
+        SessionsCommand::Import { bag, cell, topics, thresholds, out: target } => {
+            let cell = match cell {
+                Some(path) => load_workcell(path)?,
+                None => Workcell::default(),
+            };
+            let topics = load_topics(topics.as_deref())?;
+            let thresholds = load_thresholds(thresholds.as_deref())?;
+            let target = target.clone().unwrap_or_else(|| default_import_path(bag));
+            if let Some(folder) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
+                std::fs::create_dir_all(folder).with_context(|| format!("cannot create {}", folder.display()))?;
+            }
+            let done = crate::import::import(bag, &target, &cell, &topics, thresholds)?;
+            writeln!(
+                out,
+                "{}: {} messages, {:.1} s → {} ({} frames, {} events)",
+                bag.display(),
+                done.messages,
+                done.duration_s,
+                target.display(),
+                done.frames,
+                done.events
+            )?;
         }
     }
     Ok(())

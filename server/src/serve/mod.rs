@@ -89,6 +89,25 @@ pub struct AppState {
     pub ui: PathBuf,
 }
 
+/// What a client (or a replay) draws of a workcell: its layout and trees,
+/// in the robot base frame.
+pub fn describe(cell: &Workcell) -> Result<(WorkcellLayout, Trees)> {
+    let base = cell.in_base_frame();
+    let layout = WorkcellLayout {
+        regions: base.region.clone(),
+        cameras: base
+            .camera
+            .iter()
+            .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
+            .collect(),
+    };
+    let trees = Trees {
+        it: build_it_tree(&base.region, ITVT_KAPPA)?.to_spec(),
+        vt: build_vt_tree(&base.region, ITVT_KAPPA)?.to_spec(),
+    };
+    Ok((layout, trees))
+}
+
 pub fn run(args: &ServeArgs) -> Result<()> {
     if args.ros {
         return Err(anyhow!("--ros is not available yet: the ROS 2 bridge is a later issue; run with --sim"));
@@ -103,19 +122,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         Some(_) => return Err(anyhow!("--operator-token must be at least 8 characters")),
         None => generate_token()?,
     };
-    let base = cell.in_base_frame();
-    let layout = WorkcellLayout {
-        regions: base.region.clone(),
-        cameras: base
-            .camera
-            .iter()
-            .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
-            .collect(),
-    };
-    let trees = Trees {
-        it: build_it_tree(&base.region, ITVT_KAPPA)?.to_spec(),
-        vt: build_vt_tree(&base.region, ITVT_KAPPA)?.to_spec(),
-    };
+    let (layout, trees) = describe(&cell)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
     let recorder = Recorder::start(

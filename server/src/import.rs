@@ -1,0 +1,341 @@
+//! `tandem sessions import`: a rosbag2 recording (MCAP, CDR-encoded ROS 2
+//! messages) of a real workcell turned into a Tandem session, which then
+//! replays, and re-runs with other thresholds, like any recorded one.
+//!
+//! Data flow, in the bag's stamp order: joint states → forward kinematics
+//! (the end-effector); wrench → force magnitude → the flow's force input;
+//! each camera's wrist point → the same fusion filter as the live system →
+//! at 30 Hz a tracking step. Every call into the flow is logged
+//! (`/tandem/flow_inputs`), and a state frame is written at each tracking
+//! tick, through the recorder's own writer.
+//!
+//! Conventions:
+//! - Time is each message's header stamp, from the earliest stamp in the
+//!   bag (a session starts at 0).
+//! - A wrist point whose `frame_id` is the base frame (`base_link`, `base`)
+//!   is taken as it is; any other frame is that camera's optical frame, and
+//!   the camera's pose in the config places it.
+//! - There is no controller: nothing takes tasks off the queue, so the
+//!   queue shows what Tandem would have asked the robot to do.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, anyhow, bail};
+use nalgebra::Point3;
+use tandem_shared::itvt::{Event, Flow, Itvt, ItvtConfig};
+use tandem_shared::protocol::{DetectionReport, ForceSample, JointState as JointFrame, StateFrame};
+use tandem_shared::replay::FlowInput;
+use tandem_shared::sim::camera::{CameraPoint, to_detection};
+use tandem_shared::sim::fusion::{Detection, WristFusion};
+use tandem_shared::sim::trial::TRACKING_PERIOD_S;
+use tandem_shared::sim::ur5e::{Joints, Ur5e};
+use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::{Observation, Thresholds};
+
+use crate::record::{Record, SessionWriter};
+use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
+use crate::ros::{BASE_FRAMES, Topics, UR_JOINTS};
+
+/// What an import did.
+#[derive(Debug)]
+pub struct Imported {
+    pub messages: u64,
+    pub frames: u64,
+    pub events: usize,
+    pub duration_s: f64,
+}
+
+/// One bag message Tandem reads, decoded.
+enum Input {
+    Joints(JointState),
+    Wrench(WrenchStamped),
+    Wrist { camera: usize, point: PointStamped },
+}
+
+/// Reads `bag` and writes the session `out`.
+pub fn import(bag: &Path, out: &Path, cell: &Workcell, topics: &Topics, thresholds: Thresholds) -> Result<Imported> {
+    let inputs = read_bag(bag, cell, topics)?;
+    let Some(t0) = inputs.iter().map(|(t, _)| *t).reduce(f64::min) else {
+        bail!(
+            "{}: none of the topics Tandem reads ({}, {}, {}) has a message",
+            bag.display(),
+            topics.joint_states,
+            topics.wrench,
+            topics.wrist
+        );
+    };
+    let base = cell.in_base_frame();
+    let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(base.region.clone()) };
+    let mut run = Run::new(cell, config.clone())?;
+    let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis() as u64;
+    let mut session = SessionWriter::create(out, started_ms)?;
+    session.write_config(&session_config(cell, thresholds, bag)?)?;
+    run.log.push(FlowInput::Start { config });
+    for (stamp, input) in &inputs {
+        let t = stamp - t0;
+        while run.next_tick_s <= t {
+            let tick = run.next_tick_s;
+            run.track(tick, &mut session)?;
+            run.next_tick_s += TRACKING_PERIOD_S;
+        }
+        run.take(t, input, &mut session)?;
+    }
+    // One last tick, so that the samples after the last one are in a frame.
+    let tick = run.next_tick_s;
+    run.track(tick, &mut session)?;
+    session.finish()?;
+    Ok(Imported {
+        messages: inputs.len() as u64,
+        frames: run.seq,
+        events: run.events,
+        duration_s: inputs.last().map_or(0.0, |(t, _)| t - t0),
+    })
+}
+
+/// The bag's messages on Tandem's topics, decoded, in stamp order.
+fn read_bag(bag: &Path, cell: &Workcell, topics: &Topics) -> Result<Vec<(f64, Input)>> {
+    let bytes = std::fs::read(bag).with_context(|| format!("cannot read {}", bag.display()))?;
+    let wrist_topics: BTreeMap<String, usize> =
+        cell.camera.iter().enumerate().map(|(i, c)| (topics.wrist_of(&c.name), i)).collect();
+    let mut inputs = Vec::new();
+    for message in mcap::MessageStream::new(&bytes).with_context(|| format!("{}: not an MCAP file", bag.display()))? {
+        let message = message.with_context(|| format!("{}: damaged", bag.display()))?;
+        let topic = message.channel.topic.as_str();
+        let wanted = topic == topics.joint_states || topic == topics.wrench || wrist_topics.contains_key(topic);
+        if !wanted {
+            continue;
+        }
+        if message.channel.message_encoding != "cdr" {
+            bail!(
+                "{}: {topic} is {:?}-encoded; a rosbag2 file holds CDR",
+                bag.display(),
+                message.channel.message_encoding
+            );
+        }
+        let at = |e| anyhow!("{}: a {topic} message at {} ns: {e}", bag.display(), message.log_time);
+        let input = if topic == topics.joint_states {
+            Input::Joints(from_cdr(&message.data).map_err(at)?)
+        } else if topic == topics.wrench {
+            Input::Wrench(from_cdr(&message.data).map_err(at)?)
+        } else {
+            Input::Wrist { camera: wrist_topics[topic], point: from_cdr(&message.data).map_err(at)? }
+        };
+        let stamp = match &input {
+            Input::Joints(m) => m.header.stamp,
+            Input::Wrench(m) => m.header.stamp,
+            Input::Wrist { point, .. } => point.header.stamp,
+        };
+        inputs.push((stamp.seconds(), input));
+    }
+    inputs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(inputs)
+}
+
+fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result<serde_json::Value> {
+    let (layout, trees) = crate::serve::describe(cell)?;
+    Ok(serde_json::json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "simulated": false,
+        "system": "hit-itvt",
+        "imported_from": bag.display().to_string(),
+        "workcell": cell,
+        "layout": layout,
+        "trees": trees,
+        "thresholds": thresholds,
+    }))
+}
+
+/// The flow, the fusion and the robot's last known state, as the bag plays.
+struct Run {
+    cell: Workcell,
+    itvt: Itvt,
+    fusion: WristFusion,
+    robot: Ur5e,
+    q: Option<Joints>,
+    qd: Joints,
+    detections: Vec<DetectionReport>,
+    forces: Vec<ForceSample>,
+    log: Vec<FlowInput>,
+    scratch: Vec<Event>,
+    next_tick_s: f64,
+    seq: u64,
+    events: usize,
+}
+
+impl Run {
+    fn new(cell: &Workcell, config: ItvtConfig) -> Result<Run> {
+        Ok(Run {
+            cell: cell.in_base_frame(),
+            itvt: Itvt::new(config).map_err(|e| anyhow!("the config's flow: {e}"))?,
+            fusion: WristFusion::new(cell.fusion),
+            robot: Ur5e::default(),
+            q: None,
+            qd: Joints::zeros(),
+            detections: Vec::new(),
+            forces: Vec::new(),
+            log: Vec::new(),
+            scratch: Vec::new(),
+            next_tick_s: 0.0,
+            seq: 0,
+            events: 0,
+        })
+    }
+
+    fn end_effector(&self) -> Option<Point3<f64>> {
+        let q = self.q.as_ref()?;
+        Some(self.robot.forward_tcp(q, self.cell.robot.motion.tcp_offset_m).tool_position())
+    }
+
+    /// One message at session time `t`.
+    fn take(&mut self, t: f64, input: &Input, session: &mut SessionWriter) -> Result<()> {
+        match input {
+            Input::Joints(m) => {
+                let (q, qd) = ur_order(m)?;
+                self.q = Some(q);
+                self.qd = qd.unwrap_or_else(Joints::zeros);
+            }
+            Input::Wrench(m) => {
+                let f = m.wrench.force;
+                let force_n = (f.x * f.x + f.y * f.y + f.z * f.z).sqrt();
+                self.itvt.observe_force(t, force_n, &mut self.scratch).map_err(|e| anyhow!("wrench at {t} s: {e}"))?;
+                self.log.push(FlowInput::Force { t, force_n });
+                self.forces.push(ForceSample { t, force_n });
+                self.publish_events(session)?;
+            }
+            Input::Wrist { camera, point } => {
+                let detection = self.detection(t, *camera, point);
+                self.detections.push(DetectionReport {
+                    camera: self.cell.camera[*camera].name.clone(),
+                    stamp: t,
+                    position: detection.position.coords.into(),
+                });
+                self.fusion.add(detection);
+            }
+        }
+        Ok(())
+    }
+
+    /// A wrist point in the base frame, with its camera's covariance.
+    fn detection(&self, t: f64, camera: usize, point: &PointStamped) -> Detection {
+        let config = &self.cell.camera[camera];
+        let p = Point3::new(point.point.x, point.point.y, point.point.z);
+        let seen = CameraPoint { camera, stamp: t, arrival: t, p_camera: p };
+        let mut detection = to_detection(&config.pose(), &config.covariance_camera(), &seen);
+        if BASE_FRAMES.contains(&point.header.frame_id.as_str()) {
+            // Already in the base frame: only the noise model is the camera's.
+            detection.position = p;
+        }
+        detection
+    }
+
+    /// The 30 Hz tick: a tracking step on the fused wrist, and a frame.
+    fn track(&mut self, t: f64, session: &mut SessionWriter) -> Result<()> {
+        let estimate = self.fusion.estimate(t);
+        if let Some(estimate) = &estimate {
+            let end_effector = self.end_effector();
+            let obs = Observation { t, wrist: estimate.position, end_effector };
+            self.itvt.track(&obs, &mut self.scratch).map_err(|e| anyhow!("tracking at {t} s: {e}"))?;
+            let (wrist, end_effector) = (estimate.position.coords.into(), end_effector.map(|p| p.coords.into()));
+            self.log.push(FlowInput::Track { t, wrist, end_effector });
+            self.publish_events(session)?;
+        }
+        self.flush(session)?;
+        let snapshot = self.itvt.snapshot();
+        self.seq += 1;
+        let frame = StateFrame {
+            seq: self.seq,
+            t,
+            created_us: 0,
+            wrist: estimate.map(|e| e.position.coords.into()),
+            detections: std::mem::take(&mut self.detections),
+            end_effector: self.end_effector().map_or([0.0; 3], |p| p.coords.into()),
+            joints: JointFrame { position: self.q.unwrap_or_else(Joints::zeros).into(), velocity: self.qd.into() },
+            tree: snapshot.tree,
+            mode: snapshot.mode,
+            posteriors: snapshot.posteriors,
+            timers: snapshot.timers,
+            queue: snapshot.queue,
+            forces: std::mem::take(&mut self.forces),
+            estopped: false,
+            dropped: 0,
+            truth: None,
+        };
+        session.write(&Record::Frame(Arc::new(frame)))
+    }
+
+    /// The calls logged so far, then the events they made: the order the
+    /// live recorder keeps.
+    fn publish_events(&mut self, session: &mut SessionWriter) -> Result<()> {
+        if self.scratch.is_empty() {
+            return Ok(());
+        }
+        self.flush(session)?;
+        for event in self.scratch.drain(..) {
+            self.events += 1;
+            session.write(&Record::Event(event))?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self, session: &mut SessionWriter) -> Result<()> {
+        if self.log.is_empty() {
+            return Ok(());
+        }
+        session.write(&Record::FlowInputs(std::mem::take(&mut self.log)))
+    }
+}
+
+/// Positions (and velocities, when given) in the UR5e's joint order, by name.
+fn ur_order(m: &JointState) -> Result<(Joints, Option<Joints>)> {
+    let mut q = Joints::zeros();
+    let mut qd = Joints::zeros();
+    for (i, joint) in UR_JOINTS.iter().enumerate() {
+        let k = m.name.iter().position(|n| n.ends_with(joint)).ok_or_else(|| {
+            anyhow!("a joint state without {joint} (it names {:?}); expected the six UR joints", m.name)
+        })?;
+        q[i] = *m.position.get(k).ok_or_else(|| anyhow!("a joint state without a position for {joint}"))?;
+        qd[i] = m.velocity.get(k).copied().unwrap_or(0.0);
+    }
+    Ok((q, (m.velocity.len() == m.name.len()).then_some(qd)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ros::msgs::{Header, Xyz};
+
+    fn point(frame: &str) -> PointStamped {
+        PointStamped {
+            header: Header { frame_id: frame.into(), ..Default::default() },
+            point: Xyz { x: 0.1, y: -0.2, z: 0.9 },
+        }
+    }
+
+    #[test]
+    fn wrist_points_in_a_camera_frame_are_placed_by_the_camera_pose_and_base_points_are_kept() {
+        let cell = Workcell::default();
+        let run = Run::new(&cell, ItvtConfig::new(cell.in_base_frame().region)).unwrap();
+        let p = Point3::new(0.1, -0.2, 0.9);
+        let kept = run.detection(1.0, 0, &point("base_link"));
+        assert_eq!(kept.position, p);
+        let placed = run.detection(1.0, 0, &point("camera_top_optical_frame"));
+        let expected = run.cell.camera[0].pose() * p;
+        assert!((placed.position - expected).norm() < 1e-12);
+        assert!((placed.position - p).norm() > 0.1, "the top camera is not at the base");
+        assert_eq!(placed.covariance, kept.covariance, "the camera's noise either way");
+    }
+
+    #[test]
+    fn joint_states_are_put_in_the_ur_order_by_name() {
+        let mut names: Vec<String> = UR_JOINTS.iter().map(|j| j.to_string()).collect();
+        names.reverse();
+        let m = JointState { name: names, position: vec![6.0, 5.0, 4.0, 3.0, 2.0, 1.0], ..Default::default() };
+        let (q, qd) = ur_order(&m).unwrap();
+        assert_eq!(q, Joints::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0));
+        assert_eq!(qd, None, "no velocities given");
+        let short = JointState { name: vec!["elbow_joint".into()], position: vec![0.0], ..Default::default() };
+        assert!(ur_order(&short).unwrap_err().to_string().contains("shoulder_pan_joint"));
+    }
+}
