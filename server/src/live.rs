@@ -77,6 +77,8 @@ pub enum Command {
 pub enum Published {
     Event(Event),
     Thresholds(ThresholdsMessage),
+    /// From outside the loop (the recorder): never recorded.
+    Notice(tandem_shared::protocol::Notice),
 }
 
 struct Request {
@@ -191,11 +193,13 @@ impl Outlets {
                         }
                     }
                     Outgoing::Published(message) => {
-                        if let Some(recorder) = &recorder {
-                            recorder.record(match &message {
-                                Published::Event(e) => Record::Event(e.clone()),
-                                Published::Thresholds(t) => Record::Thresholds(t.clone()),
-                            });
+                        let record = match &message {
+                            Published::Event(e) => Some(Record::Event(e.clone())),
+                            Published::Thresholds(t) => Some(Record::Thresholds(t.clone())),
+                            Published::Notice(_) => None,
+                        };
+                        if let (Some(recorder), Some(record)) = (&recorder, record) {
+                            recorder.record(record);
                         }
                         let _ = self.published.send(message);
                     }
@@ -334,6 +338,13 @@ impl Live {
     }
 
     /// Events and threshold changes from now on.
+    /// Tells every client something: for other threads than the control
+    /// loop's (the recorder's).
+    pub fn notifier(&self) -> impl Fn(tandem_shared::protocol::Notice) + Send + 'static {
+        let published = self.outlets.published.clone();
+        move |notice| drop(published.send(Published::Notice(notice)))
+    }
+
     pub fn subscribe(&self) -> broadcast::Receiver<Published> {
         self.outlets.published.subscribe()
     }

@@ -75,10 +75,14 @@ impl RecorderHandle {
     }
 }
 
+/// Called once, from the recorder's thread, with the reason recording stopped.
+type OnStop = Box<dyn Fn(String) + Send>;
+
 /// The running recorder.
 pub struct Recorder {
     handle: RecorderHandle,
     status: Arc<Mutex<RecorderStatus>>,
+    on_stop: Arc<Mutex<Option<OnStop>>>,
     closing: Arc<AtomicBool>,
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
 }
@@ -102,6 +106,7 @@ impl Recorder {
         Recorder {
             handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) },
             status: Arc::new(Mutex::new(status)),
+            on_stop: Arc::new(Mutex::new(None)),
             closing: Arc::new(AtomicBool::new(true)),
             thread: Mutex::new(None),
         }
@@ -119,11 +124,27 @@ impl Recorder {
         let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path.to_owned()), ..Default::default() }));
         let closing = Arc::new(AtomicBool::new(false));
         let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
+        let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
         let (thread_status, thread_closing) = (status.clone(), closing.clone());
+        let thread_on_stop = on_stop.clone();
         let thread = std::thread::Builder::new()
             .name("tandem-recorder".into())
-            .spawn(move || run(session, inbox, thread_status, thread_closing))?;
-        Ok(Recorder { handle, status, closing, thread: Mutex::new(Some(thread)) })
+            .spawn(move || run(session, inbox, thread_status, thread_closing, thread_on_stop))?;
+        Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
+    }
+
+    /// What to do if recording stops early (tell the clients, say). A
+    /// recorder that has already stopped calls it at once.
+    pub fn on_stop(&self, callback: impl Fn(String) + Send + 'static) {
+        let stopped = self.status.lock().ok().and_then(|s| s.stopped.clone());
+        match stopped {
+            Some(why) => callback(why),
+            None => {
+                if let Ok(mut slot) = self.on_stop.lock() {
+                    *slot = Some(Box::new(callback));
+                }
+            }
+        }
     }
 
     pub fn handle(&self) -> RecorderHandle {
@@ -158,12 +179,17 @@ fn run(
     inbox: Receiver<Record>,
     status: Arc<Mutex<RecorderStatus>>,
     closing: Arc<AtomicBool>,
+    on_stop: Arc<Mutex<Option<OnStop>>>,
 ) {
     let mut last_flush = Instant::now();
     let fail = |why: String| {
-        tracing::error!("recording stopped: {why}; the robot keeps working");
+        let why = format!("recording stopped: {why}; the robot keeps working");
+        tracing::error!("{why}");
         if let Ok(mut s) = status.lock() {
-            s.stopped = Some(why);
+            s.stopped = Some(why.clone());
+        }
+        if let Some(callback) = on_stop.lock().ok().as_ref().and_then(|c| c.as_ref()) {
+            callback(why);
         }
     };
     loop {
@@ -629,6 +655,8 @@ mod tests {
         // /dev/full accepts the file's creation and fails every write with
         // ENOSPC, as a full disk does.
         let recorder = Recorder::start_at(Path::new("/dev/full"), 0, json!({})).unwrap();
+        let (told, heard) = std::sync::mpsc::channel();
+        recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();
         let event = Event { t: 0.5, kind: tandem_shared::itvt::EventKind::CooperationDetected };
         let started = Instant::now();
@@ -642,6 +670,8 @@ mod tests {
         }
         let why = recorder.status().stopped.unwrap();
         assert!(why.contains("No space left on device"), "{why}");
+        let said = heard.recv_timeout(Duration::from_secs(5)).expect("the clients are told");
+        assert_eq!(said, why);
         for _ in 0..2 * QUEUE {
             handle.record(Record::Event(event.clone()));
         }

@@ -50,6 +50,27 @@ pub enum ServerMessage {
     Thresholds(ThresholdsMessage),
     /// The answer to one client command.
     Reply(Reply),
+    /// Something the operator should know that is not a decision (the
+    /// recording stopped, say).
+    Notice(Notice),
+}
+
+/// How much a notice matters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoticeLevel {
+    Info,
+    Warning,
+    Error,
+}
+
+/// A notice: a level, a code for programs, and a sentence for people.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Notice {
+    pub level: NoticeLevel,
+    /// `recording_stopped`.
+    pub code: String,
+    pub message: String,
 }
 
 /// The first frame: everything a client needs to draw the workcell and

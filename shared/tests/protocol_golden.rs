@@ -106,6 +106,14 @@ fn event_thresholds_and_replies() {
         }),
     );
     golden("reply_ok.json", &ServerMessage::Reply(Reply::ok(Some(7))));
+    golden(
+        "notice.json",
+        &ServerMessage::Notice(Notice {
+            level: NoticeLevel::Error,
+            code: "recording_stopped".into(),
+            message: "recording stopped: cannot write sessions/session-1797290673420.mcap: No space left on device (os error 28); the robot keeps working".into(),
+        }),
+    );
     let error =
         parse_client_message(r#"{"type":"set_thresholds","id":8,"thresholds":{"coop_enter":1.5}}"#).unwrap_err();
     golden("reply_error.json", &ServerMessage::Reply(Reply::error(Some(8), error)));

@@ -98,7 +98,7 @@ fn StatusBar(link: Link) -> impl IntoView {
     }
 }
 
-/// A clear banner while the server is away.
+/// A clear banner while the server is away, and for the server's notices.
 #[component]
 fn Banner(link: Link) -> impl IntoView {
     let lost = move || match link.status.get() {
@@ -108,7 +108,11 @@ fn Banner(link: Link) -> impl IntoView {
         )),
         _ => None,
     };
-    view! { <Show when=move || lost().is_some()><div class="banner" data-testid="banner">{lost}</div></Show> }
+    let notice = move || link.notice.get().map(|n| n.message);
+    view! {
+        <Show when=move || lost().is_some()><div class="banner" data-testid="banner">{lost}</div></Show>
+        <Show when=move || notice().is_some()><div class="banner notice" data-testid="notice">{notice}</div></Show>
+    }
 }
 
 /// The entry point wasm-bindgen calls when the module loads.

@@ -15,7 +15,7 @@ use std::time::Duration;
 use leptos::prelude::*;
 use tandem_shared::Thresholds;
 use tandem_shared::itvt::Event;
-use tandem_shared::protocol::{ClientMessage, Hello, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage};
+use tandem_shared::protocol::{ClientMessage, Hello, Notice, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage};
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::Closure;
 use web_sys::{MessageEvent, WebSocket};
@@ -51,6 +51,8 @@ pub struct Link {
     pub threshold_changes: RwSignal<Vec<ThresholdChange>>,
     pub role: RwSignal<Role>,
     pub last_reply: RwSignal<Option<Reply>>,
+    /// The server's latest notice (the recording stopped, say).
+    pub notice: RwSignal<Option<Notice>>,
     /// State frames per second, over the last second.
     pub frame_rate: RwSignal<f64>,
     /// Creation in the server's loop to receipt here (ms, same machine only).
@@ -111,6 +113,7 @@ impl Link {
             threshold_changes: RwSignal::new(Vec::new()),
             role: RwSignal::new(Role::Observer),
             last_reply: RwSignal::new(None),
+            notice: RwSignal::new(None),
             frame_rate: RwSignal::new(0.0),
             latency_ms: RwSignal::new(None),
             next_id: StoredValue::new(1),
@@ -205,6 +208,7 @@ impl Link {
                 });
                 self.threshold_changes.update(|c| c.push(change));
             }
+            ServerMessage::Notice(notice) => self.notice.set(Some(notice)),
             ServerMessage::Reply(reply) => {
                 if reply.ok && reply.id.is_some() && reply.id == self.pending_auth.get_value() {
                     self.role.set(Role::Operator);

@@ -20,7 +20,7 @@ use axum::Router;
 use axum::routing::get;
 use axum::serve::ListenerExt;
 use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
-use tandem_shared::protocol::{CameraLayout, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::protocol::{CameraLayout, Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::sim::controller::System;
 use tandem_shared::sim::workcell::Workcell;
 use tower_http::services::ServeDir;
@@ -139,6 +139,10 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         }),
     )?;
     let live = Live::start(config, runtime.handle(), Some(recorder.handle()))?;
+    let notify = live.notifier();
+    recorder.on_stop(move |message| {
+        notify(Notice { level: NoticeLevel::Error, code: "recording_stopped".into(), message });
+    });
     let state = Arc::new(AppState {
         live,
         recorder,

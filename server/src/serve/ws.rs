@@ -213,6 +213,7 @@ async fn write_loop(
                 let message = match message {
                     Ok(Published::Event(event)) => ServerMessage::Event(EventMessage { event }),
                     Ok(Published::Thresholds(t)) => ServerMessage::Thresholds(t),
+                    Ok(Published::Notice(n)) => ServerMessage::Notice(n),
                     Err(broadcast::error::RecvError::Lagged(n)) => {
                         tracing::warn!(lost = n, "a client fell behind the event stream");
                         continue;
