@@ -302,5 +302,16 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     let first = listed[0].text().await.unwrap();
     assert!(["gained", "lost", "earlier", "later", "caught", "missed"].iter().any(|w| first.contains(w)), "{first}");
     screenshot(&browser, "replay").await;
+
+    // The same session from a local file: read by Blob slices, no server.
+    let local = sessions.path().join(format!("{id}.mcap"));
+    let input = browser.find(Locator::Css(&by_test_id("open-file"))).await.unwrap();
+    input.send_keys(local.to_str().unwrap()).await.unwrap();
+    let script = format!(
+        "return document.querySelector(\"[data-testid='replay-info']\")?.textContent.startsWith('{id}.mcap: ')"
+    );
+    wait_for_script(&browser, &script, 20).await;
+    let info = text_of(&browser, "replay-info").await;
+    assert!(info.contains("1 trial(s)"), "{info}");
     browser.close().await.unwrap();
 }

@@ -359,8 +359,7 @@ pub struct SessionWriter {
 impl SessionWriter {
     pub fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
         let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
-        let writer = options.create(BufWriter::new(file))?;
+        let writer = write_options().create(BufWriter::new(file))?;
         let mut session = SessionWriter {
             path: path.to_owned(),
             writer: Some(writer),
@@ -510,6 +509,16 @@ fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Metadata> {
     Ok(mcap::records::Metadata { name: INDEX_METADATA.into(), metadata })
 }
 
+/// How sessions are written: chunks uncompressed (the browser's MCAP reader
+/// has no zstd or lz4; the server's has them only to import rosbag2 files),
+/// at most mcap's default 768 KiB each, so that a seek reads under a megabyte.
+fn write_options() -> mcap::WriteOptions {
+    mcap::WriteOptions::new()
+        .profile("")
+        .library(concat!("tandem ", env!("CARGO_PKG_VERSION")))
+        .compression(None)
+}
+
 /// The session files in `dir`, newest first.
 pub fn session_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
@@ -631,8 +640,7 @@ pub fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'st
 pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
     let bytes = std::fs::read(damaged).with_context(|| format!("cannot read {}", damaged.display()))?;
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let options = mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION")));
-    let mut writer = options.create(BufWriter::new(file))?;
+    let mut writer = write_options().create(BufWriter::new(file))?;
     let mut kept = 0;
     let mut flow = RecordedFlow::default();
     for message in readable_messages(&bytes) {
