@@ -513,10 +513,7 @@ fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Metadata> {
 /// has no zstd or lz4; the server's has them only to import rosbag2 files),
 /// at most mcap's default 768 KiB each, so that a seek reads under a megabyte.
 fn write_options() -> mcap::WriteOptions {
-    mcap::WriteOptions::new()
-        .profile("")
-        .library(concat!("tandem ", env!("CARGO_PKG_VERSION")))
-        .compression(None)
+    mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION"))).compression(None)
 }
 
 /// The session files in `dir`, newest first.

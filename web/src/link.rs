@@ -15,7 +15,9 @@ use std::time::Duration;
 use leptos::prelude::*;
 use tandem_shared::Thresholds;
 use tandem_shared::itvt::Event;
-use tandem_shared::protocol::{ClientMessage, Hello, Notice, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage};
+use tandem_shared::protocol::{
+    ClientMessage, Hello, Notice, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
+};
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::Closure;
 use web_sys::{MessageEvent, WebSocket};
