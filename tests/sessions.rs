@@ -142,11 +142,9 @@ async fn the_sessions_api_lists_serves_ranges_and_refuses_observers() {
 }
 
 /// The replay's JSON lines, split into events, differences and the summary.
-fn replay(file: &Path, thresholds: Option<&Path>) -> (Vec<Value>, Vec<Value>, Value) {
+fn replay(file: &Path, options: &[&str]) -> (Vec<Value>, Vec<Value>, Value) {
     let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"replay", &file];
-    if let Some(t) = &thresholds {
-        args.extend([&"--thresholds" as &dyn AsRef<std::ffi::OsStr>, t]);
-    }
+    args.extend(options.iter().map(|o| o as &dyn AsRef<std::ffi::OsStr>));
     let out = tandem(&args);
     assert_eq!(out.code, 0, "{}", out.stderr);
     let lines: Vec<Value> = out.stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -170,7 +168,7 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
     server.wait_for_exit(Duration::from_secs(15));
     let file = session_file(&server.sessions);
 
-    let (events, differences, summary) = replay(&file, None);
+    let (events, differences, summary) = replay(&file, &[]);
     assert!(events.len() >= 5, "a minute of work decides things: {summary}");
     assert_eq!(summary["recorded_events"], events.len(), "{summary}");
     assert!(differences.is_empty(), "the same inputs and thresholds give the same decisions: {differences:#?}");
@@ -179,12 +177,22 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
 
     let stricter = server.sessions.join("stricter.toml");
     std::fs::write(&stricter, "align_dwell_s = 4.0\ncoop_dwell_s = 3.0\n").unwrap();
-    let (_, differences, summary) = replay(&file, Some(&stricter));
+    let (_, differences, summary) = replay(&file, &["--thresholds", stricter.to_str().unwrap()]);
     assert!(!differences.is_empty(), "longer dwells change the decisions: {summary}");
     for d in &differences {
         assert!(["gained", "lost", "earlier", "later"].contains(&d["change"].as_str().unwrap()), "{d}");
         assert!(!d["summary"].as_str().unwrap().is_empty());
     }
+
+    // Other trees: the task layer alone never decides on cooperation.
+    let (events, _, _) = replay(&file, &["--flow", "task-only"]);
+    assert!(events.iter().all(|e| e["event"] != "cooperation_detected" && e["event"] != "abnormal_detected"));
+    let out = tandem(&[&"replay", &file, &"--flow", &"it-only"]);
+    assert_eq!(out.code, 2);
+    assert!(out.stderr.contains("hit-itvt, hit-it or task-only"), "{}", out.stderr);
+    let out = tandem(&[&"replay", &file, &"--kappa", &"1.5"]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("kappa"), "{}", out.stderr);
 }
 
 #[test]
@@ -211,7 +219,7 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
 
     // The wrist dwelt over region 1: an alignment there, and the replay
     // re-runs the imported decisions exactly.
-    let (events, differences, summary) = replay(&session, None);
+    let (events, differences, summary) = replay(&session, &[]);
     assert!(events.iter().any(|e| e["event"] == "alignment_started" && e["region"] == "1"), "{events:#?}");
     assert!(differences.is_empty() && summary["recorded_events"] == events.len(), "{summary}");
 

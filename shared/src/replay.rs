@@ -14,8 +14,10 @@
 //!   ([`FlowInput::PopTask`]), from the re-run's own queue.
 //! - **What-if thresholds are a patch.** The fields the user sets hold for
 //!   the whole session; the other fields follow the recorded changes. An
-//!   empty patch re-runs the recording exactly, to the bit (JSON numbers
-//!   round-trip: `serde_json`'s `float_roundtrip` is on).
+//!   empty [`WhatIf`] re-runs the recording exactly, to the bit (JSON
+//!   numbers round-trip: `serde_json`'s `float_roundtrip` is on).
+//! - **The trees.** A what-if may also change the flow (HIT-ITVT, HIT-IT,
+//!   task only: which trees are tracked) and κ, for every trial.
 //! - **Matching decisions.** A recorded and a re-run event match when they
 //!   are of the same kind, about the same region, in the same trial, and
 //!   within [`MATCH_WINDOW_S`] of each other (in order, greedily). An
@@ -26,7 +28,7 @@
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::itvt::{ConfigError, Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
 use crate::protocol::ThresholdsPatch;
 use crate::thresholds::{ThresholdError, Thresholds};
 use crate::tracker::{Observation, TrackError};
@@ -109,11 +111,28 @@ pub struct ModeSpan {
     pub mode: Mode,
 }
 
+/// What a what-if changes. `WhatIf::default()` changes nothing.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WhatIf {
+    /// The thresholds to hold for the whole session.
+    pub thresholds: ThresholdsPatch,
+    /// Another flow (which trees are tracked).
+    pub flow: Option<Flow>,
+    /// Another κ for every group of both trees.
+    pub kappa: Option<f64>,
+}
+
+impl From<ThresholdsPatch> for WhatIf {
+    fn from(thresholds: ThresholdsPatch) -> Self {
+        WhatIf { thresholds, ..WhatIf::default() }
+    }
+}
+
 /// Re-runs recorded flow inputs, one call at a time (so a browser can feed
 /// a recording as it arrives).
 #[derive(Debug)]
 pub struct Rerun {
-    patch: ThresholdsPatch,
+    what_if: WhatIf,
     flow: Option<Itvt>,
     trial: Option<usize>,
     trial_start_s: f64,
@@ -123,10 +142,10 @@ pub struct Rerun {
 }
 
 impl Rerun {
-    /// A re-run with `patch` over the recorded thresholds (empty: exact).
-    pub fn new(patch: ThresholdsPatch) -> Self {
+    /// A re-run with these changes to the recording (none: exact).
+    pub fn new(what_if: impl Into<WhatIf>) -> Self {
         Rerun {
-            patch,
+            what_if: what_if.into(),
             flow: None,
             trial: None,
             trial_start_s: 0.0,
@@ -145,7 +164,12 @@ impl Rerun {
     pub fn feed(&mut self, trial_start_s: f64, input: &FlowInput) -> Result<(), RerunError> {
         if let FlowInput::Start { config } = input {
             let thresholds = self.patched(0.0, &config.thresholds)?;
-            let flow = Itvt::new(ItvtConfig { thresholds, ..config.clone() })?;
+            let flow = Itvt::new(ItvtConfig {
+                thresholds,
+                flow: self.what_if.flow.unwrap_or(config.flow),
+                kappa: self.what_if.kappa.unwrap_or(config.kappa),
+                ..config.clone()
+            })?;
             self.trial = Some(self.trial.map_or(0, |n| n + 1));
             self.trial_start_s = trial_start_s;
             self.modes.push(ModeSpan { session_s: trial_start_s, tree: flow.tree(), mode: flow.mode() });
@@ -183,7 +207,7 @@ impl Rerun {
     }
 
     fn patched(&self, t: f64, recorded: &Thresholds) -> Result<Thresholds, RerunError> {
-        self.patch.apply(recorded).map_err(|source| RerunError::Thresholds { t, source })
+        self.what_if.thresholds.apply(recorded).map_err(|source| RerunError::Thresholds { t, source })
     }
 
     fn note_mode(&mut self, tree: Tree, mode: Mode, t: f64) {
@@ -279,10 +303,9 @@ impl RecordedFlow {
         SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions() }
     }
 
-    /// Every recorded call through a new flow, with `patch` over the
-    /// recorded thresholds.
-    pub fn rerun(&self, patch: ThresholdsPatch) -> Result<Rerun, RerunError> {
-        let mut rerun = Rerun::new(patch);
+    /// Every recorded call through a new flow, with the what-if's changes.
+    pub fn rerun(&self, what_if: impl Into<WhatIf>) -> Result<Rerun, RerunError> {
+        let mut rerun = Rerun::new(what_if);
         for batch in self.sorted_batches() {
             rerun.feed_batch(batch)?;
         }
@@ -505,6 +528,28 @@ mod tests {
             "{diffs:#?}"
         );
         assert!(diffs.iter().all(|d| d.change != Change::Earlier || d.rerun_s < d.recorded_s));
+    }
+
+    #[test]
+    fn the_task_only_flow_never_detects_cooperation_where_the_recording_did() {
+        let (inputs, events) = logged_trial(120.0);
+        let recorded = decisions(&events);
+        let cooperations = |d: &[Decision]| d.iter().filter(|d| d.event.kind == EventKind::CooperationDetected).count();
+        assert!(cooperations(&recorded) > 0, "the trial should have a cooperation: {events:?}");
+        let mut rerun = Rerun::new(WhatIf { flow: Some(Flow::TaskOnly), ..WhatIf::default() });
+        for input in &inputs {
+            rerun.feed(0.0, input).unwrap();
+        }
+        assert_eq!(cooperations(rerun.decisions()), 0);
+        let diffs = differences(&recorded, rerun.decisions());
+        assert!(diffs.iter().any(|d| d.kind == EventKind::CooperationDetected && d.change == Change::Lost));
+    }
+
+    #[test]
+    fn a_kappa_outside_its_range_is_refused_at_the_start() {
+        let (inputs, _) = logged_trial(0.1);
+        let mut rerun = Rerun::new(WhatIf { kappa: Some(1.5), ..WhatIf::default() });
+        assert!(matches!(rerun.feed(0.0, &inputs[0]), Err(RerunError::Config(_))));
     }
 
     fn decision(t: f64, kind: EventKind) -> Decision {

@@ -18,9 +18,10 @@ use std::time::Duration;
 
 use leptos::prelude::*;
 use serde::Deserialize;
+use tandem_shared::itvt::Flow;
 use tandem_shared::itvt::{EventKind, Mode};
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::replay::{Decision, Difference, FlowInputs, ModeSpan, Rerun, differences, topic};
+use tandem_shared::replay::{Decision, Difference, FlowInputs, ModeSpan, Rerun, WhatIf, differences, topic};
 use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 
 use crate::link::{Link, as_map};
@@ -61,7 +62,7 @@ struct Opened {
 
 /// The result of a what-if run over one trial.
 #[derive(Clone, PartialEq)]
-struct WhatIf {
+struct WhatIfRun {
     trial: usize,
     /// The trial's span on the session clock (ns).
     span: (u64, u64),
@@ -93,7 +94,7 @@ struct Replay {
     speed: RwSignal<f64>,
     error: RwSignal<Option<String>>,
     busy: RwSignal<Option<String>>,
-    whatif: RwSignal<Option<WhatIf>>,
+    whatif: RwSignal<Option<WhatIfRun>>,
 }
 
 impl Replay {
@@ -304,11 +305,13 @@ impl Replay {
         });
     }
 
-    /// Re-runs the trial under the cursor with the given thresholds.
-    fn what_if(self, draft: BTreeMap<String, f64>) {
+    /// Re-runs the trial under the cursor with the given thresholds (and
+    /// flow and κ, when changed).
+    fn what_if(self, draft: BTreeMap<String, f64>, flow: Option<Flow>, kappa: Option<f64>) {
         let Some(opened) = self.opened.get_untracked() else { return };
         let Some(recording) = self.recording() else { return };
-        let patch = patch(&draft, &as_map(&opened.recorded_thresholds)).unwrap_or_default();
+        let thresholds = patch(&draft, &as_map(&opened.recorded_thresholds)).unwrap_or_default();
+        let what_if = WhatIf { thresholds, flow, kappa };
         let cursor_s = self.cursor_ns.get_untracked() as f64 / 1e9;
         let trial = opened.trial_starts.iter().rposition(|&s| s <= cursor_s + 1e-6).unwrap_or(0);
         let Some(&trial_start_s) = opened.trial_starts.get(trial) else {
@@ -324,14 +327,14 @@ impl Replay {
             let messages =
                 recording.messages(&[topic::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
             let result = match messages.await {
-                Ok(messages) => rerun_trial(&messages, trial, trial_start_s, patch, &opened.decisions),
+                Ok(messages) => rerun_trial(&messages, trial, trial_start_s, what_if, &opened.decisions),
                 Err(e) => Err(e),
             };
             match result {
                 Ok((rerun, diffs)) => {
                     let decisions = rerun.decisions().to_vec();
                     let modes = rerun.modes().to_vec();
-                    self.whatif.set(Some(WhatIf { trial, span, modes, decisions, differences: diffs }));
+                    self.whatif.set(Some(WhatIfRun { trial, span, modes, decisions, differences: diffs }));
                     perf::record("whatif_ms", perf::now_ms() - started);
                 }
                 Err(e) => self.error.set(Some(e)),
@@ -347,10 +350,10 @@ fn rerun_trial(
     messages: &[crate::recording::Message],
     trial: usize,
     trial_start_s: f64,
-    patch: tandem_shared::protocol::ThresholdsPatch,
+    what_if: WhatIf,
     recorded: &[Decision],
 ) -> Result<(Rerun, Vec<Difference>), String> {
-    let mut rerun = Rerun::new(patch);
+    let mut rerun = Rerun::new(what_if);
     for message in messages {
         let batch: FlowInputs = serde_json::from_slice(&message.data).map_err(|e| format!("flow inputs: {e}"))?;
         if batch.trial_start_s == trial_start_s {
@@ -583,21 +586,28 @@ fn Timeline(replay: Replay) -> impl IntoView {
     let cursor = move || x_of_s(replay.cursor_ns.get() as f64 / 1e9);
     // The svg itself: a click may land on a bar inside it.
     let svg = NodeRef::<leptos::svg::Svg>::new();
-    let on_click = move |ev: leptos::ev::MouseEvent| {
+    let seek_to = move |ev: &leptos::ev::MouseEvent| {
         let Some(svg) = svg.get_untracked() else { return };
         let rect = svg.get_bounding_client_rect();
         let fraction = ((ev.client_x() as f64 - rect.left()) / rect.width().max(1.0)).clamp(0.0, 1.0);
         let (a, b) = span();
         replay.seek(a + ((b - a) as f64 * fraction) as u64);
     };
+    let on_click = move |ev: leptos::ev::MouseEvent| seek_to(&ev);
+    // Scrubbing: dragging with the button down seeks as the pointer moves.
+    let on_drag = move |ev: leptos::ev::MouseEvent| {
+        if ev.buttons() & 1 == 1 {
+            seek_to(&ev);
+        }
+    };
     view! {
-        <svg node_ref=svg class="timeline" data-testid="timeline" viewBox=format!("0 0 {TIMELINE_W} 60") preserveAspectRatio="none" on:click=on_click>
+        <svg node_ref=svg class="timeline" data-testid="timeline" viewBox=format!("0 0 {TIMELINE_W} 60") preserveAspectRatio="none" on:click=on_click on:mousemove=on_drag>
             <rect x="0" y="0" width=TIMELINE_W height="60" class="timeline-bg" />
             {recorded}
             {rerun}
             <line x1=cursor x2=cursor y1="0" y2="60" class="cursor" />
         </svg>
-        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · click to seek"</p>
+        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · click or drag to seek"</p>
     }
 }
 
@@ -634,6 +644,13 @@ fn WhatIfPanel(replay: Replay) -> impl IntoView {
     });
     let draft = RwSignal::new(BTreeMap::<String, f64>::new());
     Effect::new(move |_| draft.set(recorded.get()));
+    // The trees: the recorded flow and κ unless changed here.
+    let flow = RwSignal::new(None::<Flow>);
+    let kappa = RwSignal::new(None::<f64>);
+    let on_flow = move |ev: leptos::ev::Event| {
+        flow.set(serde_json::from_value(serde_json::Value::String(event_target_value(&ev))).ok());
+    };
+    let on_kappa = move |ev: leptos::ev::Event| kappa.set(event_target_value(&ev).parse::<f64>().ok());
     let rows = ThresholdRange::all().into_iter().map(|r| {
         let field = r.field.clone();
         let value = { let f = field.clone(); move || draft.with(|d| d.get(&f).map(|v| v.to_string()).unwrap_or_default()) };
@@ -667,8 +684,19 @@ fn WhatIfPanel(replay: Replay) -> impl IntoView {
     view! {
         <p class="legend">"Re-run the trial under the cursor with these thresholds (the recorded inputs, in this browser)."</p>
         {rows}
+        <label class="threshold"><span class="name">"flow (trees)"</span>
+            <select data-testid="whatif-flow" on:change=on_flow>
+                <option value="" selected>"as recorded"</option>
+                <option value="hit-itvt">"HIT-ITVT: IT and VT"</option>
+                <option value="hit-it">"HIT-IT: IT only"</option>
+                <option value="task-only">"task layer only"</option>
+            </select><span class="range"></span></label>
+        <label class="threshold"><span class="name">"κ (every group)"</span>
+            <input type="number" step="any" placeholder="as recorded" data-testid="whatif-kappa" on:change=on_kappa />
+            <span class="range">"[0, 1]"</span></label>
         <div class="buttons">
-            <button data-testid="whatif-run" on:click=move |_| replay.what_if(draft.get_untracked())>"re-run trial"</button>
+            <button data-testid="whatif-run"
+                on:click=move |_| replay.what_if(draft.get_untracked(), flow.get_untracked(), kappa.get_untracked())>"re-run trial"</button>
             <button on:click=move |_| draft.set(recorded.get_untracked())>"recorded values"</button>
         </div>
         {summary}

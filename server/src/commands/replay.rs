@@ -2,7 +2,7 @@
 //! the recorded thresholds or other ones, as JSON lines.
 //!
 //! Data flow: SESSION.mcap (`/tandem/flow_inputs`, `/tandem/events`) (+
-//! T.toml, the thresholds to change) → [`RecordedFlow::rerun`] → on stdout,
+//! T.toml, the thresholds to change, and optionally another flow or κ) → [`RecordedFlow::rerun`] → on stdout,
 //! one line per re-run event (the `tandem itvt` format, plus `trial` and
 //! `session_s`), one per difference from the recording
 //! (`"event": "difference"`), and a last `"event": "summary"` line. Readers
@@ -14,7 +14,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
 use serde_json::json;
-use tandem_shared::replay::{Change, Decision, Difference, RecordedFlow, differences, topic};
+use tandem_shared::itvt::Flow;
+use tandem_shared::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, differences, topic};
 
 use crate::config::load_thresholds_patch;
 use crate::record::readable_messages;
@@ -28,6 +29,18 @@ pub struct ReplayArgs {
     /// recording, changes made during it included.
     #[arg(long, value_name = "T.toml")]
     pub thresholds: Option<PathBuf>,
+    /// Another decision flow: hit-itvt (both trees), hit-it (the IT tree
+    /// only), task-only (no interaction layer).
+    #[arg(long, value_parser = parse_flow)]
+    pub flow: Option<Flow>,
+    /// Another κ for every group of both trees, in [0, 1].
+    #[arg(long)]
+    pub kappa: Option<f64>,
+}
+
+fn parse_flow(text: &str) -> Result<Flow, String> {
+    serde_json::from_value(serde_json::Value::String(text.to_owned()))
+        .map_err(|_| format!("'{text}' is not a flow: hit-itvt, hit-it or task-only"))
 }
 
 #[derive(Serialize)]
@@ -46,9 +59,10 @@ struct DifferenceLine<'a> {
 }
 
 pub fn run(args: &ReplayArgs, out: &mut impl Write) -> Result<()> {
-    let patch = load_thresholds_patch(args.thresholds.as_deref())?;
+    let what_if =
+        WhatIf { thresholds: load_thresholds_patch(args.thresholds.as_deref())?, flow: args.flow, kappa: args.kappa };
     let flow = read_flow(&args.file)?;
-    let rerun = flow.rerun(patch).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
+    let rerun = flow.rerun(what_if).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
     for Decision { trial, session_s, event } in rerun.decisions() {
         write_line(out, &EventLine { trial: *trial, session_s: *session_s, event })?;
     }
