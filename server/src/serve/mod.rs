@@ -29,11 +29,13 @@ use crate::config::{load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig};
 use crate::record::Recorder;
 
-/// Kernel send buffer of each connection: about a second of state frames.
-/// Not smaller: with room for a single loopback segment (64 KiB) in flight,
-/// the receiver's delayed ACK stalls every large response (a session
-/// chunk) by 40 ms at a time.
-const SEND_BUFFER_BYTES: usize = 256 * 1024;
+/// Kernel send buffer of each connection (the kernel doubles it): about two
+/// seconds of state frames, so a client that stops reading soon falls to
+/// its bounded queue and is told what it dropped. Not smaller: with room for
+/// a single loopback segment (64 KiB) in flight, the receiver's delayed ACK
+/// stalls every large response (a session chunk for replay) by 40 ms at a
+/// time; 32 KiB made a 768 KiB range take 45-180 ms, 128 KiB takes 1-3 ms.
+const SEND_BUFFER_BYTES: usize = 128 * 1024;
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
