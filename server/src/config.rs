@@ -58,6 +58,7 @@ pub fn load_thresholds(path: Option<&Path>) -> Result<Thresholds> {
 }
 
 /// A partial thresholds file: only the thresholds to change (what-if replay).
+#[cfg(not(target_arch = "wasm32"))]
 pub fn load_thresholds_patch(path: Option<&Path>) -> Result<ThresholdsPatch> {
     let Some(path) = path else {
         return Ok(ThresholdsPatch::default());
@@ -68,6 +69,7 @@ pub fn load_thresholds_patch(path: Option<&Path>) -> Result<ThresholdsPatch> {
 }
 
 /// The ROS 2 topic names (a TOML file of `Topics` fields); default the UR driver's.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn load_topics(path: Option<&Path>) -> Result<crate::ros::Topics> {
     path.map_or_else(|| Ok(crate::ros::Topics::default()), parse_toml)
 }
