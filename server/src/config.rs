@@ -9,6 +9,7 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use serde::de::DeserializeOwned;
 use tandem_shared::cell::{Region, validate_regions};
+#[cfg(not(target_arch = "wasm32"))]
 use tandem_shared::protocol::ThresholdsPatch;
 use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::{BehaviorParams, IntentionTree, Thresholds};
