@@ -10,5 +10,6 @@ need_rust
 ensure_wasm_target
 ensure_browser
 ensure_python_env
+ensure_ros_env
 log "toolchain: $(cargo --version); wasm32 via $WASM_TOOLCHAIN"
 bash scripts/build-web.sh

@@ -82,10 +82,12 @@ def main():
             force = {"x": 0.2, "y": -0.1, "z": 1.0 + 0.05 * math.sin(7 * t)}
             message = {"header": {"stamp": stamp(t), "frame_id": "tool0"}, "wrench": {"force": force, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}}
             writer.write_message("/force_torque_sensor_broadcaster/wrench", wrench, message, ns, ns)
-            if k % 17 == 0:  # each camera at about 30 Hz, both in the base frame
+            if k % 17 == 0:  # each camera at about 30 Hz, in the two base frames
                 x, y, z = wrist(t, target)
-                for camera, frame in (("top", "base_link"), ("side", "base")):
-                    message = {"header": {"stamp": stamp(t), "frame_id": frame}, "point": {"x": x, "y": y, "z": z}}
+                # base_link is the controller's base turned half a turn about z (REP 103).
+                for camera, frame, sign in (("top", "base_link", -1.0), ("side", "base", 1.0)):
+                    position = {"x": sign * x, "y": sign * y, "z": z}
+                    message = {"header": {"stamp": stamp(t), "frame_id": frame}, "point": position}
                     writer.write_message(f"/camera_{camera}/wrist", point, message, ns, ns)
         writer.finish()
 

@@ -7,6 +7,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use tandem_shared::cell::{Region, validate_regions};
 #[cfg(not(target_arch = "wasm32"))]
@@ -69,6 +70,20 @@ pub fn load_thresholds_patch(path: Option<&Path>) -> Result<ThresholdsPatch> {
     Ok(patch)
 }
 
+/// The `[ros]` table of a workcell file (every field defaulted; no file,
+/// or no table, gives the defaults), validated against this build.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn load_ros_config(path: Option<&Path>) -> Result<crate::ros::RosConfig> {
+    let Some(path) = path else { return Ok(crate::ros::RosConfig::default()) };
+    let mut table: toml::Table = parse_toml(path)?;
+    let config = match table.remove("ros") {
+        Some(ros) => crate::ros::RosConfig::deserialize(ros).map_err(|e| anyhow!("{}: [ros]: {e}", path.display()))?,
+        None => crate::ros::RosConfig::default(),
+    };
+    config.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(config)
+}
+
 /// The ROS 2 topic names (a TOML file of `Topics` fields); default the UR driver's.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn load_topics(path: Option<&Path>) -> Result<crate::ros::Topics> {
@@ -77,10 +92,17 @@ pub fn load_topics(path: Option<&Path>) -> Result<crate::ros::Topics> {
 
 /// A workcell file: its `[[region]]` tables, and optionally the robot,
 /// cameras and human (tables left out keep the paper's setup). The regions
-/// are never defaulted: a cell without them is a mistake, not a wish.
+/// are never defaulted: a cell without them is a mistake, not a wish. A
+/// `[ros]` table is `tandem serve --ros`'s ([`load_ros_config`]).
 fn parse_cell(path: &Path) -> Result<Workcell> {
-    let cell: Workcell = parse_toml(path)?;
-    let table: toml::Table = parse_toml(path)?;
+    let mut table: toml::Table = parse_toml(path)?;
+    table.remove("ros");
+    let cell: Workcell = if table.len() == parse_toml::<toml::Table>(path)?.len() {
+        // No `[ros]` table: parse the text itself, for line and column in errors.
+        parse_toml(path)?
+    } else {
+        Workcell::deserialize(toml::Value::Table(table.clone())).map_err(|e| anyhow!("{}: {e}", path.display()))?
+    };
     if !table.contains_key("region") {
         return Err(anyhow!("{}: no regions: the cell needs at least one [[region]] table", path.display()));
     }

@@ -13,7 +13,8 @@
 //! - Time is each message's header stamp, from the earliest stamp in the
 //!   bag (a session starts at 0).
 //! - A wrist point whose `frame_id` is the base frame (`base_link`, `base`)
-//!   is taken as it is; any other frame is that camera's optical frame, and
+//!   is taken as it is (`base_link` is `base` turned half a turn about z,
+//!   REP 103); any other frame is that camera's optical frame, and
 //!   the camera's pose in the config places it.
 //! - There is no controller: nothing takes tasks off the queue, so the
 //!   queue shows what Tandem would have asked the robot to do.
@@ -36,7 +37,7 @@ use tandem_shared::{Observation, Thresholds};
 
 use crate::record::{Record, SessionWriter};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
-use crate::ros::{BASE_FRAMES, Topics, UR_JOINTS};
+use crate::ros::{Topics, in_base_frame, ur_order};
 
 /// What an import did.
 #[derive(Debug)]
@@ -223,8 +224,8 @@ impl Run {
         let p = Point3::new(point.point.x, point.point.y, point.point.z);
         let seen = CameraPoint { camera, stamp: t, arrival: t, p_camera: p };
         let mut detection = to_detection(&config.pose(), &config.covariance_camera(), &seen);
-        if BASE_FRAMES.contains(&point.header.frame_id.as_str()) {
-            // Already in the base frame: only the noise model is the camera's.
+        if let Some(p) = in_base_frame(&point.header.frame_id, p) {
+            // Already in a base frame: only the noise model is the camera's.
             detection.position = p;
         }
         detection
@@ -259,6 +260,7 @@ impl Run {
             queue: snapshot.queue,
             forces: std::mem::take(&mut self.forces),
             estopped: false,
+            stale: Vec::new(),
             dropped: 0,
             truth: None,
         };
@@ -287,23 +289,10 @@ impl Run {
     }
 }
 
-/// Positions (and velocities, when given) in the UR5e's joint order, by name.
-fn ur_order(m: &JointState) -> Result<(Joints, Option<Joints>)> {
-    let mut q = Joints::zeros();
-    let mut qd = Joints::zeros();
-    for (i, joint) in UR_JOINTS.iter().enumerate() {
-        let k = m.name.iter().position(|n| n.ends_with(joint)).ok_or_else(|| {
-            anyhow!("a joint state without {joint} (it names {:?}); expected the six UR joints", m.name)
-        })?;
-        q[i] = *m.position.get(k).ok_or_else(|| anyhow!("a joint state without a position for {joint}"))?;
-        qd[i] = m.velocity.get(k).copied().unwrap_or(0.0);
-    }
-    Ok((q, (m.velocity.len() == m.name.len()).then_some(qd)))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ros::UR_JOINTS;
     use crate::ros::msgs::{Header, Xyz};
 
     fn point(frame: &str) -> PointStamped {
@@ -318,8 +307,10 @@ mod tests {
         let cell = Workcell::default();
         let run = Run::new(&cell, ItvtConfig::new(cell.in_base_frame().region)).unwrap();
         let p = Point3::new(0.1, -0.2, 0.9);
-        let kept = run.detection(1.0, 0, &point("base_link"));
+        let kept = run.detection(1.0, 0, &point("base"));
         assert_eq!(kept.position, p);
+        let turned = run.detection(1.0, 0, &point("base_link"));
+        assert_eq!(turned.position, Point3::new(-0.1, 0.2, 0.9), "base_link is base turned about z");
         let placed = run.detection(1.0, 0, &point("camera_top_optical_frame"));
         let expected = run.cell.camera[0].pose() * p;
         assert!((placed.position - expected).norm() < 1e-12);

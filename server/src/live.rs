@@ -29,11 +29,12 @@ use arc_swap::ArcSwapOption;
 use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::cell::names;
-use tandem_shared::itvt::{Event, Mode, Tree};
+use tandem_shared::itvt::{Event, Itvt, Mode, Timers, Tree};
 use tandem_shared::protocol::{
     DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
     ThresholdsPatch, Truth,
 };
+use tandem_shared::real_cell::SafetyEvent;
 use tandem_shared::replay::FlowInput;
 use tandem_shared::sim::controller::System;
 use tandem_shared::sim::human::Intent;
@@ -79,6 +80,8 @@ pub enum Published {
     Thresholds(ThresholdsMessage),
     /// From outside the loop (the recorder): never recorded.
     Notice(tandem_shared::protocol::Notice),
+    /// A real robot's input stream went stale or came back.
+    Safety(SafetyEvent),
 }
 
 struct Request {
@@ -104,12 +107,18 @@ pub struct LoopTiming {
     next: AtomicUsize,
 }
 
+impl Default for LoopTiming {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl LoopTiming {
-    fn new() -> Self {
+    pub fn new() -> Self {
         LoopTiming { lateness_us: (0..TIMING_RING).map(|_| AtomicU32::new(0)).collect(), next: AtomicUsize::new(0) }
     }
 
-    fn record(&self, lateness: Duration) {
+    pub fn record(&self, lateness: Duration) {
         let i = self.next.fetch_add(1, Ordering::Relaxed) % TIMING_RING;
         self.lateness_us[i].store(lateness.as_micros().min(u32::MAX as u128) as u32, Ordering::Relaxed);
     }
@@ -196,6 +205,7 @@ impl Outlets {
                         let record = match &message {
                             Published::Event(e) => Some(Record::Event(e.clone())),
                             Published::Thresholds(t) => Some(Record::Thresholds(t.clone())),
+                            Published::Safety(e) => Some(Record::Safety(e.clone())),
                             Published::Notice(_) => None,
                         };
                         if let (Some(recorder), Some(record)) = (&recorder, record) {
@@ -233,14 +243,13 @@ pub struct Live {
 }
 
 impl Live {
-    /// Builds the world and starts its control thread, and on `runtime`
-    /// the task that relays its output (to the clients and the recorder).
+    /// Starts the control thread on `plant`, and on `runtime` the task that
+    /// relays its output (to the clients and the recorder).
     pub fn start(
-        config: LiveConfig,
+        plant: Box<dyn Plant>,
         runtime: &tokio::runtime::Handle,
         recorder: Option<RecorderHandle>,
     ) -> anyhow::Result<Live> {
-        let world = new_world(&config, 0)?;
         let (doorbell, bell) = std::os::unix::net::UnixStream::pair()?;
         // The control thread must never block on a full doorbell: a bell
         // already full of rings wakes the relay anyway.
@@ -253,7 +262,7 @@ impl Live {
             outbox_lost: AtomicU64::new(0),
             finished: AtomicBool::new(false),
             latest: ArcSwapOption::empty(),
-            thresholds: ArcSwap::from_pointee(config.thresholds),
+            thresholds: ArcSwap::from_pointee(plant.thresholds()),
             published: broadcast::channel(PUBLISHED_CAPACITY).0,
             frames: broadcast::channel(4).0,
             timing: LoopTiming::new(),
@@ -261,14 +270,12 @@ impl Live {
         });
         let mut control = ControlLoop {
             outlets: outlets.clone(),
-            config,
-            world,
+            plant,
             trial: 0,
             inbox,
             speed: 1.0,
             paused: false,
             pending_steps: 0,
-            forces: Vec::new(),
             seq: 0,
             next_frame_t: 0.0,
         };
@@ -376,6 +383,74 @@ fn not_running() -> ProtocolError {
     ProtocolError::new(ErrorCode::Unavailable, "the control loop is not running")
 }
 
+/// What the control loop steps: the simulated workcell ([`SimPlant`]), or
+/// a real one over ROS 2 (`ros::plant`). Every method runs on the control
+/// thread, once per period at most, and must not block.
+pub trait Plant: Send {
+    /// True for the simulated workcell: time is simulated (pause, step and
+    /// speed apply), and a trial ends when the simulated human is done.
+    fn simulated(&self) -> bool;
+    /// One control period; the flow's events of it.
+    fn step(&mut self) -> Vec<Event>;
+    /// The session time of the next step (s).
+    fn t(&self) -> f64;
+    /// True once the trial is over (the loop then starts the next).
+    fn trial_over(&self) -> bool {
+        false
+    }
+    /// Starts trial `index`, from the start (a reset, or the next trial).
+    /// The hold (e-stop) stays as it was.
+    fn start_trial(&mut self, index: u64) -> anyhow::Result<()>;
+    /// Holds the robot, or releases it (which a plant may refuse).
+    fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError>;
+    fn thresholds(&self) -> Thresholds;
+    /// Replaces the thresholds from the next tracking step, in this trial
+    /// and the next ones.
+    fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError>;
+    /// The calls into the decision flow since the last take.
+    fn take_flow_inputs(&mut self) -> Vec<FlowInput>;
+    /// Changes in the inputs' freshness since the last take.
+    fn take_safety_events(&mut self) -> Vec<SafetyEvent> {
+        Vec::new()
+    }
+    /// The protocol's view now (`seq` and `created_us` are the loop's).
+    fn frame(&mut self) -> StateFrame;
+    /// Called with each published frame.
+    fn published(&mut self, _frame: &Arc<StateFrame>) {}
+}
+
+/// The flow's part of a frame: tree, mode, posteriors, timers, queue.
+pub fn flow_view(itvt: Option<&Itvt>) -> (Tree, Mode, Vec<(String, f64)>, Timers, Vec<String>) {
+    match itvt {
+        Some(itvt) => {
+            let s = itvt.snapshot();
+            (s.tree, s.mode, s.posteriors, s.timers, s.queue)
+        }
+        None => (Tree::It, Mode::Guidance, Vec::new(), Timers::default(), Vec::new()),
+    }
+}
+
+/// Microseconds since the Unix epoch: a frame's creation time, which
+/// clients compare with their own clock.
+pub fn unix_now_us() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+}
+
+/// The simulated workcell: a [`World`] per trial.
+pub struct SimPlant {
+    config: LiveConfig,
+    world: World,
+    /// Force samples since the last frame.
+    forces: Vec<ForceSample>,
+}
+
+impl SimPlant {
+    pub fn new(config: LiveConfig) -> anyhow::Result<Self> {
+        let world = new_world(&config, 0)?;
+        Ok(SimPlant { config, world, forces: Vec::new() })
+    }
+}
+
 fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
     let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
     let mut world = World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -383,18 +458,104 @@ fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
     Ok(world)
 }
 
+impl Plant for SimPlant {
+    fn simulated(&self) -> bool {
+        true
+    }
+
+    fn step(&mut self) -> Vec<Event> {
+        let events = self.world.step().to_vec();
+        if let Some(state) = self.world.state() {
+            self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
+        }
+        events
+    }
+
+    fn t(&self) -> f64 {
+        self.world.t()
+    }
+
+    fn trial_over(&self) -> bool {
+        self.world.done()
+    }
+
+    fn start_trial(&mut self, index: u64) -> anyhow::Result<()> {
+        let estopped = self.world.estopped();
+        self.world = new_world(&self.config, index)?;
+        self.world.set_estop(estopped);
+        Ok(())
+    }
+
+    fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError> {
+        self.world.set_estop(estopped);
+        Ok(())
+    }
+
+    fn thresholds(&self) -> Thresholds {
+        self.world.itvt().map_or(self.config.thresholds, |i| *i.thresholds())
+    }
+
+    fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError> {
+        self.world.set_thresholds(thresholds)?;
+        self.config.thresholds = thresholds;
+        Ok(())
+    }
+
+    fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
+        self.world.take_flow_inputs()
+    }
+
+    fn frame(&mut self) -> StateFrame {
+        let world = &self.world;
+        let state = world.state();
+        let (tree, mode, posteriors, timers, queue) = flow_view(world.itvt());
+        let labels = world.regions();
+        let truth = state.map(|s| Truth {
+            task: match s.human.intent {
+                Intent::Region(r) => labels[r].name.clone(),
+                Intent::Help => names::FAILURE_RECOVERY.to_owned(),
+            },
+            cooperation: s.human.intent == Intent::Help,
+            activity: world.human_activity(),
+        });
+        StateFrame {
+            seq: 0,
+            t: state.map_or(0.0, |s| s.t),
+            created_us: 0,
+            wrist: world.fused_wrist().map(|p| p.coords.into()),
+            detections: world
+                .detections()
+                .map(|(camera, d)| DetectionReport {
+                    camera: camera.to_owned(),
+                    stamp: d.stamp,
+                    position: d.position.coords.into(),
+                })
+                .collect(),
+            end_effector: state.map_or([0.0; 3], |s| s.tool.coords.into()),
+            joints: JointState { position: (*world.joints()).into(), velocity: (*world.joint_velocities()).into() },
+            tree,
+            mode,
+            posteriors,
+            timers,
+            queue,
+            forces: std::mem::take(&mut self.forces),
+            estopped: world.estopped(),
+            stale: Vec::new(),
+            dropped: 0,
+            truth,
+        }
+    }
+}
+
 /// The control thread's state.
 struct ControlLoop {
-    config: LiveConfig,
-    world: World,
+    plant: Box<dyn Plant>,
     trial: u64,
     inbox: Receiver<Request>,
     outlets: Arc<Outlets>,
     speed: f64,
     paused: bool,
     pending_steps: u32,
-    /// Force samples since the last frame.
-    forces: Vec<ForceSample>,
     seq: u64,
     next_frame_t: f64,
 }
@@ -412,7 +573,7 @@ impl ControlLoop {
         loop {
             if self.outlets.stop.load(Ordering::SeqCst) {
                 // Zero velocity before leaving.
-                self.world.set_estop(true);
+                let _ = self.plant.set_estop(true);
                 self.step();
                 self.publish_frame();
                 self.outlets.finished.store(true, Ordering::SeqCst);
@@ -428,26 +589,29 @@ impl ControlLoop {
             }
             self.pending_steps = self.pending_steps.saturating_sub(1);
             self.step();
-            if self.world.done() {
+            if self.plant.trial_over() {
                 // The human has finished: the next trial starts.
-                self.trial += 1;
-                if let Ok(world) = new_world(&self.config, self.trial) {
-                    let estopped = self.world.estopped();
-                    self.flush_flow_inputs();
-                    self.world = world;
-                    self.world.set_estop(estopped);
-                    self.next_frame_t = 0.0;
+                self.flush_flow_inputs();
+                match self.plant.start_trial(self.trial + 1) {
+                    Ok(()) => {
+                        self.trial += 1;
+                        self.next_frame_t = 0.0;
+                    }
+                    Err(e) => tracing::error!("cannot start trial {}: {e}", self.trial + 1),
                 }
             }
             if !self.paused {
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
                 wait_until(deadline);
                 self.outlets.timing.record(Instant::now().saturating_duration_since(deadline));
-                // A loop that fell behind (the process was descheduled) catches
-                // up, its steps take microseconds: frames keep their count. Only
-                // past a whole second of backlog does it give the time up.
+                // A simulation that fell behind (the process was descheduled)
+                // catches up, its steps take microseconds: frames keep their
+                // count. Only past a whole second of backlog does it give the
+                // time up. A real robot's periods are real time: missed ones
+                // are gone.
                 let now = Instant::now();
-                if now > deadline + MAX_BACKLOG {
+                let backlog = if self.plant.simulated() { MAX_BACKLOG } else { Duration::ZERO };
+                if now > deadline + backlog {
                     deadline = now;
                 }
             }
@@ -455,9 +619,9 @@ impl ControlLoop {
     }
 
     fn step(&mut self) {
-        let events = self.world.step().to_vec();
-        if let Some(state) = self.world.state() {
-            self.forces.push(ForceSample { t: state.t, force_n: state.sensed_force.norm() });
+        let events = self.plant.step();
+        for event in self.plant.take_safety_events() {
+            self.outlets.emit(Outgoing::Published(Published::Safety(event)));
         }
         if !events.is_empty() {
             // The calls that led to an event are recorded before it.
@@ -466,8 +630,9 @@ impl ControlLoop {
         for event in events {
             self.outlets.emit(Outgoing::Published(Published::Event(event)));
         }
-        if self.world.t() + 1e-12 >= self.next_frame_t {
-            self.next_frame_t += TRACKING_PERIOD_S;
+        if self.plant.t() + 1e-12 >= self.next_frame_t {
+            // Real time may jump (a stalled period): one frame, not a burst.
+            self.next_frame_t = (self.next_frame_t + TRACKING_PERIOD_S).max(self.plant.t() - TRACKING_PERIOD_S);
             self.publish_frame();
         }
     }
@@ -485,26 +650,28 @@ impl ControlLoop {
     }
 
     fn apply(&mut self, command: Command) -> Result<(), ProtocolError> {
+        let sim_only = matches!(command, Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_));
+        if sim_only && !self.plant.simulated() {
+            return Err(ProtocolError::new(ErrorCode::Unavailable, "sim_control needs the simulated workcell"));
+        }
         match command {
             Command::SetThresholds { patch, by } => {
-                let current = self.world.itvt().map_or(self.config.thresholds, |i| *i.thresholds());
-                let next = patch.apply(&current)?;
-                self.world.set_thresholds(next)?;
-                self.config.thresholds = next;
+                let next = patch.apply(&self.plant.thresholds())?;
+                self.plant.set_thresholds(next)?;
                 self.outlets.thresholds.store(Arc::new(next));
-                let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.world.t() };
+                let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.plant.t() };
                 self.outlets.emit(Outgoing::Published(Published::Thresholds(message)));
             }
-            Command::Estop => self.world.set_estop(true),
-            Command::Resume => self.world.set_estop(false),
+            Command::Estop => self.plant.set_estop(true)?,
+            Command::Resume => self.plant.set_estop(false)?,
             Command::ResetTrial => {
-                let estopped = self.world.estopped();
-                let world = new_world(&self.config, self.trial)
-                    .map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))?;
                 self.flush_flow_inputs();
-                self.world = world;
-                self.world.set_estop(estopped);
-                self.next_frame_t = 0.0;
+                self.plant
+                    .start_trial(self.trial)
+                    .map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))?;
+                if self.plant.simulated() {
+                    self.next_frame_t = 0.0;
+                }
             }
             Command::Pause => self.paused = true,
             Command::Play => {
@@ -532,7 +699,7 @@ impl ControlLoop {
     /// every frame, every event and every change of world, so that a
     /// recording keeps them in order (and each batch within one trial).
     fn flush_flow_inputs(&mut self) {
-        let inputs = self.world.take_flow_inputs();
+        let inputs = self.plant.take_flow_inputs();
         if !inputs.is_empty() {
             self.outlets.emit(Outgoing::FlowInputs(inputs));
         }
@@ -540,59 +707,11 @@ impl ControlLoop {
 
     fn publish_frame(&mut self) {
         self.flush_flow_inputs();
-        let frame = Arc::new(self.frame());
         self.seq += 1;
+        let frame = Arc::new(StateFrame { seq: self.seq, created_us: unix_now_us(), ..self.plant.frame() });
+        self.plant.published(&frame);
         self.outlets.latest.store(Some(frame.clone()));
         self.outlets.emit(Outgoing::Frame(frame));
-    }
-
-    /// The protocol's view of the world now.
-    fn frame(&mut self) -> StateFrame {
-        let world = &self.world;
-        let state = world.state();
-        let (tree, mode, posteriors, timers, queue) = match world.itvt() {
-            Some(itvt) => {
-                let s = itvt.snapshot();
-                (s.tree, s.mode, s.posteriors, s.timers, s.queue)
-            }
-            None => (Tree::It, Mode::Guidance, Vec::new(), tandem_shared::itvt::Timers::default(), Vec::new()),
-        };
-        let labels = world.regions();
-        let truth = state.map(|s| Truth {
-            task: match s.human.intent {
-                Intent::Region(r) => labels[r].name.clone(),
-                Intent::Help => names::FAILURE_RECOVERY.to_owned(),
-            },
-            cooperation: s.human.intent == Intent::Help,
-            activity: world.human_activity(),
-        });
-        let created_us =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64);
-        StateFrame {
-            seq: self.seq,
-            t: state.map_or(0.0, |s| s.t),
-            created_us,
-            wrist: world.fused_wrist().map(|p| p.coords.into()),
-            detections: world
-                .detections()
-                .map(|(camera, d)| DetectionReport {
-                    camera: camera.to_owned(),
-                    stamp: d.stamp,
-                    position: d.position.coords.into(),
-                })
-                .collect(),
-            end_effector: state.map_or([0.0; 3], |s| s.tool.coords.into()),
-            joints: JointState { position: (*world.joints()).into(), velocity: (*world.joint_velocities()).into() },
-            tree,
-            mode,
-            posteriors,
-            timers,
-            queue,
-            forces: std::mem::take(&mut self.forces),
-            estopped: world.estopped(),
-            dropped: 0,
-            truth,
-        }
     }
 }
 
@@ -648,7 +767,7 @@ mod tests {
             system: System::HitItvt,
             seed: 1,
         };
-        let live = Live::start(config, RUNTIME.handle(), None).unwrap();
+        let live = Live::start(Box::new(SimPlant::new(config).unwrap()), RUNTIME.handle(), None).unwrap();
         live.command(Command::Speed(speed)).unwrap();
         live
     }

@@ -85,7 +85,9 @@ fn main() -> ExitCode {
 /// Logs to stderr; `RUST_LOG` sets the level (default `info`).
 #[cfg(not(target_arch = "wasm32"))]
 fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    // RustDDS logs every discovery step at info: only its warnings by default.
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "info,rustdds=error,ros2_client=warn".into());
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 

@@ -30,6 +30,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use tandem_shared::itvt::{Event, Snapshot};
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
+use tandem_shared::real_cell::SafetyEvent;
 use tandem_shared::replay::{FlowInput, FlowInputs, INDEX_METADATA, RecordedFlow, SessionIndex, topic};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
@@ -45,6 +46,8 @@ pub enum Record {
     Thresholds(ThresholdsMessage),
     /// The calls into the decision flow, in order (see `tandem_shared::replay`).
     FlowInputs(Vec<FlowInput>),
+    /// A real robot's input stream went stale or came back.
+    Safety(SafetyEvent),
 }
 
 /// The recording's state, for `/api/health`.
@@ -315,6 +318,17 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
         ),
         ("/tandem/events", "tandem.Event", object("tandem.Event", json!({ "t": t, "event": { "type": "string" } }))),
         (
+            "/tandem/safety",
+            "tandem.Safety",
+            object(
+                "tandem.Safety",
+                json!({
+            "t": t, "stream": { "type": "string", "enum": ["joint_states", "wrench", "wrist"] },
+            "fresh": { "type": "boolean", "description": "false: the stream went stale and the robot is held" },
+            "silent_s": { "type": "number", "description": "time since the stream's last message (s)" } }),
+            ),
+        ),
+        (
             topic::FLOW_INPUTS,
             "tandem.FlowInputs",
             object(
@@ -447,6 +461,10 @@ impl SessionWriter {
                 self.put("/tandem/thresholds", s, change)
             }
             Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
+            Record::Safety(event) => {
+                let s = self.session_time(event.t);
+                self.put("/tandem/safety", s, event)
+            }
         }
     }
 

@@ -35,6 +35,7 @@ pub mod lab;
 pub mod motion;
 pub mod ordered_map;
 pub mod protocol;
+pub mod real_cell;
 pub mod replay;
 pub mod sim;
 pub mod thresholds;

@@ -53,6 +53,9 @@ pub enum ServerMessage {
     /// Something the operator should know that is not a decision (the
     /// recording stopped, say).
     Notice(Notice),
+    /// On a real robot: an input stream went stale (the robot is held) or
+    /// came back.
+    Safety(crate::real_cell::SafetyEvent),
 }
 
 /// How much a notice matters.
@@ -173,8 +176,12 @@ pub struct StateFrame {
     pub queue: Vec<String>,
     /// The 500 Hz force samples since the last frame.
     pub forces: Vec<ForceSample>,
-    /// True while an e-stop holds the robot.
+    /// True while the robot is held: an e-stop, or (on a real robot) a
+    /// stale input stream, until the operator resumes.
     pub estopped: bool,
+    /// On a real robot, the input streams that are stale now (and hold it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stale: Vec<crate::real_cell::Stream>,
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,

@@ -83,6 +83,7 @@ fn state() {
         queue: vec!["2".into()],
         forces: vec![ForceSample { t: 12.498, force_n: 0.4 }, ForceSample { t: 12.5, force_n: 0.3 }],
         estopped: false,
+        stale: Vec::new(),
         dropped: 0,
         truth: Some(Truth { task: "1".into(), cooperation: false, activity: "aligning 1".into() }),
     }));
@@ -112,6 +113,15 @@ fn event_thresholds_and_replies() {
             level: NoticeLevel::Error,
             code: "recording_stopped".into(),
             message: "recording stopped: cannot write sessions/session-1797290673420.mcap: No space left on device (os error 28); the robot keeps working".into(),
+        }),
+    );
+    golden(
+        "safety.json",
+        &ServerMessage::Safety(tandem_shared::real_cell::SafetyEvent {
+            t: 84.312,
+            stream: tandem_shared::real_cell::Stream::JointStates,
+            fresh: false,
+            silent_s: Some(0.102),
         }),
     );
     let error =

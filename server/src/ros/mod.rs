@@ -1,23 +1,39 @@
 //! ROS 2 on Tandem's side: the message types it reads and writes, in their
-//! CDR wire form, and the topic names of the Universal Robots driver and
-//! the cameras. `tandem sessions import` reads rosbag2 files with them.
+//! CDR wire form ([`msgs`]), the topic names of the Universal Robots driver
+//! and the cameras, the `[ros]` configuration, and the live bridge
+//! ([`bridge`], `tandem serve --ros`). `tandem sessions import` reads
+//! rosbag2 files with the same types.
 
+pub mod bridge;
 pub mod msgs;
+pub mod plant;
 
-use serde::Deserialize;
+use std::net::IpAddr;
 
-/// The ROS 2 topics Tandem reads, from a config file's `[ros]` table.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+use anyhow::{Result, anyhow};
+use serde::{Deserialize, Serialize};
+use tandem_shared::sim::ur5e::Joints;
+
+/// The ROS 2 topics Tandem reads and writes (`[ros.topics]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Topics {
     /// `sensor_msgs/msg/JointState` (the UR driver's `/joint_states`).
     pub joint_states: String,
     /// `geometry_msgs/msg/WrenchStamped` at the tool.
     pub wrench: String,
+    /// `std_msgs/msg/Float64`: the driver's speed scaling, in percent.
+    pub speed_scaling: String,
+    /// `std_msgs/msg/Float64MultiArray`: joint velocities, published.
+    pub commands: String,
     /// One `geometry_msgs/msg/PointStamped` topic per camera: the right
     /// wrist, in that camera's frame (or the base frame). `{camera}` is
     /// replaced by each camera's name.
     pub wrist: String,
+    /// `std_msgs/msg/String`: each state frame as the protocol's JSON, published.
+    pub intentions: String,
+    /// `visualization_msgs/msg/MarkerArray`: regions and wrist, published.
+    pub markers: String,
 }
 
 impl Default for Topics {
@@ -25,9 +41,132 @@ impl Default for Topics {
         Topics {
             joint_states: "/joint_states".into(),
             wrench: "/force_torque_sensor_broadcaster/wrench".into(),
+            speed_scaling: "/speed_scaling_state_broadcaster/speed_scaling".into(),
+            commands: "/forward_velocity_controller/commands".into(),
             wrist: "/camera_{camera}/wrist".into(),
+            intentions: "/tandem/intentions".into(),
+            markers: "/tandem/markers".into(),
         }
     }
+}
+
+/// The ROS 2 distributions the bridge can speak (one per build).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Distro {
+    Humble,
+    Jazzy,
+}
+
+impl Distro {
+    /// The distribution this binary was built for.
+    pub const BUILT: Distro = if cfg!(feature = "ros-jazzy") { Distro::Jazzy } else { Distro::Humble };
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Distro::Humble => "humble",
+            Distro::Jazzy => "jazzy",
+        }
+    }
+}
+
+/// The `[ros]` table of a workcell file: how `tandem serve --ros` joins the
+/// ROS 2 graph. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosConfig {
+    /// Must be the distribution this binary was built for.
+    pub distro: Distro,
+    /// The DDS domain; `ROS_DOMAIN_ID` if unset, else 0.
+    pub domain_id: Option<u16>,
+    /// The addresses DDS may use: loopback only unless listed here.
+    pub interfaces: Vec<IpAddr>,
+    /// The velocity controller's joints, in its command order.
+    pub command_joints: Vec<String>,
+    pub topics: Topics,
+}
+
+impl Default for RosConfig {
+    fn default() -> Self {
+        RosConfig {
+            distro: Distro::BUILT,
+            domain_id: None,
+            interfaces: vec![IpAddr::from([127, 0, 0, 1])],
+            command_joints: UR_JOINTS.iter().map(|j| j.to_string()).collect(),
+            topics: Topics::default(),
+        }
+    }
+}
+
+impl RosConfig {
+    /// Checks what the build and the environment can honour.
+    pub fn validate(&self) -> Result<()> {
+        if self.distro != Distro::BUILT {
+            return Err(anyhow!(
+                "ros.distro is {} but this tandem was built for {} (the wire formats differ); \
+                 rebuild with `--no-default-features --features ros-{}`",
+                self.distro.name(),
+                Distro::BUILT.name(),
+                self.distro.name()
+            ));
+        }
+        if self.interfaces.is_empty() {
+            return Err(anyhow!("ros.interfaces is empty: list at least one address (127.0.0.1 for loopback)"));
+        }
+        command_order(&self.command_joints)?;
+        Ok(())
+    }
+
+    /// The domain id: the config's, else `ROS_DOMAIN_ID`, else 0.
+    pub fn domain(&self) -> Result<u16> {
+        if let Some(id) = self.domain_id {
+            return Ok(id);
+        }
+        match std::env::var("ROS_DOMAIN_ID") {
+            Ok(text) if !text.trim().is_empty() => {
+                text.trim().parse().map_err(|_| anyhow!("ROS_DOMAIN_ID={text:?} is not a domain id (0-232)"))
+            }
+            _ => Ok(0),
+        }
+    }
+}
+
+/// For each command slot, the index of its joint in Tandem's order.
+pub fn command_order(joints: &[String]) -> Result<[usize; 6]> {
+    if joints.len() != 6 {
+        return Err(anyhow!("ros.command_joints names {} joints; the UR5e has 6: {UR_JOINTS:?}", joints.len()));
+    }
+    let mut order = [0; 6];
+    for (slot, name) in joints.iter().enumerate() {
+        order[slot] = UR_JOINTS.iter().position(|j| name.ends_with(j)).ok_or_else(|| {
+            anyhow!("ros.command_joints: {name:?} is not a UR joint (expected one of {UR_JOINTS:?}, maybe prefixed)")
+        })?;
+    }
+    let mut seen = order;
+    seen.sort_unstable();
+    if seen != [0, 1, 2, 3, 4, 5] {
+        return Err(anyhow!("ros.command_joints names a joint twice: {joints:?}"));
+    }
+    Ok(order)
+}
+
+/// Positions (and velocities, when given) in Tandem's joint order, by name
+/// (a name may carry a prefix, as `ur_shoulder_pan_joint`).
+pub fn ur_order(m: &msgs::JointState) -> Result<(Joints, Option<Joints>)> {
+    let mut q = Joints::zeros();
+    let mut qd = Joints::zeros();
+    let mut all_velocities = m.velocity.len() == m.position.len();
+    for (i, joint) in UR_JOINTS.iter().enumerate() {
+        let k = m.name.iter().position(|n| n.ends_with(joint)).ok_or_else(|| {
+            anyhow!("a joint state without {joint} (it names {:?}); expected the six UR joints", m.name)
+        })?;
+        q[i] = *m.position.get(k).ok_or_else(|| anyhow!("a joint state without a position for {joint}"))?;
+        match m.velocity.get(k) {
+            Some(v) => qd[i] = *v,
+            None => all_velocities = false,
+        }
+    }
+    Ok((q, all_velocities.then_some(qd)))
 }
 
 impl Topics {
@@ -42,5 +181,20 @@ impl Topics {
 pub const UR_JOINTS: [&str; 6] =
     ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"];
 
-/// Frame ids that name the robot base: points in them are taken as they are.
-pub const BASE_FRAMES: [&str; 2] = ["base_link", "base"];
+/// The UR controller's base frame, Tandem's: points in it are taken as
+/// they are, and markers are published in it.
+pub const BASE_FRAME: &str = "base";
+
+/// The ROS base frame of the UR description (REP 103), turned half a turn
+/// about z from the controller's `base`.
+pub const BASE_LINK_FRAME: &str = "base_link";
+
+/// A point in a base frame (`base` or `base_link`) in Tandem's base frame;
+/// `None` for any other frame.
+pub fn in_base_frame(frame_id: &str, p: nalgebra::Point3<f64>) -> Option<nalgebra::Point3<f64>> {
+    match frame_id.trim_start_matches('/') {
+        BASE_FRAME => Some(p),
+        BASE_LINK_FRAME => Some(nalgebra::Point3::new(-p.x, -p.y, p.z)),
+        _ => None,
+    }
+}

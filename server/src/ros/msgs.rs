@@ -63,6 +63,170 @@ pub struct PointStamped {
     pub point: Xyz,
 }
 
+/// `std_msgs/msg/Float64`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Float64 {
+    pub data: f64,
+}
+
+/// `std_msgs/msg/String`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StringMessage {
+    pub data: String,
+}
+
+/// `std_msgs/msg/MultiArrayDimension`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MultiArrayDimension {
+    pub label: String,
+    pub size: u32,
+    pub stride: u32,
+}
+
+/// `std_msgs/msg/MultiArrayLayout`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MultiArrayLayout {
+    pub dim: Vec<MultiArrayDimension>,
+    pub data_offset: u32,
+}
+
+/// `std_msgs/msg/Float64MultiArray` (the velocity controller's command).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Float64MultiArray {
+    pub layout: MultiArrayLayout,
+    pub data: Vec<f64>,
+}
+
+/// `builtin_interfaces/msg/Duration`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Duration {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+/// `geometry_msgs/msg/Quaternion`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Default for Quaternion {
+    fn default() -> Self {
+        Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
+    }
+}
+
+/// `geometry_msgs/msg/Pose`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub position: Xyz,
+    pub orientation: Quaternion,
+}
+
+/// `std_msgs/msg/ColorRGBA`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRgba {
+    pub r: f32,
+    pub g: f32,
+    pub b: f32,
+    pub a: f32,
+}
+
+/// `sensor_msgs/msg/CompressedImage` (a marker's texture; Iron and later).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/msg/UVCoordinate`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UvCoordinate {
+    pub u: f32,
+    pub v: f32,
+}
+
+/// `visualization_msgs/msg/MeshFile`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshFile {
+    pub filename: String,
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/msg/Marker`, in the layout of the distribution this
+/// build speaks: Iron added the texture, UV and mesh-file fields that
+/// Humble lacks, and CDR has no field names, so the layout must match.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    pub header: Header,
+    pub ns: String,
+    pub id: i32,
+    #[serde(rename = "type")]
+    pub kind: i32,
+    pub action: i32,
+    pub pose: Pose,
+    pub scale: Xyz,
+    pub color: ColorRgba,
+    pub lifetime: Duration,
+    pub frame_locked: bool,
+    pub points: Vec<Xyz>,
+    pub colors: Vec<ColorRgba>,
+    #[cfg(feature = "ros-jazzy")]
+    pub texture_resource: String,
+    #[cfg(feature = "ros-jazzy")]
+    pub texture: CompressedImage,
+    #[cfg(feature = "ros-jazzy")]
+    pub uv_coordinates: Vec<UvCoordinate>,
+    pub text: String,
+    pub mesh_resource: String,
+    #[cfg(feature = "ros-jazzy")]
+    pub mesh_file: MeshFile,
+    pub mesh_use_embedded_materials: bool,
+}
+
+impl Marker {
+    pub const CUBE: i32 = 1;
+    pub const SPHERE: i32 = 2;
+    pub const ADD: i32 = 0;
+    pub const DELETE: i32 = 2;
+}
+
+/// `visualization_msgs/msg/MarkerArray`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MarkerArray {
+    pub markers: Vec<Marker>,
+}
+
+/// The (package, name) of each message type, as ROS 2 names it.
+pub trait RosType {
+    const PACKAGE: &'static str;
+    const NAME: &'static str;
+}
+
+macro_rules! ros_types {
+    ($($ty:ty => $package:literal / $name:literal),* $(,)?) => {$(
+        impl RosType for $ty {
+            const PACKAGE: &'static str = $package;
+            const NAME: &'static str = $name;
+        }
+        impl ros2_client::Message for $ty {}
+    )*};
+}
+
+ros_types! {
+    JointState => "sensor_msgs" / "JointState",
+    WrenchStamped => "geometry_msgs" / "WrenchStamped",
+    PointStamped => "geometry_msgs" / "PointStamped",
+    Float64 => "std_msgs" / "Float64",
+    StringMessage => "std_msgs" / "String",
+    Float64MultiArray => "std_msgs" / "Float64MultiArray",
+    MarkerArray => "visualization_msgs" / "MarkerArray",
+}
+
 /// Why a CDR payload could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum CdrError {
@@ -85,8 +249,8 @@ pub fn from_cdr<'de, T: Deserialize<'de>>(payload: &'de [u8]) -> Result<T, CdrEr
     }
 }
 
-/// A message as a ROS 2 publisher sends it: little-endian CDR. (Tests
-/// only, until Tandem publishes.)
+/// A message as a ROS 2 publisher sends it: little-endian CDR (tests; the
+/// bridge's publishers encode through RustDDS).
 #[cfg(test)]
 pub fn to_cdr<T: Serialize>(message: &T) -> Result<Vec<u8>, cdr_encoding::Error> {
     let mut payload = vec![0x00, 0x01, 0x00, 0x00];

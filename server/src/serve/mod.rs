@@ -25,9 +25,12 @@ use tandem_shared::sim::controller::System;
 use tandem_shared::sim::workcell::Workcell;
 use tower_http::services::ServeDir;
 
-use crate::config::{load_thresholds, load_workcell};
-use crate::live::{Live, LiveConfig};
+use crate::config::{load_ros_config, load_thresholds, load_workcell};
+use crate::live::{Live, LiveConfig, Plant, SimPlant};
 use crate::record::Recorder;
+use crate::ros::RosConfig;
+use crate::ros::bridge::{Bridge, BridgeStats};
+use crate::ros::plant::RosPlant;
 
 /// Kernel send buffer of each connection (the kernel doubles it): about two
 /// seconds of state frames, so a client that stops reading soon falls to
@@ -42,9 +45,14 @@ pub struct ServeArgs {
     /// Run on the simulated workcell (the default).
     #[arg(long, conflicts_with = "ros")]
     pub sim: bool,
-    /// Run with a real UR5e and cameras over ROS 2 (not yet available).
+    /// Run a real UR5e and cameras over ROS 2 (node `tandem`; the config's
+    /// `[ros]` table names the topics, domain and interfaces).
     #[arg(long)]
     pub ros: bool,
+    /// With --ros: monitor a robot that something else commands; Tandem
+    /// never publishes on the command topic.
+    #[arg(long, requires = "ros")]
+    pub no_control: bool,
     /// Address to listen on; loopback unless told otherwise. Port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
@@ -89,6 +97,14 @@ pub struct AppState {
     pub frame_text: ws::FrameText,
     /// The operator UI's folder (`index.html`, `style.css`, `pkg/`).
     pub ui: PathBuf,
+    /// With `--ros`: the node's traffic and latency counters.
+    pub ros: Option<Arc<BridgeStats>>,
+}
+
+impl AppState {
+    pub fn simulated(&self) -> bool {
+        self.ros.is_none()
+    }
 }
 
 /// What a client (or a replay) draws of a workcell: its layout and trees,
@@ -111,9 +127,6 @@ pub fn describe(cell: &Workcell) -> Result<(WorkcellLayout, Trees)> {
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {
-    if args.ros {
-        return Err(anyhow!("--ros is not available yet: the ROS 2 bridge is a later issue; run with --sim"));
-    }
     let cell = match &args.config {
         Some(path) => load_workcell(path)?,
         None => Workcell::default(),
@@ -126,12 +139,17 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     };
     let (layout, trees) = describe(&cell)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
+    let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
     let recorder = Recorder::start(
         &args.sessions,
         serde_json::json!({
             "version": env!("CARGO_PKG_VERSION"),
-            "simulated": true,
+            "simulated": ros.is_none(),
+            "ros": ros.as_ref().map(|r| serde_json::json!({
+                "distro": r.distro.name(),
+                "topics": serde_json::to_value(&r.topics).unwrap_or_default(),
+                "control": !args.no_control,
+            })),
             "system": "hit-itvt",
             "seed": args.seed,
             "workcell": &cell,
@@ -140,7 +158,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
             "thresholds": thresholds,
         }),
     )?;
-    let live = Live::start(config, runtime.handle(), Some(recorder.handle()))?;
+    let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
+    let live = Live::start(plant, runtime.handle(), Some(recorder.handle()))?;
     let notify = live.notifier();
     recorder.on_stop(move |message| {
         notify(Notice { level: NoticeLevel::Error, code: "recording_stopped".into(), message });
@@ -158,8 +177,27 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),
         ui: ui_folder(args.static_dir.as_deref()),
+        ros: ros_stats,
     });
     runtime.block_on(serve(state, args))
+}
+
+/// The simulated workcell, or (with `--ros`) the real one behind node
+/// `tandem`, whose traffic counters `/api/ros` serves.
+fn start_plant(
+    args: &ServeArgs,
+    cell: &Workcell,
+    thresholds: tandem_shared::Thresholds,
+    ros: Option<&RosConfig>,
+) -> Result<(Box<dyn Plant>, Option<Arc<BridgeStats>>)> {
+    let Some(ros) = ros else {
+        let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
+        return Ok((Box::new(SimPlant::new(config)?), None));
+    };
+    let start = std::time::Instant::now();
+    let bridge = Bridge::start(ros, cell, start, !args.no_control)?;
+    let stats = bridge.stats();
+    Ok((Box::new(RosPlant::new(cell, thresholds, bridge, start, !args.no_control)?), Some(stats)))
 }
 
 async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
@@ -179,7 +217,8 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
     let _ = writeln!(stdout, "http://{address}/").and_then(|()| writeln!(stdout, "operator token: {}", state.token));
     let _ = stdout.flush();
     drop(stdout);
-    tracing::info!(%address, "serving the simulated workcell");
+    let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
+    tracing::info!(%address, "serving {what}");
     let app = router(state.clone(), &state.ui);
     axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
         .with_graceful_shutdown(stop_signal())
@@ -248,6 +287,7 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .route("/api/health", get(rest::health))
         .route("/api/config", get(rest::config))
         .route("/api/thresholds", get(rest::get_thresholds).put(rest::put_thresholds))
+        .route("/api/ros", get(rest::ros))
         .route("/api/sessions", get(sessions::list))
         .route("/api/sessions/{id}", get(sessions::show).delete(sessions::delete))
         .route("/api/sessions/{id}/file", get(sessions::file))

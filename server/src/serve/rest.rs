@@ -36,9 +36,18 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
     }))
 }
 
+/// With `--ros`: the node's message counts and rates, and the time from a
+/// wrench's stamp to the command computed with it. 404 in simulation.
+pub async fn ros(State(state): State<Arc<AppState>>) -> Response {
+    match &state.ros {
+        Some(stats) => Json(stats.to_json(state.started.elapsed().as_secs_f64())).into_response(),
+        None => (StatusCode::NOT_FOUND, Json(json!({ "error": "not_found", "message": "no ROS 2 bridge: this server runs the simulated workcell (start it with --ros)" }))).into_response(),
+    }
+}
+
 pub async fn config(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
     Json(json!({
-        "simulated": true,
+        "simulated": state.simulated(),
         "workcell": state.cell,
         "trees": state.trees,
         "thresholds": state.live.thresholds(),

@@ -66,7 +66,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
     let hello = ServerMessage::Hello(Box::new(Hello {
         protocol: PROTOCOL_VERSION,
         role: Role::Observer,
-        simulated: true,
+        simulated: state.simulated(),
         workcell: state.layout.clone(),
         trees: state.trees.clone(),
         thresholds: state.live.thresholds(),
@@ -214,6 +214,7 @@ async fn write_loop(
                     Ok(Published::Event(event)) => ServerMessage::Event(EventMessage { event }),
                     Ok(Published::Thresholds(t)) => ServerMessage::Thresholds(t),
                     Ok(Published::Notice(n)) => ServerMessage::Notice(n),
+                    Ok(Published::Safety(e)) => ServerMessage::Safety(e),
                     Err(broadcast::error::RecvError::Lagged(n)) => {
                         tracing::warn!(lost = n, "a client fell behind the event stream");
                         continue;

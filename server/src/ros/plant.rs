@@ -1,0 +1,175 @@
+//! The real workcell as the control loop's [`Plant`]: each 2 ms period
+//! takes what the ROS 2 node decoded, steps the pure [`RealCell`] at the
+//! real time since the start, and hands the node the command (and, at
+//! 30 Hz, the frame) to publish. Nothing here waits: both directions are
+//! lock-free queues ([`Bridge`]).
+//!
+//! The hold: the cell starts held and holds on any stale stream; the
+//! operator's e-stop holds it too. `resume` releases it only while every
+//! stream is fresh, and the refusal names the stale one. While held, the
+//! command published is zero (a driver that stops hearing commands stops
+//! the robot too, but a zero is explicit).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use tandem_shared::itvt::{Event, ItvtConfig};
+use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, StateFrame};
+use tandem_shared::real_cell::{Input, RealCell, SafetyEvent};
+use tandem_shared::replay::FlowInput;
+use tandem_shared::sim::ur5e::Joints;
+use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::{Flow, Thresholds};
+
+use super::bridge::{Bridge, Outgoing};
+use crate::live::{Plant, flow_view};
+
+/// A UR5e and its cameras over ROS 2.
+pub struct RosPlant {
+    cell: RealCell,
+    bridge: Bridge,
+    start: Instant,
+    /// False with `--no-control`: nothing is published on the command topic.
+    control: bool,
+    camera_names: Vec<String>,
+    /// Force samples since the last frame.
+    forces: Vec<ForceSample>,
+    /// The stamp of the newest wrench not yet reacted to.
+    unanswered_wrench_ns: Option<i64>,
+}
+
+impl RosPlant {
+    /// `start` must be the instant the bridge counts arrivals from.
+    pub fn new(
+        workcell: &Workcell,
+        thresholds: Thresholds,
+        bridge: Bridge,
+        start: Instant,
+        control: bool,
+    ) -> anyhow::Result<Self> {
+        let regions = workcell.in_base_frame().region;
+        let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(regions) };
+        let cell = RealCell::new(workcell, config).map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(RosPlant {
+            cell,
+            bridge,
+            start,
+            control,
+            camera_names: workcell.camera.iter().map(|c| c.name.clone()).collect(),
+            forces: Vec::new(),
+            unanswered_wrench_ns: None,
+        })
+    }
+
+    fn take_inputs(&mut self) {
+        while let Some(received) = self.bridge.pop() {
+            if let Input::Wrench { arrival, force, .. } = received.input {
+                self.forces.push(ForceSample { t: arrival, force_n: force.norm() });
+            }
+            if received.wrench_stamp_ns.is_some() {
+                self.unanswered_wrench_ns = received.wrench_stamp_ns;
+            }
+            self.cell.push(received.input);
+        }
+    }
+}
+
+impl Plant for RosPlant {
+    fn simulated(&self) -> bool {
+        false
+    }
+
+    fn step(&mut self) -> Vec<Event> {
+        self.take_inputs();
+        let events = self.cell.step(self.start.elapsed().as_secs_f64());
+        if self.control {
+            let qd = *self.cell.command();
+            self.bridge.send(Outgoing::Command { qd, wrench_stamp_ns: self.unanswered_wrench_ns.take() });
+        }
+        events
+    }
+
+    fn t(&self) -> f64 {
+        self.cell.t()
+    }
+
+    fn start_trial(&mut self, _index: u64) -> anyhow::Result<()> {
+        self.cell.restart_flow().map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError> {
+        if estopped {
+            self.cell.hold();
+            if self.control {
+                // At once, not at the next period.
+                self.bridge.send(Outgoing::Command { qd: Joints::zeros(), wrench_stamp_ns: None });
+            }
+            return Ok(());
+        }
+        self.cell.resume().map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))
+    }
+
+    fn thresholds(&self) -> Thresholds {
+        *self.cell.itvt().thresholds()
+    }
+
+    fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError> {
+        Ok(self.cell.set_thresholds(thresholds)?)
+    }
+
+    fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
+        self.cell.take_flow_inputs()
+    }
+
+    fn take_safety_events(&mut self) -> Vec<SafetyEvent> {
+        let events = self.cell.take_safety_events();
+        for event in &events {
+            if event.fresh {
+                tracing::info!("{}", event.describe());
+            } else {
+                tracing::warn!("{}", event.describe());
+            }
+        }
+        events
+    }
+
+    fn frame(&mut self) -> StateFrame {
+        let cell = &mut self.cell;
+        let (tree, mode, posteriors, timers, queue) = flow_view(Some(cell.itvt()));
+        let detections = cell
+            .take_detections()
+            .into_iter()
+            .map(|d| DetectionReport {
+                camera: self.camera_names[d.camera].clone(),
+                stamp: d.stamp,
+                position: d.position.coords.into(),
+            })
+            .collect();
+        StateFrame {
+            seq: 0,
+            t: cell.t(),
+            created_us: 0,
+            wrist: cell.fused_wrist().map(|p| p.coords.into()),
+            detections,
+            end_effector: cell.tool().map_or([0.0; 3], |p| p.coords.into()),
+            joints: JointState {
+                position: cell.joints().copied().unwrap_or_default().into(),
+                velocity: (*cell.measured_velocities()).into(),
+            },
+            tree,
+            mode,
+            posteriors,
+            timers,
+            queue,
+            forces: std::mem::take(&mut self.forces),
+            estopped: cell.held(),
+            stale: cell.stale_streams().collect(),
+            dropped: 0,
+            truth: None,
+        }
+    }
+
+    fn published(&mut self, frame: &Arc<StateFrame>) {
+        self.bridge.send(Outgoing::Frame(frame.clone()));
+    }
+}
