@@ -462,3 +462,122 @@ fn new_controller(robot: &RobotConfig, regions: &[Region]) -> Controller {
     controller.set_travel_floor(highest_part + robot.push.approach_height_m - 0.01);
     controller
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::camera::{CameraPoint, to_detection};
+
+    /// The pose the simulator starts from: a reachable, non-singular one.
+    const START_Q: [f64; 6] = [std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0];
+
+    fn cell() -> RealCell {
+        let workcell = Workcell::default();
+        RealCell::new(&workcell, ItvtConfig::new(workcell.in_base_frame().region)).unwrap()
+    }
+
+    /// Every stream fresh at `t`: a joint state, a wrench and a wrist point.
+    fn feed(cell: &mut RealCell, t: f64, force: Vector3<f64>) {
+        let q = Joints::from_row_slice(&START_Q);
+        cell.push(Input::Joints { arrival: t, q, qd: Joints::zeros() });
+        cell.push(Input::Wrench { arrival: t, force, in_base_frame: true });
+        let camera = &Workcell::default().in_base_frame().camera[0];
+        let seen = CameraPoint { camera: 0, stamp: t, arrival: t, p_camera: Point3::new(0.0, 0.0, 1.0) };
+        let mut detection = to_detection(&camera.pose(), &camera.covariance_camera(), &seen);
+        detection.position = Point3::new(0.45, -0.1, 0.09);
+        cell.push(Input::Wrist { arrival: t, detection });
+    }
+
+    /// Steps every 2 ms from `from` to `to`, feeding fresh data throughout.
+    fn run(cell: &mut RealCell, from: f64, to: f64) {
+        let mut t = from;
+        while t < to {
+            feed(cell, t, Vector3::zeros());
+            cell.step(t);
+            t += CONTROL_PERIOD_S;
+        }
+    }
+
+    #[test]
+    fn a_new_cell_is_held_and_says_which_streams_it_waits_for() {
+        let mut cell = cell();
+        cell.step(0.0);
+        assert!(cell.held());
+        assert_eq!(*cell.command(), Joints::zeros());
+        let events = cell.take_safety_events();
+        assert_eq!(events.iter().map(|e| e.stream).collect::<Vec<_>>(), Stream::ALL);
+        assert!(events.iter().all(|e| !e.fresh && e.silent_s.is_none()));
+        assert_eq!(cell.resume().unwrap_err().stream, Stream::JointStates);
+    }
+
+    #[test]
+    fn fresh_data_and_a_resume_move_the_robot_and_stale_joints_hold_it() {
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.5);
+        assert!(cell.take_safety_events().iter().filter(|e| e.fresh).count() == 3, "each stream came back");
+        assert!(cell.held(), "fresh data alone does not release the hold");
+        cell.resume().unwrap();
+        run(&mut cell, 0.5, 1.0);
+        assert!(cell.command().amax() > 1e-4, "the robot moves towards home");
+        // Joint states stop; the wrench and wrist go on.
+        let last_joints = 1.0 - CONTROL_PERIOD_S;
+        let mut t = 1.0;
+        let held_at = loop {
+            cell.push(Input::Wrench { arrival: t, force: Vector3::zeros(), in_base_frame: true });
+            cell.step(t);
+            if cell.held() {
+                break t;
+            }
+            assert!(*cell.command() != Joints::zeros(), "no zero command before the hold");
+            t += CONTROL_PERIOD_S;
+        };
+        assert!(held_at - last_joints > JOINT_STATES_STALE_S && held_at - last_joints < JOINT_STATES_STALE_S + 0.005);
+        assert_eq!(*cell.command(), Joints::zeros());
+        let event = cell.take_safety_events().pop().unwrap();
+        assert_eq!((event.stream, event.fresh), (Stream::JointStates, false));
+        assert!(event.describe().contains("no joint_states for 10"), "{}", event.describe());
+        assert!(cell.resume().unwrap_err().to_string().contains("joint_states is stale"));
+    }
+
+    #[test]
+    fn speed_scaling_scales_the_command_within_the_limit() {
+        let mut full = cell();
+        let mut scaled = cell();
+        scaled.push(Input::SpeedScaling { arrival: 0.0, fraction: 0.25 });
+        for cell in [&mut full, &mut scaled] {
+            run(cell, 0.0, 0.2);
+            cell.resume().unwrap();
+            run(cell, 0.2, 0.6);
+        }
+        let (a, b) = (full.command().amax(), scaled.command().amax());
+        assert!(a > 1e-4 && b > 0.0, "{a} {b}");
+        assert!(b <= 0.25 * 0.3 * std::f64::consts::PI + 1e-12, "the limit scales: {b}");
+        assert!(b < a, "{b} < {a}");
+        scaled.push(Input::SpeedScaling { arrival: 0.6, fraction: 7.0 });
+        assert_eq!(scaled.speed_scaling(), 1.0, "clamped to a fraction");
+    }
+
+    #[test]
+    fn a_flange_frame_wrench_is_turned_into_the_base_frame() {
+        let mut cell = cell();
+        feed(&mut cell, 0.0, Vector3::zeros());
+        let f = Vector3::new(0.0, 0.0, 10.0);
+        cell.push(Input::Wrench { arrival: 0.0, force: f, in_base_frame: false });
+        let q = Joints::from_row_slice(&START_Q);
+        let expected = cell.controller.robot().forward_tcp(&q, cell.tcp_offset_m).tool().rotation * f;
+        assert!((cell.force() - expected).norm() < 1e-12);
+        assert!((cell.force().norm() - 10.0).abs() < 1e-9);
+        assert!((cell.force() - f).norm() > 1.0, "the tool points down, not up");
+    }
+
+    #[test]
+    fn the_flow_calls_are_logged_in_time_order_from_the_configuration_on() {
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.5);
+        let inputs = cell.take_flow_inputs();
+        assert!(matches!(inputs[0], FlowInput::Start { .. }));
+        assert!(inputs.iter().any(|i| matches!(i, FlowInput::Track { .. })));
+        let times: Vec<f64> = inputs[1..].iter().map(|i| i.t()).collect();
+        assert!(times.windows(2).all(|w| w[0] <= w[1]), "in time order");
+    }
+}

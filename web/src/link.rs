@@ -16,7 +16,7 @@ use leptos::prelude::*;
 use tandem_shared::Thresholds;
 use tandem_shared::itvt::Event;
 use tandem_shared::protocol::{
-    ClientMessage, Hello, Notice, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
+    ClientMessage, Hello, Notice, NoticeLevel, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
 };
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::Closure;
@@ -211,6 +211,12 @@ impl Link {
                 self.threshold_changes.update(|c| c.push(change));
             }
             ServerMessage::Notice(notice) => self.notice.set(Some(notice)),
+            // A real robot's stale input holds it: the banner says which and why.
+            ServerMessage::Safety(event) => self.notice.set(Some(Notice {
+                level: if event.fresh { NoticeLevel::Info } else { NoticeLevel::Error },
+                code: if event.fresh { "input_fresh" } else { "input_stale" }.into(),
+                message: event.describe(),
+            })),
             ServerMessage::Reply(reply) => {
                 if reply.ok && reply.id.is_some() && reply.id == self.pending_auth.get_value() {
                     self.role.set(Role::Operator);

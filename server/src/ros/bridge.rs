@@ -363,7 +363,7 @@ impl NodeThread {
     fn reject(&self, what: &str, error: impl std::fmt::Display) {
         // One in a thousand is logged: a misconfigured peer at 500 Hz must
         // not flood the log.
-        if self.stats.rejected.fetch_add(1, Ordering::Relaxed) % 1000 == 0 {
+        if self.stats.rejected.fetch_add(1, Ordering::Relaxed).is_multiple_of(1000) {
             tracing::warn!("ignored a {what} message: {error}");
         }
     }
@@ -454,7 +454,7 @@ impl NodeThread {
     }
 
     fn failed(&self, what: &str, error: impl std::fmt::Debug) {
-        if self.stats.publish_failures.fetch_add(1, Ordering::Relaxed) % 1000 == 0 {
+        if self.stats.publish_failures.fetch_add(1, Ordering::Relaxed).is_multiple_of(1000) {
             tracing::warn!("could not publish {what}: {error:?}");
         }
     }

@@ -182,6 +182,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     runtime.block_on(serve(state, args))
 }
 
+/// A plant, and with `--ros` its node's counters.
+type StartedPlant = (Box<dyn Plant>, Option<Arc<BridgeStats>>);
+
 /// The simulated workcell, or (with `--ros`) the real one behind node
 /// `tandem`, whose traffic counters `/api/ros` serves.
 fn start_plant(
@@ -189,7 +192,7 @@ fn start_plant(
     cell: &Workcell,
     thresholds: tandem_shared::Thresholds,
     ros: Option<&RosConfig>,
-) -> Result<(Box<dyn Plant>, Option<Arc<BridgeStats>>)> {
+) -> Result<StartedPlant> {
     let Some(ros) = ros else {
         let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
         return Ok((Box::new(SimPlant::new(config)?), None));
