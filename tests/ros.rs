@@ -9,86 +9,11 @@
 
 mod support;
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
-use support::server::{Client, Server};
-
-/// Set in the copy of a test that runs inside its own network namespace.
-const IN_NAMESPACE: &str = "TANDEM_TEST_NETNS";
-
-/// Runs `test` inside a private network namespace (only loopback, up) when
-/// `unshare -n` works here; else runs it as it is (DDS still on loopback).
-fn in_private_network(name: &str, test: impl FnOnce()) {
-    if std::env::var_os(IN_NAMESPACE).is_some() || !unshare_works() {
-        return test();
-    }
-    let me = std::env::current_exe().unwrap();
-    let script = format!("ip link set lo up && exec \"{}\" --exact {name} --nocapture --test-threads 1", me.display());
-    let status = Command::new("unshare")
-        .args(["-n", "sh", "-c", &script])
-        .env(IN_NAMESPACE, "1")
-        .status()
-        .expect("unshare runs");
-    assert!(status.success(), "{name} failed inside its network namespace (its output is above)");
-}
-
-fn unshare_works() -> bool {
-    Command::new("unshare")
-        .args(["-n", "sh", "-c", "ip link set lo up"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-/// Runs the peer for `seconds` with `script`; its JSON report.
-fn run_peer(script: &str, seconds: f64) -> std::process::Child {
-    let python = support::repo().join("target/ros-venv/bin/python");
-    assert!(python.exists(), "{} is missing: run scripts/setup.sh (it installs the ROS 2 peer)", python.display());
-    Command::new(python)
-        .arg(support::repo().join("tests/ros_peer.py"))
-        .args(["--script", script, "--seconds", &seconds.to_string()])
-        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        .env("ROS_DOMAIN_ID", "0")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the ROS 2 peer starts")
-}
-
-fn report(peer: std::process::Child) -> Value {
-    let out = peer.wait_with_output().unwrap();
-    assert!(out.status.success(), "the peer failed: {}", String::from_utf8_lossy(&out.stdout));
-    let text = String::from_utf8(out.stdout).unwrap();
-    serde_json::from_str(text.lines().last().expect("a report")).unwrap_or_else(|e| panic!("{e}: {text}"))
-}
-
-/// Signs in, then resumes as soon as every stream is fresh (the robot
-/// starts held, and resume is refused while anything is stale).
-async fn operator_resumes(server: &Server) -> Client {
-    let mut operator = server.connect().await;
-    let hello = operator.next_of("hello").await;
-    assert_eq!(hello["simulated"], false);
-    let reply = operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
-    assert_eq!(reply["ok"], true, "{reply}");
-    let start = Instant::now();
-    let mut refusals = 0;
-    loop {
-        let reply = operator.command(json!({"type": "resume", "id": 2})).await;
-        if reply["ok"] == true {
-            break;
-        }
-        refusals += 1;
-        let message = reply["error"]["message"].as_str().unwrap_or_default().to_owned();
-        assert!(message.contains("stale"), "a refusal names the stale stream: {reply}");
-        assert!(start.elapsed() < Duration::from_secs(20), "never fresh: {reply}");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    assert!(refusals > 0 || start.elapsed() < Duration::from_secs(20));
-    operator
-}
+use support::ros::{in_private_network, operator_resumes, report, run_peer, this_test};
+use support::server::Server;
 
 fn types(report: &Value, side: &str, topic: &str) -> Vec<String> {
     report["graph"][side][topic]
@@ -99,7 +24,7 @@ fn types(report: &Value, side: &str, topic: &str) -> Vec<String> {
 #[test]
 fn tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_stale_joints() {
     in_private_network(
-        "tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_stale_joints",
+        &this_test("tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_stale_joints"),
         || {
             let runtime = tokio::runtime::Runtime::new().unwrap();
             let server = Server::start_with(&["--ros"]);
@@ -176,7 +101,7 @@ fn tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_st
 
 #[test]
 fn no_control_publishes_nothing_on_the_command_topic() {
-    in_private_network("no_control_publishes_nothing_on_the_command_topic", || {
+    in_private_network(&this_test("no_control_publishes_nothing_on_the_command_topic"), || {
         let server = Server::start_with(&["--ros", "--no-control"]);
         let report = report(run_peer("quiet", 6.0));
         drop(server);

@@ -22,6 +22,7 @@ went to zero after the joint states stopped. Times are wall-clock seconds.
 import argparse
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -241,11 +242,17 @@ def main():
                 "command_publishers": node.count_publishers("/forward_velocity_controller/commands"),
             }
         )
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
     print(json.dumps(report))
     sys.stdout.flush()
+    executor.shutdown()
+    spinner.join(timeout=2.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    # The report is out. Leave without the interpreter's teardown: Fast DDS's
+    # C++ threads can abort the process while Python unloads its modules
+    # ("terminate called without an active exception"), which says nothing
+    # about the run.
+    os._exit(0)
 
 
 if __name__ == "__main__":

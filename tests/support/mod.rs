@@ -4,6 +4,7 @@
 #![allow(dead_code)] // each test binary uses a different part
 
 pub mod browser;
+pub mod ros;
 pub mod server;
 
 use std::path::{Path, PathBuf};

@@ -91,18 +91,22 @@ pub struct BridgeStats {
     /// From a wrench's header stamp to the publication of the first command
     /// computed with it (µs).
     pub wrench_to_command: LoopTiming,
+    /// When the first message arrived: rates count from there.
+    first_message: std::sync::OnceLock<Instant>,
 }
 
 impl BridgeStats {
-    /// The counters and the latency percentiles, as JSON.
-    pub fn to_json(&self, uptime_s: f64) -> serde_json::Value {
+    /// The counters, the rates since the first message, and the latency
+    /// percentiles, as JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        let active_s = self.first_message.get().map_or(0.0, |t| t.elapsed().as_secs_f64());
         let count = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        let rate = |c: &AtomicU64| count(c) as f64 / uptime_s.max(1e-9);
+        let rate = |c: &AtomicU64| count(c) as f64 / active_s.max(1e-9);
         let mut latency = self.wrench_to_command.recent_us();
         latency.sort_unstable();
         let percentile = |p: f64| latency.get(((latency.len() as f64 - 1.0) * p).round() as usize).copied();
         serde_json::json!({
-            "uptime_s": uptime_s,
+            "active_s": active_s,
             "received": {
                 "joint_states": count(&self.joint_states),
                 "wrench": count(&self.wrenches),
@@ -355,6 +359,7 @@ impl NodeThread {
     }
 
     fn deliver(&self, input: Input, wrench_stamp_ns: Option<i64>) {
+        self.stats.first_message.get_or_init(Instant::now);
         if self.inputs.force_push(Received { input, wrench_stamp_ns }).is_some() {
             self.stats.inputs_lost.fetch_add(1, Ordering::Relaxed);
         }

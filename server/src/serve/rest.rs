@@ -36,11 +36,12 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
     }))
 }
 
-/// With `--ros`: the node's message counts and rates, and the time from a
+/// With `--ros`: the node's message counts and rates (since its first
+/// message), and the time from a
 /// wrench's stamp to the command computed with it. 404 in simulation.
 pub async fn ros(State(state): State<Arc<AppState>>) -> Response {
     match &state.ros {
-        Some(stats) => Json(stats.to_json(state.started.elapsed().as_secs_f64())).into_response(),
+        Some(stats) => Json(stats.to_json()).into_response(),
         None => (StatusCode::NOT_FOUND, Json(json!({ "error": "not_found", "message": "no ROS 2 bridge: this server runs the simulated workcell (start it with --ros)" }))).into_response(),
     }
 }
