@@ -16,20 +16,31 @@ use support::server::Server;
 
 /// How long the peer runs: the robot moves for most of it.
 const SECONDS: f64 = 20.0;
+/// The rates are counted over this window, from 2 s after the resume.
+const WINDOW: Duration = Duration::from_secs(12);
 
 fn main() {
     in_private_network(&[], || {
         let runtime = tokio::runtime::Runtime::new().unwrap();
         let server = Server::start_with(&["--ros"]);
         let peer = run_peer("quiet", SECONDS);
-        let ros = runtime.block_on(async {
+        let (first, ros) = runtime.block_on(async {
             let _operator = operator_resumes(&server).await;
-            tokio::time::sleep(Duration::from_secs_f64(SECONDS - 3.0)).await;
-            let (status, ros) = server.http("GET", "/api/ros", &[], "").await;
-            assert_eq!(status, 200, "{ros}");
-            serde_json::from_str::<serde_json::Value>(&ros).unwrap()
+            let snapshot = || async {
+                let (status, ros) = server.http("GET", "/api/ros", &[], "").await;
+                assert_eq!(status, 200, "{ros}");
+                serde_json::from_str::<serde_json::Value>(&ros).unwrap()
+            };
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            let first = snapshot().await;
+            tokio::time::sleep(WINDOW).await;
+            (first, snapshot().await)
         });
         let peer = report(peer);
+        let rate = |path: [&str; 2]| {
+            let n = |v: &serde_json::Value| v[path[0]][path[1]].as_f64().unwrap_or(0.0);
+            (n(&ros) - n(&first)) / WINDOW.as_secs_f64()
+        };
         let latency = &ros["wrench_to_command_us"];
         let ms = |v: &serde_json::Value| v.as_f64().map_or(f64::NAN, |us| us / 1e3);
         println!(
@@ -40,13 +51,14 @@ fn main() {
             latency["samples"]
         );
         println!(
-            "tandem received: joint states {:.1} Hz, wrench {:.1} Hz, wrist points {:.1}/s; published: commands {:.1} Hz, \
+            "over {} s: tandem received: joint states {:.1} Hz, wrench {:.1} Hz, wrist points {:.1}/s; published: commands {:.1} Hz, \
              intentions {:.1} Hz; lost {} inputs, {} publish failures",
-            ros["received_hz"]["joint_states"].as_f64().unwrap_or(0.0),
-            ros["received_hz"]["wrench"].as_f64().unwrap_or(0.0),
-            ros["received_hz"]["wrist"].as_f64().unwrap_or(0.0),
-            ros["published_hz"]["commands"].as_f64().unwrap_or(0.0),
-            ros["published_hz"]["intentions"].as_f64().unwrap_or(0.0),
+            WINDOW.as_secs(),
+            rate(["received", "joint_states"]),
+            rate(["received", "wrench"]),
+            rate(["received", "wrist"]),
+            rate(["published", "commands"]),
+            rate(["published", "intentions"]),
             ros["inputs_lost"],
             ros["publish_failures"],
         );

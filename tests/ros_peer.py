@@ -172,6 +172,8 @@ def main():
 
     period = 0.002
     start = time.time()
+    with node.lock:
+        commands_before = node.commands
     next_tick = start
     tick = 0
     phase = "reach"
@@ -219,7 +221,7 @@ def main():
     elapsed = time.time() - start
 
     with node.lock:
-        times = node.command_times
+        times = [t for t in node.command_times if t >= start]
         gaps = [b - a for a, b in zip(times, times[1:])]
         report.update(
             {
@@ -228,7 +230,7 @@ def main():
                 "joint_states_sent": node.joint_states_sent,
                 "joint_state_hz": node.joint_states_sent / elapsed,
                 "commands": node.commands,
-                "command_hz": node.commands / elapsed,
+                "command_hz": (node.commands - commands_before) / elapsed,
                 "largest_command_gap_s": max(gaps) if gaps else None,
                 "max_speed": node.max_speed,
                 "intentions": node.intentions,

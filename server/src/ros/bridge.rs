@@ -91,41 +91,27 @@ pub struct BridgeStats {
     /// From a wrench's header stamp to the publication of the first command
     /// computed with it (µs).
     pub wrench_to_command: LoopTiming,
-    /// When the first message arrived: rates count from there.
-    first_message: std::sync::OnceLock<Instant>,
 }
 
 impl BridgeStats {
-    /// The counters, the rates since the first message, and the latency
-    /// percentiles, as JSON.
+    /// The counters and the latency percentiles, as JSON. Rates are for
+    /// the reader: the difference of two snapshots over their interval.
     pub fn to_json(&self) -> serde_json::Value {
-        let active_s = self.first_message.get().map_or(0.0, |t| t.elapsed().as_secs_f64());
         let count = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        let rate = |c: &AtomicU64| count(c) as f64 / active_s.max(1e-9);
         let mut latency = self.wrench_to_command.recent_us();
         latency.sort_unstable();
         let percentile = |p: f64| latency.get(((latency.len() as f64 - 1.0) * p).round() as usize).copied();
         serde_json::json!({
-            "active_s": active_s,
             "received": {
                 "joint_states": count(&self.joint_states),
                 "wrench": count(&self.wrenches),
                 "speed_scaling": count(&self.speed_scalings),
                 "wrist": count(&self.wrist_points),
             },
-            "received_hz": {
-                "joint_states": rate(&self.joint_states),
-                "wrench": rate(&self.wrenches),
-                "wrist": rate(&self.wrist_points),
-            },
             "published": {
                 "commands": count(&self.commands),
                 "intentions": count(&self.intentions),
                 "markers": count(&self.markers),
-            },
-            "published_hz": {
-                "commands": rate(&self.commands),
-                "intentions": rate(&self.intentions),
             },
             "rejected": count(&self.rejected),
             "inputs_lost": count(&self.inputs_lost),
@@ -359,7 +345,6 @@ impl NodeThread {
     }
 
     fn deliver(&self, input: Input, wrench_stamp_ns: Option<i64>) {
-        self.stats.first_message.get_or_init(Instant::now);
         if self.inputs.force_push(Received { input, wrench_stamp_ns }).is_some() {
             self.stats.inputs_lost.fetch_add(1, Ordering::Relaxed);
         }

@@ -36,8 +36,7 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
     }))
 }
 
-/// With `--ros`: the node's message counts and rates (since its first
-/// message), and the time from a
+/// With `--ros`: the node's message counts, and the time from a
 /// wrench's stamp to the command computed with it. 404 in simulation.
 pub async fn ros(State(state): State<Arc<AppState>>) -> Response {
     match &state.ros {
