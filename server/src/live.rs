@@ -249,6 +249,7 @@ impl Live {
         plant: Box<dyn Plant>,
         runtime: &tokio::runtime::Handle,
         recorder: Option<RecorderHandle>,
+        wake: WakeLatency,
     ) -> anyhow::Result<Live> {
         let (doorbell, bell) = std::os::unix::net::UnixStream::pair()?;
         // The control thread must never block on a full doorbell: a bell
@@ -278,6 +279,8 @@ impl Live {
             pending_steps: 0,
             seq: 0,
             next_frame_t: 0.0,
+            wake,
+            last_frame_at: Instant::now(),
         };
         let relay = runtime.spawn(outlets.clone().relay(bell, recorder));
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {
@@ -558,6 +561,9 @@ struct ControlLoop {
     pending_steps: u32,
     seq: u64,
     next_frame_t: f64,
+    wake: WakeLatency,
+    /// When the last frame went out (wall time).
+    last_frame_at: Instant,
 }
 
 /// The most simulated time the loop catches up on after a stall.
@@ -634,7 +640,10 @@ impl ControlLoop {
             // Real time may jump (a stalled period): one frame, not a burst.
             self.next_frame_t = (self.next_frame_t + TRACKING_PERIOD_S).max(self.plant.t() - TRACKING_PERIOD_S);
             self.publish_frame();
+            self.last_frame_at = Instant::now();
         }
+        let until_frame = Duration::from_secs_f64(((self.next_frame_t - self.plant.t()) / self.speed).max(0.0));
+        self.wake.hold(until_frame <= WAKE_LEAD || self.last_frame_at.elapsed() <= WAKE_TAIL);
     }
 
     fn serve_requests(&mut self) {
@@ -735,6 +744,65 @@ fn raise_to_real_time() {
     }
 }
 
+/// How long before a frame is due, and after it is published, idle CPUs
+/// are held awake (wall time): the fan-out to 50 clients takes about 1 ms.
+const WAKE_LEAD: Duration = Duration::from_millis(3);
+const WAKE_TAIL: Duration = Duration::from_millis(4);
+
+/// The CPUs' wake-up latency around each frame (Linux PM QoS: a value
+/// written to `/dev/cpu_dma_latency`, held open, as `cyclictest` does).
+/// From a little before a frame is due until it has gone out to the
+/// clients, the loop asks for 0 µs: idle CPUs poll instead of halting, so
+/// the threads the frame wakes (the relay, then each client's writer) run
+/// within tens of microseconds, not the hundreds a halted (virtual) CPU
+/// takes. Between frames it lifts the request, so that idle CPUs sleep for
+/// the other ~80 % of the time: holding it always cost this 2-core VM
+/// multi-millisecond stalls (its host throttles busy vCPUs) and, once, a
+/// control jitter p99 of 0.35 ms.
+pub struct WakeLatency {
+    file: Option<std::fs::File>,
+    held: bool,
+}
+
+impl WakeLatency {
+    /// No request: the kernel's default (idle CPUs sleep as they like).
+    const LOOSE_US: i32 = 2_000_000_000;
+
+    /// Opens the device where the system allows it (root, or write access);
+    /// else says once what it costs and goes on without.
+    pub fn open() -> Self {
+        let mut wake = WakeLatency { file: None, held: true };
+        match std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency") {
+            Ok(file) => wake.file = Some(file),
+            Err(e) => tracing::warn!(
+                "cannot ask for low CPU wake-up latency (/dev/cpu_dma_latency: {e}): state frames may reach \
+                 clients a few hundred microseconds later"
+            ),
+        }
+        wake.hold(false);
+        wake
+    }
+
+    /// No requests at all: for `--allow-deep-idle` and the unit tests.
+    pub fn none() -> Self {
+        WakeLatency { file: None, held: false }
+    }
+
+    /// Asks for 0 µs (or lifts the request). A plain write: it never waits
+    /// on another thread.
+    fn hold(&mut self, held: bool) {
+        use std::io::Write;
+        if held == self.held {
+            return;
+        }
+        self.held = held;
+        if let Some(file) = &mut self.file {
+            let value = if held { 0 } else { Self::LOOSE_US };
+            let _ = file.write_all(&value.to_ne_bytes());
+        }
+    }
+}
+
 /// The control thread's SCHED_FIFO priority: above the kernel's threaded
 /// interrupt handlers' default of 50 would starve them, so below.
 const CONTROL_PRIORITY: u8 = 40;
@@ -767,7 +835,8 @@ mod tests {
             system: System::HitItvt,
             seed: 1,
         };
-        let live = Live::start(Box::new(SimPlant::new(config).unwrap()), RUNTIME.handle(), None).unwrap();
+        let plant = Box::new(SimPlant::new(config).unwrap());
+        let live = Live::start(plant, RUNTIME.handle(), None, WakeLatency::none()).unwrap();
         live.command(Command::Speed(speed)).unwrap();
         live
     }

@@ -26,7 +26,7 @@ use tandem_shared::sim::workcell::Workcell;
 use tower_http::services::ServeDir;
 
 use crate::config::{load_ros_config, load_thresholds, load_workcell};
-use crate::live::{Live, LiveConfig, Plant, SimPlant};
+use crate::live::{Live, LiveConfig, Plant, SimPlant, WakeLatency};
 use crate::record::Recorder;
 use crate::ros::RosConfig;
 use crate::ros::bridge::{Bridge, BridgeStats};
@@ -74,6 +74,11 @@ pub struct ServeArgs {
     /// Origins allowed on the websocket besides the server's own.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     pub allowed_origins: Vec<String>,
+    /// Let idle CPUs sleep deeply at all times. By default the server asks
+    /// the kernel for zero wake-up latency around each state frame (PM QoS,
+    /// as real-time setups do), so that frames reach clients sooner.
+    #[arg(long)]
+    pub allow_deep_idle: bool,
     /// Folder of the operator UI: `./static`, else the source tree's.
     #[arg(long, value_name = "DIR")]
     pub static_dir: Option<PathBuf>,
@@ -159,7 +164,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         }),
     )?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
-    let live = Live::start(plant, runtime.handle(), Some(recorder.handle()))?;
+    let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
+    let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
     let notify = live.notifier();
     recorder.on_stop(move |message| {
         notify(Notice { level: NoticeLevel::Error, code: "recording_stopped".into(), message });
