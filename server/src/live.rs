@@ -755,10 +755,11 @@ const WAKE_TAIL: Duration = Duration::from_millis(4);
 /// clients, the loop asks for 0 µs: idle CPUs poll instead of halting, so
 /// the threads the frame wakes (the relay, then each client's writer) run
 /// within tens of microseconds, not the hundreds a halted (virtual) CPU
-/// takes. Between frames it lifts the request, so that idle CPUs sleep for
-/// the other ~80 % of the time: holding it always cost this 2-core VM
-/// multi-millisecond stalls (its host throttles busy vCPUs) and, once, a
-/// control jitter p99 of 0.35 ms.
+/// takes: on this 2-core VM a lone client's frames arrive in about 0.25 ms
+/// instead of 0.45 ms (p50). Between frames it lifts the request, so that
+/// idle CPUs sleep for the other ~80 % of the time: holding it always cost
+/// this VM multi-millisecond stalls (its host throttles busy vCPUs) and,
+/// once, a control jitter p99 of 0.35 ms.
 pub struct WakeLatency {
     file: Option<std::fs::File>,
     held: bool,
