@@ -91,8 +91,17 @@ fn tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_st
             assert!(zero <= 0.150, "zero after {zero} s");
             assert!(safety["silent_s"].as_f64().unwrap() > 0.1, "{safety}");
 
-            // The peer heard the intentions (the protocol's state frames).
+            // The peer heard the intentions (the protocol's state frames),
+            // and rclpy decoded the markers (so their layout is Jazzy's): one
+            // cube per region of the cell, then the wrist, in the base frame.
             assert!(report["intentions"].as_u64().unwrap() > 30, "{report}");
+            assert!(report["marker_arrays"].as_u64().unwrap() > 30, "{report}");
+            let regions = tandem_shared::sim::workcell::Workcell::default().region.len();
+            let markers = report["last_markers"].as_array().unwrap();
+            assert_eq!(markers.len(), regions + 1, "{markers:?}");
+            let cube = |m: &Value| m[0] == "tandem/regions" && m[1] == 1 && m[3] == "base";
+            assert!(markers[..regions].iter().all(cube), "{markers:?}");
+            assert_eq!(markers[regions][0], "tandem/wrist");
             assert!(ros["received"]["joint_states"].as_u64().unwrap() > 1000, "{ros}");
             assert!(ros["wrench_to_command_us"]["samples"].as_u64().unwrap() > 100, "{ros}");
         },

@@ -33,6 +33,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
+from visualization_msgs.msg import Marker, MarkerArray
 
 UR_JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
 START_Q = [math.pi, -1.4, 1.6, -1.77, -1.57, 0.0]
@@ -54,6 +55,10 @@ class FakeUr(Node):
         ]
         self.create_subscription(Float64MultiArray, "/forward_velocity_controller/commands", self.on_command, 10)
         self.create_subscription(String, "/tandem/intentions", self.on_intentions, 10)
+        # Decoding them checks Tandem's Marker layout against Jazzy's own.
+        self.create_subscription(MarkerArray, "/tandem/markers", self.on_markers, 10)
+        self.marker_arrays = 0
+        self.last_markers = []
         self.commands = 0
         self.max_speed = 0.0
         self.last_command = None
@@ -93,6 +98,11 @@ class FakeUr(Node):
                 if frame.get("wrist") is not None:
                     w = frame["wrist"]
                     self.wrist_error.append(math.dist(w, self.wrist))
+
+    def on_markers(self, msg):
+        with self.lock:
+            self.marker_arrays += 1
+            self.last_markers = [(m.ns, m.type, m.action, m.header.frame_id) for m in msg.markers]
 
     def stamp(self, msg):
         now = time.time_ns()
@@ -234,6 +244,8 @@ def main():
                 "largest_command_gap_s": max(gaps) if gaps else None,
                 "max_speed": node.max_speed,
                 "intentions": node.intentions,
+                "marker_arrays": node.marker_arrays,
+                "last_markers": node.last_markers,
                 "modes": node.modes,
                 "wrist_error_m": sorted(node.wrist_error)[len(node.wrist_error) // 2] if node.wrist_error else None,
                 "zero_after_stop_s": (

@@ -136,6 +136,7 @@ pub struct ColorRgba {
 }
 
 /// `sensor_msgs/msg/CompressedImage` (a marker's texture; Iron and later).
+#[cfg(feature = "ros-jazzy")]
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct CompressedImage {
     pub header: Header,
@@ -144,6 +145,7 @@ pub struct CompressedImage {
 }
 
 /// `visualization_msgs/msg/UVCoordinate`.
+#[cfg(feature = "ros-jazzy")]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct UvCoordinate {
     pub u: f32,
@@ -151,6 +153,7 @@ pub struct UvCoordinate {
 }
 
 /// `visualization_msgs/msg/MeshFile`.
+#[cfg(feature = "ros-jazzy")]
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MeshFile {
     pub filename: String,
