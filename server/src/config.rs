@@ -96,14 +96,14 @@ pub fn load_topics(path: Option<&Path>) -> Result<crate::ros::Topics> {
 /// `[ros]` table is `tandem serve --ros`'s ([`load_ros_config`]).
 fn parse_cell(path: &Path) -> Result<Workcell> {
     let mut table: toml::Table = parse_toml(path)?;
-    table.remove("ros");
-    let cell: Workcell = if table.len() == parse_toml::<toml::Table>(path)?.len() {
+    let has_regions = table.contains_key("region");
+    let cell: Workcell = if table.remove("ros").is_none() {
         // No `[ros]` table: parse the text itself, for line and column in errors.
         parse_toml(path)?
     } else {
-        Workcell::deserialize(toml::Value::Table(table.clone())).map_err(|e| anyhow!("{}: {e}", path.display()))?
+        Workcell::deserialize(toml::Value::Table(table)).map_err(|e| anyhow!("{}: {e}", path.display()))?
     };
-    if !table.contains_key("region") {
+    if !has_regions {
         return Err(anyhow!("{}: no regions: the cell needs at least one [[region]] table", path.display()));
     }
     Ok(cell)

@@ -28,7 +28,6 @@ use nalgebra::Point3;
 use tandem_shared::itvt::{Event, Flow, Itvt, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ForceSample, JointState as JointFrame, StateFrame};
 use tandem_shared::replay::FlowInput;
-use tandem_shared::sim::camera::{CameraPoint, to_detection};
 use tandem_shared::sim::fusion::{Detection, WristFusion};
 use tandem_shared::sim::trial::TRACKING_PERIOD_S;
 use tandem_shared::sim::ur5e::{Joints, Ur5e};
@@ -37,7 +36,7 @@ use tandem_shared::{Observation, Thresholds};
 
 use crate::record::{Record, SessionWriter};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
-use crate::ros::{Topics, in_base_frame, ur_order};
+use crate::ros::{Topics, ur_order, wrist_detection};
 
 /// What an import did.
 #[derive(Debug)]
@@ -220,15 +219,7 @@ impl Run {
 
     /// A wrist point in the base frame, with its camera's covariance.
     fn detection(&self, t: f64, camera: usize, point: &PointStamped) -> Detection {
-        let config = &self.cell.camera[camera];
-        let p = Point3::new(point.point.x, point.point.y, point.point.z);
-        let seen = CameraPoint { camera, stamp: t, arrival: t, p_camera: p };
-        let mut detection = to_detection(&config.pose(), &config.covariance_camera(), &seen);
-        if let Some(p) = in_base_frame(&point.header.frame_id, p) {
-            // Already in a base frame: only the noise model is the camera's.
-            detection.position = p;
-        }
-        detection
+        wrist_detection(camera, &self.cell.camera[camera], point, t, t)
     }
 
     /// The 30 Hz tick: a tracking step on the fused wrist, and a frame.

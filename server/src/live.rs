@@ -123,12 +123,30 @@ impl LoopTiming {
         self.lateness_us[i].store(lateness.as_micros().min(u32::MAX as u128) as u32, Ordering::Relaxed);
     }
 
+    /// The median, 99th percentile and largest of the recent samples (µs),
+    /// and how many there are.
+    pub fn summary(&self) -> TimingSummary {
+        let mut recent = self.recent_us();
+        recent.sort_unstable();
+        let percentile = |p: f64| recent.get(((recent.len() as f64 - 1.0) * p).round() as usize).copied();
+        TimingSummary { count: recent.len(), p50: percentile(0.5), p99: percentile(0.99), max: recent.last().copied() }
+    }
+
     /// The last (up to) `TIMING_RING` latenesses, oldest first (µs).
     pub fn recent_us(&self) -> Vec<u32> {
         let n = self.next.load(Ordering::Relaxed);
         let count = n.min(TIMING_RING);
         (n - count..n).map(|i| self.lateness_us[i % TIMING_RING].load(Ordering::Relaxed)).collect()
     }
+}
+
+/// [`LoopTiming::summary`]: `None`s while there are no samples.
+#[derive(Debug, Clone, Copy)]
+pub struct TimingSummary {
+    pub count: usize,
+    pub p50: Option<u32>,
+    pub p99: Option<u32>,
+    pub max: Option<u32>,
 }
 
 /// What the control thread hands to the relay thread.

@@ -93,6 +93,7 @@ pub async fn operator_resumes(server: &Server) -> Client {
         assert!(start.elapsed() < Duration::from_secs(20), "never fresh: {reply}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    assert!(refusals > 0 || start.elapsed() < Duration::from_secs(20));
+    // The robot starts held: the first resume comes before the peer's data.
+    assert!(refusals > 0, "resume was never refused");
     operator
 }

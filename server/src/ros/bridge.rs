@@ -26,7 +26,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Result, anyhow};
 use crossbeam_queue::ArrayQueue;
-use nalgebra::{Point3, Vector3};
+use nalgebra::Vector3;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token, Waker};
 use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
 use ros2_client::qos::{History, QosProfile, WhenFull};
@@ -34,7 +34,7 @@ use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, P
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
 use tandem_shared::real_cell::Input;
-use tandem_shared::sim::camera::{CameraConfig, CameraPoint, to_detection};
+use tandem_shared::sim::camera::CameraConfig;
 use tandem_shared::sim::ur5e::Joints;
 use tandem_shared::sim::workcell::Workcell;
 
@@ -42,7 +42,7 @@ use super::msgs::{
     ColorRgba, Float64, Float64MultiArray, Header, JointState, Marker, MarkerArray, PointStamped, Pose, RosType,
     StringMessage, Time, WrenchStamped, Xyz,
 };
-use super::{BASE_FRAME, RosConfig, command_order, in_base_frame, ur_order};
+use super::{BASE_FRAME, RosConfig, command_order, in_base_frame, ur_order, wrist_detection};
 use crate::live::LoopTiming;
 
 /// One decoded message for the control thread.
@@ -98,9 +98,7 @@ impl BridgeStats {
     /// the reader: the difference of two snapshots over their interval.
     pub fn to_json(&self) -> serde_json::Value {
         let count = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        let mut latency = self.wrench_to_command.recent_us();
-        latency.sort_unstable();
-        let percentile = |p: f64| latency.get(((latency.len() as f64 - 1.0) * p).round() as usize).copied();
+        let latency = self.wrench_to_command.summary();
         serde_json::json!({
             "received": {
                 "joint_states": count(&self.joint_states),
@@ -117,10 +115,10 @@ impl BridgeStats {
             "inputs_lost": count(&self.inputs_lost),
             "publish_failures": count(&self.publish_failures),
             "wrench_to_command_us": {
-                "samples": latency.len(),
-                "p50": percentile(0.5),
-                "p99": percentile(0.99),
-                "max": latency.last(),
+                "samples": latency.count,
+                "p50": latency.p50,
+                "p99": latency.p99,
+                "max": latency.max,
             },
         })
     }
@@ -169,6 +167,7 @@ impl Bridge {
             stats: Arc::new(BridgeStats::default()),
             thread: None,
         };
+        let base = cell.in_base_frame();
         let mut io = NodeThread {
             _node: node,
             _context: context,
@@ -179,8 +178,8 @@ impl Bridge {
             outbox: bridge.outbox.clone(),
             stop: bridge.stop.clone(),
             stats: bridge.stats.clone(),
-            cameras: cell.in_base_frame().camera,
-            regions: cell.in_base_frame().region,
+            cameras: base.camera,
+            regions: base.region,
         };
         bridge.thread = Some(std::thread::Builder::new().name("tandem-ros".into()).spawn(move || io.run())?);
         tracing::info!(domain, interfaces = ?config.interfaces, control, "joined the ROS 2 graph as node tandem");
@@ -371,11 +370,9 @@ impl NodeThread {
             self.stats.wrenches.fetch_add(1, Ordering::Relaxed);
             let f = m.wrench.force;
             let force = Vector3::new(f.x, f.y, f.z);
-            let frame = m.header.frame_id.trim_start_matches('/');
-            let (force, in_base_frame) = match frame {
-                super::BASE_FRAME => (force, true),
-                super::BASE_LINK_FRAME => (Vector3::new(-force.x, -force.y, force.z), true),
-                _ => (force, false),
+            let (force, in_base_frame) = match in_base_frame(&m.header.frame_id, force) {
+                Some(in_base) => (in_base, true),
+                None => (force, false),
             };
             let input = Input::Wrench { arrival: self.now(), force, in_base_frame };
             self.deliver(input, Some(stamp_ns(&m.header.stamp)));
@@ -402,19 +399,13 @@ impl NodeThread {
 
     /// A camera's wrist point in the base frame, stamped in session time.
     fn detection(&self, camera: usize, m: &PointStamped) -> Result<Input> {
-        let p = Point3::new(m.point.x, m.point.y, m.point.z);
-        if !p.iter().all(|c| c.is_finite()) {
+        if ![m.point.x, m.point.y, m.point.z].iter().all(|c| c.is_finite()) {
             return Err(anyhow!("{:?} is not a point", m.point));
         }
         let arrival = self.now();
         let age_s = (now_ns() - stamp_ns(&m.header.stamp)) as f64 * 1e-9;
         let stamp = if (0.0..=MAX_POINT_AGE_S).contains(&age_s) { arrival - age_s } else { arrival };
-        let config = &self.cameras[camera];
-        let seen = CameraPoint { camera, stamp, arrival, p_camera: p };
-        let mut detection = to_detection(&config.pose(), &config.covariance_camera(), &seen);
-        if let Some(p) = in_base_frame(&m.header.frame_id, p) {
-            detection.position = p;
-        }
+        let detection = wrist_detection(camera, &self.cameras[camera], m, stamp, arrival);
         Ok(Input::Wrist { arrival, detection })
     }
 

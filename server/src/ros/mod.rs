@@ -11,7 +11,10 @@ pub mod plant;
 use std::net::IpAddr;
 
 use anyhow::{Result, anyhow};
+use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
+use tandem_shared::sim::camera::{CameraConfig, CameraPoint, to_detection};
+use tandem_shared::sim::fusion::Detection;
 use tandem_shared::sim::ur5e::Joints;
 
 /// The ROS 2 topics Tandem reads and writes (`[ros.topics]`).
@@ -189,12 +192,31 @@ pub const BASE_FRAME: &str = "base";
 /// about z from the controller's `base`.
 pub const BASE_LINK_FRAME: &str = "base_link";
 
-/// A point in a base frame (`base` or `base_link`) in Tandem's base frame;
-/// `None` for any other frame.
-pub fn in_base_frame(frame_id: &str, p: nalgebra::Point3<f64>) -> Option<nalgebra::Point3<f64>> {
+/// A point or vector given in a base frame (`base` or `base_link`), in
+/// Tandem's base frame; `None` for any other frame.
+pub fn in_base_frame(frame_id: &str, v: Vector3<f64>) -> Option<Vector3<f64>> {
     match frame_id.trim_start_matches('/') {
-        BASE_FRAME => Some(p),
-        BASE_LINK_FRAME => Some(nalgebra::Point3::new(-p.x, -p.y, p.z)),
+        BASE_FRAME => Some(v),
+        BASE_LINK_FRAME => Some(Vector3::new(-v.x, -v.y, v.z)),
         _ => None,
     }
+}
+
+/// A camera's wrist point as a detection in the base frame, with the
+/// camera's noise model: a point in a base frame is taken as it is, one in
+/// any other frame is placed by the camera's pose.
+pub fn wrist_detection(
+    camera: usize,
+    config: &CameraConfig,
+    m: &msgs::PointStamped,
+    stamp: f64,
+    arrival: f64,
+) -> Detection {
+    let p = Point3::new(m.point.x, m.point.y, m.point.z);
+    let seen = CameraPoint { camera, stamp, arrival, p_camera: p };
+    let mut detection = to_detection(&config.pose(), &config.covariance_camera(), &seen);
+    if let Some(v) = in_base_frame(&m.header.frame_id, p.coords) {
+        detection.position = Point3::from(v);
+    }
+    detection
 }

@@ -15,9 +15,7 @@ use crate::live::Command;
 
 pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
     let frame = state.live.latest();
-    let mut lateness = state.live.timing().recent_us();
-    lateness.sort_unstable();
-    let percentile = |p: f64| lateness.get(((lateness.len() as f64 - 1.0) * p).round() as usize).copied();
+    let lateness = state.live.timing().summary();
     Json(json!({
         "status": if frame.is_some() { "ok" } else { "starting" },
         "t": frame.as_ref().map(|f| f.t),
@@ -25,10 +23,10 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
         "uptime_s": state.started.elapsed().as_secs_f64(),
         // How late the last ~8 s of 500 Hz control periods started (µs).
         "control_lateness_us": {
-            "periods": lateness.len(),
-            "p50": percentile(0.5),
-            "p99": percentile(0.99),
-            "max": lateness.last(),
+            "periods": lateness.count,
+            "p50": lateness.p50,
+            "p99": lateness.p99,
+            "max": lateness.max,
         },
         // Messages the control thread's outbox lost (0 unless a relay stall).
         "outbox_lost": state.live.outbox_lost(),
