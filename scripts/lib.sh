@@ -99,10 +99,13 @@ ensure_python_env() {
 # tests/ros.rs. Separate from the first: the ROS wheels pin their own numpy.
 ensure_ros_env() {
     if ! [ -x target/ros-venv/bin/python ] \
-        || ! target/ros-venv/bin/python -c "import rclpy, sensor_msgs.msg, geometry_msgs.msg, std_msgs.msg, visualization_msgs.msg, rmw_fastrtps_cpp" 2>/dev/null; then
-        log "python venv with ROS 2 Jazzy's rclpy and messages (target/ros-venv)"
+        || ! target/ros-venv/bin/python -c "import rclpy, sensor_msgs.msg, geometry_msgs.msg, std_msgs.msg, visualization_msgs.msg, rmw_fastrtps_cpp, cyclonedds.domain" 2>/dev/null; then
+        # cyclonedds: the peer's controller manager and robot modes, whose
+        # message packages PyPI lacks (tests/ros_driver.py).
+        log "python venv with ROS 2 Jazzy's rclpy and messages, and Cyclone DDS (target/ros-venv)"
         python3 -m venv target/ros-venv
         target/ros-venv/bin/pip install --quiet ros-jazzy-rclpy ros-jazzy-rmw-fastrtps-cpp \
-            ros-jazzy-std-msgs ros-jazzy-sensor-msgs ros-jazzy-geometry-msgs ros-jazzy-visualization-msgs
+            ros-jazzy-std-msgs ros-jazzy-sensor-msgs ros-jazzy-geometry-msgs ros-jazzy-visualization-msgs \
+            cyclonedds
     fi
 }

@@ -14,8 +14,14 @@ ensure_wasm_target
 log "cargo fmt --check"
 cargo fmt --all --check
 
+# The tests inject faults (a panicking control step, a failed ROS node) into
+# a test build of the server: `fault-injection`, never in a build that
+# drives a robot. Clippy checks both builds.
+TEST_FEATURES=(--features tandem-server/fault-injection)
+
 log "cargo clippy --all-targets -- -D warnings"
-cargo clippy --workspace --exclude tandem-web --all-targets --locked -- -D warnings
+cargo clippy --workspace --exclude tandem-web --all-targets --locked "${TEST_FEATURES[@]}" -- -D warnings
+cargo clippy -p tandem-server --all-targets --locked -- -D warnings
 
 log "clippy of the UI for wasm32 ($WASM_TOOLCHAIN)"
 if [ "$WASM_TOOLCHAIN" = rustup ]; then
@@ -25,7 +31,12 @@ else
 fi
 
 log "cargo test --workspace (the UI is tested in Chromium: tests/browser.rs)"
-cargo test --workspace --exclude tandem-web --locked
+cargo test --workspace --exclude tandem-web --locked "${TEST_FEATURES[@]}"
+
+# The ROS 2 Humble build: its controller_manager_msgs and Marker layouts
+# differ from Jazzy's, and these tests write them field by field.
+log "the ROS 2 Humble build's message layouts"
+cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --locked ros::msgs
 
 log "same decisions natively and in wasm"
 bash scripts/wasm-determinism.sh

@@ -215,6 +215,30 @@ async fn the_page_says_when_the_server_is_gone_and_reconnects_when_it_returns() 
     browser.close().await.unwrap();
 }
 
+#[tokio::test]
+async fn the_page_greys_its_views_and_says_so_when_frames_stop() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    sim_time(&browser).await;
+    // SIGSTOP: the socket stays open, nothing arrives (a stalled server).
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(server.child.id() as i32, libc::SIGSTOP) }, 0);
+    let stopped = Instant::now();
+    let banner =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='stale']\")?.textContent", 5).await;
+    let shown_after = stopped.elapsed();
+    assert!(banner.as_str().unwrap().contains("No data for"), "{banner}");
+    assert!(shown_after < Duration::from_secs(1), "the banner took {shown_after:?}");
+    let greyed = browser.execute("return document.querySelector('main').classList.contains('stale')", vec![]).await;
+    assert_eq!(greyed.unwrap(), Value::Bool(true), "the views are greyed");
+    screenshot(&browser, "live-stale").await;
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(server.child.id() as i32, libc::SIGCONT) }, 0);
+    wait_for_script(&browser, "return !document.querySelector(\"[data-testid='stale']\")", 5).await;
+    browser.close().await.unwrap();
+}
+
 /// The session time the replay page shows.
 async fn replay_time(browser: &Client) -> f64 {
     let text = text_of(browser, "replay-time").await;

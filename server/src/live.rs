@@ -34,7 +34,7 @@ use tandem_shared::protocol::{
     DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
     ThresholdsPatch, Truth,
 };
-use tandem_shared::real_cell::SafetyEvent;
+use tandem_shared::real_cell::{SafetyEvent, Stream};
 use tandem_shared::replay::FlowInput;
 use tandem_shared::sim::controller::System;
 use tandem_shared::sim::human::Intent;
@@ -44,6 +44,7 @@ use tandem_shared::sim::world::World;
 use tokio::sync::{broadcast, oneshot};
 
 use crate::record::{Record, RecorderHandle};
+use crate::rtlog::{self, Level};
 
 /// What the live workcell is built from.
 #[derive(Debug, Clone)]
@@ -71,6 +72,19 @@ pub enum Command {
     Step(u32),
     /// Run at this multiple of real time.
     Speed(f64),
+    /// Test builds: a fault, to check that it holds the arm.
+    #[cfg(feature = "fault-injection")]
+    InjectFault(Fault),
+}
+
+/// The faults a test build can inject (`POST /api/faults/{kind}`).
+#[cfg(feature = "fault-injection")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// The next control step panics.
+    ControlPanic,
+    /// The ROS 2 node's thread fails.
+    NodeFailure,
 }
 
 /// What the control thread broadcasts besides state frames.
@@ -183,6 +197,14 @@ struct Outlets {
     frames: broadcast::Sender<u64>,
     timing: LoopTiming,
     stop: AtomicBool,
+    /// Set by the SIGTERM/SIGINT handler: hold the robot in the next period.
+    hold_now: Arc<AtomicBool>,
+    /// Why the control loop faulted (a panic in a step), once it has.
+    fault: ArcSwapOption<String>,
+    /// Whether the simulation is paused (no frames then, by design).
+    paused: AtomicBool,
+    /// Set when the relay has handed on the control thread's last message.
+    relayed: AtomicBool,
 }
 
 impl Outlets {
@@ -205,6 +227,14 @@ impl Outlets {
     /// has finished and the outbox is empty.
     /// Everything also goes to the session recorder, if there is one.
     async fn relay(self: Arc<Self>, bell: std::os::unix::net::UnixStream, recorder: Option<RecorderHandle>) {
+        /// Says the relay is done however it returns.
+        struct Done<'a>(&'a AtomicBool);
+        impl Drop for Done<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::SeqCst);
+            }
+        }
+        let _done = Done(&self.relayed);
         let Ok(bell) = tokio::net::UnixStream::from_std(bell) else {
             tracing::error!("the relay cannot watch its doorbell: no state reaches the clients");
             return;
@@ -286,6 +316,10 @@ impl Live {
             frames: broadcast::channel(4).0,
             timing: LoopTiming::new(),
             stop: AtomicBool::new(false),
+            hold_now: Arc::new(AtomicBool::new(false)),
+            fault: ArcSwapOption::empty(),
+            paused: AtomicBool::new(false),
+            relayed: AtomicBool::new(false),
         });
         let mut control = ControlLoop {
             outlets: outlets.clone(),
@@ -299,6 +333,10 @@ impl Live {
             next_frame_t: 0.0,
             wake,
             last_frame_at: Instant::now(),
+            held_for_signal: false,
+            faulted: None,
+            #[cfg(feature = "fault-injection")]
+            panic_next_step: false,
         };
         let relay = runtime.spawn(outlets.clone().relay(bell, recorder));
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {
@@ -342,6 +380,39 @@ impl Live {
             Ok(Ok(result)) => result,
             _ => Err(not_running()),
         }
+    }
+
+    /// A flag that holds the robot within a period of being set, without
+    /// the async runtime: for the SIGTERM/SIGINT handler.
+    pub fn hold_flag(&self) -> Arc<AtomicBool> {
+        self.outlets.hold_now.clone()
+    }
+
+    /// Why the control loop faulted, once it has (a step panicked): it then
+    /// only holds the robot.
+    pub fn fault(&self) -> Option<Arc<String>> {
+        self.outlets.fault.load_full()
+    }
+
+    /// After [`Live::stop`]: waits (up to `limit`) until the relay has handed
+    /// the control thread's last messages to the clients and the recorder,
+    /// so that stopping the recorder then loses none of them.
+    pub async fn relayed(&self, limit: Duration) {
+        let deadline = tokio::time::Instant::now() + limit;
+        while !self.outlets.relayed.load(Ordering::SeqCst) && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+
+    /// Whether the control thread still runs.
+    pub fn running(&self) -> bool {
+        !self.outlets.finished.load(Ordering::SeqCst)
+            && self.thread.lock().ok().is_some_and(|t| t.as_ref().is_some_and(|t| !t.is_finished()))
+    }
+
+    /// Whether the simulation is paused (it publishes no frames then).
+    pub fn paused(&self) -> bool {
+        self.outlets.paused.load(Ordering::Relaxed)
     }
 
     /// How late the control loop's recent periods started.
@@ -430,6 +501,15 @@ pub trait Plant: Send {
     fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError>;
     /// The calls into the decision flow since the last take.
     fn take_flow_inputs(&mut self) -> Vec<FlowInput>;
+    /// After a fault (a step panicked, so the plant's model may be broken):
+    /// hold the robot without stepping anything. Called every period from
+    /// then on.
+    fn fail_safe(&mut self);
+    /// Test builds: make the ROS 2 node's thread fail.
+    #[cfg(feature = "fault-injection")]
+    fn inject_node_failure(&mut self) -> Result<(), ProtocolError> {
+        Err(ProtocolError::new(ErrorCode::Unavailable, "this plant has no ROS 2 node"))
+    }
     /// Changes in the inputs' freshness since the last take.
     fn take_safety_events(&mut self) -> Vec<SafetyEvent> {
         Vec::new()
@@ -526,6 +606,10 @@ impl Plant for SimPlant {
         self.world.take_flow_inputs()
     }
 
+    fn fail_safe(&mut self) {
+        self.world.set_estop(true);
+    }
+
     fn frame(&mut self) -> StateFrame {
         let world = &self.world;
         let state = world.state();
@@ -582,6 +666,12 @@ struct ControlLoop {
     wake: WakeLatency,
     /// When the last frame went out (wall time).
     last_frame_at: Instant,
+    /// The stop signal's hold has been applied.
+    held_for_signal: bool,
+    /// Why a step panicked: from then on the loop only holds the robot.
+    faulted: Option<String>,
+    #[cfg(feature = "fault-injection")]
+    panic_next_step: bool,
 }
 
 /// The most simulated time the loop catches up on after a stall.
@@ -596,15 +686,32 @@ impl ControlLoop {
         let mut deadline = Instant::now();
         loop {
             if self.outlets.stop.load(Ordering::SeqCst) {
-                // Zero velocity before leaving.
-                let _ = self.plant.set_estop(true);
-                self.step();
-                self.publish_frame();
+                // Held before leaving (after a fault, the hold alone).
+                if self.faulted.is_some() {
+                    self.fail_safe();
+                } else {
+                    let _ = self.plant.set_estop(true);
+                    let last = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        self.step();
+                        self.publish_frame();
+                    }));
+                    if last.is_err() {
+                        self.fail_safe();
+                    }
+                }
                 self.outlets.finished.store(true, Ordering::SeqCst);
                 self.outlets.ring();
                 return;
             }
             self.serve_requests();
+            self.hold_for_signal();
+            if self.faulted.is_some() {
+                self.fail_safe();
+                deadline += Duration::from_secs_f64(CONTROL_PERIOD_S);
+                wait_until(deadline);
+                deadline = deadline.max(Instant::now());
+                continue;
+            }
             let running = !self.paused || self.pending_steps > 0;
             if !running {
                 std::thread::sleep(Duration::from_millis(1));
@@ -612,7 +719,13 @@ impl ControlLoop {
                 continue;
             }
             self.pending_steps = self.pending_steps.saturating_sub(1);
-            self.step();
+            // A panic in a step must hold the robot, not kill the thread
+            // and leave the arm on its last command.
+            let stepped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step()));
+            if let Err(panic) = stepped {
+                self.on_panic(&*panic);
+                continue;
+            }
             if self.plant.trial_over() {
                 // The human has finished: the next trial starts.
                 self.flush_flow_inputs();
@@ -621,7 +734,7 @@ impl ControlLoop {
                         self.trial += 1;
                         self.next_frame_t = 0.0;
                     }
-                    Err(e) => tracing::error!("cannot start trial {}: {e}", self.trial + 1),
+                    Err(e) => rtlog::log(Level::Error, format!("cannot start trial {}: {e}", self.trial + 1)),
                 }
             }
             if !self.paused {
@@ -642,7 +755,56 @@ impl ControlLoop {
         }
     }
 
+    /// A step panicked: hold the robot, say why (the clients, `/api/health`,
+    /// the log), and from now on only hold.
+    fn on_panic(&mut self, panic: &(dyn std::any::Any + Send)) {
+        let reason = format!("a control step panicked: {}", rtlog::panic_message(panic));
+        rtlog::log(Level::Error, format!("{reason}; the robot is held, and stays held until Tandem restarts"));
+        self.outlets.fault.store(Some(Arc::new(reason.clone())));
+        self.faulted = Some(reason.clone());
+        self.fail_safe();
+        let event = SafetyEvent {
+            t: self.plant.t(),
+            stream: Stream::ControlLoop,
+            fresh: false,
+            silent_s: None,
+            detail: Some(reason),
+        };
+        self.outlets.emit(Outgoing::Published(Published::Safety(event)));
+    }
+
+    /// The hold after a fault; a plant that panics even here is left to the
+    /// ROS node's watchdog, which holds the arm when commands stop.
+    fn fail_safe(&mut self) {
+        let plant = &mut self.plant;
+        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| plant.fail_safe())).is_err() {
+            rtlog::log(Level::Error, "the plant's hold panicked too".into());
+        }
+    }
+
+    /// A stop signal arrived: hold the robot now, before the server drains
+    /// its connections.
+    fn hold_for_signal(&mut self) {
+        if self.held_for_signal || !self.outlets.hold_now.load(Ordering::SeqCst) {
+            return;
+        }
+        self.held_for_signal = true;
+        let _ = self.plant.set_estop(true);
+        let event = SafetyEvent {
+            t: self.plant.t(),
+            stream: Stream::Shutdown,
+            fresh: false,
+            silent_s: None,
+            detail: Some("Tandem is stopping (SIGTERM or Ctrl-C)".into()),
+        };
+        self.outlets.emit(Outgoing::Published(Published::Safety(event)));
+    }
+
     fn step(&mut self) {
+        #[cfg(feature = "fault-injection")]
+        if std::mem::take(&mut self.panic_next_step) {
+            panic!("an injected fault (test build)");
+        }
         let events = self.plant.step();
         for event in self.plant.take_safety_events() {
             self.outlets.emit(Outgoing::Published(Published::Safety(event)));
@@ -677,6 +839,13 @@ impl ControlLoop {
     }
 
     fn apply(&mut self, command: Command) -> Result<(), ProtocolError> {
+        if let Some(fault) = &self.faulted {
+            // Only holding is left; everything else would step a broken model.
+            return match command {
+                Command::Estop => Ok(()),
+                _ => Err(ProtocolError::new(ErrorCode::Unavailable, format!("{fault}: restart Tandem"))),
+            };
+        }
         let sim_only = matches!(command, Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_));
         if sim_only && !self.plant.simulated() {
             return Err(ProtocolError::new(ErrorCode::Unavailable, "sim_control needs the simulated workcell"));
@@ -718,7 +887,12 @@ impl ControlLoop {
                 }
                 self.speed = factor;
             }
+            #[cfg(feature = "fault-injection")]
+            Command::InjectFault(Fault::ControlPanic) => self.panic_next_step = true,
+            #[cfg(feature = "fault-injection")]
+            Command::InjectFault(Fault::NodeFailure) => self.plant.inject_node_failure()?,
         }
+        self.outlets.paused.store(self.paused, Ordering::Relaxed);
         Ok(())
     }
 
@@ -755,10 +929,11 @@ fn raise_to_real_time() {
     let priority = ThreadPriority::Crossplatform(CONTROL_PRIORITY.try_into().expect("a valid priority"));
     let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
     match set_thread_priority_and_policy(thread_native_id(), priority, policy) {
-        Ok(()) => tracing::debug!("control loop runs at SCHED_FIFO priority {CONTROL_PRIORITY}"),
-        Err(e) => {
-            tracing::warn!("control loop runs at normal priority ({e:?}): grant CAP_SYS_NICE for steadier periods")
-        }
+        Ok(()) => rtlog::log(Level::Info, format!("control loop runs at SCHED_FIFO priority {CONTROL_PRIORITY}")),
+        Err(e) => rtlog::log(
+            Level::Warn,
+            format!("control loop runs at normal priority ({e:?}): grant CAP_SYS_NICE for steadier periods"),
+        ),
     }
 }
 

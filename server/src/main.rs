@@ -18,6 +18,8 @@ mod record;
 #[cfg(not(target_arch = "wasm32"))]
 mod ros;
 #[cfg(not(target_arch = "wasm32"))]
+mod rtlog;
+#[cfg(not(target_arch = "wasm32"))]
 mod serve;
 
 use std::io::{BufWriter, Write};
@@ -66,8 +68,10 @@ fn main() -> ExitCode {
         Command::Replay(args) => commands::replay::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
-            init_logging();
-            serve::run(args)
+            let _flush_at_exit = init_logging();
+            let result = serve::run(args);
+            rtlog::drain();
+            result
         }
     }
     .and_then(|()| Ok(out.flush()?));
@@ -82,13 +86,24 @@ fn main() -> ExitCode {
     }
 }
 
-/// Logs to stderr; `RUST_LOG` sets the level (default `info`).
+/// Logs to stderr through a worker thread (a blocked stderr drops lines,
+/// it never blocks the thread that logs), and starts the real-time
+/// threads' lock-free log ([`rtlog`]). `RUST_LOG` sets the level (default
+/// `info`). The guard flushes what is left at exit.
 #[cfg(not(target_arch = "wasm32"))]
-fn init_logging() {
+fn init_logging() -> tracing_appender::non_blocking::WorkerGuard {
     // RustDDS logs every discovery step at info: only its warnings by default.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,rustdds=error,ros2_client=warn".into());
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(true)
+        .buffered_lines_limit(4096)
+        .thread_name("tandem-stderr")
+        .finish(std::io::stderr());
+    rtlog::watch_stderr_losses(writer.error_counter());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(writer).init();
+    rtlog::start();
+    guard
 }
 
 fn is_broken_pipe(error: &anyhow::Error) -> bool {

@@ -323,9 +323,15 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
             object(
                 "tandem.Safety",
                 json!({
-            "t": t, "stream": { "type": "string", "enum": ["joint_states", "wrench", "wrist"] },
-            "fresh": { "type": "boolean", "description": "false: the stream went stale and the robot is held" },
-            "silent_s": { "type": "number", "description": "time since the stream's last message (s)" } }),
+            "t": t,
+            "stream": {
+                "type": "string",
+                "enum": tandem_shared::real_cell::Stream::ALL.map(|s| s.name()),
+                "description": "what holds the robot: an input stream, the robot's state, or Tandem's own",
+            },
+            "fresh": { "type": "boolean", "description": "false: this holds the robot now; true: it has cleared" },
+            "silent_s": { "type": "number", "description": "time since the stream's last message (s)" },
+            "detail": { "type": "string", "description": "what is wrong, for a cause that is not a silence" } }),
             ),
         ),
         (

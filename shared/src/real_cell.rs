@@ -29,6 +29,35 @@
 //!   `tool0`), rotated into the base frame by the measured pose.
 //! - **Speed scaling** is the driver's, as a fraction (0-1): it scales the
 //!   velocity limit, so it scales every command and the limit still holds.
+//!   It is a required stream like the others (limit 500 ms; the driver's
+//!   broadcaster publishes at 100 Hz): no resume before it has been heard.
+//! - **The robot's own state.** The driver's `robot_program_running`,
+//!   robot mode and safety mode hold the robot unless the External Control
+//!   program runs, the robot mode is RUNNING and the safety mode is NORMAL
+//!   or REDUCED. Never heard counts as not. When such a cause clears, the
+//!   hold stays until an operator resumes (driver issue #1084: a robot must
+//!   not rush back after a protective stop). So does a failed controller
+//!   check and a fault of Tandem's own ([`RealCell::fault`]), which never
+//!   clears.
+//! - **Position streaming** ([`CommandInterface::Position`], the default).
+//!   The control law is the paper's: joint velocities after the velocity
+//!   limit. What goes to the arm is a joint position target, the commanded
+//!   velocity integrated over each period, so that an arm whose commands
+//!   stop holds its last target instead of moving on at its last velocity
+//!   (ros2_controllers' ForwardCommandController has no timeout). The
+//!   target is anchored to the measured position when a hold begins and
+//!   when the robot resumes (so a resume starts from where the arm is,
+//!   never from where it was), stays at that anchor while held (re-anchored
+//!   each period it would chase the arm's delayed position) unless the arm
+//!   is moved more than [`HOLD_REANCHOR_RAD`] from it, keeps its place
+//!   while the joint states are stale (never back to a stale
+//!   measurement), never
+//!   leads the measured position by more than the limit allows in two
+//!   periods ([`TARGET_LEAD_PERIODS`]), and stays inside the joint limits.
+//! - **Inputs are checked** ([`Input::check`]): non-finite values, joint
+//!   positions outside the limits, joint speeds the arm cannot reach and
+//!   forces beyond the sensor's range are dropped, so a stream with only
+//!   bad data goes stale and holds the robot.
 //!
 //! [`World`]: crate::sim::world::World
 
@@ -41,7 +70,7 @@ use crate::replay::FlowInput;
 use crate::sim::controller::{ControlInput, Controller};
 use crate::sim::fusion::{Detection, WristFusion};
 use crate::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use crate::sim::ur5e::Joints;
+use crate::sim::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
 use crate::sim::workcell::{RobotConfig, Workcell};
 use crate::thresholds::{ThresholdError, Thresholds};
 use crate::tracker::Observation;
@@ -52,69 +81,231 @@ pub const JOINT_STATES_STALE_S: f64 = 0.1;
 pub const WRENCH_STALE_S: f64 = 0.1;
 /// A wrist track older than this holds the robot (s).
 pub const WRIST_STALE_S: f64 = 0.3;
+/// Speed scaling older than this holds the robot (s): the driver's
+/// broadcaster publishes it at 100 Hz.
+pub const SPEED_SCALING_STALE_S: f64 = 0.5;
 
-/// The input streams whose freshness the robot's motion depends on.
+/// A controller check older than this holds the robot (s): the node checks
+/// four times a second, so a resume never rests on an older check.
+pub const CONTROLLER_CHECK_STALE_S: f64 = 1.0;
+
+/// While held, an arm further than this from the hold's target (any joint)
+/// has been moved by something else: the target moves to it, rather than
+/// pull it back (rad; about 5 mm at the tool).
+pub const HOLD_REANCHOR_RAD: f64 = 0.01;
+
+/// How far the position target may lead the measured position, in control
+/// periods at the velocity limit in force.
+pub const TARGET_LEAD_PERIODS: f64 = 2.0;
+
+/// The force-torque sensor's range, each axis (N): the UR5e datasheet's
+/// 50 N. A reading beyond it is saturated or broken, so it is dropped.
+pub const FORCE_RANGE_N: f64 = 50.0;
+
+/// A measured joint speed beyond this is impossible (rad/s): a quarter over
+/// the UR5e's 180 °/s, for the measurement's noise.
+pub const MAX_MEASURED_SPEED_RAD_S: f64 = 1.25 * MAX_JOINT_SPEED_RAD_S;
+
+/// A wrist further than this from the robot's base is no wrist (m).
+pub const MAX_WRIST_DISTANCE_M: f64 = 5.0;
+
+/// How Tandem's commands reach the arm (`[ros] command_interface`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CommandInterface {
+    /// Joint position targets (the driver's `forward_position_controller`):
+    /// a lost command stream leaves the arm at its last target.
+    #[default]
+    Position,
+    /// Joint velocities (`forward_velocity_controller`): a lost command
+    /// stream leaves the arm moving at its last velocity. Only on request.
+    Velocity,
+}
+
+impl CommandInterface {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CommandInterface::Position => "position",
+            CommandInterface::Velocity => "velocity",
+        }
+    }
+}
+
+/// One period's command to the arm, in Tandem's joint order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JointCommand {
+    /// A joint position target (rad).
+    Position(Joints),
+    /// Joint velocities (rad/s).
+    Velocity(Joints),
+}
+
+/// What a safety message is about: an input stream whose freshness the
+/// robot's motion depends on, the robot's own state, or Tandem's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stream {
     JointStates,
     Wrench,
     Wrist,
+    SpeedScaling,
+    /// The driver's `robot_program_running` (the External Control program).
+    RobotProgram,
+    /// The driver's robot mode (RUNNING to move).
+    RobotMode,
+    /// The driver's safety mode (NORMAL or REDUCED to move).
+    SafetyMode,
+    /// The command controller's check (`list_controllers`, its subscriber).
+    Controller,
+    /// Tandem's control loop (a panic in a control step).
+    ControlLoop,
+    /// Tandem's ROS 2 node (its thread failed).
+    RosNode,
+    /// Tandem is stopping (SIGTERM, Ctrl-C).
+    Shutdown,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 3] = [Stream::JointStates, Stream::Wrench, Stream::Wrist];
+    /// The streams that go stale when silent, in the order resume checks them.
+    pub const FRESHNESS: [Stream; 4] = [Stream::JointStates, Stream::Wrench, Stream::Wrist, Stream::SpeedScaling];
+    /// Every cause a [`RealCell`] holds for, in the order resume checks them.
+    pub const CELL: [Stream; 10] = [
+        Stream::ControlLoop,
+        Stream::RosNode,
+        Stream::JointStates,
+        Stream::Wrench,
+        Stream::Wrist,
+        Stream::SpeedScaling,
+        Stream::RobotProgram,
+        Stream::RobotMode,
+        Stream::SafetyMode,
+        Stream::Controller,
+    ];
+    /// Every variant: the cell's causes, and the stop signal.
+    pub const ALL: [Stream; 11] = {
+        let mut all = [Stream::Shutdown; 11];
+        let mut i = 0;
+        while i < Stream::CELL.len() {
+            all[i] = Stream::CELL[i];
+            i += 1;
+        }
+        all
+    };
 
-    /// How long the stream may stay silent (s).
-    pub fn limit_s(self) -> f64 {
+    /// How long the stream may stay silent (s); `None` for the driver's
+    /// state (published on change) and Tandem's own causes.
+    pub fn limit_s(self) -> Option<f64> {
         match self {
-            Stream::JointStates => JOINT_STATES_STALE_S,
-            Stream::Wrench => WRENCH_STALE_S,
-            Stream::Wrist => WRIST_STALE_S,
+            Stream::JointStates => Some(JOINT_STATES_STALE_S),
+            Stream::Wrench => Some(WRENCH_STALE_S),
+            Stream::Wrist => Some(WRIST_STALE_S),
+            Stream::SpeedScaling => Some(SPEED_SCALING_STALE_S),
+            _ => None,
         }
     }
 
+    /// The serde tag.
     pub fn name(self) -> &'static str {
         match self {
             Stream::JointStates => "joint_states",
             Stream::Wrench => "wrench",
             Stream::Wrist => "wrist",
+            Stream::SpeedScaling => "speed_scaling",
+            Stream::RobotProgram => "robot_program",
+            Stream::RobotMode => "robot_mode",
+            Stream::SafetyMode => "safety_mode",
+            Stream::Controller => "controller",
+            Stream::ControlLoop => "control_loop",
+            Stream::RosNode => "ros_node",
+            Stream::Shutdown => "shutdown",
         }
+    }
+
+    fn index(self) -> usize {
+        Stream::CELL.iter().position(|s| *s == self).expect("a stream the cell holds for")
     }
 }
 
-/// A change in an input stream's freshness.
+/// The UR robot modes (`ur_dashboard_msgs/msg/RobotMode`) by name.
+pub fn robot_mode_name(mode: i8) -> &'static str {
+    match mode {
+        -1 => "NO_CONTROLLER",
+        0 => "DISCONNECTED",
+        1 => "CONFIRM_SAFETY",
+        2 => "BOOTING",
+        3 => "POWER_OFF",
+        4 => "POWER_ON",
+        5 => "IDLE",
+        6 => "BACKDRIVE",
+        7 => "RUNNING",
+        8 => "UPDATING_FIRMWARE",
+        _ => "unknown",
+    }
+}
+
+/// `ur_dashboard_msgs/msg/RobotMode.RUNNING`.
+pub const ROBOT_MODE_RUNNING: i8 = 7;
+
+/// The UR safety modes (`ur_dashboard_msgs/msg/SafetyMode`) by name.
+pub fn safety_mode_name(mode: u8) -> &'static str {
+    match mode {
+        1 => "NORMAL",
+        2 => "REDUCED",
+        3 => "PROTECTIVE_STOP",
+        4 => "RECOVERY",
+        5 => "SAFEGUARD_STOP",
+        6 => "SYSTEM_EMERGENCY_STOP",
+        7 => "ROBOT_EMERGENCY_STOP",
+        8 => "VIOLATION",
+        9 => "FAULT",
+        10 => "VALIDATE_JOINT_ID",
+        11 => "UNDEFINED_SAFETY_MODE",
+        12 => "AUTOMATIC_MODE_SAFEGUARD_STOP",
+        13 => "SYSTEM_THREE_POSITION_ENABLING_STOP",
+        _ => "unknown",
+    }
+}
+
+/// `ur_dashboard_msgs/msg/SafetyMode.NORMAL` and `REDUCED`: the modes the
+/// robot may move in.
+pub const SAFETY_MODES_THAT_MOVE: [u8; 2] = [1, 2];
+
+/// A change in what holds the robot: an input stream went stale or came
+/// back, the robot's state stopped or allowed motion, Tandem faulted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SafetyEvent {
     /// Session time (s).
     pub t: f64,
     pub stream: Stream,
-    /// `false`: the stream went stale and the robot is held.
+    /// `false`: this holds the robot now. `true`: it has cleared (the hold
+    /// stays until the operator resumes).
     pub fresh: bool,
     /// Time since the stream's last message, when it went stale (s); `None`
-    /// if it never sent one.
+    /// if it never sent one, or for a cause that is not a stream's silence.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub silent_s: Option<f64>,
+    /// What is wrong, for a cause that is not a stream's silence.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
 }
 
 impl SafetyEvent {
     /// One sentence for people.
     pub fn describe(&self) -> String {
         let name = self.stream.name();
-        match (self.fresh, self.silent_s) {
-            (true, _) => format!("{name} is back; the robot stays held until the operator resumes"),
-            (false, Some(s)) => format!(
-                "no {name} for {:.0} ms (limit {:.0} ms): the robot is held",
-                s * 1e3,
-                self.stream.limit_s() * 1e3
-            ),
-            (false, None) => format!("no {name} yet: the robot is held"),
+        match (self.fresh, self.silent_s, &self.detail, self.stream.limit_s()) {
+            (true, ..) => format!("{name} is fine again; the robot stays held until the operator resumes"),
+            (false, _, Some(detail), _) => format!("{detail}: the robot is held"),
+            (false, Some(s), None, Some(limit)) => {
+                format!("no {name} for {:.0} ms (limit {:.0} ms): the robot is held", s * 1e3, limit * 1e3)
+            }
+            (false, ..) => format!("no {name} yet: the robot is held"),
         }
     }
 }
 
 /// One message from the robot or the cameras, with its arrival time.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Input {
     /// Joint positions and velocities in Tandem's joint order (rad, rad/s).
     Joints { arrival: f64, q: Joints, qd: Joints },
@@ -124,6 +315,24 @@ pub enum Input {
     SpeedScaling { arrival: f64, fraction: f64 },
     /// A camera's wrist detection, in the base frame.
     Wrist { arrival: f64, detection: Detection },
+    /// The driver's `robot_program_running`.
+    ProgramRunning { arrival: f64, running: bool },
+    /// The driver's robot mode (`ur_dashboard_msgs/msg/RobotMode`).
+    RobotMode { arrival: f64, mode: i8 },
+    /// The driver's safety mode (`ur_dashboard_msgs/msg/SafetyMode`).
+    SafetyMode { arrival: f64, mode: u8 },
+    /// A check of the command controller: `None` when it is active and
+    /// hears Tandem, else what is wrong.
+    Controller { arrival: f64, problem: Option<String> },
+}
+
+/// Why an input was dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{what}: {value} is {problem}")]
+pub struct InputError {
+    pub what: &'static str,
+    pub value: String,
+    pub problem: &'static str,
 }
 
 impl Input {
@@ -132,16 +341,87 @@ impl Input {
             Input::Joints { arrival, .. }
             | Input::Wrench { arrival, .. }
             | Input::SpeedScaling { arrival, .. }
-            | Input::Wrist { arrival, .. } => arrival,
+            | Input::Wrist { arrival, .. }
+            | Input::ProgramRunning { arrival, .. }
+            | Input::RobotMode { arrival, .. }
+            | Input::SafetyMode { arrival, .. }
+            | Input::Controller { arrival, .. } => arrival,
+        }
+    }
+
+    /// The stream the input belongs to.
+    pub fn stream(&self) -> Stream {
+        match self {
+            Input::Joints { .. } => Stream::JointStates,
+            Input::Wrench { .. } => Stream::Wrench,
+            Input::SpeedScaling { .. } => Stream::SpeedScaling,
+            Input::Wrist { .. } => Stream::Wrist,
+            Input::ProgramRunning { .. } => Stream::RobotProgram,
+            Input::RobotMode { .. } => Stream::RobotMode,
+            Input::SafetyMode { .. } => Stream::SafetyMode,
+            Input::Controller { .. } => Stream::Controller,
+        }
+    }
+
+    /// Whether the input can be true: finite, joints inside their limits at
+    /// speeds the arm can reach, forces inside the sensor's range, a wrist
+    /// within reach of the cell, speed scaling a fraction.
+    pub fn check(&self) -> Result<(), InputError> {
+        let bad = |what, value: String, problem| Err(InputError { what, value, problem });
+        match self {
+            Input::Joints { q, qd, .. } => {
+                if !q.iter().chain(qd.iter()).all(|v| v.is_finite()) {
+                    return bad("joint state", format!("{:?}", (q.as_slice(), qd.as_slice())), "not finite");
+                }
+                for (i, (lo, hi)) in JOINT_LIMITS_RAD.iter().enumerate() {
+                    if !(lo - 1e-6..=hi + 1e-6).contains(&q[i]) {
+                        return bad("joint state", format!("joint {i} at {} rad", q[i]), "outside its limits");
+                    }
+                }
+                if qd.amax() > MAX_MEASURED_SPEED_RAD_S {
+                    return bad("joint state", format!("{} rad/s", qd.amax()), "faster than the arm can turn");
+                }
+                Ok(())
+            }
+            Input::Wrench { force, .. } => {
+                if !force.iter().all(|v| v.is_finite()) {
+                    return bad("wrench", format!("{:?}", force.as_slice()), "not finite");
+                }
+                if force.amax() > FORCE_RANGE_N {
+                    return bad("wrench", format!("{} N", force.amax()), "beyond the sensor's 50 N range");
+                }
+                Ok(())
+            }
+            Input::SpeedScaling { fraction, .. } => {
+                if !(fraction.is_finite() && (0.0..=1.0 + 1e-9).contains(fraction)) {
+                    return bad("speed scaling", format!("{fraction}"), "not a fraction (0-1)");
+                }
+                Ok(())
+            }
+            Input::Wrist { detection, .. } => {
+                let p = detection.position;
+                if !(p.coords.iter().all(|v| v.is_finite()) && detection.stamp.is_finite()) {
+                    return bad("wrist point", format!("{p:?}"), "not finite");
+                }
+                if p.coords.norm() > MAX_WRIST_DISTANCE_M {
+                    return bad("wrist point", format!("{} m from the base", p.coords.norm()), "out of the cell");
+                }
+                Ok(())
+            }
+            Input::ProgramRunning { .. }
+            | Input::RobotMode { .. }
+            | Input::SafetyMode { .. }
+            | Input::Controller { .. } => Ok(()),
         }
     }
 }
 
-/// Why a resume was refused.
+/// Why a resume was refused: the first cause that holds the robot.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("cannot resume: {} is stale (limit {:.0} ms)", stream.name(), stream.limit_s() * 1e3)]
-pub struct StaleError {
+#[error("cannot resume: {reason}")]
+pub struct ResumeError {
     pub stream: Stream,
+    pub reason: String,
 }
 
 /// Why a cell could not be built.
@@ -155,6 +435,7 @@ pub struct RealCell {
     regions: Vec<Region>,
     config: ItvtConfig,
     robot: RobotConfig,
+    interface: CommandInterface,
     itvt: Itvt,
     controller: Controller,
     fusion: WristFusion,
@@ -165,33 +446,46 @@ pub struct RealCell {
     qd: Joints,
     force: Vector3<f64>,
     speed_scaling: f64,
-    /// The last arrival of each stream (`Stream::ALL` order).
-    last_arrival: [Option<f64>; 3],
-    stale: [bool; 3],
-    /// The first step reports every stream that never sent.
+    /// The last arrival of each stream (`Stream::FRESHNESS` order).
+    last_arrival: [Option<f64>; 4],
+    program_running: Option<bool>,
+    robot_mode: Option<i8>,
+    safety_mode: Option<u8>,
+    /// The last controller check: when, and what was wrong; `None` when
+    /// the cell does not check (nothing is commanded).
+    controller_check: Option<(Option<f64>, Option<String>)>,
+    /// What holds the robot now, per cause (`Stream::CELL` order).
+    causes: [Option<String>; 10],
+    /// The first step reports every cause that holds.
     started: bool,
     held: bool,
     fused_wrist: Option<(f64, Point3<f64>)>,
     next_track_t: f64,
     detections: Vec<Detection>,
-    command: Joints,
+    /// The controller's output of the last step, zero while held (rad/s).
+    velocity: Joints,
+    /// The position target (rad), once the joints are known.
+    target: Option<Joints>,
     events: Vec<Event>,
     safety: Vec<SafetyEvent>,
     flow_log: Vec<FlowInput>,
 }
 
 impl RealCell {
-    /// A cell at time 0, held, with no data yet.
-    pub fn new(cell: &Workcell, config: ItvtConfig) -> Result<Self, CellError> {
+    /// A cell at time 0, held, with no data yet, that commands through
+    /// `interface`. Call [`RealCell::check_controller`] when it commands a
+    /// controller.
+    pub fn new(cell: &Workcell, config: ItvtConfig, interface: CommandInterface) -> Result<Self, CellError> {
         cell.validate().map_err(|e| CellError(e.0))?;
         let cell = cell.in_base_frame();
         let itvt = Itvt::new(config.clone()).map_err(|e| CellError(e.to_string()))?;
         let controller = new_controller(&cell.robot, &cell.region);
         let part_top_z = cell.region.iter().find(|r| r.is_task()).map_or(0.0, |r| r.center.z);
-        Ok(RealCell {
+        let mut real = RealCell {
             regions: cell.region.clone(),
             flow_log: vec![FlowInput::Start { config: config.clone() }],
             robot: cell.robot,
+            interface,
             config,
             itvt,
             controller,
@@ -203,40 +497,76 @@ impl RealCell {
             qd: Joints::zeros(),
             force: Vector3::zeros(),
             speed_scaling: 1.0,
-            last_arrival: [None; 3],
-            stale: [true; 3],
+            last_arrival: [None; 4],
+            program_running: None,
+            robot_mode: None,
+            safety_mode: None,
+            controller_check: None,
+            causes: Default::default(),
             started: false,
             held: true,
             fused_wrist: None,
             next_track_t: 0.0,
             detections: Vec::new(),
-            command: Joints::zeros(),
+            velocity: Joints::zeros(),
+            target: None,
             events: Vec::new(),
             safety: Vec::new(),
-        })
+        };
+        // Every cause starts as it is without data: the first step reports
+        // those that still hold, and those that data cleared before it.
+        for (i, stream) in Stream::CELL.into_iter().enumerate() {
+            real.causes[i] = real.problem(stream).0;
+        }
+        Ok(real)
     }
 
-    /// Takes one message. It counts from the next step.
+    /// Takes one message. It counts from the next step. An input that
+    /// fails [`Input::check`] is dropped (the cell trusts no caller).
     pub fn push(&mut self, input: Input) {
+        if input.check().is_err() {
+            return;
+        }
         let arrival = input.arrival();
+        let fresh = |cell: &mut Self, stream: Stream| {
+            let i = Stream::FRESHNESS.iter().position(|s| *s == stream).expect("a freshness stream");
+            cell.last_arrival[i] = Some(arrival);
+        };
         match input {
             Input::Joints { q, qd, .. } => {
                 self.q = Some(q);
                 self.qd = qd;
-                self.last_arrival[0] = Some(arrival);
+                fresh(self, Stream::JointStates);
             }
             Input::Wrench { force, in_base_frame, .. } => {
                 self.force = if in_base_frame { force } else { self.flange_to_base(force) };
-                self.last_arrival[1] = Some(arrival);
+                fresh(self, Stream::Wrench);
                 self.observe_force();
             }
-            Input::SpeedScaling { fraction, .. } => self.speed_scaling = fraction.clamp(0.0, 1.0),
+            Input::SpeedScaling { fraction, .. } => {
+                self.speed_scaling = fraction.clamp(0.0, 1.0);
+                fresh(self, Stream::SpeedScaling);
+            }
             Input::Wrist { detection, .. } => {
-                self.last_arrival[2] = Some(arrival);
+                fresh(self, Stream::Wrist);
                 self.detections.push(detection);
                 self.fusion.add(detection);
             }
+            Input::ProgramRunning { running, .. } => self.program_running = Some(running),
+            Input::RobotMode { mode, .. } => self.robot_mode = Some(mode),
+            Input::SafetyMode { mode, .. } => self.safety_mode = Some(mode),
+            Input::Controller { problem, .. } => {
+                if self.controller_check.is_some() {
+                    self.controller_check = Some((Some(arrival), problem));
+                }
+            }
         }
+    }
+
+    /// From now on the robot moves only while a controller check younger
+    /// than [`CONTROLLER_CHECK_STALE_S`] found nothing wrong.
+    pub fn check_controller(&mut self) {
+        self.controller_check.get_or_insert((None, None));
     }
 
     /// One control period at session time `t` (s, not earlier than the last
@@ -244,7 +574,7 @@ impl RealCell {
     /// the flow's events of this period; the command is [`RealCell::command`].
     pub fn step(&mut self, t: f64) -> Vec<Event> {
         self.t = t.max(self.t);
-        self.check_freshness();
+        self.check_causes();
         if self.t + 1e-12 >= self.next_track_t {
             // After a stall the tick comes once, not once per missed period.
             self.next_track_t = (self.next_track_t + TRACKING_PERIOD_S).max(self.t);
@@ -255,34 +585,93 @@ impl RealCell {
         std::mem::take(&mut self.events)
     }
 
-    /// The joint velocity command of the last step (rad/s, Tandem's joint
-    /// order): zero while held.
-    pub fn command(&self) -> &Joints {
-        &self.command
+    /// The command of the last step, by the cell's interface: the position
+    /// target (the measured position while held), or the joint velocities
+    /// (zero while held). `None` for positions before the first joint
+    /// state: nothing to hold to yet.
+    pub fn command(&self) -> Option<JointCommand> {
+        match self.interface {
+            CommandInterface::Position => self.target.map(JointCommand::Position),
+            CommandInterface::Velocity => Some(JointCommand::Velocity(self.velocity)),
+        }
     }
 
-    /// Holds the robot (the operator's e-stop, or a stale stream).
+    /// The hold command now: the measured position, or zero velocity.
+    pub fn hold_command(&self) -> Option<JointCommand> {
+        match self.interface {
+            CommandInterface::Position => self.q.map(JointCommand::Position),
+            CommandInterface::Velocity => Some(JointCommand::Velocity(Joints::zeros())),
+        }
+    }
+
+    /// The controller's joint velocities of the last step after the limit
+    /// (rad/s, Tandem's joint order): zero while held.
+    pub fn velocity_command(&self) -> &Joints {
+        &self.velocity
+    }
+
+    pub fn interface(&self) -> CommandInterface {
+        self.interface
+    }
+
+    /// Holds the robot (the operator's e-stop, or a cause): zero velocity,
+    /// and the position target at the measured position, or, while the
+    /// joint states are stale, where it was (at most two periods ahead of
+    /// the last measurement): a hold never sends the arm back to where it
+    /// was a stale measurement ago.
     pub fn hold(&mut self) {
+        if !self.held && self.joints_fresh() {
+            self.target = self.q;
+        }
         self.held = true;
-        self.command = Joints::zeros();
+        self.velocity = Joints::zeros();
     }
 
-    /// Releases the hold, if every stream is fresh.
-    pub fn resume(&mut self) -> Result<(), StaleError> {
-        if let Some(i) = self.stale.iter().position(|s| *s) {
-            return Err(StaleError { stream: Stream::ALL[i] });
+    fn joints_fresh(&self) -> bool {
+        self.causes[Stream::JointStates.index()].is_none()
+    }
+
+    /// Releases the hold, if nothing holds the robot; the refusal names the
+    /// first cause.
+    pub fn resume(&mut self) -> Result<(), ResumeError> {
+        self.check_causes();
+        if let Some((i, reason)) = self.causes.iter().enumerate().find_map(|(i, c)| c.as_ref().map(|r| (i, r))) {
+            return Err(ResumeError { stream: Stream::CELL[i], reason: reason.clone() });
         }
         self.held = false;
+        self.target = self.q;
         Ok(())
+    }
+
+    /// A fault of Tandem's own (the control loop, the ROS node): holds the
+    /// robot for good; resume is refused from now on.
+    pub fn fault(&mut self, stream: Stream, reason: String) {
+        let i = stream.index();
+        if self.causes[i].is_none() {
+            self.safety.push(SafetyEvent {
+                t: self.t,
+                stream,
+                fresh: false,
+                silent_s: None,
+                detail: Some(reason.clone()),
+            });
+        }
+        self.causes[i] = Some(reason);
+        self.hold();
     }
 
     pub fn held(&self) -> bool {
         self.held
     }
 
-    /// Streams that are stale now.
+    /// Freshness streams that are stale now.
     pub fn stale_streams(&self) -> impl Iterator<Item = Stream> + '_ {
-        Stream::ALL.into_iter().zip(self.stale).filter(|(_, s)| *s).map(|(stream, _)| stream)
+        Stream::FRESHNESS.into_iter().filter(|s| self.causes[s.index()].is_some())
+    }
+
+    /// Every cause that holds the robot now, with its reason.
+    pub fn holding(&self) -> impl Iterator<Item = (Stream, &str)> + '_ {
+        Stream::CELL.into_iter().zip(&self.causes).filter_map(|(s, c)| c.as_deref().map(|r| (s, r)))
     }
 
     /// Replaces the flow's thresholds from the next tracking step.
@@ -380,20 +769,70 @@ impl RealCell {
         self.flow_log.push(FlowInput::Force { t, force_n });
     }
 
-    fn check_freshness(&mut self) {
-        for (i, stream) in Stream::ALL.into_iter().enumerate() {
-            let silent_s = self.last_arrival[i].map(|at| self.t - at);
-            let stale = silent_s.is_none_or(|s| s > stream.limit_s());
-            let report_never = !self.started && silent_s.is_none();
-            if stale != self.stale[i] || report_never {
-                self.safety.push(SafetyEvent { t: self.t, stream, fresh: !stale, silent_s });
-                if stale {
+    /// Each cause's state now; a cause that starts to hold holds the robot
+    /// and raises a [`SafetyEvent`], as does one that clears.
+    fn check_causes(&mut self) {
+        for (i, stream) in Stream::CELL.into_iter().enumerate() {
+            let (problem, silent_s) = self.problem(stream);
+            let was = self.causes[i].is_some();
+            let now = problem.is_some();
+            let report = now != was || (!self.started && now);
+            let detail = if stream.limit_s().is_some() { None } else { problem.clone() };
+            self.causes[i] = problem;
+            if report {
+                self.safety.push(SafetyEvent { t: self.t, stream, fresh: !now, silent_s, detail });
+                if now {
                     self.hold();
                 }
             }
-            self.stale[i] = stale;
         }
         self.started = true;
+    }
+
+    /// What is wrong with one cause now (and how long a stream is silent).
+    fn problem(&self, stream: Stream) -> (Option<String>, Option<f64>) {
+        let name = stream.name();
+        if let Some(limit) = stream.limit_s() {
+            let i = Stream::FRESHNESS.iter().position(|s| *s == stream).expect("a freshness stream");
+            let silent_s = self.last_arrival[i].map(|at| self.t - at);
+            let problem = match silent_s {
+                None => Some(format!("no {name} yet")),
+                Some(s) if s > limit => {
+                    Some(format!("{name} is stale (silent {:.0} ms, limit {:.0} ms)", s * 1e3, limit * 1e3))
+                }
+                Some(_) => None,
+            };
+            return (problem, silent_s);
+        }
+        let problem = match stream {
+            Stream::RobotProgram => match self.program_running {
+                None => Some("the robot program's state is not known yet (robot_program_running)".to_owned()),
+                Some(false) => Some("the robot program (External Control) is not running".to_owned()),
+                Some(true) => None,
+            },
+            Stream::RobotMode => match self.robot_mode {
+                None => Some("the robot mode is not known yet".to_owned()),
+                Some(ROBOT_MODE_RUNNING) => None,
+                Some(mode) => Some(format!("the robot mode is {} ({mode}), not RUNNING", robot_mode_name(mode))),
+            },
+            Stream::SafetyMode => match self.safety_mode {
+                None => Some("the safety mode is not known yet".to_owned()),
+                Some(mode) if SAFETY_MODES_THAT_MOVE.contains(&mode) => None,
+                Some(mode) => Some(format!("the safety mode is {} ({mode})", safety_mode_name(mode))),
+            },
+            Stream::Controller => match &self.controller_check {
+                None => None,
+                Some((None, _)) => Some("the command controller has not been checked yet".to_owned()),
+                Some((Some(at), _)) if self.t - at > CONTROLLER_CHECK_STALE_S => Some(format!(
+                    "the controller manager has not answered for {:.1} s (limit {CONTROLLER_CHECK_STALE_S} s)",
+                    self.t - at
+                )),
+                Some((_, problem)) => problem.clone(),
+            },
+            // Faults stay as `fault` set them.
+            _ => self.causes[stream.index()].clone(),
+        };
+        (problem, None)
     }
 
     /// The 30 Hz tick: the fused wrist → a tracking step.
@@ -401,7 +840,8 @@ impl RealCell {
         let Some(estimate) = self.fusion.estimate(self.t) else { return };
         // The fusion filter predicts forward; without new points the track
         // is only as fresh as its newest camera point.
-        let newest_point = self.last_arrival[2].unwrap_or(f64::NEG_INFINITY);
+        let wrist = Stream::FRESHNESS.iter().position(|s| *s == Stream::Wrist).expect("the wrist stream");
+        let newest_point = self.last_arrival[wrist].unwrap_or(f64::NEG_INFINITY);
         if self.t - newest_point > WRIST_STALE_S {
             return;
         }
@@ -422,10 +862,11 @@ impl RealCell {
     }
 
     /// The controller takes the next queued push when it is free, then runs
-    /// one period on the measured joints.
+    /// one period on the measured joints; the position target integrates
+    /// its output.
     fn control(&mut self) {
         let Some(q) = self.q else {
-            self.command = Joints::zeros();
+            self.velocity = Joints::zeros();
             return;
         };
         let mode = self.itvt.mode();
@@ -450,7 +891,27 @@ impl RealCell {
         // The controller runs while held, so that its smoothing does not
         // replay old commands on resume; only its output is withheld.
         let command = self.controller.step(&input);
-        self.command = if self.held { Joints::zeros() } else { command };
+        if self.held {
+            // The hold's target stays where the hold began: re-anchored
+            // each period, it would follow the arm's own delayed position,
+            // and a servo with latency chases that for ever. Only an arm
+            // moved away from it (a protective stop's recovery, someone
+            // pushing it) gets a new anchor, so that nothing pulls it back.
+            self.velocity = Joints::zeros();
+            let moved_away = self.target.is_none_or(|target| (q - target).amax() > HOLD_REANCHOR_RAD);
+            if moved_away && self.joints_fresh() {
+                self.target = Some(q);
+            }
+            return;
+        }
+        self.velocity = command;
+        let lead =
+            TARGET_LEAD_PERIODS * CONTROL_PERIOD_S * self.robot.limit.max_joint_speed_rad_s() * self.speed_scaling;
+        let previous = self.target.unwrap_or(q);
+        self.target = Some(Joints::from_fn(|i, _| {
+            let (lo, hi) = JOINT_LIMITS_RAD[i];
+            (previous[i] + command[i] * CONTROL_PERIOD_S).clamp(q[i] - lead, q[i] + lead).clamp(lo, hi)
+        }));
     }
 }
 
@@ -471,16 +932,32 @@ mod tests {
     /// The pose the simulator starts from: a reachable, non-singular one.
     const START_Q: [f64; 6] = [std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0];
 
-    fn cell() -> RealCell {
+    fn cell_with(interface: CommandInterface) -> RealCell {
         let workcell = Workcell::default();
-        RealCell::new(&workcell, ItvtConfig::new(workcell.in_base_frame().region)).unwrap()
+        RealCell::new(&workcell, ItvtConfig::new(workcell.in_base_frame().region), interface).unwrap()
     }
 
-    /// Every stream fresh at `t`: a joint state, a wrench and a wrist point.
+    fn cell() -> RealCell {
+        cell_with(CommandInterface::Velocity)
+    }
+
+    /// The driver's state that lets the robot move.
+    fn robot_ready(cell: &mut RealCell, t: f64) {
+        cell.push(Input::ProgramRunning { arrival: t, running: true });
+        cell.push(Input::RobotMode { arrival: t, mode: ROBOT_MODE_RUNNING });
+        cell.push(Input::SafetyMode { arrival: t, mode: 1 });
+    }
+
+    /// Every stream fresh at `t`: a joint state, a wrench, speed scaling and
+    /// a wrist point (and, the first time, the driver's state).
     fn feed(cell: &mut RealCell, t: f64, force: Vector3<f64>) {
-        let q = Joints::from_row_slice(&START_Q);
+        if cell.robot_mode.is_none() {
+            robot_ready(cell, t);
+        }
+        let q = cell.q.unwrap_or(Joints::from_row_slice(&START_Q));
         cell.push(Input::Joints { arrival: t, q, qd: Joints::zeros() });
         cell.push(Input::Wrench { arrival: t, force, in_base_frame: true });
+        cell.push(Input::SpeedScaling { arrival: t, fraction: cell.speed_scaling });
         let camera = &Workcell::default().in_base_frame().camera[0];
         let seen = CameraPoint { camera: 0, stamp: t, arrival: t, p_camera: Point3::new(0.0, 0.0, 1.0) };
         let mut detection = to_detection(&camera.pose(), &camera.covariance_camera(), &seen);
@@ -503,36 +980,41 @@ mod tests {
         let mut cell = cell();
         cell.step(0.0);
         assert!(cell.held());
-        assert_eq!(*cell.command(), Joints::zeros());
+        assert_eq!(*cell.velocity_command(), Joints::zeros());
+        assert_eq!(cell.command(), Some(JointCommand::Velocity(Joints::zeros())));
         let events = cell.take_safety_events();
-        assert_eq!(events.iter().map(|e| e.stream).collect::<Vec<_>>(), Stream::ALL);
+        assert_eq!(events.iter().map(|e| e.stream).collect::<Vec<_>>(), &Stream::CELL[2..9]);
         assert!(events.iter().all(|e| !e.fresh && e.silent_s.is_none()));
+        assert!(events[4..].iter().all(|e| e.detail.is_some()), "the driver's state says what it waits for");
         assert_eq!(cell.resume().unwrap_err().stream, Stream::JointStates);
+        assert_eq!(cell_with(CommandInterface::Position).command(), None, "no position to hold to yet");
     }
 
     #[test]
     fn fresh_data_and_a_resume_move_the_robot_and_stale_joints_hold_it() {
         let mut cell = cell();
         run(&mut cell, 0.0, 0.5);
-        assert!(cell.take_safety_events().iter().filter(|e| e.fresh).count() == 3, "each stream came back");
+        assert_eq!(cell.take_safety_events().iter().filter(|e| e.fresh).count(), 7, "each cause cleared");
         assert!(cell.held(), "fresh data alone does not release the hold");
         cell.resume().unwrap();
         run(&mut cell, 0.5, 1.0);
-        assert!(cell.command().amax() > 1e-4, "the robot moves towards home");
+        assert!(cell.velocity_command().amax() > 1e-4, "the robot moves towards home");
         // Joint states stop; the wrench and wrist go on.
         let last_joints = 1.0 - CONTROL_PERIOD_S;
         let mut t = 1.0;
         let held_at = loop {
             cell.push(Input::Wrench { arrival: t, force: Vector3::zeros(), in_base_frame: true });
+            cell.push(Input::SpeedScaling { arrival: t, fraction: 1.0 });
             cell.step(t);
             if cell.held() {
                 break t;
             }
-            assert!(*cell.command() != Joints::zeros(), "no zero command before the hold");
+            assert!(*cell.velocity_command() != Joints::zeros(), "no zero command before the hold");
             t += CONTROL_PERIOD_S;
         };
         assert!(held_at - last_joints > JOINT_STATES_STALE_S && held_at - last_joints < JOINT_STATES_STALE_S + 0.005);
-        assert_eq!(*cell.command(), Joints::zeros());
+        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [Stream::JointStates]);
+        assert_eq!(*cell.velocity_command(), Joints::zeros());
         let event = cell.take_safety_events().pop().unwrap();
         assert_eq!((event.stream, event.fresh), (Stream::JointStates, false));
         assert!(event.describe().contains("no joint_states for 10"), "{}", event.describe());
@@ -543,18 +1025,18 @@ mod tests {
     fn speed_scaling_scales_the_command_within_the_limit() {
         let mut full = cell();
         let mut scaled = cell();
-        scaled.push(Input::SpeedScaling { arrival: 0.0, fraction: 0.25 });
+        scaled.speed_scaling = 0.25;
         for cell in [&mut full, &mut scaled] {
             run(cell, 0.0, 0.2);
             cell.resume().unwrap();
             run(cell, 0.2, 0.6);
         }
-        let (a, b) = (full.command().amax(), scaled.command().amax());
+        let (a, b) = (full.velocity_command().amax(), scaled.velocity_command().amax());
         assert!(a > 1e-4 && b > 0.0, "{a} {b}");
         assert!(b <= 0.25 * 0.3 * std::f64::consts::PI + 1e-12, "the limit scales: {b}");
         assert!(b < a, "{b} < {a}");
         scaled.push(Input::SpeedScaling { arrival: 0.6, fraction: 7.0 });
-        assert_eq!(scaled.speed_scaling(), 1.0, "clamped to a fraction");
+        assert_eq!(scaled.speed_scaling(), 0.25, "not a fraction: dropped");
     }
 
     #[test]
@@ -579,5 +1061,237 @@ mod tests {
         assert!(inputs.iter().any(|i| matches!(i, FlowInput::Track { .. })));
         let times: Vec<f64> = inputs[1..].iter().map(|i| i.t()).collect();
         assert!(times.windows(2).all(|w| w[0] <= w[1]), "in time order");
+    }
+
+    /// Steps every 2 ms from `from` to `to` with the driver's state as
+    /// `change` leaves it, the streams fresh; whether the robot was ever
+    /// released.
+    fn run_held(cell: &mut RealCell, from: f64, to: f64) -> bool {
+        let mut moved = false;
+        let mut t = from;
+        while t < to {
+            feed(cell, t, Vector3::zeros());
+            cell.step(t);
+            moved |= !cell.held();
+            t += CONTROL_PERIOD_S;
+        }
+        moved
+    }
+
+    #[test]
+    fn a_protective_stop_holds_and_its_end_does_not_resume() {
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.3);
+        cell.resume().unwrap();
+        run(&mut cell, 0.3, 0.6);
+        assert!(cell.velocity_command().amax() > 1e-4);
+        cell.take_safety_events();
+        cell.push(Input::SafetyMode { arrival: 0.6, mode: 3 });
+        cell.step(0.6);
+        assert!(cell.held(), "held in the period the protective stop arrived");
+        assert_eq!(*cell.velocity_command(), Joints::zeros());
+        let event = cell.take_safety_events().pop().unwrap();
+        assert_eq!((event.stream, event.fresh), (Stream::SafetyMode, false));
+        assert!(event.describe().contains("PROTECTIVE_STOP"), "{}", event.describe());
+        let refused = cell.resume().unwrap_err();
+        assert_eq!(refused.stream, Stream::SafetyMode);
+        cell.push(Input::SafetyMode { arrival: 0.7, mode: 1 });
+        assert!(!run_held(&mut cell, 0.7, 1.0), "cleared, but held until an operator resumes");
+        assert!(cell.take_safety_events().iter().any(|e| e.stream == Stream::SafetyMode && e.fresh));
+        cell.resume().unwrap();
+
+        // The program stops, and starts again: likewise.
+        cell.push(Input::ProgramRunning { arrival: 1.0, running: false });
+        cell.step(1.0);
+        assert!(cell.held());
+        assert_eq!(cell.resume().unwrap_err().stream, Stream::RobotProgram);
+        cell.push(Input::ProgramRunning { arrival: 1.1, running: true });
+        assert!(!run_held(&mut cell, 1.1, 1.3));
+        cell.push(Input::RobotMode { arrival: 1.3, mode: 3 });
+        cell.step(1.3);
+        assert!(cell.resume().unwrap_err().reason.contains("POWER_OFF"));
+    }
+
+    #[test]
+    fn speed_scaling_is_required_before_a_resume() {
+        let mut cell = cell();
+        robot_ready(&mut cell, 0.0);
+        let mut t = 0.0;
+        while t < 0.3 {
+            let q = Joints::from_row_slice(&START_Q);
+            cell.push(Input::Joints { arrival: t, q, qd: Joints::zeros() });
+            cell.push(Input::Wrench { arrival: t, force: Vector3::zeros(), in_base_frame: true });
+            let camera = &Workcell::default().in_base_frame().camera[0];
+            let seen = CameraPoint { camera: 0, stamp: t, arrival: t, p_camera: Point3::new(0.0, 0.0, 1.0) };
+            cell.push(Input::Wrist {
+                arrival: t,
+                detection: to_detection(&camera.pose(), &camera.covariance_camera(), &seen),
+            });
+            cell.step(t);
+            t += CONTROL_PERIOD_S;
+        }
+        let refused = cell.resume().unwrap_err();
+        assert_eq!(refused.stream, Stream::SpeedScaling);
+        assert!(refused.to_string().contains("no speed_scaling yet"), "{refused}");
+    }
+
+    #[test]
+    fn bad_inputs_are_dropped_so_their_stream_goes_stale() {
+        let q = Joints::from_row_slice(&START_Q);
+        let nan = Joints::repeat(f64::NAN);
+        let outside = Joints::from_row_slice(&[0.0, 0.0, 4.0, 0.0, 0.0, 0.0]);
+        let too_fast = Joints::repeat(10.0);
+        for bad in [
+            Input::Joints { arrival: 0.0, q, qd: nan },
+            Input::Joints { arrival: 0.0, q: outside, qd: Joints::zeros() },
+            Input::Joints { arrival: 0.0, q, qd: too_fast },
+            Input::Wrench { arrival: 0.0, force: Vector3::new(0.0, f64::INFINITY, 0.0), in_base_frame: true },
+            Input::Wrench { arrival: 0.0, force: Vector3::new(0.0, 0.0, 80.0), in_base_frame: true },
+            Input::SpeedScaling { arrival: 0.0, fraction: f64::NAN },
+        ] {
+            assert!(bad.check().is_err(), "{bad:?}");
+        }
+        assert!(Input::Joints { arrival: 0.0, q, qd: Joints::zeros() }.check().is_ok());
+
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.3);
+        cell.resume().unwrap();
+        // From now on the joint states carry NaN velocities.
+        let mut t = 0.3;
+        while !cell.held() {
+            cell.push(Input::Joints { arrival: t, q, qd: nan });
+            cell.push(Input::Wrench { arrival: t, force: Vector3::zeros(), in_base_frame: true });
+            cell.push(Input::SpeedScaling { arrival: t, fraction: 1.0 });
+            cell.step(t);
+            t += CONTROL_PERIOD_S;
+            assert!(t < 1.0, "never held");
+        }
+        assert!(t - 0.3 > JOINT_STATES_STALE_S);
+        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [Stream::JointStates]);
+        assert!(cell.measured_velocities().iter().all(|v| v.is_finite()), "the NaNs never reached the cell");
+    }
+
+    #[test]
+    fn the_position_target_integrates_the_command_and_stays_near_the_arm() {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.3);
+        let q0 = Joints::from_row_slice(&START_Q);
+        assert_eq!(cell.command(), Some(JointCommand::Position(q0)), "held: the measured position");
+        cell.resume().unwrap();
+        // The arm does not follow (its joint states stay at q0): the target
+        // may lead by two periods at the limit, no more.
+        run(&mut cell, 0.3, 0.8);
+        let Some(JointCommand::Position(target)) = cell.command() else { panic!("a position command") };
+        let lead = (target - q0).amax();
+        let allowed = TARGET_LEAD_PERIODS * CONTROL_PERIOD_S * 0.3 * std::f64::consts::PI;
+        assert!(lead > 1e-6, "the target moved: {lead}");
+        assert!(lead <= allowed + 1e-12, "{lead} > {allowed}");
+        // One period moves the target by the velocity command.
+        let mut free = cell.clone();
+        free.target = Some(q0);
+        let t = 0.8;
+        feed(&mut free, t, Vector3::zeros());
+        free.step(t);
+        let Some(JointCommand::Position(next)) = free.command() else { panic!() };
+        let expected = q0 + free.velocity_command() * CONTROL_PERIOD_S;
+        assert!((next - expected).amax() < 1e-12, "{next} vs {expected}");
+        // A hold puts the target back on the arm.
+        cell.hold();
+        assert_eq!(cell.command(), Some(JointCommand::Position(q0)));
+        assert_eq!(cell.hold_command(), Some(JointCommand::Position(q0)));
+    }
+
+    #[test]
+    fn a_hold_keeps_its_anchor_unless_the_arm_is_moved_away() {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.3);
+        let anchor = *cell.joints().unwrap();
+        assert_eq!(cell.command(), Some(JointCommand::Position(anchor)));
+        // The arm settles a little (a servo's lag): the hold stays put.
+        let mut q = anchor;
+        q[0] += 0.004;
+        cell.q = Some(q);
+        run(&mut cell, 0.3, 0.4);
+        assert_eq!(cell.command(), Some(JointCommand::Position(anchor)), "no chase of the arm's own position");
+        // Moved away for real (a recovery, a push): the hold moves with it.
+        q[0] += 0.05;
+        cell.q = Some(q);
+        run(&mut cell, 0.4, 0.5);
+        assert_eq!(cell.command(), Some(JointCommand::Position(q)), "nothing pulls the arm back");
+        // A resume starts from where the arm is.
+        cell.resume().unwrap();
+        assert_eq!(cell.target, Some(q));
+    }
+
+    #[test]
+    fn stale_joint_states_hold_the_target_where_it_was() {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.3);
+        cell.resume().unwrap();
+        run(&mut cell, 0.3, 0.6);
+        let Some(JointCommand::Position(before)) = cell.command() else { panic!() };
+        let measured = *cell.joints().unwrap();
+        assert!((before - measured).amax() > 1e-6, "the target leads the arm");
+        // Joint states stop; the others go on until the hold.
+        let mut t = 0.6;
+        while !cell.held() {
+            cell.push(Input::Wrench { arrival: t, force: Vector3::zeros(), in_base_frame: true });
+            cell.push(Input::SpeedScaling { arrival: t, fraction: 1.0 });
+            cell.step(t);
+            t += CONTROL_PERIOD_S;
+        }
+        let Some(JointCommand::Position(held)) = cell.command() else { panic!() };
+        assert!((held - measured).amax() > 1e-6, "not back to the stale measurement");
+        let lead = TARGET_LEAD_PERIODS * CONTROL_PERIOD_S * 0.3 * std::f64::consts::PI;
+        assert!((held - measured).amax() <= lead + 1e-12, "within the lead of the last measurement");
+        cell.step(t);
+        assert_eq!(cell.command(), Some(JointCommand::Position(held)), "and it stays there");
+    }
+
+    #[test]
+    fn the_position_target_stays_inside_the_joint_limits() {
+        let mut cell = cell_with(CommandInterface::Position);
+        let mut at_limit = Joints::from_row_slice(&START_Q);
+        at_limit[2] = std::f64::consts::PI;
+        cell.q = Some(at_limit);
+        run(&mut cell, 0.0, 0.2);
+        cell.resume().unwrap();
+        cell.target = Some(at_limit);
+        cell.velocity = Joints::zeros();
+        // Whatever the controller asks, the elbow stays within ±π.
+        for _ in 0..50 {
+            let t = cell.t + CONTROL_PERIOD_S;
+            feed(&mut cell, t, Vector3::zeros());
+            cell.step(t);
+            let Some(JointCommand::Position(target)) = cell.command() else { panic!() };
+            for (i, (lo, hi)) in JOINT_LIMITS_RAD.iter().enumerate() {
+                assert!((*lo..=*hi).contains(&target[i]), "joint {i}: {}", target[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn a_fault_holds_for_good() {
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.3);
+        cell.resume().unwrap();
+        cell.fault(Stream::RosNode, "the ROS 2 node's thread stopped".into());
+        assert!(cell.held());
+        let event = cell.take_safety_events().pop().unwrap();
+        assert_eq!((event.stream, event.fresh), (Stream::RosNode, false));
+        run(&mut cell, 0.3, 0.6);
+        let refused = cell.resume().unwrap_err();
+        assert_eq!(refused.stream, Stream::RosNode);
+        assert!(refused.reason.contains("thread stopped"));
+    }
+
+    #[test]
+    fn each_stream_name_is_its_serde_tag() {
+        for stream in Stream::ALL {
+            assert_eq!(serde_json::to_value(stream).unwrap(), stream.name());
+        }
+        for interface in [CommandInterface::Position, CommandInterface::Velocity] {
+            assert_eq!(serde_json::to_value(interface).unwrap(), interface.as_str());
+        }
     }
 }

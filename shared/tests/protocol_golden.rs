@@ -122,6 +122,17 @@ fn event_thresholds_and_replies() {
             stream: tandem_shared::real_cell::Stream::JointStates,
             fresh: false,
             silent_s: Some(0.102),
+            detail: None,
+        }),
+    );
+    golden(
+        "safety_protective_stop.json",
+        &ServerMessage::Safety(tandem_shared::real_cell::SafetyEvent {
+            t: 91.004,
+            stream: tandem_shared::real_cell::Stream::SafetyMode,
+            fresh: false,
+            silent_s: None,
+            detail: Some("the safety mode is PROTECTIVE_STOP (3)".into()),
         }),
     );
     let error =

@@ -31,6 +31,11 @@ impl Server {
 
     /// With extra arguments for `tandem serve` (a free port unless `--bind`).
     pub fn start_with(args: &[&str]) -> Server {
+        Server::start_with_stderr(args, Stdio::null())
+    }
+
+    /// Likewise, with the server's stderr going to `stderr`.
+    pub fn start_with_stderr(args: &[&str], stderr: Stdio) -> Server {
         let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         let (sessions_dir, sessions) = match args.iter().position(|a| *a == "--sessions") {
             Some(i) => (None, std::path::PathBuf::from(args[i + 1])),
@@ -46,7 +51,7 @@ impl Server {
             .args(args)
             .args(if sessions_dir.is_some() { vec!["--sessions", sessions.to_str().unwrap()] } else { vec![] })
             .stdout(Stdio::piped())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("tandem serve starts");
         let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();

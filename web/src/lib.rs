@@ -68,7 +68,7 @@ fn App() -> impl IntoView {
                 on:click=move |_| { link.send(|id| ClientMessage::Estop { id }); }>"E-STOP"</button>
         </header>
         <Banner link=link />
-        <main>
+        <main class:stale=move || page.get() == Page::Live && link.silent_s.get().is_some()>
             {move || match page.get() {
                 Page::Live => view! { <live::LivePage link=link /> }.into_any(),
                 Page::Lab => view! { <lab::LabPage link=link /> }.into_any(),
@@ -109,8 +109,16 @@ fn Banner(link: Link) -> impl IntoView {
         _ => None,
     };
     let notice = move || link.notice.get().map(|n| n.message);
+    // Frames stopped with the socket still open: a stalled server, or a
+    // paused simulation. The views keep the last state, greyed.
+    let silent = move || {
+        link.silent_s.get().filter(|_| link.status.get() == Status::Open).map(|s| {
+            format!("No data for {s:.1} s: the views show the last state received (a paused simulation sends none).")
+        })
+    };
     view! {
         <Show when=move || lost().is_some()><div class="banner" data-testid="banner">{lost}</div></Show>
+        <Show when=move || silent().is_some()><div class="banner stale" data-testid="stale">{silent}</div></Show>
         <Show when=move || notice().is_some()><div class="banner notice" data-testid="notice">{notice}</div></Show>
     }
 }

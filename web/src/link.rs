@@ -30,6 +30,11 @@ const FIRST_RETRY: Duration = Duration::from_millis(250);
 const MAX_RETRY: Duration = Duration::from_secs(8);
 /// Events kept for the log.
 const EVENT_LOG: usize = 200;
+/// No frame for this long (s) greys the views and says so: the server's
+/// frames come at 30 Hz, so this is six missed frames.
+pub const SILENCE_S: f64 = 0.2;
+/// How often the silence is checked.
+const SILENCE_CHECK: Duration = Duration::from_millis(100);
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum Status {
@@ -59,6 +64,9 @@ pub struct Link {
     pub frame_rate: RwSignal<f64>,
     /// Creation in the server's loop to receipt here (ms, same machine only).
     pub latency_ms: RwSignal<Option<f64>>,
+    /// How long no state frame has come (s), once that is over
+    /// [`SILENCE_S`]; `None` while frames flow (and before the first).
+    pub silent_s: RwSignal<Option<f64>>,
     next_id: StoredValue<u64>,
     /// The id of an `auth` awaiting its reply.
     pending_auth: StoredValue<Option<u64>>,
@@ -100,7 +108,17 @@ impl Link {
     pub fn connect() -> Link {
         let link = Link::detached();
         link.open(FIRST_RETRY);
+        set_interval(move || link.check_silence(), SILENCE_CHECK);
         link
+    }
+
+    /// Sets [`Link::silent_s`] from the last frame's receipt time.
+    fn check_silence(self) {
+        let last = self.arrivals.with_value(|a| a.last().copied());
+        let silent = last.map(|at| (perf::now_ms() - at) / 1000.0).filter(|s| *s > SILENCE_S);
+        if silent.map(|s| (s * 10.0).round()) != self.silent_s.get_untracked().map(|s| (s * 10.0).round()) {
+            self.silent_s.set(silent);
+        }
     }
 
     /// The signals without a socket: a replay drives them itself
@@ -118,6 +136,7 @@ impl Link {
             notice: RwSignal::new(None),
             frame_rate: RwSignal::new(0.0),
             latency_ms: RwSignal::new(None),
+            silent_s: RwSignal::new(None),
             next_id: StoredValue::new(1),
             pending_auth: StoredValue::new(None),
             arrivals: StoredValue::new(Vec::new()),
@@ -233,6 +252,9 @@ impl Link {
             a.push(received_ms);
             a.retain(|&t| received_ms - t <= 1000.0);
         });
+        if self.silent_s.get_untracked().is_some() {
+            self.silent_s.set(None);
+        }
         self.frame_rate.set(self.arrivals.with_value(Vec::len) as f64);
         let tree = self.hello.with_untracked(|h| h.as_ref().map(|h| h.trees.clone()));
         self.history.update(|h| h.push(&frame, tree.as_ref()));

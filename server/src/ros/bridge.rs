@@ -14,39 +14,72 @@
 //! subscriptions and the waker, publishes what the control thread left,
 //! and builds the JSON and the markers itself.
 //!
+//! Fail-safe duties (the arm must stop whenever Tandem cannot steer it):
+//! - **Watchdog.** When the control thread has handed it no command for
+//!   [`COMMAND_WATCHDOG`] (10 ms), this thread publishes a hold itself: the
+//!   measured position (position interface) or zero velocities, again every
+//!   10 ms while the silence lasts. It does the same when it exits, however
+//!   it exits, and a failure of this thread (an error, a panic) is reported
+//!   to the control thread ([`Bridge::failure`]), which holds for good.
+//! - **Driver state.** `robot_program_running`, robot mode and safety mode
+//!   (reliable, transient-local, as the driver publishes them) are inputs.
+//! - **Controller check.** Four times a second it asks the controller
+//!   manager which controllers are active (`list_controllers`); the command
+//!   controller must be active and subscribed to the command topic. With
+//!   `--switch-controller` it activates that controller once, STRICT,
+//!   deactivating whatever else claims the arm's joints.
+//! - **Input checks.** Every decoded input passes [`Input::check`]; the
+//!   rejected are counted per stream.
+//!
 //! DDS stays on the configured interfaces (loopback by default): the
 //! participant is built with `with_only_networks`, and RustDDS also
 //! announces itself to the well-known loopback ports, so peers on the same
 //! host find it without multicast.
 
+use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Result, anyhow};
+use arc_swap::ArcSwapOption;
 use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector3;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token, Waker};
 use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
-use ros2_client::qos::{History, QosProfile, WhenFull};
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription};
+use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
+use ros2_client::{
+    Client, Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, RmwRequestId, ServiceTypeName,
+    Subscription,
+};
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
-use tandem_shared::real_cell::Input;
+use tandem_shared::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, Input, JointCommand, Stream};
 use tandem_shared::sim::camera::CameraConfig;
 use tandem_shared::sim::ur5e::Joints;
 use tandem_shared::sim::workcell::Workcell;
 
 use super::msgs::{
-    ColorRgba, Float64, Float64MultiArray, Header, JointState, Marker, MarkerArray, PointStamped, Pose, RosType,
-    StringMessage, Time, WrenchStamped, Xyz,
+    Bool, ColorRgba, ControllerState, Duration as RosDuration, Float64, Float64MultiArray, Header, JointState,
+    ListControllersRequest, ListControllersResponse, Marker, MarkerArray, PointStamped, Pose, RobotMode, RosType,
+    SafetyMode, StringMessage, SwitchControllerRequest, SwitchControllerResponse, Time, WrenchStamped, Xyz,
 };
-use super::{BASE_FRAME, RosConfig, command_order, in_base_frame, ur_order, wrist_detection};
+use super::{BASE_FRAME, RosConfig, UR_JOINTS, command_order, in_base_frame, ur_order, wrist_detection};
 use crate::live::LoopTiming;
 
+/// The longest the command topic may stay silent before the node publishes
+/// a hold itself.
+pub const COMMAND_WATCHDOG: Duration = Duration::from_millis(10);
+
+/// How often the node asks the controller manager for its controllers.
+const CONTROLLER_CHECK_PERIOD: Duration = Duration::from_millis(250);
+
+/// A service call unanswered for this long is given up (and asked again).
+const SERVICE_TIMEOUT: Duration = Duration::from_secs(1);
+
 /// One decoded message for the control thread.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Received {
     pub input: Input,
     /// For a wrench: its header stamp (ns since the Unix epoch), so that the
@@ -57,12 +90,15 @@ pub struct Received {
 /// What the control thread hands the node.
 #[derive(Debug, Clone)]
 pub enum Outgoing {
-    /// Joint velocities in Tandem's order, and the stamp of the newest
-    /// wrench they react to (if a new one came since the last command).
+    /// One period's command in Tandem's joint order, and the stamp of the
+    /// newest wrench it reacts to (if a new one came since the last).
     Command {
-        qd: Joints,
+        command: JointCommand,
         wrench_stamp_ns: Option<i64>,
     },
+    /// Hold at once: the node publishes the measured position (or zero
+    /// velocities) from the newest joint state it decoded.
+    Hold,
     Frame(Arc<StateFrame>),
 }
 
@@ -79,9 +115,20 @@ pub struct BridgeStats {
     pub wrenches: AtomicU64,
     pub speed_scalings: AtomicU64,
     pub wrist_points: AtomicU64,
+    pub driver_states: AtomicU64,
     /// Messages that did not make sense (a joint state without the UR
-    /// joints, say); each is also logged.
-    pub rejected: AtomicU64,
+    /// joints, NaN, a joint outside its limits, a force beyond the sensor's
+    /// range), per stream (`REJECTED` order); the first of each thousand is
+    /// also logged.
+    pub rejected: [AtomicU64; REJECTED.len()],
+    /// Holds the watchdog published because the control thread was silent.
+    pub watchdog_holds: AtomicU64,
+    /// Answers of the controller manager, and the calls it left unanswered.
+    pub controller_checks: AtomicU64,
+    pub service_timeouts: AtomicU64,
+    /// Set when the node thread has failed: why (read lock-free by the
+    /// control thread and `/api/health`).
+    pub failure: ArcSwapOption<String>,
     /// Inputs lost because the control thread fell behind.
     pub inputs_lost: AtomicU64,
     pub commands: AtomicU64,
@@ -93,25 +140,48 @@ pub struct BridgeStats {
     pub wrench_to_command: LoopTiming,
 }
 
+/// What rejected messages are counted by, in `rejected` order.
+const REJECTED: [&str; 5] = ["joint_states", "wrench", "speed_scaling", "wrist", "driver_state"];
+
 impl BridgeStats {
+    fn reject(&self, stream: Stream) -> u64 {
+        let i = match stream {
+            Stream::JointStates => 0,
+            Stream::Wrench => 1,
+            Stream::SpeedScaling => 2,
+            Stream::Wrist => 3,
+            _ => 4,
+        };
+        self.rejected[i].fetch_add(1, Ordering::Relaxed)
+    }
+
     /// The counters and the latency percentiles, as JSON. Rates are for
     /// the reader: the difference of two snapshots over their interval.
     pub fn to_json(&self) -> serde_json::Value {
         let count = |c: &AtomicU64| c.load(Ordering::Relaxed);
         let latency = self.wrench_to_command.summary();
+        let rejected: serde_json::Map<String, serde_json::Value> =
+            REJECTED.iter().zip(&self.rejected).map(|(s, c)| (s.to_string(), count(c).into())).collect();
         serde_json::json!({
             "received": {
                 "joint_states": count(&self.joint_states),
                 "wrench": count(&self.wrenches),
                 "speed_scaling": count(&self.speed_scalings),
                 "wrist": count(&self.wrist_points),
+                "driver_state": count(&self.driver_states),
             },
             "published": {
                 "commands": count(&self.commands),
                 "intentions": count(&self.intentions),
                 "markers": count(&self.markers),
             },
-            "rejected": count(&self.rejected),
+            // Per stream; "driver_state" counts the driver's state messages
+            // and the controller manager's answers.
+            "rejected": rejected,
+            "watchdog_holds": count(&self.watchdog_holds),
+            "controller_checks": count(&self.controller_checks),
+            "service_timeouts": count(&self.service_timeouts),
+            "failure": self.failure.load_full().map(|f| (*f).clone()),
             "inputs_lost": count(&self.inputs_lost),
             "publish_failures": count(&self.publish_failures),
             "wrench_to_command_us": {
@@ -124,21 +194,44 @@ impl BridgeStats {
     }
 }
 
+/// What the node thread and the control thread share besides the queues.
+#[derive(Default)]
+struct Shared {
+    stop: AtomicBool,
+    /// Test builds: makes the node thread fail, as a crashed one would.
+    #[cfg(feature = "fault-injection")]
+    fail: AtomicBool,
+}
+
 /// The running node, as the control thread sees it.
 pub struct Bridge {
     inputs: Arc<ArrayQueue<Received>>,
     outbox: Arc<ArrayQueue<Outgoing>>,
     waker: Arc<Waker>,
-    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
     stats: Arc<BridgeStats>,
     thread: Option<JoinHandle<()>>,
 }
 
+/// How the node commands the arm.
+#[derive(Debug, Clone)]
+pub struct ControlOptions {
+    pub interface: CommandInterface,
+    /// Activate the command controller through `switch_controller` if it is
+    /// not active (`--switch-controller`).
+    pub switch_controller: bool,
+}
+
 impl Bridge {
     /// Joins the ROS 2 graph as node `tandem` and starts its thread.
-    /// `start` is the session's time zero. With `control` false the node
-    /// never creates the command publisher.
-    pub fn start(config: &RosConfig, cell: &Workcell, start: Instant, control: bool) -> Result<Bridge> {
+    /// `start` is the session's time zero. Without `control` the node
+    /// never creates the command publisher, nor checks the controllers.
+    pub fn start(
+        config: &RosConfig,
+        cell: &Workcell,
+        start: Instant,
+        control: Option<ControlOptions>,
+    ) -> Result<Bridge> {
         config.validate()?;
         let domain = config.domain()?;
         let participant = DomainParticipantBuilder::new(domain)
@@ -158,32 +251,57 @@ impl Bridge {
 
         let poll = Poll::new()?;
         let waker = Arc::new(Waker::new(poll.registry(), WAKE)?);
-        let endpoints = Endpoints::new(&mut node, config, cell, control)?;
+        let endpoints = Endpoints::new(&mut node, config, cell, control.as_ref())?;
         let mut bridge = Bridge {
             inputs: Arc::new(ArrayQueue::new(INPUT_CAPACITY)),
             outbox: Arc::new(ArrayQueue::new(OUTBOX_CAPACITY)),
             waker,
-            stop: Arc::new(AtomicBool::new(false)),
+            shared: Arc::new(Shared::default()),
             stats: Arc::new(BridgeStats::default()),
             thread: None,
         };
         let base = cell.in_base_frame();
+        let now = Instant::now();
+        let controlled = control.is_some();
         let mut io = NodeThread {
+            endpoints,
             _node: node,
             _context: context,
             poll,
-            endpoints,
             start,
             inputs: bridge.inputs.clone(),
             outbox: bridge.outbox.clone(),
-            stop: bridge.stop.clone(),
+            shared: bridge.shared.clone(),
             stats: bridge.stats.clone(),
             cameras: base.camera,
             regions: base.region,
+            interface: control.as_ref().map_or(CommandInterface::Position, |c| c.interface),
+            last_q: None,
+            hold_anchor: None,
+            last_command_at: now,
+            last_hold_at: now,
+            controller: config.controller(),
+            command_topic: config.command_topic(),
+            switch: control.as_ref().is_some_and(|c| c.switch_controller),
+            next_check_at: now,
+            pending_list: None,
+            pending_switch: None,
         };
         bridge.thread = Some(std::thread::Builder::new().name("tandem-ros".into()).spawn(move || io.run())?);
-        tracing::info!(domain, interfaces = ?config.interfaces, control, "joined the ROS 2 graph as node tandem");
+        tracing::info!(domain, interfaces = ?config.interfaces, controlled, "joined the ROS 2 graph as node tandem");
         Ok(bridge)
+    }
+
+    /// Why the node thread failed, once it has (lock-free).
+    pub fn failure(&self) -> Option<Arc<String>> {
+        self.stats.failure.load_full()
+    }
+
+    /// Test builds: the node thread fails at its next wake-up.
+    #[cfg(feature = "fault-injection")]
+    pub fn inject_failure(&self) {
+        self.shared.fail.store(true, Ordering::SeqCst);
+        let _ = self.waker.wake();
     }
 
     /// The next decoded message (lock-free; for the control thread).
@@ -208,7 +326,7 @@ impl Bridge {
 impl Drop for Bridge {
     /// Publishes what is left (the last, zero command) and leaves the graph.
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
+        self.shared.stop.store(true, Ordering::SeqCst);
         let _ = self.waker.wake();
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
@@ -221,10 +339,16 @@ struct Endpoints {
     joint_states: Subscription<JointState>,
     wrench: Subscription<WrenchStamped>,
     speed_scaling: Subscription<Float64>,
+    program_running: Subscription<Bool>,
+    robot_mode: Subscription<RobotMode>,
+    safety_mode: Subscription<SafetyMode>,
     /// One per camera, in the cell's camera order.
     wrists: Vec<Subscription<PointStamped>>,
     /// `None` with `--no-control`.
     commands: Option<Publisher<Float64MultiArray>>,
+    /// The controller manager's services; `None` with `--no-control`.
+    list_controllers: Option<Client<ListControllersRequest, ListControllersResponse>>,
+    switch_controller: Option<Client<SwitchControllerRequest, SwitchControllerResponse>>,
     /// Command slot → Tandem's joint index.
     command_order: [usize; 6],
     intentions: Publisher<StringMessage>,
@@ -232,7 +356,12 @@ struct Endpoints {
 }
 
 impl Endpoints {
-    fn new(node: &mut Node, config: &RosConfig, cell: &Workcell, control: bool) -> Result<Endpoints> {
+    fn new(
+        node: &mut Node,
+        config: &RosConfig,
+        cell: &Workcell,
+        control: Option<&ControlOptions>,
+    ) -> Result<Endpoints> {
         let topics = &config.topics;
         // Sensor streams: the newest samples matter, and a late one must
         // never hold up the next. Best effort matches reliable writers too.
@@ -242,6 +371,26 @@ impl Endpoints {
         let output = QosProfile::publisher_default()
             .reliability_reliable(WhenFull::Fail)
             .history(History::KeepLast { depth: 1 });
+        // The driver's state: published on change, reliable and
+        // transient-local, so a late subscriber still hears the current one.
+        let latched = QosProfile::publisher_default()
+            .reliability_reliable(WhenFull::Fail)
+            .durability(Durability::TransientLocal)
+            .history(History::KeepLast { depth: 1 });
+        // Services: ROS 2's default (reliable, volatile, the last 10).
+        let service = QosProfile::publisher_default().history(History::KeepLast { depth: 10 });
+        let (list_controllers, switch_controller) = match control {
+            Some(options) => {
+                let list = client(node, config, "list_controllers", "ListControllers", &service, config.rmw)?;
+                let switch = if options.switch_controller {
+                    Some(client(node, config, "switch_controller", "SwitchController", &service, config.rmw)?)
+                } else {
+                    None
+                };
+                (Some(list), switch)
+            }
+            None => (None, None),
+        };
         let wrists = cell
             .camera
             .iter()
@@ -251,8 +400,16 @@ impl Endpoints {
             joint_states: subscribe(node, &topics.joint_states, &sensor)?,
             wrench: subscribe(node, &topics.wrench, &sensor)?,
             speed_scaling: subscribe(node, &topics.speed_scaling, &sensor)?,
+            program_running: subscribe(node, &topics.robot_program_running, &latched)?,
+            robot_mode: subscribe(node, &topics.robot_mode, &latched)?,
+            safety_mode: subscribe(node, &topics.safety_mode, &latched)?,
             wrists,
-            commands: if control { Some(advertise(node, &topics.commands, &output)?) } else { None },
+            commands: match control {
+                Some(_) => Some(advertise(node, &config.command_topic(), &output)?),
+                None => None,
+            },
+            list_controllers,
+            switch_controller,
             command_order: command_order(&config.command_joints)?,
             intentions: advertise(node, &topics.intentions, &output)?,
             markers: advertise(node, &topics.markers, &output)?,
@@ -275,6 +432,25 @@ fn subscribe<T: RosType + DeserializeOwned + 'static>(
     node.create_subscription(&topic, Some(qos.clone())).map_err(|e| anyhow!("subscribing to {name}: {e:?}"))
 }
 
+fn client<Req, Resp>(
+    node: &mut Node,
+    config: &RosConfig,
+    service: &str,
+    kind: &str,
+    qos: &QosProfile,
+    rmw: super::Rmw,
+) -> Result<Client<Req, Resp>>
+where
+    Req: ros2_client::Message + Clone + 'static,
+    Resp: ros2_client::Message + 'static,
+{
+    let name = config.controller_manager_service(service);
+    let parsed = Name::parse(&name).map_err(|e| anyhow!("service {name:?} is not a valid ROS 2 name: {e:?}"))?;
+    let kind = ServiceTypeName::new("controller_manager_msgs", kind);
+    node.create_client(rmw.service_mapping(), &parsed, &kind, qos.clone(), qos.clone())
+        .map_err(|e| anyhow!("a client of {name}: {e:?}"))
+}
+
 fn advertise<T: RosType + serde::Serialize>(node: &mut Node, name: &str, qos: &QosProfile) -> Result<Publisher<T>> {
     let topic = topic::<T>(node, name, qos)?;
     node.create_publisher(&topic, Some(qos.clone())).map_err(|e| anyhow!("publishing on {name}: {e:?}"))
@@ -292,49 +468,111 @@ struct NodeThread {
     start: Instant,
     inputs: Arc<ArrayQueue<Received>>,
     outbox: Arc<ArrayQueue<Outgoing>>,
-    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
     stats: Arc<BridgeStats>,
     cameras: Vec<CameraConfig>,
     regions: Vec<tandem_shared::Region>,
+    interface: CommandInterface,
+    /// The newest measured joint positions (Tandem's order).
+    last_q: Option<Joints>,
+    /// Where the node's current hold holds the arm (position interface).
+    hold_anchor: Option<Joints>,
+    /// When the control thread's last command was published.
+    last_command_at: Instant,
+    last_hold_at: Instant,
+    /// The command controller, and its topic.
+    controller: String,
+    command_topic: String,
+    /// `--switch-controller`, until the one switch has been asked for.
+    switch: bool,
+    next_check_at: Instant,
+    pending_list: Option<(RmwRequestId, Instant)>,
+    pending_switch: Option<(RmwRequestId, Instant)>,
 }
 
 /// Camera points older than this (by their stamps) are taken as stamped
 /// now: a clock that far off is not a delay (s).
 const MAX_POINT_AGE_S: f64 = 1.0;
 
+/// The poll tokens of the subscriptions and clients.
+const JOINTS: Token = Token(1);
+const WRENCH: Token = Token(2);
+const SPEED_SCALING: Token = Token(3);
+const DRIVER_STATE: [Token; 3] = [Token(4), Token(5), Token(6)];
+const SERVICES: [Token; 2] = [Token(7), Token(8)];
+const FIRST_WRIST: usize = 10;
+
 impl NodeThread {
+    /// The node's life: it serves until told to stop or until it fails,
+    /// then holds the arm however it ended, and reports a failure.
     fn run(&mut self) {
-        if let Err(e) = self.register() {
-            tracing::error!("the ROS 2 node cannot wait on its subscriptions: {e}");
-            return;
+        let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| self.serve()));
+        let failure = match outcome {
+            Ok(Ok(())) => None,
+            Ok(Err(e)) => Some(format!("the ROS 2 node failed: {e:#}")),
+            Err(panic) => Some(format!("the ROS 2 node panicked: {}", crate::rtlog::panic_message(&panic))),
+        };
+        self.publish_hold();
+        if let Some(reason) = failure {
+            tracing::error!("{reason}; the arm was told to hold");
+            self.stats.failure.store(Some(Arc::new(reason)));
         }
+    }
+
+    fn serve(&mut self) -> Result<()> {
+        self.register().map_err(|e| anyhow!("cannot wait on its subscriptions: {e}"))?;
         let mut events = Events::with_capacity(64);
         loop {
-            // The timeout is only a safety net: every subscription and the
-            // waker wake the poll.
-            if let Err(e) = self.poll.poll(&mut events, Some(Duration::from_millis(50)))
+            // Every subscription and the waker wake the poll; the timeout is
+            // the watchdog's next deadline (or a safety net).
+            let timeout = self.next_deadline().saturating_duration_since(Instant::now());
+            if let Err(e) = self.poll.poll(&mut events, Some(timeout.max(Duration::from_micros(200))))
                 && e.kind() != std::io::ErrorKind::Interrupted
             {
-                tracing::error!("the ROS 2 node's poll failed: {e}");
-                return;
+                return Err(anyhow!("its poll failed: {e}"));
+            }
+            #[cfg(feature = "fault-injection")]
+            if self.shared.fail.load(Ordering::SeqCst) {
+                return Err(anyhow!("an injected failure (test build)"));
             }
             self.take_inputs();
             self.publish_outbox();
-            if self.stop.load(Ordering::SeqCst) {
+            self.watchdog();
+            self.check_controllers();
+            if self.shared.stop.load(Ordering::SeqCst) {
                 self.publish_outbox();
-                return;
+                return Ok(());
             }
         }
+    }
+
+    /// When the poll must return at the latest.
+    fn next_deadline(&self) -> Instant {
+        let safety_net = Instant::now() + Duration::from_millis(50);
+        if self.endpoints.commands.is_none() {
+            return safety_net;
+        }
+        let silence_ends = self.last_command_at.max(self.last_hold_at) + COMMAND_WATCHDOG;
+        safety_net.min(silence_ends).min(self.next_check_at)
     }
 
     fn register(&mut self) -> Result<()> {
         let registry = self.poll.registry();
         let e = &mut self.endpoints;
-        registry.register(&mut e.joint_states, Token(1), Interest::READABLE)?;
-        registry.register(&mut e.wrench, Token(2), Interest::READABLE)?;
-        registry.register(&mut e.speed_scaling, Token(3), Interest::READABLE)?;
+        registry.register(&mut e.joint_states, JOINTS, Interest::READABLE)?;
+        registry.register(&mut e.wrench, WRENCH, Interest::READABLE)?;
+        registry.register(&mut e.speed_scaling, SPEED_SCALING, Interest::READABLE)?;
+        registry.register(&mut e.program_running, DRIVER_STATE[0], Interest::READABLE)?;
+        registry.register(&mut e.robot_mode, DRIVER_STATE[1], Interest::READABLE)?;
+        registry.register(&mut e.safety_mode, DRIVER_STATE[2], Interest::READABLE)?;
+        if let Some(list) = &mut e.list_controllers {
+            registry.register(list, SERVICES[0], Interest::READABLE)?;
+        }
+        if let Some(switch) = &mut e.switch_controller {
+            registry.register(switch, SERVICES[1], Interest::READABLE)?;
+        }
         for (i, wrist) in e.wrists.iter_mut().enumerate() {
-            registry.register(wrist, Token(10 + i), Interest::READABLE)?;
+            registry.register(wrist, Token(FIRST_WRIST + i), Interest::READABLE)?;
         }
         Ok(())
     }
@@ -343,30 +581,41 @@ impl NodeThread {
         self.start.elapsed().as_secs_f64()
     }
 
+    /// Checks an input and hands it to the control thread.
     fn deliver(&self, input: Input, wrench_stamp_ns: Option<i64>) {
+        if let Err(e) = input.check() {
+            self.reject(input.stream(), e);
+            return;
+        }
         if self.inputs.force_push(Received { input, wrench_stamp_ns }).is_some() {
             self.stats.inputs_lost.fetch_add(1, Ordering::Relaxed);
         }
     }
 
-    fn reject(&self, what: &str, error: impl std::fmt::Display) {
+    fn reject(&self, stream: Stream, error: impl std::fmt::Display) {
         // One in a thousand is logged: a misconfigured peer at 500 Hz must
         // not flood the log.
-        if self.stats.rejected.fetch_add(1, Ordering::Relaxed).is_multiple_of(1000) {
-            tracing::warn!("ignored a {what} message: {error}");
+        if self.stats.reject(stream).is_multiple_of(1000) {
+            tracing::warn!("ignored a {} message: {error}", stream.name());
         }
     }
 
     /// Everything that arrived, decoded, onto the inputs queue.
     fn take_inputs(&mut self) {
-        while let Some(m) = take(&self.endpoints.joint_states, self) {
+        while let Some(m) = take(&self.endpoints.joint_states, self, Stream::JointStates) {
             self.stats.joint_states.fetch_add(1, Ordering::Relaxed);
             match ur_order(&m) {
-                Ok((q, qd)) => self.deliver(Input::Joints { arrival: self.now(), q, qd: qd.unwrap_or_default() }, None),
-                Err(e) => self.reject("joint state", e),
+                Ok((q, qd)) => {
+                    let input = Input::Joints { arrival: self.now(), q, qd: qd.unwrap_or_default() };
+                    if input.check().is_ok() {
+                        self.last_q = Some(q);
+                    }
+                    self.deliver(input, None)
+                }
+                Err(e) => self.reject(Stream::JointStates, e),
             }
         }
-        while let Some(m) = take(&self.endpoints.wrench, self) {
+        while let Some(m) = take(&self.endpoints.wrench, self, Stream::Wrench) {
             self.stats.wrenches.fetch_add(1, Ordering::Relaxed);
             let f = m.wrench.force;
             let force = Vector3::new(f.x, f.y, f.z);
@@ -377,21 +626,29 @@ impl NodeThread {
             let input = Input::Wrench { arrival: self.now(), force, in_base_frame };
             self.deliver(input, Some(stamp_ns(&m.header.stamp)));
         }
-        while let Some(m) = take(&self.endpoints.speed_scaling, self) {
+        while let Some(m) = take(&self.endpoints.speed_scaling, self, Stream::SpeedScaling) {
             self.stats.speed_scalings.fetch_add(1, Ordering::Relaxed);
             // The UR driver publishes percent.
-            if m.data.is_finite() {
-                self.deliver(Input::SpeedScaling { arrival: self.now(), fraction: m.data / 100.0 }, None);
-            } else {
-                self.reject("speed scaling", format!("{} is not a number", m.data));
-            }
+            self.deliver(Input::SpeedScaling { arrival: self.now(), fraction: m.data / 100.0 }, None);
+        }
+        while let Some(m) = take(&self.endpoints.program_running, self, Stream::RobotProgram) {
+            self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
+            self.deliver(Input::ProgramRunning { arrival: self.now(), running: m.data }, None);
+        }
+        while let Some(m) = take(&self.endpoints.robot_mode, self, Stream::RobotMode) {
+            self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
+            self.deliver(Input::RobotMode { arrival: self.now(), mode: m.mode }, None);
+        }
+        while let Some(m) = take(&self.endpoints.safety_mode, self, Stream::SafetyMode) {
+            self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
+            self.deliver(Input::SafetyMode { arrival: self.now(), mode: m.mode }, None);
         }
         for camera in 0..self.endpoints.wrists.len() {
-            while let Some(m) = take(&self.endpoints.wrists[camera], self) {
+            while let Some(m) = take(&self.endpoints.wrists[camera], self, Stream::Wrist) {
                 self.stats.wrist_points.fetch_add(1, Ordering::Relaxed);
                 match self.detection(camera, &m) {
                     Ok(input) => self.deliver(input, None),
-                    Err(e) => self.reject("wrist point", e),
+                    Err(e) => self.reject(Stream::Wrist, e),
                 }
             }
         }
@@ -412,15 +669,65 @@ impl NodeThread {
     fn publish_outbox(&mut self) {
         while let Some(message) = self.outbox.pop() {
             match message {
-                Outgoing::Command { qd, wrench_stamp_ns } => self.publish_command(&qd, wrench_stamp_ns),
+                Outgoing::Command { command, wrench_stamp_ns } => {
+                    self.publish_command(&command, wrench_stamp_ns);
+                    self.last_command_at = Instant::now();
+                    self.hold_anchor = None;
+                }
+                Outgoing::Hold => drop(self.publish_hold()),
                 Outgoing::Frame(frame) => self.publish_frame(&frame),
             }
         }
     }
 
-    fn publish_command(&self, qd: &Joints, wrench_stamp_ns: Option<i64>) {
+    /// A hold when the control thread has been silent for the watchdog's
+    /// period, and again each period while it stays silent.
+    fn watchdog(&mut self) {
+        if self.endpoints.commands.is_none() {
+            return;
+        }
+        let now = Instant::now();
+        if now.duration_since(self.last_command_at) >= COMMAND_WATCHDOG
+            && now.duration_since(self.last_hold_at) >= COMMAND_WATCHDOG
+            && self.publish_hold()
+        {
+            self.stats.watchdog_holds.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The arm stays where it is: the newest measured position, or zero
+    /// velocities. Nothing before the first joint state (position): there
+    /// is no position to hold to, and the controller keeps its own.
+    /// The position is the hold's anchor: the measurement when the hold
+    /// began, repeated while it lasts (a new measurement each time would
+    /// chase the arm's own delayed position), renewed only when the arm is
+    /// further than `HOLD_REANCHOR_RAD` from it. Returns whether it
+    /// published one.
+    fn publish_hold(&mut self) -> bool {
+        self.last_hold_at = Instant::now();
+        let hold = match (self.interface, self.last_q) {
+            (CommandInterface::Position, Some(q)) => {
+                let anchor = match self.hold_anchor {
+                    Some(anchor) if (q - anchor).amax() <= HOLD_REANCHOR_RAD => anchor,
+                    _ => q,
+                };
+                self.hold_anchor = Some(anchor);
+                JointCommand::Position(anchor)
+            }
+            (CommandInterface::Position, None) => return false,
+            (CommandInterface::Velocity, _) => JointCommand::Velocity(Joints::zeros()),
+        };
+        self.publish_command(&hold, None);
+        true
+    }
+
+    fn publish_command(&self, command: &JointCommand, wrench_stamp_ns: Option<i64>) {
         let Some(publisher) = &self.endpoints.commands else { return };
-        let data = self.endpoints.command_order.iter().map(|&joint| qd[joint]).collect();
+        let values = match command {
+            JointCommand::Position(q) => q,
+            JointCommand::Velocity(qd) => qd,
+        };
+        let data = self.endpoints.command_order.iter().map(|&joint| values[joint]).collect();
         let message = Float64MultiArray { data, ..Default::default() };
         match publisher.publish(message) {
             Ok(()) => {
@@ -431,6 +738,122 @@ impl NodeThread {
                 }
             }
             Err(e) => self.failed("a command", e),
+        }
+    }
+
+    /// Asks the controller manager, four times a second, which controllers
+    /// run; takes its answers; with `--switch-controller`, switches once.
+    fn check_controllers(&mut self) {
+        if self.endpoints.list_controllers.is_none() {
+            return;
+        }
+        loop {
+            let list = self.endpoints.list_controllers.as_ref().expect("checked above");
+            match list.receive_response() {
+                Ok(Some((id, response))) => {
+                    if self.pending_list.is_some_and(|(pending, _)| pending == id) {
+                        self.pending_list = None;
+                        self.stats.controller_checks.fetch_add(1, Ordering::Relaxed);
+                        self.on_controllers(&response);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    self.reject(Stream::Controller, format!("{e:?}"));
+                    break;
+                }
+            }
+        }
+        self.take_switch_answer();
+        let now = Instant::now();
+        if let Some((_, sent)) = self.pending_list
+            && now.duration_since(sent) > SERVICE_TIMEOUT
+        {
+            self.stats.service_timeouts.fetch_add(1, Ordering::Relaxed);
+            self.pending_list = None;
+        }
+        if now >= self.next_check_at && self.pending_list.is_none() {
+            self.next_check_at = now + CONTROLLER_CHECK_PERIOD;
+            let list = self.endpoints.list_controllers.as_ref().expect("checked above");
+            match list.send_request(ListControllersRequest::default()) {
+                Ok(id) => self.pending_list = Some((id, now)),
+                Err(e) => self.failed("a list_controllers request", e),
+            }
+        }
+    }
+
+    /// What the controller list says: the command controller must be
+    /// active and hear the command topic.
+    fn on_controllers(&mut self, response: &ListControllersResponse) {
+        let arrival = self.now();
+        let ours = response.controller.iter().find(|c| c.name == self.controller);
+        let subscribers = match &self.endpoints.commands {
+            Some(publisher) => publisher.get_subscription_count(&self._node),
+            None => 0,
+        };
+        let active: Vec<&str> =
+            response.controller.iter().filter(|c| c.state == "active").map(|c| c.name.as_str()).collect();
+        let problem = match ours {
+            None => Some(format!(
+                "the command controller {} is not loaded (loaded: {})",
+                self.controller,
+                response.controller.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+            )),
+            Some(c) if c.state != "active" => Some(format!(
+                "the command controller {} is {}, not active (active: {}); activate it, or start tandem with \
+                 --switch-controller",
+                self.controller,
+                c.state,
+                active.join(", ")
+            )),
+            Some(_) if subscribers == 0 => {
+                Some(format!("{} is active, but nothing subscribes to {}", self.controller, self.command_topic))
+            }
+            Some(_) => None,
+        };
+        if self.switch
+            && ours.is_some_and(|c| c.state == "inactive")
+            && let Some(switch) = &self.endpoints.switch_controller
+        {
+            let deactivate = claiming_the_arm(&response.controller, &self.controller);
+            tracing::info!("activating {} (deactivating {deactivate:?}): --switch-controller", self.controller);
+            let request = SwitchControllerRequest {
+                activate_controllers: vec![self.controller.clone()],
+                deactivate_controllers: deactivate,
+                strictness: SwitchControllerRequest::STRICT,
+                activate_asap: true,
+                timeout: RosDuration { sec: 2, nanosec: 0 },
+                #[cfg(feature = "ros-humble")]
+                start_controllers: Vec::new(),
+                #[cfg(feature = "ros-humble")]
+                stop_controllers: Vec::new(),
+                #[cfg(feature = "ros-humble")]
+                start_asap: false,
+            };
+            match switch.send_request(request) {
+                Ok(id) => self.pending_switch = Some((id, Instant::now())),
+                Err(e) => self.failed("a switch_controller request", e),
+            }
+            self.switch = false;
+        }
+        self.deliver(Input::Controller { arrival, problem }, None);
+    }
+
+    fn take_switch_answer(&mut self) {
+        let Some(switch) = &self.endpoints.switch_controller else { return };
+        while let Ok(Some((id, response))) = switch.receive_response() {
+            if self.pending_switch.is_some_and(|(pending, _)| pending == id) {
+                self.pending_switch = None;
+                if response.ok {
+                    tracing::info!("switch_controller: {} is active", self.controller);
+                } else {
+                    #[cfg(feature = "ros-jazzy")]
+                    let message = response.message;
+                    #[cfg(not(feature = "ros-jazzy"))]
+                    let message = String::new();
+                    tracing::error!("switch_controller refused to activate {}: {message}", self.controller);
+                }
+            }
         }
     }
 
@@ -455,14 +878,27 @@ impl NodeThread {
 }
 
 /// The next message of a subscription, if any; read errors are counted.
-fn take<T: DeserializeOwned + 'static>(subscription: &Subscription<T>, node: &NodeThread) -> Option<T> {
+fn take<T: DeserializeOwned + 'static>(subscription: &Subscription<T>, node: &NodeThread, stream: Stream) -> Option<T> {
     loop {
         match subscription.take() {
             Ok(Some((message, _info))) => return Some(message),
             Ok(None) => return None,
-            Err(e) => node.reject("malformed", format!("{e:?}")),
+            Err(e) => node.reject(stream, format!("a malformed message: {e:?}")),
         }
     }
+}
+
+/// The active controllers, other than `ours`, that claim an interface of
+/// the arm's joints (a trajectory controller, the other forward one): a
+/// STRICT switch must deactivate them. The io-and-status controller and
+/// the broadcasters claim no joint, so they keep running.
+fn claiming_the_arm(controllers: &[ControllerState], ours: &str) -> Vec<String> {
+    controllers
+        .iter()
+        .filter(|c| c.state == "active" && c.name != ours)
+        .filter(|c| c.claimed_interfaces.iter().any(|i| UR_JOINTS.iter().any(|j| i.contains(j))))
+        .map(|c| c.name.clone())
+        .collect()
 }
 
 fn now_ns() -> i64 {

@@ -12,7 +12,9 @@ use std::net::IpAddr;
 
 use anyhow::{Result, anyhow};
 use nalgebra::{Point3, Vector3};
+use ros2_client::Name;
 use serde::{Deserialize, Serialize};
+use tandem_shared::real_cell::CommandInterface;
 use tandem_shared::sim::camera::{CameraConfig, CameraPoint, to_detection};
 use tandem_shared::sim::fusion::Detection;
 use tandem_shared::sim::ur5e::Joints;
@@ -27,8 +29,16 @@ pub struct Topics {
     pub wrench: String,
     /// `std_msgs/msg/Float64`: the driver's speed scaling, in percent.
     pub speed_scaling: String,
-    /// `std_msgs/msg/Float64MultiArray`: joint velocities, published.
-    pub commands: String,
+    /// `std_msgs/msg/Bool`, reliable and transient-local (the driver
+    /// publishes it on change): whether the External Control program runs.
+    pub robot_program_running: String,
+    /// `ur_dashboard_msgs/msg/RobotMode`, transient-local, on change.
+    pub robot_mode: String,
+    /// `ur_dashboard_msgs/msg/SafetyMode`, transient-local, on change.
+    pub safety_mode: String,
+    /// `std_msgs/msg/Float64MultiArray`: the command, published; by default
+    /// the command controller's (`ros.controller`) `~/commands`.
+    pub commands: Option<String>,
     /// One `geometry_msgs/msg/PointStamped` topic per camera: the right
     /// wrist, in that camera's frame (or the base frame). `{camera}` is
     /// replaced by each camera's name.
@@ -45,7 +55,10 @@ impl Default for Topics {
             joint_states: "/joint_states".into(),
             wrench: "/force_torque_sensor_broadcaster/wrench".into(),
             speed_scaling: "/speed_scaling_state_broadcaster/speed_scaling".into(),
-            commands: "/forward_velocity_controller/commands".into(),
+            robot_program_running: "/io_and_status_controller/robot_program_running".into(),
+            robot_mode: "/io_and_status_controller/robot_mode".into(),
+            safety_mode: "/io_and_status_controller/safety_mode".into(),
+            commands: None,
             wrist: "/camera_{camera}/wrist".into(),
             intentions: "/tandem/intentions".into(),
             markers: "/tandem/markers".into(),
@@ -73,6 +86,27 @@ impl Distro {
     }
 }
 
+/// The robot's ROS 2 middleware: it decides how services map onto DDS
+/// (`ros2-client`'s `ServiceMapping`), which must match the robot's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+pub enum Rmw {
+    /// Fast DDS (Jazzy's and Humble's default): the "enhanced" mapping.
+    #[serde(rename = "rmw_fastrtps_cpp")]
+    FastRtps,
+    /// Cyclone DDS: its own mapping (a request header in the payload).
+    #[serde(rename = "rmw_cyclonedds_cpp")]
+    CycloneDds,
+}
+
+impl Rmw {
+    pub fn service_mapping(self) -> ros2_client::ServiceMapping {
+        match self {
+            Rmw::FastRtps => ros2_client::ServiceMapping::Enhanced,
+            Rmw::CycloneDds => ros2_client::ServiceMapping::Cyclone,
+        }
+    }
+}
+
 /// The `[ros]` table of a workcell file: how `tandem serve --ros` joins the
 /// ROS 2 graph. Every field has a default.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -84,7 +118,19 @@ pub struct RosConfig {
     pub domain_id: Option<u16>,
     /// The addresses DDS may use: loopback only unless listed here.
     pub interfaces: Vec<IpAddr>,
-    /// The velocity controller's joints, in its command order.
+    /// How the arm is commanded: joint positions (the default), or
+    /// velocities, which keep the arm moving if Tandem dies and so must be
+    /// asked for by name.
+    pub command_interface: CommandInterface,
+    /// The ros2_control controller that takes the commands; by default the
+    /// driver's forward controller for the interface.
+    pub controller: Option<String>,
+    /// The controller manager's node (its services are checked before every
+    /// resume).
+    pub controller_manager: String,
+    /// The robot's middleware, for the services' DDS mapping.
+    pub rmw: Rmw,
+    /// The command controller's joints, in its command order.
     pub command_joints: Vec<String>,
     pub topics: Topics,
 }
@@ -95,6 +141,10 @@ impl Default for RosConfig {
             distro: Distro::BUILT,
             domain_id: None,
             interfaces: vec![IpAddr::from([127, 0, 0, 1])],
+            command_interface: CommandInterface::Position,
+            controller: None,
+            controller_manager: "/controller_manager".into(),
+            rmw: Rmw::FastRtps,
             command_joints: UR_JOINTS.iter().map(|j| j.to_string()).collect(),
             topics: Topics::default(),
         }
@@ -117,7 +167,42 @@ impl RosConfig {
             return Err(anyhow!("ros.interfaces is empty: list at least one address (127.0.0.1 for loopback)"));
         }
         command_order(&self.command_joints)?;
+        // Positions into a velocity controller (or the reverse) would move
+        // the arm wildly: the names must agree with the interface.
+        let (controller, topic) = (self.controller(), self.command_topic());
+        let other = match self.command_interface {
+            CommandInterface::Position => "velocity",
+            CommandInterface::Velocity => "position",
+        };
+        if controller.contains(other) || topic.contains(other) {
+            return Err(anyhow!(
+                "ros.command_interface is {} but the command controller is {controller} ({topic}); set \
+                 ros.command_interface = \"{other}\" to stream {other}s{}",
+                self.command_interface.as_str(),
+                if other == "velocity" { " (a lost command stream then leaves the arm moving)" } else { "" }
+            ));
+        }
+        Name::parse(&self.controller_manager)
+            .map_err(|e| anyhow!("ros.controller_manager {:?} is not a node name: {e:?}", self.controller_manager))?;
         Ok(())
+    }
+
+    /// The controller that takes Tandem's commands.
+    pub fn controller(&self) -> String {
+        self.controller.clone().unwrap_or_else(|| match self.command_interface {
+            CommandInterface::Position => "forward_position_controller".into(),
+            CommandInterface::Velocity => "forward_velocity_controller".into(),
+        })
+    }
+
+    /// The command topic: the config's, else the controller's `~/commands`.
+    pub fn command_topic(&self) -> String {
+        self.topics.commands.clone().unwrap_or_else(|| format!("/{}/commands", self.controller()))
+    }
+
+    /// A service of the controller manager (`list_controllers`, ...).
+    pub fn controller_manager_service(&self, service: &str) -> String {
+        format!("{}/{service}", self.controller_manager.trim_end_matches('/'))
     }
 
     /// The domain id: the config's, else `ROS_DOMAIN_ID`, else 0.

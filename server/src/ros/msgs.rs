@@ -204,6 +204,105 @@ pub struct MarkerArray {
     pub markers: Vec<Marker>,
 }
 
+/// `std_msgs/msg/Bool` (the driver's `robot_program_running`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Bool {
+    pub data: bool,
+}
+
+/// `ur_dashboard_msgs/msg/RobotMode` (`RUNNING` = 7; the constants are in
+/// `tandem_shared::real_cell::robot_mode_name`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotMode {
+    pub mode: i8,
+}
+
+/// `ur_dashboard_msgs/msg/SafetyMode` (`NORMAL` = 1, `REDUCED` = 2, ...).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SafetyMode {
+    pub mode: u8,
+}
+
+/// A request without fields: rosidl gives an empty message one byte,
+/// `structure_needs_at_least_one_member`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Empty {
+    pub structure_needs_at_least_one_member: u8,
+}
+
+/// `controller_manager_msgs/srv/ListControllers` request.
+pub type ListControllersRequest = Empty;
+
+/// `controller_manager_msgs/msg/ChainConnection`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ChainConnection {
+    pub name: String,
+    pub reference_interfaces: Vec<String>,
+}
+
+/// `controller_manager_msgs/msg/ControllerState`, in the layout of the
+/// distribution built: Jazzy added `is_async`, `update_rate` and
+/// `exported_state_interfaces`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ControllerState {
+    pub name: String,
+    /// `unconfigured`, `inactive`, `active` or `finalized`.
+    pub state: String,
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[cfg(feature = "ros-jazzy")]
+    pub is_async: bool,
+    #[cfg(feature = "ros-jazzy")]
+    pub update_rate: u16,
+    pub claimed_interfaces: Vec<String>,
+    pub required_command_interfaces: Vec<String>,
+    pub required_state_interfaces: Vec<String>,
+    pub is_chainable: bool,
+    pub is_chained: bool,
+    #[cfg(feature = "ros-jazzy")]
+    pub exported_state_interfaces: Vec<String>,
+    pub reference_interfaces: Vec<String>,
+    pub chain_connections: Vec<ChainConnection>,
+}
+
+/// `controller_manager_msgs/srv/ListControllers` response.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ListControllersResponse {
+    pub controller: Vec<ControllerState>,
+}
+
+/// `controller_manager_msgs/srv/SwitchController` request, in the layout of
+/// the distribution built: Humble still carries the deprecated
+/// `start_controllers`, `stop_controllers` and `start_asap`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchControllerRequest {
+    pub activate_controllers: Vec<String>,
+    pub deactivate_controllers: Vec<String>,
+    #[cfg(feature = "ros-humble")]
+    pub start_controllers: Vec<String>,
+    #[cfg(feature = "ros-humble")]
+    pub stop_controllers: Vec<String>,
+    pub strictness: i32,
+    #[cfg(feature = "ros-humble")]
+    pub start_asap: bool,
+    pub activate_asap: bool,
+    pub timeout: Duration,
+}
+
+impl SwitchControllerRequest {
+    /// `SwitchController.STRICT`: all or nothing.
+    pub const STRICT: i32 = 2;
+}
+
+/// `controller_manager_msgs/srv/SwitchController` response (Jazzy added
+/// `message`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchControllerResponse {
+    pub ok: bool,
+    #[cfg(feature = "ros-jazzy")]
+    pub message: String,
+}
+
 /// The (package, name) of each message type, as ROS 2 names it.
 pub trait RosType {
     const PACKAGE: &'static str;
@@ -228,7 +327,16 @@ ros_types! {
     StringMessage => "std_msgs" / "String",
     Float64MultiArray => "std_msgs" / "Float64MultiArray",
     MarkerArray => "visualization_msgs" / "MarkerArray",
+    Bool => "std_msgs" / "Bool",
+    RobotMode => "ur_dashboard_msgs" / "RobotMode",
+    SafetyMode => "ur_dashboard_msgs" / "SafetyMode",
 }
+
+// The services' halves: `ros2-client` names them from the service type.
+impl ros2_client::Message for Empty {}
+impl ros2_client::Message for ListControllersResponse {}
+impl ros2_client::Message for SwitchControllerRequest {}
+impl ros2_client::Message for SwitchControllerResponse {}
 
 /// Why a CDR payload could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -278,6 +386,103 @@ mod tests {
         assert_eq!(&payload[..4], &[0, 1, 0, 0]);
         assert_eq!(from_cdr::<JointState>(&payload).unwrap(), message);
         assert_eq!(message.header.stamp.seconds(), 12.5);
+    }
+
+    /// A CDR string: its length with the NUL, the bytes, the NUL.
+    fn cdr_string(text: &str) -> Vec<u8> {
+        let mut out = ((text.len() + 1) as u32).to_le_bytes().to_vec();
+        out.extend_from_slice(text.as_bytes());
+        out.push(0);
+        out
+    }
+
+    fn pad(out: &mut Vec<u8>, to: usize) {
+        while !(out.len() - 4).is_multiple_of(to) {
+            out.push(0);
+        }
+    }
+
+    /// `SwitchController.srv` field by field, in the layout of the
+    /// distribution built (Humble keeps the deprecated fields), so that a
+    /// layout that drifts from the `.srv` file fails here.
+    #[test]
+    fn a_switch_request_is_laid_out_as_the_distributions_srv_file() {
+        let request = SwitchControllerRequest {
+            activate_controllers: vec!["fpc".into()],
+            deactivate_controllers: vec!["sjtc".into()],
+            strictness: SwitchControllerRequest::STRICT,
+            activate_asap: true,
+            timeout: Duration { sec: 2, nanosec: 5 },
+            #[cfg(feature = "ros-humble")]
+            start_controllers: Vec::new(),
+            #[cfg(feature = "ros-humble")]
+            stop_controllers: Vec::new(),
+            #[cfg(feature = "ros-humble")]
+            start_asap: false,
+        };
+        let mut expected = vec![0x00, 0x01, 0x00, 0x00];
+        for list in [["fpc"], ["sjtc"]] {
+            expected.extend(1u32.to_le_bytes());
+            expected.extend(cdr_string(list[0]));
+            pad(&mut expected, 4);
+        }
+        if cfg!(feature = "ros-humble") {
+            expected.extend(0u32.to_le_bytes()); // start_controllers
+            expected.extend(0u32.to_le_bytes()); // stop_controllers
+        }
+        expected.extend(2i32.to_le_bytes());
+        if cfg!(feature = "ros-humble") {
+            expected.push(0); // start_asap
+        }
+        expected.push(1); // activate_asap
+        pad(&mut expected, 4);
+        expected.extend(2i32.to_le_bytes());
+        expected.extend(5u32.to_le_bytes());
+        assert_eq!(to_cdr(&request).unwrap(), expected);
+    }
+
+    /// `ControllerState.msg` in the distribution's layout: Jazzy's
+    /// `is_async`, `update_rate` and `exported_state_interfaces`, decoded
+    /// from bytes written field by field.
+    #[test]
+    fn a_controller_list_is_read_in_the_distributions_layout() {
+        let mut bytes = vec![0x00, 0x01, 0x00, 0x00];
+        bytes.extend(1u32.to_le_bytes()); // one controller
+        for text in ["forward_position_controller", "active", "position_controllers/JointGroupPositionController"] {
+            bytes.extend(cdr_string(text));
+            pad(&mut bytes, 4);
+        }
+        if cfg!(feature = "ros-jazzy") {
+            bytes.push(0); // is_async
+            pad(&mut bytes, 2);
+            bytes.extend(500u16.to_le_bytes()); // update_rate
+            pad(&mut bytes, 4);
+        }
+        bytes.extend(1u32.to_le_bytes()); // claimed_interfaces
+        bytes.extend(cdr_string("elbow_joint/position"));
+        pad(&mut bytes, 4);
+        bytes.extend(0u32.to_le_bytes()); // required_command_interfaces
+        bytes.extend(0u32.to_le_bytes()); // required_state_interfaces
+        bytes.extend([0, 0]); // is_chainable, is_chained
+        pad(&mut bytes, 4);
+        if cfg!(feature = "ros-jazzy") {
+            bytes.extend(0u32.to_le_bytes()); // exported_state_interfaces
+        }
+        bytes.extend(0u32.to_le_bytes()); // reference_interfaces
+        bytes.extend(0u32.to_le_bytes()); // chain_connections
+        let list: ListControllersResponse = from_cdr(&bytes).unwrap();
+        let state = &list.controller[0];
+        assert_eq!((state.name.as_str(), state.state.as_str()), ("forward_position_controller", "active"));
+        assert_eq!(state.claimed_interfaces, ["elbow_joint/position"]);
+        #[cfg(feature = "ros-jazzy")]
+        assert_eq!(state.update_rate, 500);
+    }
+
+    #[test]
+    fn each_middleware_has_its_service_mapping() {
+        use ros2_client::ServiceMapping;
+        assert_eq!(super::super::Rmw::FastRtps.service_mapping(), ServiceMapping::Enhanced);
+        assert_eq!(super::super::Rmw::CycloneDds.service_mapping(), ServiceMapping::Cyclone);
     }
 
     #[test]

@@ -4,25 +4,30 @@
 //! 30 Hz, the frame) to publish. Nothing here waits: both directions are
 //! lock-free queues ([`Bridge`]).
 //!
-//! The hold: the cell starts held and holds on any stale stream; the
-//! operator's e-stop holds it too. `resume` releases it only while every
-//! stream is fresh, and the refusal names the stale one. While held, the
-//! command published is zero (a driver that stops hearing commands stops
-//! the robot too, but a zero is explicit).
+//! The hold: the cell starts held and holds on every cause it knows (a
+//! stale stream, the driver's state, the controller check, a failed node);
+//! the operator's e-stop holds it too. `resume` releases it only while
+//! nothing holds, and the refusal names the cause. While held, the command
+//! published is the measured position (position interface) or zero
+//! (velocity interface). A driver that stops hearing commands does *not*
+//! stop the robot (ros2_controllers' forward controllers apply the last
+//! command forever), which is why position streaming is the default and
+//! why the node thread holds the arm itself when commands stop
+//! ([`super::bridge::COMMAND_WATCHDOG`]).
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use tandem_shared::itvt::{Event, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, StateFrame};
-use tandem_shared::real_cell::{Input, RealCell, SafetyEvent};
+use tandem_shared::real_cell::{CommandInterface, Input, RealCell, SafetyEvent, Stream};
 use tandem_shared::replay::FlowInput;
-use tandem_shared::sim::ur5e::Joints;
 use tandem_shared::sim::workcell::Workcell;
 use tandem_shared::{Flow, Thresholds};
 
 use super::bridge::{Bridge, Outgoing};
 use crate::live::{Plant, flow_view};
+use crate::rtlog::{self, Level};
 
 /// A UR5e and its cameras over ROS 2.
 pub struct RosPlant {
@@ -40,21 +45,26 @@ pub struct RosPlant {
 
 impl RosPlant {
     /// `start` must be the instant the bridge counts arrivals from.
+    /// `control` is the command interface, `None` with `--no-control`.
     pub fn new(
         workcell: &Workcell,
         thresholds: Thresholds,
         bridge: Bridge,
         start: Instant,
-        control: bool,
+        control: Option<CommandInterface>,
     ) -> anyhow::Result<Self> {
         let regions = workcell.in_base_frame().region;
         let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(regions) };
-        let cell = RealCell::new(workcell, config).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let interface = control.unwrap_or_default();
+        let mut cell = RealCell::new(workcell, config, interface)?;
+        if control.is_some() {
+            cell.check_controller();
+        }
         Ok(RosPlant {
             cell,
             bridge,
             start,
-            control,
+            control: control.is_some(),
             camera_names: workcell.camera.iter().map(|c| c.name.clone()).collect(),
             forces: Vec::new(),
             unanswered_wrench_ns: None,
@@ -62,6 +72,11 @@ impl RosPlant {
     }
 
     fn take_inputs(&mut self) {
+        if let Some(failure) = self.bridge.failure()
+            && !self.cell.holding().any(|(stream, _)| stream == Stream::RosNode)
+        {
+            self.cell.fault(Stream::RosNode, (*failure).clone());
+        }
         while let Some(received) = self.bridge.pop() {
             if let Input::Wrench { arrival, force, .. } = received.input {
                 self.forces.push(ForceSample { t: arrival, force_n: force.norm() });
@@ -82,9 +97,10 @@ impl Plant for RosPlant {
     fn step(&mut self) -> Vec<Event> {
         self.take_inputs();
         let events = self.cell.step(self.start.elapsed().as_secs_f64());
-        if self.control {
-            let qd = *self.cell.command();
-            self.bridge.send(Outgoing::Command { qd, wrench_stamp_ns: self.unanswered_wrench_ns.take() });
+        if self.control
+            && let Some(command) = self.cell.command()
+        {
+            self.bridge.send(Outgoing::Command { command, wrench_stamp_ns: self.unanswered_wrench_ns.take() });
         }
         events
     }
@@ -94,7 +110,7 @@ impl Plant for RosPlant {
     }
 
     fn start_trial(&mut self, _index: u64) -> anyhow::Result<()> {
-        self.cell.restart_flow().map_err(|e| anyhow::anyhow!("{e}"))
+        Ok(self.cell.restart_flow()?)
     }
 
     fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError> {
@@ -102,11 +118,23 @@ impl Plant for RosPlant {
             self.cell.hold();
             if self.control {
                 // At once, not at the next period.
-                self.bridge.send(Outgoing::Command { qd: Joints::zeros(), wrench_stamp_ns: None });
+                self.bridge.send(Outgoing::Hold);
             }
             return Ok(());
         }
         self.cell.resume().map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))
+    }
+
+    fn fail_safe(&mut self) {
+        if self.control {
+            self.bridge.send(Outgoing::Hold);
+        }
+    }
+
+    #[cfg(feature = "fault-injection")]
+    fn inject_node_failure(&mut self) -> Result<(), ProtocolError> {
+        self.bridge.inject_failure();
+        Ok(())
     }
 
     fn thresholds(&self) -> Thresholds {
@@ -124,11 +152,9 @@ impl Plant for RosPlant {
     fn take_safety_events(&mut self) -> Vec<SafetyEvent> {
         let events = self.cell.take_safety_events();
         for event in &events {
-            if event.fresh {
-                tracing::info!("{}", event.describe());
-            } else {
-                tracing::warn!("{}", event.describe());
-            }
+            // Through the lock-free log: this is the control thread.
+            let level = if event.fresh { Level::Info } else { Level::Warn };
+            rtlog::log(level, event.describe());
         }
         events
     }

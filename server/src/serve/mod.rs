@@ -21,6 +21,7 @@ use axum::routing::get;
 use axum::serve::ListenerExt;
 use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
 use tandem_shared::protocol::{CameraLayout, Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::real_cell::CommandInterface;
 use tandem_shared::sim::controller::System;
 use tandem_shared::sim::workcell::Workcell;
 use tower_http::services::ServeDir;
@@ -29,7 +30,7 @@ use crate::config::{load_ros_config, load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig, Plant, SimPlant, WakeLatency};
 use crate::record::Recorder;
 use crate::ros::RosConfig;
-use crate::ros::bridge::{Bridge, BridgeStats};
+use crate::ros::bridge::{Bridge, BridgeStats, ControlOptions};
 use crate::ros::plant::RosPlant;
 
 /// Kernel send buffer of each connection (the kernel doubles it): about two
@@ -53,6 +54,12 @@ pub struct ServeArgs {
     /// never publishes on the command topic.
     #[arg(long, requires = "ros")]
     pub no_control: bool,
+    /// With --ros: activate the command controller through the controller
+    /// manager if it is not active (STRICT, deactivating the trajectory
+    /// controllers). Never by default: without it, resume is refused until
+    /// someone activates it.
+    #[arg(long, requires = "ros", conflicts_with = "no_control")]
+    pub switch_controller: bool,
     /// Address to listen on; loopback unless told otherwise. Port 0 picks a free one.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
@@ -166,6 +173,18 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
     let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
+    // The server's own stop listens first: a signal that came before its
+    // listener would never be seen, and once signal-hook's handler is in,
+    // SIGTERM no longer ends the process by itself.
+    let stop = {
+        let _runtime = runtime.enter();
+        stop_signal().context("cannot watch SIGTERM/SIGINT")?
+    };
+    // A stop signal holds the robot within a control period, through a flag
+    // the control thread polls: not through the runtime, which may be busy.
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(signal, live.hold_flag()).context("cannot watch SIGTERM/SIGINT")?;
+    }
     let notify = live.notifier();
     recorder.on_stop(move |message| {
         notify(Notice { level: NoticeLevel::Error, code: "recording_stopped".into(), message });
@@ -185,7 +204,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         ui: ui_folder(args.static_dir.as_deref()),
         ros: ros_stats,
     });
-    runtime.block_on(serve(state, args))
+    runtime.block_on(serve(state, args, stop))
 }
 
 /// A plant, and with `--ros` its node's counters.
@@ -204,12 +223,23 @@ fn start_plant(
         return Ok((Box::new(SimPlant::new(config)?), None));
     };
     let start = std::time::Instant::now();
-    let bridge = Bridge::start(ros, cell, start, !args.no_control)?;
+    ros.validate()?;
+    let control = (!args.no_control)
+        .then_some(ControlOptions { interface: ros.command_interface, switch_controller: args.switch_controller });
+    if ros.command_interface == CommandInterface::Velocity && control.is_some() {
+        tracing::warn!(
+            "ros.command_interface = \"velocity\": {} applies the last velocity until another arrives, so if \
+             Tandem, its host or the link dies the arm keeps moving; the position interface holds instead",
+            ros.controller()
+        );
+    }
+    let interface = control.as_ref().map(|c| c.interface);
+    let bridge = Bridge::start(ros, cell, start, control)?;
     let stats = bridge.stats();
-    Ok((Box::new(RosPlant::new(cell, thresholds, bridge, start, !args.no_control)?), Some(stats)))
+    Ok((Box::new(RosPlant::new(cell, thresholds, bridge, start, interface)?), Some(stats)))
 }
 
-async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
+async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::Future<Output = ()>) -> Result<()> {
     let listener =
         tokio::net::TcpListener::bind(args.bind).await.with_context(|| format!("cannot listen on {}", args.bind))?;
     let address = listener.local_addr()?;
@@ -229,33 +259,51 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs) -> Result<()> {
     let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
     tracing::info!(%address, "serving {what}");
     let app = router(state.clone(), &state.ui);
-    axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
-        .with_graceful_shutdown(stop_signal())
-        .await?;
-    // The robot to zero velocity first, and the clients shown it, then stop.
-    tracing::info!("stopping: the robot is commanded to zero velocity");
-    let _ = state.live.command_async(crate::live::Command::Estop).await;
+    let (draining, drain) = tokio::sync::oneshot::channel::<()>();
+    let server = axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
+        .with_graceful_shutdown(async {
+            let _ = drain.await;
+        })
+        .into_future();
+    tokio::pin!(server);
+    tokio::select! {
+        result = &mut server => result?,
+        () = stop => {
+            // The signal's flag has already held the robot (the control
+            // thread polls it); the e-stop command makes sure, and the
+            // clients see it. Then connections get DRAIN_DEADLINE to close.
+            tracing::info!("stopping: the robot is held");
+            let _ = state.live.command_async(crate::live::Command::Estop).await;
+            let _ = draining.send(());
+            if tokio::time::timeout(DRAIN_DEADLINE, &mut server).await.is_err() {
+                tracing::warn!("connections still open after {DRAIN_DEADLINE:?}: closed");
+            }
+        }
+    }
     wait_until_held(&state.live).await;
     // Open websockets still hold the state: stop through shared references.
     state.live.stop();
+    state.live.relayed(std::time::Duration::from_secs(1)).await;
     state.recorder.stop();
     Ok(())
 }
 
-/// Ctrl-C (SIGINT) or SIGTERM (what service managers send).
-async fn stop_signal() {
-    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-        Ok(term) => term,
-        Err(e) => {
-            tracing::warn!("cannot watch SIGTERM ({e}); Ctrl-C still stops the server");
-            let _ = tokio::signal::ctrl_c().await;
-            return;
+/// How long open connections (a download, a websocket) may delay the
+/// stop once the robot is held.
+const DRAIN_DEADLINE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Ctrl-C (SIGINT) or SIGTERM (what service managers send): listening
+/// from the call on, so that a signal is not missed before the first poll.
+fn stop_signal() -> std::io::Result<impl std::future::Future<Output = ()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate())?;
+    let mut interrupt = signal(SignalKind::interrupt())?;
+    Ok(async move {
+        tokio::select! {
+            _ = interrupt.recv() => {}
+            _ = term.recv() => {}
         }
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = term.recv() => {}
-    }
+    })
 }
 
 /// Waits (up to a second) for a frame that shows the robot held, and a
@@ -291,7 +339,12 @@ fn ui_folder(given: Option<&std::path::Path>) -> PathBuf {
 }
 
 fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
+    #[cfg(feature = "fault-injection")]
+    let faults = Router::new().route("/api/faults/{kind}", axum::routing::post(rest::inject_fault));
+    #[cfg(not(feature = "fault-injection"))]
+    let faults = Router::new();
     Router::new()
+        .merge(faults)
         .route("/ws", get(ws::upgrade))
         .route("/api/health", get(rest::health))
         .route("/api/config", get(rest::config))

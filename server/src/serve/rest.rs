@@ -11,14 +11,42 @@ use serde_json::json;
 use tandem_shared::protocol::{ErrorCode, ProtocolError, ThresholdsPatch};
 
 use super::{AppState, token_matches};
-use crate::live::Command;
+use crate::live::{Command, unix_now_us};
 
-pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
+/// A frame older than this means the control loop has stopped publishing.
+const FRAME_AGE_LIMIT_MS: f64 = 200.0;
+
+/// 200 while the control loop runs and publishes; 503, with the reason,
+/// when it has faulted or died, or its newest frame is older than 200 ms
+/// (unless the simulation is paused, which publishes nothing by design).
+pub async fn health(State(state): State<Arc<AppState>>) -> Response {
     let frame = state.live.latest();
     let lateness = state.live.timing().summary();
-    Json(json!({
-        "status": if frame.is_some() { "ok" } else { "starting" },
+    let frame_age_ms = frame.as_ref().map(|f| unix_now_us().saturating_sub(f.created_us) as f64 / 1e3);
+    let paused = state.simulated() && state.live.paused();
+    let node_failure = state.ros.as_ref().and_then(|ros| ros.failure.load_full());
+    let problem = if let Some(fault) = state.live.fault() {
+        Some((*fault).clone())
+    } else if let Some(failure) = node_failure {
+        Some((*failure).clone())
+    } else if !state.live.running() {
+        Some("the control loop is not running".to_owned())
+    } else {
+        frame_age_ms
+            .filter(|age| *age > FRAME_AGE_LIMIT_MS && !paused)
+            .map(|age| format!("the newest state frame is {age:.0} ms old (limit {FRAME_AGE_LIMIT_MS:.0} ms)"))
+    };
+    let status = match (&problem, &frame) {
+        (Some(_), _) => "failing",
+        (None, None) => "starting",
+        (None, Some(_)) => "ok",
+    };
+    let body = json!({
+        "status": status,
+        "problem": problem,
         "t": frame.as_ref().map(|f| f.t),
+        "frame_age_ms": frame_age_ms,
+        "paused": paused,
         "estopped": frame.as_ref().is_some_and(|f| f.estopped),
         "uptime_s": state.started.elapsed().as_secs_f64(),
         // How late the last ~8 s of 500 Hz control periods started (µs).
@@ -30,8 +58,39 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
         },
         // Messages the control thread's outbox lost (0 unless a relay stall).
         "outbox_lost": state.live.outbox_lost(),
+        // Log lines dropped: the control thread's lock-free log's, and the
+        // stderr writer's (stderr blocked).
+        "log_lines_lost": crate::rtlog::lost() + crate::rtlog::stderr_lost(),
         "recording": state.recorder.status(),
-    }))
+    });
+    let code = if problem.is_some() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    (code, Json(body)).into_response()
+}
+
+/// Test builds: `POST /api/faults/{control_panic|node_failure}` (operator
+/// token) injects a fault, so that the tests can check that it holds.
+#[cfg(feature = "fault-injection")]
+pub async fn inject_fault(
+    State(state): State<Arc<AppState>>,
+    axum::extract::Path(kind): axum::extract::Path<String>,
+    headers: HeaderMap,
+) -> Response {
+    use crate::live::Fault;
+    if let Err(refused) = require_operator(&state, &headers, "POST /api/faults") {
+        return refused;
+    }
+    let fault = match kind.as_str() {
+        "control_panic" => Fault::ControlPanic,
+        "node_failure" => Fault::NodeFailure,
+        other => {
+            let message = format!("no fault {other:?}: control_panic or node_failure");
+            return error(StatusCode::NOT_FOUND, ProtocolError::new(ErrorCode::BadField, message));
+        }
+    };
+    match state.live.command_async(Command::InjectFault(fault)).await {
+        Ok(()) => Json(json!({ "ok": true })).into_response(),
+        Err(e) => error(StatusCode::BAD_REQUEST, e),
+    }
 }
 
 /// With `--ros`: the node's message counts, and the time from a
