@@ -790,6 +790,8 @@ impl ControlLoop {
         }
         self.held_for_signal = true;
         let _ = self.plant.set_estop(true);
+        // The flow's calls so far go first: records stay in time order.
+        self.flush_flow_inputs();
         let event = SafetyEvent {
             t: self.plant.t(),
             stream: Stream::Shutdown,
@@ -806,12 +808,14 @@ impl ControlLoop {
             panic!("an injected fault (test build)");
         }
         let events = self.plant.step();
-        for event in self.plant.take_safety_events() {
-            self.outlets.emit(Outgoing::Published(Published::Safety(event)));
-        }
-        if !events.is_empty() {
-            // The calls that led to an event are recorded before it.
+        let safety = self.plant.take_safety_events();
+        if !events.is_empty() || !safety.is_empty() {
+            // The calls that led to an event are recorded before it: the
+            // recorder takes a time that goes back for a new trial.
             self.flush_flow_inputs();
+        }
+        for event in safety {
+            self.outlets.emit(Outgoing::Published(Published::Safety(event)));
         }
         for event in events {
             self.outlets.emit(Outgoing::Published(Published::Event(event)));
