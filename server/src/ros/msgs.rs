@@ -446,30 +446,35 @@ mod tests {
     /// from bytes written field by field.
     #[test]
     fn a_controller_list_is_read_in_the_distributions_layout() {
+        // CDR pads before an aligned field, never after a string.
         let mut bytes = vec![0x00, 0x01, 0x00, 0x00];
-        bytes.extend(1u32.to_le_bytes()); // one controller
-        for text in ["forward_position_controller", "active", "position_controllers/JointGroupPositionController"] {
+        let count = |bytes: &mut Vec<u8>, n: u32| {
+            pad(bytes, 4);
+            bytes.extend(n.to_le_bytes());
+        };
+        let string = |bytes: &mut Vec<u8>, text: &str| {
+            pad(bytes, 4);
             bytes.extend(cdr_string(text));
-            pad(&mut bytes, 4);
+        };
+        count(&mut bytes, 1); // one controller
+        for text in ["forward_position_controller", "active", "position_controllers/JointGroupPositionController"] {
+            string(&mut bytes, text);
         }
         if cfg!(feature = "ros-jazzy") {
             bytes.push(0); // is_async
             pad(&mut bytes, 2);
             bytes.extend(500u16.to_le_bytes()); // update_rate
-            pad(&mut bytes, 4);
         }
-        bytes.extend(1u32.to_le_bytes()); // claimed_interfaces
-        bytes.extend(cdr_string("elbow_joint/position"));
-        pad(&mut bytes, 4);
-        bytes.extend(0u32.to_le_bytes()); // required_command_interfaces
-        bytes.extend(0u32.to_le_bytes()); // required_state_interfaces
+        count(&mut bytes, 1); // claimed_interfaces
+        string(&mut bytes, "elbow_joint/position");
+        count(&mut bytes, 0); // required_command_interfaces
+        count(&mut bytes, 0); // required_state_interfaces
         bytes.extend([0, 0]); // is_chainable, is_chained
-        pad(&mut bytes, 4);
         if cfg!(feature = "ros-jazzy") {
-            bytes.extend(0u32.to_le_bytes()); // exported_state_interfaces
+            count(&mut bytes, 0); // exported_state_interfaces
         }
-        bytes.extend(0u32.to_le_bytes()); // reference_interfaces
-        bytes.extend(0u32.to_le_bytes()); // chain_connections
+        count(&mut bytes, 0); // reference_interfaces
+        count(&mut bytes, 0); // chain_connections
         let list: ListControllersResponse = from_cdr(&bytes).unwrap();
         let state = &list.controller[0];
         assert_eq!((state.name.as_str(), state.state.as_str()), ("forward_position_controller", "active"));
