@@ -169,10 +169,14 @@ pub fn event_at(report: &Value, word: &str, t: f64) -> f64 {
         .unwrap_or_else(|| panic!("the peer never applied {word}: {}", report["events"]))
 }
 
-/// Signs in, then resumes as soon as nothing holds the robot (it starts
-/// held, and resume is refused while anything does). The refusals seen.
+/// Signs in, checks that the robot starts held, then resumes as soon as
+/// nothing holds it (resume is refused while anything does). The refusals
+/// seen (none if everything was ready by the first try).
 pub async fn operator_resumes(server: &Server) -> (Client, Vec<String>) {
     let mut operator = sign_in(server).await;
+    // The robot starts held: nobody has resumed it yet.
+    let first = operator.next_of("state").await;
+    assert_eq!(first["estopped"], true, "a robot that no operator resumed moves: {first}");
     let start = Instant::now();
     let mut refusals = Vec::new();
     loop {
@@ -186,8 +190,6 @@ pub async fn operator_resumes(server: &Server) -> (Client, Vec<String>) {
         refusals.push(message);
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    // The robot starts held: the first resume comes before the peer's data.
-    assert!(!refusals.is_empty(), "resume was never refused");
     (operator, refusals)
 }
 
