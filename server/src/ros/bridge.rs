@@ -817,19 +817,11 @@ impl NodeThread {
         {
             let deactivate = claiming_the_arm(&response.controller, &self.controller);
             tracing::info!("activating {} (deactivating {deactivate:?}): --switch-controller", self.controller);
-            let request = SwitchControllerRequest {
-                activate_controllers: vec![self.controller.clone()],
-                deactivate_controllers: deactivate,
-                strictness: SwitchControllerRequest::STRICT,
-                activate_asap: true,
-                timeout: RosDuration { sec: 2, nanosec: 0 },
-                #[cfg(feature = "ros-humble")]
-                start_controllers: Vec::new(),
-                #[cfg(feature = "ros-humble")]
-                stop_controllers: Vec::new(),
-                #[cfg(feature = "ros-humble")]
-                start_asap: false,
-            };
+            let request = SwitchControllerRequest::strict(
+                vec![self.controller.clone()],
+                deactivate,
+                RosDuration { sec: 2, nanosec: 0 },
+            );
             match switch.send_request(request) {
                 Ok(id) => self.pending_switch = Some((id, Instant::now())),
                 Err(e) => self.failed("a switch_controller request", e),

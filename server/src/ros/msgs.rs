@@ -292,6 +292,24 @@ pub struct SwitchControllerRequest {
 impl SwitchControllerRequest {
     /// `SwitchController.STRICT`: all or nothing.
     pub const STRICT: i32 = 2;
+
+    /// A STRICT switch, as soon as possible, within `timeout` (Humble's
+    /// deprecated fields left empty).
+    pub fn strict(activate: Vec<String>, deactivate: Vec<String>, timeout: Duration) -> Self {
+        SwitchControllerRequest {
+            activate_controllers: activate,
+            deactivate_controllers: deactivate,
+            strictness: Self::STRICT,
+            activate_asap: true,
+            timeout,
+            #[cfg(feature = "ros-humble")]
+            start_controllers: Vec::new(),
+            #[cfg(feature = "ros-humble")]
+            stop_controllers: Vec::new(),
+            #[cfg(feature = "ros-humble")]
+            start_asap: false,
+        }
+    }
 }
 
 /// `controller_manager_msgs/srv/SwitchController` response (Jazzy added
@@ -407,19 +425,8 @@ mod tests {
     /// layout that drifts from the `.srv` file fails here.
     #[test]
     fn a_switch_request_is_laid_out_as_the_distributions_srv_file() {
-        let request = SwitchControllerRequest {
-            activate_controllers: vec!["fpc".into()],
-            deactivate_controllers: vec!["sjtc".into()],
-            strictness: SwitchControllerRequest::STRICT,
-            activate_asap: true,
-            timeout: Duration { sec: 2, nanosec: 5 },
-            #[cfg(feature = "ros-humble")]
-            start_controllers: Vec::new(),
-            #[cfg(feature = "ros-humble")]
-            stop_controllers: Vec::new(),
-            #[cfg(feature = "ros-humble")]
-            start_asap: false,
-        };
+        let request =
+            SwitchControllerRequest::strict(vec!["fpc".into()], vec!["sjtc".into()], Duration { sec: 2, nanosec: 5 });
         let mut expected = vec![0x00, 0x01, 0x00, 0x00];
         for list in [["fpc"], ["sjtc"]] {
             expected.extend(1u32.to_le_bytes());
