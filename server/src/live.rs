@@ -334,7 +334,6 @@ impl Live {
             wake,
             last_frame_at: Instant::now(),
             held_for_signal: false,
-            faulted: None,
             #[cfg(feature = "fault-injection")]
             panic_next_step: false,
         };
@@ -668,8 +667,6 @@ struct ControlLoop {
     last_frame_at: Instant,
     /// The stop signal's hold has been applied.
     held_for_signal: bool,
-    /// Why a step panicked: from then on the loop only holds the robot.
-    faulted: Option<String>,
     #[cfg(feature = "fault-injection")]
     panic_next_step: bool,
 }
@@ -687,7 +684,7 @@ impl ControlLoop {
         loop {
             if self.outlets.stop.load(Ordering::SeqCst) {
                 // Held before leaving (after a fault, the hold alone).
-                if self.faulted.is_some() {
+                if self.faulted() {
                     self.fail_safe();
                 } else {
                     let _ = self.plant.set_estop(true);
@@ -705,7 +702,7 @@ impl ControlLoop {
             }
             self.serve_requests();
             self.hold_for_signal();
-            if self.faulted.is_some() {
+            if self.faulted() {
                 self.fail_safe();
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S);
                 wait_until(deadline);
@@ -761,15 +758,18 @@ impl ControlLoop {
         let reason = format!("a control step panicked: {}", rtlog::panic_message(panic));
         rtlog::log(Level::Error, format!("{reason}; the robot is held, and stays held until Tandem restarts"));
         self.outlets.fault.store(Some(Arc::new(reason.clone())));
-        self.faulted = Some(reason.clone());
         self.fail_safe();
-        let event = SafetyEvent {
-            t: self.plant.t(),
-            stream: Stream::ControlLoop,
-            fresh: false,
-            silent_s: None,
-            detail: Some(reason),
-        };
+        self.emit_hold(Stream::ControlLoop, reason);
+    }
+
+    /// Whether a step has panicked: from then on the loop only holds.
+    fn faulted(&self) -> bool {
+        self.outlets.fault.load().is_some()
+    }
+
+    /// Tells the clients (and the recording) that `stream` holds the robot.
+    fn emit_hold(&self, stream: Stream, detail: String) {
+        let event = SafetyEvent { t: self.plant.t(), stream, fresh: false, silent_s: None, detail: Some(detail) };
         self.outlets.emit(Outgoing::Published(Published::Safety(event)));
     }
 
@@ -792,14 +792,7 @@ impl ControlLoop {
         let _ = self.plant.set_estop(true);
         // The flow's calls so far go first: records stay in time order.
         self.flush_flow_inputs();
-        let event = SafetyEvent {
-            t: self.plant.t(),
-            stream: Stream::Shutdown,
-            fresh: false,
-            silent_s: None,
-            detail: Some("Tandem is stopping (SIGTERM or Ctrl-C)".into()),
-        };
-        self.outlets.emit(Outgoing::Published(Published::Safety(event)));
+        self.emit_hold(Stream::Shutdown, "Tandem is stopping (SIGTERM or Ctrl-C)".into());
     }
 
     fn step(&mut self) {
@@ -843,7 +836,7 @@ impl ControlLoop {
     }
 
     fn apply(&mut self, command: Command) -> Result<(), ProtocolError> {
-        if let Some(fault) = &self.faulted {
+        if let Some(fault) = self.outlets.fault.load_full() {
             // Only holding is left; everything else would step a broken model.
             return match command {
                 Command::Estop => Ok(()),
