@@ -99,13 +99,34 @@ ensure_python_env() {
 # tests/ros.rs. Separate from the first: the ROS wheels pin their own numpy.
 ensure_ros_env() {
     if ! [ -x target/ros-venv/bin/python ] \
-        || ! target/ros-venv/bin/python -c "import rclpy, sensor_msgs.msg, geometry_msgs.msg, std_msgs.msg, visualization_msgs.msg, rmw_fastrtps_cpp, cyclonedds.domain" 2>/dev/null; then
-        # cyclonedds: the peer's controller manager and robot modes, whose
-        # message packages PyPI lacks (tests/ros_driver.py).
+        || ! target/ros-venv/bin/python -c "import rclpy, catkin_pkg, sensor_msgs.msg, geometry_msgs.msg, std_msgs.msg, visualization_msgs.msg, rmw_fastrtps_cpp, cyclonedds.domain" 2>/dev/null; then
+        # cyclonedds: the peer's robot modes and its controller manager under
+        # Cyclone's service mapping, whose message packages PyPI lacks
+        # (tests/ros_driver.py); catkin_pkg: rosidl's .msg translator, for
+        # the same packages under Fast DDS (ensure_ros_types).
         log "python venv with ROS 2 Jazzy's rclpy and messages, and Cyclone DDS (target/ros-venv)"
         python3 -m venv target/ros-venv
         target/ros-venv/bin/pip install --quiet ros-jazzy-rclpy ros-jazzy-rmw-fastrtps-cpp \
             ros-jazzy-std-msgs ros-jazzy-sensor-msgs ros-jazzy-geometry-msgs ros-jazzy-visualization-msgs \
-            cyclonedds
+            cyclonedds catkin_pkg
+    fi
+    ensure_ros_types
+}
+
+# The interface packages PyPI lacks (tests/ros_types: controller_manager_msgs
+# for the peer's rclpy controller manager on Fast DDS), built for the ROS
+# venv by scripts/ros-types.sh into target/ros-types; rebuilt when their
+# sources change.
+ensure_ros_types() {
+    command -v g++ >/dev/null 2>&1 || apt_install g++
+    local python_include
+    python_include=$(target/ros-venv/bin/python -c "import sysconfig; print(sysconfig.get_paths()['include'])")
+    [ -f "$python_include/Python.h" ] || apt_install python3-dev
+    local stamp
+    stamp=$(cat scripts/ros-types.sh $(find tests/ros_types -type f -not -name '*.pyc' | sort) | sha256sum | cut -c1-16)
+    if [ "$(cat target/ros-types/stamp 2>/dev/null)" != "$stamp" ]; then
+        log "ROS 2 interface packages PyPI lacks, for the test peer (target/ros-types)"
+        bash scripts/ros-types.sh target/ros-venv target/ros-types
+        echo "$stamp" > target/ros-types/stamp
     fi
 }

@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use support::ros::{
-    Peer, event_at, hold_after, in_private_network, kick_until_moving, moved_between, operator_resumes, refusals_after,
-    ros_config, still_after, this_test, wait_for_safety, wall_now,
+    Peer, Services, event_at, hold_after, in_private_network, kick_until_moving, moved_between, operator_resumes,
+    refusals_after, ros_config, ros_config_for, still_after, this_test, wait_for_safety, wall_now,
 };
 use support::server::{Client, Server};
 
@@ -241,36 +241,55 @@ fn velocity_streaming_needs_its_explicit_setting() {
 #[test]
 fn a_default_driver_launch_refuses_resume_until_the_controller_is_switched() {
     in_private_network(&this_test("a_default_driver_launch_refuses_resume_until_the_controller_is_switched"), || {
-        let runtime = tokio::runtime::Runtime::new().unwrap();
-        let scratch = support::Scratch::new();
-        let (server, mut peer) = cell(&scratch, &[], &["--controller", "scaled_joint_trajectory_controller"], 40.0);
-        let refusals = runtime.block_on(refusals_after(&server, 2.0, 2.0));
-        let last = refusals.last().unwrap();
-        assert!(last.contains("forward_position_controller is inactive"), "{refusals:?}");
-        assert!(last.contains("scaled_joint_trajectory_controller"), "it names what is active: {last}");
-        assert!(last.contains("--switch-controller"), "{last}");
-        drop(server);
-
-        // With --switch-controller, Tandem switches (STRICT) and may resume.
-        let config = ros_config(&scratch, "");
-        let server = Server::start_with(&["--ros", "--switch-controller", "--config", config.to_str().unwrap()]);
-        runtime.block_on(async {
-            let (mut operator, _) = operator_resumes(&server).await;
-            moving(&mut peer, &mut operator).await;
-            tokio::time::sleep(Duration::from_millis(300)).await;
-        });
-        peer.say("quit");
-        let report = peer.report();
-        let switches = report["switches"].as_array().unwrap();
-        assert_eq!(switches.len(), 1, "{switches:?}");
-        assert_eq!(switches[0]["activate"], json!(["forward_position_controller"]));
-        assert_eq!(switches[0]["deactivate"], json!(["scaled_joint_trajectory_controller"]));
-        assert_eq!(switches[0]["strictness"], 2, "STRICT");
-        assert_eq!(switches[0]["ok"], true, "{switches:?}");
-        assert_eq!(report["controllers"]["forward_position_controller"], "active");
-        assert_eq!(report["controllers"]["scaled_joint_trajectory_controller"], "inactive");
-        assert!(report["max_speed"].as_f64().unwrap() > 0.1, "the arm moved once switched: {report}");
+        default_launch_then_switch(Services::Cyclone);
     });
+}
+
+/// The same, with the controller manager on rclpy and Fast DDS: Tandem's
+/// calls under the "enhanced" service mapping (`rmw = "rmw_fastrtps_cpp"`)
+/// against an rmw_fastrtps_cpp service server.
+#[test]
+fn a_default_driver_launch_under_fast_dds_refuses_resume_until_the_controller_is_switched() {
+    in_private_network(
+        &this_test("a_default_driver_launch_under_fast_dds_refuses_resume_until_the_controller_is_switched"),
+        || default_launch_then_switch(Services::FastDds),
+    );
+}
+
+fn default_launch_then_switch(services: Services) {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let scratch = support::Scratch::new();
+    let config = ros_config_for(&scratch, services, "");
+    let server = Server::start_with(&["--ros", "--config", config.to_str().unwrap()]);
+    let mut peer_args = vec!["--controller", "scaled_joint_trajectory_controller"];
+    peer_args.extend(services.peer_args());
+    let mut peer = Peer::start("steady", 40.0, &peer_args);
+    let refusals = runtime.block_on(refusals_after(&server, 2.0, 2.0));
+    let last = refusals.last().unwrap();
+    assert!(last.contains("forward_position_controller is inactive"), "{refusals:?}");
+    assert!(last.contains("scaled_joint_trajectory_controller"), "it names what is active: {last}");
+    assert!(last.contains("--switch-controller"), "{last}");
+    drop(server);
+
+    // With --switch-controller, Tandem switches (STRICT) and may resume.
+    let server = Server::start_with(&["--ros", "--switch-controller", "--config", config.to_str().unwrap()]);
+    runtime.block_on(async {
+        let (mut operator, _) = operator_resumes(&server).await;
+        moving(&mut peer, &mut operator).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    });
+    peer.say("quit");
+    let report = peer.report();
+    let switches = report["switches"].as_array().unwrap();
+    assert_eq!(switches.len(), 1, "{switches:?}");
+    assert_eq!(switches[0]["activate"], json!(["forward_position_controller"]));
+    assert_eq!(switches[0]["deactivate"], json!(["scaled_joint_trajectory_controller"]));
+    assert_eq!(switches[0]["strictness"], 2, "STRICT");
+    assert_eq!(switches[0]["ok"], true, "{switches:?}");
+    assert_eq!(report["controllers"]["forward_position_controller"], "active");
+    assert_eq!(report["controllers"]["scaled_joint_trajectory_controller"], "inactive");
+    assert!(report["max_speed"].as_f64().unwrap() > 0.1, "the arm moved once switched: {report}");
+    assert!(report["list_requests"].as_u64().unwrap() > 2, "Tandem kept checking: {report}");
 }
 
 #[test]

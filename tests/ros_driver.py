@@ -13,10 +13,13 @@ Written from the message definitions (ros2_control's
   to deactivate must be active, every one to activate loaded and inactive,
   and no two active controllers may claim one command interface.
 
-Services follow rmw_cyclonedds_cpp's mapping (`rq/<service>Request`,
+Here, services follow rmw_cyclonedds_cpp's mapping (`rq/<service>Request`,
 `rr/<service>Reply`, a request header of the client's id and sequence number
 before the fields, echoed in the reply), which is the mapping Tandem must be
-configured with (`[ros] rmw = "rmw_cyclonedds_cpp"`). The modes are
+configured with (`[ros] rmw = "rmw_cyclonedds_cpp"`). Under Fast DDS's
+mapping the peer serves the same controller manager from rclpy instead
+(`ros_peer.py --services fastdds`, with types built by scripts/ros-types.sh),
+and this participant only publishes the modes. The modes are
 published reliable and transient-local, on change, as the driver's
 io_and_status_controller does.
 
@@ -142,7 +145,7 @@ STRICT = 2
 class ControllerManager:
     """`/controller_manager` and the io_and_status_controller's modes."""
 
-    def __init__(self, active, on_switch):
+    def __init__(self, active, on_switch, serve_services=True):
         self.participant = DomainParticipant(0)
         # Plain CDR (XCDR1), what ROS 2's middlewares exchange.
         cdr = Policy.DataRepresentation(use_cdrv0_representation=True)
@@ -154,6 +157,19 @@ class ControllerManager:
         self.safety_mode_writer = DataWriter(
             p, Topic(p, "rt/io_and_status_controller/safety_mode", SafetyMode_), qos=latched
         )
+        self.serve_services = serve_services
+        if serve_services:
+            self.open_services(p, service)
+        self.on_switch = on_switch
+        self.robot_mode = None
+        self.state = {name: "active" for name in BROADCASTERS}
+        self.state["io_and_status_controller"] = "active"
+        for name in MOTION_CONTROLLERS:
+            self.state[name] = "active" if name == active else "inactive"
+        self.list_requests = 0
+        self.switches = []
+
+    def open_services(self, p, service):
         self.list_requests_reader = DataReader(
             p, Topic(p, "rq/controller_manager/list_controllersRequest", ListControllers_Request_), qos=service
         )
@@ -166,14 +182,6 @@ class ControllerManager:
         self.switch_replies = DataWriter(
             p, Topic(p, "rr/controller_manager/switch_controllerReply", SwitchController_Response_), qos=service
         )
-        self.on_switch = on_switch
-        self.robot_mode = None
-        self.state = {name: "active" for name in BROADCASTERS}
-        self.state["io_and_status_controller"] = "active"
-        for name in MOTION_CONTROLLERS:
-            self.state[name] = "active" if name == active else "inactive"
-        self.list_requests = 0
-        self.switches = []
 
     def publish_modes(self, robot_mode, safety_mode):
         if robot_mode != self.robot_mode:
@@ -234,29 +242,40 @@ class ControllerManager:
         self.on_switch(list(request.activate_controllers))
         return True, ""
 
+    def list_controllers(self):
+        """One list_controllers call: every loaded controller."""
+        self.list_requests += 1
+        return [self.describe(name) for name in self.state]
+
+    def switch_controller(self, request):
+        """One switch_controller call, recorded for the report."""
+        ok, message = self.switch(request)
+        self.switches.append(
+            {
+                "activate": list(request.activate_controllers),
+                "deactivate": list(request.deactivate_controllers),
+                "strictness": request.strictness,
+                "ok": ok,
+                "message": message,
+            }
+        )
+        return ok, message
+
     def serve(self):
-        """Answers what was asked since the last call (never blocks)."""
+        """Answers what was asked since the last call (never blocks), when
+        this participant serves the services."""
+        if not self.serve_services:
+            return
         for request in self.list_requests_reader.take(N=16):
             if isinstance(request, InvalidSample):
                 continue  # a client went away (its writer's disposal)
-            self.list_requests += 1
-            controllers = [self.describe(name) for name in self.state]
             self.list_replies.write(
-                ListControllers_Response_(client=request.client, seq=request.seq, controller=controllers)
+                ListControllers_Response_(client=request.client, seq=request.seq, controller=self.list_controllers())
             )
         for request in self.switch_requests.take(N=4):
             if isinstance(request, InvalidSample):
                 continue
-            ok, message = self.switch(request)
-            self.switches.append(
-                {
-                    "activate": list(request.activate_controllers),
-                    "deactivate": list(request.deactivate_controllers),
-                    "strictness": request.strictness,
-                    "ok": ok,
-                    "message": message,
-                }
-            )
+            ok, message = self.switch_controller(request)
             self.switch_replies.write(
                 SwitchController_Response_(client=request.client, seq=request.seq, ok=ok, message=message)
             )

@@ -8,10 +8,14 @@ ros2_controllers' ForwardCommandController):
 - joint states (the joints in alphabetical order, as the joint state
   broadcaster lists them) and the wrench (in `tool0`) at 500 Hz, speed
   scaling in percent at 10 Hz;
-- a controller manager (`ros_driver.py`, on Cyclone DDS: rclpy has no
-  `controller_manager_msgs` from PyPI) whose `list_controllers` and
+- a controller manager (`ros_driver.py`) whose `list_controllers` and
   `switch_controller` answer as ros2_control's do, with
-  `scaled_joint_trajectory_controller` active after a default launch;
+  `scaled_joint_trajectory_controller` active after a default launch. PyPI
+  has no `controller_manager_msgs`, so with `--services cyclone` (the
+  default) Python Cyclone DDS serves them under rmw_cyclonedds_cpp's
+  mapping, and with `--services fastdds` this node serves them from rclpy
+  on Fast DDS (the "enhanced" mapping), with the types scripts/ros-types.sh
+  builds from tests/ros_types (on PYTHONPATH and LD_LIBRARY_PATH);
 - only the active controller moves the arm. `forward_velocity_controller`
   applies its last velocity until another arrives, forever;
   `forward_position_controller` servos to its last target (at most the
@@ -107,7 +111,11 @@ class FakeUr(Node):
         self.create_subscription(String, "/tandem/intentions", self.on_intentions, 10)
         # Decoding them checks Tandem's Marker layout against Jazzy's own.
         self.create_subscription(MarkerArray, "/tandem/markers", self.on_markers, 10)
-        self.driver = ros_driver.ControllerManager(active=args.controller, on_switch=self.on_switch)
+        self.driver = ros_driver.ControllerManager(
+            active=args.controller, on_switch=self.on_switch, serve_services=args.services == "cyclone"
+        )
+        if args.services == "fastdds":
+            self.serve_controller_manager()
         self.driver.publish_modes(ROBOT_MODE_RUNNING, SAFETY_NORMAL)
         self.program_running = True
         self.publish_program()
@@ -133,6 +141,28 @@ class FakeUr(Node):
         self.motion = []
         self.holds = []
         self.events = []
+
+    def serve_controller_manager(self):
+        """`/controller_manager`'s services on this rclpy node (Fast DDS)."""
+        try:
+            from controller_manager_msgs.msg import ControllerState
+            from controller_manager_msgs.srv import ListControllers, SwitchController
+        except ImportError as e:
+            sys.exit(f"--services fastdds needs the types scripts/ros-types.sh builds (run scripts/setup.sh): {e}")
+
+        def list_controllers(_request, response):
+            response.controller = [
+                ControllerState(**{k: v for k, v in vars_of(state).items() if k != "chain_connections"})
+                for state in self.driver.list_controllers()
+            ]
+            return response
+
+        def switch_controller(request, response):
+            response.ok, response.message = self.driver.switch_controller(request)
+            return response
+
+        self.create_service(ListControllers, "/controller_manager/list_controllers", list_controllers)
+        self.create_service(SwitchController, "/controller_manager/switch_controller", switch_controller)
 
     def publish_program(self):
         msg = Bool()
@@ -291,6 +321,11 @@ class FakeUr(Node):
         self.wrist = [w + k * x for w, x in zip(self.wrist, d)]
 
 
+def vars_of(state):
+    """The fields of one of ros_driver's IDL structs, by name."""
+    return {name: getattr(state, name) for name in state.__dataclass_fields__}
+
+
 def read_words(words):
     """The test's words on stdin, one a line, onto a list the loop drains."""
     for line in sys.stdin:
@@ -310,6 +345,12 @@ def main():
         help="the motion controller active at start; scaled_joint_trajectory_controller is a default driver launch",
     )
     parser.add_argument("--no-speed-scaling", action="store_true", help="never publish speed scaling")
+    parser.add_argument(
+        "--services",
+        choices=["cyclone", "fastdds"],
+        default="cyclone",
+        help="which DDS service mapping the controller manager answers under",
+    )
     args = parser.parse_args()
 
     rclpy.init()

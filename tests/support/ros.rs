@@ -50,12 +50,46 @@ fn unshare_works() -> bool {
         .is_ok_and(|s| s.success())
 }
 
+/// How ROS 2 services map onto DDS: the peer's controller manager serves
+/// under one mapping, and Tandem's `[ros] rmw` must name the same.
+#[derive(Clone, Copy, Debug)]
+pub enum Services {
+    /// Python Cyclone DDS, rmw_cyclonedds_cpp's mapping (the header in the payload).
+    Cyclone,
+    /// rclpy on rmw_fastrtps_cpp ("enhanced": the request's identity in the
+    /// RTPS sample), with the types scripts/ros-types.sh builds.
+    FastDds,
+}
+
+impl Services {
+    fn rmw(self) -> &'static str {
+        match self {
+            Services::Cyclone => "rmw_cyclonedds_cpp",
+            Services::FastDds => "rmw_fastrtps_cpp",
+        }
+    }
+
+    /// The peer's arguments that select this mapping.
+    pub fn peer_args(self) -> [&'static str; 2] {
+        match self {
+            Services::Cyclone => ["--services", "cyclone"],
+            Services::FastDds => ["--services", "fastdds"],
+        }
+    }
+}
+
 /// A workcell file for the peer: the example cell, the services mapped as
 /// the peer's Cyclone DDS controller manager serves them, and `extra` (TOML
 /// lines for the `[ros]` table).
 pub fn ros_config(scratch: &super::Scratch, extra: &str) -> std::path::PathBuf {
+    ros_config_for(scratch, Services::Cyclone, extra)
+}
+
+/// [`ros_config`] for the peer's controller manager under `services`.
+pub fn ros_config_for(scratch: &super::Scratch, services: Services, extra: &str) -> std::path::PathBuf {
     let cell = std::fs::read_to_string(super::example("cell.toml")).unwrap();
-    scratch.file("cell.toml", &format!("{cell}\n[ros]\nrmw = \"rmw_cyclonedds_cpp\"\n{extra}\n"))
+    let rmw = services.rmw();
+    scratch.file("cell.toml", &format!("{cell}\n[ros]\nrmw = \"{rmw}\"\n{extra}\n"))
 }
 
 /// The rclpy peer (`tests/ros_peer.py`): a fake UR driver and cameras.
@@ -77,6 +111,9 @@ impl Peer {
             .args(args)
             .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
             .env("ROS_DOMAIN_ID", "0")
+            // The interface packages PyPI lacks (scripts/ros-types.sh).
+            .env("PYTHONPATH", super::repo().join("target/ros-types/python"))
+            .env("LD_LIBRARY_PATH", super::repo().join("target/ros-types/lib"))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())

@@ -1,0 +1,3 @@
+# The reference interfaces a chained controller exports to another.
+string name
+string[] reference_interfaces
