@@ -4,7 +4,7 @@
 mod support;
 
 use support::{Scratch, assert_fails_clearly, example, tandem};
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::workcell::Workcell;
 
 #[test]
 fn the_shipped_workcell_file_is_the_default() {

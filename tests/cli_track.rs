@@ -161,13 +161,13 @@ fn example_trees_are_the_trees_of_the_example_cell() {
         region: Vec<tandem_shared::Region>,
     }
     let cell: Cell = toml::from_str(&std::fs::read_to_string(example("cell.toml")).unwrap()).unwrap();
-    let kappa = tandem_shared::cell::ITVT_KAPPA;
+    let kappa = tandem_shared::flow::cell::ITVT_KAPPA;
     for (file, built) in [
-        ("it_tree.json", tandem_shared::cell::build_it_tree(&cell.region, kappa).unwrap()),
-        ("vt_tree.json", tandem_shared::cell::build_vt_tree(&cell.region, kappa).unwrap()),
+        ("it_tree.json", tandem_shared::flow::cell::build_it_tree(&cell.region, kappa).unwrap()),
+        ("vt_tree.json", tandem_shared::flow::cell::build_vt_tree(&cell.region, kappa).unwrap()),
     ] {
         let shipped = IntentionTree::from_json(&std::fs::read_to_string(example(file)).unwrap()).unwrap();
         assert_eq!(shipped, built, "{file} differs from the trees of cell.toml");
     }
-    assert_eq!(cell.region, tandem_shared::cell::default_regions(), "cell.toml is the default layout");
+    assert_eq!(cell.region, tandem_shared::flow::cell::default_regions(), "cell.toml is the default layout");
 }

@@ -144,7 +144,7 @@ fn tandem_drives_a_ros_2_peer_tracks_its_wrist_guides_on_contact_and_stops_on_st
             // cube per region of the cell, then the wrist, in the base frame.
             assert!(report["intentions"].as_u64().unwrap() > 30, "{report}");
             assert!(report["marker_arrays"].as_u64().unwrap() > 30, "{report}");
-            let regions = tandem_shared::sim::workcell::Workcell::default().region.len();
+            let regions = tandem_shared::robot::workcell::Workcell::default().region.len();
             let markers = report["last_markers"].as_array().unwrap();
             assert_eq!(markers.len(), regions + 1, "{markers:?}");
             let cube = |m: &Value| m[0] == "tandem/regions" && m[1] == 1 && m[3] == "base";

@@ -199,7 +199,7 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
 fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("ur5e_trial.mcap");
-    let target = tandem_shared::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
+    let target = tandem_shared::flow::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
     let python = Command::new(repo().join("target/venv/bin/python"))
         .arg(repo().join("tests/write_rosbag.py"))
         .arg(&bag)

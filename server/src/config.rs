@@ -9,10 +9,10 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
-use tandem_shared::cell::{Region, validate_regions};
+use tandem_shared::flow::cell::{Region, validate_regions};
 #[cfg(not(target_arch = "wasm32"))]
-use tandem_shared::protocol::ThresholdsPatch;
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::flow::thresholds::ThresholdsPatch;
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{BehaviorParams, IntentionTree, Thresholds};
 
 fn read(path: &Path) -> Result<String> {

@@ -25,13 +25,13 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Point3;
-use tandem_shared::itvt::{Event, Flow, Itvt, ItvtConfig};
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::itvt::{Event, Flow, Itvt, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ForceSample, JointState as JointFrame, StateFrame};
-use tandem_shared::replay::FlowInput;
-use tandem_shared::sim::fusion::{Detection, WristFusion};
-use tandem_shared::sim::trial::TRACKING_PERIOD_S;
-use tandem_shared::sim::ur5e::{Joints, Ur5e};
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::core::TRACKING_PERIOD_S;
+use tandem_shared::robot::fusion::{Detection, WristFusion};
+use tandem_shared::robot::ur5e::{Joints, Ur5e};
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{Observation, Thresholds};
 
 use crate::record::{Record, SessionWriter};

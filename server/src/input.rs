@@ -1,11 +1,11 @@
-//! Trajectory files: opened here, parsed by [`tandem_shared::trajectory`]
+//! Trajectory files: opened here, parsed by [`tandem_shared::hit::trajectory`]
 //! (the browser's tree lab parses the same format with the same code).
 
 use std::fs::File;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use tandem_shared::trajectory::{Needs, TrajectoryReader};
+use tandem_shared::hit::trajectory::{Needs, TrajectoryReader};
 
 /// Opens a trajectory CSV and reads its header; errors name the file.
 pub fn open_trajectory(path: &Path, needs: Needs) -> Result<TrajectoryReader<File>> {

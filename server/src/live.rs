@@ -28,18 +28,20 @@ use arc_swap::ArcSwap;
 use arc_swap::ArcSwapOption;
 use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
-use tandem_shared::cell::names;
-use tandem_shared::itvt::{Event, Itvt, Mode, Timers, Tree};
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::cell::names;
+use tandem_shared::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
+use tandem_shared::flow::thresholds::ThresholdsPatch;
 use tandem_shared::protocol::{
     DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
-    ThresholdsPatch, Truth,
+    Truth,
 };
-use tandem_shared::real_cell::{SafetyEvent, Stream};
-use tandem_shared::replay::FlowInput;
-use tandem_shared::sim::controller::System;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
+use tandem_shared::robot::real_cell::{SafetyEvent, Stream};
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::human::Intent;
-use tandem_shared::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S, TrialSpec};
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::sim::trial::TrialSpec;
 use tandem_shared::sim::world::World;
 use tokio::sync::{broadcast, oneshot};
 

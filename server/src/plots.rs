@@ -10,8 +10,8 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use plotters::prelude::*;
 use tandem_shared::Mode;
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::trial::{TraceFrame, Trial};
-use tandem_shared::sim::workcell::Workcell;
 
 const COEXISTENCE: RGBColor = RGBColor(31, 119, 180);
 const APPROACH: RGBColor = RGBColor(214, 39, 40);

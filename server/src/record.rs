@@ -28,10 +28,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use serde_json::{Value, json};
-use tandem_shared::itvt::{Event, Snapshot};
+use tandem_shared::flow::calls::{FlowInput, FlowInputs};
+use tandem_shared::flow::itvt::{Event, Snapshot};
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
-use tandem_shared::real_cell::SafetyEvent;
-use tandem_shared::replay::{FlowInput, FlowInputs, INDEX_METADATA, RecordedFlow, SessionIndex, topic};
+use tandem_shared::robot::real_cell::SafetyEvent;
+use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex};
+use tandem_shared::session::topics;
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 const QUEUE: usize = 8192;
@@ -44,7 +46,7 @@ pub enum Record {
     Frame(Arc<StateFrame>),
     Event(Event),
     Thresholds(ThresholdsMessage),
-    /// The calls into the decision flow, in order (see `tandem_shared::replay`).
+    /// The calls into the decision flow, in order (see `tandem_shared::session::replay`).
     FlowInputs(Vec<FlowInput>),
     /// A real robot's input stream went stale or came back.
     Safety(SafetyEvent),
@@ -326,7 +328,7 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
             "t": t,
             "stream": {
                 "type": "string",
-                "enum": tandem_shared::real_cell::Stream::ALL.map(|s| s.name()),
+                "enum": tandem_shared::robot::real_cell::Stream::ALL.map(|s| s.name()),
                 "description": "what holds the robot: an input stream, the robot's state, or Tandem's own",
             },
             "fresh": { "type": "boolean", "description": "false: this holds the robot now; true: it has cleared" },
@@ -335,7 +337,7 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
             ),
         ),
         (
-            topic::FLOW_INPUTS,
+            topics::FLOW_INPUTS,
             "tandem.FlowInputs",
             object(
                 "tandem.FlowInputs",
@@ -485,7 +487,7 @@ impl SessionWriter {
         }
         let batch = FlowInputs { trial_start_s, inputs: inputs.to_vec() };
         self.index.note_batch(&batch);
-        self.put(topic::FLOW_INPUTS, s, &batch)
+        self.put(topics::FLOW_INPUTS, s, &batch)
     }
 
     /// A frame is both inputs and outputs: each goes to its own channel,
@@ -687,7 +689,7 @@ mod tests {
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();
-        let event = Event { t: 0.5, kind: tandem_shared::itvt::EventKind::CooperationDetected };
+        let event = Event { t: 0.5, kind: tandem_shared::flow::itvt::EventKind::CooperationDetected };
         let started = Instant::now();
         while recorder.status().stopped.is_none() {
             // The sender never blocks, whatever the disk does.

@@ -9,10 +9,10 @@ use std::hint::black_box;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Point3;
 use tandem_shared::BehaviorParams;
-use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, default_regions};
-use tandem_shared::motion::MotionStep;
-use tandem_shared::tracker::TreeTracker;
-use tandem_shared::tree::{Goal, IntentionTree, NodeSpec};
+use tandem_shared::flow::cell::{ITVT_KAPPA, build_it_tree, default_regions};
+use tandem_shared::hit::motion::MotionStep;
+use tandem_shared::hit::tracker::TreeTracker;
+use tandem_shared::hit::tree::{Goal, IntentionTree, NodeSpec};
 
 /// A tree with `leaves` leaves under groups of at most 10, three levels deep.
 fn balanced_tree(leaves: usize) -> IntentionTree {

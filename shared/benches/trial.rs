@@ -10,9 +10,9 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use tandem_shared::Thresholds;
-use tandem_shared::sim::controller::System;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::trial::{TrialSpec, run_trial};
-use tandem_shared::sim::workcell::Workcell;
 
 fn bench_trial(c: &mut Criterion) {
     let cell = Workcell::default();

@@ -7,47 +7,37 @@
 //! inputs, to the bit (transcendental functions come from `libm`, not the
 //! platform).
 //!
-//! The layers, bottom up:
+//! The layers, bottom up. Each is a folder with its own module doc, and
+//! uses only the layers below it (`shared/tests/layers.rs` fails on an
+//! import that goes up or sideways):
 //!
-//! | module | what it is |
+//! | layer | what it is |
 //! |---|---|
-//! | [`tree`] | intention trees: JSON form, validation, breadth-first layout |
-//! | [`behavior`] | the Gaussian human behaviour model (Eq. 13-15, 17) |
-//! | [`motion`] | wrist history: `dt` and the windowed speed `v_t` |
-//! | [`filter`] | the HIT filter (Eq. 6-11, Algorithm 1) |
-//! | [`tracker`] | one tree over one trajectory (`tandem track`) |
-//! | [`trajectory`] | the trajectory CSV format, read from any bytes |
-//! | [`format`] | numbers as `tandem track` prints them (12 significant digits) |
-//! | [`cell`] | goal regions and the IT/VT trees built from them |
-//! | [`thresholds`] | every threshold of Sec. V-B, validated |
-//! | [`itvt`] | the IT/VT switching flow of Fig. 5 (`tandem itvt`) |
-//! | [`sim`] | the simulated workcell: UR5e, controllers, human, cameras, fusion |
+//! | [`hit`] | intention trees, the behaviour model and the HIT filter (Sec. III-IV) |
+//! | [`flow`] | regions, thresholds and the IT/VT switching flow (Fig. 5), and its call log |
+//! | [`robot`] | the UR5e, the velocity limit, controllers, fusion, the workcell file, the cell core, the real cell |
+//! | [`sim`] | the simulated human, cameras and world, a trial and its metrics, the tree lab |
+//! | [`session`] | recorded sessions: their channels, what-if replay |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
-//! | [`replay`] | what-if replay: recorded flow inputs re-run with other thresholds |
-//! | [`lab`] | the tree lab's runs: every node's Eq. 6-8 and 11 at every sample |
+//!
+//! Beside them, three helpers that use nothing of the crate: [`format`]
+//! (numbers as `tandem track` prints them), [`ordered_map`] and [`xyz`]
+//! (serde forms).
 
-pub mod behavior;
-pub mod cell;
-pub mod filter;
+pub mod flow;
 pub mod format;
-pub mod itvt;
-pub mod lab;
-pub mod motion;
+pub mod hit;
 pub mod ordered_map;
 pub mod protocol;
-pub mod real_cell;
-pub mod replay;
+pub mod robot;
+pub mod session;
 pub mod sim;
-pub mod thresholds;
-pub mod tracker;
-pub mod trajectory;
-pub mod tree;
 pub mod xyz;
 
-pub use behavior::BehaviorParams;
-pub use cell::Region;
-pub use filter::HitFilter;
-pub use itvt::{Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Snapshot, Tree};
-pub use thresholds::Thresholds;
-pub use tracker::{Observation, Tracker};
-pub use tree::{Goal, IntentionTree, NodeId, NodeSpec};
+pub use flow::cell::Region;
+pub use flow::itvt::{Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Snapshot, Tree};
+pub use flow::thresholds::Thresholds;
+pub use hit::behavior::BehaviorParams;
+pub use hit::filter::HitFilter;
+pub use hit::tracker::{Observation, Tracker};
+pub use hit::tree::{Goal, IntentionTree, NodeId, NodeSpec};

@@ -13,9 +13,9 @@
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::itvt::{Event, Mode, Timers, Tree};
-use crate::thresholds::{Range, ThresholdError, Thresholds};
-use crate::tree::NodeSpec;
+use crate::flow::itvt::{Event, Mode, Timers, Tree};
+use crate::flow::thresholds::{Range, ThresholdError, Thresholds, ThresholdsPatch};
+use crate::hit::tree::NodeSpec;
 
 /// Bumped on any incompatible change to the messages.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -55,7 +55,7 @@ pub enum ServerMessage {
     Notice(Notice),
     /// On a real robot: an input stream went stale (the robot is held) or
     /// came back.
-    Safety(crate::real_cell::SafetyEvent),
+    Safety(crate::robot::real_cell::SafetyEvent),
 }
 
 /// How much a notice matters.
@@ -127,7 +127,7 @@ impl From<&Range> for ThresholdRange {
 /// The geometry a client draws.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorkcellLayout {
-    pub regions: Vec<crate::cell::Region>,
+    pub regions: Vec<crate::flow::cell::Region>,
     pub cameras: Vec<CameraLayout>,
 }
 
@@ -181,7 +181,7 @@ pub struct StateFrame {
     pub estopped: bool,
     /// On a real robot, the input streams that are stale now (and hold it).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub stale: Vec<crate::real_cell::Stream>,
+    pub stale: Vec<crate::robot::real_cell::Stream>,
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -394,56 +394,6 @@ impl ClientMessage {
     }
 }
 
-/// A partial threshold update: the fields given replace the current ones.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ThresholdsPatch {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub align_enter: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub align_dwell_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub align_exit: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub coop_enter: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub coop_dwell_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub abnormal_enter: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub abnormal_dwell_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub contact_force_n: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub release_force_n: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub release_dwell_s: Option<f64>,
-}
-
-impl ThresholdsPatch {
-    /// `current` with the given fields replaced, validated as a whole.
-    pub fn apply(&self, current: &Thresholds) -> Result<Thresholds, ThresholdError> {
-        let t = Thresholds {
-            align_enter: self.align_enter.unwrap_or(current.align_enter),
-            align_dwell_s: self.align_dwell_s.unwrap_or(current.align_dwell_s),
-            align_exit: self.align_exit.unwrap_or(current.align_exit),
-            coop_enter: self.coop_enter.unwrap_or(current.coop_enter),
-            coop_dwell_s: self.coop_dwell_s.unwrap_or(current.coop_dwell_s),
-            abnormal_enter: self.abnormal_enter.unwrap_or(current.abnormal_enter),
-            abnormal_dwell_s: self.abnormal_dwell_s.unwrap_or(current.abnormal_dwell_s),
-            contact_force_n: self.contact_force_n.unwrap_or(current.contact_force_n),
-            release_force_n: self.release_force_n.unwrap_or(current.release_force_n),
-            release_dwell_s: self.release_dwell_s.unwrap_or(current.release_dwell_s),
-        };
-        t.validate()?;
-        Ok(t)
-    }
-
-    pub fn is_empty(&self) -> bool {
-        *self == ThresholdsPatch::default()
-    }
-}
-
 /// What kind of error a reply carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -640,7 +590,7 @@ mod tests {
         let back: ServerMessage = serde_json::from_value(json).unwrap();
         assert_eq!(back, reply);
         let event = ServerMessage::Event(EventMessage {
-            event: Event { t: 1.5, kind: crate::itvt::EventKind::TaskQueued { region: "2".into() } },
+            event: Event { t: 1.5, kind: crate::flow::itvt::EventKind::TaskQueued { region: "2".into() } },
         });
         assert_eq!(
             serde_json::to_string(&event).unwrap(),

@@ -8,8 +8,8 @@
 
 use nalgebra::Point3;
 use proptest::prelude::*;
-use tandem_shared::behavior::{self, BehaviorParams};
-use tandem_shared::tree::{Goal, IntentionTree, NodeSpec};
+use tandem_shared::hit::behavior::{self, BehaviorParams};
+use tandem_shared::hit::tree::{Goal, IntentionTree, NodeSpec};
 use tandem_shared::{HitFilter, Observation, Tracker};
 
 /// A small deterministic generator (SplitMix64), so that one proptest seed
@@ -158,7 +158,7 @@ proptest! {
         let m = goals.len();
         let params = BehaviorParams::default();
         let mut posterior = vec![1.0 / m as f64; m];
-        let mut motion = tandem_shared::motion::WristMotion::new(params.speed_window);
+        let mut motion = tandem_shared::hit::motion::WristMotion::new(params.speed_window);
         let (mut t, mut x) = (0.0, Point3::new(0.5, 0.0, 0.1));
         for (k, &(dt, dx, _)) in steps.iter().enumerate() {
             t += dt;

@@ -6,11 +6,11 @@
 
 use std::path::PathBuf;
 
-use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
-use tandem_shared::itvt::{Event, EventKind, Mode, Timers, Tree};
+use tandem_shared::flow::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
+use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
+use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
 use tandem_shared::protocol::*;
-use tandem_shared::sim::workcell::Workcell;
-use tandem_shared::thresholds::Thresholds;
+use tandem_shared::robot::workcell::Workcell;
 
 fn golden(name: &str, message: &impl serde::Serialize) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/protocol").join(name);
@@ -117,9 +117,9 @@ fn event_thresholds_and_replies() {
     );
     golden(
         "safety.json",
-        &ServerMessage::Safety(tandem_shared::real_cell::SafetyEvent {
+        &ServerMessage::Safety(tandem_shared::robot::real_cell::SafetyEvent {
             t: 84.312,
-            stream: tandem_shared::real_cell::Stream::JointStates,
+            stream: tandem_shared::robot::real_cell::Stream::JointStates,
             fresh: false,
             silent_s: Some(0.102),
             detail: None,
@@ -127,9 +127,9 @@ fn event_thresholds_and_replies() {
     );
     golden(
         "safety_protective_stop.json",
-        &ServerMessage::Safety(tandem_shared::real_cell::SafetyEvent {
+        &ServerMessage::Safety(tandem_shared::robot::real_cell::SafetyEvent {
             t: 91.004,
-            stream: tandem_shared::real_cell::Stream::SafetyMode,
+            stream: tandem_shared::robot::real_cell::Stream::SafetyMode,
             fresh: false,
             silent_s: None,
             detail: Some("the safety mode is PROTECTIVE_STOP (3)".into()),

@@ -6,11 +6,12 @@ use nalgebra::Point3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tandem_shared::Thresholds;
-use tandem_shared::sim::camera::{SimCamera, to_detection};
-use tandem_shared::sim::controller::System;
-use tandem_shared::sim::fusion::{FusionParams, WristFusion};
+use tandem_shared::robot::camera::to_detection;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::fusion::{FusionParams, WristFusion};
+use tandem_shared::robot::workcell::{Workcell, default_cameras};
+use tandem_shared::sim::camera::SimCamera;
 use tandem_shared::sim::trial::{TrialMetrics, TrialSpec, run_trial};
-use tandem_shared::sim::workcell::{Workcell, default_cameras};
 
 const TRIALS: u64 = 8;
 

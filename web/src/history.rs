@@ -4,10 +4,10 @@
 
 use std::collections::VecDeque;
 
-use tandem_shared::cell::names;
-use tandem_shared::itvt::Tree;
+use tandem_shared::flow::cell::names;
+use tandem_shared::flow::itvt::Tree;
+use tandem_shared::hit::tree::NodeSpec;
 use tandem_shared::protocol::{ForceSample, StateFrame, Trees};
-use tandem_shared::tree::NodeSpec;
 
 /// The window of the ribbons, trails and force plot (s).
 pub const WINDOW_S: f64 = 30.0;

@@ -2,20 +2,20 @@
 //! in the browser, and walk through the result sample by sample to watch
 //! the upward (likelihood) and downward (posterior) propagation.
 //!
-//! The run itself is [`tandem_shared::lab`]; this module is the page.
+//! The run itself is [`tandem_shared::sim::lab`]; this module is the page.
 
 use std::sync::Arc;
 use std::time::Duration;
 
 use leptos::prelude::*;
 use tandem_shared::BehaviorParams;
-use tandem_shared::tree::{IntentionTree, NodeSpec};
+use tandem_shared::hit::tree::{IntentionTree, NodeSpec};
 use wasm_bindgen::JsCast;
 
 use crate::link::Link;
 use crate::live::fixed;
 use crate::perf;
-use tandem_shared::lab::{LabRun, parse_csv, synthesise};
+use tandem_shared::sim::lab::{LabRun, parse_csv, synthesise};
 
 const EXAMPLE_TREE: &str = include_str!("../../examples/it_tree.json");
 /// Chart resolution: points per node's line.

@@ -12,7 +12,7 @@
 //! | [`history`] | the last 30 s of frames (trails, ribbons, force) |
 //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
-//! | [`lab`] | the tree lab's page (its computation: `tandem_shared::lab`) |
+//! | [`lab`] | the tree lab's page (its computation: `tandem_shared::sim::lab`) |
 //! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
 //! | [`perf`] | figures the browser tests read off `window.__tandem` |

@@ -14,7 +14,7 @@ use std::time::Duration;
 
 use leptos::prelude::*;
 use tandem_shared::Thresholds;
-use tandem_shared::itvt::Event;
+use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{
     ClientMessage, Hello, Notice, NoticeLevel, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
 };

@@ -6,10 +6,10 @@
 //! within a connection); per-frame updates touch only attributes and text.
 
 use leptos::prelude::*;
-use tandem_shared::itvt::{Mode, Tree};
+use tandem_shared::flow::itvt::{Mode, Tree};
+use tandem_shared::hit::tree::NodeSpec;
 use tandem_shared::protocol::{ClientMessage, SimAction, StateFrame};
-use tandem_shared::sim::ur5e::Ur5e;
-use tandem_shared::tree::NodeSpec;
+use tandem_shared::robot::ur5e::Ur5e;
 
 use crate::history::{Beliefs, History, WINDOW_S};
 use crate::link::Link;

@@ -14,7 +14,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
-use tandem_shared::replay::{INDEX_METADATA, SessionIndex};
+use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use wasm_bindgen::JsCast;
 use wasm_bindgen_futures::JsFuture;
 
@@ -143,7 +143,7 @@ impl Recording {
         let bytes = self.read(0, self.size).await?;
         let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
         let mut messages = Vec::new();
-        let mut flow = tandem_shared::replay::RecordedFlow::default();
+        let mut flow = tandem_shared::session::replay::RecordedFlow::default();
         for message in mcap::MessageStream::new_with_options(&bytes, options)
             .map_err(|e| format!("not a readable MCAP file: {e}"))?
             .map_while(Result::ok)

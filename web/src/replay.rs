@@ -18,10 +18,12 @@ use std::time::Duration;
 
 use leptos::prelude::*;
 use serde::Deserialize;
-use tandem_shared::itvt::Flow;
-use tandem_shared::itvt::{EventKind, Mode};
+use tandem_shared::flow::calls::FlowInputs;
+use tandem_shared::flow::itvt::Flow;
+use tandem_shared::flow::itvt::{EventKind, Mode};
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::replay::{Decision, Difference, FlowInputs, ModeSpan, Rerun, WhatIf, differences, topic};
+use tandem_shared::session::replay::{Decision, Difference, ModeSpan, Rerun, WhatIf, differences};
+use tandem_shared::session::topics;
 use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 
 use crate::link::{Link, as_map};
@@ -135,7 +137,7 @@ impl Replay {
 
     async fn load(self, source: Source, name: String) -> Result<(), String> {
         let recording = Rc::new(Recording::open(source).await?);
-        let config = recording.messages(&[topic::CONFIG], 0, recording.start_ns + 1).await?;
+        let config = recording.messages(&[topics::CONFIG], 0, recording.start_ns + 1).await?;
         let config: RecordedConfig = config
             .first()
             .ok_or("the session has no /tandem/config message")
@@ -182,7 +184,7 @@ impl Replay {
             c.loading.insert(window);
         });
         let from = recording.start_ns + window * WINDOW_NS;
-        let messages = recording.messages(&[topic::STATE], from, from + WINDOW_NS).await;
+        let messages = recording.messages(&[topics::STATE], from, from + WINDOW_NS).await;
         self.cache.update_value(|c| {
             c.loading.remove(&window);
         });
@@ -325,7 +327,7 @@ impl Replay {
             let started = perf::now_ms();
             // A millisecond either side: log times are rounded to the nanosecond.
             let messages =
-                recording.messages(&[topic::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
+                recording.messages(&[topics::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
             let result = match messages.await {
                 Ok(messages) => rerun_trial(&messages, trial, trial_start_s, what_if, &opened.decisions),
                 Err(e) => Err(e),

@@ -6,7 +6,8 @@
 use std::collections::BTreeMap;
 
 use leptos::prelude::*;
-use tandem_shared::protocol::{ClientMessage, Role, ThresholdRange, ThresholdsPatch};
+use tandem_shared::flow::thresholds::ThresholdsPatch;
+use tandem_shared::protocol::{ClientMessage, Role, ThresholdRange};
 
 use crate::link::{Link, as_map};
 

@@ -19,9 +19,9 @@ use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tandem_shared::Thresholds;
-use tandem_shared::sim::controller::System;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::trial::{Trial, TrialMetrics, TrialSpec, run_trial};
-use tandem_shared::sim::workcell::Workcell;
 
 use crate::config::{load_thresholds, load_workcell};
 use crate::plots;

@@ -3,7 +3,7 @@
 //!
 //! Data flow: CELL.toml + TRIAL.csv (+ T.toml) → [`Itvt`] → JSON lines on
 //! stdout. Each row's force is processed before its tracking step (see
-//! `tandem_shared::itvt` for the conventions).
+//! `tandem_shared::flow::itvt` for the conventions).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -13,7 +13,7 @@ use serde::Serialize;
 use tandem_shared::{Itvt, ItvtConfig, Observation, Snapshot};
 
 use crate::config::{load_regions, load_thresholds};
-use tandem_shared::trajectory::Needs;
+use tandem_shared::hit::trajectory::Needs;
 
 use crate::input::open_trajectory;
 

@@ -14,8 +14,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
 use serde_json::json;
-use tandem_shared::itvt::Flow;
-use tandem_shared::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, differences, topic};
+use tandem_shared::flow::itvt::Flow;
+use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, differences};
+use tandem_shared::session::topics;
 
 use crate::config::load_thresholds_patch;
 use crate::record::readable_messages;
@@ -48,7 +49,7 @@ struct EventLine<'a> {
     trial: usize,
     session_s: f64,
     #[serde(flatten)]
-    event: &'a tandem_shared::itvt::Event,
+    event: &'a tandem_shared::flow::itvt::Event,
 }
 
 #[derive(Serialize)]
@@ -107,7 +108,7 @@ fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
         return Err(anyhow!(
             "{}: no {} messages: the session was recorded without a decision flow (a baseline system) or by an older tandem",
             path.display(),
-            topic::FLOW_INPUTS
+            topics::FLOW_INPUTS
         ));
     }
     Ok(flow)

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
 
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::workcell::Workcell;
 
 use crate::config::{load_thresholds, load_topics, load_workcell};
 use crate::record::{inspect, repair, session_files};

@@ -13,7 +13,7 @@ use tandem_shared::{Observation, Tracker};
 
 use crate::config::{load_params, load_tree};
 use tandem_shared::format::{SIGNIFICANT_DIGITS, significant, time};
-use tandem_shared::trajectory::Needs;
+use tandem_shared::hit::trajectory::Needs;
 
 use crate::input::open_trajectory;
 

@@ -55,10 +55,10 @@ use ros2_client::{
 };
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
-use tandem_shared::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, Input, JointCommand, Stream};
-use tandem_shared::sim::camera::CameraConfig;
-use tandem_shared::sim::ur5e::Joints;
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::camera::CameraConfig;
+use tandem_shared::robot::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, Input, JointCommand, Stream};
+use tandem_shared::robot::ur5e::Joints;
+use tandem_shared::robot::workcell::Workcell;
 
 use super::msgs::{
     Bool, ColorRgba, ControllerState, Duration as RosDuration, Float64, Float64MultiArray, Header, JointState,

@@ -14,10 +14,10 @@ use anyhow::{Result, anyhow};
 use nalgebra::{Point3, Vector3};
 use ros2_client::Name;
 use serde::{Deserialize, Serialize};
-use tandem_shared::real_cell::CommandInterface;
-use tandem_shared::sim::camera::{CameraConfig, CameraPoint, to_detection};
-use tandem_shared::sim::fusion::Detection;
-use tandem_shared::sim::ur5e::Joints;
+use tandem_shared::robot::camera::{CameraConfig, CameraPoint, to_detection};
+use tandem_shared::robot::fusion::Detection;
+use tandem_shared::robot::real_cell::CommandInterface;
+use tandem_shared::robot::ur5e::Joints;
 
 /// The ROS 2 topics Tandem reads and writes (`[ros.topics]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -18,11 +18,11 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use tandem_shared::itvt::{Event, ItvtConfig};
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::itvt::{Event, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, StateFrame};
-use tandem_shared::real_cell::{CommandInterface, Input, RealCell, SafetyEvent, Stream};
-use tandem_shared::replay::FlowInput;
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::real_cell::{CommandInterface, Input, RealCell, SafetyEvent, Stream};
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{Flow, Thresholds};
 
 use super::bridge::{Bridge, Outgoing};

@@ -19,11 +19,11 @@ use anyhow::{Context, Result, anyhow};
 use axum::Router;
 use axum::routing::get;
 use axum::serve::ListenerExt;
-use tandem_shared::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
+use tandem_shared::flow::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
 use tandem_shared::protocol::{CameraLayout, Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::real_cell::CommandInterface;
-use tandem_shared::sim::controller::System;
-use tandem_shared::sim::workcell::Workcell;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::real_cell::CommandInterface;
+use tandem_shared::robot::workcell::Workcell;
 use tower_http::services::ServeDir;
 
 use crate::config::{load_ros_config, load_thresholds, load_workcell};

@@ -8,7 +8,8 @@ use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
 use serde_json::json;
-use tandem_shared::protocol::{ErrorCode, ProtocolError, ThresholdsPatch};
+use tandem_shared::flow::thresholds::ThresholdsPatch;
+use tandem_shared::protocol::{ErrorCode, ProtocolError};
 
 use super::{AppState, token_matches};
 use crate::live::{Command, unix_now_us};

@@ -3,129 +3,16 @@
 //! latency, dropouts, the odd wrong detection, and occlusion by the robot.
 //!
 //! Data flow: true wrist + robot link positions → [`SimCamera::capture`] →
-//! (after its latency) [`SimCamera::deliver`] → [`to_detection`] → fusion.
+//! (after its latency) [`SimCamera::deliver`] → [`to_detection`](crate::robot::camera::to_detection) → fusion.
 //!
-//! The conversion to the base frame, [`to_detection`], is the same one the
-//! ROS 2 bridge applies to a `PointStamped` in a camera frame.
+//! The camera's configuration and the conversion to the base frame,
+//! `to_detection`, live with the robot ([`crate::robot::camera`]): the ROS
+//! 2 bridge's real cameras use them too.
 
-use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 
-use crate::sim::fusion::Detection;
-
-/// One camera of the workcell.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraConfig {
-    pub name: String,
-    /// Optical centre (m, workcell frame).
-    #[serde(with = "crate::xyz::point")]
-    pub position: Point3<f64>,
-    /// The point the optical axis passes through (m, workcell frame).
-    #[serde(with = "crate::xyz::point")]
-    pub look_at: Point3<f64>,
-    /// Noise standard deviation across the image (x, y) and in depth (m).
-    #[serde(default = "default_noise")]
-    pub noise_m: [f64; 3],
-    /// Mean delay from capture to delivery (s).
-    #[serde(default = "default_latency")]
-    pub latency_s: f64,
-    /// Standard deviation of that delay (s).
-    #[serde(default = "default_jitter")]
-    pub latency_jitter_s: f64,
-    /// Probability that a frame yields no detection.
-    #[serde(default = "default_dropout")]
-    pub dropout: f64,
-    /// Probability that a detection is of something else (an outlier).
-    #[serde(default = "default_outlier")]
-    pub outlier: f64,
-    #[serde(default = "default_rate")]
-    pub rate_hz: f64,
-    /// Radius of the robot's links for occlusion (m).
-    #[serde(default = "default_link_radius")]
-    pub link_radius_m: f64,
-}
-
-fn default_noise() -> [f64; 3] {
-    [0.004, 0.004, 0.010]
-}
-fn default_latency() -> f64 {
-    0.05
-}
-fn default_jitter() -> f64 {
-    0.008
-}
-fn default_dropout() -> f64 {
-    0.03
-}
-fn default_outlier() -> f64 {
-    0.01
-}
-fn default_rate() -> f64 {
-    30.0
-}
-fn default_link_radius() -> f64 {
-    0.05
-}
-
-impl CameraConfig {
-    /// Camera to workcell: optical z along the view, x right, y down.
-    pub fn pose(&self) -> Isometry3<f64> {
-        let forward = (self.look_at - self.position).normalize();
-        // Pick an "up" that is not parallel to the view.
-        let up = if forward.z.abs() > 0.9 { Vector3::x() } else { Vector3::z() };
-        let right = forward.cross(&up).normalize();
-        let down = forward.cross(&right);
-        let rotation =
-            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[right, down, forward]));
-        Isometry3::from_parts(self.position.coords.into(), rotation)
-    }
-
-    /// The measurement covariance in the camera frame (m²).
-    pub fn covariance_camera(&self) -> Matrix3<f64> {
-        Matrix3::from_diagonal(&Vector3::from(self.noise_m.map(|s| s * s)))
-    }
-
-    pub fn validate(&self) -> Result<(), String> {
-        let probabilities = [("dropout", self.dropout), ("outlier", self.outlier)];
-        for (field, p) in probabilities {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(format!("camera '{}': {field} = {p} is not a probability in [0, 1]", self.name));
-            }
-        }
-        if (self.look_at - self.position).norm() < 1e-6 {
-            return Err(format!("camera '{}': look_at must differ from position", self.name));
-        }
-        if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
-            return Err(format!("camera '{}': rate_hz = {} is not in (0, 1000]", self.name, self.rate_hz));
-        }
-        if !(self.latency_s >= 0.0 && self.latency_jitter_s >= 0.0 && self.noise_m.iter().all(|s| *s > 0.0)) {
-            return Err(format!("camera '{}': latency, jitter and noise must be positive", self.name));
-        }
-        Ok(())
-    }
-}
-
-/// A camera's report: the wrist in the camera frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CameraPoint {
-    pub camera: usize,
-    pub stamp: f64,
-    pub arrival: f64,
-    pub p_camera: Point3<f64>,
-}
-
-/// A camera's report in the base frame, with its covariance rotated there.
-pub fn to_detection(camera_pose: &Isometry3<f64>, covariance_camera: &Matrix3<f64>, point: &CameraPoint) -> Detection {
-    let r = camera_pose.rotation.to_rotation_matrix();
-    Detection {
-        camera: point.camera,
-        stamp: point.stamp,
-        position: camera_pose * point.p_camera,
-        covariance: r.matrix() * covariance_camera * r.matrix().transpose(),
-    }
-}
+use crate::robot::camera::{CameraConfig, CameraPoint};
 
 /// A simulated camera.
 #[derive(Debug, Clone)]
@@ -234,6 +121,7 @@ pub fn segment_distance(p0: &Point3<f64>, p1: &Point3<f64>, q0: &Point3<f64>, q1
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::camera::to_detection;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -242,7 +130,7 @@ mod tests {
             name: "top".into(),
             position: Point3::new(0.55, 0.0, 1.5),
             look_at: Point3::new(0.55, 0.0, 0.0),
-            noise_m: default_noise(),
+            noise_m: [0.004, 0.004, 0.010],
             latency_s: 0.05,
             latency_jitter_s: 0.0,
             dropout: 0.0,

@@ -30,9 +30,9 @@ use nalgebra::{Point3, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::cell::Region;
+use crate::flow::cell::Region;
+use crate::robot::workcell::HumanParams;
 use crate::sim::noise::gauss;
-use crate::sim::workcell::HumanParams;
 
 /// What the human truly intends (the ground truth of the task layer).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -726,7 +726,7 @@ impl Human {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cell::default_regions;
+    use crate::flow::cell::default_regions;
     use rand::SeedableRng;
 
     fn run(seed: u64, robot: RobotView, seconds: f64) -> (Human, Vec<PartState>, Vec<HumanSample>) {

@@ -1,6 +1,6 @@
-//! The simulated workcell of the paper's assembly task, and the parts of the
-//! robot side that the real server shares with it (kinematics, the velocity
-//! limit, perception fusion, the controllers).
+//! The simulated workcell of the paper's assembly task: the human, the
+//! cameras, the contact, the score, on top of the cell core that the real
+//! workcell shares ([`crate::robot`]), and the tree lab's runs.
 //!
 //! Everything here is seeded and pure: the same seed gives the same trial,
 //! natively and in the browser.
@@ -13,12 +13,8 @@
 //! ```
 
 pub mod camera;
-pub mod controller;
-pub mod fusion;
 pub mod human;
+pub mod lab;
 pub mod noise;
-pub mod safety;
 pub mod trial;
-pub mod ur5e;
-pub mod workcell;
 pub mod world;

@@ -17,16 +17,11 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use crate::itvt::{Event, Mode, Tree};
-use crate::sim::controller::System;
-use crate::sim::workcell::Workcell;
+use crate::flow::itvt::{Event, Mode, Tree};
+use crate::flow::thresholds::Thresholds;
+use crate::robot::controller::System;
+use crate::robot::workcell::Workcell;
 use crate::sim::world::World;
-use crate::thresholds::Thresholds;
-
-/// The control period (s): the UR5e's 500 Hz.
-pub const CONTROL_PERIOD_S: f64 = 1.0 / 500.0;
-/// The tracking period (s): 30 Hz.
-pub const TRACKING_PERIOD_S: f64 = 1.0 / 30.0;
 
 /// Which trial to run.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -18,19 +18,21 @@ use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::cell::{Region, names};
-use crate::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
-use crate::replay::FlowInput;
-use crate::sim::camera::{CameraPoint, SimCamera, to_detection};
-use crate::sim::controller::{ControlInput, Controller, System};
-use crate::sim::fusion::WristFusion;
+use crate::flow::calls::FlowInput;
+use crate::flow::cell::{Region, names};
+use crate::flow::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::flow::thresholds::Thresholds;
+use crate::hit::tracker::Observation;
+use crate::robot::camera::{CameraPoint, to_detection};
+use crate::robot::controller::{ControlInput, Controller, System};
+use crate::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
+use crate::robot::fusion::WristFusion;
+use crate::robot::ur5e::{Joints, Kinematics, tool_down};
+use crate::robot::workcell::{PushConfig, Workcell};
+use crate::sim::camera::SimCamera;
 use crate::sim::human::{Human, HumanSample, Intent, PartState, RobotView};
 use crate::sim::noise::gauss;
-use crate::sim::trial::{CONTROL_PERIOD_S, SimError, TRACKING_PERIOD_S, TraceFrame, Trial, TrialMetrics, TrialSpec};
-use crate::sim::ur5e::{Joints, Kinematics, tool_down};
-use crate::sim::workcell::{PushConfig, Workcell};
-use crate::thresholds::Thresholds;
-use crate::tracker::Observation;
+use crate::sim::trial::{SimError, TraceFrame, Trial, TrialMetrics, TrialSpec};
 
 /// A fused wrist older than this is not given to the controller (s).
 const WRIST_STALE_S: f64 = 0.3;
@@ -263,7 +265,7 @@ impl World {
     }
 
     /// Replaces the decision flow's thresholds from the next tracking step.
-    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::thresholds::ThresholdError> {
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::flow::thresholds::ThresholdError> {
         match &mut self.itvt {
             Some(itvt) => itvt.set_thresholds(thresholds)?,
             None => thresholds.validate()?,
@@ -297,7 +299,7 @@ impl World {
     }
 
     /// The camera reports of the last tracking tick, in the base frame.
-    pub fn detections(&self) -> impl Iterator<Item = (&str, crate::sim::fusion::Detection)> + '_ {
+    pub fn detections(&self) -> impl Iterator<Item = (&str, crate::robot::fusion::Detection)> + '_ {
         self.points.iter().map(|p| {
             let camera = &self.cameras[p.camera];
             (camera.config.name.as_str(), to_detection(camera.pose(), &camera.config.covariance_camera(), p))

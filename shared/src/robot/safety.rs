@@ -11,7 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::sim::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
+use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
 
 /// The velocity limit of Sec. V-A.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

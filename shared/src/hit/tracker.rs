@@ -17,10 +17,10 @@
 
 use nalgebra::Point3;
 
-use crate::behavior::{BehaviorParams, Prediction, log_density};
-use crate::filter::HitFilter;
-use crate::motion::{MotionError, MotionStep, WristMotion};
-use crate::tree::{Goal, IntentionTree};
+use crate::hit::behavior::{BehaviorParams, Prediction, log_density};
+use crate::hit::filter::HitFilter;
+use crate::hit::motion::{MotionError, MotionStep, WristMotion};
+use crate::hit::tree::{Goal, IntentionTree};
 
 /// One sample of the observable human and robot state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -165,8 +165,8 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::behavior::log_likelihood;
-    use crate::tree::NodeSpec;
+    use crate::hit::behavior::log_likelihood;
+    use crate::hit::tree::NodeSpec;
 
     fn two_goals() -> IntentionTree {
         IntentionTree::from_spec(&NodeSpec::group(

@@ -14,10 +14,10 @@
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::cell::{Region, default_regions, validate_regions};
-use crate::sim::camera::CameraConfig;
-use crate::sim::fusion::FusionParams;
-use crate::sim::safety::VelocityLimit;
+use crate::flow::cell::{Region, default_regions, validate_regions};
+use crate::robot::camera::CameraConfig;
+use crate::robot::fusion::FusionParams;
+use crate::robot::safety::VelocityLimit;
 
 /// Where the robot stands, in the workcell frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

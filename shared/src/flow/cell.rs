@@ -2,7 +2,7 @@
 //! Fig. 3): the IT tree and the VT tree, built from the regions.
 //!
 //! Data flow: `CELL.toml` `[[region]]` tables → [`Region`] → [`build_it_tree`]
-//! and [`build_vt_tree`] → [`crate::itvt::Itvt`].
+//! and [`build_vt_tree`] → [`crate::flow::itvt::Itvt`].
 //!
 //! - IT: `it` → `coexistence` → {0, 1, 2, 3, prep}; `cooperation` → {failure_recovery}
 //! - VT: `vt` → `normal` → {failure_recovery}; `abnormal` → {0, 1, 2, 3, prep}
@@ -13,7 +13,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::tree::{DEFAULT_KAPPA, Goal, IntentionTree, NodeSpec, TreeError};
+use crate::hit::tree::{DEFAULT_KAPPA, Goal, IntentionTree, NodeSpec, TreeError};
 
 /// Names of the nodes that the use case's trees add around the regions.
 pub mod names {

@@ -1,8 +1,8 @@
 //! The intention-aware Gaussian human behaviour model (paper Sec. IV-D,
 //! Eq. 13-15 and 17): the likelihood of the next wrist sample given a goal.
 //!
-//! Data flow: wrist motion ([`crate::motion::MotionStep`]) + a leaf's goal →
-//! [`log_likelihood`] → the leaves of [`crate::filter::HitFilter`].
+//! Data flow: wrist motion ([`crate::hit::motion::MotionStep`]) + a leaf's goal →
+//! [`log_likelihood`] → the leaves of [`crate::hit::filter::HitFilter`].
 //!
 //! Conventions (pinned by the tracker issue so that results are comparable
 //! across implementations), with `x_t` the current wrist position, `g` the

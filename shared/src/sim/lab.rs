@@ -7,12 +7,13 @@
 //! in `tandem track`'s format.
 
 use crate::format::{SIGNIFICANT_DIGITS, significant, time};
-use crate::sim::controller::System;
-use crate::sim::trial::{TRACKING_PERIOD_S, TrialSpec};
-use crate::sim::workcell::Workcell;
+use crate::hit::trajectory::{Needs, TrajectoryReader};
+use crate::hit::tree::{IntentionTree, NodeId};
+use crate::robot::controller::System;
+use crate::robot::core::TRACKING_PERIOD_S;
+use crate::robot::workcell::Workcell;
+use crate::sim::trial::TrialSpec;
 use crate::sim::world::World;
-use crate::trajectory::{Needs, TrajectoryReader};
-use crate::tree::{IntentionTree, NodeId};
 use crate::{BehaviorParams, Observation, Thresholds, Tracker};
 
 /// What the filter held for one node after one sample.
@@ -167,7 +168,7 @@ mod tests {
     use super::*;
 
     fn it_tree() -> IntentionTree {
-        IntentionTree::from_json(include_str!("../../examples/it_tree.json")).unwrap()
+        IntentionTree::from_json(include_str!("../../../examples/it_tree.json")).unwrap()
     }
 
     #[test]

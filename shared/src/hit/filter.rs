@@ -1,6 +1,6 @@
 //! The Hierarchical Intention Tracking filter (paper Sec. III-C, Algorithm 1).
 //!
-//! Data flow: leaf log-likelihoods (from [`crate::behavior`]) →
+//! Data flow: leaf log-likelihoods (from [`crate::hit::behavior`]) →
 //! [`HitFilter::step`] → the marginal posterior of every node.
 //!
 //! One step, for every internal node and its group of children:
@@ -26,7 +26,7 @@
 //! a reverse sweep visits children before parents (upward), a forward sweep
 //! parents before children (downward).
 
-use crate::tree::{Goal, IntentionTree, NodeId};
+use crate::hit::tree::{Goal, IntentionTree, NodeId};
 
 /// The filter's state and the intermediate values of its last step.
 ///
@@ -228,7 +228,7 @@ impl HitFilter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tree::NodeSpec;
+    use crate::hit::tree::NodeSpec;
     use nalgebra::Point3;
 
     fn leaf(name: &str, x: f64) -> NodeSpec {

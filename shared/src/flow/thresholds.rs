@@ -2,7 +2,7 @@
 //! that the CLI, the server and the UI share and validate the same way.
 //!
 //! Data flow: `T.toml`, `set_thresholds` or the UI's sliders →
-//! [`Thresholds::validate`] → [`crate::itvt::Itvt`].
+//! [`Thresholds::validate`] → [`crate::flow::itvt::Itvt`].
 
 use serde::{Deserialize, Serialize};
 
@@ -161,6 +161,56 @@ impl Range {
             value,
             expected: format!("a number in {open}{}, {}]{unit}", self.min, self.max),
         })
+    }
+}
+
+/// A partial threshold update: the fields given replace the current ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdsPatch {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align_exit: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coop_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coop_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abnormal_enter: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abnormal_dwell_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_force_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub release_force_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub release_dwell_s: Option<f64>,
+}
+
+impl ThresholdsPatch {
+    /// `current` with the given fields replaced, validated as a whole.
+    pub fn apply(&self, current: &Thresholds) -> Result<Thresholds, ThresholdError> {
+        let t = Thresholds {
+            align_enter: self.align_enter.unwrap_or(current.align_enter),
+            align_dwell_s: self.align_dwell_s.unwrap_or(current.align_dwell_s),
+            align_exit: self.align_exit.unwrap_or(current.align_exit),
+            coop_enter: self.coop_enter.unwrap_or(current.coop_enter),
+            coop_dwell_s: self.coop_dwell_s.unwrap_or(current.coop_dwell_s),
+            abnormal_enter: self.abnormal_enter.unwrap_or(current.abnormal_enter),
+            abnormal_dwell_s: self.abnormal_dwell_s.unwrap_or(current.abnormal_dwell_s),
+            contact_force_n: self.contact_force_n.unwrap_or(current.contact_force_n),
+            release_force_n: self.release_force_n.unwrap_or(current.release_force_n),
+            release_dwell_s: self.release_dwell_s.unwrap_or(current.release_dwell_s),
+        };
+        t.validate()?;
+        Ok(t)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        *self == ThresholdsPatch::default()
     }
 }
 

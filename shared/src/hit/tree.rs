@@ -1,7 +1,7 @@
 //! Intention trees (paper Sec. III-C): the hierarchy of intentions that the
 //! HIT filter tracks, loaded from JSON and validated.
 //!
-//! Data flow: tree JSON → [`IntentionTree`] → [`crate::filter::HitFilter`].
+//! Data flow: tree JSON → [`IntentionTree`] → [`crate::hit::filter::HitFilter`].
 //!
 //! A tree is a root with children; every node has exactly one parent (the
 //! paper's single-parent assumption, which is what lets Eq. 10 drop the parent

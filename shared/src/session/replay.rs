@@ -28,57 +28,15 @@
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
-use crate::protocol::ThresholdsPatch;
-use crate::thresholds::{ThresholdError, Thresholds};
-use crate::tracker::{Observation, TrackError};
+use crate::flow::calls::{FlowInput, FlowInputs};
+use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
+use crate::flow::thresholds::{ThresholdError, Thresholds, ThresholdsPatch};
+use crate::hit::tracker::{Observation, TrackError};
+use crate::session::topics;
 
 /// Two decisions of the same kind this close in time are the same decision,
 /// made earlier or later (s).
 pub const MATCH_WINDOW_S: f64 = 3.0;
-
-/// One call of the live loop into the ITVT flow.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "call", rename_all = "snake_case")]
-pub enum FlowInput {
-    /// A trial starts: a new flow with this configuration.
-    Start { config: ItvtConfig },
-    /// [`Itvt::observe_force`].
-    Force { t: f64, force_n: f64 },
-    /// [`Itvt::track`].
-    Track {
-        t: f64,
-        wrist: [f64; 3],
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        end_effector: Option<[f64; 3]>,
-    },
-    /// [`Itvt::pop_task`]: the controller took the next queued push.
-    PopTask { t: f64 },
-    /// [`Itvt::set_thresholds`].
-    Thresholds { t: f64, thresholds: Thresholds },
-}
-
-impl FlowInput {
-    /// The sample time of the call (0 for a trial's start).
-    pub fn t(&self) -> f64 {
-        match self {
-            FlowInput::Start { .. } => 0.0,
-            FlowInput::Force { t, .. }
-            | FlowInput::Track { t, .. }
-            | FlowInput::PopTask { t }
-            | FlowInput::Thresholds { t, .. } => *t,
-        }
-    }
-}
-
-/// One recorded batch of calls: the `/tandem/flow_inputs` message.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FlowInputs {
-    /// Session time at the start of the batch's trial (s): a call's session
-    /// time is this plus its `t`.
-    pub trial_start_s: f64,
-    pub inputs: Vec<FlowInput>,
-}
 
 /// Why a recording cannot be re-run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -227,16 +185,6 @@ impl Rerun {
     }
 }
 
-/// The topics of a session recording that replay reads (`server/src/record.rs`
-/// writes them all).
-pub mod topic {
-    pub const CONFIG: &str = "/tandem/config";
-    pub const STATE: &str = "/tandem/state";
-    pub const EVENTS: &str = "/tandem/events";
-    pub const THRESHOLDS: &str = "/tandem/thresholds";
-    pub const FLOW_INPUTS: &str = "/tandem/flow_inputs";
-}
-
 /// A recording's flow inputs and decisions, gathered from its messages in
 /// any order (a file read front to back, or a browser's ranged reads).
 #[derive(Debug, Default, Clone)]
@@ -250,8 +198,8 @@ impl RecordedFlow {
     /// ignored. `log_time_ns` is the message's MCAP log time.
     pub fn add(&mut self, topic_name: &str, log_time_ns: u64, data: &[u8]) -> Result<(), serde_json::Error> {
         match topic_name {
-            topic::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
-            topic::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
             _ => {}
         }
         Ok(())
@@ -473,9 +421,9 @@ fn lost_word(kind: &EventKind) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::controller::System;
+    use crate::robot::controller::System;
+    use crate::robot::workcell::Workcell;
     use crate::sim::trial::TrialSpec;
-    use crate::sim::workcell::Workcell;
     use crate::sim::world::World;
 
     /// A simulated trial with its flow inputs logged, as the live server runs it.

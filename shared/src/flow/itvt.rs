@@ -47,13 +47,13 @@ use std::collections::VecDeque;
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::behavior::BehaviorParams;
-use crate::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_task_tree, build_vt_tree, names};
-use crate::filter::HitFilter;
-use crate::motion::{MotionError, WristMotion};
-use crate::thresholds::{ThresholdError, Thresholds};
-use crate::tracker::{Observation, TrackError, TreeTracker, check_end_effector};
-use crate::tree::NodeId;
+use crate::flow::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_task_tree, build_vt_tree, names};
+use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::hit::behavior::BehaviorParams;
+use crate::hit::filter::HitFilter;
+use crate::hit::motion::{MotionError, WristMotion};
+use crate::hit::tracker::{Observation, TrackError, TreeTracker, check_end_effector};
+use crate::hit::tree::NodeId;
 
 /// Tolerance on dwell comparisons, for rounding in sample times (s).
 const TIME_EPS_S: f64 = 1e-9;
@@ -180,7 +180,7 @@ pub enum ConfigError {
     #[error(transparent)]
     Thresholds(#[from] ThresholdError),
     #[error("behaviour model: {0}")]
-    Behavior(#[from] crate::behavior::ParamError),
+    Behavior(#[from] crate::hit::behavior::ParamError),
 }
 
 /// A timer for "above a threshold for at least a duration".
@@ -587,7 +587,7 @@ impl Itvt {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cell::default_regions;
+    use crate::flow::cell::default_regions;
 
     fn itvt() -> Itvt {
         Itvt::new(ItvtConfig::new(default_regions())).unwrap()

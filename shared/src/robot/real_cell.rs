@@ -64,16 +64,16 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::cell::Region;
-use crate::itvt::{Event, Itvt, ItvtConfig, Mode};
-use crate::replay::FlowInput;
-use crate::sim::controller::{ControlInput, Controller};
-use crate::sim::fusion::{Detection, WristFusion};
-use crate::sim::trial::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use crate::sim::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
-use crate::sim::workcell::{RobotConfig, Workcell};
-use crate::thresholds::{ThresholdError, Thresholds};
-use crate::tracker::Observation;
+use crate::flow::calls::FlowInput;
+use crate::flow::cell::Region;
+use crate::flow::itvt::{Event, Itvt, ItvtConfig, Mode};
+use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::hit::tracker::Observation;
+use crate::robot::controller::{ControlInput, Controller};
+use crate::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
+use crate::robot::fusion::{Detection, WristFusion};
+use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
+use crate::robot::workcell::{RobotConfig, Workcell};
 
 /// Joint states older than this hold the robot (s).
 pub const JOINT_STATES_STALE_S: f64 = 0.1;
@@ -927,7 +927,7 @@ fn new_controller(robot: &RobotConfig, regions: &[Region]) -> Controller {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::camera::{CameraPoint, to_detection};
+    use crate::robot::camera::{CameraPoint, to_detection};
 
     /// The pose the simulator starts from: a reachable, non-singular one.
     const START_Q: [f64; 6] = [std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0];

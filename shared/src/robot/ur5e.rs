@@ -3,7 +3,7 @@
 //!
 //! Data flow: joint positions → [`Ur5e::forward`] → link frames and the
 //! tool pose; controller twist → [`Ur5e::dls`] → joint velocities → the
-//! velocity limit ([`crate::sim::safety`]) → robot.
+//! velocity limit ([`crate::robot::safety`]) → robot.
 //!
 //! The DH parameters are Universal Robots' published ones for the UR5e
 //! (standard DH: `T_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)`). Positions are in

@@ -20,10 +20,10 @@ use std::collections::VecDeque;
 use nalgebra::{Point3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::itvt::{Event, EventKind, Flow, Mode};
-use crate::sim::safety::VelocityLimit;
-use crate::sim::ur5e::{Joints, Kinematics, Ur5e, tool_down, twist_towards};
-use crate::sim::workcell::RobotConfig;
+use crate::flow::itvt::{Event, EventKind, Flow, Mode};
+use crate::robot::safety::VelocityLimit;
+use crate::robot::ur5e::{Joints, Kinematics, Ur5e, tool_down, twist_towards};
+use crate::robot::workcell::RobotConfig;
 
 /// The four systems of the paper's study (Sec. VI-A).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]

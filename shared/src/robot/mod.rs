@@ -1,0 +1,25 @@
+//! The robot side of a workcell, shared by the simulated and the real one:
+//! the UR5e's kinematics, the velocity limit, the controllers, perception
+//! fusion, the workcell file, and the cell core that runs them with the
+//! flow ([`core`]). Built on [`crate::flow`]; knows nothing of the
+//! simulated human (that is [`crate::sim`], above it).
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`ur5e`] | Denavit-Hartenberg kinematics, Jacobian, damped least squares |
+//! | [`safety`] | the joint velocity limit, the last stage before the joints |
+//! | [`controller`] | the Coexistence and Cooperation modules (Sec. V-B) |
+//! | [`camera`] | a camera's configuration, and its points as base-frame detections |
+//! | [`fusion`] | the Kalman filter that fuses the cameras' wrist detections |
+//! | [`workcell`] | the workcell file (TOML): regions, robot, cameras, fusion |
+//! | [`core`] | one cell's loop: fusion, the 30 Hz tick, the flow, the task queue, the controller |
+//! | [`real_cell`] | the real workcell: the core behind input freshness and holds |
+
+pub mod camera;
+pub mod controller;
+pub mod core;
+pub mod fusion;
+pub mod real_cell;
+pub mod safety;
+pub mod ur5e;
+pub mod workcell;

@@ -1,0 +1,11 @@
+//! Recorded sessions: the channels a session file holds, and what-if
+//! replay of the recorded flow calls. Built on [`crate::sim`] (a replayed
+//! simulated trial re-runs its world) and everything below it.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`topics`] | the session file's channel names, one place for the recorder and the readers |
+//! | [`replay`] | what-if replay: recorded flow inputs re-run with other thresholds |
+
+pub mod replay;
+pub mod topics;
