@@ -22,20 +22,15 @@ use crate::flow::calls::FlowInput;
 use crate::flow::cell::{Region, names};
 use crate::flow::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
 use crate::flow::thresholds::Thresholds;
-use crate::hit::tracker::Observation;
 use crate::robot::camera::{CameraPoint, to_detection};
-use crate::robot::controller::{ControlInput, Controller, System};
-use crate::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use crate::robot::fusion::WristFusion;
+use crate::robot::controller::System;
+use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
 use crate::robot::ur5e::{Joints, Kinematics, tool_down};
 use crate::robot::workcell::{PushConfig, Workcell};
 use crate::sim::camera::SimCamera;
 use crate::sim::human::{Human, HumanSample, Intent, PartState, RobotView};
 use crate::sim::noise::gauss;
 use crate::sim::trial::{SimError, TraceFrame, Trial, TrialMetrics, TrialSpec};
-
-/// A fused wrist older than this is not given to the controller (s).
-const WRIST_STALE_S: f64 = 0.3;
 
 /// A seed for one stream of one trial (SplitMix64 of the three numbers).
 pub(crate) fn stream_seed(seed: u64, index: u64, stream: u64) -> u64 {
@@ -101,28 +96,22 @@ pub struct WorldState {
     pub mode: Mode,
 }
 
-/// The simulated workcell.
+/// The simulated workcell: the cell core, and around it the simulated
+/// human, cameras, contact and score.
 #[derive(Debug, Clone)]
 pub struct World {
     spec: TrialSpec,
     max_trial_s: f64,
-    regions: Vec<Region>,
     push: PushConfig,
     force_noise_n: f64,
-    part_top_z: f64,
-    tcp_offset_m: f64,
     streams: Streams,
     human: Human,
-    controller: Controller,
+    core: CellCore,
     q: Joints,
     qd: Joints,
-    itvt: Option<Itvt>,
     cameras: Vec<SimCamera>,
-    fusion: WristFusion,
     parts: Vec<PartState>,
     tick: u64,
-    next_track_t: f64,
-    fused_wrist: Option<(f64, Point3<f64>)>,
     previous_tool: Option<Point3<f64>>,
     previous_wrist: Option<Point3<f64>>,
     /// The part the tool is pressing, so that one press counts once.
@@ -137,9 +126,6 @@ pub struct World {
     points: Vec<CameraPoint>,
     /// While true, every joint velocity command is zero.
     estopped: bool,
-    /// Every call into the flow since the last take, while logging.
-    flow_log: Option<Vec<FlowInput>>,
-    itvt_config: Option<ItvtConfig>,
 }
 
 impl World {
@@ -157,50 +143,34 @@ impl World {
         };
         let human = Human::new(cell.human, regions.clone(), ChaCha8Rng::from_rng(&mut human_rng));
 
-        let mut controller = Controller::new(cell.robot, CONTROL_PERIOD_S);
-        let highest_part = regions.iter().filter(|r| r.is_task()).map(|r| r.center.z).fold(f64::NEG_INFINITY, f64::max);
-        controller.set_travel_floor(highest_part + cell.robot.push.approach_height_m - 0.01);
-        let tcp_offset_m = cell.robot.motion.tcp_offset_m;
-        let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
-        let q = controller
-            .robot()
-            .inverse(&cell.robot.motion.home, &tool_down(), tcp_offset_m, &seed_q)
-            .ok_or(SimError::HomeUnreachable(cell.robot.motion.home))?;
-
-        let itvt_config = spec.system.flow().map(|flow| ItvtConfig {
+        let config = spec.system.flow().map(|flow| ItvtConfig {
             thresholds: *thresholds,
             flow,
             ..ItvtConfig::new(regions.clone())
         });
-        let itvt = match &itvt_config {
-            Some(config) => Some(Itvt::new(config.clone()).map_err(|e| SimError::Workcell(e.to_string()))?),
-            None => None,
-        };
+        let core = CellCore::new(&cell, config, WristGate::Fusion).map_err(|e| SimError::Workcell(e.to_string()))?;
+        let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
+        let q = core
+            .arm()
+            .inverse(&cell.robot.motion.home, &tool_down(), cell.robot.motion.tcp_offset_m, &seed_q)
+            .ok_or(SimError::HomeUnreachable(cell.robot.motion.home))?;
         let cameras =
             cell.camera.iter().enumerate().map(|(i, c)| SimCamera::new(i, c.clone(), 0.011 * i as f64)).collect();
         let parts =
             regions.iter().map(|r| if r.is_task() { PartState::Unaligned } else { PartState::Assembled }).collect();
-        let part_top_z = regions.iter().find(|r| r.is_task()).map_or(0.0, |r| r.center.z);
         Ok(World {
             spec: *spec,
             max_trial_s: cell.max_trial_s,
             push: cell.robot.push,
             force_noise_n: cell.robot.force_noise_n,
-            part_top_z,
-            tcp_offset_m,
             streams,
             human,
-            controller,
+            core,
             q,
             qd: Joints::zeros(),
-            itvt,
             cameras,
-            fusion: WristFusion::new(cell.fusion),
             parts,
-            regions,
             tick: 0,
-            next_track_t: 0.0,
-            fused_wrist: None,
             previous_tool: None,
             previous_wrist: None,
             pressing: None,
@@ -212,8 +182,6 @@ impl World {
             trace: Vec::new(),
             points: Vec::new(),
             estopped: false,
-            flow_log: None,
-            itvt_config,
         })
     }
 
@@ -243,7 +211,7 @@ impl World {
 
     /// The decision flow, for systems that track intentions.
     pub fn itvt(&self) -> Option<&Itvt> {
-        self.itvt.as_ref()
+        self.core.flow()
     }
 
     pub fn parts(&self) -> &[PartState] {
@@ -251,7 +219,7 @@ impl World {
     }
 
     pub fn regions(&self) -> &[Region] {
-        &self.regions
+        self.core.regions()
     }
 
     /// Holds (or releases) the robot: while held, every joint velocity
@@ -266,36 +234,19 @@ impl World {
 
     /// Replaces the decision flow's thresholds from the next tracking step.
     pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::flow::thresholds::ThresholdError> {
-        match &mut self.itvt {
-            Some(itvt) => itvt.set_thresholds(thresholds)?,
-            None => thresholds.validate()?,
-        }
-        self.log(FlowInput::Thresholds { t: self.t(), thresholds });
-        Ok(())
+        self.core.set_thresholds(self.t(), thresholds)
     }
 
     /// Starts logging every call into the decision flow, from its
     /// configuration on, for recordings and what-if replay (`replay.rs`).
     /// A world without a flow (the baselines) logs nothing.
     pub fn log_flow_inputs(&mut self) {
-        if let Some(config) = &self.itvt_config {
-            let mut config = config.clone();
-            if let Some(itvt) = &self.itvt {
-                config.thresholds = *itvt.thresholds();
-            }
-            self.flow_log = Some(vec![FlowInput::Start { config }]);
-        }
+        self.core.log_calls();
     }
 
     /// The calls logged since the last take (empty unless logging).
     pub fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
-        self.flow_log.as_mut().map(std::mem::take).unwrap_or_default()
-    }
-
-    fn log(&mut self, input: FlowInput) {
-        if let Some(log) = &mut self.flow_log {
-            log.push(input);
-        }
+        self.core.take_calls()
     }
 
     /// The camera reports of the last tracking tick, in the base frame.
@@ -308,7 +259,7 @@ impl World {
 
     /// The fused wrist, while the track is fresh.
     pub fn fused_wrist(&self) -> Option<Point3<f64>> {
-        self.fused_wrist.filter(|(at, _)| self.t() - at < WRIST_STALE_S).map(|(_, p)| p)
+        self.core.fused_wrist(self.t())
     }
 
     /// What the simulated human is doing, in a few words.
@@ -323,26 +274,22 @@ impl World {
             return &self.tick_events;
         }
         let t = self.t();
-        let kinematics = self.controller.robot().forward_tcp(&self.q, self.tcp_offset_m);
+        let kinematics = self.core.kinematics(&self.q);
         let tool = kinematics.tool_position();
         let tool_velocity = self.previous_tool.map_or(Vector3::zeros(), |p| (tool - p) / CONTROL_PERIOD_S);
         let sample = self.human.step(t, &RobotView { tool, tool_velocity }, &mut self.parts);
 
         let sensed = self.sense_force(&tool, &sample);
-        if let Some(itvt) = &mut self.itvt {
-            itvt.observe_force(t, sensed.norm(), &mut self.tick_events).expect("finite force");
-            self.log(FlowInput::Force { t, force_n: sensed.norm() });
-        }
+        self.core.observe_force(t, sensed.norm()).expect("a finite force, in time order");
         let links = kinematics.joint_positions();
         for camera in &mut self.cameras {
             camera.capture(t, &sample.wrist, &links, &mut self.streams.camera);
         }
-        if t + 1e-12 >= self.next_track_t {
-            self.next_track_t += TRACKING_PERIOD_S;
+        if self.core.tick_due(t) {
             self.track(t, &tool, &sample, &sensed);
         }
         self.dispatch_events(&tool, &sample);
-        let mode = self.serve_queue();
+        let mode = self.serve_queue(t);
         self.control(t, &kinematics, sensed, mode);
         self.account(&tool, &tool_velocity, &sample);
         self.state = Some(WorldState { t, human: sample, tool, sensed_force: sensed, mode });
@@ -357,18 +304,19 @@ impl World {
     /// completes, and the force the sensor reads.
     fn sense_force(&mut self, tool: &Point3<f64>, sample: &HumanSample) -> Vector3<f64> {
         let push = self.push;
-        let under = self.regions.iter().position(|r| {
+        let regions = self.core.regions();
+        let under = regions.iter().position(|r| {
             let h = r.half_size.unwrap_or(Vector3::new(0.03, 0.03, 0.0));
             r.is_task() && (tool.x - r.center.x).abs() <= h.x + 0.01 && (tool.y - r.center.y).abs() <= h.y + 0.01
         });
-        let surface_z = under.map_or(0.0, |r| self.regions[r].center.z);
+        let surface_z = under.map_or(0.0, |r| regions[r].center.z);
         let part_force = Vector3::new(0.0, 0.0, push.contact_stiffness_n_m * (surface_z - tool.z).max(0.0));
         match (under, part_force.z > push.complete_force_n) {
             (Some(r), true) if self.pressing != Some(r) => {
                 self.pressing = Some(r);
                 if self.parts[r] == PartState::Aligned {
                     self.score.pushes += 1;
-                    let c = self.regions[r].center;
+                    let c = self.core.regions()[r].center;
                     let inside = (tool.x - c.x).abs() <= push.tolerance_m && (tool.y - c.y).abs() <= push.tolerance_m;
                     self.parts[r] = if inside { PartState::Assembled } else { PartState::Failed };
                     self.score.successful_pushes += inside as u32;
@@ -391,18 +339,12 @@ impl World {
         }
         for point in &self.points {
             let camera = &self.cameras[point.camera];
-            self.fusion.add(to_detection(camera.pose(), &camera.config.covariance_camera(), point));
+            self.core.add_detection(to_detection(camera.pose(), &camera.config.covariance_camera(), point), t);
         }
-        if let Some(estimate) = self.fusion.estimate(t) {
-            self.fused_wrist = Some((t, estimate.position));
+        let estimate = self.core.track(t, Some(*tool)).expect("fused samples are finite and in time order");
+        if let Some(estimate) = estimate {
             self.score.fusion_error_sum += (estimate.position - sample.wrist).norm();
             self.score.fusion_frames += 1;
-            if let Some(itvt) = &mut self.itvt {
-                let obs = Observation { t, wrist: estimate.position, end_effector: Some(*tool) };
-                itvt.track(&obs, &mut self.tick_events).expect("fused samples are finite and in time order");
-                let (wrist, end_effector) = (estimate.position.coords.into(), Some(tool.coords.into()));
-                self.log(FlowInput::Track { t, wrist, end_effector });
-            }
         }
         let frame = self.score_frame(t, tool, sample, sensed);
         if self.spec.record {
@@ -411,7 +353,7 @@ impl World {
     }
 
     fn score_frame(&mut self, t: f64, tool: &Point3<f64>, sample: &HumanSample, sensed: &Vector3<f64>) -> TraceFrame {
-        let help_label = self.regions.len();
+        let help_label = self.core.regions().len();
         let truth_task = match sample.intent {
             Intent::Region(r) => r,
             Intent::Help => help_label,
@@ -420,10 +362,10 @@ impl World {
         let mut frame = TraceFrame {
             t,
             wrist: sample.wrist.coords.into(),
-            fused: self.fused_wrist.map(|(_, p)| p.coords.into()),
+            fused: self.core.last_track().map(|(_, p)| p.coords.into()),
             tool: tool.coords.into(),
-            mode: self.itvt.as_ref().map_or(Mode::Guidance, |i| i.mode()),
-            tree: self.itvt.as_ref().map(|i| i.tree()),
+            mode: self.core.mode(),
+            tree: self.core.flow().map(|i| i.tree()),
             force_n: sensed.norm(),
             truth_task,
             predicted_task: None,
@@ -431,7 +373,7 @@ impl World {
             predicted_cooperation: None,
             predicted_normal: None,
         };
-        let Some(itvt) = &self.itvt else { return frame };
+        let Some(itvt) = self.core.flow() else { return frame };
         let filter = itvt.active_filter();
         let tree = filter.tree();
         let best_leaf = tree
@@ -442,7 +384,7 @@ impl World {
         frame.predicted_task = if best == names::FAILURE_RECOVERY {
             Some(help_label)
         } else {
-            self.regions.iter().position(|r| &r.name == best)
+            self.core.regions().iter().position(|r| &r.name == best)
         };
         self.score.task.add(frame.predicted_task == Some(truth_task));
         let marginal = |name| tree.find(name).map(|id| filter.marginal(id));
@@ -466,51 +408,31 @@ impl World {
 
     /// Hands this period's events to the controller, and counts them.
     fn dispatch_events(&mut self, tool: &Point3<f64>, sample: &HumanSample) {
-        for event in &self.tick_events {
+        for event in self.core.events() {
             match &event.kind {
                 EventKind::CooperationDetected if sample.intent != Intent::Help => self.score.abnormal += 1,
                 EventKind::AbnormalDetected => self.score.abnormal_detected += 1,
                 EventKind::Release { region: Some(_) } => self.score.recoveries += 1,
                 _ => {}
             }
-            self.controller.on_event(event, tool, self.part_top_z);
         }
+        self.core.dispatch_events(tool);
+        self.tick_events = self.core.take_events();
         self.events.extend_from_slice(&self.tick_events);
     }
 
-    /// The controller takes the next queued push when it is free; returns
-    /// the mode to control in.
-    fn serve_queue(&mut self) -> Mode {
-        let t = self.t();
-        let Some(itvt) = &mut self.itvt else { return Mode::Guidance };
-        if itvt.mode() == Mode::Coexistence
-            && self.controller.current_push().is_none()
-            && let Some(region) = itvt.pop_task()
-        {
-            if let Some(log) = &mut self.flow_log {
-                log.push(FlowInput::PopTask { t });
-            }
-            let r = self.regions.iter().position(|x| x.name == region.name).expect("a region of the cell");
-            let e = self.push.error_m;
-            let rng = &mut self.streams.robot;
-            let error = if e > 0.0 { [rng.random_range(-e..=e), rng.random_range(-e..=e)] } else { [0.0; 2] };
-            self.controller.queue_push(r, self.regions[r].center, error);
-        }
-        itvt.mode()
+    /// The controller takes the next queued push when it is free, off by
+    /// the robot's push error; returns the mode to control in.
+    fn serve_queue(&mut self, t: f64) -> Mode {
+        let e = self.push.error_m;
+        let rng = &mut self.streams.robot;
+        self.core
+            .serve_queue(t, || if e > 0.0 { [rng.random_range(-e..=e), rng.random_range(-e..=e)] } else { [0.0; 2] })
     }
 
     fn control(&mut self, t: f64, kinematics: &Kinematics, sensed: Vector3<f64>, mode: Mode) {
-        let wrist = self.fused_wrist.filter(|(at, _)| t - at < WRIST_STALE_S).map(|(_, p)| p);
-        let input = ControlInput {
-            dt_s: CONTROL_PERIOD_S,
-            q: &self.q,
-            kinematics,
-            wrist,
-            force: sensed,
-            mode,
-            speed_scaling: 1.0,
-        };
-        self.qd = self.controller.step(&input);
+        let robot = RobotState { q: &self.q, kinematics, force: sensed, speed_scaling: 1.0 };
+        self.qd = self.core.control(t, &robot, mode);
         if self.estopped {
             self.qd = Joints::zeros();
         }
@@ -535,7 +457,7 @@ impl World {
         let system = self.spec.system;
         let s = &self.score;
         let completion_s = self.completion_s.unwrap_or(self.max_trial_s);
-        let task_regions = self.regions.iter().zip(&self.parts).filter(|(r, _)| r.is_task());
+        let task_regions = self.core.regions().iter().zip(&self.parts).filter(|(r, _)| r.is_task());
         let tracks = system.flow().is_some();
         let hit = matches!(system, System::HitIt | System::HitItvt);
         let itvt = system == System::HitItvt;
@@ -558,7 +480,7 @@ impl World {
             verification_accuracy: if itvt { s.verification.ratio() } else { None },
             fusion_error_m: if s.fusion_frames > 0 { s.fusion_error_sum / s.fusion_frames as f64 } else { 0.0 },
         };
-        let mut labels: Vec<String> = self.regions.iter().map(|r| r.name.clone()).collect();
+        let mut labels: Vec<String> = self.core.regions().iter().map(|r| r.name.clone()).collect();
         labels.push(names::FAILURE_RECOVERY.to_owned());
         Trial { system, index: self.spec.index, metrics, events: self.events, trace: self.trace, labels }
     }
