@@ -16,6 +16,10 @@
 //!   is taken as it is (`base_link` is `base` turned half a turn about z,
 //!   REP 103); any other frame is that camera's optical frame, and
 //!   the camera's pose in the config places it.
+//! - The flow runs in the same cell core as the live systems
+//!   (`tandem_shared::robot::core`), which also gates the wrist on its
+//!   newest detection as a real cell does. Its tick is the offline one:
+//!   every tick of the 30 Hz grid, however sparse the bag.
 //! - There is no controller: nothing takes tasks off the queue, so the
 //!   queue shows what Tandem would have asked the robot to do.
 
@@ -25,14 +29,13 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Point3;
-use tandem_shared::flow::calls::FlowInput;
-use tandem_shared::flow::itvt::{Event, Flow, Itvt, ItvtConfig};
-use tandem_shared::protocol::{DetectionReport, ForceSample, JointState as JointFrame, StateFrame};
-use tandem_shared::robot::core::TRACKING_PERIOD_S;
-use tandem_shared::robot::fusion::{Detection, WristFusion};
-use tandem_shared::robot::ur5e::{Joints, Ur5e};
+use tandem_shared::Thresholds;
+use tandem_shared::flow::itvt::{Flow, ItvtConfig};
+use tandem_shared::protocol::{DetectionReport, ForceSample, PlantFrame, StateFrame};
+use tandem_shared::robot::core::{CellCore, WristGate};
+use tandem_shared::robot::fusion::Detection;
+use tandem_shared::robot::ur5e::Joints;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::{Observation, Thresholds};
 
 use crate::record::{Record, SessionWriter};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
@@ -68,22 +71,19 @@ pub fn import(bag: &Path, out: &Path, cell: &Workcell, topics: &Topics, threshol
     };
     let base = cell.in_base_frame();
     let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(base.region.clone()) };
-    let mut run = Run::new(cell, config.clone())?;
+    let mut run = Run::new(cell, config)?;
     let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis() as u64;
     let mut session = SessionWriter::create(out, started_ms)?;
     session.write_config(&session_config(cell, thresholds, bag)?)?;
-    run.log.push(FlowInput::Start { config });
     for (stamp, input) in &inputs {
         let t = stamp - t0;
-        while run.next_tick_s <= t {
-            let tick = run.next_tick_s;
+        while let Some(tick) = run.core.next_tick_until(t) {
             run.track(tick, &mut session)?;
-            run.next_tick_s += TRACKING_PERIOD_S;
         }
         run.take(t, input, &mut session)?;
     }
     // One last tick, so that the samples after the last one are in a frame.
-    let tick = run.next_tick_s;
+    let tick = run.core.next_tick_until(f64::INFINITY).expect("the next tick");
     run.track(tick, &mut session)?;
     session.finish()?;
     Ok(Imported {
@@ -147,45 +147,39 @@ fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result
     }))
 }
 
-/// The flow, the fusion and the robot's last known state, as the bag plays.
+/// The cell core and the robot's last known state, as the bag plays.
 struct Run {
+    /// The workcell in the base frame (its cameras place the wrist points).
     cell: Workcell,
-    itvt: Itvt,
-    fusion: WristFusion,
-    robot: Ur5e,
+    core: CellCore,
     q: Option<Joints>,
     qd: Joints,
     detections: Vec<DetectionReport>,
     forces: Vec<ForceSample>,
-    log: Vec<FlowInput>,
-    scratch: Vec<Event>,
-    next_tick_s: f64,
     seq: u64,
     events: usize,
 }
 
 impl Run {
     fn new(cell: &Workcell, config: ItvtConfig) -> Result<Run> {
+        let cell = cell.in_base_frame();
+        let mut core = CellCore::new(&cell, Some(config), WristGate::NewestDetection)
+            .map_err(|e| anyhow!("the config's flow: {e}"))?;
+        core.log_calls();
         Ok(Run {
-            cell: cell.in_base_frame(),
-            itvt: Itvt::new(config).map_err(|e| anyhow!("the config's flow: {e}"))?,
-            fusion: WristFusion::new(cell.fusion),
-            robot: Ur5e::default(),
+            cell,
+            core,
             q: None,
             qd: Joints::zeros(),
             detections: Vec::new(),
             forces: Vec::new(),
-            log: Vec::new(),
-            scratch: Vec::new(),
-            next_tick_s: 0.0,
             seq: 0,
             events: 0,
         })
     }
 
     fn end_effector(&self) -> Option<Point3<f64>> {
-        let q = self.q.as_ref()?;
-        Some(self.robot.forward_tcp(q, self.cell.robot.motion.tcp_offset_m).tool_position())
+        Some(self.core.kinematics(self.q.as_ref()?).tool_position())
     }
 
     /// One message at session time `t`.
@@ -199,19 +193,16 @@ impl Run {
             Input::Wrench(m) => {
                 let f = m.wrench.force;
                 let force_n = (f.x * f.x + f.y * f.y + f.z * f.z).sqrt();
-                self.itvt.observe_force(t, force_n, &mut self.scratch).map_err(|e| anyhow!("wrench at {t} s: {e}"))?;
-                self.log.push(FlowInput::Force { t, force_n });
-                self.forces.push(ForceSample { t, force_n });
+                self.core.observe_force(t, force_n).map_err(|e| anyhow!("wrench at {t} s: {e}"))?;
+                if force_n.is_finite() {
+                    self.forces.push(ForceSample { t, force_n });
+                }
                 self.publish_events(session)?;
             }
             Input::Wrist { camera, point } => {
                 let detection = self.detection(t, *camera, point);
-                self.detections.push(DetectionReport {
-                    camera: self.cell.camera[*camera].name.clone(),
-                    stamp: t,
-                    position: detection.position.coords.into(),
-                });
-                self.fusion.add(detection);
+                self.detections.push(DetectionReport::new(&self.cell.camera[*camera].name, &detection));
+                self.core.add_detection(detection, t);
             }
         }
         Ok(())
@@ -224,48 +215,36 @@ impl Run {
 
     /// The 30 Hz tick: a tracking step on the fused wrist, and a frame.
     fn track(&mut self, t: f64, session: &mut SessionWriter) -> Result<()> {
-        let estimate = self.fusion.estimate(t);
-        if let Some(estimate) = &estimate {
-            let end_effector = self.end_effector();
-            let obs = Observation { t, wrist: estimate.position, end_effector };
-            self.itvt.track(&obs, &mut self.scratch).map_err(|e| anyhow!("tracking at {t} s: {e}"))?;
-            let (wrist, end_effector) = (estimate.position.coords.into(), end_effector.map(|p| p.coords.into()));
-            self.log.push(FlowInput::Track { t, wrist, end_effector });
-            self.publish_events(session)?;
-        }
+        let end_effector = self.end_effector();
+        let estimate = self.core.track(t, end_effector).map_err(|e| anyhow!("tracking at {t} s: {e}"))?;
+        self.publish_events(session)?;
         self.flush(session)?;
-        let snapshot = self.itvt.snapshot();
         self.seq += 1;
-        let frame = StateFrame {
-            seq: self.seq,
+        let plant = PlantFrame {
             t,
-            created_us: 0,
-            wrist: estimate.map(|e| e.position.coords.into()),
+            wrist: estimate.map(|e| e.position),
             detections: std::mem::take(&mut self.detections),
-            end_effector: self.end_effector().map_or([0.0; 3], |p| p.coords.into()),
-            joints: JointFrame { position: self.q.unwrap_or_else(Joints::zeros).into(), velocity: self.qd.into() },
-            tree: snapshot.tree,
-            mode: snapshot.mode,
-            posteriors: snapshot.posteriors,
-            timers: snapshot.timers,
-            queue: snapshot.queue,
+            end_effector,
+            joints: self.q,
+            velocities: self.qd,
             forces: std::mem::take(&mut self.forces),
             estopped: false,
             stale: Vec::new(),
-            dropped: 0,
             truth: None,
         };
+        let frame = StateFrame { seq: self.seq, ..StateFrame::assemble(self.core.flow(), plant) };
         session.write(&Record::Frame(Arc::new(frame)))
     }
 
     /// The calls logged so far, then the events they made: the order the
     /// live recorder keeps.
     fn publish_events(&mut self, session: &mut SessionWriter) -> Result<()> {
-        if self.scratch.is_empty() {
+        let events = self.core.take_events();
+        if events.is_empty() {
             return Ok(());
         }
         self.flush(session)?;
-        for event in self.scratch.drain(..) {
+        for event in events {
             self.events += 1;
             session.write(&Record::Event(event))?;
         }
@@ -273,10 +252,11 @@ impl Run {
     }
 
     fn flush(&mut self, session: &mut SessionWriter) -> Result<()> {
-        if self.log.is_empty() {
+        let calls = self.core.take_calls();
+        if calls.is_empty() {
             return Ok(());
         }
-        session.write(&Record::FlowInputs(std::mem::take(&mut self.log)))
+        session.write(&Record::FlowInputs(calls))
     }
 }
 

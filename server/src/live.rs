@@ -30,10 +30,10 @@ use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::cell::names;
-use tandem_shared::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
+use tandem_shared::flow::itvt::Event;
 use tandem_shared::flow::thresholds::ThresholdsPatch;
 use tandem_shared::protocol::{
-    DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
+    DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage,
     Truth,
 };
 use tandem_shared::robot::controller::System;
@@ -521,17 +521,6 @@ pub trait Plant: Send {
     fn published(&mut self, _frame: &Arc<StateFrame>) {}
 }
 
-/// The flow's part of a frame: tree, mode, posteriors, timers, queue.
-pub fn flow_view(itvt: Option<&Itvt>) -> (Tree, Mode, Vec<(String, f64)>, Timers, Vec<String>) {
-    match itvt {
-        Some(itvt) => {
-            let s = itvt.snapshot();
-            (s.tree, s.mode, s.posteriors, s.timers, s.queue)
-        }
-        None => (Tree::It, Mode::Guidance, Vec::new(), Timers::default(), Vec::new()),
-    }
-}
-
 /// Microseconds since the Unix epoch: a frame's creation time, which
 /// clients compare with their own clock.
 pub fn unix_now_us() -> u64 {
@@ -614,7 +603,6 @@ impl Plant for SimPlant {
     fn frame(&mut self) -> StateFrame {
         let world = &self.world;
         let state = world.state();
-        let (tree, mode, posteriors, timers, queue) = flow_view(world.itvt());
         let labels = world.regions();
         let truth = state.map(|s| Truth {
             task: match s.human.intent {
@@ -624,32 +612,19 @@ impl Plant for SimPlant {
             cooperation: s.human.intent == Intent::Help,
             activity: world.human_activity(),
         });
-        StateFrame {
-            seq: 0,
+        let plant = PlantFrame {
             t: state.map_or(0.0, |s| s.t),
-            created_us: 0,
-            wrist: world.fused_wrist().map(|p| p.coords.into()),
-            detections: world
-                .detections()
-                .map(|(camera, d)| DetectionReport {
-                    camera: camera.to_owned(),
-                    stamp: d.stamp,
-                    position: d.position.coords.into(),
-                })
-                .collect(),
-            end_effector: state.map_or([0.0; 3], |s| s.tool.coords.into()),
-            joints: JointState { position: (*world.joints()).into(), velocity: (*world.joint_velocities()).into() },
-            tree,
-            mode,
-            posteriors,
-            timers,
-            queue,
+            wrist: world.fused_wrist(),
+            detections: world.detections().map(|(camera, d)| DetectionReport::new(camera, &d)).collect(),
+            end_effector: state.map(|s| s.tool),
+            joints: Some(*world.joints()),
+            velocities: *world.joint_velocities(),
             forces: std::mem::take(&mut self.forces),
             estopped: world.estopped(),
             stale: Vec::new(),
-            dropped: 0,
             truth,
-        }
+        };
+        StateFrame::assemble(world.itvt(), plant)
     }
 }
 

@@ -20,7 +20,7 @@
 //! | [`session`] | recorded sessions: their channels, what-if replay |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
 //!
-//! Beside them, three helpers that use nothing of the crate: [`format`]
+//! Beside them, three helpers that use nothing of the crate: [`format`](mod@format)
 //! (numbers as `tandem track` prints them), [`ordered_map`] and [`xyz`]
 //! (serde forms).
 

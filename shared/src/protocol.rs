@@ -10,12 +10,15 @@
 //! command or a [`ProtocolError`] that names what was wrong (the field, and
 //! the allowed range for values out of range). Nothing here panics on input.
 
+use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::flow::itvt::{Event, Mode, Timers, Tree};
+use crate::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
 use crate::flow::thresholds::{Range, ThresholdError, Thresholds, ThresholdsPatch};
 use crate::hit::tree::NodeSpec;
+use crate::robot::fusion::Detection;
+use crate::robot::ur5e::Joints;
 
 /// Bumped on any incompatible change to the messages.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -187,6 +190,61 @@ pub struct StateFrame {
     pub truth: Option<Truth>,
 }
 
+/// What a plant knows of a frame beside its flow: the one input of
+/// [`StateFrame::assemble`], so that every plant (simulated, real,
+/// imported) builds its frames the same way.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlantFrame {
+    /// Sample time (s).
+    pub t: f64,
+    /// The fused wrist, when the track is fresh.
+    pub wrist: Option<Point3<f64>>,
+    pub detections: Vec<DetectionReport>,
+    /// The tool point (m, base frame), once known.
+    pub end_effector: Option<Point3<f64>>,
+    /// The joints (rad), once known.
+    pub joints: Option<Joints>,
+    /// The joint velocities (rad/s): see [`JointState::velocity`].
+    pub velocities: Joints,
+    pub forces: Vec<ForceSample>,
+    pub estopped: bool,
+    pub stale: Vec<crate::robot::real_cell::Stream>,
+    pub truth: Option<Truth>,
+}
+
+impl StateFrame {
+    /// A frame of the plant's state and the flow's (tree, mode, posteriors,
+    /// timers, queue; without a flow, as the baselines have none: Guidance
+    /// on the IT tree, nothing tracked). `seq`, `dropped` and `created_us`
+    /// are the publisher's to set.
+    pub fn assemble(flow: Option<&Itvt>, plant: PlantFrame) -> StateFrame {
+        let snapshot = flow.map(Itvt::snapshot);
+        let (tree, mode, posteriors, timers, queue) = match snapshot {
+            Some(s) => (s.tree, s.mode, s.posteriors, s.timers, s.queue),
+            None => (Tree::It, Mode::Guidance, Vec::new(), Timers::default(), Vec::new()),
+        };
+        StateFrame {
+            seq: 0,
+            dropped: 0,
+            t: plant.t,
+            created_us: 0,
+            wrist: plant.wrist.map(|p| p.coords.into()),
+            detections: plant.detections,
+            end_effector: plant.end_effector.map_or([0.0; 3], |p| p.coords.into()),
+            joints: JointState { position: plant.joints.unwrap_or_default().into(), velocity: plant.velocities.into() },
+            tree,
+            mode,
+            posteriors,
+            timers,
+            queue,
+            forces: plant.forces,
+            estopped: plant.estopped,
+            stale: plant.stale,
+            truth: plant.truth,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectionReport {
     pub camera: String,
@@ -194,11 +252,24 @@ pub struct DetectionReport {
     pub position: [f64; 3],
 }
 
+impl DetectionReport {
+    /// `camera`'s detection as a frame reports it (base frame).
+    pub fn new(camera: &str, detection: &Detection) -> Self {
+        DetectionReport {
+            camera: camera.to_owned(),
+            stamp: detection.stamp,
+            position: detection.position.coords.into(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JointState {
     /// Base to wrist 3 (rad).
     pub position: [f64; 6],
-    /// The commanded velocity, after the limit (rad/s).
+    /// The joint velocities (rad/s): on the simulated robot the commanded
+    /// ones after the limit, which it follows exactly; on a real robot the
+    /// measured ones (the driver's joint states).
     pub velocity: [f64; 6],
 }
 

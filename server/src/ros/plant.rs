@@ -20,13 +20,13 @@ use std::time::Instant;
 
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::{Event, ItvtConfig};
-use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, JointState, ProtocolError, StateFrame};
+use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame};
 use tandem_shared::robot::real_cell::{CommandInterface, Input, RealCell, SafetyEvent, Stream};
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{Flow, Thresholds};
 
 use super::bridge::{Bridge, Outgoing};
-use crate::live::{Plant, flow_view};
+use crate::live::Plant;
 use crate::rtlog::{self, Level};
 
 /// A UR5e and its cameras over ROS 2.
@@ -161,38 +161,21 @@ impl Plant for RosPlant {
 
     fn frame(&mut self) -> StateFrame {
         let cell = &mut self.cell;
-        let (tree, mode, posteriors, timers, queue) = flow_view(Some(cell.itvt()));
-        let detections = cell
-            .take_detections()
-            .into_iter()
-            .map(|d| DetectionReport {
-                camera: self.camera_names[d.camera].clone(),
-                stamp: d.stamp,
-                position: d.position.coords.into(),
-            })
-            .collect();
-        StateFrame {
-            seq: 0,
+        let detections =
+            cell.take_detections().iter().map(|d| DetectionReport::new(&self.camera_names[d.camera], d)).collect();
+        let plant = PlantFrame {
             t: cell.t(),
-            created_us: 0,
-            wrist: cell.fused_wrist().map(|p| p.coords.into()),
+            wrist: cell.fused_wrist(),
             detections,
-            end_effector: cell.tool().map_or([0.0; 3], |p| p.coords.into()),
-            joints: JointState {
-                position: cell.joints().copied().unwrap_or_default().into(),
-                velocity: (*cell.measured_velocities()).into(),
-            },
-            tree,
-            mode,
-            posteriors,
-            timers,
-            queue,
+            end_effector: cell.tool(),
+            joints: cell.joints().copied(),
+            velocities: *cell.measured_velocities(),
             forces: std::mem::take(&mut self.forces),
             estopped: cell.held(),
             stale: cell.stale_streams().collect(),
-            dropped: 0,
             truth: None,
-        }
+        };
+        StateFrame::assemble(Some(cell.itvt()), plant)
     }
 
     fn published(&mut self, frame: &Arc<StateFrame>) {

@@ -1,8 +1,9 @@
-//! The real workcell's core: measured joints, wrench and camera points in,
-//! joint velocity commands out, through the same fusion, ITVT flow,
-//! controller and velocity limit as the simulated [`World`]. The server's
-//! ROS 2 bridge feeds it; it stays pure (time is an input), so a recorded
-//! ROS session replays and re-runs like a simulated one.
+//! The real workcell: measured joints, wrench and camera points in, joint
+//! commands out, through the same [`CellCore`] (fusion, ITVT flow,
+//! controller, velocity limit) as the simulated [`World`], behind input
+//! freshness, the robot's own state and holds. The server's ROS 2 bridge
+//! feeds it; it stays pure (time is an input), so a recorded ROS session
+//! replays and re-runs like a simulated one.
 //!
 //! Data flow of one [`RealCell::step`] (one 2 ms control period):
 //!
@@ -66,21 +67,20 @@ use serde::{Deserialize, Serialize};
 
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::Region;
-use crate::flow::itvt::{Event, Itvt, ItvtConfig, Mode};
+use crate::flow::itvt::{Event, Itvt, ItvtConfig};
 use crate::flow::thresholds::{ThresholdError, Thresholds};
-use crate::hit::tracker::Observation;
-use crate::robot::controller::{ControlInput, Controller};
-use crate::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use crate::robot::fusion::{Detection, WristFusion};
+use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
+use crate::robot::fusion::Detection;
 use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
-use crate::robot::workcell::{RobotConfig, Workcell};
+use crate::robot::workcell::Workcell;
 
 /// Joint states older than this hold the robot (s).
 pub const JOINT_STATES_STALE_S: f64 = 0.1;
 /// A wrench older than this holds the robot (s).
 pub const WRENCH_STALE_S: f64 = 0.1;
-/// A wrist track older than this holds the robot (s).
-pub const WRIST_STALE_S: f64 = 0.3;
+/// A wrist track older than this holds the robot (s): the core's limit for
+/// tracking it at all.
+pub use crate::robot::core::WRIST_STALE_S;
 /// Speed scaling older than this holds the robot (s): the driver's
 /// broadcaster publishes it at 100 Hz.
 pub const SPEED_SCALING_STALE_S: f64 = 0.5;
@@ -432,15 +432,8 @@ pub struct CellError(pub String);
 /// The real workcell's decision and control core.
 #[derive(Debug, Clone)]
 pub struct RealCell {
-    regions: Vec<Region>,
-    config: ItvtConfig,
-    robot: RobotConfig,
+    core: CellCore,
     interface: CommandInterface,
-    itvt: Itvt,
-    controller: Controller,
-    fusion: WristFusion,
-    tcp_offset_m: f64,
-    part_top_z: f64,
     t: f64,
     q: Option<Joints>,
     qd: Joints,
@@ -459,16 +452,12 @@ pub struct RealCell {
     /// The first step reports every cause that holds.
     started: bool,
     held: bool,
-    fused_wrist: Option<(f64, Point3<f64>)>,
-    next_track_t: f64,
     detections: Vec<Detection>,
     /// The controller's output of the last step, zero while held (rad/s).
     velocity: Joints,
     /// The position target (rad), once the joints are known.
     target: Option<Joints>,
-    events: Vec<Event>,
     safety: Vec<SafetyEvent>,
-    flow_log: Vec<FlowInput>,
 }
 
 impl RealCell {
@@ -478,20 +467,12 @@ impl RealCell {
     pub fn new(cell: &Workcell, config: ItvtConfig, interface: CommandInterface) -> Result<Self, CellError> {
         cell.validate().map_err(|e| CellError(e.0))?;
         let cell = cell.in_base_frame();
-        let itvt = Itvt::new(config.clone()).map_err(|e| CellError(e.to_string()))?;
-        let controller = new_controller(&cell.robot, &cell.region);
-        let part_top_z = cell.region.iter().find(|r| r.is_task()).map_or(0.0, |r| r.center.z);
+        let mut core =
+            CellCore::new(&cell, Some(config), WristGate::NewestDetection).map_err(|e| CellError(e.to_string()))?;
+        core.log_calls();
         let mut real = RealCell {
-            regions: cell.region.clone(),
-            flow_log: vec![FlowInput::Start { config: config.clone() }],
-            robot: cell.robot,
+            core,
             interface,
-            config,
-            itvt,
-            controller,
-            fusion: WristFusion::new(cell.fusion),
-            tcp_offset_m: cell.robot.motion.tcp_offset_m,
-            part_top_z,
             t: 0.0,
             q: None,
             qd: Joints::zeros(),
@@ -505,12 +486,9 @@ impl RealCell {
             causes: Default::default(),
             started: false,
             held: true,
-            fused_wrist: None,
-            next_track_t: 0.0,
             detections: Vec::new(),
             velocity: Joints::zeros(),
             target: None,
-            events: Vec::new(),
             safety: Vec::new(),
         };
         // Every cause starts as it is without data: the first step reports
@@ -550,7 +528,7 @@ impl RealCell {
             Input::Wrist { detection, .. } => {
                 fresh(self, Stream::Wrist);
                 self.detections.push(detection);
-                self.fusion.add(detection);
+                self.core.add_detection(detection, arrival);
             }
             Input::ProgramRunning { running, .. } => self.program_running = Some(running),
             Input::RobotMode { mode, .. } => self.robot_mode = Some(mode),
@@ -575,14 +553,12 @@ impl RealCell {
     pub fn step(&mut self, t: f64) -> Vec<Event> {
         self.t = t.max(self.t);
         self.check_causes();
-        if self.t + 1e-12 >= self.next_track_t {
-            // After a stall the tick comes once, not once per missed period.
-            self.next_track_t = (self.next_track_t + TRACKING_PERIOD_S).max(self.t);
+        if self.core.tick_due(self.t) {
             self.track();
         }
         self.dispatch_events();
         self.control();
-        std::mem::take(&mut self.events)
+        self.core.take_events()
     }
 
     /// The command of the last step, by the cell's interface: the position
@@ -676,27 +652,21 @@ impl RealCell {
 
     /// Replaces the flow's thresholds from the next tracking step.
     pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ThresholdError> {
-        self.itvt.set_thresholds(thresholds)?;
-        self.config.thresholds = thresholds;
-        self.flow_log.push(FlowInput::Thresholds { t: self.t, thresholds });
-        Ok(())
+        self.core.set_thresholds(self.t, thresholds)
     }
 
     /// A new trial: the flow and the controller start over (the hold and
     /// the sensors' state stay).
     pub fn restart_flow(&mut self) -> Result<(), CellError> {
-        self.itvt = Itvt::new(self.config.clone()).map_err(|e| CellError(e.to_string()))?;
-        self.controller = new_controller(&self.robot, &self.regions);
-        self.flow_log.push(FlowInput::Start { config: self.config.clone() });
-        Ok(())
+        self.core.restart().map_err(|e| CellError(e.to_string()))
     }
 
     pub fn itvt(&self) -> &Itvt {
-        &self.itvt
+        self.core.flow().expect("a real cell has a flow")
     }
 
     pub fn regions(&self) -> &[Region] {
-        &self.regions
+        self.core.regions()
     }
 
     /// The session time of the last step (s).
@@ -725,12 +695,12 @@ impl RealCell {
     /// The tool point (m, base frame), once the joints are known.
     pub fn tool(&self) -> Option<Point3<f64>> {
         let q = self.q.as_ref()?;
-        Some(self.controller.robot().forward_tcp(q, self.tcp_offset_m).tool_position())
+        Some(self.core.kinematics(q).tool_position())
     }
 
     /// The fused wrist, while it is fresh.
     pub fn fused_wrist(&self) -> Option<Point3<f64>> {
-        self.fused_wrist.filter(|(at, _)| self.t - at < WRIST_STALE_S).map(|(_, p)| p)
+        self.core.fused_wrist(self.t)
     }
 
     /// The camera detections taken since the last take.
@@ -746,12 +716,12 @@ impl RealCell {
     /// Every call into the flow since the last take (the first take starts
     /// with the flow's configuration), for recordings and what-if replay.
     pub fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
-        std::mem::take(&mut self.flow_log)
+        self.core.take_calls()
     }
 
     fn flange_to_base(&self, force: Vector3<f64>) -> Vector3<f64> {
         match &self.q {
-            Some(q) => self.controller.robot().forward_tcp(q, self.tcp_offset_m).tool().rotation * force,
+            Some(q) => self.core.kinematics(q).tool().rotation * force,
             // No pose yet: the robot is held anyway, and only the magnitude
             // reaches the flow.
             None => force,
@@ -759,14 +729,9 @@ impl RealCell {
     }
 
     fn observe_force(&mut self) {
-        let force_n = self.force.norm();
-        if !force_n.is_finite() {
-            return;
-        }
-        // At the last step's time: the flow's calls stay in time order.
-        let t = self.t;
-        self.itvt.observe_force(t, force_n, &mut self.events).expect("a finite force");
-        self.flow_log.push(FlowInput::Force { t, force_n });
+        // At the last step's time: the flow's calls stay in time order. A
+        // non-finite force is no force (the core drops it).
+        self.core.observe_force(self.t, self.force.norm()).expect("a force at the last step's time");
     }
 
     /// Each cause's state now; a cause that starts to hold holds the robot
@@ -835,29 +800,16 @@ impl RealCell {
         (problem, None)
     }
 
-    /// The 30 Hz tick: the fused wrist → a tracking step.
+    /// The 30 Hz tick: the fused wrist → a tracking step. A step the flow
+    /// refuses is not logged and changes nothing.
     fn track(&mut self) {
-        let Some(estimate) = self.fusion.estimate(self.t) else { return };
-        // The fusion filter predicts forward; without new points the track
-        // is only as fresh as its newest camera point.
-        let wrist = Stream::FRESHNESS.iter().position(|s| *s == Stream::Wrist).expect("the wrist stream");
-        let newest_point = self.last_arrival[wrist].unwrap_or(f64::NEG_INFINITY);
-        if self.t - newest_point > WRIST_STALE_S {
-            return;
-        }
-        self.fused_wrist = Some((self.t, estimate.position));
         let end_effector = self.tool();
-        let obs = Observation { t: self.t, wrist: estimate.position, end_effector };
-        if self.itvt.track(&obs, &mut self.events).is_ok() {
-            let (wrist, end_effector) = (estimate.position.coords.into(), end_effector.map(|p| p.coords.into()));
-            self.flow_log.push(FlowInput::Track { t: self.t, wrist, end_effector });
-        }
+        let _refused = self.core.track(self.t, end_effector);
     }
 
     fn dispatch_events(&mut self) {
-        let Some(tool) = self.tool() else { return };
-        for event in &self.events {
-            self.controller.on_event(event, &tool, self.part_top_z);
+        if let Some(tool) = self.tool() {
+            self.core.dispatch_events(&tool);
         }
     }
 
@@ -869,28 +821,13 @@ impl RealCell {
             self.velocity = Joints::zeros();
             return;
         };
-        let mode = self.itvt.mode();
-        if mode == Mode::Coexistence && self.controller.current_push().is_none() {
-            let regions = &self.regions;
-            if let Some(region) = self.itvt.pop_task() {
-                let r = regions.iter().position(|x| x.name == region.name).expect("a region of the cell");
-                self.flow_log.push(FlowInput::PopTask { t: self.t });
-                self.controller.queue_push(r, regions[r].center, [0.0; 2]);
-            }
-        }
-        let kinematics = self.controller.robot().forward_tcp(&q, self.tcp_offset_m);
-        let input = ControlInput {
-            dt_s: CONTROL_PERIOD_S,
-            q: &q,
-            kinematics: &kinematics,
-            wrist: self.fused_wrist(),
-            force: self.force,
-            mode,
-            speed_scaling: self.speed_scaling,
-        };
+        // A real robot's pushes go where the part is: no simulated error.
+        let mode = self.core.serve_queue(self.t, || [0.0; 2]);
+        let kinematics = self.core.kinematics(&q);
+        let robot = RobotState { q: &q, kinematics: &kinematics, force: self.force, speed_scaling: self.speed_scaling };
         // The controller runs while held, so that its smoothing does not
         // replay old commands on resume; only its output is withheld.
-        let command = self.controller.step(&input);
+        let command = self.core.control(self.t, &robot, mode);
         if self.held {
             // The hold's target stays where the hold began: re-anchored
             // each period, it would follow the arm's own delayed position,
@@ -905,23 +842,16 @@ impl RealCell {
             return;
         }
         self.velocity = command;
-        let lead =
-            TARGET_LEAD_PERIODS * CONTROL_PERIOD_S * self.robot.limit.max_joint_speed_rad_s() * self.speed_scaling;
+        let lead = TARGET_LEAD_PERIODS
+            * CONTROL_PERIOD_S
+            * self.core.robot().limit.max_joint_speed_rad_s()
+            * self.speed_scaling;
         let previous = self.target.unwrap_or(q);
         self.target = Some(Joints::from_fn(|i, _| {
             let (lo, hi) = JOINT_LIMITS_RAD[i];
             (previous[i] + command[i] * CONTROL_PERIOD_S).clamp(q[i] - lead, q[i] + lead).clamp(lo, hi)
         }));
     }
-}
-
-/// The controller of a cell's robot, with the travel floor above its parts
-/// (as the simulator's).
-fn new_controller(robot: &RobotConfig, regions: &[Region]) -> Controller {
-    let mut controller = Controller::new(*robot, CONTROL_PERIOD_S);
-    let highest_part = regions.iter().filter(|r| r.is_task()).map(|r| r.center.z).fold(f64::NEG_INFINITY, f64::max);
-    controller.set_travel_floor(highest_part + robot.push.approach_height_m - 0.01);
-    controller
 }
 
 #[cfg(test)]
@@ -1046,7 +976,7 @@ mod tests {
         let f = Vector3::new(0.0, 0.0, 10.0);
         cell.push(Input::Wrench { arrival: 0.0, force: f, in_base_frame: false });
         let q = Joints::from_row_slice(&START_Q);
-        let expected = cell.controller.robot().forward_tcp(&q, cell.tcp_offset_m).tool().rotation * f;
+        let expected = cell.core.kinematics(&q).tool().rotation * f;
         assert!((cell.force() - expected).norm() < 1e-12);
         assert!((cell.force().norm() - 10.0).abs() < 1e-9);
         assert!((cell.force() - f).norm() > 1.0, "the tool points down, not up");
