@@ -1,0 +1,418 @@
+//! The live simulated workcell: a [`World`] stepped in real time on its own
+//! thread, at the UR5e's 500 Hz, taking commands and publishing its state.
+//! This is the core that `tandem serve` puts a network around.
+//!
+//! Data flow: commands (one channel, typed and validated) → the control
+//! thread → state frames (a latest-value cell, 30 Hz of simulated time) and
+//! events and threshold changes (a broadcast) → readers.
+//!
+//! Real-time rules: the control thread runs at real-time priority and
+//! touches nothing that a reader could hold. It polls its command channel
+//! (`try_recv`), publishes a frame by swapping a pointer (`arc-swap`:
+//! lock-free for readers and writer), and pushes everything else (frame
+//! wake-ups, events, threshold changes, command replies) onto a lock-free
+//! queue, then rings a doorbell (one byte on a socket pair). A relay task
+//! on the tokio runtime wakes on the doorbell and drains the queue into the
+//! tokio channels, whose internal mutexes the web tasks also take: were the
+//! control thread to take them itself, a preempted web task holding one
+//! would stall the robot (priority inversion). The doorbell is a plain
+//! syscall, so the frame reaches the web workers in one wake-up.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | this one | [`Live`], the handle: commands in, frames, events and replies out |
+//! | `plant` | [`Plant`], what the loop steps |
+//! | `sim_plant` | [`SimPlant`], the simulated workcell as a plant |
+//! | `control_loop` | the control thread: one period every 2 ms, faults held |
+//! | `outbox` | what the thread shares with readers, lock-free, and the relay |
+//! | `realtime` | priority, deadline waits, wake-up latency, lateness |
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Sender};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use arc_swap::ArcSwap;
+use arc_swap::ArcSwapOption;
+use crossbeam_queue::ArrayQueue;
+use tandem_shared::Thresholds;
+use tandem_shared::flow::itvt::Event;
+use tandem_shared::flow::thresholds::ThresholdsPatch;
+use tandem_shared::protocol::{ErrorCode, ProtocolError, StateFrame, ThresholdsMessage};
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::real_cell::SafetyEvent;
+use tandem_shared::robot::workcell::Workcell;
+use tokio::sync::{broadcast, oneshot};
+
+use crate::record::RecorderHandle;
+
+mod control_loop;
+mod outbox;
+mod plant;
+mod realtime;
+mod sim_plant;
+
+use control_loop::ControlLoop;
+use outbox::OUTBOX_CAPACITY;
+use outbox::Outlets;
+pub use plant::*;
+use realtime::raise_to_real_time;
+pub use realtime::{LoopTiming, WakeLatency};
+pub use sim_plant::*;
+
+/// What the live workcell is built from.
+#[derive(Debug, Clone)]
+pub struct LiveConfig {
+    pub cell: Workcell,
+    pub thresholds: Thresholds,
+    pub system: System,
+    pub seed: u64,
+}
+
+/// A command for the control thread. Validated there as well: the thread
+/// trusts no caller.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    SetThresholds {
+        patch: ThresholdsPatch,
+        by: String,
+    },
+    Estop,
+    Resume,
+    ResetTrial,
+    Pause,
+    Play,
+    /// Advance this many control periods while paused.
+    Step(u32),
+    /// Run at this multiple of real time.
+    Speed(f64),
+    /// Test builds: a fault, to check that it holds the arm.
+    #[cfg(feature = "fault-injection")]
+    InjectFault(Fault),
+}
+
+/// The faults a test build can inject (`POST /api/faults/{kind}`).
+#[cfg(feature = "fault-injection")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    /// The next control step panics.
+    ControlPanic,
+    /// The ROS 2 node's thread fails.
+    NodeFailure,
+}
+
+/// What the control thread broadcasts besides state frames.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Published {
+    Event(Event),
+    Thresholds(ThresholdsMessage),
+    /// From outside the loop (the recorder): never recorded.
+    Notice(tandem_shared::protocol::Notice),
+    /// A real robot's input stream went stale or came back.
+    Safety(SafetyEvent),
+}
+
+struct Request {
+    command: Command,
+    reply: oneshot::Sender<Result<(), ProtocolError>>,
+}
+
+/// How long a caller waits for the control thread to answer a command.
+const COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Capacity of the broadcast of events: a reader more than this far behind
+/// loses the oldest.
+const PUBLISHED_CAPACITY: usize = 4096;
+
+/// Handle to the running control thread.
+pub struct Live {
+    requests: Sender<Request>,
+    outlets: Arc<Outlets>,
+    thread: std::sync::Mutex<Option<JoinHandle<()>>>,
+}
+
+impl Live {
+    /// Starts the control thread on `plant`, and on `runtime` the task that
+    /// relays its output (to the clients and the recorder).
+    pub fn start(
+        plant: Box<dyn Plant>,
+        runtime: &tokio::runtime::Handle,
+        recorder: Option<RecorderHandle>,
+        wake: WakeLatency,
+    ) -> anyhow::Result<Live> {
+        let (doorbell, bell) = std::os::unix::net::UnixStream::pair()?;
+        // The control thread must never block on a full doorbell: a bell
+        // already full of rings wakes the relay anyway.
+        doorbell.set_nonblocking(true)?;
+        bell.set_nonblocking(true)?;
+        let (requests, inbox) = mpsc::channel();
+        let outlets = Arc::new(Outlets {
+            outbox: ArrayQueue::new(OUTBOX_CAPACITY),
+            doorbell,
+            outbox_lost: AtomicU64::new(0),
+            finished: AtomicBool::new(false),
+            latest: ArcSwapOption::empty(),
+            thresholds: ArcSwap::from_pointee(plant.thresholds()),
+            published: broadcast::channel(PUBLISHED_CAPACITY).0,
+            frames: broadcast::channel(4).0,
+            timing: LoopTiming::new(),
+            stop: AtomicBool::new(false),
+            hold_now: Arc::new(AtomicBool::new(false)),
+            fault: ArcSwapOption::empty(),
+            paused: AtomicBool::new(false),
+            relayed: AtomicBool::new(false),
+        });
+        let mut control = ControlLoop {
+            outlets: outlets.clone(),
+            plant,
+            trial: 0,
+            inbox,
+            speed: 1.0,
+            paused: false,
+            pending_steps: 0,
+            seq: 0,
+            next_frame_t: 0.0,
+            wake,
+            last_frame_at: Instant::now(),
+            held_for_signal: false,
+            #[cfg(feature = "fault-injection")]
+            panic_next_step: false,
+        };
+        let relay = runtime.spawn(outlets.clone().relay(bell, recorder));
+        let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {
+            raise_to_real_time();
+            control.run()
+        })?;
+        // The relay ends by itself after the control thread's last push.
+        drop(relay);
+        Ok(Live { requests, outlets, thread: std::sync::Mutex::new(Some(thread)) })
+    }
+
+    fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
+        let (reply, answer) = oneshot::channel();
+        self.requests.send(Request { command, reply }).map_err(|_| not_running())?;
+        Ok(answer)
+    }
+
+    /// Sends a command and waits (briefly) for the control thread's answer.
+    /// For threads (the tests); async code uses [`Live::command_async`].
+    #[cfg(test)]
+    pub fn command(&self, command: Command) -> Result<(), ProtocolError> {
+        let answer = self.send(command)?;
+        let start = Instant::now();
+        let mut answer = answer;
+        loop {
+            match answer.try_recv() {
+                Ok(result) => return result,
+                Err(oneshot::error::TryRecvError::Closed) => return Err(not_running()),
+                Err(oneshot::error::TryRecvError::Empty) if start.elapsed() > COMMAND_TIMEOUT => {
+                    return Err(not_running());
+                }
+                Err(oneshot::error::TryRecvError::Empty) => std::thread::sleep(Duration::from_micros(200)),
+            }
+        }
+    }
+
+    /// Sends a command and awaits the control thread's answer.
+    pub async fn command_async(&self, command: Command) -> Result<(), ProtocolError> {
+        let answer = self.send(command)?;
+        match tokio::time::timeout(COMMAND_TIMEOUT, answer).await {
+            Ok(Ok(result)) => result,
+            _ => Err(not_running()),
+        }
+    }
+
+    /// A flag that holds the robot within a period of being set, without
+    /// the async runtime: for the SIGTERM/SIGINT handler.
+    pub fn hold_flag(&self) -> Arc<AtomicBool> {
+        self.outlets.hold_now.clone()
+    }
+
+    /// Why the control loop faulted, once it has (a step panicked): it then
+    /// only holds the robot.
+    pub fn fault(&self) -> Option<Arc<String>> {
+        self.outlets.fault.load_full()
+    }
+
+    /// After [`Live::stop`]: waits (up to `limit`) until the relay has handed
+    /// the control thread's last messages to the clients and the recorder,
+    /// so that stopping the recorder then loses none of them.
+    pub async fn relayed(&self, limit: Duration) {
+        let deadline = tokio::time::Instant::now() + limit;
+        while !self.outlets.relayed.load(Ordering::SeqCst) && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+
+    /// Whether the control thread still runs.
+    pub fn running(&self) -> bool {
+        !self.outlets.finished.load(Ordering::SeqCst)
+            && self.thread.lock().ok().is_some_and(|t| t.as_ref().is_some_and(|t| !t.is_finished()))
+    }
+
+    /// Whether the simulation is paused (it publishes no frames then).
+    pub fn paused(&self) -> bool {
+        self.outlets.paused.load(Ordering::Relaxed)
+    }
+
+    /// How late the control loop's recent periods started.
+    pub fn timing(&self) -> &LoopTiming {
+        &self.outlets.timing
+    }
+
+    /// Messages the control thread's outbox lost to a stalled relay.
+    pub fn outbox_lost(&self) -> u64 {
+        self.outlets.outbox_lost.load(Ordering::Relaxed)
+    }
+
+    /// The thresholds in force.
+    pub fn thresholds(&self) -> Thresholds {
+        **self.outlets.thresholds.load()
+    }
+
+    /// The newest state frame.
+    pub fn latest(&self) -> Option<Arc<StateFrame>> {
+        // Lock-free: readers never hold up the control thread.
+        self.outlets.latest.load_full()
+    }
+
+    /// Events and threshold changes from now on.
+    /// Tells every client something: for other threads than the control
+    /// loop's (the recorder's).
+    pub fn notifier(&self) -> impl Fn(tandem_shared::protocol::Notice) + Send + 'static {
+        let published = self.outlets.published.clone();
+        move |notice| drop(published.send(Published::Notice(notice)))
+    }
+
+    pub fn subscribe(&self) -> broadcast::Receiver<Published> {
+        self.outlets.published.subscribe()
+    }
+
+    /// A wake-up (the frame's `seq`) each time a new frame is published.
+    pub fn subscribe_frames(&self) -> broadcast::Receiver<u64> {
+        self.outlets.frames.subscribe()
+    }
+
+    /// Stops the control thread: the robot is commanded to zero first.
+    /// Through a shared reference (open connections may hold the server's
+    /// state); safe to repeat.
+    pub fn stop(&self) {
+        self.outlets.stop.store(true, Ordering::SeqCst);
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(thread) = thread {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn not_running() -> ProtocolError {
+    ProtocolError::new(ErrorCode::Unavailable, "the control loop is not running")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Where the relay tasks of the tests' live workcells run.
+    static RUNTIME: std::sync::LazyLock<tokio::runtime::Runtime> =
+        std::sync::LazyLock::new(|| tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap());
+
+    fn live(speed: f64) -> Live {
+        let config = LiveConfig {
+            cell: Workcell::default(),
+            thresholds: Thresholds::default(),
+            system: System::HitItvt,
+            seed: 1,
+        };
+        let plant = Box::new(SimPlant::new(config).unwrap());
+        let live = Live::start(plant, RUNTIME.handle(), None, WakeLatency::none()).unwrap();
+        live.command(Command::Speed(speed)).unwrap();
+        live
+    }
+
+    /// Waits (bounded) until a frame satisfies `ok`.
+    fn wait_for(live: &Live, what: &str, ok: impl Fn(&StateFrame) -> bool) -> Arc<StateFrame> {
+        let start = Instant::now();
+        loop {
+            if let Some(frame) = live.latest()
+                && ok(&frame)
+            {
+                return frame;
+            }
+            assert!(start.elapsed() < Duration::from_secs(20), "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn frames_flow_with_time_and_the_robot_moves() {
+        let live = live(10.0);
+        let first = wait_for(&live, "a first frame", |_| true);
+        let later = wait_for(&live, "5 s of simulated time", |f| f.t > first.t + 5.0);
+        assert!(later.seq > first.seq);
+        assert_eq!(later.posteriors.len(), 8, "every IT node but the root");
+        assert!(later.truth.is_some());
+        assert!(!later.forces.is_empty(), "500 Hz force samples batched into frames");
+        live.stop();
+    }
+
+    #[test]
+    fn estop_zeroes_every_joint_and_resume_restores_motion() {
+        let live = live(10.0);
+        wait_for(&live, "the robot to move", |f| f.joints.velocity.iter().any(|v| v.abs() > 0.02));
+        live.command(Command::Estop).unwrap();
+        let held = wait_for(&live, "an e-stopped frame", |f| f.estopped);
+        assert_eq!(held.joints.velocity, [0.0; 6]);
+        let later = wait_for(&live, "time to pass", |f| f.t > held.t + 1.0);
+        assert_eq!(later.joints.velocity, [0.0; 6], "held while e-stopped");
+        assert_eq!(later.joints.position, held.joints.position);
+        live.command(Command::Resume).unwrap();
+        wait_for(&live, "motion after resume", |f| !f.estopped && f.joints.velocity.iter().any(|v| v.abs() > 0.0));
+        live.stop();
+    }
+
+    #[test]
+    fn threshold_changes_are_validated_applied_and_published() {
+        let live = live(1.0);
+        let mut published = live.subscribe();
+        let patch = ThresholdsPatch { align_dwell_s: Some(3.0), ..Default::default() };
+        live.command(Command::SetThresholds { patch, by: "test".into() }).unwrap();
+        let message = loop {
+            if let Published::Thresholds(m) = published.blocking_recv().unwrap() {
+                break m;
+            }
+        };
+        assert_eq!(message.thresholds.align_dwell_s, 3.0);
+        assert_eq!(message.changed_by, "test");
+        let bad = ThresholdsPatch { release_force_n: Some(50.0), ..Default::default() };
+        let error = live.command(Command::SetThresholds { patch: bad, by: "test".into() }).unwrap_err();
+        assert_eq!(error.field.as_deref(), Some("release_force_n"));
+        live.stop();
+    }
+
+    #[test]
+    fn pause_holds_time_and_step_advances_exactly() {
+        let live = live(1.0);
+        wait_for(&live, "a first frame", |_| true);
+        live.command(Command::Pause).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let paused = live.latest().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(live.latest().unwrap().seq, paused.seq, "no frames while paused");
+        // 1 s of simulated time is 500 periods and 30 frames.
+        live.command(Command::Step(500)).unwrap();
+        let stepped = wait_for(&live, "the steps", |f| f.seq >= paused.seq + 30);
+        assert!((stepped.t - paused.t - 1.0).abs() < 0.05, "{} -> {}", paused.t, stepped.t);
+        assert!(live.command(Command::Speed(1000.0)).is_err());
+        live.command(Command::Play).unwrap();
+        assert!(live.command(Command::Step(1)).is_err(), "step needs a pause");
+        live.stop();
+    }
+}

@@ -1,0 +1,62 @@
+//! What the control loop steps: the [`Plant`] trait, which the simulated
+//! workcell (`sim_plant`) and the real one over ROS 2 (`crate::ros::plant`)
+//! implement.
+
+use std::sync::Arc;
+
+use tandem_shared::Thresholds;
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::itvt::Event;
+use tandem_shared::protocol::{ProtocolError, StateFrame};
+use tandem_shared::robot::real_cell::SafetyEvent;
+
+/// What the control loop steps: the simulated workcell ([`SimPlant`](super::SimPlant)), or
+/// a real one over ROS 2 (`ros::plant`). Every method runs on the control
+/// thread, once per period at most, and must not block.
+pub trait Plant: Send {
+    /// True for the simulated workcell: time is simulated (pause, step and
+    /// speed apply), and a trial ends when the simulated human is done.
+    fn simulated(&self) -> bool;
+    /// One control period; the flow's events of it.
+    fn step(&mut self) -> Vec<Event>;
+    /// The session time of the next step (s).
+    fn t(&self) -> f64;
+    /// True once the trial is over (the loop then starts the next).
+    fn trial_over(&self) -> bool {
+        false
+    }
+    /// Starts trial `index`, from the start (a reset, or the next trial).
+    /// The hold (e-stop) stays as it was.
+    fn start_trial(&mut self, index: u64) -> anyhow::Result<()>;
+    /// Holds the robot, or releases it (which a plant may refuse).
+    fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError>;
+    fn thresholds(&self) -> Thresholds;
+    /// Replaces the thresholds from the next tracking step, in this trial
+    /// and the next ones.
+    fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError>;
+    /// The calls into the decision flow since the last take.
+    fn take_flow_inputs(&mut self) -> Vec<FlowInput>;
+    /// After a fault (a step panicked, so the plant's model may be broken):
+    /// hold the robot without stepping anything. Called every period from
+    /// then on.
+    fn fail_safe(&mut self);
+    /// Test builds: make the ROS 2 node's thread fail.
+    #[cfg(feature = "fault-injection")]
+    fn inject_node_failure(&mut self) -> Result<(), ProtocolError> {
+        Err(ProtocolError::new(tandem_shared::protocol::ErrorCode::Unavailable, "this plant has no ROS 2 node"))
+    }
+    /// Changes in the inputs' freshness since the last take.
+    fn take_safety_events(&mut self) -> Vec<SafetyEvent> {
+        Vec::new()
+    }
+    /// The protocol's view now (`seq` and `created_us` are the loop's).
+    fn frame(&mut self) -> StateFrame;
+    /// Called with each published frame.
+    fn published(&mut self, _frame: &Arc<StateFrame>) {}
+}
+
+/// Microseconds since the Unix epoch: a frame's creation time, which
+/// clients compare with their own clock.
+pub fn unix_now_us() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+}
