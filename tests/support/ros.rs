@@ -275,16 +275,23 @@ pub async fn kick_until_moving(peer: &mut Peer, operator: &mut Client) {
     panic!("the arm never moved after three kicks");
 }
 
-/// Waits (at most `limit`) for a frame whose measured joints move; what it
-/// saw instead if none came.
+/// Frames in a row whose joints move before the arm counts as moving: a
+/// fault injected then lands in steady motion, not in its last twitch.
+const MOVING_FRAMES: usize = 3;
+
+/// Waits (at most `limit`) for [`MOVING_FRAMES`] frames in a row whose
+/// measured joints move; what it saw instead if they never came.
 pub async fn wait_until_moving(operator: &mut Client, limit: Duration) -> Result<(), String> {
     let deadline = Instant::now() + limit;
     let mut last_frame = Value::Null;
     let mut safety = Vec::new();
+    let mut moving = 0;
     loop {
         let m = operator.next().await;
         if m["type"] == "state" {
-            if m["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.1) {
+            let moves = m["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.1);
+            moving = if moves { moving + 1 } else { 0 };
+            if moving >= MOVING_FRAMES {
                 return Ok(());
             }
             last_frame = m;
