@@ -1,0 +1,217 @@
+//! The recorder thread: [`Recorder`] takes [`Record`]s on a bounded queue
+//! (a full queue loses, counted), writes them through a [`SessionWriter`]
+//! and closes a chunk at least every second.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use serde::Serialize;
+use serde_json::Value;
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::itvt::Event;
+use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
+use tandem_shared::robot::real_cell::SafetyEvent;
+
+use super::SessionWriter;
+
+/// Messages waiting for the disk: about ten seconds of a live session.
+pub(super) const QUEUE: usize = 8192;
+/// A chunk is closed at least this often.
+pub(super) const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+/// What the recorder is given.
+#[derive(Debug, Clone)]
+pub enum Record {
+    Frame(Arc<StateFrame>),
+    Event(Event),
+    Thresholds(ThresholdsMessage),
+    /// The calls into the decision flow, in order (see `tandem_shared::session::replay`).
+    FlowInputs(Vec<FlowInput>),
+    /// A real robot's input stream went stale or came back.
+    Safety(SafetyEvent),
+}
+
+/// The recording's state, for `/api/health`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RecorderStatus {
+    pub file: Option<PathBuf>,
+    /// Set when recording stopped early (a full disk, say).
+    pub stopped: Option<String>,
+    pub messages: u64,
+    /// Messages not recorded: no room in the queue, or recording stopped.
+    pub lost: u64,
+}
+
+/// The sending side, held by the relay task.
+#[derive(Clone)]
+pub struct RecorderHandle {
+    pub(super) queue: SyncSender<Record>,
+    pub(super) lost: Arc<AtomicU64>,
+}
+
+impl RecorderHandle {
+    /// Never blocks: a full queue, or a recording that has stopped, loses
+    /// the message (and counts it).
+    pub fn record(&self, record: Record) {
+        if self.queue.try_send(record).is_err() {
+            self.lost.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Called once, from the recorder's thread, with the reason recording stopped.
+pub(super) type OnStop = Box<dyn Fn(String) + Send>;
+
+/// The running recorder.
+pub struct Recorder {
+    pub(super) handle: RecorderHandle,
+    pub(super) status: Arc<Mutex<RecorderStatus>>,
+    pub(super) on_stop: Arc<Mutex<Option<OnStop>>>,
+    pub(super) closing: Arc<AtomicBool>,
+    pub(super) thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+}
+
+impl Recorder {
+    /// Starts recording into a new file in `dir`, beginning with `config`.
+    pub fn start(dir: &Path, config: Value) -> Result<Recorder> {
+        let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
+        let path = dir.join(format!("session-{started_ms}.mcap"));
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            return Ok(Recorder::stopped(&path, format!("cannot create the sessions folder {}: {e}", dir.display())));
+        }
+        Recorder::start_at(&path, started_ms as u64, config)
+    }
+
+    /// A recorder that records nothing, and says why (and logs it).
+    pub(super) fn stopped(path: &Path, why: String) -> Recorder {
+        tracing::error!("{why}; the robot keeps working, unrecorded");
+        let (queue, _) = std::sync::mpsc::sync_channel(1);
+        let status = RecorderStatus { file: Some(path.to_owned()), stopped: Some(why), ..Default::default() };
+        Recorder {
+            handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) },
+            status: Arc::new(Mutex::new(status)),
+            on_stop: Arc::new(Mutex::new(None)),
+            closing: Arc::new(AtomicBool::new(true)),
+            thread: Mutex::new(None),
+        }
+    }
+
+    /// A file that cannot even be started (a full disk) gives a recorder
+    /// that is already stopped and says why: the server runs on without.
+    pub(super) fn start_at(path: &Path, started_ms: u64, config: Value) -> Result<Recorder> {
+        let session = SessionWriter::create(path, started_ms).and_then(|mut s| s.write_config(&config).map(|()| s));
+        let session = match session {
+            Ok(session) => session,
+            Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),
+        };
+        let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
+        let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path.to_owned()), ..Default::default() }));
+        let closing = Arc::new(AtomicBool::new(false));
+        let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
+        let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
+        let (thread_status, thread_closing) = (status.clone(), closing.clone());
+        let thread_on_stop = on_stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("tandem-recorder".into())
+            .spawn(move || run(session, inbox, thread_status, thread_closing, thread_on_stop))?;
+        Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
+    }
+
+    /// What to do if recording stops early (tell the clients, say). A
+    /// recorder that has already stopped calls it at once.
+    pub fn on_stop(&self, callback: impl Fn(String) + Send + 'static) {
+        let stopped = self.status.lock().ok().and_then(|s| s.stopped.clone());
+        match stopped {
+            Some(why) => callback(why),
+            None => {
+                if let Ok(mut slot) = self.on_stop.lock() {
+                    *slot = Some(Box::new(callback));
+                }
+            }
+        }
+    }
+
+    pub fn handle(&self) -> RecorderHandle {
+        self.handle.clone()
+    }
+
+    pub fn status(&self) -> RecorderStatus {
+        let mut status = self.status.lock().map(|s| s.clone()).unwrap_or_default();
+        status.lost = self.handle.lost.load(Ordering::Relaxed);
+        status
+    }
+
+    /// Writes what is queued and closes the file (summary and indexes).
+    /// Later records are dropped. Safe to call more than once.
+    pub fn stop(&self) {
+        self.closing.store(true, Ordering::SeqCst);
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(thread) = thread {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+pub(super) fn run(
+    mut session: SessionWriter,
+    inbox: Receiver<Record>,
+    status: Arc<Mutex<RecorderStatus>>,
+    closing: Arc<AtomicBool>,
+    on_stop: Arc<Mutex<Option<OnStop>>>,
+) {
+    let mut last_flush = Instant::now();
+    let fail = |why: String| {
+        let why = format!("recording stopped: {why}; the robot keeps working");
+        tracing::error!("{why}");
+        if let Ok(mut s) = status.lock() {
+            s.stopped = Some(why.clone());
+        }
+        if let Some(callback) = on_stop.lock().ok().as_ref().and_then(|c| c.as_ref()) {
+            callback(why);
+        }
+    };
+    loop {
+        if closing.load(Ordering::SeqCst) {
+            // Everything sent before `stop` is written, then the file closes.
+            while let Ok(record) = inbox.try_recv() {
+                if session.write(&record).is_err() {
+                    break;
+                }
+            }
+            break;
+        }
+        match inbox.recv_timeout(FLUSH_EVERY / 4) {
+            Ok(record) => {
+                if let Err(e) = session.write(&record) {
+                    fail(format!("cannot write {}: {e:#}", session.path.display()));
+                    return; // senders only ever try_send: they never block on us
+                }
+                if let Ok(mut s) = status.lock() {
+                    s.messages = session.messages;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            if let Err(e) = session.flush() {
+                fail(format!("cannot flush {}: {e:#}", session.path.display()));
+                return;
+            }
+            last_flush = Instant::now();
+        }
+    }
+    if let Err(e) = session.finish() {
+        fail(format!("cannot finish {}: {e:#}", session.path.display()));
+    }
+}

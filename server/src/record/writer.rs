@@ -1,0 +1,201 @@
+//! [`SessionWriter`]: an open session file (MCAP: chunked, indexed, JSON
+//! messages), its channel ids and the session clock across trials.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use serde_json::{Value, json};
+use tandem_shared::flow::calls::{FlowInput, FlowInputs};
+use tandem_shared::flow::itvt::Snapshot;
+use tandem_shared::protocol::StateFrame;
+use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
+use tandem_shared::session::topics;
+
+use super::{Record, channels};
+
+/// An open session file, with its channel ids and the session clock.
+pub struct SessionWriter {
+    pub(super) path: PathBuf,
+    /// `None` once a write failed: the mcap writer must then not be dropped
+    /// (its `Drop` finishes the file and panics on the broken state), so it
+    /// is forgotten, leaking its buffers once per failed session.
+    pub(super) writer: Option<mcap::Writer<BufWriter<File>>>,
+    pub(super) channel: BTreeMap<&'static str, u16>,
+    pub(super) sequence: u32,
+    pub(super) messages: u64,
+    /// Session time at the start of the current trial (s), and the last
+    /// trial time seen (a smaller one means a new trial).
+    pub(super) trial_offset_s: f64,
+    pub(super) last_trial_t: f64,
+    pub(super) started_ms: u64,
+    /// Written as metadata when the file closes.
+    pub(super) index: SessionIndex,
+}
+
+impl SessionWriter {
+    pub fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
+        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let writer = write_options().create(BufWriter::new(file))?;
+        let mut session = SessionWriter {
+            path: path.to_owned(),
+            writer: Some(writer),
+            channel: BTreeMap::new(),
+            sequence: 0,
+            messages: 0,
+            trial_offset_s: 0.0,
+            last_trial_t: 0.0,
+            started_ms,
+            index: SessionIndex::default(),
+        };
+        for (topic, schema, json_schema) in channels() {
+            let schema_id = session.mcap(|w| w.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes()))?;
+            let channel_id = session.mcap(|w| w.add_channel(schema_id, topic, "json", &BTreeMap::new()))?;
+            session.channel.insert(topic, channel_id);
+        }
+        Ok(session)
+    }
+
+    /// One operation on the mcap writer; a failure retires it for good.
+    pub(super) fn mcap<T>(
+        &mut self,
+        operation: impl FnOnce(&mut mcap::Writer<BufWriter<File>>) -> mcap::McapResult<T>,
+    ) -> Result<T> {
+        let writer = self.writer.as_mut().context("the recording has already stopped")?;
+        match operation(writer) {
+            Ok(value) => Ok(value),
+            Err(e) => {
+                std::mem::forget(self.writer.take());
+                Err(e.into())
+            }
+        }
+    }
+
+    /// Closes the current chunk and flushes it to the disk.
+    pub(super) fn flush(&mut self) -> Result<()> {
+        self.mcap(|w| w.flush())
+    }
+
+    /// The session index, the summary and the MCAP indexes: the file is complete.
+    pub fn finish(&mut self) -> Result<()> {
+        let index = index_metadata(&self.index)?;
+        self.mcap(|w| w.write_metadata(&index))?;
+        self.mcap(|w| w.finish().map(drop))
+    }
+
+    pub fn write_config(&mut self, config: &Value) -> Result<()> {
+        let mut metadata = BTreeMap::new();
+        metadata.insert("started_unix_ms".to_owned(), self.started_ms.to_string());
+        self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
+        self.put(topics::CONFIG, 0.0, config)
+    }
+
+    /// Session time (s) of a trial time `t`, noticing new trials.
+    pub(super) fn session_time(&mut self, t: f64) -> f64 {
+        if t + 1e-9 < self.last_trial_t {
+            self.trial_offset_s += self.last_trial_t;
+        }
+        self.last_trial_t = t;
+        self.trial_offset_s + t
+    }
+
+    pub(super) fn put(&mut self, topic: &'static str, session_s: f64, message: &impl Serialize) -> Result<()> {
+        let data = serde_json::to_vec(message)?;
+        let channel_id = self.channel[topic];
+        let log_time = (session_s.max(0.0) * 1e9).round() as u64;
+        self.sequence = self.sequence.wrapping_add(1);
+        let header =
+            mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
+        self.mcap(|w| w.write_to_known_channel(&header, &data))?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    pub fn write(&mut self, record: &Record) -> Result<()> {
+        match record {
+            Record::Frame(frame) => self.write_frame(frame),
+            Record::Event(event) => {
+                let s = self.session_time(event.t);
+                self.index.note_event(event);
+                self.put(topics::EVENTS, s, event)
+            }
+            Record::Thresholds(change) => {
+                let s = self.session_time(change.t.max(self.last_trial_t));
+                self.put(topics::THRESHOLDS, s, change)
+            }
+            Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
+            Record::Safety(event) => {
+                let s = self.session_time(event.t);
+                self.put(topics::SAFETY, s, event)
+            }
+        }
+    }
+
+    /// A batch is logged at its first call's time; a trial's start is
+    /// noticed here, before anything else of that trial arrives.
+    pub(super) fn write_flow_inputs(&mut self, inputs: &[FlowInput]) -> Result<()> {
+        let Some(first) = inputs.first() else { return Ok(()) };
+        let s = self.session_time(first.t());
+        let trial_start_s = self.trial_offset_s;
+        for input in &inputs[1..] {
+            self.session_time(input.t());
+        }
+        let batch = FlowInputs { trial_start_s, inputs: inputs.to_vec() };
+        self.index.note_batch(&batch);
+        self.put(topics::FLOW_INPUTS, s, &batch)
+    }
+
+    /// A frame is both inputs and outputs: each goes to its own channel,
+    /// and the whole frame to `/tandem/state` for replay.
+    pub(super) fn write_frame(&mut self, f: &StateFrame) -> Result<()> {
+        let offset = self.session_time(f.t) - f.t;
+        let s = f.t + offset;
+        for d in &f.detections {
+            self.put("/tandem/camera/detections", d.stamp + offset, d)?;
+        }
+        if let Some(w) = f.wrist {
+            self.put("/tandem/wrist", s, &json!({ "t": f.t, "position": w }))?;
+        }
+        self.put(
+            "/tandem/joint_states",
+            s,
+            &json!({ "t": f.t, "position": f.joints.position, "velocity": f.joints.velocity }),
+        )?;
+        self.put("/tandem/joint_velocity_command", s, &json!({ "t": f.t, "velocity": f.joints.velocity }))?;
+        for force in &f.forces {
+            self.put("/tandem/wrench", force.t + offset, force)?;
+        }
+        self.put("/tandem/end_effector", s, &json!({ "t": f.t, "position": f.end_effector }))?;
+        self.put("/tandem/robot_status", s, &json!({ "t": f.t, "estopped": f.estopped }))?;
+        let intentions = Snapshot {
+            t: f.t,
+            tree: f.tree,
+            mode: f.mode,
+            posteriors: f.posteriors.clone(),
+            timers: f.timers.clone(),
+            queue: f.queue.clone(),
+        };
+        self.put("/tandem/intentions", s, &intentions)?;
+        let mut frame = f.clone();
+        frame.dropped = 0;
+        frame.seq = 0;
+        self.put(topics::STATE, s, &frame)
+    }
+}
+
+/// The session index as an MCAP metadata record (`tandem.index`, one JSON value).
+pub(super) fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Metadata> {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("index".to_owned(), serde_json::to_string(index)?);
+    Ok(mcap::records::Metadata { name: INDEX_METADATA.into(), metadata })
+}
+
+/// How sessions are written: chunks uncompressed (the browser's MCAP reader
+/// has no zstd or lz4; the server's has them only to import rosbag2 files),
+/// at most mcap's default 768 KiB each, so that a seek reads under a megabyte.
+pub(super) fn write_options() -> mcap::WriteOptions {
+    mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION"))).compression(None)
+}
