@@ -114,3 +114,19 @@ fn fusion_tracks_the_wrist_with_either_camera_missing() {
     assert!(top < 0.025 && side < 0.025, "one camera: top {top}, side {side}");
     assert!(both < top.min(side), "two views beat one");
 }
+
+#[test]
+fn each_mode_changing_event_names_the_mode_the_flow_is_in_after_it() {
+    use tandem_shared::sim::world::World;
+    let spec = TrialSpec { system: System::HitItvt, seed: 3, index: 0, record: false };
+    let mut world = World::new(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
+    let mut changes = 0;
+    while !world.done() && world.t() < 120.0 {
+        let last = world.step().iter().rev().find_map(|e| e.kind.mode_after());
+        if let Some(mode) = last {
+            changes += 1;
+            assert_eq!(mode, world.itvt().unwrap().mode(), "at {} s", world.t());
+        }
+    }
+    assert!(changes >= 3, "the trial should change modes ({changes})");
+}

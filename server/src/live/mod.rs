@@ -33,8 +33,7 @@ use std::sync::mpsc::{self, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use arc_swap::ArcSwap;
-use arc_swap::ArcSwapOption;
+use arc_swap::{ArcSwap, ArcSwapOption};
 use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::Event;
@@ -54,8 +53,7 @@ mod realtime;
 mod sim_plant;
 
 use control_loop::ControlLoop;
-use outbox::OUTBOX_CAPACITY;
-use outbox::Outlets;
+use outbox::{OUTBOX_CAPACITY, Outlets};
 pub use plant::*;
 use realtime::raise_to_real_time;
 pub use realtime::{LoopTiming, WakeLatency};

@@ -118,6 +118,21 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// The mode the flow is in right after this event (Fig. 5's
+    /// transitions), for the events that change it. Readers of a recording
+    /// derive the recorded modes from its events with this, never with a
+    /// table of their own.
+    pub fn mode_after(&self) -> Option<Mode> {
+        match self {
+            EventKind::CooperationDetected => Some(Mode::Approach),
+            EventKind::Contact { .. } => Some(Mode::Guidance),
+            EventKind::AbnormalDetected | EventKind::Release { .. } => Some(Mode::Coexistence),
+            EventKind::AlignmentStarted { .. } | EventKind::AlignmentEnded { .. } | EventKind::TaskQueued { .. } => {
+                None
+            }
+        }
+    }
+
     /// The region the event is about, if it has one.
     pub fn region(&self) -> Option<&str> {
         match self {

@@ -325,6 +325,37 @@ impl Difference {
     }
 }
 
+/// The recorded modes: Coexistence from each trial's start, then the mode
+/// each recorded decision put the flow in ([`EventKind::mode_after`]), in
+/// session time order.
+pub fn recorded_modes(trial_starts: &[f64], decisions: &[Decision]) -> Vec<(f64, Mode)> {
+    let starts = trial_starts.iter().map(|&s| (s, Mode::Coexistence));
+    let changes = decisions.iter().filter_map(|d| d.event.kind.mode_after().map(|m| (d.session_s, m)));
+    let mut modes: Vec<(f64, Mode)> = starts.chain(changes).collect();
+    modes.sort_by(|a, b| a.0.total_cmp(&b.0));
+    modes
+}
+
+/// One trial's recorded calls (the batches of a session's
+/// `/tandem/flow_inputs`, any trials) re-run with `what_if`, and the
+/// differences from that trial's recorded decisions.
+pub fn rerun_trial<'a>(
+    batches: impl IntoIterator<Item = &'a FlowInputs>,
+    trial: usize,
+    trial_start_s: f64,
+    what_if: WhatIf,
+    recorded: &[Decision],
+) -> Result<(Rerun, Vec<Difference>), RerunError> {
+    let mut rerun = Rerun::new(what_if);
+    for batch in batches.into_iter().filter(|b| b.trial_start_s == trial_start_s) {
+        rerun.feed_batch(batch)?;
+    }
+    let rerun_decisions: Vec<Decision> = rerun.decisions().iter().cloned().map(|d| Decision { trial, ..d }).collect();
+    let recorded: Vec<Decision> = recorded.iter().filter(|d| d.trial == trial).cloned().collect();
+    let diffs = differences(&recorded, &rerun_decisions);
+    Ok((rerun, diffs))
+}
+
 /// Every difference between two decision lists, in time order.
 pub fn differences(recorded: &[Decision], rerun: &[Decision]) -> Vec<Difference> {
     let mut keys: Vec<(usize, &'static str, Option<&str>)> = recorded.iter().chain(rerun).map(key).collect();
@@ -461,6 +492,36 @@ mod tests {
         let rerun_events: Vec<Event> = rerun.decisions().iter().map(|d| d.event.clone()).collect();
         assert_eq!(rerun_events, events);
         assert!(differences(&decisions(&events), rerun.decisions()).is_empty());
+    }
+
+    #[test]
+    fn the_modes_read_off_the_recorded_decisions_are_the_flows_own() {
+        let (inputs, events) = logged_trial(120.0);
+        let rerun = rerun(&inputs, ThresholdsPatch::default());
+        let flows: Vec<(f64, Mode)> = rerun.modes().iter().map(|m| (m.session_s, m.mode)).collect();
+        let mut read: Vec<(f64, Mode)> = recorded_modes(&[0.0], &decisions(&events));
+        read.dedup_by_key(|(_, mode)| *mode);
+        let mut flows = flows;
+        flows.dedup_by_key(|(_, mode)| *mode);
+        assert!(flows.len() >= 4, "the trial should change modes: {flows:?}");
+        assert_eq!(read, flows);
+    }
+
+    #[test]
+    fn a_trial_rerun_compares_with_that_trials_decisions_only() {
+        let (inputs, events) = logged_trial(40.0);
+        let batches = [
+            FlowInputs { trial_start_s: 0.0, inputs: inputs.clone() },
+            FlowInputs { trial_start_s: 100.0, inputs: inputs.clone() },
+        ];
+        let mut recorded = decisions(&events);
+        recorded.extend(events.iter().map(|e| Decision { session_s: 100.0 + e.t, trial: 1, event: e.clone() }));
+        let (rerun, diffs) = rerun_trial(&batches, 1, 100.0, WhatIf::default(), &recorded).unwrap();
+        assert_eq!(rerun.decisions().len(), events.len(), "one trial's inputs, not both");
+        assert!(diffs.is_empty(), "{diffs:?}");
+        let patch = WhatIf::from(ThresholdsPatch { align_dwell_s: Some(4.0), ..Default::default() });
+        let (_, diffs) = rerun_trial(&batches, 1, 100.0, patch, &recorded).unwrap();
+        assert!(!diffs.is_empty() && diffs.iter().all(|d| d.trial == 1), "{diffs:?}");
     }
 
     #[test]

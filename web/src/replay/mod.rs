@@ -1,0 +1,137 @@
+//! The replay page (`#/replay`, or `#/replay/{id}` to open one session): a
+//! recorded session drives every live view, and what-if re-runs a trial's
+//! recorded inputs with other thresholds, in this browser.
+//!
+//! Data flow: [`Recording`](crate::recording::Recording) (ranged reads of the .mcap) → a cache of state
+//! frames, two seconds of session time per window → a detached [`Link`](crate::link::Link) →
+//! the live page's views. The cursor moves by playing (0.1x to 10x), by
+//! stepping one frame, by clicking the timeline, or by jumping to an event
+//! of the session's index. Nothing is computed on the server.
+//!
+//! What-if: the trial under the cursor's `/tandem/flow_inputs` → the shared
+//! [`Rerun`](tandem_shared::session::replay::Rerun) → decisions and modes drawn under the recorded ones on the
+//! timeline, every difference marked and listed (`replay::differences`).
+//! The modes of both come from the shared crate (`recorded_modes`, the
+//! flow's own `EventKind::mode_after`): the page derives none itself.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | this one | the page, and the session picker |
+//! | `player` | the open session, its frame cache, the cursor, playback, what-if runs |
+//! | `timeline` | playback controls and the timeline of modes and decisions |
+//! | `what_if` | a what-if run's result, its differences, the panel that starts one |
+
+use leptos::prelude::*;
+use serde::Deserialize;
+
+use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
+use crate::recording::{Source, fetch_text};
+
+use player::{Replay, TICK};
+use timeline::{Controls, Timeline};
+use what_if::{DecisionList, WhatIfPanel};
+
+mod player;
+mod timeline;
+mod what_if;
+
+/// The id in `#/replay/{id}`, if any.
+fn id_from_hash() -> Option<String> {
+    let hash = window().location().hash().unwrap_or_default();
+    hash.strip_prefix("#/replay/").filter(|id| !id.is_empty()).map(str::to_owned)
+}
+
+#[derive(Clone, Deserialize, PartialEq)]
+struct ListedSession {
+    id: String,
+    size_bytes: u64,
+    duration_s: f64,
+    complete: bool,
+}
+
+#[component]
+pub fn ReplayPage() -> impl IntoView {
+    let replay = Replay::new();
+    if let Some(id) = id_from_hash() {
+        replay.open(Source::Server { id: id.clone() }, id);
+    }
+    let handle = set_interval_with_handle(move || replay.tick(TICK), TICK).ok();
+    on_cleanup(move || {
+        if let Some(h) = handle {
+            h.clear();
+        }
+    });
+    let link = replay.link;
+    view! {
+        <div class="replay">
+            <section class="panel replay-source">
+                <h2>"Sessions"</h2>
+                <SessionPicker replay=replay />
+                {move || replay.busy.get().map(|b| view! { <p class="busy" data-testid="replay-busy">{b}"…"</p> })}
+                {move || replay.error.get().map(|e| view! { <p class="error" data-testid="replay-error">{e}</p> })}
+            </section>
+            <Show when=move || replay.opened.with(Option::is_some)>
+                <section class="panel replay-controls">
+                    <Controls replay=replay />
+                    <Timeline replay=replay />
+                </section>
+                <div class="live">
+                    <section class="panel workcell-panel"><h2>"Workcell"</h2><WorkcellView link=link /></section>
+                    <section class="panel intention-panel"><h2>"Intentions"</h2><IntentionPanel link=link /></section>
+                    <section class="panel ribbons-panel"><h2>"Most likely intention, last 30 s"</h2><Ribbons link=link /></section>
+                    <section class="panel force-panel"><h2>"Force at the tool (500 Hz)"</h2><ForcePlot link=link /></section>
+                    <section class="panel events-panel"><h2>"Events so far"</h2><EventLog link=link /></section>
+                    <section class="panel thresholds-panel"><h2>"What if"</h2><WhatIfPanel replay=replay /></section>
+                </div>
+                <section class="panel replay-events">
+                    <h2>"Every decision"</h2>
+                    <DecisionList replay=replay />
+                </section>
+            </Show>
+        </div>
+    }
+}
+
+#[component]
+fn SessionPicker(replay: Replay) -> impl IntoView {
+    let sessions = LocalResource::new(|| async {
+        let text = fetch_text("/api/sessions").await?;
+        serde_json::from_str::<Vec<ListedSession>>(&text).map_err(|e| e.to_string())
+    });
+    let on_file = move |ev: leptos::ev::Event| {
+        let input: web_sys::HtmlInputElement = event_target(&ev);
+        if let Some(file) = input.files().and_then(|f| f.get(0)) {
+            let name = file.name();
+            replay.open(Source::Local(file), name);
+        }
+    };
+    let list = move || {
+        sessions.get().map(|result| match result {
+            Ok(list) if list.is_empty() => view! { <p>"No sessions recorded yet."</p> }.into_any(),
+            Ok(list) => view! {
+                <table class="sessions">
+                    <tr><th>"session"</th><th>"length"</th><th>"size"</th><th></th></tr>
+                    {list.into_iter().map(|s| {
+                        let (id, label) = (s.id.clone(), s.id.clone());
+                        let state = if s.complete { "" } else { " (recording or cut short)" };
+                        view! {
+                            <tr>
+                                <td>{label}{state}</td>
+                                <td>{format!("{:.0} s", s.duration_s)}</td>
+                                <td>{format!("{:.1} MB", s.size_bytes as f64 / 1e6)}</td>
+                                <td><button data-testid=format!("open-{id}")
+                                    on:click=move |_| replay.open(Source::Server { id: id.clone() }, id.clone())>"open"</button></td>
+                            </tr>
+                        }
+                    }).collect_view()}
+                </table>
+            }.into_any(),
+            Err(e) => view! { <p class="error">"Cannot list the server's sessions: "{e}</p> }.into_any(),
+        })
+    };
+    view! {
+        {list}
+        <label class="file">"or open a local .mcap file: "
+            <input type="file" accept=".mcap" data-testid="open-file" on:change=on_file /></label>
+    }
+}

@@ -1,0 +1,332 @@
+//! The player: the open session, a cache of its state frames (two seconds
+//! of session time a window), the cursor and playback, and the what-if run
+//! of the trial under the cursor. The components read it through signals.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::rc::Rc;
+use std::time::Duration;
+
+use leptos::prelude::*;
+use serde::Deserialize;
+use tandem_shared::flow::calls::FlowInputs;
+use tandem_shared::flow::itvt::Flow;
+use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::session::replay::{Decision, WhatIf, rerun_trial};
+use tandem_shared::session::topics;
+use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
+
+use super::what_if::WhatIfRun;
+use crate::link::{Link, as_map};
+use crate::perf;
+use crate::recording::{Recording, Source};
+use crate::thresholds::patch;
+
+/// Session time per cached window of frames (ns).
+pub(super) const WINDOW_NS: u64 = 2_000_000_000;
+/// The history views show this much before the cursor (ns).
+pub(super) const HISTORY_NS: u64 = 30_000_000_000;
+/// Playback ticks this often.
+pub(super) const TICK: Duration = Duration::from_millis(40);
+/// The speeds offered.
+pub(super) const SPEEDS: [f64; 7] = [0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0];
+
+/// The frames read so far, and which windows they cover.
+#[derive(Default)]
+pub(super) struct Cache {
+    pub(super) frames: BTreeMap<u64, StateFrame>,
+    pub(super) loaded: BTreeSet<u64>,
+    pub(super) loading: BTreeSet<u64>,
+}
+
+/// What the page knows of the open session (plain data, for signals).
+#[derive(Clone, PartialEq)]
+pub(super) struct Opened {
+    pub(super) name: String,
+    pub(super) start_ns: u64,
+    pub(super) end_ns: u64,
+    pub(super) size: u64,
+    pub(super) indexed: bool,
+    pub(super) trial_starts: Vec<f64>,
+    pub(super) decisions: Vec<Decision>,
+    pub(super) recorded_thresholds: Thresholds,
+}
+
+/// The `/tandem/config` fields a replay needs.
+#[derive(Deserialize)]
+pub(super) struct RecordedConfig {
+    pub(super) layout: WorkcellLayout,
+    pub(super) trees: Trees,
+    pub(super) thresholds: Thresholds,
+    #[serde(default)]
+    pub(super) simulated: bool,
+}
+
+#[derive(Clone, Copy)]
+pub(super) struct Replay {
+    pub(super) link: Link,
+    pub(super) recording: StoredValue<Option<Rc<Recording>>, LocalStorage>,
+    pub(super) cache: StoredValue<Cache, LocalStorage>,
+    pub(super) opened: RwSignal<Option<Opened>>,
+    pub(super) cursor_ns: RwSignal<u64>,
+    /// The newest frame handed to the views.
+    pub(super) shown_ns: StoredValue<Option<u64>>,
+    pub(super) playing: RwSignal<bool>,
+    pub(super) speed: RwSignal<f64>,
+    pub(super) error: RwSignal<Option<String>>,
+    pub(super) busy: RwSignal<Option<String>>,
+    pub(super) whatif: RwSignal<Option<WhatIfRun>>,
+}
+
+impl Replay {
+    pub(super) fn new() -> Self {
+        Replay {
+            link: Link::detached(),
+            recording: StoredValue::new_local(None),
+            cache: StoredValue::new_local(Cache::default()),
+            opened: RwSignal::new(None),
+            cursor_ns: RwSignal::new(0),
+            shown_ns: StoredValue::new(None),
+            playing: RwSignal::new(false),
+            speed: RwSignal::new(1.0),
+            error: RwSignal::new(None),
+            busy: RwSignal::new(None),
+            whatif: RwSignal::new(None),
+        }
+    }
+
+    pub(super) fn open(self, source: Source, name: String) {
+        let started = perf::now_ms();
+        self.playing.set(false);
+        self.whatif.set(None);
+        self.error.set(None);
+        self.busy.set(Some(format!("opening {name}")));
+        leptos::task::spawn_local(async move {
+            match self.load(source, name).await {
+                Ok(()) => {
+                    perf::record("replay_open_ms", perf::now_ms() - started);
+                    // performance.now() counts from the page's navigation.
+                    perf::record("replay_first_frame_since_load_ms", perf::now_ms());
+                }
+                Err(e) => self.error.set(Some(e)),
+            }
+            self.busy.set(None);
+        });
+    }
+
+    pub(super) async fn load(self, source: Source, name: String) -> Result<(), String> {
+        let recording = Rc::new(Recording::open(source).await?);
+        let config = recording.messages(&[topics::CONFIG], 0, recording.start_ns + 1).await?;
+        let config: RecordedConfig = config
+            .first()
+            .ok_or("the session has no /tandem/config message")
+            .and_then(|m| serde_json::from_slice(&m.data).map_err(|_| "its /tandem/config does not parse"))?;
+        self.link.hello.set(Some(Hello {
+            protocol: PROTOCOL_VERSION,
+            role: Role::Observer,
+            simulated: config.simulated,
+            workcell: config.layout,
+            trees: config.trees,
+            thresholds: config.thresholds,
+            threshold_ranges: ThresholdRange::all(),
+            state_rate_hz: 30.0,
+        }));
+        self.opened.set(Some(Opened {
+            name,
+            start_ns: recording.start_ns,
+            end_ns: recording.end_ns,
+            size: recording.size(),
+            indexed: recording.indexed(),
+            trial_starts: recording.index.trial_starts.clone(),
+            decisions: recording.index.decisions.clone(),
+            recorded_thresholds: config.thresholds,
+        }));
+        self.recording.set_value(Some(recording));
+        self.cache.set_value(Cache::default());
+        self.seek_now(self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.start_ns))).await
+    }
+
+    pub(super) fn recording(self) -> Option<Rc<Recording>> {
+        self.recording.with_value(|r| r.clone())
+    }
+
+    pub(super) fn window_of(self, ns: u64) -> u64 {
+        let start = self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.start_ns));
+        ns.saturating_sub(start) / WINDOW_NS
+    }
+
+    /// Reads one window of frames, unless it is cached or on its way.
+    pub(super) async fn ensure_window(self, window: u64) -> Result<(), String> {
+        let wanted = self.cache.with_value(|c| !c.loaded.contains(&window) && !c.loading.contains(&window));
+        let Some(recording) = self.recording().filter(|_| wanted) else { return Ok(()) };
+        self.cache.update_value(|c| {
+            c.loading.insert(window);
+        });
+        let from = recording.start_ns + window * WINDOW_NS;
+        let messages = recording.messages(&[topics::STATE], from, from + WINDOW_NS).await;
+        self.cache.update_value(|c| {
+            c.loading.remove(&window);
+        });
+        let frames: Vec<(u64, StateFrame)> = messages?
+            .into_iter()
+            .filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f)))
+            .collect();
+        self.cache.update_value(|c| {
+            c.frames.extend(frames);
+            c.loaded.insert(window);
+        });
+        Ok(())
+    }
+
+    /// Moves the cursor and shows the frame there as soon as its window is
+    /// read; the 30 s of history behind it follow.
+    pub(super) fn seek(self, ns: u64) {
+        leptos::task::spawn_local(async move {
+            if let Err(e) = self.seek_now(ns).await {
+                self.error.set(Some(e));
+            }
+        });
+    }
+
+    pub(super) async fn seek_now(self, ns: u64) -> Result<(), String> {
+        let started = perf::now_ms();
+        let ns = self.clamp(ns);
+        self.cursor_ns.set(ns);
+        self.ensure_window(self.window_of(ns)).await?;
+        self.show(ns, true);
+        perf::record("replay_seek_ms", perf::now_ms() - started);
+        perf::count("replay_seeks");
+        let first = self.window_of(ns.saturating_sub(HISTORY_NS));
+        for window in (first..self.window_of(ns)).rev() {
+            if self.cursor_ns.get_untracked() != ns {
+                return Ok(()); // a newer seek (or playback) has moved on
+            }
+            self.ensure_window(window).await?;
+        }
+        if self.cursor_ns.get_untracked() == ns {
+            self.show(ns, true);
+        }
+        Ok(())
+    }
+
+    pub(super) fn clamp(self, ns: u64) -> u64 {
+        self.opened.with_untracked(|o| o.as_ref().map_or(ns, |o| ns.clamp(o.start_ns, o.end_ns)))
+    }
+
+    /// Hands the views the frame at `ns` (the last one at or before it):
+    /// `fresh` rebuilds the history behind it, otherwise the frames since
+    /// the last one shown are added.
+    pub(super) fn show(self, ns: u64, fresh: bool) {
+        let from = match (fresh, self.shown_ns.get_value()) {
+            (false, Some(shown)) if shown <= ns => shown + 1,
+            _ => ns.saturating_sub(HISTORY_NS),
+        };
+        let (frames, newest) = self.cache.with_value(|c| {
+            let range = c.frames.range(from..=ns);
+            (range.clone().map(|(_, f)| f.clone()).collect::<Vec<_>>(), range.last().map(|(k, _)| *k))
+        });
+        if newest.is_some() {
+            self.shown_ns.set_value(newest);
+        }
+        self.link.show_frames(frames, from == ns.saturating_sub(HISTORY_NS));
+        let session_s = ns as f64 / 1e9;
+        let events = self.opened.with_untracked(|o| {
+            o.as_ref().map_or_else(Vec::new, |o| {
+                let upto = o.decisions.partition_point(|d| d.session_s <= session_s);
+                o.decisions[upto.saturating_sub(200)..upto].iter().map(|d| d.event.clone()).collect()
+            })
+        });
+        self.link.events.set(events);
+        perf::record("replay_frames_cached", self.cache.with_value(|c| c.frames.len()) as f64);
+        if let Some(r) = self.recording() {
+            perf::record("replay_fetched_bytes", r.fetched.get() as f64);
+        }
+    }
+
+    /// One playback tick: the cursor moves by the wall time times the speed.
+    pub(super) fn tick(self, wall: Duration) {
+        if !self.playing.get_untracked() {
+            return;
+        }
+        let end = self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.end_ns));
+        let advance = (wall.as_nanos() as f64 * self.speed.get_untracked()) as u64;
+        let ns = (self.cursor_ns.get_untracked() + advance).min(end);
+        self.cursor_ns.set(ns);
+        if ns >= end {
+            self.playing.set(false);
+        }
+        let window = self.window_of(ns);
+        leptos::task::spawn_local(async move {
+            // This window, and the next one before it is needed.
+            for w in [window, window + 1] {
+                if let Err(e) = self.ensure_window(w).await {
+                    self.error.set(Some(e));
+                }
+            }
+        });
+        self.show(ns, false);
+    }
+
+    /// To the next frame after the cursor.
+    pub(super) fn step(self) {
+        self.playing.set(false);
+        leptos::task::spawn_local(async move {
+            let cursor = self.cursor_ns.get_untracked();
+            for _ in 0..2 {
+                let next = self.cache.with_value(|c| c.frames.range(cursor + 1..).next().map(|(k, _)| *k));
+                if let Some(next) = next {
+                    self.cursor_ns.set(next);
+                    self.show(next, false);
+                    return;
+                }
+                if let Err(e) = self.ensure_window(self.window_of(cursor) + 1).await {
+                    self.error.set(Some(e));
+                }
+            }
+        });
+    }
+
+    /// Re-runs the trial under the cursor with the given thresholds (and
+    /// flow and κ, when changed).
+    pub(super) fn what_if(self, draft: BTreeMap<String, f64>, flow: Option<Flow>, kappa: Option<f64>) {
+        let Some(opened) = self.opened.get_untracked() else { return };
+        let Some(recording) = self.recording() else { return };
+        let thresholds = patch(&draft, &as_map(&opened.recorded_thresholds)).unwrap_or_default();
+        let what_if = WhatIf { thresholds, flow, kappa };
+        let cursor_s = self.cursor_ns.get_untracked() as f64 / 1e9;
+        let trial = opened.trial_starts.iter().rposition(|&s| s <= cursor_s + 1e-6).unwrap_or(0);
+        let Some(&trial_start_s) = opened.trial_starts.get(trial) else {
+            self.error.set(Some("this session recorded no flow inputs: it cannot be re-run".into()));
+            return;
+        };
+        let span_end_s = opened.trial_starts.get(trial + 1).copied().unwrap_or(opened.end_ns as f64 / 1e9);
+        let span = ((trial_start_s * 1e9) as u64, (span_end_s * 1e9) as u64);
+        self.busy.set(Some(format!("re-running trial {}", trial + 1)));
+        leptos::task::spawn_local(async move {
+            let started = perf::now_ms();
+            // A millisecond either side: log times are rounded to the nanosecond.
+            let messages =
+                recording.messages(&[topics::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
+            let result = match messages.await {
+                Ok(messages) => messages
+                    .iter()
+                    .map(|m| serde_json::from_slice::<FlowInputs>(&m.data).map_err(|e| format!("flow inputs: {e}")))
+                    .collect::<Result<Vec<_>, _>>()
+                    .and_then(|batches| {
+                        rerun_trial(&batches, trial, trial_start_s, what_if, &opened.decisions)
+                            .map_err(|e| e.to_string())
+                    }),
+                Err(e) => Err(e),
+            };
+            match result {
+                Ok((rerun, diffs)) => {
+                    let decisions = rerun.decisions().to_vec();
+                    let modes = rerun.modes().to_vec();
+                    self.whatif.set(Some(WhatIfRun { trial, span, modes, decisions, differences: diffs }));
+                    perf::record("whatif_ms", perf::now_ms() - started);
+                }
+                Err(e) => self.error.set(Some(e)),
+            }
+            self.busy.set(None);
+        });
+    }
+}

@@ -1,0 +1,137 @@
+//! The playback controls and the timeline: the recorded modes and
+//! decisions, the re-run's under them, the differences marked, the cursor.
+
+use leptos::prelude::*;
+use tandem_shared::flow::itvt::Mode;
+use tandem_shared::session::replay::recorded_modes;
+
+use super::player::{Replay, SPEEDS};
+use crate::live::fixed;
+
+pub(super) fn mode_class(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Coexistence => "lane-coexistence",
+        Mode::Approach => "lane-approach",
+        Mode::Guidance => "lane-guidance",
+    }
+}
+
+#[component]
+pub(super) fn Controls(replay: Replay) -> impl IntoView {
+    let info = move || {
+        replay.opened.with(|o| {
+            o.as_ref().map(|o| {
+                let index = if o.indexed { "" } else { ", no summary: read whole" };
+                format!(
+                    "{}: {:.1} s, {:.1} MB{index}, {} trial(s), {} decisions",
+                    o.name,
+                    (o.end_ns - o.start_ns) as f64 / 1e9,
+                    o.size as f64 / 1e6,
+                    o.trial_starts.len(),
+                    o.decisions.len()
+                )
+            })
+        })
+    };
+    let time = move || {
+        let t = replay.link.frame.with(|f| f.as_ref().map(|f| f.t));
+        format!("session {:.2} s · trial time {} s", replay.cursor_ns.get() as f64 / 1e9, fixed(t, 2))
+    };
+    let on_speed = move |ev: leptos::ev::Event| {
+        if let Ok(speed) = event_target_value(&ev).parse::<f64>() {
+            replay.speed.set(speed);
+        }
+    };
+    view! {
+        <p class="replay-info" data-testid="replay-info">{info}</p>
+        <div class="replay-buttons">
+            <button data-testid="play" on:click=move |_| replay.playing.update(|p| *p = !*p)>
+                {move || if replay.playing.get() { "pause" } else { "play" }}</button>
+            <button data-testid="step" on:click=move |_| replay.step()>"step one frame"</button>
+            <label>"speed "
+                <select data-testid="speed" on:change=on_speed>
+                    {SPEEDS.iter().map(|&s| view! { <option value=s.to_string() selected=s == 1.0>{format!("{s}x")}</option> }).collect_view()}
+                </select>
+            </label>
+            <span class="replay-time" data-testid="replay-time">{time}</span>
+        </div>
+    }
+}
+
+pub(super) const TIMELINE_W: f64 = 1000.0;
+
+#[component]
+pub(super) fn Timeline(replay: Replay) -> impl IntoView {
+    let span =
+        move || replay.opened.with(|o| o.as_ref().map_or((0, 1), |o| (o.start_ns, o.end_ns.max(o.start_ns + 1))));
+    let x_of_s = move |s: f64| {
+        let (a, b) = span();
+        ((s * 1e9 - a as f64) / (b - a) as f64 * TIMELINE_W).clamp(0.0, TIMELINE_W)
+    };
+    // One path per mode, not one element per span: an hour has thousands.
+    let lane = move |modes: Vec<(f64, Mode)>, end_s: f64, y: f64| {
+        [Mode::Coexistence, Mode::Approach, Mode::Guidance]
+            .into_iter()
+            .map(|wanted| {
+                let mut d = String::new();
+                for (i, (from, mode)) in modes.iter().enumerate() {
+                    if *mode == wanted {
+                        let to = modes.get(i + 1).map_or(end_s, |m| m.0);
+                        let (x0, x1) = (x_of_s(*from), x_of_s(to));
+                        d.push_str(&format!("M{x0:.1},{y}h{:.1}v14h{:.1}z", (x1 - x0).max(0.5), -(x1 - x0).max(0.5)));
+                    }
+                }
+                view! { <path d=d class=mode_class(wanted) /> }
+            })
+            .collect_view()
+    };
+    let recorded = move || {
+        replay.opened.with(|o| {
+            o.as_ref().map(|o| {
+                let end_s = o.end_ns as f64 / 1e9;
+                let ticks: String = o.decisions.iter().map(|d| format!("M{:.1},0v34", x_of_s(d.session_s))).collect();
+                let ticks = view! { <path d=ticks class="event-tick" /> };
+                view! { {lane(recorded_modes(&o.trial_starts, &o.decisions), end_s, 4.0)} {ticks} }
+            })
+        })
+    };
+    let rerun = move || {
+        replay.whatif.with(|w| {
+            w.as_ref().map(|w| {
+                let modes: Vec<(f64, Mode)> = w.modes.iter().map(|m| (m.session_s, m.mode)).collect();
+                let marks = w.differences.iter().map(|d| {
+                    let x = x_of_s(d.session_s());
+                    let title = d.summary.clone();
+                    view! { <path d=format!("M{x:.1},58 l-5,-8 h10 z") class="difference-mark" data-testid="difference-mark"><title>{title}</title></path> }
+                }).collect_view();
+                view! { {lane(modes, w.span.1 as f64 / 1e9, 22.0)} {marks} }
+            })
+        })
+    };
+    let cursor = move || x_of_s(replay.cursor_ns.get() as f64 / 1e9);
+    // The svg itself: a click may land on a bar inside it.
+    let svg = NodeRef::<leptos::svg::Svg>::new();
+    let seek_to = move |ev: &leptos::ev::MouseEvent| {
+        let Some(svg) = svg.get_untracked() else { return };
+        let rect = svg.get_bounding_client_rect();
+        let fraction = ((ev.client_x() as f64 - rect.left()) / rect.width().max(1.0)).clamp(0.0, 1.0);
+        let (a, b) = span();
+        replay.seek(a + ((b - a) as f64 * fraction) as u64);
+    };
+    let on_click = move |ev: leptos::ev::MouseEvent| seek_to(&ev);
+    // Scrubbing: dragging with the button down seeks as the pointer moves.
+    let on_drag = move |ev: leptos::ev::MouseEvent| {
+        if ev.buttons() & 1 == 1 {
+            seek_to(&ev);
+        }
+    };
+    view! {
+        <svg node_ref=svg class="timeline" data-testid="timeline" viewBox=format!("0 0 {TIMELINE_W} 60") preserveAspectRatio="none" on:click=on_click on:mousemove=on_drag>
+            <rect x="0" y="0" width=TIMELINE_W height="60" class="timeline-bg" />
+            {recorded}
+            {rerun}
+            <line x1=cursor x2=cursor y1="0" y2="60" class="cursor" />
+        </svg>
+        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · click or drag to seek"</p>
+    }
+}
