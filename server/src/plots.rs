@@ -28,7 +28,7 @@ fn mode_colour(mode: Mode) -> RGBColor {
 
 /// Writes `<system>_trajectory.svg`, `<system>_force.svg`, `<system>_ribbon.svg`.
 pub fn write_trial(dir: &Path, trial: &Trial, cell: &Workcell) -> Result<()> {
-    let name = trial.system.name();
+    let name = trial.system.as_str();
     let plot = |kind: &str, f: &dyn Fn(&Path) -> Result<()>| {
         let path = dir.join(format!("{name}_{kind}.svg"));
         f(&path).with_context(|| format!("{}: cannot draw", path.display()))
@@ -47,7 +47,7 @@ fn trajectory(path: &Path, trial: &Trial, cell: &Workcell) -> Result<()> {
     let root = SVGBackend::new(path, (720, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{}: wrist and tool, top-down (m)", trial.system.name()), ("sans-serif", 18))
+        .caption(format!("{}: wrist and tool, top-down (m)", trial.system.as_str()), ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(44)
@@ -106,7 +106,7 @@ fn force(path: &Path, trial: &Trial) -> Result<()> {
     let end = trial.trace.last().map_or(1.0, |f| f.t);
     let top = trial.trace.iter().map(|f| f.force_n).fold(25.0, f64::max).min(120.0);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{}: force at the tool (N)", trial.system.name()), ("sans-serif", 18))
+        .caption(format!("{}: force at the tool (N)", trial.system.as_str()), ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(44)
@@ -156,7 +156,7 @@ fn ribbon(path: &Path, trial: &Trial) -> Result<()> {
     let end = trial.trace.last().map_or(1.0, |f| f.t);
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("{}: most likely intention, HIT against ground truth", trial.system.name()),
+            format!("{}: most likely intention, HIT against ground truth", trial.system.as_str()),
             ("sans-serif", 18),
         )
         .margin(12)

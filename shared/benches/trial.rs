@@ -29,13 +29,13 @@ fn bench_trial(c: &mut Criterion) {
         }
         println!(
             "{}: {simulated_s:.0} s simulated in {wall_s:.3} s wall: {:.0}x real time on one core",
-            system.name(),
+            system.as_str(),
             simulated_s / wall_s
         );
         let spec = TrialSpec { system, seed: 42, index: 0, record: false };
         let mut group = c.benchmark_group("trial");
         group.sample_size(10);
-        group.bench_function(system.name(), |b| b.iter(|| black_box(run_trial(&cell, &thresholds, &spec).unwrap())));
+        group.bench_function(system.as_str(), |b| b.iter(|| black_box(run_trial(&cell, &thresholds, &spec).unwrap())));
         group.finish();
     }
 }

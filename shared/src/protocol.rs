@@ -329,8 +329,9 @@ impl Reply {
 
 /// Every command a client may send, each with an optional `id` that its
 /// reply repeats.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::VariantNames)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+#[strum(serialize_all = "snake_case")]
 pub enum ClientMessage {
     /// Sign in as operator.
     Auth {
@@ -532,9 +533,9 @@ impl From<ThresholdError> for ProtocolError {
     }
 }
 
-/// The command types a client may send, for error messages.
-pub const CLIENT_MESSAGE_TYPES: [&str; 7] =
-    ["auth", "set_thresholds", "estop", "resume", "reset_trial", "sim_control", "subscribe"];
+/// The command types a client may send, for error messages: the serde
+/// tags of [`ClientMessage`].
+pub const CLIENT_MESSAGE_TYPES: &[&str] = <ClientMessage as strum::VariantNames>::VARIANTS;
 
 /// Parses and validates one client frame.
 pub fn parse_client_message(text: &str) -> Result<ClientMessage, ProtocolError> {
@@ -583,6 +584,22 @@ fn bad_field(field: &str, problem: &str) -> ProtocolError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_client_message_types_are_the_serde_tags() {
+        let samples = [
+            ClientMessage::Auth { id: None, token: "t".into() },
+            ClientMessage::SetThresholds { id: None, thresholds: ThresholdsPatch::default() },
+            ClientMessage::Estop { id: None },
+            ClientMessage::Resume { id: None },
+            ClientMessage::ResetTrial { id: None },
+            ClientMessage::SimControl { id: None, action: SimAction::Pause, periods: None, factor: None },
+            ClientMessage::Subscribe { id: None, state_rate_hz: 5.0 },
+        ];
+        let tags: Vec<String> =
+            samples.iter().map(|m| serde_json::to_value(m).unwrap()["type"].as_str().unwrap().to_owned()).collect();
+        assert_eq!(tags, CLIENT_MESSAGE_TYPES);
+    }
 
     fn error_of(text: &str) -> ProtocolError {
         parse_client_message(text).unwrap_err()

@@ -33,7 +33,7 @@ fn assembled_share(metrics: &[TrialMetrics]) -> f64 {
 fn every_system_completes_its_trials() {
     for system in System::ALL {
         for (i, m) in trials(system).iter().enumerate() {
-            assert!(m.finished, "{} trial {i} ran out of time: {m:?}", system.name());
+            assert!(m.finished, "{} trial {i} ran out of time: {m:?}", system.as_str());
             assert!(m.completion_s > 20.0, "four parts take time: {m:?}");
         }
     }
@@ -44,7 +44,7 @@ fn the_hit_systems_and_the_cooperation_baseline_assemble_the_parts() {
     for system in [System::Cooperation, System::HitIt, System::HitItvt] {
         let metrics = trials(system);
         let share = assembled_share(&metrics);
-        assert!(share >= 0.8, "{}: {:.0}% of parts assembled", system.name(), 100.0 * share);
+        assert!(share >= 0.8, "{}: {:.0}% of parts assembled", system.as_str(), 100.0 * share);
     }
 }
 

@@ -96,7 +96,7 @@ impl ThresholdChange {
 
 /// Thresholds as field → value, the shape the ranges name them in.
 pub fn as_map(t: &Thresholds) -> std::collections::BTreeMap<String, f64> {
-    serde_json::from_value(serde_json::to_value(t).unwrap_or_default()).unwrap_or_default()
+    t.fields().into_iter().map(|(field, value)| (field.to_owned(), value)).collect()
 }
 
 thread_local! {

@@ -53,14 +53,6 @@ pub fn fixed(value: Option<f64>, digits: usize) -> String {
     value.map_or_else(|| "–".to_owned(), |v| format!("{v:.digits$}"))
 }
 
-fn mode_name(mode: Mode) -> &'static str {
-    match mode {
-        Mode::Coexistence => "coexistence",
-        Mode::Approach => "approach",
-        Mode::Guidance => "guidance",
-    }
-}
-
 fn posterior(frame: &StateFrame, name: &str) -> Option<f64> {
     frame.posteriors.iter().find(|(n, _)| n == name).map(|(_, p)| *p)
 }
@@ -103,7 +95,7 @@ impl Projection {
 #[component]
 pub fn WorkcellView(link: Link) -> impl IntoView {
     let mode = Memo::new(move |_| link.frame.with(|f| f.as_ref().map(|f| f.mode)));
-    let class = move || format!("views mode-{}", mode.get().map_or("none", mode_name));
+    let class = move || format!("views mode-{}", mode.get().map_or("none", Mode::as_str));
     view! {
         <div class=class data-testid="workcell">
             <Projected link=link projection=Projection::TOP title="top (x right, y up)" />
@@ -112,7 +104,7 @@ pub fn WorkcellView(link: Link) -> impl IntoView {
                 <span class="wrist-key">"● wrist (fused)"</span>
                 <span class="camera-key">"+ camera detections"</span>
                 <span class="tool-key">"■ end-effector"</span>
-                <span class="mode-key">{move || format!("mode: {}", mode.get().map_or("–", mode_name))}</span>
+                <span class="mode-key">{move || format!("mode: {}", mode.get().map_or("–", Mode::as_str))}</span>
             </div>
         </div>
     }
@@ -292,9 +284,9 @@ fn ModeMachine(link: Link) -> impl IntoView {
     let state = move |m: Mode, x: f64| {
         let class = move || if mode.get() == Some(m) { "state lit" } else { "state" };
         view! {
-            <g class=class data-mode=mode_name(m)>
+            <g class=class data-mode=m.as_str()>
                 <rect x=format!("{x}") y="40" width="150" height="40" rx="8" />
-                <text x=format!("{}", x + 75.0) y="65" text-anchor="middle">{mode_name(m)}</text>
+                <text x=format!("{}", x + 75.0) y="65" text-anchor="middle">{m.as_str()}</text>
             </g>
         }
     };

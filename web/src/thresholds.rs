@@ -13,15 +13,13 @@ use crate::link::{Link, as_map};
 
 /// The fields of `draft` that differ from `current`, as a patch.
 pub fn patch(draft: &BTreeMap<String, f64>, current: &BTreeMap<String, f64>) -> Option<ThresholdsPatch> {
-    let changed: serde_json::Map<String, serde_json::Value> = draft
-        .iter()
-        .filter(|(k, v)| current.get(*k) != Some(v))
-        .map(|(k, v)| (k.clone(), serde_json::json!(v)))
-        .collect();
-    if changed.is_empty() {
-        return None;
+    let mut patch = ThresholdsPatch::default();
+    for (field, value) in draft.iter().filter(|(k, v)| current.get(*k) != Some(v)) {
+        if !patch.set(field, *value) {
+            return None;
+        }
     }
-    serde_json::from_value(serde_json::Value::Object(changed)).ok()
+    (!patch.is_empty()).then_some(patch)
 }
 
 pub fn range_text(r: &ThresholdRange) -> String {

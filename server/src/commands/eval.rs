@@ -239,13 +239,13 @@ fn run_all(cell: &Workcell, thresholds: &Thresholds, specs: &[TrialSpec], jobs: 
 }
 
 fn run_one(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Trial> {
-    run_trial(cell, thresholds, spec).map_err(|e| anyhow!("{} trial {}: {e}", spec.system.name(), spec.index))
+    run_trial(cell, thresholds, spec).map_err(|e| anyhow!("{} trial {}: {e}", spec.system.as_str(), spec.index))
 }
 
 fn print_table(report: &Report, out: &mut impl Write) -> Result<()> {
     write!(out, "{:<34}", format!("metric (n = {} per system)", report.trials_per_system))?;
     for system in &report.systems {
-        write!(out, "{:>20}", system.system.name())?;
+        write!(out, "{:>20}", system.system.as_str())?;
     }
     writeln!(out)?;
     for (name, label) in METRICS {

@@ -40,8 +40,8 @@ pub struct ReplayArgs {
 }
 
 fn parse_flow(text: &str) -> Result<Flow, String> {
-    serde_json::from_value(serde_json::Value::String(text.to_owned()))
-        .map_err(|_| format!("'{text}' is not a flow: hit-itvt, hit-it or task-only"))
+    let flows: Vec<&str> = <Flow as strum::VariantArray>::VARIANTS.iter().map(|f| f.as_str()).collect();
+    text.parse().map_err(|_| format!("'{text}' is not a flow: {}", flows.join(", ")))
 }
 
 #[derive(Serialize)]

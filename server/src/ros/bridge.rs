@@ -596,7 +596,7 @@ impl NodeThread {
         // One in a thousand is logged: a misconfigured peer at 500 Hz must
         // not flood the log.
         if self.stats.reject(stream).is_multiple_of(1000) {
-            tracing::warn!("ignored a {} message: {error}", stream.name());
+            tracing::warn!("ignored a {} message: {error}", stream.as_str());
         }
     }
 

@@ -63,16 +63,47 @@ const TIME_EPS_S: f64 = 1e-9;
 pub const DEFAULT_RELEASE_RADIUS_M: f64 = 0.15;
 
 /// Which tree is tracked.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Tree {
     It,
     Vt,
 }
 
+impl Tree {
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+}
+
 /// What the robot does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Mode {
     /// Pushing queued parts, keeping away from the wrist (IT tree).
     Coexistence,
@@ -80,6 +111,13 @@ pub enum Mode {
     Approach,
     /// Hand guidance under admittance control; tracking paused.
     Guidance,
+}
+
+impl Mode {
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
 }
 
 /// A decision of the flow, with the sample time at which it was made.
@@ -90,8 +128,9 @@ pub struct Event {
     pub kind: EventKind,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::IntoStaticStr)]
 #[serde(tag = "event", rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum EventKind {
     AlignmentStarted {
         region: String,
@@ -118,6 +157,11 @@ pub enum EventKind {
 }
 
 impl EventKind {
+    /// The serde tag (`"event"`).
+    pub fn as_str(&self) -> &'static str {
+        self.into()
+    }
+
     /// The mode the flow is in right after this event (Fig. 5's
     /// transitions), for the events that change it. Readers of a recording
     /// derive the recorded modes from its events with this, never with a
@@ -146,8 +190,20 @@ impl EventKind {
 }
 
 /// Which decision flow runs: the paper's system and its ablations (Sec. VI-A).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case")]
 pub enum Flow {
     /// IT and VT trees: cooperation is verified until contact.
     HitItvt,
@@ -157,6 +213,13 @@ pub enum Flow {
     /// Low-level tracking only (the Coexistence baseline): alignments and the
     /// queue, never cooperation.
     TaskOnly,
+}
+
+impl Flow {
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
 }
 
 /// Configuration of the flow. Serialisable, so that a recording can rebuild
@@ -602,6 +665,41 @@ impl Itvt {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_name_is_its_serde_tag_and_parses_back() {
+        use strum::VariantArray;
+        fn check<T: serde::Serialize + std::str::FromStr + PartialEq + std::fmt::Debug>(v: &T, name: &str) {
+            assert_eq!(serde_json::to_value(v).unwrap(), name);
+            assert_eq!(name.parse::<T>().ok().as_ref(), Some(v), "{name}");
+        }
+        Tree::VARIANTS.iter().for_each(|v| check(v, v.as_str()));
+        Mode::VARIANTS.iter().for_each(|v| check(v, v.as_str()));
+        Flow::VARIANTS.iter().for_each(|v| check(v, v.as_str()));
+        let region = || "part_1".to_owned();
+        let kinds = [
+            EventKind::AlignmentStarted { region: region() },
+            EventKind::AlignmentEnded { region: region() },
+            EventKind::TaskQueued { region: region() },
+            EventKind::CooperationDetected,
+            EventKind::AbnormalDetected,
+            EventKind::Contact { force_n: 25.0 },
+            EventKind::Release { region: None },
+        ];
+        for kind in &kinds {
+            // Every variant is in the list: a new one fails to compile here.
+            match kind {
+                EventKind::AlignmentStarted { .. }
+                | EventKind::AlignmentEnded { .. }
+                | EventKind::TaskQueued { .. }
+                | EventKind::CooperationDetected
+                | EventKind::AbnormalDetected
+                | EventKind::Contact { .. }
+                | EventKind::Release { .. } => {}
+            }
+            assert_eq!(serde_json::to_value(kind).unwrap()["event"], kind.as_str());
+        }
+    }
     use crate::flow::cell::default_regions;
 
     fn itvt() -> Itvt {

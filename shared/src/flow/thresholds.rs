@@ -93,6 +93,13 @@ impl Thresholds {
         Range::dwell("release_dwell_s"),
     ];
 
+    /// Every field by its name (the serde key, as [`Thresholds::RANGES`]
+    /// names it) and its value, in the order of `RANGES`.
+    pub fn fields(&self) -> [(&'static str, f64); 10] {
+        let values = self.values();
+        std::array::from_fn(|i| (Self::RANGES[i].field, values[i]))
+    }
+
     fn values(&self) -> [f64; 10] {
         [
             self.align_enter,
@@ -212,11 +219,46 @@ impl ThresholdsPatch {
     pub fn is_empty(&self) -> bool {
         *self == ThresholdsPatch::default()
     }
+
+    /// Sets one field by its name (the serde key); `false` for a name that
+    /// is no threshold.
+    pub fn set(&mut self, field: &str, value: f64) -> bool {
+        let slot = match field {
+            "align_enter" => &mut self.align_enter,
+            "align_dwell_s" => &mut self.align_dwell_s,
+            "align_exit" => &mut self.align_exit,
+            "coop_enter" => &mut self.coop_enter,
+            "coop_dwell_s" => &mut self.coop_dwell_s,
+            "abnormal_enter" => &mut self.abnormal_enter,
+            "abnormal_dwell_s" => &mut self.abnormal_dwell_s,
+            "contact_force_n" => &mut self.contact_force_n,
+            "release_force_n" => &mut self.release_force_n,
+            "release_dwell_s" => &mut self.release_dwell_s,
+            _ => return false,
+        };
+        *slot = Some(value);
+        true
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_field_name_is_its_serde_key_and_a_patch_sets_it_by_name() {
+        let thresholds = Thresholds::default();
+        let json = serde_json::to_value(thresholds).unwrap();
+        let keys: Vec<&str> = json.as_object().unwrap().keys().map(String::as_str).collect();
+        assert_eq!(keys.len(), 10);
+        for (field, value) in thresholds.fields() {
+            assert_eq!(json[field], value, "{field}");
+            let mut patch = ThresholdsPatch::default();
+            assert!(patch.set(field, value + 0.01), "{field}");
+            assert_eq!(serde_json::to_value(patch).unwrap(), serde_json::json!({ field: value + 0.01 }), "{field}");
+        }
+        assert!(!ThresholdsPatch::default().set("align_entr", 0.5), "a misspelt name");
+    }
 
     #[test]
     fn defaults_are_the_papers_and_valid() {

@@ -26,8 +26,22 @@ use crate::robot::ur5e::{Joints, Kinematics, Ur5e, tool_down, twist_towards};
 use crate::robot::workcell::RobotConfig;
 
 /// The four systems of the paper's study (Sec. VI-A).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    PartialOrd,
+    Ord,
+    strum::IntoStaticStr,
+    strum::EnumString,
+)]
 #[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case")]
 pub enum System {
     /// Low-level tracking only: one push per part, no recovery.
     Coexistence,
@@ -52,13 +66,9 @@ impl System {
         }
     }
 
-    pub fn name(self) -> &'static str {
-        match self {
-            System::Coexistence => "coexistence",
-            System::Cooperation => "cooperation",
-            System::HitIt => "hit-it",
-            System::HitItvt => "hit-itvt",
-        }
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
     }
 }
 
@@ -340,6 +350,14 @@ impl RunningMean {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_system_name_is_its_serde_tag_and_parses_back() {
+        for system in System::ALL {
+            assert_eq!(serde_json::to_value(system).unwrap(), system.as_str());
+            assert_eq!(system.as_str().parse::<System>(), Ok(system));
+        }
+    }
 
     #[test]
     fn running_mean_smooths_a_step() {

@@ -110,8 +110,11 @@ pub const MAX_MEASURED_SPEED_RAD_S: f64 = 1.25 * MAX_JOINT_SPEED_RAD_S;
 pub const MAX_WRIST_DISTANCE_M: f64 = 5.0;
 
 /// How Tandem's commands reach the arm (`[ros] command_interface`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, strum::IntoStaticStr, strum::VariantArray,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum CommandInterface {
     /// Joint position targets (the driver's `forward_position_controller`):
     /// a lost command stream leaves the arm at its last target.
@@ -123,11 +126,9 @@ pub enum CommandInterface {
 }
 
 impl CommandInterface {
+    /// The serde tag.
     pub fn as_str(self) -> &'static str {
-        match self {
-            CommandInterface::Position => "position",
-            CommandInterface::Velocity => "velocity",
-        }
+        self.into()
     }
 }
 
@@ -142,8 +143,9 @@ pub enum JointCommand {
 
 /// What a safety message is about: an input stream whose freshness the
 /// robot's motion depends on, the robot's own state, or Tandem's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Stream {
     JointStates,
     Wrench,
@@ -205,20 +207,8 @@ impl Stream {
     }
 
     /// The serde tag.
-    pub fn name(self) -> &'static str {
-        match self {
-            Stream::JointStates => "joint_states",
-            Stream::Wrench => "wrench",
-            Stream::Wrist => "wrist",
-            Stream::SpeedScaling => "speed_scaling",
-            Stream::RobotProgram => "robot_program",
-            Stream::RobotMode => "robot_mode",
-            Stream::SafetyMode => "safety_mode",
-            Stream::Controller => "controller",
-            Stream::ControlLoop => "control_loop",
-            Stream::RosNode => "ros_node",
-            Stream::Shutdown => "shutdown",
-        }
+    pub fn as_str(self) -> &'static str {
+        self.into()
     }
 
     fn index(self) -> usize {
@@ -292,7 +282,7 @@ pub struct SafetyEvent {
 impl SafetyEvent {
     /// One sentence for people.
     pub fn describe(&self) -> String {
-        let name = self.stream.name();
+        let name = self.stream.as_str();
         match (self.fresh, self.silent_s, &self.detail, self.stream.limit_s()) {
             (true, ..) => format!("{name} is fine again; the robot stays held until the operator resumes"),
             (false, _, Some(detail), _) => format!("{detail}: the robot is held"),
@@ -756,7 +746,7 @@ impl RealCell {
 
     /// What is wrong with one cause now (and how long a stream is silent).
     fn problem(&self, stream: Stream) -> (Option<String>, Option<f64>) {
-        let name = stream.name();
+        let name = stream.as_str();
         if let Some(limit) = stream.limit_s() {
             let i = Stream::FRESHNESS.iter().position(|s| *s == stream).expect("a freshness stream");
             let silent_s = self.last_arrival[i].map(|at| self.t - at);
@@ -1218,7 +1208,7 @@ mod tests {
     #[test]
     fn each_stream_name_is_its_serde_tag() {
         for stream in Stream::ALL {
-            assert_eq!(serde_json::to_value(stream).unwrap(), stream.name());
+            assert_eq!(serde_json::to_value(stream).unwrap(), stream.as_str());
         }
         for interface in [CommandInterface::Position, CommandInterface::Velocity] {
             assert_eq!(serde_json::to_value(interface).unwrap(), interface.as_str());

@@ -372,7 +372,7 @@ pub fn differences(recorded: &[Decision], rerun: &[Decision]) -> Vec<Difference>
 }
 
 fn key(d: &Decision) -> (usize, &'static str, Option<&str>) {
-    (d.trial, kind_name(&d.event.kind), d.event.kind.region())
+    (d.trial, d.event.kind.as_str(), d.event.kind.region())
 }
 
 /// Greedy in-order matching of two time-sorted lists of one kind.
@@ -413,19 +413,6 @@ fn difference(change: Change, d: &Decision, recorded_s: Option<f64>, rerun_s: Op
         _ => unreachable!("a difference has the times its change needs"),
     };
     Difference { change, trial: d.trial, kind: d.event.kind.clone(), recorded_s, rerun_s, summary }
-}
-
-/// The event kind's name, as in the protocol.
-pub fn kind_name(kind: &EventKind) -> &'static str {
-    match kind {
-        EventKind::AlignmentStarted { .. } => "alignment_started",
-        EventKind::AlignmentEnded { .. } => "alignment_ended",
-        EventKind::TaskQueued { .. } => "task_queued",
-        EventKind::CooperationDetected => "cooperation_detected",
-        EventKind::AbnormalDetected => "abnormal_detected",
-        EventKind::Contact { .. } => "contact",
-        EventKind::Release { .. } => "release",
-    }
 }
 
 fn describe(kind: &EventKind) -> String {

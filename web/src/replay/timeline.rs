@@ -8,12 +8,9 @@ use tandem_shared::session::replay::recorded_modes;
 use super::player::{Replay, SPEEDS};
 use crate::live::fixed;
 
-pub(super) fn mode_class(mode: Mode) -> &'static str {
-    match mode {
-        Mode::Coexistence => "lane-coexistence",
-        Mode::Approach => "lane-approach",
-        Mode::Guidance => "lane-guidance",
-    }
+/// A mode's lane style (`lane-coexistence` and so on in the page's CSS).
+pub(super) fn mode_class(mode: Mode) -> String {
+    format!("lane-{}", mode.as_str())
 }
 
 #[component]
