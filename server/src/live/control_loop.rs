@@ -13,12 +13,11 @@ use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
 use tandem_shared::robot::real_cell::{SafetyEvent, Stream};
 
 #[cfg(feature = "fault-injection")]
+use super::Fault;
 use super::outbox::{Outgoing, Outlets};
 use super::realtime::{WAKE_LEAD, WAKE_TAIL, WakeLatency, wait_until};
 use super::{Command, Plant, Published, Request, unix_now_us};
 use crate::rtlog::{self, Level};
-
-use super::Fault;
 
 /// The control thread's state.
 pub(super) struct ControlLoop {
