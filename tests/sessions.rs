@@ -125,13 +125,24 @@ async fn the_sessions_api_lists_serves_ranges_and_refuses_observers() {
     assert_eq!(body, b"\x89MCAP0\r\n", "the first 8 bytes: MCAP's magic");
     assert!(head.to_ascii_lowercase().contains("content-range: bytes 0-7/"), "{head}");
 
-    let (status, _) = server.http("DELETE", &format!("/api/sessions/{id}"), &[], "").await;
+    // Every refusal has the protocol's error shape, and says what to do.
+    let error_of = |body: &str| -> serde_json::Value { serde_json::from_str(body).unwrap() };
+    let (status, body) = server.http("DELETE", &format!("/api/sessions/{id}"), &[], "").await;
     assert_eq!(status, 403, "an observer cannot delete");
+    let refusal = error_of(&body);
+    assert_eq!((refusal["ok"].clone(), refusal["error"]["code"].clone()), (json!(false), json!("forbidden")));
+    let message = refusal["error"]["message"].as_str().unwrap();
+    assert!(message.contains("DELETE /api/sessions/{id} needs the operator token"), "{message}");
     let bearer = format!("Bearer {}", server.token);
     let (status, body) = server.http("DELETE", &format!("/api/sessions/{id}"), &[("Authorization", &bearer)], "").await;
     assert_eq!(status, 409, "not the session being recorded: {body}");
-    let (status, _) = server.http("GET", "/api/sessions/..%2F..%2Fetc%2Fpasswd", &[], "").await;
+    assert_eq!(error_of(&body)["error"]["code"], "unavailable", "{body}");
+    let (status, body) = server.http("GET", "/api/sessions/..%2F..%2Fetc%2Fpasswd", &[], "").await;
     assert_eq!(status, 404);
+    assert_eq!(error_of(&body)["error"]["code"], "not_found", "{body}");
+    let (status, body) = server.http("GET", "/api/ros", &[], "").await;
+    assert_eq!(status, 404, "no ROS 2 bridge in simulation");
+    assert!(error_of(&body)["error"]["message"].as_str().unwrap().contains("--ros"), "{body}");
 
     // An older session, finished, is the operator's to delete.
     let old = server.sessions.join("session-1.mcap");

@@ -484,6 +484,10 @@ pub enum ErrorCode {
     BadToken,
     /// The command does not apply here (e.g. `sim_control` with a real robot).
     Unavailable,
+    /// REST: no such thing (a session, a fault kind).
+    NotFound,
+    /// REST: the server failed (a disk, a blocking task); the message says how.
+    Internal,
 }
 
 /// An error, as sent in a reply and as returned by the parser.

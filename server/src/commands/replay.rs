@@ -41,7 +41,8 @@ pub struct ReplayArgs {
 
 fn parse_flow(text: &str) -> Result<Flow, String> {
     let flows: Vec<&str> = <Flow as strum::VariantArray>::VARIANTS.iter().map(|f| f.as_str()).collect();
-    text.parse().map_err(|_| format!("'{text}' is not a flow: {}", flows.join(", ")))
+    let (last, others) = flows.split_last().expect("flows");
+    text.parse().map_err(|_| format!("'{text}' is not a flow: {} or {last}", others.join(", ")))
 }
 
 #[derive(Serialize)]

@@ -6,6 +6,7 @@
 //! [`tandem_shared::protocol::parse_client_message`] → role check →
 //! `Live::command_async`.
 
+mod api_error;
 mod rest;
 mod sessions;
 mod ws;

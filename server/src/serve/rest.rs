@@ -5,13 +5,15 @@ use std::sync::Arc;
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{HeaderMap, StatusCode};
+use axum::http::StatusCode;
 use axum::response::{Html, IntoResponse, Response};
 use serde_json::json;
+use tandem_shared::Thresholds;
 use tandem_shared::flow::thresholds::ThresholdsPatch;
 use tandem_shared::protocol::{ErrorCode, ProtocolError};
 
-use super::{AppState, token_matches};
+use super::AppState;
+use super::api_error::{ApiError, Operator};
 use crate::live::{Command, unix_now_us};
 
 /// A frame older than this means the control loop has stopped publishing.
@@ -73,34 +75,26 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Response {
 #[cfg(feature = "fault-injection")]
 pub async fn inject_fault(
     State(state): State<Arc<AppState>>,
+    _: Operator,
     axum::extract::Path(kind): axum::extract::Path<String>,
-    headers: HeaderMap,
-) -> Response {
+) -> Result<Json<serde_json::Value>, ApiError> {
     use crate::live::Fault;
-    if let Err(refused) = require_operator(&state, &headers, "POST /api/faults") {
-        return refused;
-    }
     let fault = match kind.as_str() {
         "control_panic" => Fault::ControlPanic,
         "node_failure" => Fault::NodeFailure,
-        other => {
-            let message = format!("no fault {other:?}: control_panic or node_failure");
-            return error(StatusCode::NOT_FOUND, ProtocolError::new(ErrorCode::BadField, message));
-        }
+        other => return Err(ApiError::not_found(format!("no fault {other:?}: control_panic or node_failure"))),
     };
-    match state.live.command_async(Command::InjectFault(fault)).await {
-        Ok(()) => Json(json!({ "ok": true })).into_response(),
-        Err(e) => error(StatusCode::BAD_REQUEST, e),
-    }
+    state.live.command_async(Command::InjectFault(fault)).await.map_err(ApiError::bad_request)?;
+    Ok(Json(json!({ "ok": true })))
 }
 
 /// With `--ros`: the node's message counts, and the time from a
 /// wrench's stamp to the command computed with it. 404 in simulation.
-pub async fn ros(State(state): State<Arc<AppState>>) -> Response {
-    match &state.ros {
-        Some(stats) => Json(stats.to_json()).into_response(),
-        None => (StatusCode::NOT_FOUND, Json(json!({ "error": "not_found", "message": "no ROS 2 bridge: this server runs the simulated workcell (start it with --ros)" }))).into_response(),
-    }
+pub async fn ros(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, ApiError> {
+    let stats = state.ros.as_ref().ok_or_else(|| {
+        ApiError::not_found("no ROS 2 bridge: this server runs the simulated workcell (start it with --ros)")
+    })?;
+    Ok(Json(stats.to_json()))
 }
 
 pub async fn config(State(state): State<Arc<AppState>>) -> Json<serde_json::Value> {
@@ -113,34 +107,37 @@ pub async fn config(State(state): State<Arc<AppState>>) -> Json<serde_json::Valu
     }))
 }
 
-pub async fn get_thresholds(State(state): State<Arc<AppState>>) -> Json<tandem_shared::Thresholds> {
+pub async fn get_thresholds(State(state): State<Arc<AppState>>) -> Json<Thresholds> {
     Json(state.live.thresholds())
 }
 
-pub async fn put_thresholds(State(state): State<Arc<AppState>>, headers: HeaderMap, body: String) -> Response {
-    if let Err(refused) = require_operator(&state, &headers, "PUT /api/thresholds") {
-        return refused;
-    }
-    let patch: ThresholdsPatch = match serde_json::from_str(&body) {
-        Ok(patch) => patch,
-        Err(e) => return error(StatusCode::BAD_REQUEST, ProtocolError::new(ErrorCode::BadField, e.to_string())),
-    };
-    match state.live.command_async(Command::SetThresholds { patch, by: "rest".into() }).await {
-        Ok(()) => Json(state.live.thresholds()).into_response(),
-        Err(e) => error(StatusCode::BAD_REQUEST, e),
-    }
+/// A patch of the thresholds (only the fields given change); the
+/// thresholds in force after it.
+pub async fn put_thresholds(
+    State(state): State<Arc<AppState>>,
+    _: Operator,
+    body: String,
+) -> Result<Json<Thresholds>, ApiError> {
+    let patch: ThresholdsPatch = serde_json::from_str(&body)
+        .map_err(|e| ApiError::bad_request(ProtocolError::new(ErrorCode::BadField, e.to_string())))?;
+    state
+        .live
+        .command_async(Command::SetThresholds { patch, by: "rest".into() })
+        .await
+        .map_err(ApiError::bad_request)?;
+    Ok(Json(state.live.thresholds()))
 }
 
 /// The UI folder has no `index.html`: say how to build it.
 /// The page, once the bundle it loads is there.
-pub async fn index(State(state): State<Arc<AppState>>) -> Response {
+pub async fn index(State(state): State<Arc<AppState>>) -> Result<Response, ApiError> {
     if !state.ui.join(super::UI_BUNDLE).exists() {
-        return no_ui().await;
+        return Ok(no_ui().await);
     }
-    match tokio::fs::read_to_string(state.ui.join("index.html")).await {
-        Ok(page) => Html(page).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("cannot read the UI's index.html: {e}")).into_response(),
-    }
+    let page = tokio::fs::read_to_string(state.ui.join("index.html"))
+        .await
+        .map_err(|e| ApiError::internal(format!("cannot read the UI's index.html: {e}")))?;
+    Ok(Html(page).into_response())
 }
 
 pub async fn no_ui() -> Response {
@@ -149,21 +146,4 @@ pub async fn no_ui() -> Response {
                 Build the Leptos UI into <code>static/pkg/</code> with <code>scripts/build-web.sh</code> \
                 (the README's setup does it), then reload.</p>";
     (StatusCode::SERVICE_UNAVAILABLE, Html(page)).into_response()
-}
-
-/// `Authorization: Bearer <operator token>`, or a 403 that says so.
-pub fn require_operator(state: &AppState, headers: &HeaderMap, what: &str) -> Result<(), Response> {
-    let bearer = headers
-        .get(axum::http::header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
-    if bearer.is_some_and(|token| token_matches(&state.token, token)) {
-        return Ok(());
-    }
-    let message = format!("{what} needs the operator token: Authorization: Bearer <token>");
-    Err(error(StatusCode::FORBIDDEN, ProtocolError::new(ErrorCode::Forbidden, message)))
-}
-
-pub fn error(status: StatusCode, error: ProtocolError) -> Response {
-    (status, Json(json!({ "ok": false, "error": error }))).into_response()
 }

@@ -7,51 +7,51 @@ use std::sync::Arc;
 
 use axum::Json;
 use axum::extract::{Path, Request, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use tandem_shared::protocol::{ErrorCode, ProtocolError};
+use tandem_shared::protocol::ErrorCode;
 use tower::ServiceExt;
 use tower_http::services::ServeFile;
 
 use super::AppState;
-use super::rest::{error, require_operator};
+use super::api_error::{ApiError, Operator};
 use crate::record::{SessionInfo, inspect, session_files};
 
 /// The file of session `id`, which must be a plain name (no path).
-fn session_file(state: &AppState, id: &str) -> Result<PathBuf, Response> {
+fn session_file(state: &AppState, id: &str) -> Result<PathBuf, ApiError> {
     let plain = !id.is_empty() && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
     let path = state.sessions.join(format!("{id}.mcap"));
     if plain && path.is_file() {
         return Ok(path);
     }
-    let message = format!("no session '{id}' in {}", state.sessions.display());
-    Err(error(StatusCode::NOT_FOUND, ProtocolError::new(ErrorCode::BadField, message)))
+    Err(ApiError::not_found(format!("no session '{id}' in {}", state.sessions.display())))
+}
+
+/// Runs blocking file work on the blocking pool; its failure (or the
+/// task's) is a 500 that says what failed.
+async fn blocking<T: Send + 'static>(
+    what: &'static str,
+    work: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
+) -> Result<T, ApiError> {
+    match tokio::task::spawn_blocking(work).await {
+        Ok(result) => result.map_err(|e| ApiError::internal(format!("{what}: {e:#}"))),
+        Err(e) => Err(ApiError::internal(format!("{what}: {e}"))),
+    }
 }
 
 /// Every session, newest first.
-pub async fn list(State(state): State<Arc<AppState>>) -> Response {
+pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<SessionInfo>>, ApiError> {
     let folder = state.sessions.clone();
-    let found = tokio::task::spawn_blocking(move || -> std::io::Result<Vec<SessionInfo>> {
+    let sessions = blocking("cannot list the sessions", move || {
         Ok(session_files(&folder)?.iter().filter_map(|path| inspect(path).ok()).collect())
     })
-    .await;
-    match found {
-        Ok(Ok(sessions)) => Json(sessions).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, format!("cannot list the sessions: {e}")).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-    }
+    .await?;
+    Ok(Json(sessions))
 }
 
-pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
-    let path = match session_file(&state, &id) {
-        Ok(path) => path,
-        Err(response) => return response,
-    };
-    match tokio::task::spawn_blocking(move || inspect(&path)).await {
-        Ok(Ok(info)) => Json(info).into_response(),
-        Ok(Err(e)) => (StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}")).into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
-    }
+pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) -> Result<Json<SessionInfo>, ApiError> {
+    let path = session_file(&state, &id)?;
+    Ok(Json(blocking("cannot read the session", move || inspect(&path)).await?))
 }
 
 /// A single range up to this size is read in one blocking call; anything
@@ -65,21 +65,20 @@ const DIRECT_RANGE_MAX: u64 = 64 << 20;
 /// `ServeFile` streams in 64 KiB reads, each a trip through the blocking
 /// pool, which on a small machine running the control loop took 50-200 ms
 /// per chunk instead of one or two.
-pub async fn file(State(state): State<Arc<AppState>>, Path(id): Path<String>, request: Request) -> Response {
-    let path = match session_file(&state, &id) {
-        Ok(path) => path,
-        Err(response) => return response,
-    };
+pub async fn file(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    request: Request,
+) -> Result<Response, ApiError> {
+    let path = session_file(&state, &id)?;
     let range = request.headers().get(header::RANGE).and_then(|r| r.to_str().ok()).map(str::to_owned);
     if let Some(range) = range {
         let direct = path.clone();
-        match tokio::task::spawn_blocking(move || read_range(&direct, &range)).await {
-            Ok(Some(response)) => return response,
-            Ok(None) => {}
-            Err(e) => return (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+        if let Some(response) = blocking("cannot read the session", move || Ok(read_range(&direct, &range))).await? {
+            return Ok(response);
         }
     }
-    ServeFile::new(path).oneshot(request).await.into_response()
+    Ok(ServeFile::new(path).oneshot(request).await.into_response())
 }
 
 /// A single, small range of the file, or `None` to leave it to `ServeFile`.
@@ -112,20 +111,18 @@ fn read_range(path: &std::path::Path, range: &str) -> Option<Response> {
     Some((StatusCode::PARTIAL_CONTENT, headers, bytes).into_response())
 }
 
-pub async fn delete(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap) -> Response {
-    if let Err(refused) = require_operator(&state, &headers, "DELETE /api/sessions/{id}") {
-        return refused;
-    }
-    let path = match session_file(&state, &id) {
-        Ok(path) => path,
-        Err(response) => return response,
-    };
+pub async fn delete(
+    State(state): State<Arc<AppState>>,
+    _: Operator,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let path = session_file(&state, &id)?;
     if state.recorder.status().file.as_deref() == Some(path.as_path()) {
         let message = format!("session '{id}' is being recorded; it can be deleted once the server has stopped");
-        return error(StatusCode::CONFLICT, ProtocolError::new(ErrorCode::Unavailable, message));
+        return Err(ApiError::new(StatusCode::CONFLICT, ErrorCode::Unavailable, message));
     }
-    match tokio::fs::remove_file(&path).await {
-        Ok(()) => StatusCode::NO_CONTENT.into_response(),
-        Err(e) => (StatusCode::INTERNAL_SERVER_ERROR, format!("cannot delete {}: {e}", path.display())).into_response(),
-    }
+    tokio::fs::remove_file(&path)
+        .await
+        .map_err(|e| ApiError::internal(format!("cannot delete {}: {e}", path.display())))?;
+    Ok(StatusCode::NO_CONTENT)
 }
