@@ -65,7 +65,6 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
         "/tandem/wrist",
         "/tandem/camera/detections",
         "/tandem/joint_states",
-        "/tandem/joint_velocity_command",
         "/tandem/wrench",
         "/tandem/end_effector",
         "/tandem/robot_status",

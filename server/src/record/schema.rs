@@ -52,11 +52,6 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
             ),
         ),
         (
-            "/tandem/joint_velocity_command",
-            "tandem.JointVelocityCommand",
-            object("tandem.JointVelocityCommand", json!({ "t": t, "velocity": six })),
-        ),
-        (
             "/tandem/wrench",
             "tandem.Wrench",
             object(

@@ -164,7 +164,6 @@ impl SessionWriter {
             s,
             &json!({ "t": f.t, "position": f.joints.position, "velocity": f.joints.velocity }),
         )?;
-        self.put("/tandem/joint_velocity_command", s, &json!({ "t": f.t, "velocity": f.joints.velocity }))?;
         for force in &f.forces {
             self.put("/tandem/wrench", force.t + offset, force)?;
         }
