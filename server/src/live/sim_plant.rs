@@ -29,7 +29,7 @@ impl SimPlant {
 
 pub(super) fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
     let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
-    let mut world = World::new(&config.cell, &config.thresholds, &spec).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut world = World::new(&config.cell, &config.thresholds, &spec)?;
     world.log_flow_inputs();
     Ok(world)
 }

@@ -67,12 +67,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::Region;
-use crate::flow::itvt::{Event, Itvt, ItvtConfig};
+use crate::flow::itvt::{ConfigError, Event, Itvt, ItvtConfig};
 use crate::flow::thresholds::{ThresholdError, Thresholds};
 use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
 use crate::robot::fusion::Detection;
 use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
-use crate::robot::workcell::Workcell;
+use crate::robot::workcell::{Workcell, WorkcellError};
 
 /// Joint states older than this hold the robot (s).
 pub const JOINT_STATES_STALE_S: f64 = 0.1;
@@ -414,10 +414,14 @@ pub struct ResumeError {
     pub reason: String,
 }
 
-/// Why a cell could not be built.
+/// Why a real cell could not be built (or its flow restarted).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct CellError(pub String);
+pub enum RealCellError {
+    #[error("the workcell: {0}")]
+    Workcell(#[from] WorkcellError),
+    #[error("the flow: {0}")]
+    Flow(#[from] ConfigError),
+}
 
 /// The real workcell's decision and control core.
 #[derive(Debug, Clone)]
@@ -454,11 +458,10 @@ impl RealCell {
     /// A cell at time 0, held, with no data yet, that commands through
     /// `interface`. Call [`RealCell::check_controller`] when it commands a
     /// controller.
-    pub fn new(cell: &Workcell, config: ItvtConfig, interface: CommandInterface) -> Result<Self, CellError> {
-        cell.validate().map_err(|e| CellError(e.0))?;
+    pub fn new(cell: &Workcell, config: ItvtConfig, interface: CommandInterface) -> Result<Self, RealCellError> {
+        cell.validate()?;
         let cell = cell.in_base_frame();
-        let mut core =
-            CellCore::new(&cell, Some(config), WristGate::NewestDetection).map_err(|e| CellError(e.to_string()))?;
+        let mut core = CellCore::new(&cell, Some(config), WristGate::NewestDetection)?;
         core.log_calls();
         let mut real = RealCell {
             core,
@@ -647,8 +650,8 @@ impl RealCell {
 
     /// A new trial: the flow and the controller start over (the hold and
     /// the sensors' state stay).
-    pub fn restart_flow(&mut self) -> Result<(), CellError> {
-        self.core.restart().map_err(|e| CellError(e.to_string()))
+    pub fn restart_flow(&mut self) -> Result<(), RealCellError> {
+        Ok(self.core.restart()?)
     }
 
     pub fn itvt(&self) -> &Itvt {

@@ -17,10 +17,10 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use crate::flow::itvt::{Event, Mode, Tree};
-use crate::flow::thresholds::Thresholds;
+use crate::flow::itvt::{ConfigError, Event, Mode, Tree};
+use crate::flow::thresholds::{ThresholdError, Thresholds};
 use crate::robot::controller::System;
-use crate::robot::workcell::Workcell;
+use crate::robot::workcell::{Workcell, WorkcellError};
 use crate::sim::world::World;
 
 /// Which trial to run.
@@ -104,7 +104,11 @@ pub struct Trial {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     #[error("the workcell is invalid: {0}")]
-    Workcell(String),
+    Workcell(#[from] WorkcellError),
+    #[error("the workcell is invalid: {0}")]
+    Thresholds(#[from] ThresholdError),
+    #[error("the workcell is invalid: {0}")]
+    Flow(#[from] ConfigError),
     #[error("the robot's home {0} cannot be reached with the tool pointing down")]
     HomeUnreachable(Point3<f64>),
 }

@@ -131,8 +131,8 @@ pub struct World {
 impl World {
     /// A world at time 0, the robot at home, the human about to start.
     pub fn new(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Self, SimError> {
-        cell.validate().map_err(|e| SimError::Workcell(e.0))?;
-        thresholds.validate().map_err(|e| SimError::Workcell(e.to_string()))?;
+        cell.validate()?;
+        thresholds.validate()?;
         let cell = cell.in_base_frame();
         let regions = cell.region.clone();
         let mut human_rng = ChaCha8Rng::seed_from_u64(stream_seed(spec.seed, spec.index, 1));
@@ -148,7 +148,7 @@ impl World {
             flow,
             ..ItvtConfig::new(regions.clone())
         });
-        let core = CellCore::new(&cell, config, WristGate::Fusion).map_err(|e| SimError::Workcell(e.to_string()))?;
+        let core = CellCore::new(&cell, config, WristGate::Fusion)?;
         let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
         let q = core
             .arm()
