@@ -20,10 +20,11 @@
 //! | [`session`] | recorded sessions: their channels, what-if replay |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
 //!
-//! Beside them, three helpers that use nothing of the crate: [`format`](mod@format)
+//! Beside them, four helpers that use nothing of the crate: [`format`](mod@format)
 //! (numbers as `tandem track` prints them), [`ordered_map`] and [`xyz`]
-//! (serde forms).
+//! (serde forms), and [`field_error`] (the one error of a validated field).
 
+pub mod field_error;
 pub mod flow;
 pub mod format;
 pub mod hit;

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
-use crate::flow::thresholds::{Range, ThresholdError, Thresholds, ThresholdsPatch};
+use crate::flow::thresholds::{FieldError, Range, Thresholds, ThresholdsPatch};
 use crate::hit::tree::NodeSpec;
 use crate::robot::fusion::Detection;
 use crate::robot::ur5e::Joints;
@@ -526,8 +526,8 @@ impl ProtocolError {
     }
 }
 
-impl From<ThresholdError> for ProtocolError {
-    fn from(e: ThresholdError) -> Self {
+impl From<FieldError> for ProtocolError {
+    fn from(e: FieldError) -> Self {
         ProtocolError {
             code: ErrorCode::OutOfRange,
             field: Some(e.field.to_owned()),

@@ -48,7 +48,7 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use crate::flow::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_task_tree, build_vt_tree, names};
-use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::flow::thresholds::{FieldError, Thresholds};
 use crate::hit::behavior::BehaviorParams;
 use crate::hit::filter::HitFilter;
 use crate::hit::motion::{MotionError, WristMotion};
@@ -256,9 +256,9 @@ pub enum ConfigError {
     #[error(transparent)]
     Cell(#[from] CellError),
     #[error(transparent)]
-    Thresholds(#[from] ThresholdError),
+    Thresholds(FieldError),
     #[error("behaviour model: {0}")]
-    Behavior(#[from] crate::hit::behavior::ParamError),
+    Behavior(FieldError),
 }
 
 /// A timer for "above a threshold for at least a duration".
@@ -393,8 +393,8 @@ pub struct Itvt {
 
 impl Itvt {
     pub fn new(config: ItvtConfig) -> Result<Self, ConfigError> {
-        config.thresholds.validate()?;
-        config.behavior.validate()?;
+        config.thresholds.validate().map_err(ConfigError::Thresholds)?;
+        config.behavior.validate().map_err(ConfigError::Behavior)?;
         let it_tree = match config.flow {
             Flow::TaskOnly => build_task_tree(&config.regions, config.kappa)?,
             Flow::HitIt | Flow::HitItvt => build_it_tree(&config.regions, config.kappa)?,
@@ -462,7 +462,7 @@ impl Itvt {
     }
 
     /// Replaces the thresholds; they apply from the next input on.
-    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ThresholdError> {
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), FieldError> {
         thresholds.validate()?;
         self.thresholds = thresholds;
         Ok(())

@@ -6,6 +6,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::field_error::FieldError;
+
 /// The thresholds of Sec. V-B. Probabilities are compared strictly ("above",
 /// "below"), durations are in seconds, forces in newtons.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -55,16 +57,6 @@ pub const MAX_DWELL_S: f64 = 60.0;
 /// Largest contact force accepted (N): well above what a UR5e's sensor reads
 /// from a hand.
 pub const MAX_FORCE_N: f64 = 500.0;
-
-/// A threshold outside its range. `expected` is the range in words, with
-/// the bounds that depend on other fields already filled in.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
-#[error("{field} = {value} is out of range: expected {expected}")]
-pub struct ThresholdError {
-    pub field: &'static str,
-    pub value: f64,
-    pub expected: String,
-}
 
 /// The valid range of one field, for UIs that draw sliders.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -116,19 +108,19 @@ impl Thresholds {
     }
 
     /// Checks every field against its range, then the two cross-field bounds.
-    pub fn validate(&self) -> Result<(), ThresholdError> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         for (range, value) in Self::RANGES.iter().zip(self.values()) {
             range.check(value)?;
         }
         if self.align_exit >= self.align_enter {
-            return Err(ThresholdError {
+            return Err(FieldError {
                 field: "align_exit",
                 value: self.align_exit,
                 expected: format!("a probability in [0, align_enter = {})", self.align_enter),
             });
         }
         if self.release_force_n >= self.contact_force_n {
-            return Err(ThresholdError {
+            return Err(FieldError {
                 field: "release_force_n",
                 value: self.release_force_n,
                 expected: format!("a force in [0, contact_force_n = {}) N", self.contact_force_n),
@@ -157,13 +149,13 @@ impl Range {
         value.is_finite() && above_min && value <= self.max
     }
 
-    fn check(&self, value: f64) -> Result<(), ThresholdError> {
+    fn check(&self, value: f64) -> Result<(), FieldError> {
         if self.contains(value) {
             return Ok(());
         }
         let open = if self.min_inclusive { '[' } else { '(' };
         let unit = if self.unit.is_empty() { String::new() } else { format!(" {}", self.unit) };
-        Err(ThresholdError {
+        Err(FieldError {
             field: self.field,
             value,
             expected: format!("a number in {open}{}, {}]{unit}", self.min, self.max),
@@ -199,7 +191,7 @@ pub struct ThresholdsPatch {
 
 impl ThresholdsPatch {
     /// `current` with the given fields replaced, validated as a whole.
-    pub fn apply(&self, current: &Thresholds) -> Result<Thresholds, ThresholdError> {
+    pub fn apply(&self, current: &Thresholds) -> Result<Thresholds, FieldError> {
         let t = Thresholds {
             align_enter: self.align_enter.unwrap_or(current.align_enter),
             align_dwell_s: self.align_dwell_s.unwrap_or(current.align_dwell_s),

@@ -30,6 +30,8 @@
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
+use crate::field_error::FieldError;
+
 /// Parameters of the behaviour model. Every number the model uses is here,
 /// with the paper's value as its default.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -66,19 +68,10 @@ impl Default for BehaviorParams {
     }
 }
 
-/// A parameter outside its valid range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{field} = {value} is out of range: expected {expected}")]
-pub struct ParamError {
-    pub field: &'static str,
-    pub value: String,
-    pub expected: &'static str,
-}
-
 impl BehaviorParams {
     /// Checks every field. The variances must be positive so that the
     /// predicted variance is never 0 (a division by zero in the density).
-    pub fn validate(&self) -> Result<(), ParamError> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         let positive = [
             ("wrist_var_m2", self.wrist_var_m2),
             ("goal_var_m2", self.goal_var_m2),
@@ -86,27 +79,27 @@ impl BehaviorParams {
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(ParamError { field, value: value.to_string(), expected: "a finite number > 0" });
+                return Err(FieldError { field, value, expected: "a finite number > 0".into() });
             }
         }
         let non_negative = [("slow_speed_mps", self.slow_speed_mps), ("at_goal_distance_m", self.at_goal_distance_m)];
         for (field, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(ParamError { field, value: value.to_string(), expected: "a finite number >= 0" });
+                return Err(FieldError { field, value, expected: "a finite number >= 0".into() });
             }
         }
         if !(1..=1000).contains(&self.speed_window) {
-            return Err(ParamError {
+            return Err(FieldError {
                 field: "speed_window",
-                value: self.speed_window.to_string(),
-                expected: "a whole number of intervals in 1..=1000",
+                value: self.speed_window as f64,
+                expected: "a whole number of intervals in 1..=1000".into(),
             });
         }
         if !(1..=1000).contains(&self.horizon_samples) {
-            return Err(ParamError {
+            return Err(FieldError {
                 field: "horizon_samples",
-                value: self.horizon_samples.to_string(),
-                expected: "a whole number of samples in 1..=1000",
+                value: self.horizon_samples as f64,
+                expected: "a whole number of samples in 1..=1000".into(),
             });
         }
         Ok(())

@@ -51,7 +51,7 @@ use nalgebra::{Point3, Vector3};
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::Region;
 use crate::flow::itvt::{ConfigError, Event, Itvt, ItvtConfig, Mode};
-use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::flow::thresholds::{FieldError, Thresholds};
 use crate::hit::tracker::{Observation, TrackError};
 use crate::robot::controller::{ControlInput, Controller};
 use crate::robot::fusion::{Detection, WristEstimate, WristFusion};
@@ -168,7 +168,7 @@ impl CellCore {
     }
 
     /// Replaces the flow's thresholds from the next tracking step, at `t`.
-    pub fn set_thresholds(&mut self, t: f64, thresholds: Thresholds) -> Result<(), ThresholdError> {
+    pub fn set_thresholds(&mut self, t: f64, thresholds: Thresholds) -> Result<(), FieldError> {
         match &mut self.flow {
             Some(flow) => flow.set_thresholds(thresholds)?,
             None => thresholds.validate()?,

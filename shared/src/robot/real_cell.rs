@@ -68,7 +68,7 @@ use serde::{Deserialize, Serialize};
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::Region;
 use crate::flow::itvt::{ConfigError, Event, Itvt, ItvtConfig};
-use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::flow::thresholds::{FieldError, Thresholds};
 use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
 use crate::robot::fusion::Detection;
 use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
@@ -644,7 +644,7 @@ impl RealCell {
     }
 
     /// Replaces the flow's thresholds from the next tracking step.
-    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ThresholdError> {
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), FieldError> {
         self.core.set_thresholds(self.t, thresholds)
     }
 

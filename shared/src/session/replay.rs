@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::flow::calls::{FlowInput, FlowInputs};
 use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
-use crate::flow::thresholds::{ThresholdError, Thresholds, ThresholdsPatch};
+use crate::flow::thresholds::{FieldError, Thresholds, ThresholdsPatch};
 use crate::hit::tracker::{Observation, TrackError};
 use crate::session::topics;
 
@@ -44,7 +44,7 @@ pub enum RerunError {
     #[error("the flow inputs do not start with a trial's configuration")]
     NoStart,
     #[error("the what-if thresholds do not fit the thresholds recorded at t = {t} s: {source}")]
-    Thresholds { t: f64, source: ThresholdError },
+    Thresholds { t: f64, source: FieldError },
     #[error("the recorded configuration is invalid: {0}")]
     Config(#[from] ConfigError),
     #[error("a recorded input at t = {t} s was rejected: {source}")]

@@ -18,7 +18,7 @@ use nalgebra::Point3;
 use serde::Serialize;
 
 use crate::flow::itvt::{ConfigError, Event, Mode, Tree};
-use crate::flow::thresholds::{ThresholdError, Thresholds};
+use crate::flow::thresholds::{FieldError, Thresholds};
 use crate::robot::controller::System;
 use crate::robot::workcell::{Workcell, WorkcellError};
 use crate::sim::world::World;
@@ -106,7 +106,7 @@ pub enum SimError {
     #[error("the workcell is invalid: {0}")]
     Workcell(#[from] WorkcellError),
     #[error("the workcell is invalid: {0}")]
-    Thresholds(#[from] ThresholdError),
+    Thresholds(#[from] FieldError),
     #[error("the workcell is invalid: {0}")]
     Flow(#[from] ConfigError),
     #[error("the robot's home {0} cannot be reached with the tool pointing down")]

@@ -233,7 +233,7 @@ impl World {
     }
 
     /// Replaces the decision flow's thresholds from the next tracking step.
-    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::flow::thresholds::ThresholdError> {
+    pub fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), crate::flow::thresholds::FieldError> {
         self.core.set_thresholds(self.t(), thresholds)
     }
 
