@@ -58,7 +58,7 @@ pub enum ServerMessage {
     Notice(Notice),
     /// On a real robot: an input stream went stale (the robot is held) or
     /// came back.
-    Safety(crate::robot::real_cell::SafetyEvent),
+    Safety(crate::robot::streams::SafetyEvent),
 }
 
 /// How much a notice matters.
@@ -184,7 +184,7 @@ pub struct StateFrame {
     pub estopped: bool,
     /// On a real robot, the input streams that are stale now (and hold it).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub stale: Vec<crate::robot::real_cell::Stream>,
+    pub stale: Vec<crate::robot::streams::Stream>,
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -208,7 +208,7 @@ pub struct PlantFrame {
     pub velocities: Joints,
     pub forces: Vec<ForceSample>,
     pub estopped: bool,
-    pub stale: Vec<crate::robot::real_cell::Stream>,
+    pub stale: Vec<crate::robot::streams::Stream>,
     pub truth: Option<Truth>,
 }
 

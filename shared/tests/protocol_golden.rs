@@ -117,9 +117,9 @@ fn event_thresholds_and_replies() {
     );
     golden(
         "safety.json",
-        &ServerMessage::Safety(tandem_shared::robot::real_cell::SafetyEvent {
+        &ServerMessage::Safety(tandem_shared::robot::streams::SafetyEvent {
             t: 84.312,
-            stream: tandem_shared::robot::real_cell::Stream::JointStates,
+            stream: tandem_shared::robot::streams::Stream::JointStates,
             fresh: false,
             silent_s: Some(0.102),
             detail: None,
@@ -127,9 +127,9 @@ fn event_thresholds_and_replies() {
     );
     golden(
         "safety_protective_stop.json",
-        &ServerMessage::Safety(tandem_shared::robot::real_cell::SafetyEvent {
+        &ServerMessage::Safety(tandem_shared::robot::streams::SafetyEvent {
             t: 91.004,
-            stream: tandem_shared::robot::real_cell::Stream::SafetyMode,
+            stream: tandem_shared::robot::streams::Stream::SafetyMode,
             fresh: false,
             silent_s: None,
             detail: Some("the safety mode is PROTECTIVE_STOP (3)".into()),

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use tandem_shared::protocol::{ErrorCode, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage};
 use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use tandem_shared::robot::real_cell::{SafetyEvent, Stream};
+use tandem_shared::robot::streams::{SafetyEvent, Stream};
 
 #[cfg(feature = "fault-injection")]
 use super::Fault;

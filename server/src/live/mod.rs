@@ -40,7 +40,7 @@ use tandem_shared::flow::itvt::Event;
 use tandem_shared::flow::thresholds::ThresholdsPatch;
 use tandem_shared::protocol::{ErrorCode, ProtocolError, StateFrame, ThresholdsMessage};
 use tandem_shared::robot::controller::System;
-use tandem_shared::robot::real_cell::SafetyEvent;
+use tandem_shared::robot::streams::SafetyEvent;
 use tandem_shared::robot::workcell::Workcell;
 use tokio::sync::{broadcast, oneshot};
 

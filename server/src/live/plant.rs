@@ -8,7 +8,7 @@ use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{ProtocolError, StateFrame};
-use tandem_shared::robot::real_cell::SafetyEvent;
+use tandem_shared::robot::streams::SafetyEvent;
 
 /// What the control loop steps: the simulated workcell ([`SimPlant`](super::SimPlant)), or
 /// a real one over ROS 2 (`ros::plant`). Every method runs on the control

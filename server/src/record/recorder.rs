@@ -14,7 +14,7 @@ use serde_json::Value;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
-use tandem_shared::robot::real_cell::SafetyEvent;
+use tandem_shared::robot::streams::SafetyEvent;
 
 use super::SessionWriter;
 

@@ -94,7 +94,7 @@ pub fn channels() -> Vec<(&'static str, &'static str, Value)> {
             "t": t,
             "stream": {
                 "type": "string",
-                "enum": tandem_shared::robot::real_cell::Stream::ALL.map(|s| s.as_str()),
+                "enum": tandem_shared::robot::streams::Stream::ALL.map(|s| s.as_str()),
                 "description": "what holds the robot: an input stream, the robot's state, or Tandem's own",
             },
             "fresh": { "type": "boolean", "description": "false: this holds the robot now; true: it has cleared" },

@@ -56,7 +56,8 @@ use ros2_client::{
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
 use tandem_shared::robot::camera::CameraConfig;
-use tandem_shared::robot::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, Input, JointCommand, Stream};
+use tandem_shared::robot::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, JointCommand};
+use tandem_shared::robot::streams::{Input, Stream};
 use tandem_shared::robot::ur5e::Joints;
 use tandem_shared::robot::workcell::Workcell;
 

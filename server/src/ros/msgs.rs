@@ -211,7 +211,7 @@ pub struct Bool {
 }
 
 /// `ur_dashboard_msgs/msg/RobotMode` (`RUNNING` = 7; the constants are in
-/// `tandem_shared::robot::real_cell::robot_mode_name`).
+/// `tandem_shared::robot::streams::robot_mode_name`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct RobotMode {
     pub mode: i8,

@@ -21,7 +21,8 @@ use std::time::Instant;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::{Event, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame};
-use tandem_shared::robot::real_cell::{CommandInterface, Input, RealCell, SafetyEvent, Stream};
+use tandem_shared::robot::real_cell::{CommandInterface, RealCell};
+use tandem_shared::robot::streams::{Input, SafetyEvent, Stream};
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{Flow, Thresholds};
 

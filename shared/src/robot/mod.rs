@@ -13,6 +13,7 @@
 //! | [`fusion`] | the Kalman filter that fuses the cameras' wrist detections |
 //! | [`workcell`] | the workcell file (TOML): regions, robot, cameras, fusion |
 //! | [`core`] | one cell's loop: fusion, the 30 Hz tick, the flow, the task queue, the controller |
+//! | [`streams`] | what the real cell hears: streams, freshness limits, checked inputs, safety events |
 //! | [`real_cell`] | the real workcell: the core behind input freshness and holds |
 
 pub mod camera;
@@ -21,5 +22,6 @@ pub mod core;
 pub mod fusion;
 pub mod real_cell;
 pub mod safety;
+pub mod streams;
 pub mod ur5e;
 pub mod workcell;

@@ -157,6 +157,15 @@ struct Active {
     offset: Vector3<f64>,
 }
 
+/// What one period of a step did.
+struct Acted {
+    intent: Intent,
+    /// The step is over (the next one starts in the next period).
+    finished: bool,
+    /// The hand's force on the tool (N).
+    force: Vector3<f64>,
+}
+
 /// The simulated human.
 #[derive(Debug, Clone)]
 pub struct Human {
@@ -209,6 +218,30 @@ const PLACED_M: f64 = 0.006;
 const WORKING_HEIGHT_M: f64 = 0.12;
 /// Height above a part where the human leaves the tool for a push (m).
 const GUIDE_HEIGHT_M: f64 = 0.10;
+/// How much of the way to its place beside the moving tool the waiting
+/// hand covers each 2 ms period (a first-order lag of about 0.1 s).
+const FOLLOW_GAIN: f64 = 0.02;
+/// A tool coming toward the hand faster than this is coming to be taken (m/s).
+const TOOL_COMING_MPS: f64 = 0.03;
+/// A tool still for this long beside the hand is there to be taken (s).
+const TOOL_WAITING_S: f64 = 0.5;
+/// A tool slower than this is still (m/s).
+const TOOL_STILL_MPS: f64 = 0.02;
+/// A hand this far from the tool it guides has lost it (m).
+const LAGGING_M: f64 = 0.15;
+/// A guide that lags for longer than this after it started lets go (s).
+const LET_GO_AFTER_S: f64 = 1.0;
+/// How much of the tool's error the hand corrects each period, and the
+/// largest correction it makes (m): a person nudges, never yanks.
+const NUDGE_GAIN: f64 = 0.002;
+const NUDGE_MAX_M: f64 = 0.05;
+/// A tool faster than this is the robot doing something (m/s), which earns
+/// it this much more time before the human presses by hand (s).
+const ROBOT_BUSY_MPS: f64 = 0.01;
+const ROBOT_BUSY_GRACE_S: f64 = 0.5;
+/// A press by hand goes this far below the part's top (m), in this long (s).
+const PRESS_DEPTH_M: f64 = 0.03;
+const PRESS_DURATION_S: f64 = 1.5;
 
 impl Human {
     /// `regions` in the base frame; parts sit at the task regions.
@@ -558,150 +591,181 @@ impl Human {
             self.hand = path.at(t) + active.offset;
         }
         let arrived = active.path.is_none_or(|p| p.done(t));
-        let mut finished = false;
-        let mut force = Vector3::zeros();
-        let intent = match active.step.clone() {
-            Step::MoveTo { intent, .. } => {
-                finished = arrived;
-                intent
-            }
-            Step::PassTool { intent } => {
-                finished = t >= active.deadline;
-                intent
-            }
+        let done = |intent| Acted { intent, finished: true, force: Vector3::zeros() };
+        let going = |intent| Acted { intent, finished: false, force: Vector3::zeros() };
+        let acted = match active.step.clone() {
+            Step::MoveTo { intent, .. } => Acted { finished: arrived, ..going(intent) },
+            Step::PassTool { intent } => Acted { finished: t >= active.deadline, ..going(intent) },
             Step::Dwell { intent, then, .. } => {
-                if t >= active.deadline {
-                    finished = true;
-                    if let DwellDone::Aligned(r) = then
-                        && matches!(parts[r], PartState::Unaligned | PartState::Failed | PartState::Aligned)
-                    {
-                        parts[r] = PartState::Aligned;
-                        self.seen[r] = PartState::Aligned;
-                        let give_up = t + 2.0 * self.params.patience_s;
-                        self.expect_push[r] = Some((t + self.expect_push_s(), give_up));
+                if t < active.deadline {
+                    going(intent)
+                } else {
+                    if let DwellDone::Aligned(r) = then {
+                        self.aligned(t, r, parts);
                     }
+                    done(intent)
                 }
-                intent
             }
-            Step::AskHelp { part, .. } => {
-                let asked_at = *self.help_since[part].get_or_insert(active.since);
-                // Help is for an aligned part; a failed one is re-aligned first.
-                if parts[part] != PartState::Aligned {
-                    self.help_since[part] = None;
-                    finished = true;
-                } else if t >= active.deadline {
-                    // A change of mind: fix the alignment first, then ask again.
-                    for step in self.fix_steps(part, false).into_iter().rev() {
-                        self.then_do(step);
-                    }
-                    finished = true;
-                } else if t - asked_at > self.params.patience_s {
-                    parts[part] = PartState::Abandoned;
-                    self.help_since[part] = None;
-                    finished = true;
-                } else if arrived {
-                    // Stay beside the tool as it moves.
-                    self.hand += (self.beside_tool(robot) - self.hand) * 0.02;
-                    active.path = None;
-                    let to_hand = self.hand - robot.tool;
-                    // Ready to be taken: coming to the hand (not descending onto
-                    // a part), or standing still for a moment (not just pausing
-                    // at the bottom of a push).
-                    let coming =
-                        robot.tool_velocity.dot(&to_hand) > 0.03 * to_hand.norm() && robot.tool.z > WORKING_HEIGHT_M;
-                    let waiting = self.tool_still_since.is_some_and(|since| t - since > 0.5);
-                    if to_hand.norm() < REACH_M && (coming || waiting) {
-                        self.then_do(Step::Guide { part });
-                        finished = true;
-                    }
-                }
-                Intent::Help
-            }
-            Step::Guide { part } => {
-                let target = active.path.expect("a guide has a path").to;
-                if arrived {
-                    // Watch the tool, not the hand: nudge it the last bit (slowly,
-                    // and never far from the path's end, or hand and robot chase
-                    // each other).
-                    let offset = active.offset + (target - robot.tool) * 0.002;
-                    active.offset = offset * (0.05 / offset.norm().max(0.05));
-                    self.hand = target + active.offset;
-                }
-                force = self.grip_force(t, &active, robot);
-                let lagging = (self.hand - robot.tool).norm() > 0.15;
-                let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < 0.02;
-                if lagging && t - active.since > 1.0 {
-                    // The robot does not follow: let go and wait for it again.
-                    self.then_do(Step::AskHelp { part, may_change_mind: false });
-                    force = Vector3::zeros();
-                    finished = true;
-                } else if arrived && placed {
-                    self.then_do(Step::WaitPush { part });
-                    force = Vector3::zeros();
-                    finished = true;
-                }
-                Intent::Help
-            }
-            Step::WaitPush { part } => {
-                // The robot responded: a later request starts a new patience.
-                self.help_since[part] = None;
-                if parts[part].settled() || parts[part] == PartState::Failed {
-                    finished = true;
-                } else if robot.tool_velocity.norm() > 0.01 && self.robot_pushes != Some(false) {
-                    // The robot is doing something: give it time.
-                    active.deadline = active.deadline.max(t + 0.5);
-                } else if t >= active.deadline {
-                    self.robot_pushes = Some(false);
-                    self.then_do(Step::PressDown { part });
-                    finished = true;
-                }
-                Intent::Region(part)
-            }
-            Step::PressDown { part } => {
-                let centre = self.regions[part].center;
-                let pressing = active.deadline.is_finite();
-                if arrived && !pressing {
-                    let target = centre + Vector3::new(0.0, 0.0, GUIDE_HEIGHT_M);
-                    let offset = active.offset + (target - robot.tool) * 0.002;
-                    active.offset = offset * (0.05 / offset.norm().max(0.05));
-                    self.hand = target + active.offset;
-                    if (robot.tool.xy() - centre.xy()).norm() < PLACED_M && robot.tool_velocity.norm() < 0.02 {
-                        let below = Point3::new(self.hand.x, self.hand.y, centre.z - 0.03);
-                        active.path = Some(Path { from: self.hand, to: below, t0: t, duration: 1.5 });
-                        active.offset = Vector3::zeros();
-                        active.deadline = t;
-                    }
-                }
-                force = self.grip_force(t, &active, robot);
-                if parts[part] != PartState::Aligned || t - active.since > self.params.patience_s {
-                    if parts[part] == PartState::Aligned {
-                        parts[part] = PartState::Abandoned;
-                    }
-                    force = Vector3::zeros();
-                    finished = true;
-                }
-                Intent::Help
-            }
-            Step::PushAway { intent } => {
-                force = self.grip_force(t, &active, robot);
-                if arrived {
-                    force = Vector3::zeros();
-                    finished = true;
-                }
-                intent
-            }
-            Step::Rest => {
-                finished = arrived && t >= active.deadline;
-                Intent::Region(self.prep)
-            }
+            Step::AskHelp { part, .. } => self.ask_help(t, part, arrived, &mut active, robot, parts),
+            Step::Guide { part } => self.guide(t, part, arrived, &mut active, robot),
+            Step::WaitPush { part } => self.wait_push(t, part, &mut active, robot, parts),
+            Step::PressDown { part } => self.press_down(t, part, arrived, &mut active, robot, parts),
+            Step::PushAway { intent } if arrived => done(intent),
+            Step::PushAway { intent } => Acted { force: self.grip_force(t, &active, robot), ..going(intent) },
+            Step::Rest => Acted { finished: arrived && t >= active.deadline, ..going(Intent::Region(self.prep)) },
         };
-        if !finished {
+        if !acted.finished {
             self.active = Some(active);
         } else if let Some(interrupted) = self.interrupted.take() {
             // Start the interrupted step again from where the hand is now.
             self.begin(t, interrupted.step, robot);
         }
-        (intent, force)
+        (acted.intent, acted.force)
+    }
+
+    /// A dwell over part `r` ends: the part is aligned (unless someone
+    /// else settled it meanwhile), and the human expects the robot's push.
+    fn aligned(&mut self, t: f64, r: usize, parts: &mut [PartState]) {
+        if matches!(parts[r], PartState::Unaligned | PartState::Failed | PartState::Aligned) {
+            parts[r] = PartState::Aligned;
+            self.seen[r] = PartState::Aligned;
+            let give_up = t + 2.0 * self.params.patience_s;
+            self.expect_push[r] = Some((t + self.expect_push_s(), give_up));
+        }
+    }
+
+    /// Asking for help with `part`: beside the tool until it comes to the
+    /// hand (then guide it), a change of mind, or patience runs out.
+    fn ask_help(
+        &mut self,
+        t: f64,
+        part: usize,
+        arrived: bool,
+        active: &mut Active,
+        robot: &RobotView,
+        parts: &mut [PartState],
+    ) -> Acted {
+        let asked_at = *self.help_since[part].get_or_insert(active.since);
+        let finished = Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+        // Help is for an aligned part; a failed one is re-aligned first.
+        if parts[part] != PartState::Aligned {
+            self.help_since[part] = None;
+            return finished;
+        }
+        if t >= active.deadline {
+            // A change of mind: fix the alignment first, then ask again.
+            for step in self.fix_steps(part, false).into_iter().rev() {
+                self.then_do(step);
+            }
+            return finished;
+        }
+        if t - asked_at > self.params.patience_s {
+            parts[part] = PartState::Abandoned;
+            self.help_since[part] = None;
+            return finished;
+        }
+        if arrived {
+            // Stay beside the tool as it moves.
+            self.hand += (self.beside_tool(robot) - self.hand) * FOLLOW_GAIN;
+            active.path = None;
+            let to_hand = self.hand - robot.tool;
+            // Ready to be taken: coming to the hand (not descending onto a
+            // part), or standing still for a moment (not just pausing at the
+            // bottom of a push).
+            let coming =
+                robot.tool_velocity.dot(&to_hand) > TOOL_COMING_MPS * to_hand.norm() && robot.tool.z > WORKING_HEIGHT_M;
+            let waiting = self.tool_still_since.is_some_and(|since| t - since > TOOL_WAITING_S);
+            if to_hand.norm() < REACH_M && (coming || waiting) {
+                self.then_do(Step::Guide { part });
+                return finished;
+            }
+        }
+        Acted { finished: false, ..finished }
+    }
+
+    /// Guiding the tool to above `part`: let go when the robot does not
+    /// follow, wait for its push once the tool is placed.
+    fn guide(&mut self, t: f64, part: usize, arrived: bool, active: &mut Active, robot: &RobotView) -> Acted {
+        let target = active.path.expect("a guide has a path").to;
+        if arrived {
+            // Watch the tool, not the hand: nudge it the last bit.
+            self.nudge(active, target, robot);
+        }
+        let force = self.grip_force(t, active, robot);
+        let lagging = (self.hand - robot.tool).norm() > LAGGING_M;
+        let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < TOOL_STILL_MPS;
+        let finished = Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+        if lagging && t - active.since > LET_GO_AFTER_S {
+            // The robot does not follow: let go and wait for it again.
+            self.then_do(Step::AskHelp { part, may_change_mind: false });
+            return finished;
+        }
+        if arrived && placed {
+            self.then_do(Step::WaitPush { part });
+            return finished;
+        }
+        Acted { intent: Intent::Help, finished: false, force }
+    }
+
+    /// Moves the hand's correction toward putting the tool at `target`,
+    /// slowly, and never far from the path's end (or hand and robot chase
+    /// each other).
+    fn nudge(&mut self, active: &mut Active, target: Point3<f64>, robot: &RobotView) {
+        let offset = active.offset + (target - robot.tool) * NUDGE_GAIN;
+        active.offset = offset * (NUDGE_MAX_M / offset.norm().max(NUDGE_MAX_M));
+        self.hand = target + active.offset;
+    }
+
+    /// Waiting for the robot's push on `part`; pressing it down by hand
+    /// when the robot does nothing.
+    fn wait_push(&mut self, t: f64, part: usize, active: &mut Active, robot: &RobotView, parts: &[PartState]) -> Acted {
+        // The robot responded: a later request starts a new patience.
+        self.help_since[part] = None;
+        let mut finished = false;
+        if parts[part].settled() || parts[part] == PartState::Failed {
+            finished = true;
+        } else if robot.tool_velocity.norm() > ROBOT_BUSY_MPS && self.robot_pushes != Some(false) {
+            // The robot is doing something: give it time.
+            active.deadline = active.deadline.max(t + ROBOT_BUSY_GRACE_S);
+        } else if t >= active.deadline {
+            self.robot_pushes = Some(false);
+            self.then_do(Step::PressDown { part });
+            finished = true;
+        }
+        Acted { intent: Intent::Region(part), finished, force: Vector3::zeros() }
+    }
+
+    /// Pressing `part` down with the tool in hand: bring it above the part,
+    /// then press, until the part settles or patience runs out.
+    fn press_down(
+        &mut self,
+        t: f64,
+        part: usize,
+        arrived: bool,
+        active: &mut Active,
+        robot: &RobotView,
+        parts: &mut [PartState],
+    ) -> Acted {
+        let centre = self.regions[part].center;
+        let pressing = active.deadline.is_finite();
+        if arrived && !pressing {
+            let target = centre + Vector3::new(0.0, 0.0, GUIDE_HEIGHT_M);
+            self.nudge(active, target, robot);
+            if (robot.tool.xy() - centre.xy()).norm() < PLACED_M && robot.tool_velocity.norm() < TOOL_STILL_MPS {
+                let below = Point3::new(self.hand.x, self.hand.y, centre.z - PRESS_DEPTH_M);
+                active.path = Some(Path { from: self.hand, to: below, t0: t, duration: PRESS_DURATION_S });
+                active.offset = Vector3::zeros();
+                active.deadline = t;
+            }
+        }
+        let force = self.grip_force(t, active, robot);
+        if parts[part] != PartState::Aligned || t - active.since > self.params.patience_s {
+            if parts[part] == PartState::Aligned {
+                parts[part] = PartState::Abandoned;
+            }
+            return Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+        }
+        Acted { intent: Intent::Help, finished: false, force }
     }
 
     /// The hand's pull on a gripped tool: the arm's impedance (a spring and a

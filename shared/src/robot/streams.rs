@@ -1,0 +1,302 @@
+//! What the real cell hears and what holds it: the streams it depends on
+//! and their freshness limits, the UR driver's robot and safety modes, the
+//! inputs with their checks ([`Input::check`]: a value the robot cannot
+//! have is dropped), and the [`SafetyEvent`] each change of a cause raises.
+//! [`RealCell`](crate::robot::real_cell::RealCell) acts on them.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::robot::fusion::Detection;
+use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
+
+/// Joint states older than this hold the robot (s).
+pub const JOINT_STATES_STALE_S: f64 = 0.1;
+/// A wrench older than this holds the robot (s).
+pub const WRENCH_STALE_S: f64 = 0.1;
+/// A wrist track older than this holds the robot (s): the core's limit for
+/// tracking it at all.
+use crate::robot::core::WRIST_STALE_S;
+/// Speed scaling older than this holds the robot (s): the driver's
+/// broadcaster publishes it at 100 Hz.
+pub const SPEED_SCALING_STALE_S: f64 = 0.5;
+
+/// A controller check older than this holds the robot (s): the node checks
+/// four times a second, so a resume never rests on an older check.
+pub const CONTROLLER_CHECK_STALE_S: f64 = 1.0;
+
+/// The force-torque sensor's range, each axis (N): the UR5e datasheet's
+/// 50 N. A reading beyond it is saturated or broken, so it is dropped.
+pub const FORCE_RANGE_N: f64 = 50.0;
+
+/// A measured joint speed beyond this is impossible (rad/s): a quarter over
+/// the UR5e's 180 °/s, for the measurement's noise.
+pub const MAX_MEASURED_SPEED_RAD_S: f64 = 1.25 * MAX_JOINT_SPEED_RAD_S;
+
+/// A wrist further than this from the robot's base is no wrist (m).
+pub const MAX_WRIST_DISTANCE_M: f64 = 5.0;
+
+/// What a safety message is about: an input stream whose freshness the
+/// robot's motion depends on, the robot's own state, or Tandem's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+pub enum Stream {
+    JointStates,
+    Wrench,
+    Wrist,
+    SpeedScaling,
+    /// The driver's `robot_program_running` (the External Control program).
+    RobotProgram,
+    /// The driver's robot mode (RUNNING to move).
+    RobotMode,
+    /// The driver's safety mode (NORMAL or REDUCED to move).
+    SafetyMode,
+    /// The command controller's check (`list_controllers`, its subscriber).
+    Controller,
+    /// Tandem's control loop (a panic in a control step).
+    ControlLoop,
+    /// Tandem's ROS 2 node (its thread failed).
+    RosNode,
+    /// Tandem is stopping (SIGTERM, Ctrl-C).
+    Shutdown,
+}
+
+impl Stream {
+    /// The streams that go stale when silent, in the order resume checks them.
+    pub const FRESHNESS: [Stream; 4] = [Stream::JointStates, Stream::Wrench, Stream::Wrist, Stream::SpeedScaling];
+    /// Every cause a [`RealCell`] holds for, in the order resume checks them.
+    pub const CELL: [Stream; 10] = [
+        Stream::ControlLoop,
+        Stream::RosNode,
+        Stream::JointStates,
+        Stream::Wrench,
+        Stream::Wrist,
+        Stream::SpeedScaling,
+        Stream::RobotProgram,
+        Stream::RobotMode,
+        Stream::SafetyMode,
+        Stream::Controller,
+    ];
+    /// Every variant: the cell's causes, and the stop signal.
+    pub const ALL: [Stream; 11] = {
+        let mut all = [Stream::Shutdown; 11];
+        let mut i = 0;
+        while i < Stream::CELL.len() {
+            all[i] = Stream::CELL[i];
+            i += 1;
+        }
+        all
+    };
+
+    /// How long the stream may stay silent (s); `None` for the driver's
+    /// state (published on change) and Tandem's own causes.
+    pub fn limit_s(self) -> Option<f64> {
+        match self {
+            Stream::JointStates => Some(JOINT_STATES_STALE_S),
+            Stream::Wrench => Some(WRENCH_STALE_S),
+            Stream::Wrist => Some(WRIST_STALE_S),
+            Stream::SpeedScaling => Some(SPEED_SCALING_STALE_S),
+            _ => None,
+        }
+    }
+
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+
+    pub(crate) fn index(self) -> usize {
+        Stream::CELL.iter().position(|s| *s == self).expect("a stream the cell holds for")
+    }
+}
+
+/// The UR robot modes (`ur_dashboard_msgs/msg/RobotMode`) by name.
+pub fn robot_mode_name(mode: i8) -> &'static str {
+    match mode {
+        -1 => "NO_CONTROLLER",
+        0 => "DISCONNECTED",
+        1 => "CONFIRM_SAFETY",
+        2 => "BOOTING",
+        3 => "POWER_OFF",
+        4 => "POWER_ON",
+        5 => "IDLE",
+        6 => "BACKDRIVE",
+        7 => "RUNNING",
+        8 => "UPDATING_FIRMWARE",
+        _ => "unknown",
+    }
+}
+
+/// `ur_dashboard_msgs/msg/RobotMode.RUNNING`.
+pub const ROBOT_MODE_RUNNING: i8 = 7;
+
+/// The UR safety modes (`ur_dashboard_msgs/msg/SafetyMode`) by name.
+pub fn safety_mode_name(mode: u8) -> &'static str {
+    match mode {
+        1 => "NORMAL",
+        2 => "REDUCED",
+        3 => "PROTECTIVE_STOP",
+        4 => "RECOVERY",
+        5 => "SAFEGUARD_STOP",
+        6 => "SYSTEM_EMERGENCY_STOP",
+        7 => "ROBOT_EMERGENCY_STOP",
+        8 => "VIOLATION",
+        9 => "FAULT",
+        10 => "VALIDATE_JOINT_ID",
+        11 => "UNDEFINED_SAFETY_MODE",
+        12 => "AUTOMATIC_MODE_SAFEGUARD_STOP",
+        13 => "SYSTEM_THREE_POSITION_ENABLING_STOP",
+        _ => "unknown",
+    }
+}
+
+/// `ur_dashboard_msgs/msg/SafetyMode.NORMAL` and `REDUCED`: the modes the
+/// robot may move in.
+pub const SAFETY_MODES_THAT_MOVE: [u8; 2] = [1, 2];
+
+/// A change in what holds the robot: an input stream went stale or came
+/// back, the robot's state stopped or allowed motion, Tandem faulted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SafetyEvent {
+    /// Session time (s).
+    pub t: f64,
+    pub stream: Stream,
+    /// `false`: this holds the robot now. `true`: it has cleared (the hold
+    /// stays until the operator resumes).
+    pub fresh: bool,
+    /// Time since the stream's last message, when it went stale (s); `None`
+    /// if it never sent one, or for a cause that is not a stream's silence.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub silent_s: Option<f64>,
+    /// What is wrong, for a cause that is not a stream's silence.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+impl SafetyEvent {
+    /// One sentence for people.
+    pub fn describe(&self) -> String {
+        let name = self.stream.as_str();
+        match (self.fresh, self.silent_s, &self.detail, self.stream.limit_s()) {
+            (true, ..) => format!("{name} is fine again; the robot stays held until the operator resumes"),
+            (false, _, Some(detail), _) => format!("{detail}: the robot is held"),
+            (false, Some(s), None, Some(limit)) => {
+                format!("no {name} for {:.0} ms (limit {:.0} ms): the robot is held", s * 1e3, limit * 1e3)
+            }
+            (false, ..) => format!("no {name} yet: the robot is held"),
+        }
+    }
+}
+
+/// One message from the robot or the cameras, with its arrival time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// Joint positions and velocities in Tandem's joint order (rad, rad/s).
+    Joints { arrival: f64, q: Joints, qd: Joints },
+    /// The force at the tool (N), in the base frame or the flange's.
+    Wrench { arrival: f64, force: Vector3<f64>, in_base_frame: bool },
+    /// The driver's speed scaling, a fraction.
+    SpeedScaling { arrival: f64, fraction: f64 },
+    /// A camera's wrist detection, in the base frame.
+    Wrist { arrival: f64, detection: Detection },
+    /// The driver's `robot_program_running`.
+    ProgramRunning { arrival: f64, running: bool },
+    /// The driver's robot mode (`ur_dashboard_msgs/msg/RobotMode`).
+    RobotMode { arrival: f64, mode: i8 },
+    /// The driver's safety mode (`ur_dashboard_msgs/msg/SafetyMode`).
+    SafetyMode { arrival: f64, mode: u8 },
+    /// A check of the command controller: `None` when it is active and
+    /// hears Tandem, else what is wrong.
+    Controller { arrival: f64, problem: Option<String> },
+}
+
+/// Why an input was dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{what}: {value} is {problem}")]
+pub struct InputError {
+    pub what: &'static str,
+    pub value: String,
+    pub problem: &'static str,
+}
+
+impl Input {
+    pub(crate) fn arrival(&self) -> f64 {
+        match *self {
+            Input::Joints { arrival, .. }
+            | Input::Wrench { arrival, .. }
+            | Input::SpeedScaling { arrival, .. }
+            | Input::Wrist { arrival, .. }
+            | Input::ProgramRunning { arrival, .. }
+            | Input::RobotMode { arrival, .. }
+            | Input::SafetyMode { arrival, .. }
+            | Input::Controller { arrival, .. } => arrival,
+        }
+    }
+
+    /// The stream the input belongs to.
+    pub fn stream(&self) -> Stream {
+        match self {
+            Input::Joints { .. } => Stream::JointStates,
+            Input::Wrench { .. } => Stream::Wrench,
+            Input::SpeedScaling { .. } => Stream::SpeedScaling,
+            Input::Wrist { .. } => Stream::Wrist,
+            Input::ProgramRunning { .. } => Stream::RobotProgram,
+            Input::RobotMode { .. } => Stream::RobotMode,
+            Input::SafetyMode { .. } => Stream::SafetyMode,
+            Input::Controller { .. } => Stream::Controller,
+        }
+    }
+
+    /// Whether the input can be true: finite, joints inside their limits at
+    /// speeds the arm can reach, forces inside the sensor's range, a wrist
+    /// within reach of the cell, speed scaling a fraction.
+    pub fn check(&self) -> Result<(), InputError> {
+        let bad = |what, value: String, problem| Err(InputError { what, value, problem });
+        match self {
+            Input::Joints { q, qd, .. } => {
+                if !q.iter().chain(qd.iter()).all(|v| v.is_finite()) {
+                    return bad("joint state", format!("{:?}", (q.as_slice(), qd.as_slice())), "not finite");
+                }
+                for (i, (lo, hi)) in JOINT_LIMITS_RAD.iter().enumerate() {
+                    if !(lo - 1e-6..=hi + 1e-6).contains(&q[i]) {
+                        return bad("joint state", format!("joint {i} at {} rad", q[i]), "outside its limits");
+                    }
+                }
+                if qd.amax() > MAX_MEASURED_SPEED_RAD_S {
+                    return bad("joint state", format!("{} rad/s", qd.amax()), "faster than the arm can turn");
+                }
+                Ok(())
+            }
+            Input::Wrench { force, .. } => {
+                if !force.iter().all(|v| v.is_finite()) {
+                    return bad("wrench", format!("{:?}", force.as_slice()), "not finite");
+                }
+                if force.amax() > FORCE_RANGE_N {
+                    return bad("wrench", format!("{} N", force.amax()), "beyond the sensor's 50 N range");
+                }
+                Ok(())
+            }
+            Input::SpeedScaling { fraction, .. } => {
+                if !(fraction.is_finite() && (0.0..=1.0 + 1e-9).contains(fraction)) {
+                    return bad("speed scaling", format!("{fraction}"), "not a fraction (0-1)");
+                }
+                Ok(())
+            }
+            Input::Wrist { detection, .. } => {
+                let p = detection.position;
+                if !(p.coords.iter().all(|v| v.is_finite()) && detection.stamp.is_finite()) {
+                    return bad("wrist point", format!("{p:?}"), "not finite");
+                }
+                if p.coords.norm() > MAX_WRIST_DISTANCE_M {
+                    return bad("wrist point", format!("{} m from the base", p.coords.norm()), "out of the cell");
+                }
+                Ok(())
+            }
+            Input::ProgramRunning { .. }
+            | Input::RobotMode { .. }
+            | Input::SafetyMode { .. }
+            | Input::Controller { .. } => Ok(()),
+        }
+    }
+}
