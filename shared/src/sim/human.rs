@@ -166,6 +166,18 @@ struct Acted {
     force: Vector3<f64>,
 }
 
+impl Acted {
+    /// The step is over, the hand lets go.
+    fn done(intent: Intent) -> Self {
+        Acted { intent, finished: true, force: Vector3::zeros() }
+    }
+
+    /// The step goes on, the hand exerts no force.
+    fn going(intent: Intent) -> Self {
+        Acted { intent, finished: false, force: Vector3::zeros() }
+    }
+}
+
 /// The simulated human.
 #[derive(Debug, Clone)]
 pub struct Human {
@@ -591,8 +603,7 @@ impl Human {
             self.hand = path.at(t) + active.offset;
         }
         let arrived = active.path.is_none_or(|p| p.done(t));
-        let done = |intent| Acted { intent, finished: true, force: Vector3::zeros() };
-        let going = |intent| Acted { intent, finished: false, force: Vector3::zeros() };
+        let (done, going) = (Acted::done, Acted::going);
         let acted = match active.step.clone() {
             Step::MoveTo { intent, .. } => Acted { finished: arrived, ..going(intent) },
             Step::PassTool { intent } => Acted { finished: t >= active.deadline, ..going(intent) },
@@ -646,7 +657,7 @@ impl Human {
         parts: &mut [PartState],
     ) -> Acted {
         let asked_at = *self.help_since[part].get_or_insert(active.since);
-        let finished = Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+        let finished = Acted::done(Intent::Help);
         // Help is for an aligned part; a failed one is re-aligned first.
         if parts[part] != PartState::Aligned {
             self.help_since[part] = None;
@@ -694,7 +705,7 @@ impl Human {
         let force = self.grip_force(t, active, robot);
         let lagging = (self.hand - robot.tool).norm() > LAGGING_M;
         let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < TOOL_STILL_MPS;
-        let finished = Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+        let finished = Acted::done(Intent::Help);
         if lagging && t - active.since > LET_GO_AFTER_S {
             // The robot does not follow: let go and wait for it again.
             self.then_do(Step::AskHelp { part, may_change_mind: false });
@@ -763,7 +774,7 @@ impl Human {
             if parts[part] == PartState::Aligned {
                 parts[part] = PartState::Abandoned;
             }
-            return Acted { intent: Intent::Help, finished: true, force: Vector3::zeros() };
+            return Acted::done(Intent::Help);
         }
         Acted { intent: Intent::Help, finished: false, force }
     }
