@@ -1,9 +1,7 @@
 //! `tandem eval` end to end: the paper's experiment on the simulated
 //! workcell, through the real binary.
 
-mod support;
-
-use support::{Scratch, assert_fails_clearly, example, tandem};
+use crate::support::{Scratch, assert_fails_clearly, example, tandem};
 use tandem_shared::robot::workcell::Workcell;
 
 #[test]

@@ -1,10 +1,8 @@
 //! `tandem itvt` end to end: the real binary on the example trial, whose
 //! script (`examples/make_trial.py`) exercises every event of the flow.
 
-mod support;
-
+use crate::support::{Scratch, assert_fails_clearly, example, tandem};
 use serde_json::Value;
-use support::{Scratch, assert_fails_clearly, example, tandem};
 
 fn lines(stdout: &str) -> Vec<Value> {
     stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
@@ -18,7 +16,7 @@ fn label(v: &Value) -> String {
     }
 }
 
-fn run_example(extra: &[&dyn AsRef<std::ffi::OsStr>]) -> support::Output {
+fn run_example(extra: &[&dyn AsRef<std::ffi::OsStr>]) -> crate::support::Output {
     let (cell, trial) = (example("cell.toml"), example("trial.csv"));
     let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"itvt", &"--cell", &cell, &"--input", &trial];
     args.extend_from_slice(extra);

@@ -1,9 +1,7 @@
 //! `tandem track` end to end: the real binary on real files.
 
-mod support;
-
+use crate::support::{Scratch, assert_fails_clearly, example, tandem};
 use nalgebra::Point3;
-use support::{Scratch, assert_fails_clearly, example, tandem};
 use tandem_shared::{IntentionTree, Observation, Tracker};
 
 fn parse_csv(text: &str) -> (Vec<String>, Vec<Vec<f64>>) {
@@ -87,7 +85,7 @@ const ONE_LEAF_TREE: &str =
     r#"{"name": "r", "children": [{"name": "a", "goal": [0, 0, 0]}, {"name": "b", "goal": [1, 0, 0]}]}"#;
 
 /// Runs `track` on a tree and a trajectory given as text.
-fn track_texts(tree: &str, traj: &str) -> support::Output {
+fn track_texts(tree: &str, traj: &str) -> crate::support::Output {
     let dir = Scratch::new();
     let tree = dir.file("tree.json", tree);
     let traj = dir.file("traj.csv", traj);

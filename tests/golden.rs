@@ -3,12 +3,10 @@
 //! restructuring changed no behaviour, and these files hold it to that.
 //!
 //! They are regenerated only for an intended change of behaviour, never to
-//! make this test pass: `TANDEM_BLESS=1 cargo test --test golden` rewrites
+//! make this test pass: `TANDEM_BLESS=1 cargo test -p tandem-server --test cli golden` rewrites
 //! them, and the diff then shows what changed.
 
-mod support;
-
-use support::{Scratch, example, repo, tandem};
+use crate::support::{Scratch, example, repo, tandem};
 
 fn golden(name: &str, actual: &str) {
     let path = repo().join("tests/golden/before_restructure").join(name);
