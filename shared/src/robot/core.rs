@@ -310,11 +310,6 @@ impl CellCore {
         self.flow.as_ref()
     }
 
-    /// The flow's configuration, with the current thresholds.
-    pub fn config(&self) -> Option<&ItvtConfig> {
-        self.config.as_ref()
-    }
-
     pub fn regions(&self) -> &[Region] {
         &self.regions
     }
