@@ -14,11 +14,14 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::flow::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_vt_tree};
 use crate::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
 use crate::flow::thresholds::{FieldError, Range, Thresholds, ThresholdsPatch};
 use crate::hit::tree::NodeSpec;
+use crate::robot::camera::CameraConfig;
 use crate::robot::fusion::Detection;
 use crate::robot::ur5e::Joints;
+use crate::robot::workcell::Workcell;
 
 /// Bumped on any incompatible change to the messages.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -130,15 +133,25 @@ impl From<&Range> for ThresholdRange {
 /// The geometry a client draws.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorkcellLayout {
-    pub regions: Vec<crate::flow::cell::Region>,
+    pub regions: Vec<Region>,
     pub cameras: Vec<CameraLayout>,
+}
+
+impl WorkcellLayout {
+    /// What a client draws of `cell`, in whichever frame `cell` is written.
+    pub fn of(cell: &Workcell) -> Self {
+        let camera = |c: &CameraConfig| CameraLayout { name: c.name.clone(), position: c.position, look_at: c.look_at };
+        WorkcellLayout { regions: cell.region.clone(), cameras: cell.camera.iter().map(camera).collect() }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraLayout {
     pub name: String,
-    pub position: [f64; 3],
-    pub look_at: [f64; 3],
+    #[serde(with = "crate::xyz::point")]
+    pub position: Point3<f64>,
+    #[serde(with = "crate::xyz::point")]
+    pub look_at: Point3<f64>,
 }
 
 /// The two trees of the flow, in their JSON form.
@@ -146,6 +159,16 @@ pub struct CameraLayout {
 pub struct Trees {
     pub it: NodeSpec,
     pub vt: NodeSpec,
+}
+
+impl Trees {
+    /// The IT and VT trees that the flow builds for `regions`.
+    pub fn of(regions: &[Region]) -> Result<Self, CellError> {
+        Ok(Trees {
+            it: build_it_tree(regions, ITVT_KAPPA)?.to_spec(),
+            vt: build_vt_tree(regions, ITVT_KAPPA)?.to_spec(),
+        })
+    }
 }
 
 /// One state frame. Positions are metres in the robot base frame.
@@ -163,10 +186,13 @@ pub struct StateFrame {
     /// epoch on the server's wall clock (for latency displays).
     pub created_us: u64,
     /// The fused wrist, when the track is fresh.
-    pub wrist: Option<[f64; 3]>,
+    #[serde(with = "crate::xyz::option_point")]
+    pub wrist: Option<Point3<f64>>,
     /// Each camera's raw detections since the last frame.
     pub detections: Vec<DetectionReport>,
-    pub end_effector: [f64; 3],
+    /// The tool point (the origin before the first joint reading).
+    #[serde(with = "crate::xyz::point")]
+    pub end_effector: Point3<f64>,
     pub joints: JointState,
     pub tree: Tree,
     pub mode: Mode,
@@ -228,9 +254,9 @@ impl StateFrame {
             dropped: 0,
             t: plant.t,
             created_us: 0,
-            wrist: plant.wrist.map(|p| p.coords.into()),
+            wrist: plant.wrist,
             detections: plant.detections,
-            end_effector: plant.end_effector.map_or([0.0; 3], |p| p.coords.into()),
+            end_effector: plant.end_effector.unwrap_or_else(Point3::origin),
             joints: JointState { position: plant.joints.unwrap_or_default().into(), velocity: plant.velocities.into() },
             tree,
             mode,
@@ -249,17 +275,14 @@ impl StateFrame {
 pub struct DetectionReport {
     pub camera: String,
     pub stamp: f64,
-    pub position: [f64; 3],
+    #[serde(with = "crate::xyz::point")]
+    pub position: Point3<f64>,
 }
 
 impl DetectionReport {
     /// `camera`'s detection as a frame reports it (base frame).
     pub fn new(camera: &str, detection: &Detection) -> Self {
-        DetectionReport {
-            camera: camera.to_owned(),
-            stamp: detection.stamp,
-            position: detection.position.coords.into(),
-        }
+        DetectionReport { camera: camera.to_owned(), stamp: detection.stamp, position: detection.position }
     }
 }
 

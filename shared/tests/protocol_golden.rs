@@ -6,7 +6,8 @@
 
 use std::path::PathBuf;
 
-use tandem_shared::flow::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
+use nalgebra::Point3;
+
 use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
 use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
 use tandem_shared::protocol::*;
@@ -31,18 +32,8 @@ fn hello() {
         protocol: PROTOCOL_VERSION,
         role: Role::Observer,
         simulated: true,
-        workcell: WorkcellLayout {
-            regions: cell.region.clone(),
-            cameras: cell
-                .camera
-                .iter()
-                .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
-                .collect(),
-        },
-        trees: Trees {
-            it: build_it_tree(&cell.region, ITVT_KAPPA).unwrap().to_spec(),
-            vt: build_vt_tree(&cell.region, ITVT_KAPPA).unwrap().to_spec(),
-        },
+        workcell: WorkcellLayout::of(&cell),
+        trees: Trees::of(&cell.region).unwrap(),
         thresholds: Thresholds::default(),
         threshold_ranges: ThresholdRange::all(),
         state_rate_hz: 30.0,
@@ -56,9 +47,13 @@ fn state() {
         seq: 41,
         t: 12.5,
         created_us: 1_797_000_000_000_000,
-        wrist: Some([0.45, -0.1, 0.09]),
-        detections: vec![DetectionReport { camera: "top".into(), stamp: 12.45, position: [0.452, -0.101, 0.094] }],
-        end_effector: [0.3, 0.05, 0.3],
+        wrist: Some(Point3::new(0.45, -0.1, 0.09)),
+        detections: vec![DetectionReport {
+            camera: "top".into(),
+            stamp: 12.45,
+            position: Point3::new(0.452, -0.101, 0.094),
+        }],
+        end_effector: Point3::new(0.3, 0.05, 0.3),
         joints: JointState { position: [3.1, -1.4, 1.6, -1.77, -1.57, 0.0], velocity: [0.0; 6] },
         tree: Tree::It,
         mode: Mode::Coexistence,

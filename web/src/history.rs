@@ -4,6 +4,8 @@
 
 use std::collections::VecDeque;
 
+use nalgebra::Point3;
+
 use tandem_shared::flow::cell::names;
 use tandem_shared::flow::itvt::Tree;
 use tandem_shared::hit::tree::NodeSpec;
@@ -31,8 +33,8 @@ pub struct Beliefs {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WristSample {
     pub t: f64,
-    pub wrist: [f64; 3],
-    pub end_effector: [f64; 3],
+    pub wrist: Point3<f64>,
+    pub end_effector: Point3<f64>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -40,8 +42,8 @@ pub struct History {
     pub beliefs: VecDeque<Beliefs>,
     pub forces: VecDeque<ForceSample>,
     /// (t, fused wrist) for the trail.
-    pub wrist: VecDeque<(f64, [f64; 3])>,
-    pub end_effector: VecDeque<(f64, [f64; 3])>,
+    pub wrist: VecDeque<(f64, Point3<f64>)>,
+    pub end_effector: VecDeque<(f64, Point3<f64>)>,
     pub lab: VecDeque<WristSample>,
 }
 

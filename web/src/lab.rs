@@ -59,11 +59,7 @@ pub fn LabPage(link: Link) -> impl IntoView {
             Source::Live => Ok(link.history.with_untracked(|h| {
                 h.lab
                     .iter()
-                    .map(|s| tandem_shared::Observation {
-                        t: s.t,
-                        wrist: s.wrist.into(),
-                        end_effector: Some(s.end_effector.into()),
-                    })
+                    .map(|s| tandem_shared::Observation { t: s.t, wrist: s.wrist, end_effector: Some(s.end_effector) })
                     .collect()
             })),
         };

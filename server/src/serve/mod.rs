@@ -20,8 +20,7 @@ use anyhow::{Context, Result, anyhow};
 use axum::Router;
 use axum::routing::get;
 use axum::serve::ListenerExt;
-use tandem_shared::flow::cell::{ITVT_KAPPA, build_it_tree, build_vt_tree};
-use tandem_shared::protocol::{CameraLayout, Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::protocol::{Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
@@ -124,19 +123,7 @@ impl AppState {
 /// in the robot base frame.
 pub fn describe(cell: &Workcell) -> Result<(WorkcellLayout, Trees)> {
     let base = cell.in_base_frame();
-    let layout = WorkcellLayout {
-        regions: base.region.clone(),
-        cameras: base
-            .camera
-            .iter()
-            .map(|c| CameraLayout { name: c.name.clone(), position: c.position.into(), look_at: c.look_at.into() })
-            .collect(),
-    };
-    let trees = Trees {
-        it: build_it_tree(&base.region, ITVT_KAPPA)?.to_spec(),
-        vt: build_vt_tree(&base.region, ITVT_KAPPA)?.to_spec(),
-    };
-    Ok((layout, trees))
+    Ok((WorkcellLayout::of(&base), Trees::of(&base.region)?))
 }
 
 pub fn run(args: &ServeArgs) -> Result<()> {

@@ -3,6 +3,7 @@
 //! (`/tandem/flow_inputs`), and what-if replay ([`crate::session::replay`])
 //! feeds the same calls to a new flow.
 
+use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use crate::flow::itvt::ItvtConfig;
@@ -19,9 +20,10 @@ pub enum FlowInput {
     /// [`Itvt::track`](crate::flow::itvt::Itvt::track).
     Track {
         t: f64,
-        wrist: [f64; 3],
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        end_effector: Option<[f64; 3]>,
+        #[serde(with = "crate::xyz::point")]
+        wrist: Point3<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none", with = "crate::xyz::option_point")]
+        end_effector: Option<Point3<f64>>,
     },
     /// [`Itvt::pop_task`](crate::flow::itvt::Itvt::pop_task): the controller took the next queued push.
     PopTask { t: f64 },

@@ -23,8 +23,8 @@ pub struct CameraConfig {
     #[serde(with = "crate::xyz::point")]
     pub look_at: Point3<f64>,
     /// Noise standard deviation across the image (x, y) and in depth (m).
-    #[serde(default = "default_noise")]
-    pub noise_m: [f64; 3],
+    #[serde(default = "default_noise", with = "crate::xyz::vector")]
+    pub noise_m: Vector3<f64>,
     /// Mean delay from capture to delivery (s).
     #[serde(default = "default_latency")]
     pub latency_s: f64,
@@ -44,8 +44,8 @@ pub struct CameraConfig {
     pub link_radius_m: f64,
 }
 
-fn default_noise() -> [f64; 3] {
-    [0.004, 0.004, 0.010]
+fn default_noise() -> Vector3<f64> {
+    Vector3::new(0.004, 0.004, 0.010)
 }
 fn default_latency() -> f64 {
     0.05
@@ -81,7 +81,7 @@ impl CameraConfig {
 
     /// The measurement covariance in the camera frame (m²).
     pub fn covariance_camera(&self) -> Matrix3<f64> {
-        Matrix3::from_diagonal(&Vector3::from(self.noise_m.map(|s| s * s)))
+        Matrix3::from_diagonal(&self.noise_m.map(|s| s * s))
     }
 
     pub fn validate(&self) -> Result<(), String> {

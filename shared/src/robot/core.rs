@@ -234,8 +234,7 @@ impl CellCore {
         if let Some(flow) = &mut self.flow {
             let obs = Observation { t, wrist: estimate.position, end_effector };
             flow.track(&obs, &mut self.events)?;
-            let (wrist, end_effector) = (estimate.position.coords.into(), end_effector.map(|p| p.coords.into()));
-            self.log(FlowInput::Track { t, wrist, end_effector });
+            self.log(FlowInput::Track { t, wrist: estimate.position, end_effector });
         }
         Ok(Some(estimate))
     }

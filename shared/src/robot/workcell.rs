@@ -249,7 +249,7 @@ pub fn default_cameras() -> Vec<CameraConfig> {
         name: name.into(),
         position: Point3::from(position),
         look_at: Point3::from(look_at),
-        noise_m: [0.004, 0.004, 0.010],
+        noise_m: Vector3::new(0.004, 0.004, 0.010),
         latency_s: 0.05,
         latency_jitter_s: 0.008,
         dropout: 0.03,

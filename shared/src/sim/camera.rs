@@ -130,7 +130,7 @@ mod tests {
             name: "top".into(),
             position: Point3::new(0.55, 0.0, 1.5),
             look_at: Point3::new(0.55, 0.0, 0.0),
-            noise_m: [0.004, 0.004, 0.010],
+            noise_m: Vector3::new(0.004, 0.004, 0.010),
             latency_s: 0.05,
             latency_jitter_s: 0.0,
             dropout: 0.0,

@@ -73,9 +73,12 @@ pub type TaskLabel = usize;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TraceFrame {
     pub t: f64,
-    pub wrist: [f64; 3],
-    pub fused: Option<[f64; 3]>,
-    pub tool: [f64; 3],
+    #[serde(with = "crate::xyz::point")]
+    pub wrist: Point3<f64>,
+    #[serde(with = "crate::xyz::option_point")]
+    pub fused: Option<Point3<f64>>,
+    #[serde(with = "crate::xyz::point")]
+    pub tool: Point3<f64>,
     pub mode: Mode,
     pub tree: Option<Tree>,
     pub force_n: f64,

@@ -361,9 +361,9 @@ impl World {
         let truth_cooperation = sample.intent == Intent::Help;
         let mut frame = TraceFrame {
             t,
-            wrist: sample.wrist.coords.into(),
-            fused: self.core.last_track().map(|(_, p)| p.coords.into()),
-            tool: tool.coords.into(),
+            wrist: sample.wrist,
+            fused: self.core.last_track().map(|(_, wrist)| wrist),
+            tool: *tool,
             mode: self.core.mode(),
             tree: self.core.flow().map(|i| i.tree()),
             force_n: sensed.norm(),
