@@ -30,29 +30,54 @@ enum Source {
     Synthetic,
 }
 
-#[component]
-pub fn LabPage(link: Link) -> impl IntoView {
-    let tree_text = RwSignal::new(EXAMPLE_TREE.to_owned());
-    let tree = Memo::new(move |_| tree_text.with(|t| IntentionTree::from_json(t).map_err(|e| e.to_string())));
-    let source = RwSignal::new(Source::Synthetic);
-    let csv = RwSignal::new(None::<(String, String)>);
-    let seed = RwSignal::new(1u64);
-    let seconds = RwSignal::new(120.0);
-    // The run is shared, never cloned: an hour of samples is tens of MB.
-    let run = RwSignal::new(None::<Arc<LabRun>>);
-    let error = RwSignal::new(None::<String>);
-    let sample = RwSignal::new(0usize);
-    let playing = RwSignal::new(false);
+/// The page's state: every signal the sections share. `Copy`, like the
+/// signals, so each section takes it by value.
+#[derive(Clone, Copy)]
+struct Lab {
+    tree_text: RwSignal<String>,
+    tree: Memo<Result<IntentionTree, String>>,
+    source: RwSignal<Source>,
+    csv: RwSignal<Option<(String, String)>>,
+    seed: RwSignal<u64>,
+    seconds: RwSignal<f64>,
+    /// The run is shared, never cloned: an hour of samples is tens of MB.
+    run: RwSignal<Option<Arc<LabRun>>>,
+    error: RwSignal<Option<String>>,
+    sample: RwSignal<usize>,
+    playing: RwSignal<bool>,
+}
 
-    let run_now = move || {
-        let Ok(tree) = tree.get_untracked() else {
-            error.set(Some("fix the tree first".into()));
+impl Lab {
+    fn new() -> Self {
+        let tree_text = RwSignal::new(EXAMPLE_TREE.to_owned());
+        Lab {
+            tree_text,
+            tree: Memo::new(move |_| tree_text.with(|t| IntentionTree::from_json(t).map_err(|e| e.to_string()))),
+            source: RwSignal::new(Source::Synthetic),
+            csv: RwSignal::new(None),
+            seed: RwSignal::new(1),
+            seconds: RwSignal::new(120.0),
+            run: RwSignal::new(None),
+            error: RwSignal::new(None),
+            sample: RwSignal::new(0),
+            playing: RwSignal::new(false),
+        }
+    }
+
+    fn len(self) -> usize {
+        self.run.with(|r| r.as_ref().map_or(0, |r| r.len()))
+    }
+
+    /// Reads the chosen trajectory and runs the tracker over it.
+    fn run_now(self, link: Link) {
+        let Ok(tree) = self.tree.get_untracked() else {
+            self.error.set(Some("fix the tree first".into()));
             return;
         };
         let read_started = perf::now_ms();
-        let samples = match source.get_untracked() {
-            Source::Synthetic => synthesise(seed.get_untracked(), seconds.get_untracked()),
-            Source::Csv => match csv.get_untracked() {
+        let samples = match self.source.get_untracked() {
+            Source::Synthetic => synthesise(self.seed.get_untracked(), self.seconds.get_untracked()),
+            Source::Csv => match self.csv.get_untracked() {
                 Some((name, text)) => parse_csv(&name, &text, &tree),
                 None => Err("choose a CSV file first".into()),
             },
@@ -77,30 +102,109 @@ pub fn LabPage(link: Link) -> impl IntoView {
                 perf::record("lab_run_ms", perf::now_ms() - started);
                 perf::record("lab_samples", r.len() as f64);
                 set_export(&r);
-                sample.set(0);
-                run.set(Some(Arc::new(r)));
-                error.set(None);
+                self.sample.set(0);
+                self.run.set(Some(Arc::new(r)));
+                self.error.set(None);
             }
-            Err(e) => error.set(Some(e)),
+            Err(e) => self.error.set(Some(e)),
         }
-    };
+    }
 
-    // Playback: one sample per 1/30 s, as recorded.
-    let _ = set_interval_with_handle(
-        move || {
-            if playing.get_untracked() {
-                let last = run.with_untracked(|r| r.as_ref().map_or(0, |r| r.len().saturating_sub(1)));
-                if sample.get_untracked() >= last {
-                    playing.set(false);
-                } else {
-                    sample.update(|s| *s += 1);
+    /// Playback: one sample per 1/30 s, as recorded.
+    fn play(self) {
+        let _ = set_interval_with_handle(
+            move || {
+                if self.playing.get_untracked() {
+                    let last = self.run.with_untracked(|r| r.as_ref().map_or(0, |r| r.len().saturating_sub(1)));
+                    if self.sample.get_untracked() >= last {
+                        self.playing.set(false);
+                    } else {
+                        self.sample.update(|s| *s += 1);
+                    }
                 }
-            }
-        },
-        Duration::from_millis(33),
-    );
+            },
+            Duration::from_millis(33),
+        );
+    }
+}
 
-    let len = move || run.with(|r| r.as_ref().map_or(0, |r| r.len()));
+#[component]
+pub fn LabPage(link: Link) -> impl IntoView {
+    let lab = Lab::new();
+    lab.play();
+    view! {
+        <div class="lab">
+            <TreeEditor link=link lab=lab />
+            <TrajectoryPicker link=link lab=lab />
+            <SamplePlayer lab=lab />
+        </div>
+    }
+}
+
+/// The tree: example, the live server's, a file, or typed; drawn with the
+/// selected sample's posteriors.
+#[component]
+fn TreeEditor(link: Link, lab: Lab) -> impl IntoView {
+    let Lab { tree_text, tree, run, sample, .. } = lab;
+    view! {
+        <section class="panel lab-tree">
+            <h2>"Tree"</h2>
+            <div class="row">
+                <button on:click=move |_| tree_text.set(EXAMPLE_TREE.to_owned())>"example IT tree"</button>
+                <button disabled=move || link.hello.with(|h| h.is_none())
+                    on:click=move |_| load_live(link, tree_text, true)>"live IT tree"</button>
+                <button disabled=move || link.hello.with(|h| h.is_none())
+                    on:click=move |_| load_live(link, tree_text, false)>"live VT tree"</button>
+                <label>"load " <input type="file" accept=".json" data-testid="tree-file"
+                    on:change=move |e| read_file(&e, move |_, text| tree_text.set(text)) /></label>
+            </div>
+            <textarea class="json" spellcheck="false" data-testid="tree-json"
+                prop:value=move || tree_text.get() on:input=move |e| tree_text.set(event_target_value(&e)) />
+            <p class="error" data-testid="tree-error">{move || tree.with(|t| t.as_ref().err().cloned())}</p>
+            <ul class="tree">{move || tree.with(|t| t.as_ref().ok().map(|t| lab_node(t.to_spec(), true, run, sample)))}</ul>
+        </section>
+    }
+}
+
+/// Where the samples come from (simulated, a CSV, the live session), the
+/// run button and the export.
+#[component]
+fn TrajectoryPicker(link: Link, lab: Lab) -> impl IntoView {
+    let Lab { source, csv, seed, seconds, run, error, .. } = lab;
+    let live_span = move || link.history.with(|h| h.lab.back().zip(h.lab.front()).map_or(0.0, |(b, a)| b.t - a.t));
+    view! {
+        <section class="panel lab-input">
+            <h2>"Trajectory"</h2>
+            <label><input type="radio" name="source" prop:checked=move || source.get() == Source::Synthetic
+                on:change=move |_| source.set(Source::Synthetic) />" simulated human: seed "
+                <input type="number" class="number" prop:value=move || seed.get().to_string()
+                    on:change=move |e| { if let Ok(v) = event_target_value(&e).parse() { seed.set(v) } } />
+                " for " <input type="number" class="number" prop:value=move || seconds.get().to_string()
+                    on:change=move |e| { if let Ok(v) = event_target_value(&e).parse() { seconds.set(v) } } />" s"</label>
+            <label><input type="radio" name="source" data-testid="source-csv" prop:checked=move || source.get() == Source::Csv
+                on:change=move |_| source.set(Source::Csv) />" CSV (tandem track format) "
+                <input type="file" accept=".csv" data-testid="csv-file"
+                    on:change=move |e| read_file(&e, move |name, text| { csv.set(Some((name, text))); source.set(Source::Csv); }) /></label>
+            <label><input type="radio" name="source" prop:checked=move || source.get() == Source::Live
+                on:change=move |_| source.set(Source::Live) />
+                {move || format!(" the live session's last {:.0} s", live_span())}</label>
+            <div class="row">
+                <button data-testid="run" on:click=move |_| lab.run_now(link)>"run"</button>
+                <button data-testid="export" disabled=move || run.with(|r| r.is_none())
+                    on:click=move |_| run.with_untracked(|r| { if let Some(r) = r { download(r) } })>"export tree and posteriors"</button>
+                <span data-testid="lab-status">{move || run.with(|r| r.as_ref().map(|r| format!("{} samples", r.len())))}</span>
+            </div>
+            <p class="error" data-testid="lab-error">{move || error.get()}</p>
+        </section>
+    }
+}
+
+/// Walking through the run: play, step, jump, scrub; the node table and
+/// the chart at the selected sample.
+#[component]
+fn SamplePlayer(lab: Lab) -> impl IntoView {
+    let Lab { run, sample, playing, .. } = lab;
+    let len = move || lab.len();
     let jump = move |text: String| {
         if let Ok(t) = text.parse::<f64>()
             && let Some(i) = run.with_untracked(|r| r.as_ref().map(|r| r.sample_at(t)))
@@ -110,64 +214,23 @@ pub fn LabPage(link: Link) -> impl IntoView {
     };
     let time_now = move || run.with(|r| r.as_ref().map(|r| r.times[sample.get().min(r.len() - 1)]));
     view! {
-        <div class="lab">
-            <section class="panel lab-tree">
-                <h2>"Tree"</h2>
-                <div class="row">
-                    <button on:click=move |_| tree_text.set(EXAMPLE_TREE.to_owned())>"example IT tree"</button>
-                    <button disabled=move || link.hello.with(|h| h.is_none())
-                        on:click=move |_| load_live(link, tree_text, true)>"live IT tree"</button>
-                    <button disabled=move || link.hello.with(|h| h.is_none())
-                        on:click=move |_| load_live(link, tree_text, false)>"live VT tree"</button>
-                    <label>"load " <input type="file" accept=".json" data-testid="tree-file"
-                        on:change=move |e| read_file(&e, move |_, text| tree_text.set(text)) /></label>
-                </div>
-                <textarea class="json" spellcheck="false" data-testid="tree-json"
-                    prop:value=move || tree_text.get() on:input=move |e| tree_text.set(event_target_value(&e)) />
-                <p class="error" data-testid="tree-error">{move || tree.with(|t| t.as_ref().err().cloned())}</p>
-                <ul class="tree">{move || tree.with(|t| t.as_ref().ok().map(|t| lab_node(t.to_spec(), true, run, sample)))}</ul>
-            </section>
-            <section class="panel lab-input">
-                <h2>"Trajectory"</h2>
-                <label><input type="radio" name="source" prop:checked=move || source.get() == Source::Synthetic
-                    on:change=move |_| source.set(Source::Synthetic) />" simulated human: seed "
-                    <input type="number" class="number" prop:value=move || seed.get().to_string()
-                        on:change=move |e| { if let Ok(v) = event_target_value(&e).parse() { seed.set(v) } } />
-                    " for " <input type="number" class="number" prop:value=move || seconds.get().to_string()
-                        on:change=move |e| { if let Ok(v) = event_target_value(&e).parse() { seconds.set(v) } } />" s"</label>
-                <label><input type="radio" name="source" data-testid="source-csv" prop:checked=move || source.get() == Source::Csv
-                    on:change=move |_| source.set(Source::Csv) />" CSV (tandem track format) "
-                    <input type="file" accept=".csv" data-testid="csv-file"
-                        on:change=move |e| read_file(&e, move |name, text| { csv.set(Some((name, text))); source.set(Source::Csv); }) /></label>
-                <label><input type="radio" name="source" prop:checked=move || source.get() == Source::Live
-                    on:change=move |_| source.set(Source::Live) />
-                    {move || format!(" the live session's last {:.0} s", link.history.with(|h| h.lab.back().zip(h.lab.front()).map_or(0.0, |(b, a)| b.t - a.t)))}</label>
-                <div class="row">
-                    <button data-testid="run" on:click=move |_| run_now()>"run"</button>
-                    <button data-testid="export" disabled=move || run.with(|r| r.is_none())
-                        on:click=move |_| run.with_untracked(|r| { if let Some(r) = r { download(r) } })>"export tree and posteriors"</button>
-                    <span data-testid="lab-status">{move || run.with(|r| r.as_ref().map(|r| format!("{} samples", r.len())))}</span>
-                </div>
-                <p class="error" data-testid="lab-error">{move || error.get()}</p>
-            </section>
-            <section class="panel lab-player">
-                <h2>"Sample"</h2>
-                <div class="row">
-                    <button on:click=move |_| playing.update(|p| *p = !*p)>{move || if playing.get() { "pause" } else { "play" }}</button>
-                    <button data-testid="back" on:click=move |_| sample.update(|s| *s = s.saturating_sub(1))>"◀ step"</button>
-                    <button data-testid="forward" on:click=move |_| sample.update(|s| *s = (*s + 1).min(len().saturating_sub(1)))>"step ▶"</button>
-                    <label>" jump to t = "<input type="number" class="number" step="0.1" data-testid="jump"
-                        on:change=move |e| jump(event_target_value(&e)) />" s"</label>
-                </div>
-                <input type="range" class="scrub" min="0" max=move || len().saturating_sub(1).to_string()
-                    prop:value=move || sample.get().to_string()
-                    on:input=move |e| { if let Ok(v) = event_target_value(&e).parse() { sample.set(v) } } />
-                <p>"sample " <span data-testid="sample">{move || sample.get() + 1}</span> " of " {len}
-                    ", t = " <span data-testid="sample-t">{move || fixed(time_now(), 3)}</span> " s"</p>
-                <NodeTable run=run sample=sample />
-                <Chart run=run sample=sample />
-            </section>
-        </div>
+        <section class="panel lab-player">
+            <h2>"Sample"</h2>
+            <div class="row">
+                <button on:click=move |_| playing.update(|p| *p = !*p)>{move || if playing.get() { "pause" } else { "play" }}</button>
+                <button data-testid="back" on:click=move |_| sample.update(|s| *s = s.saturating_sub(1))>"◀ step"</button>
+                <button data-testid="forward" on:click=move |_| sample.update(|s| *s = (*s + 1).min(len().saturating_sub(1)))>"step ▶"</button>
+                <label>" jump to t = "<input type="number" class="number" step="0.1" data-testid="jump"
+                    on:change=move |e| jump(event_target_value(&e)) />" s"</label>
+            </div>
+            <input type="range" class="scrub" min="0" max=move || len().saturating_sub(1).to_string()
+                prop:value=move || sample.get().to_string()
+                on:input=move |e| { if let Ok(v) = event_target_value(&e).parse() { sample.set(v) } } />
+            <p>"sample " <span data-testid="sample">{move || sample.get() + 1}</span> " of " {len}
+                ", t = " <span data-testid="sample-t">{move || fixed(time_now(), 3)}</span> " s"</p>
+            <NodeTable run=run sample=sample />
+            <Chart run=run sample=sample />
+        </section>
     }
 }
 

@@ -7,8 +7,9 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use nalgebra::Point3;
 use serde::Serialize;
-use serde_json::{Value, json};
+use serde_json::Value;
 use tandem_shared::flow::calls::{FlowInput, FlowInputs};
 use tandem_shared::flow::itvt::Snapshot;
 use tandem_shared::protocol::StateFrame;
@@ -154,21 +155,18 @@ impl SessionWriter {
         let offset = self.session_time(f.t) - f.t;
         let s = f.t + offset;
         for d in &f.detections {
-            self.put("/tandem/camera/detections", d.stamp + offset, d)?;
+            self.put(topics::DETECTIONS, d.stamp + offset, d)?;
         }
-        if let Some(w) = f.wrist {
-            self.put("/tandem/wrist", s, &json!({ "t": f.t, "position": w }))?;
+        if let Some(position) = f.wrist {
+            self.put(topics::WRIST, s, &TimedPoint { t: f.t, position })?;
         }
-        self.put(
-            "/tandem/joint_states",
-            s,
-            &json!({ "t": f.t, "position": f.joints.position, "velocity": f.joints.velocity }),
-        )?;
+        let joints = JointStates { t: f.t, position: &f.joints.position, velocity: &f.joints.velocity };
+        self.put(topics::JOINT_STATES, s, &joints)?;
         for force in &f.forces {
-            self.put("/tandem/wrench", force.t + offset, force)?;
+            self.put(topics::WRENCH, force.t + offset, force)?;
         }
-        self.put("/tandem/end_effector", s, &json!({ "t": f.t, "position": f.end_effector }))?;
-        self.put("/tandem/robot_status", s, &json!({ "t": f.t, "estopped": f.estopped }))?;
+        self.put(topics::END_EFFECTOR, s, &TimedPoint { t: f.t, position: f.end_effector })?;
+        self.put(topics::ROBOT_STATUS, s, &RobotStatus { t: f.t, estopped: f.estopped })?;
         let intentions = Snapshot {
             t: f.t,
             tree: f.tree,
@@ -177,12 +175,35 @@ impl SessionWriter {
             timers: f.timers.clone(),
             queue: f.queue.clone(),
         };
-        self.put("/tandem/intentions", s, &intentions)?;
+        self.put(topics::INTENTIONS, s, &intentions)?;
         let mut frame = f.clone();
         frame.dropped = 0;
         frame.seq = 0;
         self.put(topics::STATE, s, &frame)
     }
+}
+
+/// `/tandem/wrist` and `/tandem/end_effector`: a point at a sample time.
+#[derive(Serialize)]
+struct TimedPoint {
+    t: f64,
+    #[serde(with = "tandem_shared::xyz::point")]
+    position: Point3<f64>,
+}
+
+/// `/tandem/joint_states`: the measured joints (rad, rad/s).
+#[derive(Serialize)]
+struct JointStates<'a> {
+    t: f64,
+    position: &'a [f64; 6],
+    velocity: &'a [f64; 6],
+}
+
+/// `/tandem/robot_status`.
+#[derive(Serialize)]
+struct RobotStatus {
+    t: f64,
+    estopped: bool,
 }
 
 /// The session index as an MCAP metadata record (`tandem.index`, one JSON value).

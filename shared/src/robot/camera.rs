@@ -9,6 +9,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::field_error::FieldError;
 use crate::robot::fusion::Detection;
 
 /// One camera of the workcell.
@@ -84,24 +85,42 @@ impl CameraConfig {
         Matrix3::from_diagonal(&self.noise_m.map(|s| s * s))
     }
 
-    pub fn validate(&self) -> Result<(), String> {
-        let probabilities = [("dropout", self.dropout), ("outlier", self.outlier)];
-        for (field, p) in probabilities {
+    /// Checks the values that the configuration's types cannot: each
+    /// field named as in the file (`rate_hz`), the camera by the caller.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        let field = |field: &'static str, value: f64, expected: &str| {
+            CameraError::Field(FieldError { field, value, expected: expected.into() })
+        };
+        for (name, p) in [("dropout", self.dropout), ("outlier", self.outlier)] {
             if !(0.0..=1.0).contains(&p) {
-                return Err(format!("camera '{}': {field} = {p} is not a probability in [0, 1]", self.name));
+                return Err(field(name, p, "a probability in [0, 1]"));
             }
         }
         if (self.look_at - self.position).norm() < 1e-6 {
-            return Err(format!("camera '{}': look_at must differ from position", self.name));
+            return Err(CameraError::NoAxis);
         }
         if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
-            return Err(format!("camera '{}': rate_hz = {} is not in (0, 1000]", self.name, self.rate_hz));
+            return Err(field("rate_hz", self.rate_hz, "a rate in (0, 1000] Hz"));
         }
-        if !(self.latency_s >= 0.0 && self.latency_jitter_s >= 0.0 && self.noise_m.iter().all(|s| *s > 0.0)) {
-            return Err(format!("camera '{}': latency, jitter and noise must be positive", self.name));
+        for (name, value) in [("latency_s", self.latency_s), ("latency_jitter_s", self.latency_jitter_s)] {
+            if !(value >= 0.0 && value.is_finite()) {
+                return Err(field(name, value, "a time >= 0 s"));
+            }
+        }
+        if let Some(&sigma) = self.noise_m.iter().find(|s| !(**s > 0.0 && s.is_finite())) {
+            return Err(field("noise_m", sigma, "standard deviations > 0 m"));
         }
         Ok(())
     }
+}
+
+/// What is wrong with one camera's configuration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    #[error(transparent)]
+    Field(#[from] FieldError),
+    #[error("look_at must differ from position (the optical axis has no direction)")]
+    NoAxis,
 }
 
 /// A camera's report: the wrist in the camera frame.

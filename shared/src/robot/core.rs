@@ -197,6 +197,12 @@ impl CellCore {
         self.fusion.add(detection);
     }
 
+    /// When the newest camera detection reached the core (s): the clock of
+    /// the wrist's stale gate, and of a real cell's wrist freshness hold.
+    pub fn newest_detection(&self) -> Option<f64> {
+        self.newest_detection
+    }
+
     /// Live cells: whether the 30 Hz tick is due at `t` (then it is taken).
     pub fn tick_due(&mut self, t: f64) -> bool {
         if t + 1e-12 < self.next_tick_t {

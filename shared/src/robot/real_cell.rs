@@ -137,6 +137,10 @@ pub enum RealCellError {
 }
 
 /// The real workcell's decision and control core.
+/// The freshness streams that the robot sends (the fourth, the wrist, comes
+/// from the cameras through the core).
+const ROBOT_STREAMS: [Stream; 3] = [Stream::JointStates, Stream::Wrench, Stream::SpeedScaling];
+
 #[derive(Debug, Clone)]
 pub struct RealCell {
     core: CellCore,
@@ -146,8 +150,10 @@ pub struct RealCell {
     qd: Joints,
     force: Vector3<f64>,
     speed_scaling: f64,
-    /// The last arrival of each stream (`Stream::FRESHNESS` order).
-    last_arrival: [Option<f64>; 4],
+    /// The last arrival of each of the robot's own streams
+    /// ([`ROBOT_STREAMS`] order); the wrist's is the core's
+    /// [`CellCore::newest_detection`], one clock for its gate and its hold.
+    last_arrival: [Option<f64>; 3],
     program_running: Option<bool>,
     robot_mode: Option<i8>,
     safety_mode: Option<u8>,
@@ -184,7 +190,7 @@ impl RealCell {
             qd: Joints::zeros(),
             force: Vector3::zeros(),
             speed_scaling: 1.0,
-            last_arrival: [None; 4],
+            last_arrival: [None; 3],
             program_running: None,
             robot_mode: None,
             safety_mode: None,
@@ -213,7 +219,7 @@ impl RealCell {
         }
         let arrival = input.arrival();
         let fresh = |cell: &mut Self, stream: Stream| {
-            let i = Stream::FRESHNESS.iter().position(|s| *s == stream).expect("a freshness stream");
+            let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("one of the robot's streams");
             cell.last_arrival[i] = Some(arrival);
         };
         match input {
@@ -232,7 +238,6 @@ impl RealCell {
                 fresh(self, Stream::SpeedScaling);
             }
             Input::Wrist { detection, .. } => {
-                fresh(self, Stream::Wrist);
                 self.detections.push(detection);
                 self.core.add_detection(detection, arrival);
             }
@@ -460,12 +465,20 @@ impl RealCell {
         self.started = true;
     }
 
+    /// When a freshness stream last arrived.
+    fn last_arrival(&self, stream: Stream) -> Option<f64> {
+        if stream == Stream::Wrist {
+            return self.core.newest_detection();
+        }
+        let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("a freshness stream");
+        self.last_arrival[i]
+    }
+
     /// What is wrong with one cause now (and how long a stream is silent).
     fn problem(&self, stream: Stream) -> (Option<String>, Option<f64>) {
         let name = stream.as_str();
         if let Some(limit) = stream.limit_s() {
-            let i = Stream::FRESHNESS.iter().position(|s| *s == stream).expect("a freshness stream");
-            let silent_s = self.last_arrival[i].map(|at| self.t - at);
+            let silent_s = self.last_arrival(stream).map(|at| self.t - at);
             let problem = match silent_s {
                 None => Some(format!("no {name} yet")),
                 Some(s) if s > limit => {

@@ -14,8 +14,9 @@
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::flow::cell::{Region, default_regions, validate_regions};
-use crate::robot::camera::CameraConfig;
+use crate::field_error::FieldError;
+use crate::flow::cell::{CellError, Region, default_regions, validate_regions};
+use crate::robot::camera::{CameraConfig, CameraError};
 use crate::robot::fusion::FusionParams;
 use crate::robot::safety::VelocityLimit;
 
@@ -260,21 +261,34 @@ pub fn default_cameras() -> Vec<CameraConfig> {
     vec![camera("top", [0.55, 0.0, 1.6], [0.55, 0.0, 0.0]), camera("side", [0.55, 1.3, 0.45], [0.55, 0.0, 0.1])]
 }
 
-/// A field outside its range.
+/// What is wrong with a workcell file, naming the field as the file does.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct WorkcellError(pub String);
+pub enum WorkcellError {
+    #[error(transparent)]
+    Regions(#[from] CellError),
+    #[error("the cell needs at least one task region (not prep)")]
+    NoTaskRegion,
+    #[error("camera '{camera}': {problem}")]
+    Camera { camera: String, problem: CameraError },
+    #[error(transparent)]
+    Field(#[from] FieldError),
+    /// A `[min, max]` pair of durations that is not one.
+    #[error("{field} = [{min}, {max}] is not a range [min, max] of seconds >= 0")]
+    Interval { field: &'static str, min: f64, max: f64 },
+}
 
 impl Workcell {
     pub fn validate(&self) -> Result<(), WorkcellError> {
-        let err = |s: String| Err(WorkcellError(s));
-        validate_regions(&self.region).map_err(|e| WorkcellError(e.to_string()))?;
+        validate_regions(&self.region)?;
         if !self.region.iter().any(|r| r.is_task()) {
-            return err("the cell needs at least one task region (not prep)".into());
+            return Err(WorkcellError::NoTaskRegion);
         }
         for camera in &self.camera {
-            camera.validate().map_err(WorkcellError)?;
+            camera.validate().map_err(|problem| WorkcellError::Camera { camera: camera.name.clone(), problem })?;
         }
+        let field = |field: &'static str, value: f64, expected: &str| {
+            WorkcellError::Field(FieldError { field, value, expected: expected.into() })
+        };
         let positive = [
             ("robot.admittance.mass_kg", self.robot.admittance.mass_kg),
             ("robot.admittance.damping_ns_m", self.robot.admittance.damping_ns_m),
@@ -290,32 +304,32 @@ impl Workcell {
             ("human.patience_s", self.human.patience_s),
             ("max_trial_s", self.max_trial_s),
         ];
-        for (field, value) in positive {
+        for (name, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return err(format!("{field} = {value} is out of range: expected a number > 0"));
+                return Err(field(name, value, "a number > 0"));
             }
         }
         let fraction = self.robot.limit.speed_fraction;
         if !(fraction > 0.0 && fraction <= 1.0) {
-            return err(format!("robot.limit.speed_fraction = {fraction} is out of range: expected (0, 1]"));
+            return Err(field("robot.limit.speed_fraction", fraction, "(0, 1]"));
         }
-        for (field, p) in [
+        for (name, p) in [
             ("human.pass_near_prob", self.human.pass_near_prob),
             ("human.change_mind_prob", self.human.change_mind_prob),
         ] {
             if !(0.0..=1.0).contains(&p) {
-                return err(format!("{field} = {p} is out of range: expected a probability in [0, 1]"));
+                return Err(field(name, p, "a probability in [0, 1]"));
             }
         }
-        for (field, [lo, hi]) in [
+        for (name, [min, max]) in [
             ("human.pick_s", self.human.pick_s),
             ("human.align_s", self.human.align_s),
             ("human.realign_s", self.human.realign_s),
             ("human.inspect_s", self.human.inspect_s),
             ("human.linger_s", self.human.linger_s),
         ] {
-            if !(lo >= 0.0 && hi >= lo && hi.is_finite()) {
-                return err(format!("{field} = [{lo}, {hi}] is not a range [min, max] of seconds >= 0"));
+            if !(min >= 0.0 && max >= min && max.is_finite()) {
+                return Err(WorkcellError::Interval { field: name, min, max });
             }
         }
         Ok(())
@@ -368,9 +382,16 @@ mod tests {
     fn validate_names_the_field() {
         let mut cell = Workcell::default();
         cell.robot.limit.speed_fraction = 1.5;
-        assert!(cell.validate().unwrap_err().0.contains("robot.limit.speed_fraction = 1.5"));
+        let err = cell.validate().unwrap_err();
+        assert!(matches!(&err, WorkcellError::Field(f) if f.field == "robot.limit.speed_fraction" && f.value == 1.5));
+        assert!(err.to_string().starts_with("robot.limit.speed_fraction = 1.5 is out of range"), "{err}");
         let mut cell = Workcell::default();
         cell.human.align_s = [4.0, 3.0];
-        assert!(cell.validate().unwrap_err().0.contains("human.align_s"));
+        let err = cell.validate().unwrap_err();
+        assert_eq!(err, WorkcellError::Interval { field: "human.align_s", min: 4.0, max: 3.0 });
+        let mut cell = Workcell::default();
+        cell.camera[1].rate_hz = 0.0;
+        let err = cell.validate().unwrap_err();
+        assert_eq!(err.to_string(), "camera 'side': rate_hz = 0 is out of range: expected a rate in (0, 1000] Hz");
     }
 }
