@@ -10,7 +10,7 @@
 //! Run: `cargo bench -p tandem-server --bench replay` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
 
-#[path = "support/mod.rs"]
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::time::{Duration, Instant};

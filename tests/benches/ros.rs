@@ -20,6 +20,7 @@
 //! (after `scripts/setup.sh`; without the feature the two injected faults
 //! are left out).
 
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::time::Duration;

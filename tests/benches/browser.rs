@@ -6,7 +6,7 @@
 //! Run: `cargo bench -p tandem-server --bench browser` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
 
-#[path = "support/mod.rs"]
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::fmt::Write as _;
