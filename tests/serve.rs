@@ -1,6 +1,7 @@
 //! `tandem serve` end to end: the real server process, a real websocket
 //! client (tokio-tungstenite) and plain HTTP, all on loopback.
 
+mod hostile;
 mod support;
 
 use std::time::{Duration, Instant};
@@ -165,7 +166,7 @@ async fn ten_thousand_bad_frames_leave_the_server_healthy() {
     let mut replies = 0;
     let mut errors = 0;
     for i in 0..10_000 {
-        let frame = if i % 1000 == 0 { "x".repeat(70 * 1024) } else { junk.frame() };
+        let frame = if i % 1000 == 0 { "x".repeat(60 * 1024) } else { junk.frame() };
         client.send_text(frame).await;
         sent += 1;
         // Keep the reply queue short: read what has come.

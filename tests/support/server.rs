@@ -119,6 +119,18 @@ impl Server {
         (status, head, response[split + 4..].to_vec())
     }
 
+    /// A request written as given (any `Host`, any headers); returns the
+    /// status and the whole response as text.
+    pub async fn http_raw(&self, request: &str) -> (u16, String) {
+        let mut stream = tokio::net::TcpStream::connect(&self.address).await.unwrap();
+        stream.write_all(request.as_bytes()).await.unwrap();
+        let mut response = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response)).await;
+        let text = String::from_utf8_lossy(&response).into_owned();
+        let status = text.get(9..12).and_then(|s| s.parse().ok()).unwrap_or(0);
+        (status, text)
+    }
+
     /// Sends a signal (`INT`, `KILL`, ...) to the server process.
     pub fn signal(&self, name: &str) {
         let pid = self.child.id().to_string();

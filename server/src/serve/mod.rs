@@ -7,6 +7,8 @@
 //! `Live::command_async`.
 
 mod api_error;
+mod guard;
+mod listen;
 mod rest;
 mod sessions;
 mod ws;
@@ -18,13 +20,15 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, anyhow};
 use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::StatusCode;
 use axum::routing::get;
-use axum::serve::ListenerExt;
 use tandem_shared::protocol::{Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
 use tower_http::services::ServeDir;
+use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
 
 use crate::config::{load_ros_config, load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig, Plant, SimPlant, WakeLatency};
@@ -78,9 +82,28 @@ pub struct ServeArgs {
     /// The operator token; generated if not given.
     #[arg(long)]
     pub operator_token: Option<String>,
-    /// Origins allowed on the websocket besides the server's own.
+    /// Origins allowed besides the server's own (a browser's `Origin` on the
+    /// websocket and on REST writes); their hosts are allowed as `Host`.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     pub allowed_origins: Vec<String>,
+    /// Host names this server answers to besides IP addresses and
+    /// `localhost` (a reverse proxy's, the lab's DNS name); any other
+    /// `Host` is refused, which stops DNS-rebinding pages.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    pub allowed_hosts: Vec<String>,
+    /// At most this many connections at once; the next is refused with 503
+    /// (so a flood cannot hold every descriptor, and the UI gets in again as
+    /// soon as one closes).
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    pub max_connections: u32,
+    /// A connection whose request headers have not all arrived this long
+    /// after it opened (or after its last response) is closed (s).
+    #[arg(long, default_value_t = 10.0, value_parser = positive_seconds)]
+    pub header_timeout_s: f64,
+    /// A websocket client silent this long is closed; the server pings every
+    /// third of it, and browsers answer pings on their own (s).
+    #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
+    pub ws_idle_timeout_s: f64,
     /// Let idle CPUs sleep deeply at all times. By default the server asks
     /// the kernel for zero wake-up latency around each state frame (PM QoS,
     /// as real-time setups do), so that frames reach clients sooner.
@@ -101,7 +124,10 @@ pub struct AppState {
     pub layout: WorkcellLayout,
     pub trees: Trees,
     pub threshold_ranges: Vec<ThresholdRange>,
-    pub allowed_origins: Vec<String>,
+    /// The names and origins requests may come with ([`guard`]).
+    pub allowed: guard::Allowed,
+    /// A websocket silent this long is closed.
+    pub ws_idle_timeout: std::time::Duration,
     pub cell: Workcell,
     pub started: std::time::Instant,
     /// The newest state frame as JSON, made once and shared by every
@@ -185,7 +211,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         layout,
         trees,
         threshold_ranges: ThresholdRange::all(),
-        allowed_origins: args.allowed_origins.clone(),
+        allowed: guard::Allowed::new(&args.allowed_hosts, &args.allowed_origins),
+        ws_idle_timeout: std::time::Duration::from_secs_f64(args.ws_idle_timeout_s),
         cell,
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),
@@ -231,13 +258,6 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     let listener =
         tokio::net::TcpListener::bind(args.bind).await.with_context(|| format!("cannot listen on {}", args.bind))?;
     let address = listener.local_addr()?;
-    let listener = listener.tap_io(|tcp| {
-        // Small kernel buffers: a client that stops reading pushes back on its
-        // writer within a fraction of a second, and then skips to the newest
-        // frame instead of receiving seconds of stale ones later.
-        let _ = tcp.set_nodelay(true);
-        let _ = socket2::SockRef::from(&*tcp).set_send_buffer_size(SEND_BUFFER_BYTES);
-    });
     // The first line is the URL, so that scripts and tests can find the port.
     // A closed stdout (a script that read only the URL) is no reason to stop.
     let mut stdout = std::io::stdout().lock();
@@ -247,33 +267,33 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
     tracing::info!(%address, "serving {what}");
     let app = router(state.clone(), &state.ui);
-    let (draining, drain) = tokio::sync::oneshot::channel::<()>();
-    let server = axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
-        .with_graceful_shutdown(async {
-            let _ = drain.await;
-        })
-        .into_future();
-    tokio::pin!(server);
-    tokio::select! {
-        result = &mut server => result?,
-        () = stop => {
-            // The signal's flag has already held the robot (the control
-            // thread polls it); the e-stop command makes sure, and the
-            // clients see it. Then connections get DRAIN_DEADLINE to close.
-            tracing::info!("stopping: the robot is held");
-            let _ = state.live.command_async(crate::live::Command::Estop).await;
-            let _ = draining.send(());
-            if tokio::time::timeout(DRAIN_DEADLINE, &mut server).await.is_err() {
-                tracing::warn!("connections still open after {DRAIN_DEADLINE:?}: closed");
-            }
-        }
-    }
+    let limits = listen::Limits {
+        max_connections: args.max_connections as usize,
+        header_timeout: std::time::Duration::from_secs_f64(args.header_timeout_s),
+        send_buffer_bytes: SEND_BUFFER_BYTES,
+    };
+    let estop_then_drain = async {
+        stop.await;
+        // The signal's flag has already held the robot (the control thread
+        // polls it); the e-stop command makes sure, and the clients see it.
+        // Then connections get DRAIN_DEADLINE to close.
+        tracing::info!("stopping: the robot is held");
+        let _ = state.live.command_async(crate::live::Command::Estop).await;
+    };
+    listen::serve(listener, app, limits, estop_then_drain, DRAIN_DEADLINE).await?;
     wait_until_held(&state.live).await;
     // Open websockets still hold the state: stop through shared references.
     state.live.stop();
     state.live.relayed(std::time::Duration::from_secs(1)).await;
     state.recorder.stop();
     Ok(())
+}
+
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 && s <= 3600.0 => Ok(s),
+        _ => Err(format!("{text} is not a time in (0, 3600] s")),
+    }
 }
 
 /// How long open connections (a download, a websocket) may delay the
@@ -326,6 +346,15 @@ fn ui_folder(given: Option<&std::path::Path>) -> PathBuf {
     folder
 }
 
+/// The largest request body read (a thresholds patch is under 1 KiB); the
+/// limit applies before any handler, so before the operator check.
+const MAX_BODY_BYTES: usize = 64 * 1024;
+/// A body that trickles in slower than this is cut off.
+const BODY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+/// A handler that has not answered by then answers 408 (a stuck disk, a
+/// blocking task): the connection is not held forever.
+const HANDLER_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
 fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
     #[cfg(feature = "fault-injection")]
     let faults = Router::new().route("/api/faults/{kind}", axum::routing::post(rest::inject_fault));
@@ -344,6 +373,10 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .route("/", get(rest::index))
         .route("/index.html", get(rest::index))
         .fallback_service(ServeDir::new(static_dir).fallback(get(rest::no_ui)))
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(RequestBodyTimeoutLayer::new(BODY_TIMEOUT))
+        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, HANDLER_TIMEOUT))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard::check))
         .with_state(state)
 }
 

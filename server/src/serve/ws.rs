@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{ConnectInfo, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use tandem_shared::protocol::{
@@ -24,9 +24,9 @@ use tokio::sync::{broadcast, mpsc, watch};
 use super::{AppState, token_matches};
 use crate::live::{Command, Published};
 
-/// Frames up to this size are read (and answered with `too_large` when over
-/// the protocol's 64 KiB); larger ones close the connection.
-const READ_LIMIT_BYTES: usize = 1 << 20;
+/// A message over the protocol's 64 KiB closes the connection (websocket
+/// close code 1009, "message too big"): nothing larger is ever buffered.
+const READ_LIMIT_BYTES: usize = MAX_CLIENT_MESSAGE_BYTES;
 /// Replies waiting for a slow client.
 const REPLY_QUEUE: usize = 256;
 /// The rate of state frames the control loop publishes (Hz).
@@ -38,25 +38,12 @@ pub async fn upgrade(
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     headers: HeaderMap,
 ) -> Response {
-    if let Err(reason) = check_origin(&headers, &state.allowed_origins) {
+    if let Err(reason) = state.allowed.check_origin(&headers) {
         return (StatusCode::FORBIDDEN, reason).into_response();
     }
     ws.max_message_size(READ_LIMIT_BYTES)
         .max_frame_size(READ_LIMIT_BYTES)
         .on_upgrade(move |socket| session(socket, state, peer))
-}
-
-/// Browsers send `Origin`: it must be this server (or an allowed origin).
-/// Other clients (scripts, tests) send none and are let in.
-fn check_origin(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
-    let Some(origin) = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok()) else { return Ok(()) };
-    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok()).unwrap_or("");
-    let own = [format!("http://{host}"), format!("https://{host}")];
-    if own.iter().any(|o| o == origin) || allowed.iter().any(|a| a == origin) {
-        Ok(())
-    } else {
-        Err(format!("origin {origin} is not allowed; start the server with --allow-origin {origin} to allow it"))
-    }
 }
 
 async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
@@ -73,7 +60,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         threshold_ranges: state.threshold_ranges.clone(),
         state_rate_hz: FULL_RATE_HZ,
     }));
-    let writer = tokio::spawn(write_loop(
+    let mut writer = tokio::spawn(write_loop(
         sink,
         hello,
         state.clone(),
@@ -81,9 +68,31 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state.live.subscribe_frames(),
         reply_queue,
         rate_watch,
+        state.ws_idle_timeout / 3,
     ));
     let mut role = Role::Observer;
-    while let Some(Ok(message)) = stream.next().await {
+    // A client that sends nothing, not even the pongs to the writer's pings,
+    // for `ws_idle_timeout` is gone (a dead link, a suspended laptop).
+    let idle = state.ws_idle_timeout;
+    loop {
+        let next = tokio::select! {
+            // The writer gave up on the client (it closed, or fell behind
+            // the events): so does the session.
+            _ = &mut writer => break,
+            next = tokio::time::timeout(idle, stream.next()) => next,
+        };
+        let message = match next {
+            Ok(Some(Ok(message))) => message,
+            Ok(Some(Err(e))) => {
+                tracing::info!(%peer, "closing a websocket: {e}");
+                break;
+            }
+            Ok(None) => break,
+            Err(_) => {
+                tracing::info!(%peer, "closing a websocket silent for {idle:?}");
+                break;
+            }
+        };
         let reply = match message {
             Message::Text(text) => handle(text.as_str(), &mut role, &state, &rate, peer).await,
             Message::Binary(_) => {
@@ -197,10 +206,13 @@ async fn write_loop(
     mut frames: broadcast::Receiver<u64>,
     mut replies: mpsc::Receiver<Reply>,
     mut rate: watch::Receiver<f64>,
+    ping_every: Duration,
 ) {
     if !send(&mut sink, &hello).await {
         return;
     }
+    let mut ping = tokio::time::interval(ping_every);
+    ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let (mut sent, mut dropped) = (0u64, 0u64);
     let mut last_sent = tokio::time::Instant::now() - Duration::from_secs(1);
     loop {
@@ -215,13 +227,19 @@ async fn write_loop(
                     Ok(Published::Thresholds(t)) => ServerMessage::Thresholds(t),
                     Ok(Published::Notice(n)) => ServerMessage::Notice(n),
                     Ok(Published::Safety(e)) => ServerMessage::Safety(e),
+                    // Events, notices and safety messages are never dropped
+                    // for a slow client: it is closed instead, and on
+                    // reconnecting gets the state afresh.
                     Err(broadcast::error::RecvError::Lagged(n)) => {
-                        tracing::warn!(lost = n, "a client fell behind the event stream");
-                        continue;
+                        tracing::warn!(lost = n, "closing a client that fell behind the event stream");
+                        return;
                     }
                     Err(broadcast::error::RecvError::Closed) => return,
                 };
                 if !send(&mut sink, &message).await { return; }
+            }
+            _ = ping.tick() => {
+                if sink.send(Message::Ping(Default::default())).await.is_err() { return; }
             }
             tick = frames.recv() => {
                 match tick {

@@ -1,0 +1,164 @@
+//! A hostile client against a real `tandem serve` on loopback: each case
+//! does what an attacker on the lab's network (or a web page a lab member
+//! opens) could, and asserts that the server refuses it as designed while a
+//! well-behaved client still gets its state frames and can e-stop.
+//! Bounded in count and time: the whole module takes about 15 s.
+
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use serde_json::json;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio_tungstenite::tungstenite::Message;
+
+use crate::support::server::{Client, Server};
+
+/// A client that was there before the attack still gets frames at the full
+/// rate, and its e-stop holds the robot.
+async fn still_served(client: &mut Client, during: Duration) {
+    let start = Instant::now();
+    let mut states = 0;
+    while start.elapsed() < during {
+        if client.next().await["type"] == "state" {
+            states += 1;
+        }
+    }
+    let rate = states as f64 / start.elapsed().as_secs_f64();
+    eprintln!("a well-behaved client during the attack: {rate:.1} state frames/s");
+    assert!(rate >= 27.0, "{rate:.1} state frames per second during the attack");
+    let reply = client.command(json!({"type": "estop", "id": 99})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    for _ in 0..60 {
+        let frame = client.next_of("state").await;
+        if frame["estopped"] == true {
+            return;
+        }
+    }
+    panic!("the e-stop did not show in the frames");
+}
+
+#[tokio::test]
+async fn a_dns_rebinding_page_is_refused_on_every_route() {
+    let server = Server::start();
+    let port = server.address.rsplit(':').next().unwrap().to_owned();
+    let evil = format!("evil.test:{port}");
+    let upgrade = "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n";
+    // What the rebinding page sends: Host and Origin agree, and both are the attacker's.
+    let (status, response) =
+        server.http_raw(&format!("GET /ws HTTP/1.1\r\nHost: {evil}\r\nOrigin: http://{evil}\r\n{upgrade}\r\n")).await;
+    assert_eq!(status, 403, "{response}");
+    assert!(response.contains("DNS-rebinding"), "the refusal says why: {response}");
+    for path in ["/api/sessions", "/api/config", "/", "/api/health"] {
+        let (status, response) =
+            server.http_raw(&format!("GET {path} HTTP/1.1\r\nHost: {evil}\r\nConnection: close\r\n\r\n")).await;
+        assert_eq!(status, 403, "GET {path}: {response}");
+    }
+    let (status, _) = server.http_raw("GET /api/health HTTP/1.1\r\nConnection: close\r\n\r\n").await;
+    assert_eq!(status, 403, "a request without Host");
+    // The names the server answers to.
+    for host in [server.address.clone(), format!("localhost:{port}"), format!("LocalHost:{port}")] {
+        let (status, response) =
+            server.http_raw(&format!("GET /api/health HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n")).await;
+        assert_eq!(status, 200, "Host {host}: {response}");
+    }
+    // A REST write from a foreign page is refused even with the token, as on
+    // the websocket; the same write without Origin (a script) passes.
+    let auth = format!("Bearer {}", server.token);
+    let patch = r#"{"coop_dwell_s": 1.5}"#;
+    let headers =
+        [("Authorization", auth.as_str()), ("Origin", "http://evil.example"), ("Content-Type", "application/json")];
+    let (status, body) = server.http("PUT", "/api/thresholds", &headers, patch).await;
+    assert_eq!(status, 403, "{body}");
+    assert!(body.contains("--allow-origin"), "{body}");
+    let (status, body) = server.http("PUT", "/api/thresholds", &[headers[0], headers[2]], patch).await;
+    assert_eq!(status, 200, "{body}");
+}
+
+#[tokio::test]
+async fn an_allowed_host_is_answered() {
+    let server = Server::start_with(&["--allow-host", "tandem.lab.example"]);
+    let port = server.address.rsplit(':').next().unwrap().to_owned();
+    let request = format!("GET /api/health HTTP/1.1\r\nHost: tandem.lab.example:{port}\r\nConnection: close\r\n\r\n");
+    assert_eq!(server.http_raw(&request).await.0, 200);
+}
+
+/// Lets this test process open a few thousand sockets.
+fn raise_descriptor_limit(wanted: u64) {
+    let mut limit = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit/setrlimit with a valid pointer to an rlimit.
+    unsafe {
+        assert_eq!(libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit), 0);
+        limit.rlim_cur = limit.rlim_max.min(wanted.max(limit.rlim_cur));
+        assert_eq!(libc::setrlimit(libc::RLIMIT_NOFILE, &limit), 0);
+    }
+}
+
+#[tokio::test]
+async fn two_thousand_half_open_connections_are_capped_then_timed_out_and_the_ui_gets_in() {
+    raise_descriptor_limit(8192);
+    let server = Server::start_with(&["--max-connections", "256", "--header-timeout-s", "2"]);
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    // 2,000 sockets that send half a request header and wait.
+    let mut half_open = Vec::new();
+    for _ in 0..2000 {
+        let mut tcp = tokio::net::TcpStream::connect(&server.address).await.unwrap();
+        tcp.write_all(format!("GET / HTTP/1.1\r\nHost: {}\r\nX-Slow: ", server.address).as_bytes()).await.unwrap();
+        half_open.push(tcp);
+    }
+    let flooded = Instant::now();
+    // The client that was already connected is not disturbed.
+    still_served(&mut client, Duration::from_secs(1)).await;
+    // Every socket ends: refused at once over the cap (503), or closed when
+    // its header deadline passes; none is left open.
+    let (mut refused, mut closed) = (0, 0);
+    for tcp in &mut half_open {
+        let mut response = Vec::new();
+        match tokio::time::timeout(Duration::from_secs(6), tcp.read_to_end(&mut response)).await {
+            Ok(_) if response.starts_with(b"HTTP/1.1 503") => refused += 1,
+            Ok(_) => closed += 1,
+            Err(_) => panic!("a half-open connection is still open after {:?}", flooded.elapsed()),
+        }
+    }
+    eprintln!(
+        "2,000 half-open: {refused} refused with 503, {closed} closed by the header deadline, the last after {:?}",
+        flooded.elapsed()
+    );
+    assert!(refused >= 2000 - 256, "{refused} refused with 503");
+    assert!(closed <= 256, "{closed} closed by the header deadline");
+    assert!(flooded.elapsed() < Duration::from_secs(8), "all ended within {:?}", flooded.elapsed());
+    drop(half_open);
+    // A new operator UI gets in and e-stops.
+    let mut ui = server.connect().await;
+    ui.next_of("hello").await;
+    still_served(&mut ui, Duration::from_millis(500)).await;
+}
+
+#[tokio::test]
+async fn a_megabyte_websocket_message_closes_only_its_own_connection() {
+    let server = Server::start();
+    let mut bystander = server.connect().await;
+    bystander.next_of("hello").await;
+    let (mut attacker, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
+    let _ = attacker.send(Message::text("x".repeat(1 << 20))).await;
+    let closed =
+        tokio::time::timeout(Duration::from_secs(5), async { while let Some(Ok(_)) = attacker.next().await {} }).await;
+    assert!(closed.is_ok(), "the server closed the connection that sent 1 MiB");
+    still_served(&mut bystander, Duration::from_secs(1)).await;
+}
+
+#[tokio::test]
+async fn a_silent_websocket_is_closed_and_one_that_answers_pings_stays() {
+    let server = Server::start_with(&["--ws-idle-timeout-s", "1.5"]);
+    let (mut silent, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
+    let mut alive = server.connect().await;
+    // `alive` reads (and so answers pings) for 3 s; `silent` is never polled.
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(3) {
+        alive.next().await;
+    }
+    let ended =
+        tokio::time::timeout(Duration::from_secs(5), async { while let Some(Ok(_)) = silent.next().await {} }).await;
+    assert!(ended.is_ok(), "a client silent for 3 s with a 1.5 s idle timeout was closed");
+    still_served(&mut alive, Duration::from_millis(500)).await;
+}
