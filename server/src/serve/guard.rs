@@ -51,7 +51,7 @@ impl Allowed {
     pub fn check_host(&self, host: Option<&str>) -> Result<(), String> {
         let Some(host) = host else { return Err("the request has no Host header".into()) };
         let name = name_of_host(host).to_ascii_lowercase();
-        if name.parse::<IpAddr>().is_ok() || name == "localhost" || self.hosts.iter().any(|h| *h == name) {
+        if name.parse::<IpAddr>().is_ok() || name == "localhost" || self.hosts.contains(&name) {
             Ok(())
         } else {
             Err(format!(

@@ -68,7 +68,6 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state.live.subscribe_frames(),
         reply_queue,
         rate_watch,
-        state.ws_idle_timeout / 3,
     ));
     let mut role = Role::Observer;
     // A client that sends nothing, not even the pongs to the writer's pings,
@@ -206,12 +205,13 @@ async fn write_loop(
     mut frames: broadcast::Receiver<u64>,
     mut replies: mpsc::Receiver<Reply>,
     mut rate: watch::Receiver<f64>,
-    ping_every: Duration,
 ) {
     if !send(&mut sink, &hello).await {
         return;
     }
-    let mut ping = tokio::time::interval(ping_every);
+    // Pings every third of the idle timeout: a live client's pongs keep it
+    // well inside, and a dead link shows within the timeout.
+    let mut ping = tokio::time::interval(state.ws_idle_timeout / 3);
     ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let (mut sent, mut dropped) = (0u64, 0u64);
     let mut last_sent = tokio::time::Instant::now() - Duration::from_secs(1);
