@@ -162,3 +162,45 @@ async fn a_silent_websocket_is_closed_and_one_that_answers_pings_stays() {
     assert!(ended.is_ok(), "a client silent for 3 s with a 1.5 s idle timeout was closed");
     still_served(&mut alive, Duration::from_millis(500)).await;
 }
+
+#[tokio::test]
+async fn failed_sign_ins_are_logged_with_the_address_and_slowed_after_five() {
+    let log = tempfile::NamedTempFile::new().unwrap();
+    let server = Server::start_with_stderr(&[], log.reopen().unwrap().into());
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let mut took = Vec::new();
+    for id in 0..7 {
+        let start = Instant::now();
+        let reply = client.command(json!({"type": "auth", "id": id, "token": "not-the-token"})).await;
+        assert_eq!(reply["error"]["code"], "bad_token", "{reply}");
+        took.push(start.elapsed());
+    }
+    eprintln!("wrong tokens answered after {took:?}");
+    assert!(took[..5].iter().all(|t| *t < Duration::from_millis(500)), "the first five at once: {took:?}");
+    assert!(took[5..].iter().all(|t| *t >= Duration::from_millis(950)), "then each waits: {took:?}");
+    // REST counts too, from the same address.
+    let start = Instant::now();
+    let (status, _) = server.http("DELETE", "/api/sessions/x", &[("Authorization", "Bearer wrong-token")], "").await;
+    assert_eq!(status, 403);
+    assert!(start.elapsed() >= Duration::from_millis(950), "a wrong bearer is slowed as well");
+    // The right token still signs in.
+    let reply = client.command(json!({"type": "auth", "id": 9, "token": server.token})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let text = std::fs::read_to_string(log.path()).unwrap();
+    let failures = text.lines().filter(|l| l.contains("failed sign-in") && l.contains("127.0.0.1")).count();
+    assert_eq!(failures, 8, "each failure is logged with the peer address:\n{text}");
+}
+
+#[tokio::test]
+async fn a_given_operator_token_is_never_printed() {
+    let file = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(file.path(), "a-token-from-a-file\n").unwrap();
+    let server = Server::start_with(&["--operator-token-file", file.path().to_str().unwrap()]);
+    assert_ne!(server.token, "a-token-from-a-file", "the second line does not show it");
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let reply = client.command(json!({"type": "auth", "id": 1, "token": "a-token-from-a-file"})).await;
+    assert_eq!(reply["ok"], true, "the file's token signs in: {reply}");
+}

@@ -3,17 +3,18 @@
 //! the operator token. Every error body has the websocket's shape, `{"ok":
 //! false, "error": {"code", "message", ...}}` (docs/protocol.md).
 
+use std::net::SocketAddr;
 use std::sync::Arc;
 
 use axum::Json;
-use axum::extract::{FromRequestParts, MatchedPath};
+use axum::extract::{ConnectInfo, FromRequestParts, MatchedPath};
 use axum::http::StatusCode;
 use axum::http::request::Parts;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use tandem_shared::protocol::{ErrorCode, ProtocolError};
 
-use super::{AppState, token_matches};
+use super::AppState;
 
 /// An HTTP status and the protocol error that says why.
 #[derive(Debug)]
@@ -69,8 +70,16 @@ impl FromRequestParts<Arc<AppState>> for Operator {
             .get(axum::http::header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
-        if bearer.is_some_and(|token| token_matches(&state.token, token)) {
+        if bearer.is_some_and(|token| state.token.matches(token)) {
             return Ok(Operator);
+        }
+        if bearer.is_some() {
+            // A wrong token (not a missing one) is a failed sign-in.
+            let peer = parts.extensions.get::<ConnectInfo<SocketAddr>>().map(|c| c.0.ip());
+            if let Some(peer) = peer {
+                let wait = state.failed_sign_ins.failed(peer, std::time::Instant::now(), "REST bearer");
+                tokio::time::sleep(wait).await;
+            }
         }
         let route = parts.extensions.get::<MatchedPath>().map_or_else(|| parts.uri.path(), |p| p.as_str());
         let message = format!("{} {route} needs the operator token: Authorization: Bearer <token>", parts.method);

@@ -11,6 +11,7 @@ mod guard;
 mod listen;
 mod rest;
 mod sessions;
+mod sign_in;
 mod ws;
 
 use std::io::Write;
@@ -79,9 +80,14 @@ pub struct ServeArgs {
     /// Where sessions are recorded, one MCAP file per run.
     #[arg(long, value_name = "DIR", default_value = "sessions")]
     pub sessions: PathBuf,
-    /// The operator token; generated if not given.
-    #[arg(long)]
+    /// The operator token (at least 8 characters); generated if none is
+    /// given. An argument shows in `ps`: prefer `--operator-token-file` or
+    /// the environment variable. A given token is never printed.
+    #[arg(long, env = "TANDEM_OPERATOR_TOKEN", hide_env_values = true)]
     pub operator_token: Option<String>,
+    /// A file whose first line is the operator token.
+    #[arg(long, value_name = "FILE", conflicts_with = "operator_token")]
+    pub operator_token_file: Option<PathBuf>,
     /// Origins allowed besides the server's own (a browser's `Origin` on the
     /// websocket and on REST writes); their hosts are allowed as `Host`.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
@@ -120,7 +126,9 @@ pub struct AppState {
     pub recorder: Recorder,
     /// The folder of recorded sessions.
     pub sessions: PathBuf,
-    pub token: String,
+    pub token: OperatorToken,
+    /// Failed sign-ins per address: logged, and slowed after a few.
+    pub failed_sign_ins: sign_in::FailedSignIns,
     pub layout: WorkcellLayout,
     pub trees: Trees,
     pub threshold_ranges: Vec<ThresholdRange>,
@@ -158,11 +166,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         None => Workcell::default(),
     };
     let thresholds = load_thresholds(args.thresholds.as_deref())?;
-    let token = match &args.operator_token {
-        Some(token) if token.len() >= 8 => token.clone(),
-        Some(_) => return Err(anyhow!("--operator-token must be at least 8 characters")),
-        None => generate_token()?,
-    };
+    let token = operator_token(args)?;
     let (layout, trees) = describe(&cell)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
@@ -208,6 +212,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         recorder,
         sessions: args.sessions.clone(),
         token,
+        failed_sign_ins: Default::default(),
         layout,
         trees,
         threshold_ranges: ThresholdRange::all(),
@@ -261,7 +266,8 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     // The first line is the URL, so that scripts and tests can find the port.
     // A closed stdout (a script that read only the URL) is no reason to stop.
     let mut stdout = std::io::stdout().lock();
-    let _ = writeln!(stdout, "http://{address}/").and_then(|()| writeln!(stdout, "operator token: {}", state.token));
+    let shown = if state.token.generated { state.token.secret.as_str() } else { "(given, not shown)" };
+    let _ = writeln!(stdout, "http://{address}/").and_then(|()| writeln!(stdout, "operator token: {shown}"));
     let _ = stdout.flush();
     drop(stdout);
     let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
@@ -378,6 +384,37 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, HANDLER_TIMEOUT))
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard::check))
         .with_state(state)
+}
+
+/// The operator token, and whether Tandem drew it (then it is printed once,
+/// for the person who started the server; a given one never is).
+pub struct OperatorToken {
+    pub secret: String,
+    pub generated: bool,
+}
+
+impl OperatorToken {
+    pub fn matches(&self, given: &str) -> bool {
+        token_matches(&self.secret, given)
+    }
+}
+
+/// From `--operator-token-file`, `--operator-token` or
+/// `TANDEM_OPERATOR_TOKEN`, else drawn at random.
+fn operator_token(args: &ServeArgs) -> Result<OperatorToken> {
+    let given = match (&args.operator_token_file, &args.operator_token) {
+        (Some(file), _) => {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("cannot read the operator token file {}", file.display()))?;
+            Some(text.lines().next().unwrap_or("").trim().to_owned())
+        }
+        (None, given) => given.clone(),
+    };
+    match given {
+        Some(secret) if secret.len() >= 8 => Ok(OperatorToken { secret, generated: false }),
+        Some(_) => Err(anyhow!("the operator token must be at least 8 characters")),
+        None => Ok(OperatorToken { secret: generate_token()?, generated: true }),
+    }
 }
 
 fn generate_token() -> Result<String> {

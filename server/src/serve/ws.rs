@@ -21,7 +21,7 @@ use tandem_shared::protocol::{
 };
 use tokio::sync::{broadcast, mpsc, watch};
 
-use super::{AppState, token_matches};
+use super::AppState;
 use crate::live::{Command, Published};
 
 /// A message over the protocol's 64 KiB closes the connection (websocket
@@ -123,10 +123,13 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
     }
     let live = match command {
         ClientMessage::Auth { token, .. } => {
-            if token_matches(&state.token, &token) {
+            if state.token.matches(&token) {
                 *role = Role::Operator;
+                tracing::info!(%peer, "operator signed in (websocket)");
                 return Reply::ok(id);
             }
+            let wait = state.failed_sign_ins.failed(peer.ip(), std::time::Instant::now(), "websocket auth");
+            tokio::time::sleep(wait).await;
             return Reply::error(id, ProtocolError::new(ErrorCode::BadToken, "wrong operator token"));
         }
         ClientMessage::Subscribe { state_rate_hz, .. } => {
