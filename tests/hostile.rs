@@ -204,3 +204,53 @@ async fn a_given_operator_token_is_never_printed() {
     let reply = client.command(json!({"type": "auth", "id": 1, "token": "a-token-from-a-file"})).await;
     assert_eq!(reply["ok"], true, "the file's token signs in: {reply}");
 }
+
+#[tokio::test]
+async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_operator_in_charge() {
+    let server = Server::start();
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    let reply = operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    assert_eq!(reply["ok"], true);
+    let mut observers = Vec::new();
+    for _ in 0..50 {
+        let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
+        observers.push(socket);
+    }
+    // Each sends 200 e-stops without waiting for a reply, and reads what comes.
+    let flood: Vec<_> = observers
+        .into_iter()
+        .map(|mut socket| {
+            tokio::spawn(async move {
+                let (mut sink, mut stream) = socket.split();
+                let reader = tokio::spawn(async move { while let Some(Ok(_)) = stream.next().await {} });
+                for id in 0..200 {
+                    let estop = json!({"type": "estop", "id": id}).to_string();
+                    if sink.send(Message::text(estop)).await.is_err() {
+                        break;
+                    }
+                }
+                tokio::time::sleep(Duration::from_secs(2)).await;
+                reader.abort();
+            })
+        })
+        .collect();
+    still_served(&mut operator, Duration::from_secs(2)).await;
+    for task in flood {
+        task.await.unwrap();
+    }
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: serde_json::Value = serde_json::from_str(&health).unwrap();
+    let p99_us = health["control_lateness_us"]["p99"].as_f64().unwrap();
+    eprintln!("10,000 e-stops from 50 observers: control lateness p99 {p99_us} µs");
+    assert!(p99_us < 2000.0, "control periods stayed within one period: p99 {p99_us} µs");
+    // The operator resumes, and the robot moves again.
+    let reply = operator.command(json!({"type": "resume", "id": 2})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    for _ in 0..90 {
+        if operator.next_of("state").await["estopped"] == false {
+            return;
+        }
+    }
+    panic!("the robot stayed held after resume");
+}
