@@ -220,3 +220,110 @@ fn densities_that_underflow_over_a_long_run_never_reach_zero_over_zero() {
     assert!(left.is_finite() && right.is_finite(), "{left} {right}");
     assert!((left + right - 1.0).abs() < 1e-12);
 }
+
+mod workcell_files {
+    //! Any numbers in a workcell file: `validate` refuses what the code
+    //! cannot run, and what it accepts runs without a panic.
+
+    use proptest::prelude::*;
+    use tandem_shared::Thresholds;
+    use tandem_shared::robot::controller::System;
+    use tandem_shared::robot::workcell::Workcell;
+    use tandem_shared::sim::trial::TrialSpec;
+    use tandem_shared::sim::world::World;
+
+    /// Numbers a hand-edited file might hold: NaN, infinities, huge, tiny,
+    /// negative, zero, and ordinary ones.
+    fn any_number() -> impl Strategy<Value = f64> {
+        // Weighted toward ordinary values, so that many cells pass the
+        // check and run.
+        prop_oneof![
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+            1 => Just(1e13),
+            1 => Just(-1e13),
+            1 => Just(0.0),
+            1 => Just(1e-300),
+            4 => -10.0..10.0f64,
+            16 => 0.0..2.0f64,
+        ]
+    }
+
+    /// Sets field `which` (of the many the cell has) to `value`.
+    fn set(cell: &mut Workcell, which: usize, value: f64) {
+        let r = &mut cell.robot;
+        let h = &mut cell.human;
+        let f = &mut cell.fusion;
+        let c = &mut cell.camera[0];
+        let fields: [&mut f64; 40] = [
+            &mut r.base.position.x,
+            &mut r.base.yaw_deg,
+            &mut r.limit.speed_fraction,
+            &mut r.admittance.mass_kg,
+            &mut r.admittance.damping_ns_m,
+            &mut r.admittance.dead_band_n,
+            &mut r.admittance.max_speed_mps,
+            &mut r.push.error_m,
+            &mut r.push.tolerance_m,
+            &mut r.push.complete_force_n,
+            &mut r.push.contact_stiffness_n_m,
+            &mut r.push.approach_height_m,
+            &mut r.push.descend_speed_mps,
+            &mut r.motion.home.z,
+            &mut r.motion.servo_gain_per_s,
+            &mut r.motion.max_speed_mps,
+            &mut r.motion.repulsion_range_m,
+            &mut r.motion.repulsion_gain,
+            &mut r.motion.attraction_gain_per_s,
+            &mut r.motion.attraction_max_speed_mps,
+            &mut r.motion.attraction_standoff_m,
+            &mut r.motion.smoothing_window_s,
+            &mut r.motion.tcp_offset_m,
+            &mut r.force_noise_n,
+            &mut h.rest.y,
+            &mut h.peak_speed_mps,
+            &mut h.guide_speed_mps,
+            &mut h.align_s[1],
+            &mut h.pass_near_prob,
+            &mut h.patience_s,
+            &mut h.grip_stiffness_n_m,
+            &mut h.max_force_n,
+            &mut f.accel_noise_mps2,
+            &mut f.gate_chi2,
+            &mut f.lost_after_s,
+            &mut c.position.z,
+            &mut c.rate_hz,
+            &mut c.latency_s,
+            &mut c.noise_m.x,
+            &mut cell.max_trial_s,
+        ];
+        let n = fields.len();
+        *fields.into_iter().nth(which % n).unwrap() = value;
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+        #[test]
+        fn a_validated_cell_runs_without_a_panic(
+            changes in proptest::collection::vec((0usize..40, any_number()), 1..4),
+        ) {
+            let mut cell = Workcell::default();
+            for (which, value) in changes {
+                set(&mut cell, which, value);
+            }
+            if cell.validate().is_err() {
+                return Ok(());
+            }
+            let spec = TrialSpec { system: System::HitItvt, seed: 1, index: 0, record: false };
+            // A cell the arm cannot serve (a home out of reach) is an error
+            // that says so, not a panic.
+            let Ok(mut world) = World::new(&cell, &Thresholds::default(), &spec) else { return Ok(()) };
+            // Two simulated seconds: every part of the loop runs.
+            for _ in 0..1000 {
+                world.step();
+            }
+        }
+    }
+}

@@ -96,6 +96,14 @@ impl CameraConfig {
                 return Err(field(name, p, "a probability in [0, 1]"));
             }
         }
+        for (name, point) in [("position", self.position), ("look_at", self.look_at)] {
+            if let Some(&v) = point.iter().find(|v| !(v.is_finite() && v.abs() <= 100.0)) {
+                return Err(field(name, v, "coordinates within 100 m"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.link_radius_m) {
+            return Err(field("link_radius_m", self.link_radius_m, "a radius in [0, 1] m"));
+        }
         if (self.look_at - self.position).norm() < 1e-6 {
             return Err(CameraError::NoAxis);
         }
@@ -103,12 +111,12 @@ impl CameraConfig {
             return Err(field("rate_hz", self.rate_hz, "a rate in (0, 1000] Hz"));
         }
         for (name, value) in [("latency_s", self.latency_s), ("latency_jitter_s", self.latency_jitter_s)] {
-            if !(value >= 0.0 && value.is_finite()) {
-                return Err(field(name, value, "a time >= 0 s"));
+            if !(0.0..=10.0).contains(&value) {
+                return Err(field(name, value, "a time in [0, 10] s"));
             }
         }
-        if let Some(&sigma) = self.noise_m.iter().find(|s| !(**s > 0.0 && s.is_finite())) {
-            return Err(field("noise_m", sigma, "standard deviations > 0 m"));
+        if let Some(&sigma) = self.noise_m.iter().find(|s| !(**s > 0.0 && **s <= 1.0)) {
+            return Err(field("noise_m", sigma, "standard deviations in (0, 1] m"));
         }
         Ok(())
     }

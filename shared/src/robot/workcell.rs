@@ -261,6 +261,9 @@ pub fn default_cameras() -> Vec<CameraConfig> {
     vec![camera("top", [0.55, 0.0, 1.6], [0.55, 0.0, 0.0]), camera("side", [0.55, 1.3, 0.45], [0.55, 0.0, 0.1])]
 }
 
+/// The longest of the human's habits, and its patience (s).
+const MAX_INTERVAL_S: f64 = 3600.0;
+
 /// What is wrong with a workcell file, naming the field as the file does.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WorkcellError {
@@ -273,11 +276,50 @@ pub enum WorkcellError {
     #[error(transparent)]
     Field(#[from] FieldError),
     /// A `[min, max]` pair of durations that is not one.
-    #[error("{field} = [{min}, {max}] is not a range [min, max] of seconds >= 0")]
+    #[error("{field} = [{min}, {max}] is not a range [min, max] of seconds in [0, 3600]")]
     Interval { field: &'static str, min: f64, max: f64 },
 }
 
+/// The numbers a field may take: finite, within `[min, max]`, and above
+/// `min` itself when `min_open`. Every bound is physical (a collaborative
+/// robot's speeds, a person's forces) or keeps the code's arithmetic sane
+/// (a smoothing window of 10^13 s would allocate 10^15 samples).
+#[derive(Debug, Clone, Copy)]
+struct Bounds {
+    min: f64,
+    min_open: bool,
+    max: f64,
+}
+
+/// `(0, max]`.
+const fn positive(max: f64) -> Bounds {
+    Bounds { min: 0.0, min_open: true, max }
+}
+
+/// `[0, max]`.
+const fn non_negative(max: f64) -> Bounds {
+    Bounds { min: 0.0, min_open: false, max }
+}
+
+/// `[0, 1]`.
+const PROBABILITY: Bounds = non_negative(1.0);
+/// A coordinate of the cell (m): far beyond any workcell is a typo.
+const COORDINATE: Bounds = Bounds { min: -100.0, min_open: false, max: 100.0 };
+
+impl Bounds {
+    fn check(self, field: &'static str, value: f64) -> Result<(), WorkcellError> {
+        let above = if self.min_open { value > self.min } else { value >= self.min };
+        if value.is_finite() && above && value <= self.max {
+            return Ok(());
+        }
+        let open = if self.min_open { "(" } else { "[" };
+        let expected = format!("a number in {open}{}, {}]", self.min, self.max);
+        Err(WorkcellError::Field(FieldError { field, value, expected }))
+    }
+}
+
 impl Workcell {
+    /// Checks every number of the file, naming the field as the file does.
     pub fn validate(&self) -> Result<(), WorkcellError> {
         validate_regions(&self.region)?;
         if !self.region.iter().any(|r| r.is_task()) {
@@ -286,53 +328,80 @@ impl Workcell {
         for camera in &self.camera {
             camera.validate().map_err(|problem| WorkcellError::Camera { camera: camera.name.clone(), problem })?;
         }
-        let field = |field: &'static str, value: f64, expected: &str| {
-            WorkcellError::Field(FieldError { field, value, expected: expected.into() })
-        };
-        let positive = [
-            ("robot.admittance.mass_kg", self.robot.admittance.mass_kg),
-            ("robot.admittance.damping_ns_m", self.robot.admittance.damping_ns_m),
-            ("robot.push.tolerance_m", self.robot.push.tolerance_m),
-            ("robot.push.complete_force_n", self.robot.push.complete_force_n),
-            ("robot.push.contact_stiffness_n_m", self.robot.push.contact_stiffness_n_m),
-            ("robot.push.descend_speed_mps", self.robot.push.descend_speed_mps),
-            ("robot.motion.servo_gain_per_s", self.robot.motion.servo_gain_per_s),
-            ("robot.motion.max_speed_mps", self.robot.motion.max_speed_mps),
-            ("robot.motion.smoothing_window_s", self.robot.motion.smoothing_window_s),
-            ("human.peak_speed_mps", self.human.peak_speed_mps),
-            ("human.guide_speed_mps", self.human.guide_speed_mps),
-            ("human.patience_s", self.human.patience_s),
-            ("max_trial_s", self.max_trial_s),
-        ];
-        for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(field(name, value, "a number > 0"));
-            }
+        for (field, value, bounds) in self.numbers() {
+            bounds.check(field, value)?;
         }
-        let fraction = self.robot.limit.speed_fraction;
-        if !(fraction > 0.0 && fraction <= 1.0) {
-            return Err(field("robot.limit.speed_fraction", fraction, "(0, 1]"));
-        }
-        for (name, p) in [
-            ("human.pass_near_prob", self.human.pass_near_prob),
-            ("human.change_mind_prob", self.human.change_mind_prob),
-        ] {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(field(name, p, "a probability in [0, 1]"));
-            }
-        }
-        for (name, [min, max]) in [
+        for (field, [min, max]) in [
             ("human.pick_s", self.human.pick_s),
             ("human.align_s", self.human.align_s),
             ("human.realign_s", self.human.realign_s),
             ("human.inspect_s", self.human.inspect_s),
             ("human.linger_s", self.human.linger_s),
         ] {
-            if !(min >= 0.0 && max >= min && max.is_finite()) {
-                return Err(WorkcellError::Interval { field: name, min, max });
+            if !(min >= 0.0 && max >= min && max <= MAX_INTERVAL_S) {
+                return Err(WorkcellError::Interval { field, min, max });
             }
         }
         Ok(())
+    }
+
+    /// Every scalar of the file with its name and bounds (the cameras and
+    /// the `[min, max]` intervals are checked on their own).
+    fn numbers(&self) -> Vec<(&'static str, f64, Bounds)> {
+        let (robot, human, fusion) = (&self.robot, &self.human, &self.fusion);
+        let (base, home, rest) = (robot.base.position, robot.motion.home, human.rest);
+        vec![
+            ("robot.base.position[0]", base.x, COORDINATE),
+            ("robot.base.position[1]", base.y, COORDINATE),
+            ("robot.base.position[2]", base.z, COORDINATE),
+            ("robot.base.yaw_deg", robot.base.yaw_deg, Bounds { min: -360.0, min_open: false, max: 360.0 }),
+            ("robot.limit.speed_fraction", robot.limit.speed_fraction, positive(1.0)),
+            ("robot.admittance.mass_kg", robot.admittance.mass_kg, positive(1000.0)),
+            ("robot.admittance.damping_ns_m", robot.admittance.damping_ns_m, positive(1e4)),
+            ("robot.admittance.dead_band_n", robot.admittance.dead_band_n, non_negative(100.0)),
+            ("robot.admittance.max_speed_mps", robot.admittance.max_speed_mps, positive(2.0)),
+            ("robot.push.error_m", robot.push.error_m, non_negative(0.1)),
+            ("robot.push.tolerance_m", robot.push.tolerance_m, positive(0.1)),
+            ("robot.push.complete_force_n", robot.push.complete_force_n, positive(150.0)),
+            ("robot.push.contact_stiffness_n_m", robot.push.contact_stiffness_n_m, positive(1e6)),
+            ("robot.push.approach_height_m", robot.push.approach_height_m, non_negative(0.5)),
+            ("robot.push.descend_speed_mps", robot.push.descend_speed_mps, positive(0.5)),
+            ("robot.motion.home[0]", home.x, COORDINATE),
+            ("robot.motion.home[1]", home.y, COORDINATE),
+            ("robot.motion.home[2]", home.z, COORDINATE),
+            ("robot.motion.servo_gain_per_s", robot.motion.servo_gain_per_s, positive(100.0)),
+            ("robot.motion.max_speed_mps", robot.motion.max_speed_mps, positive(2.0)),
+            ("robot.motion.repulsion_range_m", robot.motion.repulsion_range_m, positive(2.0)),
+            // Negative would attract the tool to the hand.
+            ("robot.motion.repulsion_gain", robot.motion.repulsion_gain, non_negative(1.0)),
+            ("robot.motion.attraction_gain_per_s", robot.motion.attraction_gain_per_s, positive(100.0)),
+            ("robot.motion.attraction_max_speed_mps", robot.motion.attraction_max_speed_mps, positive(2.0)),
+            // Negative would put the target inside the hand.
+            ("robot.motion.attraction_standoff_m", robot.motion.attraction_standoff_m, non_negative(1.0)),
+            ("robot.motion.smoothing_window_s", robot.motion.smoothing_window_s, positive(5.0)),
+            ("robot.motion.tcp_offset_m", robot.motion.tcp_offset_m, non_negative(1.0)),
+            ("robot.force_noise_n", robot.force_noise_n, non_negative(50.0)),
+            ("human.rest[0]", rest.x, COORDINATE),
+            ("human.rest[1]", rest.y, COORDINATE),
+            ("human.rest[2]", rest.z, COORDINATE),
+            ("human.peak_speed_mps", human.peak_speed_mps, positive(5.0)),
+            ("human.guide_speed_mps", human.guide_speed_mps, positive(5.0)),
+            ("human.pass_near_prob", human.pass_near_prob, PROBABILITY),
+            ("human.change_mind_prob", human.change_mind_prob, PROBABILITY),
+            ("human.patience_s", human.patience_s, positive(MAX_INTERVAL_S)),
+            ("human.expect_push_s", human.expect_push_s, non_negative(MAX_INTERVAL_S)),
+            ("human.grip_stiffness_n_m", human.grip_stiffness_n_m, positive(1e5)),
+            ("human.grip_damping_ns_m", human.grip_damping_ns_m, non_negative(1e4)),
+            ("human.grab_force_n", human.grab_force_n, non_negative(500.0)),
+            ("human.max_force_n", human.max_force_n, positive(500.0)),
+            ("human.placement_error_m", human.placement_error_m, non_negative(0.1)),
+            ("fusion.accel_noise_mps2", fusion.accel_noise_mps2, positive(100.0)),
+            ("fusion.gate_chi2", fusion.gate_chi2, positive(1e6)),
+            ("fusion.lag_window_s", fusion.lag_window_s, non_negative(5.0)),
+            ("fusion.lost_after_s", fusion.lost_after_s, positive(60.0)),
+            ("fusion.initial_velocity_var", fusion.initial_velocity_var, positive(1e4)),
+            ("max_trial_s", self.max_trial_s, positive(86_400.0)),
+        ]
     }
 
     /// The same cell with every position in the robot base frame.
@@ -384,7 +453,7 @@ mod tests {
         cell.robot.limit.speed_fraction = 1.5;
         let err = cell.validate().unwrap_err();
         assert!(matches!(&err, WorkcellError::Field(f) if f.field == "robot.limit.speed_fraction" && f.value == 1.5));
-        assert!(err.to_string().starts_with("robot.limit.speed_fraction = 1.5 is out of range"), "{err}");
+        assert_eq!(err.to_string(), "robot.limit.speed_fraction = 1.5 is out of range: expected a number in (0, 1]");
         let mut cell = Workcell::default();
         cell.human.align_s = [4.0, 3.0];
         let err = cell.validate().unwrap_err();
