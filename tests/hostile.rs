@@ -220,7 +220,7 @@ async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_oper
     // Each sends 200 e-stops without waiting for a reply, and reads what comes.
     let flood: Vec<_> = observers
         .into_iter()
-        .map(|mut socket| {
+        .map(|socket| {
             tokio::spawn(async move {
                 let (mut sink, mut stream) = socket.split();
                 let reader = tokio::spawn(async move { while let Some(Ok(_)) = stream.next().await {} });
