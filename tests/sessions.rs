@@ -240,3 +240,61 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     assert_eq!(out.code, 1);
     assert!(out.stderr.contains("none of the topics"), "{}", out.stderr);
 }
+
+#[tokio::test]
+async fn no_file_is_overwritten_followed_through_a_link_or_named_by_its_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let sessions = dir.path().join("sessions");
+    let mut server = Server::start_with(&["--sessions", sessions.to_str().unwrap()]);
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    server.signal("KILL");
+    server.wait_for_exit(Duration::from_secs(10));
+    drop(server);
+    let damaged = session_file(&sessions);
+    let before = std::fs::read(&damaged).unwrap();
+
+    // A repair never writes over its input, however the path is spelt.
+    let spelt = sessions.join(".").join(damaged.file_name().unwrap());
+    let out = tandem(&[&"sessions", &"repair", &damaged, &"--out", &spelt]);
+    assert_ne!(out.code, 0);
+    assert!(out.stderr.contains("never writes over its input"), "{}", out.stderr);
+    // Nor over another existing file.
+    let existing = dir.path().join("notes.mcap");
+    std::fs::write(&existing, b"precious").unwrap();
+    let out = tandem(&[&"sessions", &"repair", &damaged, &"--out", &existing]);
+    assert_ne!(out.code, 0);
+    assert!(out.stderr.contains("already exists"), "{}", out.stderr);
+    assert_eq!(std::fs::read(&existing).unwrap(), b"precious");
+    assert_eq!(std::fs::read(&damaged).unwrap(), before, "the damaged file is untouched");
+    // The default repair lands beside it, whole, and the API can address it.
+    let out = tandem(&[&"sessions", &"repair", &damaged]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    // A symlink in the folder (here to a file outside it) is not followed.
+    std::os::unix::fs::symlink(&existing, sessions.join("link.mcap")).unwrap();
+
+    let server = Server::start_with(&["--sessions", sessions.to_str().unwrap()]);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (status, list) = server.http("GET", "/api/sessions", &[], "").await;
+    assert_eq!(status, 200);
+    let list: Value = serde_json::from_str(&list).unwrap();
+    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|s| s["id"].as_str().unwrap()).collect();
+    let stem = damaged.file_stem().unwrap().to_str().unwrap();
+    let repaired_id = format!("{stem}.repaired");
+    assert!(ids.contains(&repaired_id.as_str()), "the repaired file is listed: {ids:?}");
+    assert!(!ids.contains(&"link"), "a symlink is not listed: {ids:?}");
+    assert!(list.as_array().unwrap().iter().all(|s| s.get("path").is_none()), "ids, not paths: {list}");
+    let (status, _) = server.http("GET", &format!("/api/sessions/{repaired_id}"), &[], "").await;
+    assert_eq!(status, 200, "the repaired file is addressable");
+    let (status, _) = server.http("GET", "/api/sessions/link/file", &[], "").await;
+    assert_eq!(status, 404, "a symlink is not served");
+    // A Range header of 30,000 ranges is refused at once, and the server
+    // serves on.
+    let ranges = format!("bytes={}", (0..30_000).map(|i| format!("{}-{}", i * 2, i * 2)).collect::<Vec<_>>().join(","));
+    let started = std::time::Instant::now();
+    let (status, head, _) =
+        server.http_bytes("GET", &format!("/api/sessions/{repaired_id}/file"), &[("Range", &ranges)], "").await;
+    assert_eq!(status, 416, "{head}");
+    eprintln!("30,000 ranges refused in {:?}", started.elapsed());
+    let (status, _) = server.http("GET", "/api/health", &[], "").await;
+    assert_eq!(status, 200);
+}

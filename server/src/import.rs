@@ -37,13 +37,16 @@ use tandem_shared::robot::fusion::Detection;
 use tandem_shared::robot::ur5e::Joints;
 use tandem_shared::robot::workcell::Workcell;
 
-use crate::record::{Record, SessionWriter};
+use crate::record::{OnCollision, Record, SessionWriter, create_new};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
 use crate::ros::{Topics, ur_order, wrist_detection};
 
 /// What an import did.
 #[derive(Debug)]
 pub struct Imported {
+    /// Where the session was written (a suffix is added to a default name
+    /// that is taken).
+    pub path: std::path::PathBuf,
     pub messages: u64,
     pub frames: u64,
     pub events: usize,
@@ -58,7 +61,14 @@ enum Input {
 }
 
 /// Reads `bag` and writes the session `out`.
-pub fn import(bag: &Path, out: &Path, cell: &Workcell, topics: &Topics, thresholds: Thresholds) -> Result<Imported> {
+pub fn import(
+    bag: &Path,
+    out: &Path,
+    on_collision: OnCollision,
+    cell: &Workcell,
+    topics: &Topics,
+    thresholds: Thresholds,
+) -> Result<Imported> {
     let inputs = read_bag(bag, cell, topics)?;
     let Some(t0) = inputs.iter().map(|(t, _)| *t).reduce(f64::min) else {
         bail!(
@@ -73,7 +83,8 @@ pub fn import(bag: &Path, out: &Path, cell: &Workcell, topics: &Topics, threshol
     let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(base.region.clone()) };
     let mut run = Run::new(cell, config)?;
     let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis() as u64;
-    let mut session = SessionWriter::create(out, started_ms)?;
+    let (file, path) = create_new(out, on_collision)?;
+    let mut session = SessionWriter::new(file, &path, started_ms)?;
     session.write_config(&session_config(cell, thresholds, bag)?)?;
     for (stamp, input) in &inputs {
         let t = stamp - t0;
@@ -87,6 +98,7 @@ pub fn import(bag: &Path, out: &Path, cell: &Workcell, topics: &Topics, threshol
     run.track(tick, &mut session)?;
     session.finish()?;
     Ok(Imported {
+        path,
         messages: inputs.len() as u64,
         frames: run.seq,
         events: run.events,

@@ -7,12 +7,12 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 
 use tandem_shared::robot::workcell::Workcell;
 
 use crate::config::{load_thresholds, load_topics, load_workcell};
-use crate::record::{inspect, repair, session_files};
+use crate::record::{OnCollision, inspect, repair, session_files};
 
 /// `sessions/session-imported-<bag name>.mcap`, the name kept to what the
 /// sessions API accepts as an id.
@@ -87,9 +87,6 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
         }
         SessionsCommand::Repair { file, out: target } => {
             let target = target.clone().unwrap_or_else(|| file.with_extension("repaired.mcap"));
-            if &target == file {
-                return Err(anyhow!("--out must differ from the damaged file"));
-            }
             let kept = repair(file, &target)?;
             writeln!(out, "{}: {kept} messages recovered into {}", file.display(), target.display())?;
         }
@@ -100,18 +97,21 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
             };
             let topics = load_topics(topics.as_deref())?;
             let thresholds = load_thresholds(thresholds.as_deref())?;
+            // A name the user gave is never overwritten; a default one that
+            // is taken (two bags that sanitise alike) gets a suffix.
+            let on_collision = if target.is_some() { OnCollision::Refuse } else { OnCollision::Suffix };
             let target = target.clone().unwrap_or_else(|| default_import_path(bag));
             if let Some(folder) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(folder).with_context(|| format!("cannot create {}", folder.display()))?;
             }
-            let done = crate::import::import(bag, &target, &cell, &topics, thresholds)?;
+            let done = crate::import::import(bag, &target, on_collision, &cell, &topics, thresholds)?;
             writeln!(
                 out,
                 "{}: {} messages, {:.1} s → {} ({} frames, {} events)",
                 bag.display(),
                 done.messages,
                 done.duration_s,
-                target.display(),
+                done.path.display(),
                 done.frames,
                 done.events
             )?;

@@ -7,16 +7,18 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex};
 
-use super::{index_metadata, write_options};
+use super::{index_metadata, same_file, write_into_place, write_options};
 
 /// The session files in `dir`, newest first.
 pub fn session_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .filter_map(Result::ok)
+        // Regular files only: a symlink in the folder is not followed.
+        .filter(|entry| entry.file_type().is_ok_and(|t| t.is_file()))
         .map(|entry| entry.path())
         .filter(|path| path.extension().is_some_and(|e| e == "mcap"))
         .collect();
@@ -28,8 +30,9 @@ pub fn session_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
 /// What a session file holds.
 #[derive(Debug, Clone, Serialize)]
 pub struct SessionInfo {
+    /// The file's name without `.mcap`: how clients address it (REST
+    /// never tells them the server's folders).
     pub id: String,
-    pub path: PathBuf,
     pub size_bytes: u64,
     /// Unix ms at the start, from the file's `session` metadata.
     pub started_unix_ms: Option<u64>,
@@ -80,7 +83,6 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
     Ok(SessionInfo {
         indexed_decisions,
         id,
-        path: path.to_owned(),
         size_bytes,
         started_unix_ms,
         duration_s: if last >= first { (last - first) as f64 / 1e9 } else { 0.0 },
@@ -131,19 +133,27 @@ pub fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'st
 /// Rewrites a session cut short (killed, power lost) as a complete file:
 /// every message up to the damage, with a summary and indexes. Returns how
 /// many messages it kept.
+///
+/// `out` must not exist, and is never the damaged file however it is spelt
+/// (a symlink, `./`, another case of a path through a link): the repair is
+/// written beside it and linked into place when complete.
 pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
-    let bytes = std::fs::read(damaged).with_context(|| format!("cannot read {}", damaged.display()))?;
-    let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut writer = write_options().create(BufWriter::new(file))?;
-    let mut kept = 0;
-    let mut flow = RecordedFlow::default();
-    for message in readable_messages(&bytes) {
-        // A message that does not parse is still kept; the index skips it.
-        let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
-        writer.write(&message)?;
-        kept += 1;
+    if same_file(damaged, out) {
+        bail!("{} is the damaged file itself; a repair never writes over its input", out.display());
     }
-    writer.write_metadata(&index_metadata(&flow.index())?)?;
-    writer.finish()?;
-    Ok(kept)
+    let bytes = std::fs::read(damaged).with_context(|| format!("cannot read {}", damaged.display()))?;
+    write_into_place(out, |file| {
+        let mut writer = write_options().create(BufWriter::new(file))?;
+        let mut kept = 0;
+        let mut flow = RecordedFlow::default();
+        for message in readable_messages(&bytes) {
+            // A message that does not parse is still kept; the index skips it.
+            let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
+            writer.write(&message)?;
+            kept += 1;
+        }
+        writer.write_metadata(&index_metadata(&flow.index())?)?;
+        writer.finish()?;
+        Ok(kept)
+    })
 }

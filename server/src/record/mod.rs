@@ -9,18 +9,22 @@
 //! - The recorder never slows the loops: a full queue loses the message
 //!   (counted in `lost`), a failed disk stops the recording (logged, and the
 //!   reason kept for `/api/health`), and the robot works on.
-//! - A chunk is closed and flushed at least every second, so a process
-//!   killed mid-run loses at most the last second: [`repair`] recovers the
-//!   rest.
+//! - A chunk is closed, flushed and fsynced at least every second, so a
+//!   process killed mid-run, or a power loss, loses at most the last
+//!   second: [`repair`] recovers the rest. The fsync is on the recorder's
+//!   thread, never on a real-time one.
+//! - No file is ever overwritten ([`create_new`], [`write_into_place`]).
 //! - Log times are the system's sample times in nanoseconds, on a session
 //!   clock that keeps counting across simulated trials (a trial's own time
 //!   restarts at 0; `t` inside each message is the trial's).
 
+mod files;
 mod inspect;
 mod recorder;
 mod schema;
 mod writer;
 
+pub use files::*;
 pub use inspect::*;
 pub use recorder::*;
 pub use schema::*;
@@ -40,7 +44,8 @@ mod tests {
     fn a_full_disk_stops_the_recording_and_says_why_without_blocking_anyone() {
         // /dev/full accepts the file's creation and fails every write with
         // ENOSPC, as a full disk does.
-        let recorder = Recorder::start_at(Path::new("/dev/full"), 0, json!({})).unwrap();
+        let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
+        let recorder = Recorder::start_into(full, Path::new("/dev/full"), 0, json!({})).unwrap();
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();

@@ -16,7 +16,9 @@ use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
 use tandem_shared::robot::streams::SafetyEvent;
 
-use super::SessionWriter;
+use std::fs::File;
+
+use super::{OnCollision, SessionWriter, create_new};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 pub(super) const QUEUE: usize = 8192;
@@ -83,7 +85,10 @@ impl Recorder {
         if let Err(e) = std::fs::create_dir_all(dir) {
             return Ok(Recorder::stopped(&path, format!("cannot create the sessions folder {}: {e}", dir.display())));
         }
-        Recorder::start_at(&path, started_ms as u64, config)
+        match create_new(&path, OnCollision::Suffix) {
+            Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config),
+            Err(e) => Ok(Recorder::stopped(&path, format!("cannot start recording: {e:#}"))),
+        }
     }
 
     /// A recorder that records nothing, and says why (and logs it).
@@ -102,8 +107,8 @@ impl Recorder {
 
     /// A file that cannot even be started (a full disk) gives a recorder
     /// that is already stopped and says why: the server runs on without.
-    pub(super) fn start_at(path: &Path, started_ms: u64, config: Value) -> Result<Recorder> {
-        let session = SessionWriter::create(path, started_ms).and_then(|mut s| s.write_config(&config).map(|()| s));
+    pub(super) fn start_into(file: File, path: &Path, started_ms: u64, config: Value) -> Result<Recorder> {
+        let session = SessionWriter::new(file, path, started_ms).and_then(|mut s| s.write_config(&config).map(|()| s));
         let session = match session {
             Ok(session) => session,
             Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),

@@ -25,6 +25,9 @@ pub struct SessionWriter {
     /// (its `Drop` finishes the file and panics on the broken state), so it
     /// is forgotten, leaking its buffers once per failed session.
     pub(super) writer: Option<mcap::Writer<BufWriter<File>>>,
+    /// The same open file, to fsync what the writer flushed: a chunk on the
+    /// disk survives a power loss, not only a killed process.
+    pub(super) sync: File,
     pub(super) channel: BTreeMap<&'static str, u16>,
     pub(super) sequence: u32,
     pub(super) messages: u64,
@@ -38,11 +41,14 @@ pub struct SessionWriter {
 }
 
 impl SessionWriter {
-    pub fn create(path: &Path, started_ms: u64) -> Result<SessionWriter> {
-        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    /// A session written into `file` (made by [`super::create_new`]), which
+    /// is at `path`.
+    pub fn new(file: File, path: &Path, started_ms: u64) -> Result<SessionWriter> {
+        let sync = file.try_clone().with_context(|| format!("cannot sync {}", path.display()))?;
         let writer = write_options().create(BufWriter::new(file))?;
         let mut session = SessionWriter {
             path: path.to_owned(),
+            sync,
             writer: Some(writer),
             channel: BTreeMap::new(),
             sequence: 0,
@@ -75,16 +81,19 @@ impl SessionWriter {
         }
     }
 
-    /// Closes the current chunk and flushes it to the disk.
+    /// Closes the current chunk and writes it to the disk (fsync: the data,
+    /// not the metadata, which is all a reader of the chunks needs).
     pub(super) fn flush(&mut self) -> Result<()> {
-        self.mcap(|w| w.flush())
+        self.mcap(|w| w.flush())?;
+        self.sync.sync_data().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 
     /// The session index, the summary and the MCAP indexes: the file is complete.
     pub fn finish(&mut self) -> Result<()> {
         let index = index_metadata(&self.index)?;
         self.mcap(|w| w.write_metadata(&index))?;
-        self.mcap(|w| w.finish().map(drop))
+        self.mcap(|w| w.finish().map(drop))?;
+        self.sync.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 
     pub fn write_config(&mut self, config: &Value) -> Result<()> {

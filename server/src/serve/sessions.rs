@@ -15,13 +15,18 @@ use tower_http::services::ServeFile;
 
 use super::AppState;
 use super::api_error::{ApiError, Operator};
-use crate::record::{SessionInfo, inspect, session_files};
+use crate::record::{SessionInfo, inspect, is_plain_file, session_files};
 
-/// The file of session `id`, which must be a plain name (no path).
+/// The file of session `id`, which must be a plain name (no path; dots
+/// only inside, as in `session-1.repaired`), and a regular file in the
+/// sessions folder (a symlink is not followed).
 fn session_file(state: &AppState, id: &str) -> Result<PathBuf, ApiError> {
-    let plain = !id.is_empty() && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    let plain = !id.is_empty()
+        && !id.starts_with('.')
+        && !id.contains("..")
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
     let path = state.sessions.join(format!("{id}.mcap"));
-    if plain && path.is_file() {
+    if plain && is_plain_file(&path) {
         return Ok(path);
     }
     Err(ApiError::not_found(format!("no session '{id}' in {}", state.sessions.display())))
@@ -56,7 +61,10 @@ pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) ->
 
 /// A single range up to this size is read in one blocking call; anything
 /// else (the whole file, several ranges) streams through `ServeFile`.
-const DIRECT_RANGE_MAX: u64 = 64 << 20;
+/// Larger ranges stream, so a request holds at most this much memory.
+const DIRECT_RANGE_MAX: u64 = 1 << 20;
+/// The most ranges one `Range` header may ask for.
+const MAX_RANGES: usize = 8;
 
 /// The .mcap file; `Range` requests get `206 Partial Content`.
 ///
@@ -90,6 +98,11 @@ fn read_range(path: &std::path::Path, range: &str) -> Option<Response> {
         let content_range = format!("bytes */{size}");
         (StatusCode::RANGE_NOT_SATISFIABLE, [(header::CONTENT_RANGE, content_range)]).into_response()
     };
+    // A browser asks for one range; a header of thousands is an attack on
+    // the (quadratic) overlap check, refused before it is parsed.
+    if range.matches(',').count() >= MAX_RANGES {
+        return Some(unsatisfiable());
+    }
     let ranges = match http_range_header::parse_range_header(range).map(|r| r.validate(size)) {
         Ok(Ok(ranges)) => ranges,
         _ => return Some(unsatisfiable()),
