@@ -40,12 +40,23 @@ pub enum Record {
 /// The recording's state, for `/api/health`.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RecorderStatus {
+    /// The file being written; over REST only its session id goes out.
+    #[serde(skip_serializing)]
     pub file: Option<PathBuf>,
+    /// The session's id (its file name without `.mcap`).
+    pub session: Option<String>,
     /// Set when recording stopped early (a full disk, say).
     pub stopped: Option<String>,
     pub messages: u64,
     /// Messages not recorded: no room in the queue, or recording stopped.
     pub lost: u64,
+}
+
+impl RecorderStatus {
+    fn of(path: &Path) -> Self {
+        let session = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+        RecorderStatus { file: Some(path.to_owned()), session, ..Default::default() }
+    }
 }
 
 /// The sending side, held by the relay task.
@@ -95,7 +106,7 @@ impl Recorder {
     pub(super) fn stopped(path: &Path, why: String) -> Recorder {
         tracing::error!("{why}; the robot keeps working, unrecorded");
         let (queue, _) = std::sync::mpsc::sync_channel(1);
-        let status = RecorderStatus { file: Some(path.to_owned()), stopped: Some(why), ..Default::default() };
+        let status = RecorderStatus { stopped: Some(why), ..RecorderStatus::of(path) };
         Recorder {
             handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) },
             status: Arc::new(Mutex::new(status)),
@@ -114,7 +125,7 @@ impl Recorder {
             Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),
         };
         let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
-        let status = Arc::new(Mutex::new(RecorderStatus { file: Some(path.to_owned()), ..Default::default() }));
+        let status = Arc::new(Mutex::new(RecorderStatus::of(path)));
         let closing = Arc::new(AtomicBool::new(false));
         let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
         let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
