@@ -79,7 +79,8 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     assert!(wrench >= states * 15, "500 Hz force samples: {wrench} for {states} frames");
     assert_eq!(theirs["thresholds"].as_array().unwrap().len(), 1);
     assert_eq!(theirs["thresholds"][0]["thresholds"]["coop_enter"], 0.85);
-    assert_eq!(theirs["thresholds"][0]["changed_by"], "rest");
+    let by = theirs["thresholds"][0]["changed_by"].as_str().unwrap();
+    assert!(by.starts_with("operator@127.0.0.1:") && by.ends_with("(REST)"), "who changed it: {by}");
 }
 
 #[tokio::test]
@@ -297,4 +298,39 @@ async fn no_file_is_overwritten_followed_through_a_link_or_named_by_its_path() {
     eprintln!("30,000 ranges refused in {:?}", started.elapsed());
     let (status, _) = server.http("GET", "/api/health", &[], "").await;
     assert_eq!(status, 200);
+}
+
+#[tokio::test]
+async fn who_sent_each_estop_resume_and_threshold_change_is_recorded_and_told() {
+    let mut server = Server::start();
+    let mut observer = server.connect().await;
+    observer.next_of("hello").await;
+    let reply = observer.command(json!({"type": "estop", "id": 1})).await;
+    assert_eq!(reply["ok"], true);
+    let notice = observer.next_of("notice").await;
+    let message = notice["message"].as_str().unwrap();
+    assert!(message.starts_with("estop by observer@127.0.0.1:"), "{notice}");
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    let reply = operator.command(json!({"type": "resume", "id": 2})).await;
+    assert_eq!(reply["ok"], true);
+    let bearer = format!("Bearer {}", server.token);
+    let (status, _) =
+        server.http("PUT", "/api/thresholds", &[("Authorization", &bearer)], r#"{"coop_dwell_s": 1.2}"#).await;
+    assert_eq!(status, 200);
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    let info = show(&session_file(&server.sessions));
+    assert_eq!(info["counts"]["/tandem/actions"], 2, "the e-stop and the resume: {info}");
+    // The REST change names its sender, not "rest".
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/read_session.py"))
+        .arg(session_file(&server.sessions))
+        .output()
+        .unwrap();
+    let theirs: Value = serde_json::from_slice(&python.stdout).unwrap();
+    let text = theirs.to_string();
+    assert!(text.contains("operator@127.0.0.1:"), "the threshold change names its sender: {text}");
 }

@@ -30,13 +30,21 @@ pub const PROTOCOL_VERSION: u32 = 1;
 pub const MAX_CLIENT_MESSAGE_BYTES: usize = 64 * 1024;
 
 /// What a client may do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr, strum::VariantArray)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Role {
     /// Watches; may trigger an e-stop, nothing else.
     Observer,
     /// Has signed in with the operator token: may change things.
     Operator,
+}
+
+impl Role {
+    /// The serde tag.
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
 }
 
 // ----------------------------------------------------------------------------
@@ -611,6 +619,13 @@ fn bad_field(field: &str, problem: &str) -> ProtocolError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_role_name_is_its_serde_tag() {
+        for role in <Role as strum::VariantArray>::VARIANTS {
+            assert_eq!(serde_json::to_value(role).unwrap(), role.as_str());
+        }
+    }
 
     #[test]
     fn the_client_message_types_are_the_serde_tags() {

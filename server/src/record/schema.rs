@@ -100,6 +100,14 @@ fn outputs() -> Vec<Channel> {
             }),
         ),
         channel(
+            topics::ACTIONS,
+            "tandem.Action",
+            json!({
+                "t": t(), "command": { "type": "string", "description": "estop, resume, reset_trial, sim_control" },
+                "by": { "type": "string", "description": "role@address of the client that sent it" },
+            }),
+        ),
+        channel(
             topics::THRESHOLDS,
             "tandem.Thresholds",
             json!({ "thresholds": { "type": "object" }, "changed_by": { "type": "string" }, "t": t() }),

@@ -141,6 +141,10 @@ impl SessionWriter {
                 let s = self.session_time(event.t);
                 self.put(topics::SAFETY, s, event)
             }
+            Record::Action(action) => {
+                let s = self.session_time(action.t.max(self.last_trial_t));
+                self.put(topics::ACTIONS, s, action)
+            }
         }
     }
 

@@ -24,7 +24,7 @@ use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
 use axum::routing::get;
-use tandem_shared::protocol::{Notice, NoticeLevel, ThresholdRange, Trees, WorkcellLayout};
+use tandem_shared::protocol::{Notice, NoticeLevel, Role, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
@@ -150,6 +150,21 @@ pub struct AppState {
 impl AppState {
     pub fn simulated(&self) -> bool {
         self.ros.is_none()
+    }
+
+    /// A command took effect: recorded in the session (`/tandem/actions`)
+    /// and told to every client, with who sent it.
+    pub fn note_action(&self, command: &'static str, role: Role, peer: SocketAddr) {
+        let by = format!("{}@{peer}", role.as_str());
+        tracing::info!(command, %by, "command");
+        let t = self.live.latest().map_or(0.0, |f| f.t);
+        self.recorder.handle().record(crate::record::Record::Action(crate::record::Action {
+            t,
+            command,
+            by: by.clone(),
+        }));
+        let notify = self.live.notifier();
+        notify(Notice { level: NoticeLevel::Info, code: "action".into(), message: format!("{command} by {by}") });
     }
 }
 

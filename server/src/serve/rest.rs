@@ -1,10 +1,11 @@
 //! The REST API: health, configuration and thresholds. Changes need the
 //! operator token as `Authorization: Bearer <token>`.
 
+use std::net::SocketAddr;
 use std::sync::Arc;
 
 use axum::Json;
-use axum::extract::State;
+use axum::extract::{ConnectInfo, State};
 use axum::http::StatusCode;
 use axum::response::{Html, IntoResponse, Response};
 use serde_json::json;
@@ -116,13 +117,14 @@ pub async fn get_thresholds(State(state): State<Arc<AppState>>) -> Json<Threshol
 pub async fn put_thresholds(
     State(state): State<Arc<AppState>>,
     _: Operator,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
     body: String,
 ) -> Result<Json<Thresholds>, ApiError> {
     let patch: ThresholdsPatch = serde_json::from_str(&body)
         .map_err(|e| ApiError::bad_request(ProtocolError::new(ErrorCode::BadField, e.to_string())))?;
     state
         .live
-        .command_async(Command::SetThresholds { patch, by: "rest".into() })
+        .command_async(Command::SetThresholds { patch, by: format!("operator@{peer} (REST)") })
         .await
         .map_err(ApiError::bad_request)?;
     Ok(Json(state.live.thresholds()))

@@ -149,8 +149,20 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
             SimAction::Speed => Command::Speed(factor.unwrap_or(1.0)),
         },
     };
+    let action = match &live {
+        Command::Estop => Some("estop"),
+        Command::Resume => Some("resume"),
+        Command::ResetTrial => Some("reset_trial"),
+        Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) => Some("sim_control"),
+        _ => None,
+    };
     match state.live.command_async(live).await {
-        Ok(()) => Reply::ok(id),
+        Ok(()) => {
+            if let Some(command) = action {
+                state.note_action(command, *role, peer);
+            }
+            Reply::ok(id)
+        }
         Err(e) => Reply::error(id, e),
     }
 }

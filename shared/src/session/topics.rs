@@ -32,3 +32,7 @@ pub const END_EFFECTOR: &str = "/tandem/end_effector";
 pub const ROBOT_STATUS: &str = "/tandem/robot_status";
 /// The flow's state per frame: tree, mode, posteriors, timers and queue.
 pub const INTENTIONS: &str = "/tandem/intentions";
+/// Who did what: every e-stop, resume, reset and simulation control,
+/// with the sender's role and address (threshold changes carry theirs in
+/// [`THRESHOLDS`]).
+pub const ACTIONS: &str = "/tandem/actions";
