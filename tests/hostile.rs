@@ -37,6 +37,19 @@ async fn still_served(client: &mut Client, during: Duration) {
     panic!("the e-stop did not show in the frames");
 }
 
+/// A raw websocket to `server`, for a client that misbehaves.
+type RawSocket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn raw_socket(server: &Server) -> RawSocket {
+    tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap().0
+}
+
+/// True when the server closes `socket` within `limit` (what it had sent
+/// before is read and dropped).
+async fn closed_within(socket: &mut RawSocket, limit: Duration) -> bool {
+    tokio::time::timeout(limit, async { while let Some(Ok(_)) = socket.next().await {} }).await.is_ok()
+}
+
 #[tokio::test]
 async fn a_dns_rebinding_page_is_refused_on_every_route() {
     let server = Server::start();
@@ -101,17 +114,19 @@ async fn two_thousand_half_open_connections_are_capped_then_timed_out_and_the_ui
     client.next_of("hello").await;
     // 2,000 sockets that send half a request header and wait.
     let mut half_open = Vec::new();
+    let opening = Instant::now();
     for _ in 0..2000 {
         let mut tcp = tokio::net::TcpStream::connect(&server.address).await.unwrap();
         tcp.write_all(format!("GET / HTTP/1.1\r\nHost: {}\r\nX-Slow: ", server.address).as_bytes()).await.unwrap();
         half_open.push(tcp);
     }
+    let opened_in = opening.elapsed();
     let flooded = Instant::now();
     // The client that was already connected is not disturbed.
     still_served(&mut client, Duration::from_secs(1)).await;
     // Every socket ends: refused at once over the cap (503), or closed when
     // its header deadline passes; none is left open.
-    let (mut refused, mut closed) = (0, 0);
+    let (mut refused, mut closed) = (0u32, 0u32);
     for tcp in &mut half_open {
         let mut response = Vec::new();
         match tokio::time::timeout(Duration::from_secs(6), tcp.read_to_end(&mut response)).await {
@@ -124,8 +139,10 @@ async fn two_thousand_half_open_connections_are_capped_then_timed_out_and_the_ui
         "2,000 half-open: {refused} refused with 503, {closed} closed by the header deadline, the last after {:?}",
         flooded.elapsed()
     );
-    assert!(refused >= 2000 - 256, "{refused} refused with 503");
-    assert!(closed <= 256, "{closed} closed by the header deadline");
+    // At most the cap is open at once: each header deadline (2 s) frees at
+    // most 256 slots while the 2,000 are still being opened.
+    let slots = 256.0 * (opened_in.as_secs_f64() / 2.0 + 1.0);
+    assert!(refused > 0 && f64::from(closed) <= slots, "{refused} refused, {closed} accepted, opened in {opened_in:?}");
     assert!(flooded.elapsed() < Duration::from_secs(8), "all ended within {:?}", flooded.elapsed());
     drop(half_open);
     // A new operator UI gets in and e-stops.
@@ -139,27 +156,27 @@ async fn a_megabyte_websocket_message_closes_only_its_own_connection() {
     let server = Server::start();
     let mut bystander = server.connect().await;
     bystander.next_of("hello").await;
-    let (mut attacker, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
+    let mut attacker = raw_socket(&server).await;
     let _ = attacker.send(Message::text("x".repeat(1 << 20))).await;
-    let closed =
-        tokio::time::timeout(Duration::from_secs(5), async { while let Some(Ok(_)) = attacker.next().await {} }).await;
-    assert!(closed.is_ok(), "the server closed the connection that sent 1 MiB");
+    assert!(
+        closed_within(&mut attacker, Duration::from_secs(5)).await,
+        "the server closed the connection that sent 1 MiB"
+    );
     still_served(&mut bystander, Duration::from_secs(1)).await;
 }
 
 #[tokio::test]
 async fn a_silent_websocket_is_closed_and_one_that_answers_pings_stays() {
     let server = Server::start_with(&["--ws-idle-timeout-s", "1.5"]);
-    let (mut silent, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
+    let mut silent = raw_socket(&server).await;
     let mut alive = server.connect().await;
     // `alive` reads (and so answers pings) for 3 s; `silent` is never polled.
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(3) {
         alive.next().await;
     }
-    let ended =
-        tokio::time::timeout(Duration::from_secs(5), async { while let Some(Ok(_)) = silent.next().await {} }).await;
-    assert!(ended.is_ok(), "a client silent for 3 s with a 1.5 s idle timeout was closed");
+    let closed = closed_within(&mut silent, Duration::from_secs(5)).await;
+    assert!(closed, "a client silent for 3 s with a 1.5 s idle timeout was closed");
     still_served(&mut alive, Duration::from_millis(500)).await;
 }
 
@@ -205,17 +222,19 @@ async fn a_given_operator_token_is_never_printed() {
     assert_eq!(reply["ok"], true, "the file's token signs in: {reply}");
 }
 
-#[tokio::test]
+// The flooding clients on their own worker, so that the one measured is
+// not starved by them inside the test process.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_operator_in_charge() {
     let server = Server::start();
     let mut operator = server.connect().await;
     operator.next_of("hello").await;
     let reply = operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
     assert_eq!(reply["ok"], true);
+    let mut watcher = raw_socket(&server).await;
     let mut observers = Vec::new();
     for _ in 0..50 {
-        let (socket, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", server.address)).await.unwrap();
-        observers.push(socket);
+        observers.push(raw_socket(&server).await);
     }
     // Each sends 200 e-stops without waiting for a reply, and reads what comes.
     let flood: Vec<_> = observers
@@ -239,6 +258,18 @@ async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_oper
     for task in flood {
         task.await.unwrap();
     }
+    // The flood was announced once (the robot was held after the first
+    // e-stop), not 10,000 times to every client: the watcher, which has not
+    // read since before it, finds one or two notices in its backlog.
+    let mut notices = 0;
+    let draining = Instant::now();
+    while draining.elapsed() < Duration::from_secs(1) {
+        let Ok(Some(Ok(message))) = tokio::time::timeout(Duration::from_millis(300), watcher.next()).await else {
+            break;
+        };
+        notices += message.into_text().unwrap_or_default().contains(r#""code":"action""#) as u32;
+    }
+    assert!((1..=3).contains(&notices), "{notices} action notices for 10,000 e-stops");
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     let health: serde_json::Value = serde_json::from_str(&health).unwrap();
     let p99_us = health["control_lateness_us"]["p99"].as_f64().unwrap();

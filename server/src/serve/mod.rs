@@ -136,6 +136,9 @@ pub struct AppState {
     pub allowed: guard::Allowed,
     /// A websocket silent this long is closed.
     pub ws_idle_timeout: std::time::Duration,
+    /// An e-stop has been announced since the last resume: the next ones
+    /// are carried out but not announced again.
+    pub estop_announced: std::sync::atomic::AtomicBool,
     pub cell: Workcell,
     pub started: std::time::Instant,
     /// The newest state frame as JSON, made once and shared by every
@@ -233,6 +236,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         threshold_ranges: ThresholdRange::all(),
         allowed: guard::Allowed::new(&args.allowed_hosts, &args.allowed_origins),
         ws_idle_timeout: std::time::Duration::from_secs_f64(args.ws_idle_timeout_s),
+        estop_announced: Default::default(),
         cell,
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),
@@ -287,6 +291,9 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     drop(stdout);
     let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
     tracing::info!(%address, "serving {what}");
+    if let Some(warning) = exposure_warning(address) {
+        tracing::warn!("{warning}");
+    }
     let app = router(state.clone(), &state.ui);
     let limits = listen::Limits {
         max_connections: args.max_connections as usize,
@@ -308,6 +315,18 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     state.live.relayed(std::time::Duration::from_secs(1)).await;
     state.recorder.stop();
     Ok(())
+}
+
+/// Said at start when the server is reachable from other machines: it
+/// speaks plain HTTP, so the token and every frame cross the network in
+/// clear.
+fn exposure_warning(address: SocketAddr) -> Option<String> {
+    (!address.ip().is_loopback()).then(|| {
+        format!(
+            "listening on {address}, beyond this machine, without TLS: the operator token and every frame \
+             cross the network in clear; bind 127.0.0.1, or put a TLS proxy in front (and --allow-host its name)"
+        )
+    })
 }
 
 fn positive_seconds(text: &str) -> Result<f64, String> {
@@ -442,4 +461,26 @@ fn generate_token() -> Result<String> {
 pub fn token_matches(expected: &str, given: &str) -> bool {
     let (a, b) = (expected.as_bytes(), given.as_bytes());
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_non_loopback_address_is_warned_about() {
+        assert_eq!(exposure_warning("127.0.0.1:8080".parse().unwrap()), None);
+        assert_eq!(exposure_warning("[::1]:8080".parse().unwrap()), None);
+        let warning = exposure_warning("0.0.0.0:8080".parse().unwrap()).unwrap();
+        assert!(warning.contains("without TLS"), "{warning}");
+        assert!(exposure_warning("192.168.1.20:8080".parse().unwrap()).is_some());
+    }
+
+    #[test]
+    fn timeouts_are_positive_and_bounded() {
+        assert_eq!(positive_seconds("2.5"), Ok(2.5));
+        for bad in ["0", "-1", "nan", "inf", "1e9", "soon"] {
+            assert!(positive_seconds(bad).is_err(), "{bad}");
+        }
+    }
 }

@@ -158,7 +158,18 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
     };
     match state.live.command_async(live).await {
         Ok(()) => {
-            if let Some(command) = action {
+            // Every e-stop reaches the control loop (none is ever refused),
+            // but only the first of a held spell is announced: a flood of
+            // them from observers must not become a flood of notices.
+            let announce = match action {
+                Some("estop") => !state.estop_announced.swap(true, std::sync::atomic::Ordering::SeqCst),
+                Some("resume") => {
+                    state.estop_announced.store(false, std::sync::atomic::Ordering::SeqCst);
+                    true
+                }
+                other => other.is_some(),
+            };
+            if let (true, Some(command)) = (announce, action) {
                 state.note_action(command, *role, peer);
             }
             Reply::ok(id)
