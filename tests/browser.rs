@@ -127,6 +127,10 @@ async fn e_stop_from_the_page_stops_the_robot() {
     wait_for_script(&browser, "return document.querySelector(\"[data-testid='estopped']\")", 5).await;
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     assert_eq!(serde_json::from_str::<Value>(&health).unwrap()["estopped"], true);
+    // The event log says who stopped it, from where.
+    let logged = "return [...document.querySelectorAll(\"[data-testid='event-log'] .action\")]\
+        .some(a => a.textContent.startsWith('estop by observer@127.0.0.1:'))";
+    wait_for_script(&browser, logged, 5).await;
     let mut client = server.connect().await;
     for _ in 0..5 {
         let state = client.next_of("state").await;
@@ -338,4 +342,101 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     let info = text_of(&browser, "replay-info").await;
     assert!(info.contains("1 trial(s)"), "{info}");
     browser.close().await.unwrap();
+}
+
+/// The first chunk index of a session's summary made to say that the
+/// uncompressed chunk holds 100 bytes more than it stores: mcap's indexed
+/// reader panicked on it, trapping the whole wasm app.
+fn with_lying_chunk_index(mut bytes: Vec<u8>) -> Vec<u8> {
+    let u32_at = |b: &[u8], at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize;
+    let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+    let mut at = 8;
+    while bytes[at] != 0x08 {
+        at += 9 + u64_at(&bytes, at + 1) as usize;
+    }
+    // Chunk index: start and end times, chunk offset and length, the message
+    // index offsets (a map), their length, compression, then the two sizes.
+    let mut field = at + 9 + 32;
+    field += 4 + u32_at(&bytes, field) + 8;
+    field += 4 + u32_at(&bytes, field);
+    let compressed = u64_at(&bytes, field);
+    bytes[field + 8..field + 16].copy_from_slice(&(compressed + 100).to_le_bytes());
+    bytes
+}
+
+#[tokio::test]
+async fn corrupted_sessions_show_an_error_and_the_live_page_still_stops_the_robot() {
+    let sessions = tempfile::tempdir().unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let mut recording = Server::start_with(&["--sessions", dir]);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    recording.signal("INT");
+    recording.wait_for_exit(Duration::from_secs(15));
+    drop(recording);
+    let good = std::fs::read_dir(sessions.path()).unwrap().next().unwrap().unwrap().path();
+    let bytes = std::fs::read(&good).unwrap();
+    std::fs::remove_file(&good).unwrap();
+    let mut cut = bytes[..bytes.len() * 2 / 3].to_vec();
+    // A file cut short whose last whole record claims to be 2^40 bytes long.
+    let claim = cut.len() - 4096;
+    cut[claim..claim + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    let corrupted = [
+        ("session-lying-index", with_lying_chunk_index(bytes.clone())),
+        ("session-cut-short", cut),
+        ("session-garbage", (0..20_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect()),
+    ];
+    for (id, bytes) in &corrupted {
+        std::fs::write(sessions.path().join(format!("{id}.mcap")), bytes).unwrap();
+    }
+
+    let server = Server::start_with(&["--sessions", dir]);
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    sim_time(&browser).await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    let mut said = std::collections::BTreeMap::new();
+    for (id, _) in &corrupted {
+        let open = by_test_id(&format!("open-{id}"));
+        let listed = format!("return document.querySelector(\"{open}\")");
+        if !wait_for_script_or_none(&browser, &listed, 30).await {
+            continue; // not listed at all: also no harm done
+        }
+        browser.find(Locator::Css(&open)).await.unwrap().click().await.unwrap();
+        // An error, or this file's own info line (the last file's may still show).
+        let shown = "const e = document.querySelector(\"[data-testid='replay-error']\"); \
+            const info = document.querySelector(\"[data-testid='replay-info']\"); \
+            return (e && 'error: ' + e.textContent) || (info && info.textContent.startsWith('ID:') && info.textContent)";
+        let text = wait_for_script(&browser, &shown.replace("ID", id), 30).await.as_str().unwrap().to_owned();
+        println!("{id}: {text}");
+        said.insert(*id, text);
+    }
+    let lying = &said["session-lying-index"];
+    assert!(lying.starts_with("error: ") && lying.contains("chunk"), "the lying index is reported: {lying}");
+    // A file cut short is read up to its damage (the record that claims 2^40 bytes).
+    let cut = &said["session-cut-short"];
+    assert!(cut.starts_with("session-cut-short: ") && cut.contains("read whole"), "the file cut short opens: {cut}");
+    assert!(said.get("session-garbage").is_none_or(|s| s.starts_with("error: ")), "{said:?}");
+
+    // The same wasm instance still runs the live page, and its e-stop works.
+    browser.find(Locator::Css("a[href='#/']")).await.unwrap().click().await.unwrap();
+    sim_time(&browser).await;
+    browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, "return document.querySelector(\"[data-testid='estopped']\")", 5).await;
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    assert_eq!(serde_json::from_str::<Value>(&health).unwrap()["estopped"], true);
+    browser.close().await.unwrap();
+}
+
+/// Whether `script` returns something truthy within `seconds` (a session
+/// that does not inspect may not be listed at all, which is also right).
+async fn wait_for_script_or_none(browser: &Client, script: &str, seconds: u64) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    while Instant::now() < deadline {
+        let value = browser.execute(script, vec![]).await.unwrap();
+        if !value.is_null() && value != Value::Bool(false) {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    false
 }

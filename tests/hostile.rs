@@ -37,6 +37,16 @@ async fn still_served(client: &mut Client, during: Duration) {
     panic!("the e-stop did not show in the frames");
 }
 
+/// The control loop's last 8 s of 500 Hz periods each started within one
+/// period (2 ms) of its deadline, at the 99th percentile.
+async fn control_on_time(server: &Server, during: &str) {
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: serde_json::Value = serde_json::from_str(&health).unwrap();
+    let p99_us = health["control_lateness_us"]["p99"].as_f64().unwrap();
+    eprintln!("{during}: control lateness p99 {p99_us} µs");
+    assert!(p99_us < 2000.0, "control periods stayed within one period during {during}: p99 {p99_us} µs");
+}
+
 /// A raw websocket to `server`, for a client that misbehaves.
 type RawSocket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
@@ -270,11 +280,7 @@ async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_oper
         notices += message.into_text().unwrap_or_default().contains(r#""code":"action""#) as u32;
     }
     assert!((1..=3).contains(&notices), "{notices} action notices for 10,000 e-stops");
-    let (_, health) = server.http("GET", "/api/health", &[], "").await;
-    let health: serde_json::Value = serde_json::from_str(&health).unwrap();
-    let p99_us = health["control_lateness_us"]["p99"].as_f64().unwrap();
-    eprintln!("10,000 e-stops from 50 observers: control lateness p99 {p99_us} µs");
-    assert!(p99_us < 2000.0, "control periods stayed within one period: p99 {p99_us} µs");
+    control_on_time(&server, "10,000 e-stops from 50 observers").await;
     // The operator resumes, and the robot moves again.
     let reply = operator.command(json!({"type": "resume", "id": 2})).await;
     assert_eq!(reply["ok"], true, "{reply}");
@@ -284,4 +290,145 @@ async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_oper
         }
     }
     panic!("the robot stayed held after resume");
+}
+
+#[tokio::test]
+async fn twenty_parallel_session_lists_read_no_file_whole() {
+    let sessions = tempfile::tempdir().unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let server = Server::start_with(&["--sessions", dir]);
+    // The live session grows at ten times real time; a copy of it is a file
+    // cut short (no summary), as a killed recording leaves.
+    let mut operator = server.speed_up(10.0).await;
+    tokio::time::sleep(Duration::from_secs(8)).await;
+    let live = std::fs::read_dir(sessions.path()).unwrap().next().unwrap().unwrap().path();
+    std::fs::copy(&live, sessions.path().join("session-0-cut-short.mcap")).unwrap();
+    let size = std::fs::metadata(&live).unwrap().len();
+    // Back to real time, and long enough for the lateness window (the last
+    // 8 s) to hold only what follows.
+    let speed = json!({"type": "sim_control", "id": 3, "action": "speed", "factor": 1.0});
+    assert_eq!(operator.command(speed).await["ok"], true);
+    drop(operator);
+    tokio::time::sleep(Duration::from_millis(8500)).await;
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let before = server.rss_kib();
+    let peak = server.watch_peak_rss();
+    let lists: Vec<_> = (0..20)
+        .map(|_| {
+            let (address, started) = (server.address.clone(), Instant::now());
+            tokio::spawn(async move {
+                let mut listed = Vec::new();
+                for _ in 0..5 {
+                    let (status, body) = support_http(&address, "/api/sessions").await;
+                    assert_eq!(status, 200, "{body}");
+                    listed.push(serde_json::from_str::<serde_json::Value>(&body).unwrap());
+                }
+                (listed, started.elapsed())
+            })
+        })
+        .collect();
+    still_served(&mut client, Duration::from_secs(2)).await;
+    let mut slowest = Duration::ZERO;
+    for list in lists {
+        let (listed, took) = list.await.unwrap();
+        slowest = slowest.max(took);
+        for sessions in listed {
+            let sessions = sessions.as_array().unwrap().clone();
+            let live_info = sessions.iter().find(|s| s["complete"] == false && s["id"] != "session-0-cut-short");
+            let cut = sessions.iter().find(|s| s["id"] == "session-0-cut-short").expect("the file cut short is listed");
+            assert!(cut["counts"]["/tandem/state"].as_u64().unwrap() > 100, "{cut}");
+            let live_info = live_info.expect("the live session is listed");
+            assert!(live_info["counts"]["/tandem/state"].as_u64().unwrap() > 100, "{live_info}");
+        }
+    }
+    let grew_kib = peak.peak_kib().saturating_sub(before);
+    eprintln!(
+        "20 × 5 session lists beside a {:.1} MB live session and its copy: the slowest 5 in {slowest:?}, RSS grew {:.1} MB",
+        size as f64 / 1e6,
+        grew_kib as f64 / 1024.0
+    );
+    // Reading the files whole would hold 20 × 2 × their size at once.
+    assert!(grew_kib < 48 * 1024, "RSS grew {grew_kib} KiB while listing");
+    control_on_time(&server, "20 parallel session lists").await;
+}
+
+/// One GET on its own connection, for tasks that cannot borrow the server.
+async fn support_http(address: &str, path: &str) -> (u16, String) {
+    let mut tcp = tokio::net::TcpStream::connect(address).await.unwrap();
+    let request = format!("GET {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\n\r\n");
+    tcp.write_all(request.as_bytes()).await.unwrap();
+    let mut response = Vec::new();
+    tcp.read_to_end(&mut response).await.unwrap();
+    let text = String::from_utf8_lossy(&response).into_owned();
+    let status = text.split_whitespace().nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_owned()).unwrap_or_default();
+    // Chunked bodies: the JSON sits between the chunk sizes.
+    let body = match (body.find('['), body.rfind(']')) {
+        (Some(start), Some(end)) => body[start..=end].to_owned(),
+        _ => body,
+    };
+    (status, body)
+}
+
+#[tokio::test]
+async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_they_stall() {
+    raise_descriptor_limit(4096);
+    let sessions = tempfile::tempdir().unwrap();
+    // A 16 MiB file: every reader asks for 8 MiB of it, more than is ever
+    // read into memory for one request, and then stops reading.
+    let big: Vec<u8> = (0..16u32 << 20).map(|i| (i.wrapping_mul(2_654_435_761) >> 11) as u8).collect();
+    std::fs::write(sessions.path().join("session-big.mcap"), &big).unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let server = Server::start_with(&["--sessions", dir, "--send-timeout-s", "3"]);
+    let mut client = server.connect().await;
+    client.next_of("hello").await;
+    let before = server.rss_kib();
+    let peak = server.watch_peak_rss();
+    let mut readers = Vec::new();
+    for _ in 0..300 {
+        let mut tcp = tokio::net::TcpStream::connect(&server.address).await.unwrap();
+        let request = format!(
+            "GET /api/sessions/session-big/file HTTP/1.1\r\nHost: {}\r\nRange: bytes=0-8388607\r\n\r\n",
+            server.address
+        );
+        tcp.write_all(request.as_bytes()).await.unwrap();
+        readers.push(tcp);
+    }
+    let flooded = Instant::now();
+    still_served(&mut client, Duration::from_secs(2)).await;
+    // Each reader reads its first kilobyte, then nothing: the server closes
+    // the stalled ones after the send timeout (3 s), or refused them (503).
+    let (mut partial, mut refused, mut closed) = (0u32, 0u32, 0u32);
+    for tcp in &mut readers {
+        let mut head = [0u8; 1024];
+        let n = tokio::time::timeout(Duration::from_secs(5), tcp.read(&mut head)).await.unwrap_or(Ok(0)).unwrap_or(0);
+        let head = String::from_utf8_lossy(&head[..n]).into_owned();
+        partial += head.starts_with("HTTP/1.1 206") as u32;
+        refused += head.starts_with("HTTP/1.1 503") as u32;
+    }
+    let grew_kib = peak.peak_kib().saturating_sub(before);
+    // By now each stalled connection has been stalled past the send timeout.
+    tokio::time::sleep_until((flooded + Duration::from_secs(5)).into()).await;
+    for tcp in &mut readers {
+        // Drain what is left: the server must have closed every connection.
+        let mut sink = Vec::new();
+        let ended = tokio::time::timeout(Duration::from_secs(10), tcp.read_to_end(&mut sink)).await;
+        closed += matches!(ended, Ok(Ok(_)) | Ok(Err(_))) as u32;
+    }
+    eprintln!(
+        "300 slow range readers: {partial} answered 206, {refused} refused with 503, {closed} closed by {:?}; RSS grew {:.1} MB",
+        flooded.elapsed(),
+        grew_kib as f64 / 1024.0
+    );
+    assert!(partial >= 200, "{partial} readers got their range started");
+    assert_eq!(partial + refused, 300, "every reader was answered");
+    assert_eq!(closed, 300, "every connection ended");
+    // 300 × 8 MiB would be 2.4 GB held; streamed, each holds a read buffer.
+    assert!(grew_kib < 64 * 1024, "RSS grew {grew_kib} KiB under 300 slow readers");
+    control_on_time(&server, "300 slow range readers").await;
+    drop(readers);
+    let mut ui = server.connect().await;
+    ui.next_of("hello").await;
+    still_served(&mut ui, Duration::from_millis(500)).await;
 }

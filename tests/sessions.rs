@@ -206,18 +206,24 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
     assert!(out.stderr.contains("kappa"), "{}", out.stderr);
 }
 
+/// A rosbag2 file from an independent writer (`tests/write_rosbag.py`).
+fn write_rosbag(bag: &Path, options: &[&str]) {
+    let target = tandem_shared::flow::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/write_rosbag.py"))
+        .arg(bag)
+        .args([target.x, target.y, target.z].map(|v| v.to_string()))
+        .args(options)
+        .output()
+        .expect("target/venv has mcap-ros2-support (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+}
+
 #[test]
 fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("ur5e_trial.mcap");
-    let target = tandem_shared::flow::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
-    let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/write_rosbag.py"))
-        .arg(&bag)
-        .args([target.x, target.y, target.z].map(|v| v.to_string()))
-        .output()
-        .expect("target/venv has mcap-ros2-support (scripts/setup.sh)");
-    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+    write_rosbag(&bag, &[]);
 
     let session = dir.path().join("session-imported.mcap");
     let out = tandem(&[&"sessions", &"import", &bag, &"--out", &session]);
@@ -240,6 +246,39 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     let out = tandem(&[&"sessions", &"import", &bag, &"--topics", &wrong, &"--out", &session]);
     assert_eq!(out.code, 1);
     assert!(out.stderr.contains("none of the topics"), "{}", out.stderr);
+}
+
+#[test]
+fn stamps_a_bag_cannot_mean_are_skipped_and_counted_and_the_length_is_capped() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("bad_stamps.mcap");
+    write_rosbag(&bag, &["--bad-stamps"]);
+
+    // One message stamped 0 once meant a session from 1970 onwards: tens of
+    // billions of 30 Hz frames. Now it is 14 s, as the bag.
+    let session = dir.path().join("session-bad-stamps.mcap");
+    let started = std::time::Instant::now();
+    let out = tandem(&[&"sessions", &"import", &bag, &"--out", &session]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(started.elapsed() < Duration::from_secs(60), "took {:?}", started.elapsed());
+    assert!(
+        out.stdout.contains("skipped 3 messages: 2 stamped more than 60 s outside the bag's receive times")
+            && out.stdout.contains("1 more than 1 s out of order"),
+        "{}",
+        out.stdout
+    );
+    let info = show(&session);
+    let states = info["counts"]["/tandem/state"].as_u64().unwrap();
+    assert!((400..=425).contains(&states), "14 s at 30 Hz: {states} frames");
+    assert_eq!(info["counts"]["/tandem/wrench"], 7000, "the good samples, none of the bad");
+
+    // --max-duration cuts the session, and says how much it left out.
+    let short = dir.path().join("session-short.mcap");
+    let out = tandem(&[&"sessions", &"import", &bag, &"--out", &short, &"--max-duration", &"5"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(out.stdout.contains("beyond --max-duration 5 s"), "{}", out.stdout);
+    let states = show(&short)["counts"]["/tandem/state"].as_u64().unwrap();
+    assert!((145..=160).contains(&states), "5 s at 30 Hz: {states} frames");
 }
 
 #[tokio::test]
@@ -288,14 +327,19 @@ async fn no_file_is_overwritten_followed_through_a_link_or_named_by_its_path() {
     assert_eq!(status, 200, "the repaired file is addressable");
     let (status, _) = server.http("GET", "/api/sessions/link/file", &[], "").await;
     assert_eq!(status, 404, "a symlink is not served");
-    // A Range header of 30,000 ranges is refused at once, and the server
-    // serves on.
+    // A Range header of 30,000 ranges is refused at once, before it is
+    // parsed (431: longer than the 64 KiB a connection may buffer), and the
+    // server serves on; one of more than 8 short ranges gets 416.
     let ranges = format!("bytes={}", (0..30_000).map(|i| format!("{}-{}", i * 2, i * 2)).collect::<Vec<_>>().join(","));
     let started = std::time::Instant::now();
     let (status, head, _) =
         server.http_bytes("GET", &format!("/api/sessions/{repaired_id}/file"), &[("Range", &ranges)], "").await;
-    assert_eq!(status, 416, "{head}");
+    assert_eq!(status, 431, "{head}");
     eprintln!("30,000 ranges refused in {:?}", started.elapsed());
+    let nine = format!("bytes={}", (0..9).map(|i| format!("{}-{}", i * 2, i * 2)).collect::<Vec<_>>().join(","));
+    let (status, head, _) =
+        server.http_bytes("GET", &format!("/api/sessions/{repaired_id}/file"), &[("Range", &nine)], "").await;
+    assert_eq!(status, 416, "{head}");
     let (status, _) = server.http("GET", "/api/health", &[], "").await;
     assert_eq!(status, 200);
 }

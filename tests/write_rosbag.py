@@ -6,7 +6,11 @@ The scene: a UR5e holding still, a force sensor reading about 1 N, and two
 cameras seeing a right wrist that leaves its rest, dwells over the task
 region at TARGET (base frame) and goes back.
 
-Usage: write_rosbag.py OUT.mcap TARGET_X TARGET_Y TARGET_Z
+With `--bad-stamps`, three wrench messages carry stamps a real bag can
+hold and Tandem must not believe: 0 (what `ros2 topic pub` sends by
+default), the year 2033, and one five seconds behind its neighbours.
+
+Usage: write_rosbag.py OUT.mcap TARGET_X TARGET_Y TARGET_Z [--bad-stamps]
 """
 
 import math
@@ -65,8 +69,16 @@ def wrist(t, target):
     return tuple(r + a * (g - r) for r, g in zip(rest, above))
 
 
+BAD_STAMPS = {  # at sample k, a wrench stamped this instead
+    1000: {"sec": 0, "nanosec": 0},
+    2000: {"sec": 2_000_000_000, "nanosec": 0},
+    4000: stamp(4000 / 500.0 - 5.0),
+}
+
+
 def main():
     out, target = sys.argv[1], tuple(float(v) for v in sys.argv[2:5])
+    bad_stamps = "--bad-stamps" in sys.argv[5:]
     with open(out, "wb") as f:
         writer = Writer(f)
         joint_state = writer.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
@@ -80,8 +92,12 @@ def main():
                 message = {"header": header, "name": JOINTS, "position": HOME, "velocity": [0.0] * 6, "effort": []}
                 writer.write_message("/joint_states", joint_state, message, ns, ns)
             force = {"x": 0.2, "y": -0.1, "z": 1.0 + 0.05 * math.sin(7 * t)}
-            message = {"header": {"stamp": stamp(t), "frame_id": "tool0"}, "wrench": {"force": force, "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}}
+            torque = {"x": 0.0, "y": 0.0, "z": 0.0}
+            message = {"header": {"stamp": stamp(t), "frame_id": "tool0"}, "wrench": {"force": force, "torque": torque}}
             writer.write_message("/force_torque_sensor_broadcaster/wrench", wrench, message, ns, ns)
+            if bad_stamps and k in BAD_STAMPS:
+                message = {"header": {"stamp": BAD_STAMPS[k], "frame_id": "tool0"}, "wrench": {"force": force, "torque": torque}}
+                writer.write_message("/force_torque_sensor_broadcaster/wrench", wrench, message, ns, ns)
             if k % 17 == 0:  # each camera at about 30 Hz, in the two base frames
                 x, y, z = wrist(t, target)
                 # base_link is the controller's base turned half a turn about z (REP 103).

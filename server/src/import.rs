@@ -10,8 +10,13 @@
 //! tick, through the recorder's own writer.
 //!
 //! Conventions:
-//! - Time is each message's header stamp, from the earliest stamp in the
-//!   bag (a session starts at 0).
+//! - Time is each message's header stamp, from the earliest believable
+//!   stamp in the bag (a session starts at 0). A stamp more than
+//!   [`STAMP_SLACK_S`] outside the bag's own receive times is not believed
+//!   (one message stamped 0 would otherwise make a session of decades);
+//!   the session ends at `--max-duration`. Both are skipped and counted.
+//! - The bag is streamed, never loaded: stamp order comes from a buffer of
+//!   [`REORDER_S`], and a message later than that is skipped and counted.
 //! - A wrist point whose `frame_id` is the base frame (`base_link`, `base`)
 //!   is taken as it is (`base_link` is `base` turned half a turn about z,
 //!   REP 103); any other frame is that camera's optical frame, and
@@ -27,7 +32,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use nalgebra::Point3;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::{Flow, ItvtConfig};
@@ -37,7 +42,7 @@ use tandem_shared::robot::fusion::Detection;
 use tandem_shared::robot::ur5e::Joints;
 use tandem_shared::robot::workcell::Workcell;
 
-use crate::record::{OnCollision, Record, SessionWriter, create_new};
+use crate::record::{FileMessages, OnCollision, Record, SessionWriter, create_new};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
 use crate::ros::{Topics, ur_order, wrist_detection};
 
@@ -51,7 +56,38 @@ pub struct Imported {
     pub frames: u64,
     pub events: usize,
     pub duration_s: f64,
+    /// Messages on Tandem's topics that were not imported, and why.
+    pub skipped: Skipped,
 }
+
+/// Messages left out of an import, by reason.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Skipped {
+    /// Stamped more than [`STAMP_SLACK_S`] outside the bag's own receive
+    /// times (a stamp of 0 from `ros2 topic pub`, a clock that jumped).
+    pub outside_bag: u64,
+    /// Stamped more than `--max-duration` after the first stamp.
+    pub beyond_max_duration: u64,
+    /// Stamped more than [`REORDER_S`] before a message already imported.
+    pub late: u64,
+}
+
+impl Skipped {
+    pub fn total(&self) -> u64 {
+        self.outside_bag + self.beyond_max_duration + self.late
+    }
+}
+
+/// A header stamp is believed when it lies within this much of the bag's
+/// own receive times (MCAP log times); NTP keeps lab machines within
+/// milliseconds, so a minute is generous.
+pub const STAMP_SLACK_S: f64 = 60.0;
+/// How far out of stamp order the bag's messages may be (s): messages are
+/// put in stamp order through a buffer of this span, as a time sequencer
+/// does, so the bag is streamed rather than loaded and sorted.
+pub const REORDER_S: f64 = 1.0;
+/// The longest session an import writes by default (s): four hours.
+pub const DEFAULT_MAX_DURATION_S: f64 = 4.0 * 3600.0;
 
 /// One bag message Tandem reads, decoded.
 enum Input {
@@ -60,7 +96,11 @@ enum Input {
     Wrist { camera: usize, point: PointStamped },
 }
 
-/// Reads `bag` and writes the session `out`.
+/// Reads `bag` and writes the session `out`, at most `max_duration_s` long.
+///
+/// The bag is streamed three times (memory is one record and the reorder
+/// buffer, whatever its size): the receive times of Tandem's topics, then
+/// the first believable stamp, then the import in stamp order.
 pub fn import(
     bag: &Path,
     out: &Path,
@@ -68,17 +108,27 @@ pub fn import(
     cell: &Workcell,
     topics: &Topics,
     thresholds: Thresholds,
+    max_duration_s: f64,
 ) -> Result<Imported> {
-    let inputs = read_bag(bag, cell, topics)?;
-    let Some(t0) = inputs.iter().map(|(t, _)| *t).reduce(f64::min) else {
+    let bag_reader = BagReader::new(bag, cell, topics);
+    let window = bag_reader.stamp_window()?;
+    let mut skipped = Skipped::default();
+    let mut t0 = f64::INFINITY;
+    bag_reader.for_each(|stamp, _| {
+        if window.contains(&stamp) {
+            t0 = t0.min(stamp);
+        }
+        Ok(())
+    })?;
+    if !t0.is_finite() {
         bail!(
-            "{}: none of the topics Tandem reads ({}, {}, {}) has a message",
+            "{}: every stamp on Tandem's topics is more than {STAMP_SLACK_S} s outside the bag's receive times \
+             ({:.3}..{:.3} s): was the bag recorded with simulated time?",
             bag.display(),
-            topics.joint_states,
-            topics.wrench,
-            topics.wrist
+            window.start() + STAMP_SLACK_S,
+            window.end() - STAMP_SLACK_S
         );
-    };
+    }
     let base = cell.in_base_frame();
     let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(base.region.clone()) };
     let mut run = Run::new(cell, config)?;
@@ -86,63 +136,180 @@ pub fn import(
     let (file, path) = create_new(out, on_collision)?;
     let mut session = SessionWriter::new(file, &path, started_ms)?;
     session.write_config(&session_config(cell, thresholds, bag)?)?;
-    for (stamp, input) in &inputs {
-        let t = stamp - t0;
+    let mut order = StampOrder::default();
+    let (mut messages, mut last_t) = (0u64, 0.0);
+    let mut feed = |t: f64, input: Input, session: &mut SessionWriter| -> Result<()> {
         while let Some(tick) = run.core.next_tick_until(t) {
-            run.track(tick, &mut session)?;
+            run.track(tick, session)?;
         }
-        run.take(t, input, &mut session)?;
+        run.take(t, &input, session)?;
+        (messages, last_t) = (messages + 1, t);
+        Ok(())
+    };
+    bag_reader.for_each(|stamp, input| {
+        let t = stamp - t0;
+        if !window.contains(&stamp) {
+            skipped.outside_bag += 1;
+        } else if t > max_duration_s {
+            skipped.beyond_max_duration += 1;
+        } else if !order.push(t, input) {
+            skipped.late += 1;
+        }
+        while let Some((t, input)) = order.pop_ready() {
+            feed(t, input, &mut session)?;
+        }
+        Ok(())
+    })?;
+    while let Some((t, input)) = order.pop() {
+        feed(t, input, &mut session)?;
     }
     // One last tick, so that the samples after the last one are in a frame.
     let tick = run.core.next_tick_until(f64::INFINITY).expect("the next tick");
     run.track(tick, &mut session)?;
     session.finish()?;
-    Ok(Imported {
-        path,
-        messages: inputs.len() as u64,
-        frames: run.seq,
-        events: run.events,
-        duration_s: inputs.last().map_or(0.0, |(t, _)| t - t0),
-    })
+    Ok(Imported { path, messages, frames: run.seq, events: run.events, duration_s: last_t, skipped })
 }
 
-/// The bag's messages on Tandem's topics, decoded, in stamp order.
-fn read_bag(bag: &Path, cell: &Workcell, topics: &Topics) -> Result<Vec<(f64, Input)>> {
-    let bytes = std::fs::read(bag).with_context(|| format!("cannot read {}", bag.display()))?;
-    let wrist_topics: BTreeMap<String, usize> =
-        cell.camera.iter().enumerate().map(|(i, c)| (topics.wrist_of(&c.name), i)).collect();
-    let mut inputs = Vec::new();
-    for message in mcap::MessageStream::new(&bytes).with_context(|| format!("{}: not an MCAP file", bag.display()))? {
-        let message = message.with_context(|| format!("{}: damaged", bag.display()))?;
-        let topic = message.channel.topic.as_str();
-        let wanted = topic == topics.joint_states || topic == topics.wrench || wrist_topics.contains_key(topic);
-        if !wanted {
-            continue;
+/// A bag's messages on Tandem's topics, decoded, streamed from the file.
+struct BagReader<'a> {
+    bag: &'a Path,
+    topics: &'a Topics,
+    wrist_topics: BTreeMap<String, usize>,
+}
+
+impl<'a> BagReader<'a> {
+    fn new(bag: &'a Path, cell: &Workcell, topics: &'a Topics) -> Self {
+        let wrist_topics = cell.camera.iter().enumerate().map(|(i, c)| (topics.wrist_of(&c.name), i)).collect();
+        BagReader { bag, topics, wrist_topics }
+    }
+
+    fn wanted(&self, topic: &str) -> bool {
+        topic == self.topics.joint_states || topic == self.topics.wrench || self.wrist_topics.contains_key(topic)
+    }
+
+    /// Every message in the order of the file; a damaged bag is an error.
+    fn messages(&self, mut each: impl FnMut(mcap::Message<'static>) -> Result<()>) -> Result<()> {
+        let mut messages = FileMessages::open(self.bag)?;
+        for message in messages.by_ref() {
+            if self.wanted(&message.channel.topic) {
+                each(message)?;
+            }
         }
-        if message.channel.message_encoding != "cdr" {
+        match messages.damage {
+            Some(damage) => bail!("{}: not an MCAP file, or damaged: {damage}", self.bag.display()),
+            None => Ok(()),
+        }
+    }
+
+    /// The stamps believed: the receive times of Tandem's topics, widened
+    /// by [`STAMP_SLACK_S`] (s since the Unix epoch).
+    fn stamp_window(&self) -> Result<std::ops::RangeInclusive<f64>> {
+        let (mut first, mut last) = (u64::MAX, 0u64);
+        self.messages(|message| {
+            (first, last) = (first.min(message.log_time), last.max(message.log_time));
+            Ok(())
+        })?;
+        if first > last {
             bail!(
-                "{}: {topic} is {:?}-encoded; a rosbag2 file holds CDR",
-                bag.display(),
-                message.channel.message_encoding
+                "{}: none of the topics Tandem reads ({}, {}, {}) has a message",
+                self.bag.display(),
+                self.topics.joint_states,
+                self.topics.wrench,
+                self.topics.wrist
             );
         }
-        let at = |e| anyhow!("{}: a {topic} message at {} ns: {e}", bag.display(), message.log_time);
-        let input = if topic == topics.joint_states {
+        Ok(first as f64 / 1e9 - STAMP_SLACK_S..=last as f64 / 1e9 + STAMP_SLACK_S)
+    }
+
+    /// Every message decoded, with its header stamp (s).
+    fn for_each(&self, mut each: impl FnMut(f64, Input) -> Result<()>) -> Result<()> {
+        self.messages(|message| {
+            let (stamp, input) = self.decode(&message)?;
+            each(stamp, input)
+        })
+    }
+
+    fn decode(&self, message: &mcap::Message<'_>) -> Result<(f64, Input)> {
+        let (bag, topic) = (self.bag.display(), message.channel.topic.as_str());
+        if message.channel.message_encoding != "cdr" {
+            bail!("{bag}: {topic} is {:?}-encoded; a rosbag2 file holds CDR", message.channel.message_encoding);
+        }
+        let at = |e| anyhow!("{bag}: a {topic} message at {} ns: {e}", message.log_time);
+        let input = if topic == self.topics.joint_states {
             Input::Joints(from_cdr(&message.data).map_err(at)?)
-        } else if topic == topics.wrench {
+        } else if topic == self.topics.wrench {
             Input::Wrench(from_cdr(&message.data).map_err(at)?)
         } else {
-            Input::Wrist { camera: wrist_topics[topic], point: from_cdr(&message.data).map_err(at)? }
+            Input::Wrist { camera: self.wrist_topics[topic], point: from_cdr(&message.data).map_err(at)? }
         };
         let stamp = match &input {
             Input::Joints(m) => m.header.stamp,
             Input::Wrench(m) => m.header.stamp,
             Input::Wrist { point, .. } => point.header.stamp,
         };
-        inputs.push((stamp.seconds(), input));
+        Ok((stamp.seconds(), input))
     }
-    inputs.sort_by(|a, b| a.0.total_cmp(&b.0));
-    Ok(inputs)
+}
+
+/// Puts messages in stamp order through a buffer [`REORDER_S`] long.
+#[derive(Default)]
+struct StampOrder {
+    waiting: std::collections::BinaryHeap<std::cmp::Reverse<Pending>>,
+    /// The newest stamp pushed, and the stamp of the last message let out.
+    newest: f64,
+    released: f64,
+    arrivals: u64,
+}
+
+/// A message waiting in [`StampOrder`]; ties keep the bag's order.
+struct Pending {
+    t: f64,
+    arrival: u64,
+    input: Input,
+}
+
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.t.total_cmp(&other.t).then(self.arrival.cmp(&other.arrival))
+    }
+}
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other).is_eq()
+    }
+}
+impl Eq for Pending {}
+
+impl StampOrder {
+    /// Takes a message at `t`; false (and dropped) if it comes too late,
+    /// behind one already let out.
+    fn push(&mut self, t: f64, input: Input) -> bool {
+        if t < self.released {
+            return false;
+        }
+        self.newest = self.newest.max(t);
+        self.arrivals += 1;
+        self.waiting.push(std::cmp::Reverse(Pending { t, arrival: self.arrivals, input }));
+        true
+    }
+
+    /// The earliest message, if it is more than [`REORDER_S`] older than the newest.
+    fn pop_ready(&mut self) -> Option<(f64, Input)> {
+        let ready = self.waiting.peek().is_some_and(|p| p.0.t < self.newest - REORDER_S);
+        if ready { self.pop() } else { None }
+    }
+
+    /// The earliest message.
+    fn pop(&mut self) -> Option<(f64, Input)> {
+        let std::cmp::Reverse(Pending { t, input, .. }) = self.waiting.pop()?;
+        self.released = t;
+        Some((t, input))
+    }
 }
 
 fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result<serde_json::Value> {

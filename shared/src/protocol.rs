@@ -85,9 +85,15 @@ pub enum NoticeLevel {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Notice {
     pub level: NoticeLevel,
-    /// `recording_stopped`.
+    /// `recording_stopped`, [`Notice::ACTION`].
     pub code: String,
     pub message: String,
+}
+
+impl Notice {
+    /// The code of "who did what": a command that took effect, with the
+    /// sender's role and address (`estop by observer@127.0.0.1:50123`).
+    pub const ACTION: &str = "action";
 }
 
 /// The first frame: everything a client needs to draw the workcell and

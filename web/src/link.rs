@@ -54,6 +54,9 @@ pub struct Link {
     pub frame: RwSignal<Option<StateFrame>>,
     pub history: RwSignal<History>,
     pub events: RwSignal<Vec<Event>>,
+    /// Who did what: (sample time, "estop by observer@…"), from the
+    /// server's action notices; the event log shows them among the events.
+    pub actions: RwSignal<Vec<(f64, String)>>,
     /// Every threshold change seen on this connection, newest last.
     pub threshold_changes: RwSignal<Vec<ThresholdChange>>,
     pub role: RwSignal<Role>,
@@ -130,6 +133,7 @@ impl Link {
             frame: RwSignal::new(None),
             history: RwSignal::new(History::default()),
             events: RwSignal::new(Vec::new()),
+            actions: RwSignal::new(Vec::new()),
             threshold_changes: RwSignal::new(Vec::new()),
             role: RwSignal::new(Role::Observer),
             last_reply: RwSignal::new(None),
@@ -229,7 +233,17 @@ impl Link {
                 });
                 self.threshold_changes.update(|c| c.push(change));
             }
-            ServerMessage::Notice(notice) => self.notice.set(Some(notice)),
+            ServerMessage::Notice(notice) => {
+                if notice.code == Notice::ACTION {
+                    let t = self.frame.with_untracked(|f| f.as_ref().map_or(0.0, |f| f.t));
+                    self.actions.update(|actions| {
+                        actions.push((t, notice.message.clone()));
+                        let excess = actions.len().saturating_sub(EVENT_LOG);
+                        actions.drain(..excess);
+                    });
+                }
+                self.notice.set(Some(notice));
+            }
             // A real robot's stale input holds it: the banner says which and why.
             ServerMessage::Safety(event) => self.notice.set(Some(Notice {
                 level: if event.fresh { NoticeLevel::Info } else { NoticeLevel::Error },

@@ -9,11 +9,19 @@
 //!
 //! A file without a summary (still being written, or cut short) is read
 //! whole, up to its damage.
+//!
+//! A file can be damaged or hostile: every length it claims is checked
+//! (`tandem_shared::session::file`) before anything is allocated, and every
+//! failure is an `Err` the page shows. Nothing here may panic: the wasm
+//! instance that reads the file also runs the live page's e-stop.
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
-use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader};
+use tandem_shared::session::file::{
+    FOOTER_TAIL, MAX_RECORD_BYTES, indexed_reader_options, messages_in, metadata_range, parse_metadata, summary_from,
+    summary_start,
+};
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use wasm_bindgen::JsCast;
 use wasm_bindgen_futures::JsFuture;
@@ -52,8 +60,8 @@ pub struct Recording {
     pub fetched: std::cell::Cell<u64>,
 }
 
-/// The summary reader asks for small reads; fetch at least this much at once.
-const READ_AHEAD: u64 = 1 << 20;
+/// The largest file without a summary that is read whole (bytes).
+const WHOLE_MAX: u64 = 256 << 20;
 
 impl Recording {
     pub async fn open(source: Source) -> Result<Recording, String> {
@@ -75,7 +83,14 @@ impl Recording {
                 recording.index = recording.read_index(&summary).await?.unwrap_or_default();
                 recording.layout = Layout::Indexed(Box::new(summary));
             }
-            None => recording.read_whole().await?,
+            None if size <= WHOLE_MAX => recording.read_whole().await?,
+            None => {
+                let mb = size as f64 / 1e6;
+                return Err(format!(
+                    "this file has no summary (cut short, or still being written) and is too large ({mb:.0} MB) \
+                     to read whole here: `tandem sessions repair` gives it one"
+                ));
+            }
         }
         Ok(recording)
     }
@@ -90,49 +105,25 @@ impl Recording {
         matches!(self.layout, Layout::Indexed(_))
     }
 
+    /// The summary: the footer says where it starts; the section is read
+    /// in one range and checked record by record before it is parsed. A
+    /// file without a footer (cut short, still being written) has none.
     async fn read_summary(&self) -> Result<Option<mcap::Summary>, String> {
-        let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(self.size));
-        let mut pos = 0u64;
-        let mut buffered: (u64, Vec<u8>) = (0, Vec::new());
-        while let Some(event) = reader.next_event() {
-            match event.map_err(|e| format!("not a readable MCAP file: {e}"))? {
-                SummaryReadEvent::SeekRequest(to) => {
-                    pos = match to {
-                        std::io::SeekFrom::Start(p) => p,
-                        std::io::SeekFrom::End(back) => self.size.saturating_add_signed(back),
-                        std::io::SeekFrom::Current(d) => pos.saturating_add_signed(d),
-                    };
-                    reader.notify_seeked(pos);
-                }
-                SummaryReadEvent::ReadRequest(n) => {
-                    let (at, bytes) = &buffered;
-                    let inside = pos >= *at && pos + n as u64 <= at + bytes.len() as u64;
-                    if !inside {
-                        let end = (pos + (n as u64).max(READ_AHEAD)).min(self.size);
-                        buffered = (pos, self.read(pos, end).await?);
-                    }
-                    let (at, bytes) = &buffered;
-                    let from = (pos - at) as usize;
-                    let n = n.min(bytes.len() - from);
-                    reader.insert(n).copy_from_slice(&bytes[from..from + n]);
-                    reader.notify_read(n);
-                    pos += n as u64;
-                }
-            }
+        let footer_from = self.size.saturating_sub(FOOTER_TAIL);
+        let footer = self.read(footer_from, self.size).await?;
+        let Some(start) = summary_start(&footer, self.size) else { return Ok(None) };
+        if self.size - start > MAX_RECORD_BYTES as u64 {
+            return Err(format!("the summary section is {} bytes, over the limit", self.size - start));
         }
-        Ok(reader.finish())
+        let tail = self.read(start, self.size).await?;
+        summary_from(&tail, start, self.size).map_err(|e| e.to_string())
     }
 
     async fn read_index(&self, summary: &mcap::Summary) -> Result<Option<SessionIndex>, String> {
         let Some(at) = summary.metadata_indexes.iter().find(|m| m.name == INDEX_METADATA) else { return Ok(None) };
-        let bytes = self.read(at.offset, at.offset + at.length).await?;
-        let record = match bytes.split_first() {
-            Some((&op, rest)) if rest.len() >= 8 => mcap::parse_record(op, &rest[8..]),
-            _ => return Err("the session index record is truncated".into()),
-        };
-        let Ok(mcap::records::Record::Metadata(metadata)) = record else {
-            return Err("the session index is not a metadata record".into());
-        };
+        let (start, end) = metadata_range(at, self.size).map_err(|e| e.to_string())?;
+        let bytes = self.read(start, end).await?;
+        let metadata = parse_metadata(INDEX_METADATA, start, &bytes).map_err(|e| e.to_string())?;
         let json = metadata.metadata.get("index").ok_or("the session index has no `index` entry")?;
         serde_json::from_str(json).map(Some).map_err(|e| format!("the session index does not parse: {e}"))
     }
@@ -141,13 +132,14 @@ impl Recording {
     /// index rebuilt from them.
     async fn read_whole(&mut self) -> Result<(), String> {
         let bytes = self.read(0, self.size).await?;
-        let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
         let mut messages = Vec::new();
         let mut flow = tandem_shared::session::replay::RecordedFlow::default();
-        for message in mcap::MessageStream::new_with_options(&bytes, options)
-            .map_err(|e| format!("not a readable MCAP file: {e}"))?
-            .map_while(Result::ok)
-        {
+        // Up to the damage: a file cut short is read as far as it goes.
+        let (readable, damage) = messages_in(&bytes);
+        if let (true, Some(damage)) = (readable.is_empty(), damage) {
+            return Err(damage.to_string());
+        }
+        for message in readable {
             let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
             messages.push(Message {
                 topic: message.channel.topic.clone(),
@@ -178,7 +170,7 @@ impl Recording {
             Layout::Indexed(summary) => summary,
         };
         let topic_of: BTreeMap<u16, String> = summary.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect();
-        let options = IndexedReaderOptions::new()
+        let options = indexed_reader_options()
             .include_topics(topics.iter().map(|t| t.to_string()).collect::<BTreeSet<_>>())
             .log_time_on_or_after(start_ns)
             .log_time_before(end_ns);
@@ -196,13 +188,18 @@ impl Recording {
                 Some(Ok(IndexedReadEvent::ReadChunkRequest { offset, length })) => (offset, length),
             };
             let (offset, length) = request;
-            let bytes = self.read(offset, offset + length as u64).await?;
+            let end = offset.checked_add(length as u64).filter(|end| *end <= self.size);
+            let end = end.ok_or_else(|| format!("the recording is damaged: a chunk at {offset} ends past the file"))?;
+            let bytes = self.read(offset, end).await?;
             reader.insert_chunk_record_data(offset, &bytes).map_err(|e| e.to_string())?;
         }
     }
 
     /// Bytes `[from, to)` of the file.
     async fn read(&self, from: u64, to: u64) -> Result<Vec<u8>, String> {
+        if to < from || to > self.size {
+            return Err(format!("the recording is damaged: it points at bytes {from}..{to} of {}", self.size));
+        }
         let bytes = read_range(&self.source, from, to).await?;
         self.fetched.set(self.fetched.get() + bytes.len() as u64);
         if bytes.len() as u64 != to - from {

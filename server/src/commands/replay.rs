@@ -19,7 +19,7 @@ use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow,
 use tandem_shared::session::topics;
 
 use crate::config::load_thresholds_patch;
-use crate::record::readable_messages;
+use crate::record::FileMessages;
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
@@ -98,9 +98,8 @@ fn write_line(out: &mut impl Write, line: &impl Serialize) -> Result<()> {
 
 /// The flow inputs and events of a session file, up to any damage.
 fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut flow = RecordedFlow::default();
-    for message in readable_messages(&bytes) {
+    for message in FileMessages::open(path)? {
         flow.add(&message.channel.topic, message.log_time, &message.data).with_context(|| {
             format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time)
         })?;

@@ -62,6 +62,9 @@ pub enum SessionsCommand {
         /// Where to write the session; default `sessions/session-imported-<bag name>.mcap`.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The longest session to write (s); later messages are left out, and counted.
+        #[arg(long, value_name = "S", default_value_t = crate::import::DEFAULT_MAX_DURATION_S)]
+        max_duration: f64,
     },
 }
 
@@ -90,7 +93,7 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
             let kept = repair(file, &target)?;
             writeln!(out, "{}: {kept} messages recovered into {}", file.display(), target.display())?;
         }
-        SessionsCommand::Import { bag, cell, topics, thresholds, out: target } => {
+        SessionsCommand::Import { bag, cell, topics, thresholds, out: target, max_duration } => {
             let cell = match cell {
                 Some(path) => load_workcell(path)?,
                 None => Workcell::default(),
@@ -104,7 +107,7 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
             if let Some(folder) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
                 std::fs::create_dir_all(folder).with_context(|| format!("cannot create {}", folder.display()))?;
             }
-            let done = crate::import::import(bag, &target, on_collision, &cell, &topics, thresholds)?;
+            let done = crate::import::import(bag, &target, on_collision, &cell, &topics, thresholds, *max_duration)?;
             writeln!(
                 out,
                 "{}: {} messages, {:.1} s → {} ({} frames, {} events)",
@@ -115,6 +118,20 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
                 done.frames,
                 done.events
             )?;
+            let skipped = done.skipped;
+            if skipped.total() > 0 {
+                writeln!(
+                    out,
+                    "skipped {} messages: {} stamped more than {} s outside the bag's receive times, \
+                     {} beyond --max-duration {max_duration} s, {} more than {} s out of order",
+                    skipped.total(),
+                    skipped.outside_bag,
+                    crate::import::STAMP_SLACK_S,
+                    skipped.beyond_max_duration,
+                    skipped.late,
+                    crate::import::REORDER_S
+                )?;
+            }
         }
     }
     Ok(())

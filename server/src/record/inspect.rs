@@ -2,13 +2,19 @@
 //! session's summary without reading it whole, and the repair of a file
 //! cut short.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufReader, BufWriter};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::SystemTime;
 
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
+use tandem_shared::session::file::{
+    FOOTER_TAIL, MAX_RECORD_BYTES, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from,
+    summary_start,
+};
 use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex};
 
 use super::{index_metadata, same_file, write_into_place, write_options};
@@ -47,87 +53,172 @@ pub struct SessionInfo {
 
 /// Reads a session's summary and metadata from the end of the file (an
 /// hour-long session is not read whole); a file without a summary (still
-/// recording, or killed) is scanned message by message up to where it ends.
+/// recording, or killed), or whose summary points outside the file, is
+/// streamed message by message up to where it ends.
 pub fn inspect(path: &Path) -> Result<SessionInfo> {
     let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let size_bytes = file.metadata()?.len();
     let id = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut info = SessionInfo {
+        id,
+        size_bytes,
+        started_unix_ms: None,
+        duration_s: 0.0,
+        counts: BTreeMap::new(),
+        complete: false,
+        indexed_decisions: None,
+    };
     let summary = read_summary(&mut file, size_bytes).ok().flatten();
-    let mut counts = BTreeMap::new();
     let (mut first, mut last) = (u64::MAX, 0u64);
-    let complete = summary.as_ref().is_some_and(|s| s.stats.is_some());
-    let (mut started_unix_ms, mut indexed_decisions) = (None, None);
     match summary.as_ref().and_then(|s| s.stats.as_ref().map(|stats| (s, stats))) {
         Some((summary, stats)) => {
+            info.complete = true;
             for (id, count) in &stats.channel_message_counts {
                 if let Some(channel) = summary.channels.get(id) {
-                    counts.insert(channel.topic.clone(), *count);
+                    info.counts.insert(channel.topic.clone(), *count);
                 }
             }
             (first, last) = (stats.message_start_time, stats.message_end_time);
-            started_unix_ms = read_metadata(&mut file, summary, "session")
+            info.started_unix_ms = read_metadata(&mut file, summary, "session")
                 .and_then(|m| m.metadata.get("started_unix_ms")?.parse().ok());
-            indexed_decisions = read_metadata(&mut file, summary, INDEX_METADATA)
+            info.indexed_decisions = read_metadata(&mut file, summary, INDEX_METADATA)
                 .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok())
                 .map(|index| index.decisions.len());
         }
         None => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-            for message in readable_messages(&bytes) {
-                *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
+            for message in FileMessages::open(path)? {
+                *info.counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
                 first = first.min(message.log_time);
                 last = last.max(message.log_time);
             }
         }
     }
-    Ok(SessionInfo {
-        indexed_decisions,
-        id,
-        size_bytes,
-        started_unix_ms,
-        duration_s: if last >= first { (last - first) as f64 / 1e9 } else { 0.0 },
-        counts,
-        complete,
-    })
+    info.duration_s = if last >= first { (last - first) as f64 / 1e9 } else { 0.0 };
+    Ok(info)
 }
 
-/// The summary section, through mcap's sans-I/O reader: a seek to the
-/// footer, a seek to the summary, and reads of just those bytes.
-pub(super) fn read_summary(file: &mut File, size: u64) -> Result<Option<mcap::Summary>> {
-    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
-    use std::io::{Read, Seek};
-    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
-    while let Some(event) = reader.next_event() {
-        match event? {
-            SummaryReadEvent::ReadRequest(n) => {
-                let read = file.read(reader.insert(n))?;
-                reader.notify_read(read);
+/// [`inspect`] with the results of files without a summary remembered, so a
+/// file cut short is scanned once, not at every listing: the key is the
+/// path, size and modification time, so a file that changes is read again.
+#[derive(Default)]
+pub struct InspectCache {
+    scanned: Mutex<HashMap<PathBuf, (FileStamp, SessionInfo)>>,
+}
+
+/// A file's size and modification time: what says it has not changed.
+type FileStamp = (u64, Option<SystemTime>);
+
+/// Files remembered at most; the cache is emptied beyond that.
+const CACHE_MAX: usize = 4096;
+
+impl InspectCache {
+    pub fn inspect(&self, path: &Path) -> Result<SessionInfo> {
+        let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let key = (meta.len(), meta.modified().ok());
+        let remembered = self.scanned.lock().ok().and_then(|c| c.get(path).cloned());
+        if let Some((_, info)) = remembered.filter(|(stamp, _)| *stamp == key) {
+            return Ok(info);
+        }
+        let info = inspect(path)?;
+        if let (false, Ok(mut cache)) = (info.complete, self.scanned.lock()) {
+            if cache.len() >= CACHE_MAX {
+                cache.clear();
             }
-            SummaryReadEvent::SeekRequest(to) => reader.notify_seeked(file.seek(to)?),
+            cache.insert(path.to_owned(), (key, info.clone()));
+        }
+        Ok(info)
+    }
+}
+
+/// The summary section, read from the file's tail (the footer says where
+/// it starts) and checked record by record before mcap parses it; a
+/// summary that points outside the file is an error, a file without one
+/// is `None`.
+pub(super) fn read_summary(file: &mut File, size: u64) -> Result<Option<mcap::Summary>> {
+    use std::os::unix::fs::FileExt;
+    let footer_len = FOOTER_TAIL.min(size);
+    let mut footer = vec![0u8; footer_len as usize];
+    file.read_exact_at(&mut footer, size - footer_len)?;
+    let Some(start) = summary_start(&footer, size) else { return Ok(None) };
+    if size - start > MAX_RECORD_BYTES as u64 {
+        bail!("its summary section is {} bytes, over the limit", size - start);
+    }
+    let mut tail = vec![0u8; (size - start) as usize];
+    file.read_exact_at(&mut tail, start)?;
+    Ok(summary_from(&tail, start, size)?)
+}
+
+/// One metadata record, by name, read where the summary says it is (the
+/// summary has been checked: the record lies inside the file).
+pub(super) fn read_metadata(file: &mut File, summary: &mcap::Summary, name: &str) -> Option<mcap::records::Metadata> {
+    use std::os::unix::fs::FileExt;
+    let index = summary.metadata_indexes.iter().find(|m| m.name == name)?;
+    let (start, end) = metadata_range(index, file.metadata().ok()?.len()).ok()?;
+    let mut record = vec![0u8; usize::try_from(end - start).ok()?];
+    file.read_exact_at(&mut record, start).ok()?;
+    parse_metadata(name, start, &record).ok()
+}
+
+/// Every message of a session file in the order written, up to its first
+/// damaged record, streamed: memory is one record, however large the file.
+pub struct FileMessages {
+    file: BufReader<File>,
+    reader: MessageReader,
+    /// Why reading stopped early, once it has.
+    pub damage: Option<String>,
+}
+
+impl FileMessages {
+    /// The messages of `file` from where it stands (a file just opened: its start).
+    pub fn new(file: File) -> Self {
+        let reader = MessageReader::with_decompress(Some(decompress));
+        FileMessages { file: BufReader::with_capacity(1 << 16, file), reader, damage: None }
+    }
+
+    pub fn open(path: &Path) -> Result<Self> {
+        Ok(Self::new(File::open(path).with_context(|| format!("cannot read {}", path.display()))?))
+    }
+}
+
+/// A compressed chunk (a rosbag2 file's, zstd by default) unpacked into
+/// at most `size` bytes: a chunk that holds more is an error, not an
+/// allocation.
+fn decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    match compression {
+        "zstd" => zstd::bulk::decompress(data, size).map_err(|e| e.to_string()),
+        "lz4" => {
+            let mut out = Vec::with_capacity(size);
+            let decoder = lz4::Decoder::new(data).map_err(|e| e.to_string())?;
+            decoder.take(size as u64 + 1).read_to_end(&mut out).map_err(|e| e.to_string())?;
+            Ok(out)
+        }
+        other => Err(format!("unknown compression '{other}'")),
+    }
+}
+
+impl Iterator for FileMessages {
+    type Item = mcap::Message<'static>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        use std::io::Read;
+        loop {
+            match self.reader.next_event()? {
+                Ok(ReadEvent::Need(n)) => match self.file.read(self.reader.insert(n)) {
+                    Ok(read) => self.reader.notify_read(read),
+                    Err(e) => {
+                        self.damage = Some(format!("cannot read: {e}"));
+                        return None;
+                    }
+                },
+                Ok(ReadEvent::Message(message)) => return Some(message),
+                Err(e) => {
+                    self.damage = Some(e.to_string());
+                    return None;
+                }
+            }
         }
     }
-    Ok(reader.finish())
-}
-
-/// One metadata record, by name, read where the summary says it is.
-pub(super) fn read_metadata(file: &mut File, summary: &mcap::Summary, name: &str) -> Option<mcap::records::Metadata> {
-    use std::io::{Read, Seek, SeekFrom};
-    let index = summary.metadata_indexes.iter().find(|m| m.name == name)?;
-    let mut record = vec![0u8; usize::try_from(index.length).ok()?];
-    file.seek(SeekFrom::Start(index.offset)).ok()?;
-    file.read_exact(&mut record).ok()?;
-    let (&op, rest) = record.split_first()?;
-    match mcap::parse_record(op, rest.get(8..)?).ok()? {
-        mcap::records::Record::Metadata(metadata) => Some(metadata),
-        _ => None,
-    }
-}
-
-/// Every message of a file up to the first damaged record.
-pub fn readable_messages(bytes: &[u8]) -> impl Iterator<Item = mcap::Message<'static>> + '_ {
-    let stream =
-        mcap::MessageStream::new_with_options(bytes, enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic));
-    stream.into_iter().flatten().map_while(Result::ok)
 }
 
 /// Rewrites a session cut short (killed, power lost) as a complete file:
@@ -141,12 +232,12 @@ pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
     if same_file(damaged, out) {
         bail!("{} is the damaged file itself; a repair never writes over its input", out.display());
     }
-    let bytes = std::fs::read(damaged).with_context(|| format!("cannot read {}", damaged.display()))?;
+    let messages = FileMessages::open(damaged)?;
     write_into_place(out, |file| {
         let mut writer = write_options().create(BufWriter::new(file))?;
         let mut kept = 0;
         let mut flow = RecordedFlow::default();
-        for message in readable_messages(&bytes) {
+        for message in messages {
             // A message that does not parse is still kept; the index skips it.
             let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
             writer.write(&message)?;

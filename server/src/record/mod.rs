@@ -20,6 +20,8 @@
 
 mod files;
 mod inspect;
+#[cfg(test)]
+mod mutation_tests;
 mod recorder;
 mod schema;
 mod writer;

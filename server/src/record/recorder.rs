@@ -18,7 +18,7 @@ use tandem_shared::robot::streams::SafetyEvent;
 
 use std::fs::File;
 
-use super::{OnCollision, SessionWriter, create_new};
+use super::{OnCollision, SessionInfo, SessionWriter, Written, create_new};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 pub(super) const QUEUE: usize = 8192;
@@ -63,12 +63,43 @@ pub struct RecorderStatus {
     pub messages: u64,
     /// Messages not recorded: no room in the queue, or recording stopped.
     pub lost: u64,
+    /// What closing a chunk and fsyncing it took on the recorder's thread
+    /// (ms): the last time, and the longest. The control loop never waits
+    /// for it (its lateness is in `/api/health`).
+    pub flush_ms: Option<f64>,
+    pub flush_ms_max: f64,
+    /// Unix ms at the start.
+    #[serde(skip_serializing)]
+    pub started_ms: u64,
+    /// What the file holds up to its last closed chunk.
+    #[serde(skip_serializing)]
+    pub durable: Written,
 }
 
 impl RecorderStatus {
     fn of(path: &Path) -> Self {
         let session = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         RecorderStatus { file: Some(path.to_owned()), session, ..Default::default() }
+    }
+
+    /// The summary of the session being recorded, from the recorder's own
+    /// account (the file has no summary until it closes, and reading it
+    /// would mean reading it whole); `None` once recording has stopped.
+    pub fn session_info(&self) -> Option<SessionInfo> {
+        if self.stopped.is_some() {
+            return None;
+        }
+        let path = self.file.as_deref()?;
+        let (first, last) = self.durable.span_ns.unwrap_or((0, 0));
+        Some(SessionInfo {
+            id: self.session.clone()?,
+            size_bytes: std::fs::metadata(path).ok()?.len(),
+            started_unix_ms: Some(self.started_ms),
+            duration_s: (last - first) as f64 / 1e9,
+            counts: self.durable.counts.iter().map(|(topic, n)| (topic.to_string(), *n)).collect(),
+            complete: false,
+            indexed_decisions: None,
+        })
     }
 }
 
@@ -138,7 +169,11 @@ impl Recorder {
             Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),
         };
         let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
-        let status = Arc::new(Mutex::new(RecorderStatus::of(path)));
+        let status = Arc::new(Mutex::new(RecorderStatus {
+            started_ms,
+            durable: session.written.clone(),
+            ..RecorderStatus::of(path)
+        }));
         let closing = Arc::new(AtomicBool::new(false));
         let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
         let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
@@ -233,9 +268,16 @@ pub(super) fn run(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
+            let flushing = Instant::now();
             if let Err(e) = session.flush() {
                 fail(format!("cannot flush {}: {e:#}", session.path.display()));
                 return;
+            }
+            let flush_ms = flushing.elapsed().as_secs_f64() * 1e3;
+            if let Ok(mut s) = status.lock() {
+                s.durable = session.written.clone();
+                s.flush_ms = Some(flush_ms);
+                s.flush_ms_max = s.flush_ms_max.max(flush_ms);
             }
             last_flush = Instant::now();
         }

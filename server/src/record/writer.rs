@@ -38,6 +38,25 @@ pub struct SessionWriter {
     pub(super) started_ms: u64,
     /// Written as metadata when the file closes.
     pub(super) index: SessionIndex,
+    /// What has been written so far (the recorder publishes it at each
+    /// chunk close, so that listing the live session reads nothing).
+    pub(super) written: Written,
+}
+
+/// What a session holds so far: messages per topic and their log times.
+#[derive(Debug, Clone, Default)]
+pub struct Written {
+    pub counts: BTreeMap<&'static str, u64>,
+    /// The earliest and latest log times (ns); `None` before any message.
+    pub span_ns: Option<(u64, u64)>,
+}
+
+impl Written {
+    fn note(&mut self, topic: &'static str, log_time: u64) {
+        *self.counts.entry(topic).or_insert(0) += 1;
+        let (first, last) = self.span_ns.unwrap_or((log_time, log_time));
+        self.span_ns = Some((first.min(log_time), last.max(log_time)));
+    }
 }
 
 impl SessionWriter {
@@ -57,6 +76,7 @@ impl SessionWriter {
             last_trial_t: 0.0,
             started_ms,
             index: SessionIndex::default(),
+            written: Written::default(),
         };
         for (topic, schema, json_schema) in channels() {
             let schema_id = session.mcap(|w| w.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes()))?;
@@ -121,6 +141,7 @@ impl SessionWriter {
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
         self.mcap(|w| w.write_to_known_channel(&header, &data))?;
         self.messages += 1;
+        self.written.note(topic, log_time);
         Ok(())
     }
 

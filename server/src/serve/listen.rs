@@ -5,6 +5,11 @@
 //!   with a one-line reason and closed, never queued;
 //! - a request's headers must arrive within `header_timeout` (slowloris: a
 //!   socket that sends half a header is closed when it runs out);
+//! - a client that reads nothing for `send_timeout` while the server has
+//!   bytes for it is closed (a slow reader of a large file, a websocket
+//!   that stopped reading);
+//! - refusals are bounded too: at most [`REFUSING_MAX`] at once, and a
+//!   connection beyond that is closed without an answer;
 //! - on stop, open connections finish their request and close, up to a
 //!   deadline.
 //!
@@ -29,6 +34,7 @@ use tower::ServiceExt;
 pub struct Limits {
     pub max_connections: usize,
     pub header_timeout: Duration,
+    pub send_timeout: Duration,
     /// The kernel send buffer of each connection (bytes).
     pub send_buffer_bytes: usize,
 }
@@ -43,6 +49,7 @@ pub async fn serve(
     drain: Duration,
 ) -> std::io::Result<()> {
     let permits = Arc::new(Semaphore::new(limits.max_connections));
+    let refusing = Arc::new(Semaphore::new(REFUSING_MAX));
     let (stopping, stopped) = watch::channel(false);
     tokio::pin!(stop);
     loop {
@@ -64,9 +71,16 @@ pub async fn serve(
         let _ = tcp.set_nodelay(true);
         let _ = socket2::SockRef::from(&tcp).set_send_buffer_size(limits.send_buffer_bytes);
         let Ok(permit) = permits.clone().try_acquire_owned() else {
-            tokio::spawn(refuse(tcp, peer, limits.max_connections));
+            if let Ok(refusal) = refusing.clone().try_acquire_owned() {
+                tokio::spawn(async move {
+                    refuse(tcp, peer, limits.max_connections).await;
+                    drop(refusal);
+                });
+            }
             continue;
         };
+        let mut tcp = tokio_io_timeout::TimeoutStream::new(tcp);
+        tcp.set_write_timeout(Some(limits.send_timeout));
         let app = app.clone();
         let mut stopped = stopped.clone();
         tokio::spawn(async move {
@@ -78,7 +92,10 @@ pub async fn serve(
             let connection = hyper::server::conn::http1::Builder::new()
                 .timer(TokioTimer::new())
                 .header_read_timeout(limits.header_timeout)
-                .serve_connection(TokioIo::new(tcp), service)
+                // What hyper holds per connection, read and write: a client
+                // that stops reading pins at most this (default ~400 KiB).
+                .max_buf_size(MAX_BUF_BYTES)
+                .serve_connection(TokioIo::new(Box::pin(tcp)), service)
                 .with_upgrades();
             tokio::pin!(connection);
             let stop = async move {
@@ -102,6 +119,13 @@ pub async fn serve(
     }
     Ok(())
 }
+
+/// hyper's buffer per connection (bytes): a request header, and the part
+/// of a response the client has not taken yet.
+const MAX_BUF_BYTES: usize = 64 << 10;
+
+/// Refusals being written at most at once.
+pub const REFUSING_MAX: usize = 64;
 
 /// `503` and close, for a connection over the cap; bounded in time, so a
 /// client that does not read cannot hold even this.

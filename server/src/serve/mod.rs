@@ -106,6 +106,11 @@ pub struct ServeArgs {
     /// after it opened (or after its last response) is closed (s).
     #[arg(long, default_value_t = 10.0, value_parser = positive_seconds)]
     pub header_timeout_s: f64,
+    /// A connection whose client has read nothing for this long while the
+    /// server has bytes for it is closed (s): a slow reader cannot hold a
+    /// connection, and the cap, for ever.
+    #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
+    pub send_timeout_s: f64,
     /// A websocket client silent this long is closed; the server pings every
     /// third of it, and browsers answer pings on their own (s).
     #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
@@ -126,6 +131,8 @@ pub struct AppState {
     pub recorder: Recorder,
     /// The folder of recorded sessions.
     pub sessions: PathBuf,
+    /// Summaries of the files cut short, so that each is scanned once.
+    pub inspected: crate::record::InspectCache,
     pub token: OperatorToken,
     /// Failed sign-ins per address: logged, and slowed after a few.
     pub failed_sign_ins: sign_in::FailedSignIns,
@@ -167,7 +174,7 @@ impl AppState {
             by: by.clone(),
         }));
         let notify = self.live.notifier();
-        notify(Notice { level: NoticeLevel::Info, code: "action".into(), message: format!("{command} by {by}") });
+        notify(Notice { level: NoticeLevel::Info, code: Notice::ACTION.into(), message: format!("{command} by {by}") });
     }
 }
 
@@ -229,6 +236,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         live,
         recorder,
         sessions: args.sessions.clone(),
+        inspected: Default::default(),
         token,
         failed_sign_ins: Default::default(),
         layout,
@@ -298,6 +306,7 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     let limits = listen::Limits {
         max_connections: args.max_connections as usize,
         header_timeout: std::time::Duration::from_secs_f64(args.header_timeout_s),
+        send_timeout: std::time::Duration::from_secs_f64(args.send_timeout_s),
         send_buffer_bytes: SEND_BUFFER_BYTES,
     };
     let estop_then_drain = async {

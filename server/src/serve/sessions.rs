@@ -15,7 +15,7 @@ use tower_http::services::ServeFile;
 
 use super::AppState;
 use super::api_error::{ApiError, Operator};
-use crate::record::{SessionInfo, inspect, is_plain_file, session_files};
+use crate::record::{SessionInfo, is_plain_file, session_files};
 
 /// The file of session `id`, which must be a plain name (no path; dots
 /// only inside, as in `session-1.repaired`), and a regular file in the
@@ -44,11 +44,20 @@ async fn blocking<T: Send + 'static>(
     }
 }
 
+/// A session's summary without reading it whole: the live one from the
+/// recorder, a complete one from its tail, one cut short scanned once.
+fn summary_of(state: &AppState, path: &std::path::Path) -> anyhow::Result<SessionInfo> {
+    let live = state.recorder.status();
+    match live.session_info() {
+        Some(info) if live.file.as_deref() == Some(path) => Ok(info),
+        _ => state.inspected.inspect(path),
+    }
+}
+
 /// Every session, newest first.
 pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<SessionInfo>>, ApiError> {
-    let folder = state.sessions.clone();
     let sessions = blocking("cannot list the sessions", move || {
-        Ok(session_files(&folder)?.iter().filter_map(|path| inspect(path).ok()).collect())
+        Ok(session_files(&state.sessions)?.iter().filter_map(|path| summary_of(&state, path).ok()).collect())
     })
     .await?;
     Ok(Json(sessions))
@@ -56,7 +65,7 @@ pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<Session
 
 pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) -> Result<Json<SessionInfo>, ApiError> {
     let path = session_file(&state, &id)?;
-    Ok(Json(blocking("cannot read the session", move || inspect(&path)).await?))
+    Ok(Json(blocking("cannot read the session", move || summary_of(&state, &path)).await?))
 }
 
 /// A single range up to this size is read in one blocking call; anything

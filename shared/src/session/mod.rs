@@ -4,8 +4,10 @@
 //!
 //! | module | what it is |
 //! |---|---|
+//! | [`file`] | reading session files that may be damaged or hostile: bounded, never a panic |
 //! | [`topics`] | the session file's channel names, one place for the recorder and the readers |
 //! | [`replay`] | what-if replay: recorded flow inputs re-run with other thresholds |
 
+pub mod file;
 pub mod replay;
 pub mod topics;

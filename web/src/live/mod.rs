@@ -67,15 +67,34 @@ fn posterior(frame: &StateFrame, name: &str) -> Option<f64> {
 
 // ------------------------------------------------------------------- events
 
+/// The flow's events and who did what (e-stops, resumes, resets,
+/// simulation controls), newest first.
 #[component]
 pub fn EventLog(link: Link) -> impl IntoView {
+    let lines = move || {
+        let mut lines: Vec<(f64, &'static str, String)> = link.events.with(|events| {
+            events
+                .iter()
+                .rev()
+                .take(60)
+                .map(|e| {
+                    let detail = e.kind.region().map(|r| format!(" {r}")).unwrap_or_default();
+                    (e.t, "kind", format!("{}{detail}", e.kind.as_str()))
+                })
+                .collect()
+        });
+        link.actions
+            .with(|actions| lines.extend(actions.iter().rev().take(60).map(|(t, a)| (*t, "action", a.clone()))));
+        // Newest first; an action after an event of the same time.
+        lines.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(b.1)));
+        lines.truncate(60);
+        lines
+    };
     view! {
         <ol class="event-log" data-testid="event-log" reversed>
-            {move || link.events.with(|events| events.iter().rev().take(60).map(|e| {
-                let text = e.kind.as_str();
-                let detail = e.kind.region().map(|r| format!(" {r}")).unwrap_or_default();
-                view! { <li><span class="t">{format!("{:.2} s", e.t)}</span>" "<span class="kind">{text}</span>{detail}</li> }
-            }).collect_view())}
+            {move || lines().into_iter().map(|(t, class, text)| {
+                view! { <li><span class="t">{format!("{t:.2} s")}</span>" "<span class=class>{text}</span></li> }
+            }).collect_view()}
         </ol>
     }
 }
