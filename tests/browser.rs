@@ -298,6 +298,11 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     wait_for_script(&browser, &trial_time.replace("EVENT", &event_s.to_string()), 10).await;
     let seek_ms = figure(&browser, "replay_seek_ms").await;
     assert!(seek_ms > 0.0);
+    // The event log shows who did what, from the session's index: the
+    // operator's speed-up before the recording's first decision.
+    let logged = "return [...document.querySelectorAll(\"[data-testid='event-log'] .action\")]\
+        .some(a => a.textContent.startsWith('sim_control by operator@127.0.0.1:'))";
+    wait_for_script(&browser, logged, 10).await;
 
     // Play at 2x: the session clock runs twice as fast as the wall clock.
     let speed = browser.find(Locator::Css(&by_test_id("speed"))).await.unwrap();

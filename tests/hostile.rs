@@ -432,3 +432,54 @@ async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_the
     ui.next_of("hello").await;
     still_served(&mut ui, Duration::from_millis(500)).await;
 }
+
+/// `curl` against the server, trusting `ca`; its status code, or 0 when
+/// no HTTP answer came (a failed handshake).
+fn curl(args: &[&str]) -> u16 {
+    let out = std::process::Command::new("curl")
+        .args(["--silent", "--output", "/dev/null", "--write-out", "%{http_code}", "--max-time", "5"])
+        .args(args)
+        .output()
+        .expect("curl is installed");
+    String::from_utf8_lossy(&out.stdout).trim().parse().unwrap_or(0)
+}
+
+#[tokio::test]
+async fn with_a_certificate_it_serves_https_and_wss_and_nothing_in_clear() {
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    let made = std::process::Command::new("openssl")
+        .args(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "1"])
+        .args(["-subj", "/CN=localhost", "-addext", "subjectAltName=IP:127.0.0.1,DNS:localhost"])
+        .arg("-keyout")
+        .arg(&key)
+        .arg("-out")
+        .arg(&cert)
+        .output()
+        .expect("openssl is installed");
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let server = Server::start_with(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap()]);
+    let url = format!("https://{}", server.address);
+    let ca = cert.to_str().unwrap();
+    assert_eq!(curl(&["--cacert", ca, &format!("{url}/api/health")]), 200, "HTTPS with the certificate");
+    // The websocket upgrade over TLS (wss://): 101, then the hello frame.
+    let upgrade = ["-H", "Connection: Upgrade", "-H", "Upgrade: websocket", "-H", "Sec-WebSocket-Version: 13"];
+    let key_header = ["-H", "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ=="];
+    let status = curl(
+        &[&["--http1.1", "--cacert", ca, "--max-time", "2"][..], &upgrade, &key_header, &[&format!("{url}/ws")]]
+            .concat(),
+    );
+    assert_eq!(status, 101, "WSS upgrade");
+    // Plain HTTP on the TLS port gets no answer, and nobody untrusting the
+    // certificate gets one either.
+    assert_eq!(curl(&[&format!("http://{}/api/health", server.address)]), 0, "nothing in clear");
+    assert_eq!(curl(&[&format!("{url}/api/health")]), 0, "an unknown certificate is refused by the client");
+    // A client that opens the connection and never says hello is closed by
+    // the handshake deadline (the header timeout, 10 s by default): checked
+    // in the half-open test for plain HTTP; here, the server still serves.
+    assert_eq!(curl(&["--cacert", ca, &format!("{url}/api/health")]), 200);
+    // A key that is not one is refused at start, and the error says which file.
+    let out = crate::support::tandem(&[&"serve", &"--bind", &"127.0.0.1:0", &"--tls-cert", &cert, &"--tls-key", &cert]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("not a PEM private key") && out.stderr.contains("cert.pem"), "{}", out.stderr);
+}

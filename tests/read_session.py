@@ -1,7 +1,7 @@
 """An independent reader of Tandem's session files (the `mcap` package from
 PyPI): prints, as JSON, the message count per topic, each channel's message
-and schema encodings, and the threshold changes. Every message must parse
-as JSON.
+and schema encodings, the threshold changes, and the actions in the
+session's `tandem.index` metadata. Every message must parse as JSON.
 
 Usage: read_session.py FILE.mcap
 """
@@ -20,7 +20,10 @@ def main(path):
             body = json.loads(message.data)
             if channel.topic == "/tandem/thresholds":
                 thresholds.append(body)
-    print(json.dumps({"counts": counts, "encodings": encodings, "thresholds": thresholds}))
+        f.seek(0)
+        index = [json.loads(m.metadata["index"]) for m in make_reader(f).iter_metadata() if m.name == "tandem.index"]
+    actions = index[0].get("actions", []) if index else None
+    print(json.dumps({"counts": counts, "encodings": encodings, "thresholds": thresholds, "index_actions": actions}))
 
 
 if __name__ == "__main__":

@@ -132,11 +132,14 @@ impl Junk {
     }
 
     fn frame(&mut self) -> String {
+        // No sign-ins: a wrong token is slowed by a second after five a
+        // minute (by design, `serve/sign_in.rs`; hostile.rs tests it), which
+        // would make this test a wait of minutes.
         let valid = [
             r#"{"type":"set_thresholds","id":1,"thresholds":{"align_enter":0.7}}"#,
             r#"{"type":"sim_control","action":"speed","factor":2}"#,
             r#"{"type":"subscribe","state_rate_hz":30}"#,
-            r#"{"type":"auth","token":"nope"}"#,
+            r#"{"type":"resume","id":7}"#,
         ];
         match self.next() % 6 {
             0 => "not json at all".into(),

@@ -377,4 +377,14 @@ async fn who_sent_each_estop_resume_and_threshold_change_is_recorded_and_told() 
     let theirs: Value = serde_json::from_slice(&python.stdout).unwrap();
     let text = theirs.to_string();
     assert!(text.contains("operator@127.0.0.1:"), "the threshold change names its sender: {text}");
+    // The session's index lists them, for the replay's event log.
+    let actions = theirs["index_actions"].as_array().unwrap();
+    let said: Vec<String> =
+        actions.iter().map(|a| format!("{} {}", a["action"]["command"], a["action"]["by"])).collect();
+    assert!(
+        said.len() == 2
+            && said[0].starts_with("\"estop\" \"observer@")
+            && said[1].starts_with("\"resume\" \"operator@"),
+        "{said:?}"
+    );
 }

@@ -57,7 +57,7 @@ impl Server {
         let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
         let url = lines.next().unwrap().unwrap();
         let token = lines.next().unwrap().unwrap().rsplit(' ').next().unwrap().to_owned();
-        let address = url.trim_start_matches("http://").trim_end_matches('/').to_owned();
+        let address = url.trim_start_matches("http://").trim_start_matches("https://").trim_end_matches('/').to_owned();
         Server { child, address, token, sessions, _sessions_dir: sessions_dir, _turn: turn }
     }
 

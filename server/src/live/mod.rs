@@ -90,6 +90,24 @@ pub enum Command {
     InjectFault(Fault),
 }
 
+impl Command {
+    /// The protocol's command type when this is one whose sender is
+    /// recorded and announced (who did what): `estop`, `resume`,
+    /// `reset_trial`, `sim_control`. Threshold changes carry their sender
+    /// in the change itself.
+    pub fn action(&self) -> Option<&'static str> {
+        match self {
+            Command::Estop => Some("estop"),
+            Command::Resume => Some("resume"),
+            Command::ResetTrial => Some("reset_trial"),
+            Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) => Some("sim_control"),
+            Command::SetThresholds { .. } => None,
+            #[cfg(feature = "fault-injection")]
+            Command::InjectFault(_) => None,
+        }
+    }
+}
+
 /// The faults a test build can inject (`POST /api/faults/{kind}`).
 #[cfg(feature = "fault-injection")]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -66,11 +66,11 @@ pub fn write_into_place<T>(out: &Path, write: impl FnOnce(File) -> Result<T>) ->
     let (file, temporary) = create_new(&temporary, OnCollision::Refuse)?;
     let sync = file.try_clone()?;
     let result = write(file).and_then(|value| Ok((value, sync.sync_all()?)));
-    let linked = result.as_ref().map_err(|_| ()).and_then(|_| std::fs::hard_link(&temporary, out).map_err(|_| ()));
+    let linked = result.is_ok().then(|| std::fs::hard_link(&temporary, out));
     let _ = std::fs::remove_file(&temporary);
     let (value, ()) = result?;
-    if linked.is_err() {
-        bail!("cannot create {} (it appeared meanwhile, or the folder is not writable)", out.display());
+    if let Some(Err(e)) = linked {
+        bail!("cannot create {}: {e} (it appeared meanwhile, or the folder is not writable)", out.display());
     }
     Ok(value)
 }

@@ -39,16 +39,7 @@ pub enum Record {
     Action(Action),
 }
 
-/// `/tandem/actions`: a command that took effect, and who sent it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Action {
-    /// Sample time of the newest frame when it took effect (s).
-    pub t: f64,
-    /// The protocol's command type: `estop`, `resume`, `reset_trial`, `sim_control`.
-    pub command: &'static str,
-    /// `operator@127.0.0.1:50123`, `observer@...`.
-    pub by: String,
-}
+pub use tandem_shared::session::replay::Action;
 
 /// The recording's state, for `/api/health`.
 #[derive(Debug, Clone, Default, Serialize)]

@@ -164,6 +164,7 @@ impl SessionWriter {
             }
             Record::Action(action) => {
                 let s = self.session_time(action.t.max(self.last_trial_t));
+                self.index.note_action(s, action);
                 self.put(topics::ACTIONS, s, action)
             }
         }

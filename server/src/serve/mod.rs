@@ -12,6 +12,7 @@ mod listen;
 mod rest;
 mod sessions;
 mod sign_in;
+mod tls;
 mod ws;
 
 use std::io::Write;
@@ -88,6 +89,13 @@ pub struct ServeArgs {
     /// A file whose first line is the operator token.
     #[arg(long, value_name = "FILE", conflicts_with = "operator_token")]
     pub operator_token_file: Option<PathBuf>,
+    /// Serve HTTPS and WSS with this certificate chain (PEM, leaf first);
+    /// needs `--tls-key`.
+    #[arg(long, value_name = "CERT.pem", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `--tls-cert` (PEM: PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, value_name = "KEY.pem", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     /// Origins allowed besides the server's own (a browser's `Origin` on the
     /// websocket and on REST writes); their hosts are allowed as `Host`.
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
@@ -168,13 +176,11 @@ impl AppState {
         let by = format!("{}@{peer}", role.as_str());
         tracing::info!(command, %by, "command");
         let t = self.live.latest().map_or(0.0, |f| f.t);
-        self.recorder.handle().record(crate::record::Record::Action(crate::record::Action {
-            t,
-            command,
-            by: by.clone(),
-        }));
+        let action = crate::record::Action { t, command: command.into(), by };
+        let message = action.describe();
+        self.recorder.handle().record(crate::record::Record::Action(action));
         let notify = self.live.notifier();
-        notify(Notice { level: NoticeLevel::Info, code: Notice::ACTION.into(), message: format!("{command} by {by}") });
+        notify(Notice { level: NoticeLevel::Info, code: Notice::ACTION.into(), message });
     }
 }
 
@@ -287,6 +293,10 @@ fn start_plant(
 }
 
 async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::Future<Output = ()>) -> Result<()> {
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
+        _ => None,
+    };
     let listener =
         tokio::net::TcpListener::bind(args.bind).await.with_context(|| format!("cannot listen on {}", args.bind))?;
     let address = listener.local_addr()?;
@@ -294,12 +304,13 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
     // A closed stdout (a script that read only the URL) is no reason to stop.
     let mut stdout = std::io::stdout().lock();
     let shown = if state.token.generated { state.token.secret.as_str() } else { "(given, not shown)" };
-    let _ = writeln!(stdout, "http://{address}/").and_then(|()| writeln!(stdout, "operator token: {shown}"));
+    let scheme = if tls.is_some() { "https" } else { "http" };
+    let _ = writeln!(stdout, "{scheme}://{address}/").and_then(|()| writeln!(stdout, "operator token: {shown}"));
     let _ = stdout.flush();
     drop(stdout);
     let what = if state.simulated() { "the simulated workcell" } else { "the ROS 2 workcell" };
     tracing::info!(%address, "serving {what}");
-    if let Some(warning) = exposure_warning(address) {
+    if let Some(warning) = exposure_warning(address).filter(|_| tls.is_none()) {
         tracing::warn!("{warning}");
     }
     let app = router(state.clone(), &state.ui);
@@ -317,7 +328,7 @@ async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::F
         tracing::info!("stopping: the robot is held");
         let _ = state.live.command_async(crate::live::Command::Estop).await;
     };
-    listen::serve(listener, app, limits, estop_then_drain, DRAIN_DEADLINE).await?;
+    listen::serve(listener, app, limits, tls, estop_then_drain, DRAIN_DEADLINE).await?;
     wait_until_held(&state.live).await;
     // Open websockets still hold the state: stop through shared references.
     state.live.stop();
@@ -333,7 +344,8 @@ fn exposure_warning(address: SocketAddr) -> Option<String> {
     (!address.ip().is_loopback()).then(|| {
         format!(
             "listening on {address}, beyond this machine, without TLS: the operator token and every frame \
-             cross the network in clear; bind 127.0.0.1, or put a TLS proxy in front (and --allow-host its name)"
+             cross the network in clear; bind 127.0.0.1, give --tls-cert and --tls-key, or put a TLS proxy in \
+             front (and --allow-host its name)"
         )
     })
 }

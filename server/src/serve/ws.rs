@@ -149,25 +149,21 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
             SimAction::Speed => Command::Speed(factor.unwrap_or(1.0)),
         },
     };
-    let action = match &live {
-        Command::Estop => Some("estop"),
-        Command::Resume => Some("resume"),
-        Command::ResetTrial => Some("reset_trial"),
-        Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) => Some("sim_control"),
-        _ => None,
-    };
+    let action = live.action();
+    let (estop, resume) = (matches!(live, Command::Estop), matches!(live, Command::Resume));
     match state.live.command_async(live).await {
         Ok(()) => {
             // Every e-stop reaches the control loop (none is ever refused),
             // but only the first of a held spell is announced: a flood of
             // them from observers must not become a flood of notices.
-            let announce = match action {
-                Some("estop") => !state.estop_announced.swap(true, std::sync::atomic::Ordering::SeqCst),
-                Some("resume") => {
-                    state.estop_announced.store(false, std::sync::atomic::Ordering::SeqCst);
+            let announced = &state.estop_announced;
+            let announce = match (estop, resume) {
+                (true, _) => !announced.swap(true, std::sync::atomic::Ordering::SeqCst),
+                (_, true) => {
+                    announced.store(false, std::sync::atomic::Ordering::SeqCst);
                     true
                 }
-                other => other.is_some(),
+                _ => true,
             };
             if let (true, Some(command)) = (announce, action) {
                 state.note_action(command, *role, peer);

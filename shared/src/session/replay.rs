@@ -191,6 +191,7 @@ impl Rerun {
 pub struct RecordedFlow {
     batches: Vec<(u64, FlowInputs)>,
     events: Vec<(u64, Event)>,
+    actions: Vec<Logged>,
 }
 
 impl RecordedFlow {
@@ -200,6 +201,10 @@ impl RecordedFlow {
         match topic_name {
             topics::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::ACTIONS => {
+                let action = serde_json::from_slice(data)?;
+                self.actions.push(Logged { session_s: log_time_ns as f64 / 1e9, action });
+            }
             _ => {}
         }
         Ok(())
@@ -248,7 +253,9 @@ impl RecordedFlow {
 
     /// The index of what was gathered (to repair a file that lacks one).
     pub fn index(&self) -> SessionIndex {
-        SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions() }
+        let mut actions = self.actions.clone();
+        actions.sort_by(|a, b| a.session_s.total_cmp(&b.session_s));
+        SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions(), actions }
     }
 
     /// Every recorded call through a new flow, with the what-if's changes.
@@ -273,6 +280,34 @@ pub struct SessionIndex {
     /// Session time (s) at which each trial starts.
     pub trial_starts: Vec<f64>,
     pub decisions: Vec<Decision>,
+    /// Who did what, in order (sessions recorded before 0.1 have none).
+    #[serde(default)]
+    pub actions: Vec<Logged>,
+}
+
+/// `/tandem/actions`: a command that took effect, and who sent it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Action {
+    /// Sample time of the newest frame when it took effect (s, the trial's clock).
+    pub t: f64,
+    /// The protocol's command type: `estop`, `resume`, `reset_trial`, `sim_control`.
+    pub command: String,
+    /// `operator@127.0.0.1:50123`, `observer@...`.
+    pub by: String,
+}
+
+impl Action {
+    /// As the event log shows it: `estop by observer@127.0.0.1:50123`.
+    pub fn describe(&self) -> String {
+        format!("{} by {}", self.command, self.by)
+    }
+}
+
+/// An action at its session time (s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Logged {
+    pub session_s: f64,
+    pub action: Action,
 }
 
 impl SessionIndex {
@@ -281,6 +316,11 @@ impl SessionIndex {
         if batch.inputs.iter().any(|i| matches!(i, FlowInput::Start { .. })) {
             self.trial_starts.push(batch.trial_start_s);
         }
+    }
+
+    /// Notes a recorded action at session time `session_s`.
+    pub fn note_action(&mut self, session_s: f64, action: &Action) {
+        self.actions.push(Logged { session_s, action: action.clone() });
     }
 
     /// Notes a recorded event of the current trial.

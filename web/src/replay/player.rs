@@ -48,6 +48,8 @@ pub(super) struct Opened {
     pub(super) indexed: bool,
     pub(super) trial_starts: Vec<f64>,
     pub(super) decisions: Vec<Decision>,
+    /// Who did what, from the session's index.
+    pub(super) actions: Vec<tandem_shared::session::replay::Logged>,
     pub(super) recorded_thresholds: Thresholds,
 }
 
@@ -138,6 +140,7 @@ impl Replay {
             indexed: recording.indexed(),
             trial_starts: recording.index.trial_starts.clone(),
             decisions: recording.index.decisions.clone(),
+            actions: recording.index.actions.clone(),
             recorded_thresholds: config.thresholds,
         }));
         self.recording.set_value(Some(recording));
@@ -236,6 +239,13 @@ impl Replay {
             })
         });
         self.link.events.set(events);
+        let actions = self.opened.with_untracked(|o| {
+            o.as_ref().map_or_else(Vec::new, |o| {
+                let upto = o.actions.partition_point(|a| a.session_s <= session_s);
+                o.actions[upto.saturating_sub(200)..upto].iter().map(|a| (a.action.t, a.action.describe())).collect()
+            })
+        });
+        self.link.actions.set(actions);
         perf::record("replay_frames_cached", self.cache.with_value(|c| c.frames.len()) as f64);
         if let Some(r) = self.recording() {
             perf::record("replay_fetched_bytes", r.fetched.get() as f64);
