@@ -479,7 +479,20 @@ async fn with_a_certificate_it_serves_https_and_wss_and_nothing_in_clear() {
     // in the half-open test for plain HTTP; here, the server still serves.
     assert_eq!(curl(&["--cacert", ca, &format!("{url}/api/health")]), 200);
     // A key that is not one is refused at start, and the error says which file.
-    let out = crate::support::tandem(&[&"serve", &"--bind", &"127.0.0.1:0", &"--tls-cert", &cert, &"--tls-key", &cert]);
+    // Nothing has started by then: no session file is left behind.
+    let sessions = dir.path().join("sessions");
+    let out = crate::support::tandem(&[
+        &"serve",
+        &"--bind",
+        &"127.0.0.1:0",
+        &"--sessions",
+        &sessions,
+        &"--tls-cert",
+        &cert,
+        &"--tls-key",
+        &cert,
+    ]);
     assert_eq!(out.code, 1);
     assert!(out.stderr.contains("not a PEM private key") && out.stderr.contains("cert.pem"), "{}", out.stderr);
+    assert!(!sessions.exists(), "a refused start records nothing");
 }

@@ -19,8 +19,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader};
 use tandem_shared::session::file::{
-    FOOTER_TAIL, MAX_RECORD_BYTES, indexed_reader_options, messages_in, metadata_range, parse_metadata, summary_from,
-    summary_start,
+    FOOTER_TAIL, indexed_reader_options, messages_in, metadata_range, parse_metadata, summary_from, summary_start,
 };
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use wasm_bindgen::JsCast;
@@ -111,10 +110,7 @@ impl Recording {
     async fn read_summary(&self) -> Result<Option<mcap::Summary>, String> {
         let footer_from = self.size.saturating_sub(FOOTER_TAIL);
         let footer = self.read(footer_from, self.size).await?;
-        let Some(start) = summary_start(&footer, self.size) else { return Ok(None) };
-        if self.size - start > MAX_RECORD_BYTES as u64 {
-            return Err(format!("the summary section is {} bytes, over the limit", self.size - start));
-        }
+        let Some(start) = summary_start(&footer, self.size).map_err(|e| e.to_string())? else { return Ok(None) };
         let tail = self.read(start, self.size).await?;
         summary_from(&tail, start, self.size).map_err(|e| e.to_string())
     }

@@ -12,8 +12,7 @@ use std::time::SystemTime;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use tandem_shared::session::file::{
-    FOOTER_TAIL, MAX_RECORD_BYTES, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from,
-    summary_start,
+    FOOTER_TAIL, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from, summary_start,
 };
 use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex};
 
@@ -139,10 +138,7 @@ pub(super) fn read_summary(file: &mut File, size: u64) -> Result<Option<mcap::Su
     let footer_len = FOOTER_TAIL.min(size);
     let mut footer = vec![0u8; footer_len as usize];
     file.read_exact_at(&mut footer, size - footer_len)?;
-    let Some(start) = summary_start(&footer, size) else { return Ok(None) };
-    if size - start > MAX_RECORD_BYTES as u64 {
-        bail!("its summary section is {} bytes, over the limit", size - start);
-    }
+    let Some(start) = summary_start(&footer, size)? else { return Ok(None) };
     let mut tail = vec![0u8; (size - start) as usize];
     file.read_exact_at(&mut tail, start)?;
     Ok(summary_from(&tail, start, size)?)

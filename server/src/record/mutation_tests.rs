@@ -17,9 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_shared::Thresholds;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::session::file::{
-    FOOTER_TAIL, MessageReader, ReadEvent, indexed_reader_options, messages_in, summary_from, summary_start,
-};
+use tandem_shared::session::file::{FOOTER_TAIL, indexed_reader_options, messages_in, summary_from, summary_start};
 
 use super::{OnCollision, inspect, repair};
 use crate::ros::Topics;
@@ -230,7 +228,7 @@ fn replay(file: &Path) -> anyhow::Result<()> {
 /// linear reader.
 fn read_like_the_browser(bytes: &[u8]) -> anyhow::Result<()> {
     let size = bytes.len() as u64;
-    let start = summary_start(&bytes[bytes.len().saturating_sub(FOOTER_TAIL as usize)..], size);
+    let start = summary_start(&bytes[bytes.len().saturating_sub(FOOTER_TAIL as usize)..], size)?;
     let summary = match start {
         Some(start) => summary_from(&bytes[start as usize..], start, size)?,
         None => None,
@@ -251,15 +249,8 @@ fn read_like_the_browser(bytes: &[u8]) -> anyhow::Result<()> {
         }
     }
     // The linear reader on a file that has a summary too.
-    let mut linear = MessageReader::new();
-    let mut rest = bytes;
-    while let Some(event) = linear.next_event() {
-        if let ReadEvent::Need(n) = event? {
-            let n = n.min(rest.len());
-            linear.insert(n).copy_from_slice(&rest[..n]);
-            linear.notify_read(n);
-            rest = &rest[n..];
-        }
+    if let (_, Some(damage)) = messages_in(bytes) {
+        return Err(damage.into());
     }
     Ok(())
 }

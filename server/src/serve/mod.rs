@@ -198,6 +198,12 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     };
     let thresholds = load_thresholds(args.thresholds.as_deref())?;
     let token = operator_token(args)?;
+    // Before anything starts (a recording, the plant): a bad key is an
+    // error that leaves nothing behind.
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
+        _ => None,
+    };
     let (layout, trees) = describe(&cell)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
@@ -257,7 +263,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         ui: ui_folder(args.static_dir.as_deref()),
         ros: ros_stats,
     });
-    runtime.block_on(serve(state, args, stop))
+    runtime.block_on(serve(state, args, tls, stop))
 }
 
 /// A plant, and with `--ros` its node's counters.
@@ -292,11 +298,12 @@ fn start_plant(
     Ok((Box::new(RosPlant::new(cell, thresholds, bridge, start, interface)?), Some(stats)))
 }
 
-async fn serve(state: Arc<AppState>, args: &ServeArgs, stop: impl std::future::Future<Output = ()>) -> Result<()> {
-    let tls = match (&args.tls_cert, &args.tls_key) {
-        (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
-        _ => None,
-    };
+async fn serve(
+    state: Arc<AppState>,
+    args: &ServeArgs,
+    tls: Option<tokio_rustls::TlsAcceptor>,
+    stop: impl std::future::Future<Output = ()>,
+) -> Result<()> {
     let listener =
         tokio::net::TcpListener::bind(args.bind).await.with_context(|| format!("cannot listen on {}", args.bind))?;
     let address = listener.local_addr()?;

@@ -44,12 +44,23 @@ async fn blocking<T: Send + 'static>(
     }
 }
 
+/// The session being recorded, and its summary from the recorder's own
+/// account; `None` when nothing is being recorded.
+fn live_session(state: &AppState) -> Option<(PathBuf, SessionInfo)> {
+    let status = state.recorder.status();
+    Some((status.file.clone()?, status.session_info()?))
+}
+
 /// A session's summary without reading it whole: the live one from the
-/// recorder, a complete one from its tail, one cut short scanned once.
-fn summary_of(state: &AppState, path: &std::path::Path) -> anyhow::Result<SessionInfo> {
-    let live = state.recorder.status();
-    match live.session_info() {
-        Some(info) if live.file.as_deref() == Some(path) => Ok(info),
+/// recorder (`live`, read once per request), a complete one from its
+/// tail, one cut short scanned once.
+fn summary_of(
+    state: &AppState,
+    live: &Option<(PathBuf, SessionInfo)>,
+    path: &std::path::Path,
+) -> anyhow::Result<SessionInfo> {
+    match live {
+        Some((file, info)) if file == path => Ok(info.clone()),
         _ => state.inspected.inspect(path),
     }
 }
@@ -57,7 +68,8 @@ fn summary_of(state: &AppState, path: &std::path::Path) -> anyhow::Result<Sessio
 /// Every session, newest first.
 pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<SessionInfo>>, ApiError> {
     let sessions = blocking("cannot list the sessions", move || {
-        Ok(session_files(&state.sessions)?.iter().filter_map(|path| summary_of(&state, path).ok()).collect())
+        let live = live_session(&state);
+        Ok(session_files(&state.sessions)?.iter().filter_map(|path| summary_of(&state, &live, path).ok()).collect())
     })
     .await?;
     Ok(Json(sessions))
@@ -65,7 +77,7 @@ pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<Session
 
 pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) -> Result<Json<SessionInfo>, ApiError> {
     let path = session_file(&state, &id)?;
-    Ok(Json(blocking("cannot read the session", move || summary_of(&state, &path)).await?))
+    Ok(Json(blocking("cannot read the session", move || summary_of(&state, &live_session(&state), &path)).await?))
 }
 
 /// A single range up to this size is read in one blocking call; anything

@@ -53,13 +53,22 @@ pub const FOOTER_TAIL: u64 = 1 + 8 + 20 + 8;
 
 /// Where the summary section starts, from the file's last [`FOOTER_TAIL`]
 /// bytes; `None` for a file without one (cut short, still being written,
-/// or written without a summary).
-pub fn summary_start(tail: &[u8], file_size: u64) -> Option<u64> {
-    let footer = tail.strip_suffix(mcap::MAGIC)?;
-    let (&op, rest) = footer.split_first()?;
-    let start = u64::from_le_bytes(rest.get(8..16)?.try_into().ok()?);
-    let inside = start >= mcap::MAGIC.len() as u64 && start <= file_size.saturating_sub(FOOTER_TAIL);
-    (op == 0x02 && inside).then_some(start)
+/// or written without a summary). A section longer than
+/// [`MAX_RECORD_BYTES`] is an error, before anyone reads it.
+pub fn summary_start(tail: &[u8], file_size: u64) -> Result<Option<u64>, FileError> {
+    let footer = || {
+        let footer = tail.strip_suffix(mcap::MAGIC)?;
+        let (&op, rest) = footer.split_first()?;
+        let start = u64::from_le_bytes(rest.get(8..16)?.try_into().ok()?);
+        let inside = start >= mcap::MAGIC.len() as u64 && start <= file_size.saturating_sub(FOOTER_TAIL);
+        (op == 0x02 && inside).then_some(start)
+    };
+    match footer() {
+        Some(start) if file_size - start > MAX_RECORD_BYTES as u64 => {
+            Err(FileError::Summary(format!("{} bytes, over the limit", file_size - start)))
+        }
+        start => Ok(start),
+    }
 }
 
 /// The summary of a file whose bytes from `start` (the summary section,
@@ -345,7 +354,7 @@ impl MessageReader {
                 Err(e) => Err(e.into()),
             };
             let taken = match record {
-                Ok(Ok(Record::Chunk { header, data })) => wiring.unpack(&header, &data),
+                Ok(Ok(Record::Chunk { header, data })) => wiring.unpack(&header, &data).map(|()| None),
                 Ok(record) => wiring.take(record).map_err(FileError::from),
                 Err(e) => Err(e),
             };
@@ -369,11 +378,7 @@ impl MessageReader {
 impl Wiring {
     /// A chunk's records, its sizes and CRC checked: its messages wait in
     /// `unpacked`.
-    fn unpack(
-        &mut self,
-        header: &mcap::records::ChunkHeader,
-        data: &[u8],
-    ) -> Result<Option<Message<'static>>, FileError> {
+    fn unpack(&mut self, header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), FileError> {
         let problem = |problem: String| FileError::Chunk { offset: 0, problem };
         let size = usize::try_from(header.uncompressed_size)
             .ok()
@@ -398,18 +403,15 @@ impl Wiring {
         }
         let mut rest = records;
         while !rest.is_empty() {
-            let (&opcode, after) = rest.split_first().ok_or_else(|| problem("a record is cut short".into()))?;
-            let len = after.get(..8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
-            let body =
-                len.and_then(|len| usize::try_from(len).ok()).and_then(|len| after.get(8..8usize.checked_add(len)?));
-            let body = body.ok_or_else(|| problem("a record runs past the end of the chunk".into()))?;
+            let (opcode, body, after) =
+                split_record(rest).ok_or_else(|| problem("a record runs past the end of the chunk".into()))?;
             check_record(opcode, body)?;
             if let Some(message) = self.take(mcap::parse_record(opcode, body))? {
                 self.unpacked.push_back(message);
             }
-            rest = &after[8 + body.len()..];
+            rest = after;
         }
-        Ok(None)
+        Ok(())
     }
 
     /// A parsed record: a message to give, or a schema or channel to keep.
