@@ -52,11 +52,26 @@ async fn moving(peer: &mut Peer, operator: &mut Client) {
     kick_until_moving(peer, operator).await;
 }
 
-/// When the arm stopped moving after `t`, for good (to the end of the
-/// report); it must have been moving at `t`.
+/// The window before a fault in which the arm must have moved (s).
+const MOVED_BEFORE_S: f64 = 0.05;
+
+/// When the arm stopped for good after a fault at `t` (wall s): the start
+/// of its last still stretch, or `t` itself when that stretch began in the
+/// [`MOVED_BEFORE_S`] before `t` (the peer counts a tick that brings no new
+/// target as still, so a moving arm is "still" for a tick now and then).
+/// The arm must have moved in that window.
 fn held_at(report: &Value, t: f64) -> f64 {
-    assert!(moved_between(report, t - 0.05, t), "the arm was not moving at the fault: {}", report["motion"]);
-    still_after(report, t, f64::INFINITY).unwrap_or_else(|| panic!("the arm never held: {}", report["motion"]))
+    assert!(moved_between(report, t - MOVED_BEFORE_S, t), "the arm was not moving at the fault: {}", report["motion"]);
+    let still = still_after(report, t - MOVED_BEFORE_S, f64::INFINITY);
+    still.unwrap_or_else(|| panic!("the arm never held after the fault at {t}: {}", around(report, "motion", t))).max(t)
+}
+
+/// A peer timeline's entries from 100 ms before `t`, in ms from `t`:
+/// `motion` and `holds` changes, or the `events` the test sent.
+fn around(report: &Value, timeline: &str, t: f64) -> String {
+    let entries = report[timeline].as_array().map_or(&[][..], |a| a.as_slice());
+    let near = entries.iter().filter_map(|e| Some((e[0].as_f64()?, &e[1]))).filter(|(at, _)| *at > t - 0.1);
+    near.map(|(at, state)| format!("{:+.1} {state}", (at - t) * 1e3)).collect::<Vec<_>>().join(", ")
 }
 
 async fn health(server: &Server) -> (u16, Value) {
@@ -339,7 +354,8 @@ fn a_failed_node_thread_holds_the_arm_and_health_says_why() {
 
 /// Injects `fault` while the arm moves: the arm holds within 20 ms, a
 /// `safety` message names `stream`, and `/api/health` answers 503 with
-/// `reason`; resume is refused from then on.
+/// `reason`; resume is refused from then on. The hold is timed from the
+/// fault as the server saw it strike (`/api/health`).
 #[cfg(feature = "fault-injection")]
 fn injected_fault_holds(fault: &str, stream: &str, reason: &str) {
     let runtime = tokio::runtime::Runtime::new().unwrap();
@@ -348,16 +364,20 @@ fn injected_fault_holds(fault: &str, stream: &str, reason: &str) {
     let faulted_at = runtime.block_on(async {
         let (mut operator, _) = operator_resumes(&server).await;
         moving(&mut peer, &mut operator).await;
-        let faulted_at = wall_now();
+        let asked_at = wall_now();
         let auth = format!("Bearer {}", server.token);
-        let (status, body) =
-            server.http("POST", &format!("/api/faults/{fault}"), &[("Authorization", &auth)], "").await;
+        let path = format!("/api/faults/{fault}");
+        let (status, body) = server.http("POST", &path, &[("Authorization", &auth)], "").await;
         assert_eq!(status, 200, "{body}");
         let safety = wait_for_safety(&mut operator, stream, false).await;
         assert!(safety["detail"].as_str().unwrap().contains(reason), "{safety}");
         let (status, body) = health(&server).await;
         assert_eq!(status, 503, "{body}");
         assert!(body["problem"].as_str().unwrap().contains(reason), "{body}");
+        // The hold is timed from the fault itself, not from the request
+        // that injected it (which waits on the server's async workers).
+        let faulted_at = body["problem_since_unix_s"].as_f64().unwrap_or_else(|| panic!("no fault time: {body}"));
+        assert!(faulted_at >= asked_at && faulted_at <= wall_now(), "{faulted_at} vs asked at {asked_at}: {body}");
         let reply = operator.command(json!({"type": "resume", "id": 9})).await;
         assert_eq!(reply["ok"], false, "{reply}");
         faulted_at
@@ -366,8 +386,19 @@ fn injected_fault_holds(fault: &str, stream: &str, reason: &str) {
     peer.say("quit");
     let report = peer.report();
     let stop = held_at(&report, faulted_at);
-    eprintln!("{fault}: the arm held {:.1} ms after the fault", (stop - faulted_at) * 1e3);
-    assert!(stop - faulted_at <= HOLD_WITHIN_S, "{fault}: held after {} s", stop - faulted_at);
+    let hold = hold_after(&report, faulted_at, f64::INFINITY).map(|at| (at - faulted_at) * 1e3);
+    eprintln!(
+        "{fault}: the arm held {:.1} ms after the fault (the hold reached the peer after {hold:.1?} ms)",
+        (stop - faulted_at) * 1e3
+    );
+    assert!(
+        stop - faulted_at <= HOLD_WITHIN_S,
+        "{fault}: held after {} s; motion {}; holds {}; events {}",
+        stop - faulted_at,
+        around(&report, "motion", faulted_at),
+        around(&report, "holds", faulted_at),
+        around(&report, "events", faulted_at)
+    );
 }
 
 #[test]
@@ -503,7 +534,14 @@ fn sigterm_during_a_slow_download_holds_the_arm_at_once() {
         let report = peer.report();
         let stop = held_at(&report, signalled_at);
         eprintln!("SIGTERM: the arm held {:.1} ms after the signal; exit {exited:?}", (stop - signalled_at) * 1e3);
-        assert!(stop - signalled_at <= 0.100, "held after {} s", stop - signalled_at);
+        assert!(
+            stop - signalled_at <= 0.100,
+            "held after {} s; motion {}; holds {}; events {}",
+            stop - signalled_at,
+            around(&report, "motion", signalled_at),
+            around(&report, "holds", signalled_at),
+            around(&report, "events", signalled_at)
+        );
         let (status, after) = exited.expect("the server exits despite the open download");
         assert!(status.success(), "{status}");
         assert!(after < Duration::from_secs(5), "the stop took {after:?}");

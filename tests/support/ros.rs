@@ -267,7 +267,9 @@ pub async fn resume_refusals(operator: &mut Client, seconds: f64) -> Vec<String>
 pub async fn kick_until_moving(peer: &mut Peer, operator: &mut Client) {
     for attempt in 1..=3 {
         peer.say("kick");
-        match wait_until_moving(operator, Duration::from_secs(3)).await {
+        // Only frames made after the peer's next tick can show the kick.
+        let after_us = (wall_now() * 1e6) as u64 + 4_000;
+        match wait_until_moving(operator, after_us, Duration::from_secs(3)).await {
             Ok(()) => return,
             Err(seen) => eprintln!("kick {attempt}: {seen}"),
         }
@@ -275,20 +277,25 @@ pub async fn kick_until_moving(peer: &mut Peer, operator: &mut Client) {
     panic!("the arm never moved after three kicks");
 }
 
-/// Frames in a row whose joints move before the arm counts as moving: a
-/// fault injected then lands in steady motion, not in its last twitch.
-const MOVING_FRAMES: usize = 3;
+/// Frames in a row, made after the kick reached the peer, whose joints move
+/// before the arm counts as moving. The arm runs back from a kick for 40 to
+/// 150 ms; a fault sent on the second such frame (at 30 Hz, 33 to 67 ms
+/// in) lands in that run more often than on the third, and always after
+/// Tandem has seen the kick (before, its commands still aim at the arm's
+/// place before the kick, and pull it back at full speed).
+const MOVING_FRAMES: usize = 2;
 
-/// Waits (at most `limit`) for [`MOVING_FRAMES`] frames in a row whose
-/// measured joints move; what it saw instead if they never came.
-pub async fn wait_until_moving(operator: &mut Client, limit: Duration) -> Result<(), String> {
+/// Waits (at most `limit`) for [`MOVING_FRAMES`] frames in a row, made
+/// from `after_us` on (µs since the Unix epoch), whose measured joints
+/// move; what it saw instead if they never came.
+pub async fn wait_until_moving(operator: &mut Client, after_us: u64, limit: Duration) -> Result<(), String> {
     let deadline = Instant::now() + limit;
     let mut last_frame = Value::Null;
     let mut safety = Vec::new();
     let mut moving = 0;
     loop {
         let m = operator.next().await;
-        if m["type"] == "state" {
+        if m["type"] == "state" && m["created_us"].as_u64().is_some_and(|created| created >= after_us) {
             let moves = m["joints"]["velocity"].as_array().unwrap().iter().any(|v| v.as_f64().unwrap().abs() > 0.1);
             moving = if moves { moving + 1 } else { 0 };
             if moving >= MOVING_FRAMES {

@@ -16,7 +16,7 @@ use tandem_shared::robot::streams::{SafetyEvent, Stream};
 use super::Fault;
 use super::outbox::{Outgoing, Outlets};
 use super::realtime::{WAKE_LEAD, WAKE_TAIL, WakeLatency, wait_until};
-use super::{Command, Plant, Published, Request, unix_now_us};
+use super::{Command, Failure, Plant, Published, Request, unix_now_us};
 use crate::rtlog::{self, Level};
 
 /// The control thread's state.
@@ -121,7 +121,7 @@ impl ControlLoop {
     pub(super) fn on_panic(&mut self, panic: &(dyn std::any::Any + Send)) {
         let reason = format!("a control step panicked: {}", rtlog::panic_message(panic));
         rtlog::log(Level::Error, format!("{reason}; the robot is held, and stays held until Tandem restarts"));
-        self.outlets.fault.store(Some(Arc::new(reason.clone())));
+        self.outlets.fault.store(Some(Arc::new(Failure::now(reason.clone()))));
         self.fail_safe();
         self.emit_hold(Stream::ControlLoop, reason);
     }

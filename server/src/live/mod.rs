@@ -247,7 +247,7 @@ impl Live {
 
     /// Why the control loop faulted, once it has (a step panicked): it then
     /// only holds the robot.
-    pub fn fault(&self) -> Option<Arc<String>> {
+    pub fn fault(&self) -> Option<Arc<Failure>> {
         self.outlets.fault.load_full()
     }
 

@@ -13,7 +13,7 @@ use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::protocol::{ProtocolError, StateFrame};
 use tokio::sync::{broadcast, oneshot};
 
-use super::{LoopTiming, Published};
+use super::{Failure, LoopTiming, Published};
 use crate::record::{Record, RecorderHandle};
 
 /// What the control thread hands to the relay thread.
@@ -53,7 +53,7 @@ pub(super) struct Outlets {
     /// Set by the SIGTERM/SIGINT handler: hold the robot in the next period.
     pub(super) hold_now: Arc<AtomicBool>,
     /// Why the control loop faulted (a panic in a step), once it has.
-    pub(super) fault: ArcSwapOption<String>,
+    pub(super) fault: ArcSwapOption<Failure>,
     /// Whether the simulation is paused (no frames then, by design).
     pub(super) paused: AtomicBool,
     /// Set when the relay has handed on the control thread's last message.

@@ -55,6 +55,28 @@ pub trait Plant: Send {
     fn published(&mut self, _frame: &Arc<StateFrame>) {}
 }
 
+/// A fault that holds the robot for good (a control step panicked, the ROS
+/// 2 node failed): what went wrong, and when (µs since the Unix epoch, so
+/// that `/api/health` can say since when, on the clock the logs use).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Failure {
+    pub reason: String,
+    pub at_unix_us: u64,
+}
+
+impl Failure {
+    /// A failure now.
+    pub fn now(reason: String) -> Self {
+        Failure { reason, at_unix_us: unix_now_us() }
+    }
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reason)
+    }
+}
+
 /// Microseconds since the Unix epoch: a frame's creation time, which
 /// clients compare with their own clock.
 pub fn unix_now_us() -> u64 {

@@ -76,7 +76,7 @@ impl RosPlant {
         if let Some(failure) = self.bridge.failure()
             && !self.cell.holding().any(|(stream, _)| stream == Stream::RosNode)
         {
-            self.cell.fault(Stream::RosNode, (*failure).clone());
+            self.cell.fault(Stream::RosNode, failure.reason.clone());
         }
         while let Some(received) = self.bridge.pop() {
             if let Input::Wrench { arrival, force, .. } = received.input {

@@ -29,10 +29,10 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Response {
     let frame_age_ms = frame.as_ref().map(|f| unix_now_us().saturating_sub(f.created_us) as f64 / 1e3);
     let paused = state.simulated() && state.live.paused();
     let node_failure = state.ros.as_ref().and_then(|ros| ros.failure.load_full());
-    let problem = if let Some(fault) = state.live.fault() {
-        Some((*fault).clone())
-    } else if let Some(failure) = node_failure {
-        Some((*failure).clone())
+    // A fault of Tandem's own comes with the time it struck.
+    let failure = state.live.fault().or(node_failure);
+    let problem = if let Some(failure) = &failure {
+        Some(failure.reason.clone())
     } else if !state.live.running() {
         Some("the control loop is not running".to_owned())
     } else {
@@ -48,6 +48,7 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Response {
     let body = json!({
         "status": status,
         "problem": problem,
+        "problem_since_unix_s": failure.map(|f| f.at_unix_us as f64 * 1e-6),
         "t": frame.as_ref().map(|f| f.t),
         "frame_age_ms": frame_age_ms,
         "paused": paused,

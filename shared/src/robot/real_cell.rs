@@ -45,16 +45,19 @@
 //!   limit. What goes to the arm is a joint position target, the commanded
 //!   velocity integrated over each period, so that an arm whose commands
 //!   stop holds its last target instead of moving on at its last velocity
-//!   (ros2_controllers' ForwardCommandController has no timeout). The
-//!   target is anchored to the measured position when a hold begins and
-//!   when the robot resumes (so a resume starts from where the arm is,
-//!   never from where it was), stays at that anchor while held (re-anchored
-//!   each period it would chase the arm's delayed position) unless the arm
-//!   is moved more than [`HOLD_REANCHOR_RAD`] from it, keeps its place
-//!   while the joint states are stale (never back to a stale
-//!   measurement), never
-//!   leads the measured position by more than the limit allows in two
-//!   periods ([`TARGET_LEAD_PERIODS`]), and stays inside the joint limits.
+//!   (ros2_controllers' ForwardCommandController has no timeout). A hold
+//!   keeps the last target ([`hold_anchor`]), so the arm stops where it was
+//!   already going and never turns back to a measurement that lags it. The
+//!   target stays at that anchor while held (re-anchored each period, it
+//!   would chase the arm's delayed position) unless the arm comes to rest
+//!   elsewhere or is moved far ([`hold_target`]); while the robot itself
+//!   stops the arm (a protective stop, its program or mode), the target
+//!   follows the braked arm; while the joint states are stale, it keeps its
+//!   place (never back to a stale measurement). A resume starts from the
+//!   measured position (from where the arm is, never from where it was).
+//!   The target never leads the measured position by more than the limit
+//!   allows in two periods ([`TARGET_LEAD_PERIODS`]), and stays inside the
+//!   joint limits.
 //! - **Inputs are checked** ([`Input::check`]): non-finite values, joint
 //!   positions outside the limits, joint speeds the arm cannot reach and
 //!   forces beyond the sensor's range are dropped, so a stream with only
@@ -79,9 +82,77 @@ use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints};
 use crate::robot::workcell::{Workcell, WorkcellError};
 
 /// While held, an arm further than this from the hold's target (any joint)
-/// has been moved by something else: the target moves to it, rather than
-/// pull it back (rad; about 5 mm at the tool).
-pub const HOLD_REANCHOR_RAD: f64 = 0.01;
+/// has been moved by something else, at rest or not: the target moves to it
+/// at once, rather than pull it back at speed (rad; about 5 cm at the tool).
+/// A hold's own motion never takes the arm this far: its last target leads
+/// the arm by two periods, and what the arm covers at the UR5e's 180°/s in
+/// a servo round trip stays under this up to 30 ms.
+pub const HOLD_DISPLACED_RAD: f64 = 0.1;
+
+/// Measured joints that stay within this of the first of them (any joint,
+/// rad; about 0.5 mm at the tool, far above a UR's encoder noise)...
+pub const REST_RAD: f64 = 1e-3;
+
+/// ...for this long (s) are an arm at rest.
+pub const REST_S: f64 = 0.1;
+
+/// Whether the measured arm is at rest: its joint states of the last
+/// [`REST_S`] stayed within [`REST_RAD`] of each other. Fed with each
+/// measurement and its arrival time, so that a stream that stops is not
+/// taken for an arm that stopped.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rest {
+    /// The first measurement within [`REST_RAD`] of all that followed it:
+    /// when it arrived, and where.
+    since: Option<(f64, Joints)>,
+    /// When the newest measurement arrived (s).
+    newest_t: f64,
+}
+
+impl Rest {
+    /// Takes a joint state `q` that arrived at `t` (s).
+    pub fn measured(&mut self, t: f64, q: &Joints) {
+        self.newest_t = t;
+        if !self.since.is_some_and(|(_, first)| (q - first).amax() <= REST_RAD) {
+            self.since = Some((t, *q));
+        }
+    }
+
+    /// Whether the measurements of the last [`REST_S`] all kept still.
+    pub fn at_rest(&self) -> bool {
+        self.since.is_some_and(|(since, _)| self.newest_t - since >= REST_S)
+    }
+}
+
+/// Where a position hold that begins now holds the arm: the last target
+/// sent, where the arm was already going, at most two periods ahead of it;
+/// with no target yet, the measured position `q`. A hold never sends a
+/// moving arm back to its measured position, which lags the arm by the
+/// servo's latency: turning back is a longer motion than stopping, and a
+/// change of direction. The one rule for the cell's holds and the ROS
+/// node's.
+pub fn hold_anchor(last_target: Option<Joints>, q: &Joints) -> Joints {
+    last_target.unwrap_or(*q)
+}
+
+/// The target of a position hold while it lasts, given its `anchor` and
+/// the newest measured position `q`: the anchor, so that the hold never
+/// chases the arm's own delayed position, unless the arm has come to rest
+/// elsewhere ([`Rest`]: the anchor then moves to where it stands, which
+/// moves nothing) or something else has moved it beyond
+/// [`HOLD_DISPLACED_RAD`] (someone pushing it: the hold follows rather than
+/// pull it back at speed).
+///
+/// Re-anchored on any measurement further than a few millimetres instead,
+/// a hold chases the arm for as long as the latency lasts: the arm, still
+/// moving when the hold begins, is that far from the anchor for a moment
+/// whenever the servo's round trip times its speed exceeds it (3 ms at the
+/// UR5e's 180°/s per 10 mrad); the target jumps to where the arm was, the
+/// arm turns, and so on back and forth.
+pub fn hold_target(anchor: Joints, q: &Joints, rest: &Rest) -> Joints {
+    let away = (q - anchor).amax();
+    if away > HOLD_DISPLACED_RAD || (away > REST_RAD && rest.at_rest()) { *q } else { anchor }
+}
 
 /// How far the position target may lead the measured position, in control
 /// periods at the velocity limit in force.
@@ -170,6 +241,8 @@ pub struct RealCell {
     velocity: Joints,
     /// The position target (rad), once the joints are known.
     target: Option<Joints>,
+    /// Whether the measured arm is at rest (a hold re-anchors only then).
+    rest: Rest,
     safety: Vec<SafetyEvent>,
 }
 
@@ -201,6 +274,7 @@ impl RealCell {
             detections: Vec::new(),
             velocity: Joints::zeros(),
             target: None,
+            rest: Rest::default(),
             safety: Vec::new(),
         };
         // Every cause starts as it is without data: the first step reports
@@ -226,6 +300,7 @@ impl RealCell {
             Input::Joints { q, qd, .. } => {
                 self.q = Some(q);
                 self.qd = qd;
+                self.rest.measured(arrival, &q);
                 fresh(self, Stream::JointStates);
             }
             Input::Wrench { force, in_base_frame, .. } => {
@@ -283,14 +358,6 @@ impl RealCell {
         }
     }
 
-    /// The hold command now: the measured position, or zero velocity.
-    pub fn hold_command(&self) -> Option<JointCommand> {
-        match self.interface {
-            CommandInterface::Position => self.q.map(JointCommand::Position),
-            CommandInterface::Velocity => Some(JointCommand::Velocity(Joints::zeros())),
-        }
-    }
-
     /// The controller's joint velocities of the last step after the limit
     /// (rad/s, Tandem's joint order): zero while held.
     pub fn velocity_command(&self) -> &Joints {
@@ -302,16 +369,22 @@ impl RealCell {
     }
 
     /// Holds the robot (the operator's e-stop, or a cause): zero velocity,
-    /// and the position target at the measured position, or, while the
-    /// joint states are stale, where it was (at most two periods ahead of
-    /// the last measurement): a hold never sends the arm back to where it
-    /// was a stale measurement ago.
+    /// and the position target by [`hold_anchor`]: the arm stops where it
+    /// was already going. While the joint states are stale, the target
+    /// stays where it was too (at most two periods ahead of the last
+    /// measurement): never back to a stale measurement.
     pub fn hold(&mut self) {
         if !self.held && self.joints_fresh() {
-            self.target = self.q;
+            self.target = self.q.map(|q| hold_anchor(self.target, &q));
         }
         self.held = true;
         self.velocity = Joints::zeros();
+    }
+
+    /// Whether the robot's own state stops the arm (its safety mode, its
+    /// mode, its program).
+    fn robot_stopped(&self) -> bool {
+        [Stream::SafetyMode, Stream::RobotMode, Stream::RobotProgram].iter().any(|s| self.causes[s.index()].is_some())
     }
 
     fn joints_fresh(&self) -> bool {
@@ -551,12 +624,19 @@ impl RealCell {
             // The hold's target stays where the hold began: re-anchored
             // each period, it would follow the arm's own delayed position,
             // and a servo with latency chases that for ever. Only an arm
-            // moved away from it (a protective stop's recovery, someone
-            // pushing it) gets a new anchor, so that nothing pulls it back.
+            // moved away from it that has come to rest there gets a new
+            // anchor ([`hold_target`]).
             self.velocity = Joints::zeros();
-            let moved_away = self.target.is_none_or(|target| (q - target).amax() > HOLD_REANCHOR_RAD);
-            if moved_away && self.joints_fresh() {
-                self.target = Some(q);
+            if self.joints_fresh() {
+                // While the robot itself has stopped the arm (a protective
+                // stop, the program or the robot not running), it ignores
+                // the commands and brakes: the target follows the measured
+                // position, so that the arm is where the target is when the
+                // stop ends. Otherwise the hold keeps its anchor.
+                self.target = Some(match self.target {
+                    Some(anchor) if !self.robot_stopped() => hold_target(anchor, &q, &self.rest),
+                    _ => q,
+                });
             }
             return;
         }
@@ -845,10 +925,17 @@ mod tests {
         let Some(JointCommand::Position(next)) = free.command() else { panic!() };
         let expected = q0 + free.velocity_command() * CONTROL_PERIOD_S;
         assert!((next - expected).amax() < 1e-12, "{next} vs {expected}");
-        // A hold puts the target back on the arm.
+        // A hold keeps the last target: the arm stops where it was already
+        // going (two periods ahead at most), and never turns back to a
+        // measurement that lags it.
         cell.hold();
+        assert_eq!(cell.command(), Some(JointCommand::Position(target)));
+        // A protective stop: the robot brakes the arm and ignores the
+        // commands; the target follows the arm, so that nothing moves when
+        // the stop ends.
+        cell.push(Input::SafetyMode { arrival: 0.8, mode: 3 });
+        run(&mut cell, 0.8, 0.804);
         assert_eq!(cell.command(), Some(JointCommand::Position(q0)));
-        assert_eq!(cell.hold_command(), Some(JointCommand::Position(q0)));
     }
 
     #[test]
@@ -857,20 +944,96 @@ mod tests {
         run(&mut cell, 0.0, 0.3);
         let anchor = *cell.joints().unwrap();
         assert_eq!(cell.command(), Some(JointCommand::Position(anchor)));
-        // The arm settles a little (a servo's lag): the hold stays put.
+        // The arm is somewhere else a while (a servo's lag, a recovery, a
+        // push short of HOLD_DISPLACED_RAD): the hold stays put until the
+        // arm has come to rest there, then holds it where it stands.
         let mut q = anchor;
-        q[0] += 0.004;
-        cell.q = Some(q);
-        run(&mut cell, 0.3, 0.4);
-        assert_eq!(cell.command(), Some(JointCommand::Position(anchor)), "no chase of the arm's own position");
-        // Moved away for real (a recovery, a push): the hold moves with it.
         q[0] += 0.05;
         cell.q = Some(q);
-        run(&mut cell, 0.4, 0.5);
+        run(&mut cell, 0.3, 0.35);
+        assert_eq!(cell.command(), Some(JointCommand::Position(anchor)), "no chase of the arm's own position");
+        run(&mut cell, 0.35, 0.45);
         assert_eq!(cell.command(), Some(JointCommand::Position(q)), "nothing pulls the arm back");
         // A resume starts from where the arm is.
         cell.resume().unwrap();
         assert_eq!(cell.target, Some(q));
+    }
+
+    /// A position servo at the UR5e's 180°/s, with `latency_s` each way
+    /// (commands to the arm, joint states back), held while it runs to a
+    /// target 0.012 rad past the hold's anchor: the arm's path.
+    fn hold_a_servo_with_latency(latency_s: f64) -> Vec<f64> {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.3);
+        let anchor = *cell.joints().unwrap();
+        let mut arm = anchor;
+        arm[0] += 0.012;
+        let delay = (latency_s / CONTROL_PERIOD_S).round() as usize;
+        let mut measured = std::collections::VecDeque::from(vec![anchor; delay]);
+        let mut commanded = std::collections::VecDeque::from(vec![arm; delay]);
+        let mut path = Vec::new();
+        let mut t = 0.3;
+        while t < 1.5 {
+            measured.push_back(arm);
+            cell.push(Input::Joints { arrival: t, q: measured.pop_front().unwrap(), qd: Joints::zeros() });
+            feed(&mut cell, t, Vector3::zeros());
+            cell.step(t);
+            let Some(JointCommand::Position(target)) = cell.command() else { panic!("a position command") };
+            commanded.push_back(target);
+            let seen = commanded.pop_front().unwrap();
+            let step = std::f64::consts::PI * CONTROL_PERIOD_S;
+            arm = Joints::from_fn(|i, _| arm[i] + (seen[i] - arm[i]).clamp(-step, step));
+            path.push(arm[0]);
+            t += CONTROL_PERIOD_S;
+        }
+        path
+    }
+
+    #[test]
+    fn a_hold_brings_a_servo_with_latency_to_rest_instead_of_chasing_it() {
+        for latency_ms in [0.0, 2.0, 6.0, 20.0] {
+            let path = hold_a_servo_with_latency(latency_ms * 1e-3);
+            let turns = path.windows(3).filter(|w| (w[1] - w[0]) * (w[2] - w[1]) < 0.0).count();
+            // It runs on to its target, turns back to the anchor, and stops.
+            let last_move = path.windows(2).rposition(|w| w[1] != w[0]).map_or(0, |i| i + 1);
+            assert!(turns <= 1, "{latency_ms} ms: the arm turned {turns} times");
+            assert!(
+                last_move as f64 * CONTROL_PERIOD_S < 0.1,
+                "{latency_ms} ms: the arm still moved {:.3} s into the hold",
+                last_move as f64 * CONTROL_PERIOD_S
+            );
+        }
+    }
+
+    #[test]
+    fn a_held_arm_pushed_far_is_followed_at_once_not_pulled_back() {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.3);
+        let anchor = *cell.joints().unwrap();
+        let mut pushed = anchor;
+        pushed[0] += 0.3;
+        cell.q = Some(pushed);
+        run(&mut cell, 0.3, 0.304);
+        assert_eq!(cell.command(), Some(JointCommand::Position(pushed)), "the hold follows the push at once");
+    }
+
+    #[test]
+    fn rest_needs_still_measurements_not_missing_ones() {
+        let mut rest = Rest::default();
+        let q = Joints::from_row_slice(&START_Q);
+        rest.measured(0.0, &q);
+        assert!(!rest.at_rest());
+        // No joint state for a while: not at rest (nothing says it is).
+        rest.measured(0.05, &q);
+        assert!(!rest.at_rest());
+        rest.measured(0.1, &(q + Joints::repeat(0.5 * REST_RAD)));
+        assert!(rest.at_rest(), "within REST_RAD for REST_S");
+        let mut moved = q;
+        moved[2] += 2.0 * REST_RAD;
+        rest.measured(0.12, &moved);
+        assert!(!rest.at_rest(), "a move starts the window again");
+        rest.measured(0.22, &moved);
+        assert!(rest.at_rest());
     }
 
     #[test]

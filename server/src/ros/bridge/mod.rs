@@ -55,11 +55,11 @@ use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::dds::rustdds::mio1::{Poll, Token, Waker};
 use ros2_client::{Context, NodeName, NodeOptions};
 use tandem_shared::protocol::StateFrame;
-use tandem_shared::robot::real_cell::{CommandInterface, JointCommand};
+use tandem_shared::robot::real_cell::{CommandInterface, JointCommand, Rest};
 use tandem_shared::robot::streams::{Input, Stream};
 use tandem_shared::robot::workcell::Workcell;
 
-use crate::live::LoopTiming;
+use crate::live::{Failure, LoopTiming};
 
 mod endpoints;
 mod markers;
@@ -131,7 +131,7 @@ pub struct BridgeStats {
     pub service_timeouts: AtomicU64,
     /// Set when the node thread has failed: why (read lock-free by the
     /// control thread and `/api/health`).
-    pub failure: ArcSwapOption<String>,
+    pub failure: ArcSwapOption<Failure>,
     /// Inputs lost because the control thread fell behind.
     pub inputs_lost: AtomicU64,
     pub commands: AtomicU64,
@@ -184,7 +184,7 @@ impl BridgeStats {
             "watchdog_holds": count(&self.watchdog_holds),
             "controller_checks": count(&self.controller_checks),
             "service_timeouts": count(&self.service_timeouts),
-            "failure": self.failure.load_full().map(|f| (*f).clone()),
+            "failure": self.failure.load_full().map(|f| f.reason.clone()),
             "inputs_lost": count(&self.inputs_lost),
             "publish_failures": count(&self.publish_failures),
             "wrench_to_command_us": {
@@ -281,6 +281,8 @@ impl Bridge {
             interface: control.as_ref().map_or(CommandInterface::Position, |c| c.interface),
             last_q: None,
             hold_anchor: None,
+            last_target: None,
+            rest: Rest::default(),
             last_command_at: now,
             last_hold_at: now,
             controller: config.controller(),
@@ -296,7 +298,7 @@ impl Bridge {
     }
 
     /// Why the node thread failed, once it has (lock-free).
-    pub fn failure(&self) -> Option<Arc<String>> {
+    pub fn failure(&self) -> Option<Arc<Failure>> {
         self.stats.failure.load_full()
     }
 

@@ -17,7 +17,7 @@ use ros2_client::{Context, Node, RmwRequestId, Subscription};
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
 use tandem_shared::robot::camera::CameraConfig;
-use tandem_shared::robot::real_cell::{CommandInterface, HOLD_REANCHOR_RAD, JointCommand};
+use tandem_shared::robot::real_cell::{CommandInterface, JointCommand, Rest, hold_anchor, hold_target};
 use tandem_shared::robot::streams::{Input, Stream};
 use tandem_shared::robot::ur5e::Joints;
 
@@ -25,6 +25,7 @@ use super::endpoints::Endpoints;
 use super::{
     BridgeStats, COMMAND_WATCHDOG, CONTROLLER_CHECK_PERIOD, Outgoing, Received, SERVICE_TIMEOUT, Shared, markers,
 };
+use crate::live::Failure;
 use crate::ros::msgs::{
     ControllerState, Duration as RosDuration, Float64MultiArray, ListControllersRequest, ListControllersResponse,
     PointStamped, StringMessage, SwitchControllerRequest, Time,
@@ -52,6 +53,10 @@ pub(super) struct NodeThread {
     pub(super) last_q: Option<Joints>,
     /// Where the node's current hold holds the arm (position interface).
     pub(super) hold_anchor: Option<Joints>,
+    /// The last position target the control thread sent.
+    pub(super) last_target: Option<Joints>,
+    /// Whether the measured arm is at rest (the hold re-anchors only then).
+    pub(super) rest: Rest,
     /// When the control thread's last command was published.
     pub(super) last_command_at: Instant,
     pub(super) last_hold_at: Instant,
@@ -82,15 +87,17 @@ impl NodeThread {
     /// then holds the arm however it ended, and reports a failure.
     pub(super) fn run(&mut self) {
         let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| self.serve()));
+        // Timed before the hold goes out: the failure is when it struck.
         let failure = match outcome {
             Ok(Ok(())) => None,
             Ok(Err(e)) => Some(format!("the ROS 2 node failed: {e:#}")),
             Err(panic) => Some(format!("the ROS 2 node panicked: {}", crate::rtlog::panic_message(&panic))),
-        };
+        }
+        .map(Failure::now);
         self.publish_hold();
-        if let Some(reason) = failure {
-            tracing::error!("{reason}; the arm was told to hold");
-            self.stats.failure.store(Some(Arc::new(reason)));
+        if let Some(failure) = failure {
+            tracing::error!("{failure}; the arm was told to hold");
+            self.stats.failure.store(Some(Arc::new(failure)));
         }
     }
 
@@ -181,9 +188,11 @@ impl NodeThread {
             self.stats.joint_states.fetch_add(1, Ordering::Relaxed);
             match ur_order(&m) {
                 Ok((q, qd)) => {
-                    let input = Input::Joints { arrival: self.now(), q, qd: qd.unwrap_or_default() };
+                    let arrival = self.now();
+                    let input = Input::Joints { arrival, q, qd: qd.unwrap_or_default() };
                     if input.check().is_ok() {
                         self.last_q = Some(q);
+                        self.rest.measured(arrival, &q);
                     }
                     self.deliver(input, None)
                 }
@@ -248,6 +257,9 @@ impl NodeThread {
                     self.publish_command(&command, wrench_stamp_ns);
                     self.last_command_at = Instant::now();
                     self.hold_anchor = None;
+                    if let JointCommand::Position(target) = command {
+                        self.last_target = Some(target);
+                    }
                 }
                 Outgoing::Hold => drop(self.publish_hold()),
                 Outgoing::Frame(frame) => self.publish_frame(&frame),
@@ -270,21 +282,21 @@ impl NodeThread {
         }
     }
 
-    /// The arm stays where it is: the newest measured position, or zero
-    /// velocities. Nothing before the first joint state (position): there
-    /// is no position to hold to, and the controller keeps its own.
-    /// The position is the hold's anchor: the measurement when the hold
-    /// began, repeated while it lasts (a new measurement each time would
-    /// chase the arm's own delayed position), renewed only when the arm is
-    /// further than `HOLD_REANCHOR_RAD` from it. Returns whether it
-    /// published one.
+    /// The arm stops, by the cell's rules: at the last position target sent,
+    /// where it was already going ([`hold_anchor`]); or zero velocities. Nothing before
+    /// the first joint state (position): there is no position to hold to,
+    /// and the controller keeps its own. The position is the hold's anchor,
+    /// repeated while it lasts (a new measurement each time would chase the
+    /// arm's own delayed position), renewed only when the arm has come to
+    /// rest elsewhere or been moved far ([`hold_target`]). Returns whether
+    /// it published one.
     pub(super) fn publish_hold(&mut self) -> bool {
         self.last_hold_at = Instant::now();
         let hold = match (self.interface, self.last_q) {
             (CommandInterface::Position, Some(q)) => {
                 let anchor = match self.hold_anchor {
-                    Some(anchor) if (q - anchor).amax() <= HOLD_REANCHOR_RAD => anchor,
-                    _ => q,
+                    Some(anchor) => hold_target(anchor, &q, &self.rest),
+                    None => hold_anchor(self.last_target, &q),
                 };
                 self.hold_anchor = Some(anchor);
                 JointCommand::Position(anchor)
