@@ -141,6 +141,8 @@ pub struct AppState {
     pub sessions: PathBuf,
     /// Summaries of the files cut short, so that each is scanned once.
     pub inspected: crate::record::InspectCache,
+    /// The permits for session ranges read whole (`sessions::file`).
+    pub direct_ranges: Arc<tokio::sync::Semaphore>,
     pub token: OperatorToken,
     /// Failed sign-ins per address: logged, and slowed after a few.
     pub failed_sign_ins: sign_in::FailedSignIns,
@@ -249,6 +251,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         recorder,
         sessions: args.sessions.clone(),
         inspected: Default::default(),
+        direct_ranges: Arc::new(tokio::sync::Semaphore::new(sessions::DIRECT_IN_FLIGHT)),
         token,
         failed_sign_ins: Default::default(),
         layout,

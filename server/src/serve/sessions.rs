@@ -84,6 +84,11 @@ pub async fn show(State(state): State<Arc<AppState>>, Path(id): Path<String>) ->
 /// else (the whole file, several ranges) streams through `ServeFile`.
 /// Larger ranges stream, so a request holds at most this much memory.
 const DIRECT_RANGE_MAX: u64 = 1 << 20;
+/// At most this many ranges read whole are held at once, until their
+/// clients have taken them (16 MiB in all; `AppState::direct_ranges`);
+/// beyond it, ranges stream too, so slow readers cannot pin the
+/// connection cap's worth of megabytes.
+pub const DIRECT_IN_FLIGHT: usize = 16;
 /// The most ranges one `Range` header may ask for.
 const MAX_RANGES: usize = 8;
 
@@ -101,13 +106,38 @@ pub async fn file(
 ) -> Result<Response, ApiError> {
     let path = session_file(&state, &id)?;
     let range = request.headers().get(header::RANGE).and_then(|r| r.to_str().ok()).map(str::to_owned);
-    if let Some(range) = range {
+    if let (Some(range), Ok(permit)) = (range, state.direct_ranges.clone().try_acquire_owned()) {
         let direct = path.clone();
         if let Some(response) = blocking("cannot read the session", move || Ok(read_range(&direct, &range))).await? {
-            return Ok(response);
+            // The permit goes with the body: it is returned when the
+            // client has taken the bytes (or gone).
+            return Ok(response.map(|body| axum::body::Body::new(Held { body, _permit: permit })));
         }
     }
     Ok(ServeFile::new(path).oneshot(request).await.into_response())
+}
+
+/// A body that holds a [`DIRECT_IN_FLIGHT`] permit until it is sent or
+/// dropped.
+struct Held {
+    body: axum::body::Body,
+    _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+impl http_body::Body for Held {
+    type Data = axum::body::Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        std::pin::Pin::new(&mut self.body).poll_frame(cx)
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.body.size_hint()
+    }
 }
 
 /// A single, small range of the file, or `None` to leave it to `ServeFile`.
