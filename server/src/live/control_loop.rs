@@ -16,7 +16,7 @@ use tandem_shared::robot::streams::{SafetyEvent, Stream};
 use super::Fault;
 use super::outbox::{Outgoing, Outlets};
 use super::realtime::{WAKE_LEAD, WAKE_TAIL, WakeLatency, wait_until};
-use super::{Command, Failure, Plant, Published, Request, unix_now_us};
+use super::{Applied, Command, Failure, Plant, Published, Request, unix_now_us};
 use crate::rtlog::{self, Level};
 
 /// The control thread's state.
@@ -35,6 +35,8 @@ pub(super) struct ControlLoop {
     pub(super) last_frame_at: Instant,
     /// The stop signal's hold has been applied.
     pub(super) held_for_signal: bool,
+    /// An operator's e-stop holds the robot (since the last resume).
+    pub(super) estopped: bool,
     #[cfg(feature = "fault-injection")]
     pub(super) panic_next_step: bool,
 }
@@ -199,11 +201,11 @@ impl ControlLoop {
         }
     }
 
-    pub(super) fn apply(&mut self, command: Command) -> Result<(), ProtocolError> {
+    pub(super) fn apply(&mut self, command: Command) -> Result<Applied, ProtocolError> {
         if let Some(fault) = self.outlets.fault.load_full() {
             // Only holding is left; everything else would step a broken model.
             return match command {
-                Command::Estop => Ok(()),
+                Command::Estop => Ok(self.operator_stop()),
                 _ => Err(ProtocolError::new(ErrorCode::Unavailable, format!("{fault}: restart Tandem"))),
             };
         }
@@ -219,8 +221,14 @@ impl ControlLoop {
                 let message = ThresholdsMessage { thresholds: next, changed_by: by, t: self.plant.t() };
                 self.outlets.emit(Outgoing::Published(Published::Thresholds(message)));
             }
-            Command::Estop => self.plant.set_estop(true)?,
-            Command::Resume => self.plant.set_estop(false)?,
+            Command::Estop => {
+                self.plant.set_estop(true)?;
+                return Ok(self.operator_stop());
+            }
+            Command::Resume => {
+                self.plant.set_estop(false)?;
+                self.estopped = false;
+            }
             Command::ResetTrial => {
                 self.flush_flow_inputs();
                 self.plant
@@ -254,7 +262,13 @@ impl ControlLoop {
             Command::InjectFault(Fault::NodeFailure) => self.plant.inject_node_failure()?,
         }
         self.outlets.paused.store(self.paused, Ordering::Relaxed);
-        Ok(())
+        Ok(Applied::Done)
+    }
+
+    /// An operator's e-stop has been carried out: whether it changed
+    /// anything (the first since the last resume).
+    fn operator_stop(&mut self) -> Applied {
+        if std::mem::replace(&mut self.estopped, true) { Applied::AlreadyStopped } else { Applied::Done }
     }
 
     /// Hands the flow calls logged so far to the recorder. Called before

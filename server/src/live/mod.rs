@@ -129,9 +129,20 @@ pub enum Published {
     Safety(SafetyEvent),
 }
 
+/// What a command did, as the control thread saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Applied {
+    /// It was carried out.
+    Done,
+    /// An e-stop of a robot the operators had already e-stopped (since the
+    /// last resume): carried out again, but nothing changed, so it is not
+    /// announced again (a flood of e-stops is not a flood of notices).
+    AlreadyStopped,
+}
+
 struct Request {
     command: Command,
-    reply: oneshot::Sender<Result<(), ProtocolError>>,
+    reply: oneshot::Sender<Result<Applied, ProtocolError>>,
 }
 
 /// How long a caller waits for the control thread to answer a command.
@@ -192,6 +203,7 @@ impl Live {
             wake,
             last_frame_at: Instant::now(),
             held_for_signal: false,
+            estopped: false,
             #[cfg(feature = "fault-injection")]
             panic_next_step: false,
         };
@@ -205,7 +217,7 @@ impl Live {
         Ok(Live { requests, outlets, thread: std::sync::Mutex::new(Some(thread)) })
     }
 
-    fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<(), ProtocolError>>, ProtocolError> {
+    fn send(&self, command: Command) -> Result<oneshot::Receiver<Result<Applied, ProtocolError>>, ProtocolError> {
         let (reply, answer) = oneshot::channel();
         self.requests.send(Request { command, reply }).map_err(|_| not_running())?;
         Ok(answer)
@@ -214,7 +226,7 @@ impl Live {
     /// Sends a command and waits (briefly) for the control thread's answer.
     /// For threads (the tests); async code uses [`Live::command_async`].
     #[cfg(test)]
-    pub fn command(&self, command: Command) -> Result<(), ProtocolError> {
+    pub fn command(&self, command: Command) -> Result<Applied, ProtocolError> {
         let answer = self.send(command)?;
         let start = Instant::now();
         let mut answer = answer;
@@ -231,7 +243,7 @@ impl Live {
     }
 
     /// Sends a command and awaits the control thread's answer.
-    pub async fn command_async(&self, command: Command) -> Result<(), ProtocolError> {
+    pub async fn command_async(&self, command: Command) -> Result<Applied, ProtocolError> {
         let answer = self.send(command)?;
         match tokio::time::timeout(COMMAND_TIMEOUT, answer).await {
             Ok(Ok(result)) => result,
@@ -383,14 +395,17 @@ mod tests {
     fn estop_zeroes_every_joint_and_resume_restores_motion() {
         let live = live(10.0);
         wait_for(&live, "the robot to move", |f| f.joints.velocity.iter().any(|v| v.abs() > 0.02));
-        live.command(Command::Estop).unwrap();
+        assert_eq!(live.command(Command::Estop), Ok(Applied::Done));
         let held = wait_for(&live, "an e-stopped frame", |f| f.estopped);
         assert_eq!(held.joints.velocity, [0.0; 6]);
+        // A second e-stop is carried out, and says it changed nothing.
+        assert_eq!(live.command(Command::Estop), Ok(Applied::AlreadyStopped));
         let later = wait_for(&live, "time to pass", |f| f.t > held.t + 1.0);
         assert_eq!(later.joints.velocity, [0.0; 6], "held while e-stopped");
         assert_eq!(later.joints.position, held.joints.position);
-        live.command(Command::Resume).unwrap();
+        assert_eq!(live.command(Command::Resume), Ok(Applied::Done));
         wait_for(&live, "motion after resume", |f| !f.estopped && f.joints.velocity.iter().any(|v| v.abs() > 0.0));
+        assert_eq!(live.command(Command::Estop), Ok(Applied::Done), "the first after a resume");
         live.stop();
     }
 

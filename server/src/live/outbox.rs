@@ -13,7 +13,7 @@ use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::protocol::{ProtocolError, StateFrame};
 use tokio::sync::{broadcast, oneshot};
 
-use super::{Failure, LoopTiming, Published};
+use super::{Applied, Failure, LoopTiming, Published};
 use crate::record::{Record, RecorderHandle};
 
 /// What the control thread hands to the relay thread.
@@ -24,7 +24,7 @@ pub(super) enum Outgoing {
     /// The world's calls into the decision flow since the last batch, for
     /// the recorder (what-if replay re-runs them).
     FlowInputs(Vec<FlowInput>),
-    Reply(oneshot::Sender<Result<(), ProtocolError>>, Result<(), ProtocolError>),
+    Reply(oneshot::Sender<Result<Applied, ProtocolError>>, Result<Applied, ProtocolError>),
 }
 
 /// Room in the control thread's outbox: seconds of traffic, so only a relay

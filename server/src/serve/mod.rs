@@ -153,9 +153,6 @@ pub struct AppState {
     pub allowed: guard::Allowed,
     /// A websocket silent this long is closed.
     pub ws_idle_timeout: std::time::Duration,
-    /// An e-stop has been announced since the last resume: the next ones
-    /// are carried out but not announced again.
-    pub estop_announced: std::sync::atomic::AtomicBool,
     pub cell: Workcell,
     pub started: std::time::Instant,
     /// The newest state frame as JSON, made once and shared by every
@@ -259,7 +256,6 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         threshold_ranges: ThresholdRange::all(),
         allowed: guard::Allowed::new(&args.allowed_hosts, &args.allowed_origins),
         ws_idle_timeout: std::time::Duration::from_secs_f64(args.ws_idle_timeout_s),
-        estop_announced: Default::default(),
         cell,
         started: std::time::Instant::now(),
         frame_text: ws::FrameText::default(),

@@ -22,7 +22,7 @@ use tandem_shared::protocol::{
 use tokio::sync::{broadcast, mpsc, watch};
 
 use super::AppState;
-use crate::live::{Command, Published};
+use crate::live::{Applied, Command, Published};
 
 /// A message over the protocol's 64 KiB closes the connection (websocket
 /// close code 1009, "message too big"): nothing larger is ever buffered.
@@ -150,22 +150,12 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
         },
     };
     let action = live.action();
-    let (estop, resume) = (matches!(live, Command::Estop), matches!(live, Command::Resume));
     match state.live.command_async(live).await {
-        Ok(()) => {
+        Ok(applied) => {
             // Every e-stop reaches the control loop (none is ever refused),
-            // but only the first of a held spell is announced: a flood of
+            // but only one that changed something is announced: a flood of
             // them from observers must not become a flood of notices.
-            let announced = &state.estop_announced;
-            let announce = match (estop, resume) {
-                (true, _) => !announced.swap(true, std::sync::atomic::Ordering::SeqCst),
-                (_, true) => {
-                    announced.store(false, std::sync::atomic::Ordering::SeqCst);
-                    true
-                }
-                _ => true,
-            };
-            if let (true, Some(command)) = (announce, action) {
+            if let (Applied::Done, Some(command)) = (applied, action) {
                 state.note_action(command, *role, peer);
             }
             Reply::ok(id)
