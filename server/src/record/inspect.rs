@@ -6,10 +6,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::SystemTime;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use serde::Serialize;
 use tandem_shared::session::file::{
     FOOTER_TAIL, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from, summary_start,
@@ -99,9 +100,15 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
 /// [`inspect`] with the results of files without a summary remembered, so a
 /// file cut short is scanned once, not at every listing: the key is the
 /// path, size and modification time, so a file that changes is read again.
+/// One file is inspected by one caller at a time: twenty listings at once
+/// wait for the first one's scan, and take its result.
 #[derive(Default)]
 pub struct InspectCache {
     scanned: Mutex<HashMap<PathBuf, (FileStamp, SessionInfo)>>,
+    /// A lock per file being inspected now.
+    inspecting: Mutex<HashMap<PathBuf, Arc<Mutex<()>>>>,
+    /// How many files cut short have been scanned (for the tests).
+    scans: AtomicU64,
 }
 
 /// A file's size and modification time: what says it has not changed.
@@ -111,22 +118,69 @@ type FileStamp = (u64, Option<SystemTime>);
 const CACHE_MAX: usize = 4096;
 
 impl InspectCache {
+    /// The summary of the session at `path` (blocking: call it from the
+    /// blocking pool).
     pub fn inspect(&self, path: &Path) -> Result<SessionInfo> {
-        let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let key = (meta.len(), meta.modified().ok());
-        let remembered = self.scanned.lock().ok().and_then(|c| c.get(path).cloned());
-        if let Some((_, info)) = remembered.filter(|(stamp, _)| *stamp == key) {
+        if let Some(info) = self.remembered(path)? {
             return Ok(info);
         }
+        let lock = self
+            .inspecting
+            .lock()
+            .map_err(|_| anyhow!("the session cache is poisoned"))?
+            .entry(path.to_owned())
+            .or_default()
+            .clone();
+        let inspected = {
+            let _one_at_a_time = lock.lock().map_err(|_| anyhow!("the session cache is poisoned"))?;
+            self.inspect_alone(path)
+        };
+        if let Ok(mut inspecting) = self.inspecting.lock()
+            && Arc::strong_count(&lock) <= 2
+        {
+            inspecting.remove(path);
+        }
+        inspected
+    }
+
+    /// [`InspectCache::inspect`] once this caller is the only one at `path`:
+    /// a caller that waited finds the result remembered.
+    fn inspect_alone(&self, path: &Path) -> Result<SessionInfo> {
+        if let Some(info) = self.remembered(path)? {
+            return Ok(info);
+        }
+        let key = stamp(path)?;
         let info = inspect(path)?;
-        if let (false, Ok(mut cache)) = (info.complete, self.scanned.lock()) {
-            if cache.len() >= CACHE_MAX {
-                cache.clear();
+        if !info.complete {
+            self.scans.fetch_add(1, Ordering::Relaxed);
+            if let Ok(mut cache) = self.scanned.lock() {
+                if cache.len() >= CACHE_MAX {
+                    cache.clear();
+                }
+                cache.insert(path.to_owned(), (key, info.clone()));
             }
-            cache.insert(path.to_owned(), (key, info.clone()));
         }
         Ok(info)
     }
+
+    /// The summary remembered for `path`, if the file has not changed since.
+    fn remembered(&self, path: &Path) -> Result<Option<SessionInfo>> {
+        let key = stamp(path)?;
+        let remembered = self.scanned.lock().ok().and_then(|c| c.get(path).cloned());
+        Ok(remembered.filter(|(stamp, _)| *stamp == key).map(|(_, info)| info))
+    }
+
+    /// How many files cut short have been scanned.
+    #[cfg(test)]
+    fn scans(&self) -> u64 {
+        self.scans.load(Ordering::Relaxed)
+    }
+}
+
+/// What says a file has not changed: its size and modification time.
+fn stamp(path: &Path) -> Result<FileStamp> {
+    let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok((meta.len(), meta.modified().ok()))
 }
 
 /// The summary section, read from the file's tail (the footer says where
@@ -243,4 +297,40 @@ pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
         writer.finish()?;
         Ok(kept)
     })
+}
+
+#[cfg(test)]
+mod cache_tests {
+    use super::*;
+
+    #[test]
+    fn a_file_cut_short_is_scanned_once_however_many_ask_at_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let bag = dir.path().join("bag.mcap");
+        std::fs::write(&bag, super::super::mutation_tests::rosbag()).unwrap();
+        let session = dir.path().join("session.mcap");
+        super::super::mutation_tests::import(&bag, &session).unwrap();
+        // Cut short: the summary and the footer gone, as a kill leaves it.
+        let bytes = std::fs::read(&session).unwrap();
+        let tail = &bytes[bytes.len() - FOOTER_TAIL as usize..];
+        // The data section ends with a data-end record (opcode 0x0f, 13 bytes).
+        let data_end = summary_start(tail, bytes.len() as u64).unwrap().unwrap() as usize - 13;
+        assert_eq!(bytes[data_end], 0x0f);
+        std::fs::write(&session, &bytes[..data_end]).unwrap();
+        let cache = InspectCache::default();
+        let infos: Vec<SessionInfo> = std::thread::scope(|scope| {
+            let askers: Vec<_> = (0..8).map(|_| scope.spawn(|| cache.inspect(&session).unwrap())).collect();
+            askers.into_iter().map(|a| a.join().unwrap()).collect()
+        });
+        let total = |info: &SessionInfo| info.counts.values().sum::<u64>();
+        assert!(!infos[0].complete && total(&infos[0]) > 0, "{:?}", infos[0].counts);
+        assert!(infos.iter().all(|i| i.counts == infos[0].counts), "one answer for all");
+        assert_eq!(cache.scans(), 1, "eight at once, one scan");
+        // A file that changes is scanned again.
+        std::fs::write(&session, &bytes[..data_end / 2]).unwrap();
+        let shorter = cache.inspect(&session).unwrap();
+        assert!(total(&shorter) < total(&infos[0]));
+        assert_eq!(cache.scans(), 2);
+        assert!(cache.inspecting.lock().unwrap().is_empty(), "no lock left behind");
+    }
 }

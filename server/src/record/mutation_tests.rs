@@ -212,7 +212,7 @@ fn target(bytes: Vec<u8>) -> Target {
     Target { bytes, lengths, summary_start }
 }
 
-fn import(bag: &Path, out: &Path) -> anyhow::Result<super::super::import::Imported> {
+pub(super) fn import(bag: &Path, out: &Path) -> anyhow::Result<super::super::import::Imported> {
     let (cell, topics) = (Workcell::default(), Topics::default());
     crate::import::import(bag, out, OnCollision::Refuse, &cell, &topics, Thresholds::default(), 60.0)
 }
@@ -257,7 +257,7 @@ fn read_like_the_browser(bytes: &[u8]) -> anyhow::Result<()> {
 
 /// Two seconds of a UR5e bag, as `ros2 bag record` writes one (CDR,
 /// zstd-compressed chunks): joint states, wrench and one camera's wrist.
-fn rosbag() -> Vec<u8> {
+pub(super) fn rosbag() -> Vec<u8> {
     let mut out = std::io::Cursor::new(Vec::new());
     let options = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).chunk_size(Some(16 << 10));
     let mut writer = options.create(&mut out).unwrap();
