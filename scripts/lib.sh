@@ -85,12 +85,13 @@ ensure_browser() {
 }
 
 # A Python virtual environment with the test peers' packages (the `mcap`
-# reader, and `mcap-ros2-support` to write rosbag2 files), at target/venv.
+# reader, `mcap-ros2-support` to write rosbag2 files, `jsonschema` to check
+# every recorded message against its channel's schema), at target/venv.
 ensure_python_env() {
-    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer" 2>/dev/null; then
+    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, jsonschema" 2>/dev/null; then
         log "python venv with mcap and mcap-ros2-support (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap mcap-ros2-support
+        target/venv/bin/pip install --quiet mcap mcap-ros2-support jsonschema
     fi
 }
 

@@ -30,6 +30,18 @@ fn show(file: &Path) -> Value {
     serde_json::from_str(&out.stdout).unwrap()
 }
 
+/// What the independent reader (`tests/read_session.py`, Python's `mcap`)
+/// finds in `file`.
+fn independent_reader(file: &Path) -> Value {
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/read_session.py"))
+        .arg(file)
+        .output()
+        .expect("target/venv has the mcap reader (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+    serde_json::from_slice(&python.stdout).unwrap()
+}
+
 async fn sim_time(server: &Server) -> f64 {
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     serde_json::from_str::<Value>(&health).unwrap()["t"].as_f64().unwrap_or(0.0)
@@ -37,6 +49,7 @@ async fn sim_time(server: &Server) -> f64 {
 
 #[tokio::test]
 async fn a_recorded_session_reads_back_in_an_independent_reader() {
+    let before_ns = unix_ns();
     let mut server = Server::start();
     tokio::time::sleep(Duration::from_secs(2)).await;
     let bearer = format!("Bearer {}", server.token);
@@ -50,14 +63,12 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     let file = session_file(&server.sessions);
     let ours = show(&file);
     assert_eq!(ours["complete"], true, "a clean stop writes the summary: {ours}");
-    let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/read_session.py"))
-        .arg(&file)
-        .output()
-        .expect("target/venv has the mcap reader (scripts/setup.sh)");
-    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
-    let theirs: Value = serde_json::from_slice(&python.stdout).unwrap();
+    let theirs = independent_reader(&file);
     assert_eq!(theirs["counts"], ours["counts"], "both readers count the same messages per channel");
+    // Every message is what its channel's schema says.
+    let total: u64 = ours["counts"].as_object().unwrap().values().map(|n| n.as_u64().unwrap()).sum();
+    assert_eq!(theirs["validated"], total, "every message checked against its schema");
+    assert_eq!(theirs["invalid"], json!({}), "every message matches its schema");
     for topic in [
         "/tandem/config",
         "/tandem/state",
@@ -81,6 +92,40 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     assert_eq!(theirs["thresholds"][0]["thresholds"]["coop_enter"], 0.85);
     let by = theirs["thresholds"][0]["changed_by"].as_str().unwrap();
     assert!(by.starts_with("operator@127.0.0.1:") && by.ends_with("(REST)"), "who changed it: {by}");
+    // Log times are Unix epoch ns, when it happened: the config message
+    // first, at the session's start.
+    let log_times = &theirs["log_times"];
+    let (first, last) = (log_times["first"].as_u64().unwrap(), log_times["last"].as_u64().unwrap());
+    assert_eq!(log_times["config"].as_u64(), Some(first), "the config opens the session clock: {log_times}");
+    let after_ns = unix_ns();
+    let minute = 60_000_000_000;
+    assert!(first + minute > before_ns && first < after_ns, "{first} ns: not between {before_ns} and {after_ns}");
+    assert!(last >= first + 2_000_000_000 && last < after_ns + minute, "{first}..{last} ns for a 3 s run");
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
+
+/// A session written before log times became Unix epoch times (they
+/// counted from 0), kept as written then (`tandem serve --seed 3`, about
+/// 12 s with a threshold change): it still lists, shows and replays.
+const FIXTURE_FROM_ZERO: &str = "tests/fixtures/session-log-times-from-zero.mcap";
+
+#[test]
+fn a_session_from_before_unix_log_times_still_shows_and_replays_the_same() {
+    let file = repo().join(FIXTURE_FROM_ZERO);
+    let info = show(&file);
+    assert_eq!(info["complete"], true, "{info}");
+    assert_eq!(info["started_unix_ms"], 1797508335636u64, "{info}");
+    assert!((info["duration_s"].as_f64().unwrap() - 12.178).abs() < 1e-3, "{info}");
+    assert_eq!(info["counts"]["/tandem/state"], 247, "{info}");
+    assert_eq!(info["indexed_decisions"], 3, "{info}");
+    let (events, differences, summary) = replay(&file, &[]);
+    let at: Vec<(f64, &str)> =
+        events.iter().map(|e| (e["session_s"].as_f64().unwrap(), e["event"].as_str().unwrap())).collect();
+    assert_eq!(at, [(4.734, "alignment_started"), (8.1, "alignment_ended"), (8.1, "task_queued")], "{summary}");
+    assert!(differences.is_empty() && summary["trials"] == 1, "{summary}");
 }
 
 #[tokio::test]
@@ -239,6 +284,11 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     let (events, differences, summary) = replay(&session, &[]);
     assert!(events.iter().any(|e| e["event"] == "alignment_started" && e["region"] == "1"), "{events:#?}");
     assert!(differences.is_empty() && summary["recorded_events"] == events.len(), "{summary}");
+    // Its log times are the bag's own (the writer stamps from 1.7e9 s).
+    let theirs = independent_reader(&session);
+    let first = theirs["log_times"]["first"].as_u64().unwrap();
+    assert!((1_700_000_000_000_000_000..1_700_000_001_000_000_000).contains(&first), "{first} ns");
+    assert_eq!(theirs["invalid"], json!({}), "every imported message matches its schema");
 
     let wrong = dir.path().join("topics.toml");
     std::fs::write(&wrong, "joint_states = \"/nothing\"\nwrench = \"/nothing\"\nwrist = \"/nothing/{camera}\"\n")
@@ -369,12 +419,7 @@ async fn who_sent_each_estop_resume_and_threshold_change_is_recorded_and_told() 
     let info = show(&session_file(&server.sessions));
     assert_eq!(info["counts"]["/tandem/actions"], 2, "the e-stop and the resume: {info}");
     // The REST change names its sender, not "rest".
-    let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/read_session.py"))
-        .arg(session_file(&server.sessions))
-        .output()
-        .unwrap();
-    let theirs: Value = serde_json::from_slice(&python.stdout).unwrap();
+    let theirs = independent_reader(&session_file(&server.sessions));
     let text = theirs.to_string();
     assert!(text.contains("operator@127.0.0.1:"), "the threshold change names its sender: {text}");
     // The session's index lists them, for the replay's event log.

@@ -41,6 +41,7 @@ use tandem_shared::robot::core::{CellCore, WristGate};
 use tandem_shared::robot::fusion::Detection;
 use tandem_shared::robot::ur5e::Joints;
 use tandem_shared::robot::workcell::Workcell;
+use tandem_shared::session::topics::SessionConfig;
 
 use crate::record::{FileMessages, OnCollision, Record, SessionWriter, create_new};
 use crate::ros::msgs::{JointState, PointStamped, WrenchStamped, from_cdr};
@@ -132,9 +133,10 @@ pub fn import(
     let base = cell.in_base_frame();
     let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(base.region.clone()) };
     let mut run = Run::new(cell, config)?;
-    let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis() as u64;
     let (file, path) = create_new(out, on_collision)?;
-    let mut session = SessionWriter::new(file, &path, started_ms)?;
+    // The session starts at the bag's first believed stamp: its log times
+    // are the bag's own (Unix epoch) times.
+    let mut session = SessionWriter::new(file, &path, (t0 * 1e9).round() as u64)?;
     session.write_config(&session_config(cell, thresholds, bag)?)?;
     let mut order = StampOrder::default();
     let (mut messages, mut last_t) = (0u64, 0.0);
@@ -312,18 +314,20 @@ impl StampOrder {
     }
 }
 
-fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result<serde_json::Value> {
+fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result<SessionConfig> {
     let (layout, trees) = crate::serve::describe(cell)?;
-    Ok(serde_json::json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "simulated": false,
-        "system": "hit-itvt",
-        "imported_from": bag.display().to_string(),
-        "workcell": cell,
-        "layout": layout,
-        "trees": trees,
-        "thresholds": thresholds,
-    }))
+    Ok(SessionConfig {
+        version: env!("CARGO_PKG_VERSION").into(),
+        simulated: false,
+        ros: None,
+        system: "hit-itvt".into(),
+        seed: None,
+        imported_from: Some(bag.display().to_string()),
+        workcell: cell.clone(),
+        layout,
+        trees,
+        thresholds,
+    })
 }
 
 /// The cell core and the robot's last known state, as the bag plays.

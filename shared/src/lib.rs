@@ -17,8 +17,8 @@
 //! | [`flow`] | regions, thresholds and the IT/VT switching flow (Fig. 5), and its call log |
 //! | [`robot`] | the UR5e, the velocity limit, controllers, fusion, the workcell file, the cell core, the real cell |
 //! | [`sim`] | the simulated human, cameras and world, a trial and its metrics, the tree lab |
-//! | [`session`] | recorded sessions: their channels, what-if replay |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
+//! | [`session`] | recorded sessions (the live system's inputs and protocol frames): their channels and schemas, what-if replay |
 //!
 //! Beside them, four helpers that use nothing of the crate: [`format`](mod@format)
 //! (numbers as `tandem track` prints them), [`ordered_map`] and [`xyz`]

@@ -30,7 +30,18 @@ pub const PROTOCOL_VERSION: u32 = 1;
 pub const MAX_CLIENT_MESSAGE_BYTES: usize = 64 * 1024;
 
 /// What a client may do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr, strum::VariantArray)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum Role {
@@ -51,7 +62,7 @@ impl Role {
 // Server to client
 
 /// Every message the server sends.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServerMessage {
     /// The first frame on every connection.
@@ -73,7 +84,7 @@ pub enum ServerMessage {
 }
 
 /// How much a notice matters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum NoticeLevel {
     Info,
@@ -82,7 +93,7 @@ pub enum NoticeLevel {
 }
 
 /// A notice: a level, a code for programs, and a sentence for people.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Notice {
     pub level: NoticeLevel,
     /// `recording_stopped`, [`Notice::ACTION`].
@@ -98,7 +109,7 @@ impl Notice {
 
 /// The first frame: everything a client needs to draw the workcell and
 /// interpret the states that follow.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Hello {
     pub protocol: u32,
     pub role: Role,
@@ -116,7 +127,7 @@ pub struct Hello {
 /// The valid range of one threshold (the cross-field bounds
 /// `align_exit < align_enter` and `release_force_n < contact_force_n` apply
 /// on top).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ThresholdRange {
     pub field: String,
     pub min: f64,
@@ -145,7 +156,7 @@ impl From<&Range> for ThresholdRange {
 }
 
 /// The geometry a client draws.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct WorkcellLayout {
     pub regions: Vec<Region>,
     pub cameras: Vec<CameraLayout>,
@@ -159,17 +170,19 @@ impl WorkcellLayout {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CameraLayout {
     pub name: String,
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub position: Point3<f64>,
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub look_at: Point3<f64>,
 }
 
 /// The two trees of the flow, in their JSON form.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Trees {
     pub it: NodeSpec,
     pub vt: NodeSpec,
@@ -186,7 +199,7 @@ impl Trees {
 }
 
 /// One state frame. Positions are metres in the robot base frame.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct StateFrame {
     /// Counts state frames from 0 for this connection's stream.
     pub seq: u64,
@@ -201,11 +214,13 @@ pub struct StateFrame {
     pub created_us: u64,
     /// The fused wrist, when the track is fresh.
     #[serde(with = "crate::xyz::option_point")]
+    #[schemars(with = "Option<[f64; 3]>")]
     pub wrist: Option<Point3<f64>>,
     /// Each camera's raw detections since the last frame.
     pub detections: Vec<DetectionReport>,
     /// The tool point (the origin before the first joint reading).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub end_effector: Point3<f64>,
     pub joints: JointState,
     pub tree: Tree,
@@ -213,6 +228,7 @@ pub struct StateFrame {
     /// Marginal posterior of every node of the active tree but its root, in
     /// depth-first pre-order.
     #[serde(with = "crate::ordered_map")]
+    #[schemars(with = "std::collections::BTreeMap<String, f64>")]
     pub posteriors: Vec<(String, f64)>,
     pub timers: Timers,
     /// Regions waiting for a push, first in line first.
@@ -285,11 +301,12 @@ impl StateFrame {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct DetectionReport {
     pub camera: String,
     pub stamp: f64,
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub position: Point3<f64>,
 }
 
@@ -300,7 +317,7 @@ impl DetectionReport {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct JointState {
     /// Base to wrist 3 (rad).
     pub position: [f64; 6],
@@ -310,14 +327,14 @@ pub struct JointState {
     pub velocity: [f64; 6],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ForceSample {
     pub t: f64,
     pub force_n: f64,
 }
 
 /// The simulated human's true intentions (simulation only).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Truth {
     /// A region name, or `failure_recovery`.
     pub task: String,
@@ -326,13 +343,13 @@ pub struct Truth {
     pub activity: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EventMessage {
     #[serde(flatten)]
     pub event: Event,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ThresholdsMessage {
     pub thresholds: Thresholds,
     /// Who changed them: `"config"` at start, else the client's name.
@@ -341,7 +358,7 @@ pub struct ThresholdsMessage {
 }
 
 /// The answer to a command: `ok`, or an error.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Reply {
     /// The command's `id`, when it had one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -366,7 +383,7 @@ impl Reply {
 
 /// Every command a client may send, each with an optional `id` that its
 /// reply repeats.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::VariantNames)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::VariantNames, schemars::JsonSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 #[strum(serialize_all = "snake_case")]
 pub enum ClientMessage {
@@ -418,7 +435,7 @@ pub enum ClientMessage {
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SimAction {
     Pause,
@@ -504,7 +521,7 @@ impl ClientMessage {
 }
 
 /// What kind of error a reply carries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ErrorCode {
     /// Not JSON, or not an object.
@@ -528,7 +545,7 @@ pub enum ErrorCode {
 }
 
 /// An error, as sent in a reply and as returned by the parser.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, thiserror::Error, schemars::JsonSchema)]
 #[error("{message}")]
 pub struct ProtocolError {
     pub code: ErrorCode,

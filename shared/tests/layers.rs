@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 /// Bottom up. A file may use its own layer and those before it.
-const LAYERS: [&str; 6] = ["hit", "flow", "robot", "sim", "session", "protocol"];
+const LAYERS: [&str; 6] = ["hit", "flow", "robot", "sim", "protocol", "session"];
 /// Helpers that use no layer, and that every layer may use.
 const HELPERS: [&str; 4] = ["field_error", "format", "ordered_map", "xyz"];
 

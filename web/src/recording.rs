@@ -10,6 +10,11 @@
 //! A file without a summary (still being written, or cut short) is read
 //! whole, up to its damage.
 //!
+//! The file's log times are Unix epoch ns (older sessions' count from 0);
+//! everything this module gives or takes is session time, ns since the
+//! earliest log time ([`topics::session_ns`]), so the pages never see the
+//! difference.
+//!
 //! A file can be damaged or hostile: every length it claims is checked
 //! (`tandem_shared::session::file`) before anything is allocated, and every
 //! failure is an `Err` the page shows. Nothing here may panic: the wasm
@@ -22,6 +27,7 @@ use tandem_shared::session::file::{
     FOOTER_TAIL, indexed_reader_options, messages_in, metadata_range, parse_metadata, summary_from, summary_start,
 };
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
+use tandem_shared::session::topics;
 use wasm_bindgen::JsCast;
 use wasm_bindgen_futures::JsFuture;
 
@@ -34,7 +40,7 @@ pub enum Source {
     Local(web_sys::File),
 }
 
-/// One message: its topic, MCAP log time (ns) and JSON payload.
+/// One message: its topic, session time (ns) and JSON payload.
 pub struct Message {
     pub topic: String,
     pub log_time: u64,
@@ -52,9 +58,12 @@ pub struct Recording {
     size: u64,
     layout: Layout,
     pub index: SessionIndex,
-    /// First and last log times (ns).
+    /// First and last session times (ns): `start_ns` is 0 unless the file
+    /// lost its first messages.
     pub start_ns: u64,
     pub end_ns: u64,
+    /// The file's earliest log time: session time 0.
+    origin_ns: u64,
     /// Bytes fetched so far (for the figures).
     pub fetched: std::cell::Cell<u64>,
 }
@@ -72,12 +81,14 @@ impl Recording {
             index: SessionIndex::default(),
             start_ns: 0,
             end_ns: 0,
+            origin_ns: 0,
             fetched: std::cell::Cell::new(0),
         };
         match recording.read_summary().await? {
             Some(summary) => {
                 if let Some(stats) = &summary.stats {
-                    (recording.start_ns, recording.end_ns) = (stats.message_start_time, stats.message_end_time);
+                    recording.origin_ns = stats.message_start_time;
+                    recording.end_ns = topics::session_ns(stats.message_end_time, recording.origin_ns);
                 }
                 recording.index = recording.read_index(&summary).await?.unwrap_or_default();
                 recording.layout = Layout::Indexed(Box::new(summary));
@@ -135,28 +146,29 @@ impl Recording {
         if let (true, Some(damage)) = (readable.is_empty(), damage) {
             return Err(damage.to_string());
         }
+        self.origin_ns = readable.iter().map(|m| m.log_time).min().unwrap_or(0);
         for message in readable {
             let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
             messages.push(Message {
                 topic: message.channel.topic.clone(),
-                log_time: message.log_time,
+                log_time: topics::session_ns(message.log_time, self.origin_ns),
                 data: message.data.into_owned(),
             });
         }
-        self.start_ns = messages.iter().map(|m| m.log_time).min().unwrap_or(0);
         self.end_ns = messages.iter().map(|m| m.log_time).max().unwrap_or(0);
         self.index = flow.index();
         self.layout = Layout::Whole(messages);
         Ok(())
     }
 
-    /// The messages of `topics` logged in `[start_ns, end_ns)`, in log-time
-    /// order. Reads only the chunks that overlap the window.
-    pub async fn messages(&self, topics: &[&str], start_ns: u64, end_ns: u64) -> Result<Vec<Message>, String> {
+    /// The messages of `topic_names` logged in `[start_ns, end_ns)` (session
+    /// time), in log-time order. Reads only the chunks that overlap the
+    /// window.
+    pub async fn messages(&self, topic_names: &[&str], start_ns: u64, end_ns: u64) -> Result<Vec<Message>, String> {
         let summary = match &self.layout {
             Layout::Whole(all) => {
                 let wanted =
-                    |m: &&Message| topics.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
+                    |m: &&Message| topic_names.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
                 return Ok(all
                     .iter()
                     .filter(wanted)
@@ -167,9 +179,9 @@ impl Recording {
         };
         let topic_of: BTreeMap<u16, String> = summary.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect();
         let options = indexed_reader_options()
-            .include_topics(topics.iter().map(|t| t.to_string()).collect::<BTreeSet<_>>())
-            .log_time_on_or_after(start_ns)
-            .log_time_before(end_ns);
+            .include_topics(topic_names.iter().map(|t| t.to_string()).collect::<BTreeSet<_>>())
+            .log_time_on_or_after(self.origin_ns.saturating_add(start_ns))
+            .log_time_before(self.origin_ns.saturating_add(end_ns));
         let mut reader = IndexedReader::new_with_options(summary, options).map_err(|e| e.to_string())?;
         let mut out = Vec::new();
         loop {
@@ -178,7 +190,8 @@ impl Recording {
                 Some(Err(e)) => return Err(format!("the recording is damaged: {e}")),
                 Some(Ok(IndexedReadEvent::Message { header, data })) => {
                     let topic = topic_of.get(&header.channel_id).cloned().unwrap_or_default();
-                    out.push(Message { topic, log_time: header.log_time, data: data.to_vec() });
+                    let log_time = topics::session_ns(header.log_time, self.origin_ns);
+                    out.push(Message { topic, log_time, data: data.to_vec() });
                     continue;
                 }
                 Some(Ok(IndexedReadEvent::ReadChunkRequest { offset, length })) => (offset, length),

@@ -14,22 +14,23 @@
 //!   second: [`repair`] recovers the rest. The fsync is on the recorder's
 //!   thread, never on a real-time one.
 //! - No file is ever overwritten ([`create_new`], [`write_into_place`]).
-//! - Log times are the system's sample times in nanoseconds, on a session
-//!   clock that keeps counting across simulated trials (a trial's own time
-//!   restarts at 0; `t` inside each message is the trial's).
+//! - Log times are Unix epoch nanoseconds: the session's start plus the
+//!   system's sample times on a session clock that keeps counting across
+//!   simulated trials (a trial's own time restarts at 0; `t` inside each
+//!   message is the trial's). The config message is logged at the session
+//!   clock's zero, so it is the earliest ([`topics::session_ns`] reads it
+//!   back; sessions from before counted from 0 and read the same way).
 
 mod files;
 mod inspect;
 #[cfg(test)]
 mod mutation_tests;
 mod recorder;
-mod schema;
 mod writer;
 
 pub use files::*;
 pub use inspect::*;
 pub use recorder::*;
-pub use schema::*;
 pub use writer::*;
 
 #[cfg(test)]
@@ -37,17 +38,35 @@ mod tests {
     use std::path::Path;
     use std::time::{Duration, Instant};
 
-    use serde_json::json;
     use tandem_shared::flow::itvt::Event;
+    use tandem_shared::robot::workcell::Workcell;
+    use tandem_shared::session::topics::SessionConfig;
 
     use super::*;
+
+    /// What `tandem serve` records first, for the default workcell.
+    pub(super) fn test_config() -> SessionConfig {
+        let (layout, trees) = crate::serve::describe(&Workcell::default()).unwrap();
+        SessionConfig {
+            version: "test".into(),
+            simulated: true,
+            ros: None,
+            system: "hit-itvt".into(),
+            seed: Some(0),
+            imported_from: None,
+            workcell: Workcell::default(),
+            layout,
+            trees,
+            thresholds: Default::default(),
+        }
+    }
 
     #[test]
     fn a_full_disk_stops_the_recording_and_says_why_without_blocking_anyone() {
         // /dev/full accepts the file's creation and fails every write with
         // ENOSPC, as a full disk does.
         let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
-        let recorder = Recorder::start_into(full, Path::new("/dev/full"), 0, json!({})).unwrap();
+        let recorder = Recorder::start_into(full, Path::new("/dev/full"), 0, &test_config()).unwrap();
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();

@@ -10,11 +10,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde::Serialize;
-use serde_json::Value;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
 use tandem_shared::robot::streams::SafetyEvent;
+use tandem_shared::session::topics::SessionConfig;
 
 use std::fs::File;
 
@@ -125,7 +125,7 @@ pub struct Recorder {
 
 impl Recorder {
     /// Starts recording into a new file in `dir`, beginning with `config`.
-    pub fn start(dir: &Path, config: Value) -> Result<Recorder> {
+    pub fn start(dir: &Path, config: &SessionConfig) -> Result<Recorder> {
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
         if let Err(e) = std::fs::create_dir_all(dir) {
@@ -153,8 +153,9 @@ impl Recorder {
 
     /// A file that cannot even be started (a full disk) gives a recorder
     /// that is already stopped and says why: the server runs on without.
-    pub(super) fn start_into(file: File, path: &Path, started_ms: u64, config: Value) -> Result<Recorder> {
-        let session = SessionWriter::new(file, path, started_ms).and_then(|mut s| s.write_config(&config).map(|()| s));
+    pub(super) fn start_into(file: File, path: &Path, started_ms: u64, config: &SessionConfig) -> Result<Recorder> {
+        let session =
+            SessionWriter::new(file, path, started_ms * 1_000_000).and_then(|mut s| s.write_config(config).map(|()| s));
         let session = match session {
             Ok(session) => session,
             Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),

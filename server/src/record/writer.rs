@@ -7,16 +7,14 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nalgebra::Point3;
 use serde::Serialize;
-use serde_json::Value;
 use tandem_shared::flow::calls::{FlowInput, FlowInputs};
 use tandem_shared::flow::itvt::Snapshot;
 use tandem_shared::protocol::StateFrame;
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
-use tandem_shared::session::topics;
+use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint};
 
-use super::{Record, channels};
+use super::Record;
 
 /// An open session file, with its channel ids and the session clock.
 pub struct SessionWriter {
@@ -35,7 +33,10 @@ pub struct SessionWriter {
     /// trial time seen (a smaller one means a new trial).
     pub(super) trial_offset_s: f64,
     pub(super) last_trial_t: f64,
-    pub(super) started_ms: u64,
+    /// The session clock's zero, in Unix epoch ns: every log time is this
+    /// plus the session time, so tools that show wall-clock times (Foxglove)
+    /// show when it happened.
+    pub(super) origin_ns: u64,
     /// Written as metadata when the file closes.
     pub(super) index: SessionIndex,
     /// What has been written so far (the recorder publishes it at each
@@ -61,8 +62,8 @@ impl Written {
 
 impl SessionWriter {
     /// A session written into `file` (made by [`super::create_new`]), which
-    /// is at `path`.
-    pub fn new(file: File, path: &Path, started_ms: u64) -> Result<SessionWriter> {
+    /// is at `path`, whose session clock starts at `started_unix_ns`.
+    pub fn new(file: File, path: &Path, started_unix_ns: u64) -> Result<SessionWriter> {
         let sync = file.try_clone().with_context(|| format!("cannot sync {}", path.display()))?;
         let writer = write_options().create(BufWriter::new(file))?;
         let mut session = SessionWriter {
@@ -74,14 +75,15 @@ impl SessionWriter {
             messages: 0,
             trial_offset_s: 0.0,
             last_trial_t: 0.0,
-            started_ms,
+            origin_ns: started_unix_ns,
             index: SessionIndex::default(),
             written: Written::default(),
         };
-        for (topic, schema, json_schema) in channels() {
-            let schema_id = session.mcap(|w| w.add_schema(schema, "jsonschema", json_schema.to_string().as_bytes()))?;
-            let channel_id = session.mcap(|w| w.add_channel(schema_id, topic, "json", &BTreeMap::new()))?;
-            session.channel.insert(topic, channel_id);
+        for channel in topics::channels() {
+            let schema = channel.schema.to_string();
+            let schema_id = session.mcap(|w| w.add_schema(channel.schema_name, "jsonschema", schema.as_bytes()))?;
+            let channel_id = session.mcap(|w| w.add_channel(schema_id, channel.topic, "json", &BTreeMap::new()))?;
+            session.channel.insert(channel.topic, channel_id);
         }
         Ok(session)
     }
@@ -116,9 +118,9 @@ impl SessionWriter {
         self.sync.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 
-    pub fn write_config(&mut self, config: &Value) -> Result<()> {
+    pub fn write_config(&mut self, config: &SessionConfig) -> Result<()> {
         let mut metadata = BTreeMap::new();
-        metadata.insert("started_unix_ms".to_owned(), self.started_ms.to_string());
+        metadata.insert("started_unix_ms".to_owned(), (self.origin_ns / 1_000_000).to_string());
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
         self.put(topics::CONFIG, 0.0, config)
     }
@@ -135,7 +137,7 @@ impl SessionWriter {
     pub(super) fn put(&mut self, topic: &'static str, session_s: f64, message: &impl Serialize) -> Result<()> {
         let data = serde_json::to_vec(message)?;
         let channel_id = self.channel[topic];
-        let log_time = (session_s.max(0.0) * 1e9).round() as u64;
+        let log_time = self.origin_ns + (session_s.max(0.0) * 1e9).round() as u64;
         self.sequence = self.sequence.wrapping_add(1);
         let header =
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
@@ -195,7 +197,7 @@ impl SessionWriter {
         if let Some(position) = f.wrist {
             self.put(topics::WRIST, s, &TimedPoint { t: f.t, position })?;
         }
-        let joints = JointStates { t: f.t, position: &f.joints.position, velocity: &f.joints.velocity };
+        let joints = JointStates { t: f.t, position: f.joints.position, velocity: f.joints.velocity };
         self.put(topics::JOINT_STATES, s, &joints)?;
         for force in &f.forces {
             self.put(topics::WRENCH, force.t + offset, force)?;
@@ -216,29 +218,6 @@ impl SessionWriter {
         frame.seq = 0;
         self.put(topics::STATE, s, &frame)
     }
-}
-
-/// `/tandem/wrist` and `/tandem/end_effector`: a point at a sample time.
-#[derive(Serialize)]
-struct TimedPoint {
-    t: f64,
-    #[serde(with = "tandem_shared::xyz::point")]
-    position: Point3<f64>,
-}
-
-/// `/tandem/joint_states`: the measured joints (rad, rad/s).
-#[derive(Serialize)]
-struct JointStates<'a> {
-    t: f64,
-    position: &'a [f64; 6],
-    velocity: &'a [f64; 6],
-}
-
-/// `/tandem/robot_status`.
-#[derive(Serialize)]
-struct RobotStatus {
-    t: f64,
-    estopped: bool,
 }
 
 /// The session index as an MCAP metadata record (`tandem.index`, one JSON value).

@@ -29,6 +29,7 @@ use tandem_shared::protocol::{Notice, NoticeLevel, Role, ThresholdRange, Trees, 
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
+use tandem_shared::session::topics::SessionConfig;
 use tower_http::services::ServeDir;
 use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
 
@@ -208,21 +209,24 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
     let recorder = Recorder::start(
         &args.sessions,
-        serde_json::json!({
-            "version": env!("CARGO_PKG_VERSION"),
-            "simulated": ros.is_none(),
-            "ros": ros.as_ref().map(|r| serde_json::json!({
-                "distro": r.distro.name(),
-                "topics": serde_json::to_value(&r.topics).unwrap_or_default(),
-                "control": !args.no_control,
-            })),
-            "system": "hit-itvt",
-            "seed": args.seed,
-            "workcell": &cell,
-            "layout": &layout,
-            "trees": &trees,
-            "thresholds": thresholds,
-        }),
+        &SessionConfig {
+            version: env!("CARGO_PKG_VERSION").into(),
+            simulated: ros.is_none(),
+            ros: ros.as_ref().map(|r| {
+                serde_json::json!({
+                    "distro": r.distro.name(),
+                    "topics": serde_json::to_value(&r.topics).unwrap_or_default(),
+                    "control": !args.no_control,
+                })
+            }),
+            system: "hit-itvt".into(),
+            seed: Some(args.seed),
+            imported_from: None,
+            workcell: cell.clone(),
+            layout: layout.clone(),
+            trees: trees.clone(),
+            thresholds,
+        },
     )?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };

@@ -10,7 +10,7 @@ use crate::flow::itvt::ItvtConfig;
 use crate::flow::thresholds::Thresholds;
 
 /// One call of the live loop into the ITVT flow.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "call", rename_all = "snake_case")]
 pub enum FlowInput {
     /// A trial starts: a new flow with this configuration.
@@ -21,8 +21,10 @@ pub enum FlowInput {
     Track {
         t: f64,
         #[serde(with = "crate::xyz::point")]
+        #[schemars(with = "[f64; 3]")]
         wrist: Point3<f64>,
         #[serde(default, skip_serializing_if = "Option::is_none", with = "crate::xyz::option_point")]
+        #[schemars(with = "Option<[f64; 3]>")]
         end_effector: Option<Point3<f64>>,
     },
     /// [`Itvt::pop_task`](crate::flow::itvt::Itvt::pop_task): the controller took the next queued push.
@@ -45,7 +47,7 @@ impl FlowInput {
 }
 
 /// One recorded batch of calls: the `/tandem/flow_inputs` message.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct FlowInputs {
     /// Session time at the start of the batch's trial (s): a call's session
     /// time is this plus its `t`.

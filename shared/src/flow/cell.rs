@@ -32,7 +32,7 @@ pub mod names {
 }
 
 /// What a region is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RegionKind {
     /// An assembly location: an alignment here queues a push.
@@ -42,15 +42,17 @@ pub enum RegionKind {
 }
 
 /// A fixed goal region on the table.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Region {
     pub name: String,
     /// Centre of the region, the goal of its leaf (m, robot base frame).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub center: Point3<f64>,
     /// Half extents along x, y, z (m), for drawing and for the simulator.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "crate::xyz::option_vector")]
+    #[schemars(with = "Option<[f64; 3]>")]
     pub half_size: Option<Vector3<f64>>,
     /// Defaults to `prep` for the region named "prep", `task` otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -71,6 +71,7 @@ pub const DEFAULT_RELEASE_RADIUS_M: f64 = 0.15;
     Eq,
     Serialize,
     Deserialize,
+    schemars::JsonSchema,
     strum::IntoStaticStr,
     strum::EnumString,
     strum::VariantArray,
@@ -98,6 +99,7 @@ impl Tree {
     Eq,
     Serialize,
     Deserialize,
+    schemars::JsonSchema,
     strum::IntoStaticStr,
     strum::EnumString,
     strum::VariantArray,
@@ -121,14 +123,14 @@ impl Mode {
 }
 
 /// A decision of the flow, with the sample time at which it was made.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Event {
     pub t: f64,
     #[serde(flatten)]
     pub kind: EventKind,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, strum::IntoStaticStr, schemars::JsonSchema)]
 #[serde(tag = "event", rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum EventKind {
@@ -198,6 +200,7 @@ impl EventKind {
     Eq,
     Serialize,
     Deserialize,
+    schemars::JsonSchema,
     strum::IntoStaticStr,
     strum::EnumString,
     strum::VariantArray,
@@ -224,7 +227,7 @@ impl Flow {
 
 /// Configuration of the flow. Serialisable, so that a recording can rebuild
 /// the flow exactly (`replay.rs`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ItvtConfig {
     pub regions: Vec<Region>,
     pub thresholds: Thresholds,
@@ -331,7 +334,7 @@ impl AlignmentMonitor {
 }
 
 /// The state of every timer, for display.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Timers {
     /// The region whose alignment timer runs, and for how long (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -346,7 +349,7 @@ pub struct Timers {
 }
 
 /// Everything the flow knows after its last input, for frames and clients.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Snapshot {
     pub t: f64,
     pub tree: Tree,
@@ -354,6 +357,7 @@ pub struct Snapshot {
     /// Marginal posterior of every node of the active tree but its root, in
     /// depth-first pre-order; a JSON object in that order.
     #[serde(with = "crate::ordered_map")]
+    #[schemars(with = "std::collections::BTreeMap<String, f64>")]
     pub posteriors: Vec<(String, f64)>,
     pub timers: Timers,
     /// Regions waiting for a push, first in line first.

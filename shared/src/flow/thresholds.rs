@@ -10,7 +10,7 @@ pub use crate::field_error::FieldError;
 
 /// The thresholds of Sec. V-B. Probabilities are compared strictly ("above",
 /// "below"), durations are in seconds, forces in newtons.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Thresholds {
     /// A region's posterior above this starts the alignment timer.
@@ -59,7 +59,7 @@ pub const MAX_DWELL_S: f64 = 60.0;
 pub const MAX_FORCE_N: f64 = 500.0;
 
 /// The valid range of one field, for UIs that draw sliders.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Range {
     pub field: &'static str,
     pub min: f64,
@@ -164,7 +164,7 @@ impl Range {
 }
 
 /// A partial threshold update: the fields given replace the current ones.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ThresholdsPatch {
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -34,7 +34,7 @@ use crate::field_error::FieldError;
 
 /// Parameters of the behaviour model. Every number the model uses is here,
 /// with the paper's value as its default.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BehaviorParams {
     /// `Σ_t`: variance of the current wrist position, per axis (m²).

@@ -106,7 +106,7 @@ pub enum TreeError {
 }
 
 /// The JSON form of a node, as written by users and exported by the UI.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NodeSpec {
     pub name: String,

@@ -13,18 +13,21 @@ use crate::field_error::FieldError;
 use crate::robot::fusion::Detection;
 
 /// One camera of the workcell.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub name: String,
     /// Optical centre (m, workcell frame).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub position: Point3<f64>,
     /// The point the optical axis passes through (m, workcell frame).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub look_at: Point3<f64>,
     /// Noise standard deviation across the image (x, y) and in depth (m).
     #[serde(default = "default_noise", with = "crate::xyz::vector")]
+    #[schemars(with = "[f64; 3]")]
     pub noise_m: Vector3<f64>,
     /// Mean delay from capture to delivery (s).
     #[serde(default = "default_latency")]

@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, Matrix6, Point3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Tuning of the fusion filter.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct FusionParams {
     /// Standard deviation of the wrist's acceleration (m/s²). Low enough
@@ -77,7 +77,7 @@ pub struct WristEstimate {
 
 /// Counters, for monitoring. A detection is counted once it is older than
 /// the lag window (until then it may be re-run).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct FusionStats {
     pub accepted: u64,
     pub rejected_outliers: u64,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints, MAX_JOINT_SPEED_RAD_S};
 
 /// The velocity limit of Sec. V-A.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct VelocityLimit {
     /// Fraction of the UR5e's 180 °/s joint speed that any joint may reach.

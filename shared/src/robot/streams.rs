@@ -38,7 +38,7 @@ pub const MAX_WRIST_DISTANCE_M: f64 = 5.0;
 
 /// What a safety message is about: an input stream whose freshness the
 /// robot's motion depends on, the robot's own state, or Tandem's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum Stream {
@@ -157,7 +157,7 @@ pub const SAFETY_MODES_THAT_MOVE: [u8; 2] = [1, 2];
 
 /// A change in what holds the robot: an input stream went stale or came
 /// back, the robot's state stopped or allowed motion, Tandem faulted.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SafetyEvent {
     /// Session time (s).
     pub t: f64,

@@ -21,10 +21,11 @@ use crate::robot::fusion::FusionParams;
 use crate::robot::safety::VelocityLimit;
 
 /// Where the robot stands, in the workcell frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BasePose {
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub position: Point3<f64>,
     /// Rotation about the vertical axis (degrees).
     pub yaw_deg: f64,
@@ -47,7 +48,7 @@ impl BasePose {
 }
 
 /// Admittance control for hand guidance: `M a + D v = F` (Sec. V-B).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Admittance {
     pub mass_kg: f64,
@@ -66,7 +67,7 @@ impl Default for Admittance {
 
 /// The push that assembles a part: force-controlled, with the paper's small
 /// uniform error in its position (Sec. V-B) so that some pushes fail.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PushConfig {
     /// Half-width of the uniform error in x and y of an autonomous push (m).
@@ -96,11 +97,12 @@ impl Default for PushConfig {
 }
 
 /// The Cartesian behaviours of the controllers (Sec. V-B).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct MotionConfig {
     /// Where the tool waits (m, workcell frame).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub home: Point3<f64>,
     /// Proportional gain of Cartesian servoing (1/s).
     pub servo_gain_per_s: f64,
@@ -139,7 +141,7 @@ impl Default for MotionConfig {
 }
 
 /// Everything about the robot.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotConfig {
     pub base: BasePose,
@@ -153,11 +155,12 @@ pub struct RobotConfig {
 
 /// The simulated human's habits. Times are ranges `[min, max]` drawn
 /// uniformly; probabilities are per occasion.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct HumanParams {
     /// Where the hand rests between actions (m, workcell frame).
     #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
     pub rest: Point3<f64>,
     /// Peak speed of a reach (m/s); reaches follow minimum-jerk profiles.
     pub peak_speed_mps: f64,
@@ -219,7 +222,7 @@ impl Default for HumanParams {
 }
 
 /// The whole workcell.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Workcell {
     pub region: Vec<Region>,

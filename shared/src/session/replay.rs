@@ -52,7 +52,7 @@ pub enum RerunError {
 }
 
 /// A decision with the session time it was made at.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Decision {
     /// Session time (s).
     pub session_s: f64,
@@ -62,7 +62,7 @@ pub struct Decision {
 }
 
 /// The mode and tree from a session time on.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ModeSpan {
     pub session_s: f64,
     pub tree: Tree,
@@ -191,23 +191,30 @@ impl Rerun {
 pub struct RecordedFlow {
     batches: Vec<(u64, FlowInputs)>,
     events: Vec<(u64, Event)>,
-    actions: Vec<Logged>,
+    actions: Vec<(u64, Action)>,
+    /// The earliest log time seen: the session clock's zero
+    /// ([`topics::session_ns`]).
+    origin_ns: Option<u64>,
 }
 
 impl RecordedFlow {
-    /// Takes one message; topics other than flow inputs and events are
-    /// ignored. `log_time_ns` is the message's MCAP log time.
+    /// Takes one message; topics other than flow inputs, events and actions
+    /// only set the session clock's zero. `log_time_ns` is the message's
+    /// MCAP log time; give every message, the config's included.
     pub fn add(&mut self, topic_name: &str, log_time_ns: u64, data: &[u8]) -> Result<(), serde_json::Error> {
+        self.origin_ns = Some(self.origin_ns.map_or(log_time_ns, |o| o.min(log_time_ns)));
         match topic_name {
             topics::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
-            topics::ACTIONS => {
-                let action = serde_json::from_slice(data)?;
-                self.actions.push(Logged { session_s: log_time_ns as f64 / 1e9, action });
-            }
+            topics::ACTIONS => self.actions.push((log_time_ns, serde_json::from_slice(data)?)),
             _ => {}
         }
         Ok(())
+    }
+
+    /// A log time as session time (s).
+    fn session_s(&self, log_time_ns: u64) -> f64 {
+        topics::session_ns(log_time_ns, self.origin_ns.unwrap_or(0)) as f64 / 1e9
     }
 
     /// Whether the recording logged its flow inputs (older ones did not).
@@ -243,7 +250,7 @@ impl RecordedFlow {
             .into_iter()
             .map(|(at, event)| {
                 // The log time is rounded to the nanosecond: a microsecond of slack.
-                let logged_s = *at as f64 / 1e9 + 1e-6;
+                let logged_s = self.session_s(*at) + 1e-6;
                 let trial = starts.iter().rposition(|&s| s <= logged_s).unwrap_or(0);
                 let session_s = starts.get(trial).copied().unwrap_or(0.0) + event.t;
                 Decision { session_s, trial, event: event.clone() }
@@ -253,7 +260,11 @@ impl RecordedFlow {
 
     /// The index of what was gathered (to repair a file that lacks one).
     pub fn index(&self) -> SessionIndex {
-        let mut actions = self.actions.clone();
+        let mut actions: Vec<Logged> = self
+            .actions
+            .iter()
+            .map(|(at, action)| Logged { session_s: self.session_s(*at), action: action.clone() })
+            .collect();
         actions.sort_by(|a, b| a.session_s.total_cmp(&b.session_s));
         SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions(), actions }
     }
@@ -275,7 +286,7 @@ pub const INDEX_METADATA: &str = "tandem.index";
 /// A session's index: small (decisions are rare), written once at the end
 /// of a recording so that a replay of an hour-long file can list and jump
 /// to its events without reading the file.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SessionIndex {
     /// Session time (s) at which each trial starts.
     pub trial_starts: Vec<f64>,
@@ -286,7 +297,7 @@ pub struct SessionIndex {
 }
 
 /// `/tandem/actions`: a command that took effect, and who sent it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Action {
     /// Sample time of the newest frame when it took effect (s, the trial's clock).
     pub t: f64,
@@ -304,7 +315,7 @@ impl Action {
 }
 
 /// An action at its session time (s).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Logged {
     pub session_s: f64,
     pub action: Action,
@@ -332,7 +343,7 @@ impl SessionIndex {
 }
 
 /// How a re-run decision differs from the recorded one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Change {
     /// Only the re-run made it.
@@ -346,7 +357,7 @@ pub enum Change {
 }
 
 /// One difference between the recorded decisions and the re-run ones.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Difference {
     pub change: Change,
     pub trial: usize,

@@ -1,10 +1,28 @@
-//! The channels of a session file (MCAP), one place for the recorder
+//! The channels of a session file (MCAP): their topics, message types and
+//! JSON Schemas ([`channels`]), one place for the recorder
 //! (`server/src/record`) that writes them and the readers (replay, the
 //! browser's player, `tandem sessions`) that read them.
+//!
+//! Log times are Unix epoch nanoseconds (older sessions counted from 0).
+//! The session clock's zero is the log time of [`CONFIG`], the earliest in
+//! the file: readers work in session time, [`session_ns`], which reads
+//! both kinds the same.
 //!
 //! Replay reads [`CONFIG`], [`STATE`], [`EVENTS`], [`THRESHOLDS`],
 //! [`FLOW_INPUTS`] and [`SAFETY`]; the others split a frame into its inputs
 //! and outputs for other tools (Foxglove, the Python `mcap` reader).
+
+use nalgebra::Point3;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::flow::calls::FlowInputs;
+use crate::flow::itvt::{Event, Snapshot};
+use crate::flow::thresholds::Thresholds;
+use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
+use crate::robot::streams::SafetyEvent;
+use crate::robot::workcell::Workcell;
+use crate::session::replay::Action;
 
 /// The session's configuration: workcell, layout, trees, thresholds.
 pub const CONFIG: &str = "/tandem/config";
@@ -36,3 +54,143 @@ pub const INTENTIONS: &str = "/tandem/intentions";
 /// with the sender's role and address (threshold changes carry theirs in
 /// [`THRESHOLDS`]).
 pub const ACTIONS: &str = "/tandem/actions";
+
+/// A log time as session time (ns): `log_time_ns` less the session's
+/// `origin_ns`, its earliest log time (the [`CONFIG`] message's). A log
+/// time before the origin is the origin.
+pub fn session_ns(log_time_ns: u64, origin_ns: u64) -> u64 {
+    log_time_ns.saturating_sub(origin_ns)
+}
+
+/// `/tandem/config`: what the session ran with, its first message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SessionConfig {
+    /// The Tandem version that recorded it.
+    pub version: String,
+    /// Recorded on the simulated workcell (else a real robot, or a bag).
+    pub simulated: bool,
+    /// A real robot's ROS 2 setup: distribution, topics, whether Tandem
+    /// commanded the arm; `null` in simulation.
+    #[serde(default)]
+    pub ros: Option<serde_json::Value>,
+    /// The decision flow: `hit-itvt`.
+    pub system: String,
+    /// The simulated workcell's seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// The rosbag2 file an imported session was made from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_from: Option<String>,
+    pub workcell: Workcell,
+    pub layout: WorkcellLayout,
+    pub trees: Trees,
+    /// The thresholds at the start (changes: [`THRESHOLDS`]).
+    pub thresholds: Thresholds,
+}
+
+/// `/tandem/wrist` and `/tandem/end_effector`: a point at a sample time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TimedPoint {
+    /// Sample time within the trial (s).
+    pub t: f64,
+    /// In the workcell frame (m).
+    #[serde(with = "crate::xyz::point")]
+    #[schemars(with = "[f64; 3]")]
+    pub position: Point3<f64>,
+}
+
+/// `/tandem/joint_states`: the measured joints.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct JointStates {
+    /// Sample time within the trial (s).
+    pub t: f64,
+    /// Base to wrist 3 (rad).
+    pub position: [f64; 6],
+    /// (rad/s).
+    pub velocity: [f64; 6],
+}
+
+/// `/tandem/robot_status`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RobotStatus {
+    /// Sample time within the trial (s).
+    pub t: f64,
+    /// Held: an e-stop, a hold or a fault, until the operator resumes.
+    pub estopped: bool,
+}
+
+/// One channel of a session file: its topic, the name of its schema, and
+/// the JSON Schema of its messages, derived from the Rust type the
+/// recorder writes (and its doc comments).
+#[derive(Debug, Clone)]
+pub struct Channel {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema: serde_json::Value,
+}
+
+/// The channel of `topic`, whose messages are `T`s.
+fn channel<T: JsonSchema>(topic: &'static str, schema_name: &'static str) -> Channel {
+    let mut schema = serde_json::to_value(schemars::schema_for!(T)).unwrap_or_default();
+    if let Some(object) = schema.as_object_mut() {
+        object.insert("title".into(), schema_name.into());
+    }
+    Channel { topic, schema_name, schema }
+}
+
+/// Every channel of a session, in the order the recorder registers them:
+/// the one table of what a session file holds.
+pub fn channels() -> Vec<Channel> {
+    vec![
+        channel::<SessionConfig>(CONFIG, "tandem.Config"),
+        channel::<StateFrame>(STATE, "tandem.State"),
+        channel::<Snapshot>(INTENTIONS, "tandem.Intentions"),
+        channel::<Event>(EVENTS, "tandem.Event"),
+        channel::<SafetyEvent>(SAFETY, "tandem.Safety"),
+        channel::<FlowInputs>(FLOW_INPUTS, "tandem.FlowInputs"),
+        channel::<Action>(ACTIONS, "tandem.Action"),
+        channel::<ThresholdsMessage>(THRESHOLDS, "tandem.Thresholds"),
+        channel::<DetectionReport>(DETECTIONS, "tandem.Detection"),
+        channel::<TimedPoint>(WRIST, "tandem.Wrist"),
+        channel::<JointStates>(JOINT_STATES, "tandem.JointStates"),
+        channel::<ForceSample>(WRENCH, "tandem.Wrench"),
+        channel::<TimedPoint>(END_EFFECTOR, "tandem.EndEffector"),
+        channel::<RobotStatus>(ROBOT_STATUS, "tandem.RobotStatus"),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_topic_has_one_channel_with_an_object_schema_named_for_it() {
+        let channels = channels();
+        let mut topics: Vec<&str> = channels.iter().map(|c| c.topic).collect();
+        topics.sort();
+        topics.dedup();
+        assert_eq!(topics.len(), channels.len(), "one channel per topic");
+        assert_eq!(topics.len(), 14);
+        for c in &channels {
+            assert_eq!(c.schema["title"], c.schema_name, "{}", c.topic);
+            assert_eq!(c.schema["type"], "object", "{}: {}", c.topic, c.schema);
+            assert!(c.schema["$schema"].as_str().is_some_and(|s| s.contains("2020-12")), "{}", c.topic);
+        }
+    }
+
+    #[test]
+    fn schemas_carry_the_types_fields_and_their_docs() {
+        let state = &channels()[1].schema;
+        let properties = &state["properties"];
+        for field in ["t", "wrist", "joints", "tree", "mode", "posteriors", "forces", "estopped"] {
+            assert!(properties.get(field).is_some(), "StateFrame.{field} in {state}");
+        }
+        let text = state.to_string();
+        assert!(text.contains("Sample time (s, the system's clock)"), "doc comments become descriptions");
+        // An event is tagged by its kind, each kind with its own fields.
+        let event = channels().into_iter().find(|c| c.topic == EVENTS).unwrap().schema.to_string();
+        for kind in ["alignment_started", "cooperation_detected", "contact", "release"] {
+            assert!(event.contains(kind), "{kind} in {event}");
+        }
+    }
+}
