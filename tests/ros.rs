@@ -74,6 +74,12 @@ fn around(report: &Value, timeline: &str, t: f64) -> String {
     near.map(|(at, state)| format!("{:+.1} {state}", (at - t) * 1e3)).collect::<Vec<_>>().join(", ")
 }
 
+/// The peer's three timelines around `t`, for a failure message.
+fn timelines(report: &Value, t: f64) -> String {
+    let [motion, holds, events] = ["motion", "holds", "events"].map(|timeline| around(report, timeline, t));
+    format!("motion {motion}; holds {holds}; events {events}")
+}
+
 async fn health(server: &Server) -> (u16, Value) {
     let (status, body) = server.http("GET", "/api/health", &[], "").await;
     (status, serde_json::from_str(&body).unwrap())
@@ -393,11 +399,9 @@ fn injected_fault_holds(fault: &str, stream: &str, reason: &str) {
     );
     assert!(
         stop - faulted_at <= HOLD_WITHIN_S,
-        "{fault}: held after {} s; motion {}; holds {}; events {}",
+        "{fault}: held after {} s; {}",
         stop - faulted_at,
-        around(&report, "motion", faulted_at),
-        around(&report, "holds", faulted_at),
-        around(&report, "events", faulted_at)
+        timelines(&report, faulted_at)
     );
 }
 
@@ -536,11 +540,9 @@ fn sigterm_during_a_slow_download_holds_the_arm_at_once() {
         eprintln!("SIGTERM: the arm held {:.1} ms after the signal; exit {exited:?}", (stop - signalled_at) * 1e3);
         assert!(
             stop - signalled_at <= 0.100,
-            "held after {} s; motion {}; holds {}; events {}",
+            "held after {} s; {}",
             stop - signalled_at,
-            around(&report, "motion", signalled_at),
-            around(&report, "holds", signalled_at),
-            around(&report, "events", signalled_at)
+            timelines(&report, signalled_at)
         );
         let (status, after) = exited.expect("the server exits despite the open download");
         assert!(status.success(), "{status}");

@@ -315,19 +315,8 @@ impl StampOrder {
 }
 
 fn session_config(cell: &Workcell, thresholds: Thresholds, bag: &Path) -> Result<SessionConfig> {
-    let (layout, trees) = crate::serve::describe(cell)?;
-    Ok(SessionConfig {
-        version: env!("CARGO_PKG_VERSION").into(),
-        simulated: false,
-        ros: None,
-        system: "hit-itvt".into(),
-        seed: None,
-        imported_from: Some(bag.display().to_string()),
-        workcell: cell.clone(),
-        layout,
-        trees,
-        thresholds,
-    })
+    let imported_from = Some(bag.display().to_string());
+    Ok(SessionConfig { imported_from, ..crate::record::session_config(cell, thresholds)? })
 }
 
 /// The cell core and the robot's last known state, as the bag plays.

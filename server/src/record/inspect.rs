@@ -121,7 +121,7 @@ impl InspectCache {
     /// The summary of the session at `path` (blocking: call it from the
     /// blocking pool).
     pub fn inspect(&self, path: &Path) -> Result<SessionInfo> {
-        if let Some(info) = self.remembered(path)? {
+        if let Some(info) = self.remembered(path, stamp(path)?) {
             return Ok(info);
         }
         let lock = self
@@ -146,10 +146,10 @@ impl InspectCache {
     /// [`InspectCache::inspect`] once this caller is the only one at `path`:
     /// a caller that waited finds the result remembered.
     fn inspect_alone(&self, path: &Path) -> Result<SessionInfo> {
-        if let Some(info) = self.remembered(path)? {
+        let key = stamp(path)?;
+        if let Some(info) = self.remembered(path, key) {
             return Ok(info);
         }
-        let key = stamp(path)?;
         let info = inspect(path)?;
         if !info.complete {
             self.scans.fetch_add(1, Ordering::Relaxed);
@@ -163,11 +163,11 @@ impl InspectCache {
         Ok(info)
     }
 
-    /// The summary remembered for `path`, if the file has not changed since.
-    fn remembered(&self, path: &Path) -> Result<Option<SessionInfo>> {
-        let key = stamp(path)?;
+    /// The summary remembered for `path`, if the file has not changed since
+    /// (it still has the stamp `now`).
+    fn remembered(&self, path: &Path, now: FileStamp) -> Option<SessionInfo> {
         let remembered = self.scanned.lock().ok().and_then(|c| c.get(path).cloned());
-        Ok(remembered.filter(|(stamp, _)| *stamp == key).map(|(_, info)| info))
+        remembered.filter(|(stamp, _)| *stamp == now).map(|(_, info)| info)
     }
 
     /// How many files cut short have been scanned.

@@ -40,33 +40,21 @@ mod tests {
 
     use tandem_shared::flow::itvt::Event;
     use tandem_shared::robot::workcell::Workcell;
-    use tandem_shared::session::topics::SessionConfig;
 
     use super::*;
-
-    /// What `tandem serve` records first, for the default workcell.
-    pub(super) fn test_config() -> SessionConfig {
-        let (layout, trees) = crate::serve::describe(&Workcell::default()).unwrap();
-        SessionConfig {
-            version: "test".into(),
-            simulated: true,
-            ros: None,
-            system: "hit-itvt".into(),
-            seed: Some(0),
-            imported_from: None,
-            workcell: Workcell::default(),
-            layout,
-            trees,
-            thresholds: Default::default(),
-        }
-    }
 
     #[test]
     fn a_full_disk_stops_the_recording_and_says_why_without_blocking_anyone() {
         // /dev/full accepts the file's creation and fails every write with
         // ENOSPC, as a full disk does.
         let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
-        let recorder = Recorder::start_into(full, Path::new("/dev/full"), 0, &test_config()).unwrap();
+        let recorder = Recorder::start_into(
+            full,
+            Path::new("/dev/full"),
+            0,
+            &session_config(&Workcell::default(), Default::default()).unwrap(),
+        )
+        .unwrap();
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();

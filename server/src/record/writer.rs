@@ -8,9 +8,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde::Serialize;
+use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::{FlowInput, FlowInputs};
-use tandem_shared::flow::itvt::Snapshot;
+use tandem_shared::flow::itvt::{Flow, Snapshot};
 use tandem_shared::protocol::StateFrame;
+use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint};
 
@@ -218,6 +220,27 @@ impl SessionWriter {
         frame.seq = 0;
         self.put(topics::STATE, s, &frame)
     }
+}
+
+/// What a session records first about `cell`: this Tandem's version, the
+/// decision flow, the workcell and what clients draw of it
+/// ([`crate::serve::describe`]), and the thresholds at the start. Where it
+/// ran is the caller's to say; by default: not simulated, no ROS 2, no
+/// seed, not imported.
+pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<SessionConfig> {
+    let (layout, trees) = crate::serve::describe(cell)?;
+    Ok(SessionConfig {
+        version: env!("CARGO_PKG_VERSION").into(),
+        simulated: false,
+        ros: None,
+        system: Flow::HitItvt.as_str().into(),
+        seed: None,
+        imported_from: None,
+        workcell: cell.clone(),
+        layout,
+        trees,
+        thresholds,
+    })
 }
 
 /// The session index as an MCAP metadata record (`tandem.index`, one JSON value).

@@ -204,30 +204,22 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
         _ => None,
     };
-    let (layout, trees) = describe(&cell)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
-    let recorder = Recorder::start(
-        &args.sessions,
-        &SessionConfig {
-            version: env!("CARGO_PKG_VERSION").into(),
-            simulated: ros.is_none(),
-            ros: ros.as_ref().map(|r| {
-                serde_json::json!({
-                    "distro": r.distro.name(),
-                    "topics": serde_json::to_value(&r.topics).unwrap_or_default(),
-                    "control": !args.no_control,
-                })
-            }),
-            system: "hit-itvt".into(),
-            seed: Some(args.seed),
-            imported_from: None,
-            workcell: cell.clone(),
-            layout: layout.clone(),
-            trees: trees.clone(),
-            thresholds,
-        },
-    )?;
+    let config = SessionConfig {
+        simulated: ros.is_none(),
+        ros: ros.as_ref().map(|r| {
+            serde_json::json!({
+                "distro": r.distro.name(),
+                "topics": serde_json::to_value(&r.topics).unwrap_or_default(),
+                "control": !args.no_control,
+            })
+        }),
+        seed: Some(args.seed),
+        ..crate::record::session_config(&cell, thresholds)?
+    };
+    let (layout, trees) = (config.layout.clone(), config.trees.clone());
+    let recorder = Recorder::start(&args.sessions, &config)?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
     let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
