@@ -349,18 +349,76 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     browser.close().await.unwrap();
 }
 
-/// The first chunk index of a session's summary made to say that the
-/// uncompressed chunk holds 100 bytes more than it stores: mcap's indexed
-/// reader panicked on it, trapping the whole wasm app.
+#[tokio::test]
+async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
+    let server = Server::start();
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: Value = serde_json::from_str(&health).unwrap();
+    let id = health["recording"]["session"].as_str().expect("a session is being recorded").to_owned();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let driver = Driver::start();
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/#/replay/{id}", server.address)).await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    let info = text_of(&browser, "replay-info").await;
+    assert!(info.starts_with(&format!("{id}: ")) && !info.contains("read whole"), "opened by its summary: {info}");
+    assert!(replay_time(&browser).await < 0.5, "it opens at the start");
+
+    // Follow live: the cursor goes to the end, and stays there as it grows.
+    let follow = browser.find(Locator::Css(&by_test_id("follow-live"))).await.expect("offered for a live session");
+    follow.click().await.unwrap();
+    assert_eq!(follow.prop("checked").await.unwrap().as_deref(), Some("true"));
+    let started = Instant::now();
+    let first = wait_until(&browser, |t| t > 2.0, "the cursor reaches the live end").await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let later = replay_time(&browser).await;
+    let wall = started.elapsed().as_secs_f64();
+    assert!(later > first + 1.5, "following: {first:.2} s, then {later:.2} s after {wall:.1} s of wall time");
+    let grown = text_of(&browser, "replay-info").await;
+    assert_ne!(grown, info, "the session's length grows on the page");
+
+    // Back: a click on the timeline's first tenth, and the cursor stays.
+    let click = format!(
+        "const svg = document.querySelector(\"{}\"); const r = svg.getBoundingClientRect(); \
+         svg.dispatchEvent(new MouseEvent('click', {{ clientX: r.left + r.width * 0.05, clientY: r.top + 5, bubbles: true }}));",
+        by_test_id("timeline")
+    );
+    browser.execute(&click, vec![]).await.unwrap();
+    let back = wait_until(&browser, |t| t < first, "the cursor goes back").await;
+    let follow = browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap();
+    assert_eq!(follow.prop("checked").await.unwrap().as_deref(), Some("false"), "a seek stops following");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!((replay_time(&browser).await - back).abs() < 1e-6, "the cursor stays where it was put");
+    browser.close().await.unwrap();
+}
+
+/// The replay cursor's session time once `wanted` holds of it (10 s at most).
+async fn wait_until(browser: &Client, wanted: impl Fn(f64) -> bool, what: &str) -> f64 {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let t = replay_time(browser).await;
+        if wanted(t) {
+            return t;
+        }
+        assert!(Instant::now() < deadline, "{what}: still {t:.2} s");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// The first chunk index of a session's summary that indexes messages (the
+/// first chunk holds only the schemas and channels) made to say that its
+/// chunk unpacks to 100 bytes more than the compressed bytes it stores: the
+/// chunk then disagrees with its index. (On an uncompressed chunk, mcap's
+/// indexed reader panicked on it, trapping the whole wasm app.)
 fn with_lying_chunk_index(mut bytes: Vec<u8>) -> Vec<u8> {
     let u32_at = |b: &[u8], at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize;
     let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
-    let mut at = 8;
-    while bytes[at] != 0x08 {
-        at += 9 + u64_at(&bytes, at + 1) as usize;
-    }
     // Chunk index: start and end times, chunk offset and length, the message
     // index offsets (a map), their length, compression, then the two sizes.
+    let mut at = 8;
+    while bytes[at] != 0x08 || u32_at(&bytes, at + 9 + 32) == 0 {
+        at += 9 + u64_at(&bytes, at + 1) as usize;
+    }
     let mut field = at + 9 + 32;
     field += 4 + u32_at(&bytes, field) + 8;
     field += 4 + u32_at(&bytes, field);

@@ -2,7 +2,7 @@
 PyPI): prints, as JSON, the message count per topic, each channel's message
 and schema encodings, the threshold changes, the actions in the session's
 `tandem.index` metadata, the first and last log times and the config
-message's (ns), and each message checked against its channel's JSON Schema
+message's (ns), the compressions its chunks name (from its summary), and each message checked against its channel's JSON Schema
 (`jsonschema`, the draft the schema names): how many were, and the first
 failure per topic. Every message must parse as JSON.
 
@@ -41,6 +41,9 @@ def main(path):
             if channel.topic == "/tandem/thresholds":
                 thresholds.append(body)
         f.seek(0)
+        summary = make_reader(f).get_summary()
+        compressions = sorted({c.compression for c in summary.chunk_indexes}) if summary else None
+        f.seek(0)
         index = [json.loads(m.metadata["index"]) for m in make_reader(f).iter_metadata() if m.name == "tandem.index"]
     actions = index[0].get("actions", []) if index else None
     print(json.dumps({
@@ -49,6 +52,7 @@ def main(path):
         "thresholds": thresholds,
         "index_actions": actions,
         "log_times": log_times,
+        "chunk_compressions": compressions,
         "validated": validated,
         "invalid": invalid,
     }))

@@ -65,6 +65,7 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     assert_eq!(ours["complete"], true, "a clean stop writes the summary: {ours}");
     let theirs = independent_reader(&file);
     assert_eq!(theirs["counts"], ours["counts"], "both readers count the same messages per channel");
+    assert_eq!(theirs["chunk_compressions"], json!(["zstd"]), "every chunk compressed");
     // Every message is what its channel's schema says.
     let total: u64 = ours["counts"].as_object().unwrap().values().map(|n| n.as_u64().unwrap()).sum();
     assert_eq!(theirs["validated"], total, "every message checked against its schema");
@@ -152,6 +153,64 @@ async fn a_session_killed_mid_run_is_repaired_losing_at_most_a_second() {
         "kept {kept_until} s of a session killed after {t_before_kill} s (at most 1 s may be lost)"
     );
     assert!(info["counts"]["/tandem/state"].as_u64().unwrap() as f64 >= (t_before_kill - 1.0) * 29.0);
+}
+
+/// The total in a `Content-Range: bytes a-b/TOTAL` response head.
+fn total_of(head: &str) -> u64 {
+    let line = head.lines().find(|l| l.to_ascii_lowercase().starts_with("content-range:")).expect(head);
+    line.rsplit('/').next().unwrap().trim().parse().unwrap()
+}
+
+#[tokio::test]
+async fn the_session_in_progress_is_served_as_a_complete_file_that_any_reader_opens() {
+    let server = Server::start_with(&[]);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let (_, list) = server.http("GET", "/api/sessions", &[], "").await;
+    let list: Value = serde_json::from_str(&list).unwrap();
+    let id = list[0]["id"].as_str().unwrap().to_owned();
+    assert_eq!(list[0]["complete"], false, "{list}");
+    let url = format!("/api/sessions/{id}/file");
+
+    // The size a reader first sees names the view it reads from then on.
+    let (status, head, _) = server.http_bytes("GET", &url, &[("Range", "bytes=0-0")], "").await;
+    assert_eq!(status, 206, "{head}");
+    assert!(head.to_ascii_lowercase().contains("x-tandem-live: 1"), "the page is told it is live: {head}");
+    let size = total_of(&head);
+    tokio::time::sleep(Duration::from_millis(2500)).await; // two more chunks closed
+    let (status, head, _) = server.http_bytes("GET", &url, &[("Range", "bytes=0-0")], "").await;
+    assert_eq!(status, 206);
+    assert!(total_of(&head) > size, "the view grows with the recording");
+    let (status, head, view) = server.http_bytes("GET", &format!("{url}?size={size}"), &[], "").await;
+    assert_eq!(status, 200, "the view of {size} bytes is still kept: {head}");
+    assert_eq!(view.len() as u64, size);
+    // A range of the pinned view is the same bytes as the whole.
+    let range = format!("bytes={}-{}", size - 5000, size - 1);
+    let (status, _, tail) = server.http_bytes("GET", &format!("{url}?size={size}"), &[("Range", &range)], "").await;
+    assert_eq!((status, tail.as_slice()), (206, &view[view.len() - 5000..]));
+    // Its chunks are the file's own bytes, written before.
+    let on_disk = std::fs::read(server.sessions.join(format!("{id}.mcap"))).unwrap();
+    let common = view.iter().zip(&on_disk).take_while(|(a, b)| a == b).count();
+    assert!(common > view.len() / 2 && common < view.len(), "{common} of {} bytes shared", view.len());
+    let (status, body) = server.http("GET", &format!("{url}?size=12345"), &[], "").await;
+    assert_eq!(status, 412, "a view that is gone is refused, not mixed with another: {body}");
+    assert!(body.contains("open it again"), "{body}");
+
+    // The view is a complete, indexed file: ours and the independent reader
+    // agree on every count (ours from the summary, theirs from the messages).
+    let copy = tempfile::tempdir().unwrap();
+    let file = copy.path().join("live.mcap");
+    std::fs::write(&file, &view).unwrap();
+    let ours = show(&file);
+    assert_eq!(ours["complete"], true, "{ours}");
+    let theirs = independent_reader(&file);
+    assert_eq!(theirs["counts"], ours["counts"], "the summary's counts are the messages'");
+    assert_eq!(theirs["invalid"], json!({}));
+    assert_eq!(theirs["chunk_compressions"], json!(["zstd"]));
+    assert!(ours["counts"]["/tandem/state"].as_u64().unwrap() >= 30, "{ours}");
+    assert!(ours["duration_s"].as_f64().unwrap() >= 1.0, "{ours}");
+    // And it replays, as the file will once finished.
+    let (_, _, summary) = replay(&file, &[]);
+    assert_eq!(summary["trials"], 1, "{summary}");
 }
 
 #[tokio::test]

@@ -5,7 +5,9 @@
 //!
 //! The hour is recorded by a real `tandem serve` running the simulated
 //! workcell at 100 times real time (about 40 s), through the same recorder
-//! as a live session.
+//! as a live session. It prints the file's size against the same chunks
+//! uncompressed (the format before zstd: every chunk's records stored as
+//! they are) and the recorder thread's CPU time for the hour.
 //!
 //! Run: `cargo bench -p tandem-server --bench replay` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
@@ -34,19 +36,59 @@ async fn record_one_hour(dir: &str) -> String {
     let mut server = Server::start_with(&["--sessions", dir]);
     let _operator = server.speed_up(SPEED).await;
     tokio::time::sleep(Duration::from_secs_f64(SESSION_S / SPEED + 3.0)).await;
+    let recorder_cpu_s = server.thread_cpu_s("tandem-recorder");
     server.signal("INT");
     server.wait_for_exit(Duration::from_secs(120));
     let file = std::fs::read_dir(dir).unwrap().next().unwrap().unwrap().path();
-    let show = tandem(&[&"sessions", &"show", &file]);
-    let info: serde_json::Value = serde_json::from_str(&show.stdout).unwrap();
+    let per_hour = describe(&file, started.elapsed());
     println!(
-        "generated session: {:.0} s of session time, {:.0} MB, {} decisions, recorded in {:.0} s",
-        info["duration_s"].as_f64().unwrap(),
-        info["size_bytes"].as_f64().unwrap() / 1e6,
-        info["indexed_decisions"],
-        started.elapsed().as_secs_f64()
+        "recorder thread CPU: {:.2} s per hour of session ({:.2} % of a core at real time)",
+        recorder_cpu_s * per_hour,
+        recorder_cpu_s * per_hour / 36.0
     );
     file.file_stem().unwrap().to_str().unwrap().to_owned()
+}
+
+/// Prints a session's length, its size against uncompressed chunks, and
+/// how long `tandem replay` takes over it; returns hours per session hour
+/// (to scale figures to an hour).
+fn describe(file: &std::path::Path, recorded_in: Duration) -> f64 {
+    let show = tandem(&[&"sessions", &"show", &file]);
+    let info: serde_json::Value = serde_json::from_str(&show.stdout).unwrap();
+    let duration_s = info["duration_s"].as_f64().unwrap();
+    println!(
+        "generated session: {duration_s:.0} s of session time, {} decisions, recorded in {:.0} s",
+        info["indexed_decisions"],
+        recorded_in.as_secs_f64()
+    );
+    let (size, uncompressed) = sizes(&std::fs::read(file).unwrap());
+    let per_hour = 3600.0 / duration_s;
+    println!(
+        "size: {:.1} MB per hour zstd, against {:.1} MB per hour with the same chunks uncompressed ({:.1}x smaller)",
+        size as f64 / 1e6 * per_hour,
+        uncompressed as f64 / 1e6 * per_hour,
+        uncompressed as f64 / size as f64
+    );
+    let replaying = Instant::now();
+    let replay = tandem(&[&"replay", &file]);
+    assert_eq!(replay.code, 0, "{}", replay.stderr);
+    println!("tandem replay of the whole file (every chunk unpacked): {:.2} s", replaying.elapsed().as_secs_f64());
+    per_hour
+}
+
+/// A session file's size, and what it would be with every chunk's records
+/// stored uncompressed (the chunk header names no compression: 4 bytes
+/// less per zstd chunk).
+fn sizes(bytes: &[u8]) -> (u64, u64) {
+    use tandem_shared::session::file::{FOOTER_TAIL, summary_from, summary_start};
+    let size = bytes.len() as u64;
+    let start = summary_start(&bytes[bytes.len() - FOOTER_TAIL as usize..], size).unwrap().unwrap();
+    let summary = summary_from(&bytes[start as usize..], start, size).unwrap().unwrap();
+    let uncompressed = summary
+        .chunk_indexes
+        .iter()
+        .fold(size, |total, c| total - c.compressed_size - c.compression.len() as u64 + c.uncompressed_size);
+    (size, uncompressed)
 }
 
 async fn figure(browser: &fantoccini::Client, name: &str) -> f64 {
@@ -55,14 +97,17 @@ async fn figure(browser: &fantoccini::Client, name: &str) -> f64 {
 }
 
 async fn run() {
-    // TANDEM_BENCH_SESSIONS=DIR replays the largest session already there.
+    // TANDEM_BENCH_SESSIONS=DIR replays the largest session already there
+    // (TANDEM_BENCH_KEEP=DIR records the hour into DIR and keeps it).
     let sessions = tempfile::tempdir().unwrap();
     let given = std::env::var("TANDEM_BENCH_SESSIONS").ok();
-    let dir = given.as_deref().unwrap_or(sessions.path().to_str().unwrap());
+    let keep = std::env::var("TANDEM_BENCH_KEEP").ok();
+    let dir = given.as_deref().or(keep.as_deref()).unwrap_or(sessions.path().to_str().unwrap());
     let id = match &given {
         Some(dir) => {
             let files = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path());
             let largest = files.max_by_key(|f| f.metadata().unwrap().len()).unwrap();
+            describe(&largest, Duration::ZERO);
             largest.file_stem().unwrap().to_str().unwrap().to_owned()
         }
         None => record_one_hour(dir).await,

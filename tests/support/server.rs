@@ -153,6 +153,28 @@ impl Server {
         rss_kib(self.child.id())
     }
 
+    /// The CPU time (user and system, s) the server's threads named `name`
+    /// have used so far (`/proc/PID/task/*/stat`), e.g. `tandem-recorder`.
+    #[allow(dead_code)] // the benchmarks' only
+    pub fn thread_cpu_s(&self, name: &str) -> f64 {
+        // SAFETY: sysconf reads a constant of the system.
+        let ticks_per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+        let tasks = std::fs::read_dir(format!("/proc/{}/task", self.child.id())).unwrap();
+        let mut ticks = 0u64;
+        for task in tasks {
+            let stat = std::fs::read_to_string(task.unwrap().path().join("stat")).unwrap_or_default();
+            // pid (comm) state ...: the fields after the name's closing
+            // parenthesis, utime and stime the 12th and 13th of them.
+            let Some((head, fields)) = stat.rsplit_once(") ") else { continue };
+            if head.split_once(" (").map(|(_, comm)| comm) != Some(name) {
+                continue;
+            }
+            let fields: Vec<&str> = fields.split_whitespace().collect();
+            ticks += fields[11].parse::<u64>().unwrap() + fields[12].parse::<u64>().unwrap();
+        }
+        ticks as f64 / ticks_per_s
+    }
+
     /// A thread that samples the server's resident memory every 10 ms
     /// until the handle is joined; the join gives the peak (KiB).
     pub fn watch_peak_rss(&self) -> PeakRss {

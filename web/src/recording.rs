@@ -4,11 +4,16 @@
 //! Opening reads the footer, the summary (channels, chunk indexes) and the
 //! `tandem.index` metadata: a few hundred kilobytes of an hour-long file.
 //! After that, [`Recording::messages`] reads only the chunks that hold the
-//! time window asked for. The parsing is the `mcap` crate's sans-I/O readers;
-//! this module only moves bytes.
+//! time window asked for, and unpacks them (zstd or lz4, in pure Rust). The
+//! reading is `tandem_shared::session::file`'s, on the `mcap` crate's
+//! sans-I/O parsers; this module only moves bytes.
 //!
-//! A file without a summary (still being written, or cut short) is read
-//! whole, up to its damage.
+//! A file without a summary (cut short) is read whole, up to its damage.
+//! The session being recorded has one: the server serves it as a live view
+//! (its chunks so far and a summary made from the recorder's account), and
+//! every read after the first is pinned to the size first seen (`?size=`),
+//! so that the view cannot change under a reader. [`Recording::live`] says
+//! it is one; opening it again gives the newer view.
 //!
 //! The file's log times are Unix epoch ns (older sessions' count from 0);
 //! everything this module gives or takes is session time, ns since the
@@ -20,11 +25,9 @@
 //! failure is an `Err` the page shows. Nothing here may panic: the wasm
 //! instance that reads the file also runs the live page's e-stop.
 
-use std::collections::{BTreeMap, BTreeSet};
-
-use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader};
 use tandem_shared::session::file::{
-    FOOTER_TAIL, indexed_reader_options, messages_in, metadata_range, parse_metadata, summary_from, summary_start,
+    FOOTER_TAIL, chunk_messages, chunks_in_window, messages_in, metadata_range, parse_metadata, summary_from,
+    summary_start,
 };
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use tandem_shared::session::topics;
@@ -66,15 +69,23 @@ pub struct Recording {
     origin_ns: u64,
     /// Bytes fetched so far (for the figures).
     pub fetched: std::cell::Cell<u64>,
+    /// A live view of the session being recorded (the server says so).
+    pub live: bool,
 }
+
+/// At most this many bytes of consecutive chunks are read in one request:
+/// the largest range the server reads whole (larger ones it streams, more
+/// slowly), about 30 s of a session.
+const RUN_BYTES: u64 = 1 << 20;
 
 /// The largest file without a summary that is read whole (bytes).
 const WHOLE_MAX: u64 = 256 << 20;
 
 impl Recording {
     pub async fn open(source: Source) -> Result<Recording, String> {
-        let size = size_of(&source).await?;
+        let (size, live) = size_of(&source).await?;
         let mut recording = Recording {
+            live,
             source,
             size,
             layout: Layout::Whole(Vec::new()),
@@ -103,6 +114,10 @@ impl Recording {
             }
         }
         Ok(recording)
+    }
+
+    pub fn source(&self) -> &Source {
+        &self.source
     }
 
     /// The file's size (bytes).
@@ -177,31 +192,42 @@ impl Recording {
             }
             Layout::Indexed(summary) => summary,
         };
-        let topic_of: BTreeMap<u16, String> = summary.channels.iter().map(|(id, c)| (*id, c.topic.clone())).collect();
-        let options = indexed_reader_options()
-            .include_topics(topic_names.iter().map(|t| t.to_string()).collect::<BTreeSet<_>>())
-            .log_time_on_or_after(self.origin_ns.saturating_add(start_ns))
-            .log_time_before(self.origin_ns.saturating_add(end_ns));
-        let mut reader = IndexedReader::new_with_options(summary, options).map_err(|e| e.to_string())?;
+        let (from_ns, to_ns) = (self.origin_ns.saturating_add(start_ns), self.origin_ns.saturating_add(end_ns));
         let mut out = Vec::new();
-        loop {
-            let request = match reader.next_event() {
-                None => return Ok(out),
-                Some(Err(e)) => return Err(format!("the recording is damaged: {e}")),
-                Some(Ok(IndexedReadEvent::Message { header, data })) => {
-                    let topic = topic_of.get(&header.channel_id).cloned().unwrap_or_default();
-                    let log_time = topics::session_ns(header.log_time, self.origin_ns);
-                    out.push(Message { topic, log_time, data: data.to_vec() });
-                    continue;
-                }
-                Some(Ok(IndexedReadEvent::ReadChunkRequest { offset, length })) => (offset, length),
-            };
-            let (offset, length) = request;
-            let end = offset.checked_add(length as u64).filter(|end| *end <= self.size);
-            let end = end.ok_or_else(|| format!("the recording is damaged: a chunk at {offset} ends past the file"))?;
-            let bytes = self.read(offset, end).await?;
-            reader.insert_chunk_record_data(offset, &bytes).map_err(|e| e.to_string())?;
+        let chunks = chunks_in_window(summary, from_ns, to_ns);
+        let end_of = |c: &mcap::records::ChunkIndex| c.chunk_start_offset.saturating_add(c.chunk_length);
+        let mut next = 0;
+        while next < chunks.len() {
+            // A run of chunks in one request (with the message indexes
+            // between them): a second's chunk is tens of kilobytes, and a
+            // request per chunk made a seek a string of round trips.
+            let start = chunks[next].chunk_start_offset;
+            let mut last = next;
+            while last + 1 < chunks.len() && end_of(chunks[last + 1]).saturating_sub(start) <= RUN_BYTES {
+                last += 1;
+            }
+            let bytes = self.read(start, end_of(chunks[last]).max(start)).await?;
+            for chunk in &chunks[next..=last] {
+                let at = (chunk.chunk_start_offset - start) as usize;
+                let record = at.checked_add(chunk.chunk_length as usize).and_then(|end| bytes.get(at..end));
+                let record = record.ok_or("the recording is damaged: its chunk indexes overlap")?;
+                let messages =
+                    chunk_messages(summary, chunk, record).map_err(|e| format!("the recording is damaged: {e}"))?;
+                let wanted = |m: &mcap::Message| {
+                    topic_names.contains(&m.channel.topic.as_str()) && (from_ns..to_ns).contains(&m.log_time)
+                };
+                out.extend(messages.into_iter().filter(wanted).map(|m| Message {
+                    topic: m.channel.topic.clone(),
+                    log_time: topics::session_ns(m.log_time, self.origin_ns),
+                    data: m.data.into_owned(),
+                }));
+            }
+            next = last + 1;
         }
+        // Chunks may overlap in time (a message logged late); the pages
+        // take messages in log-time order, as written within one time.
+        out.sort_by_key(|m| m.log_time);
+        Ok(out)
     }
 
     /// Bytes `[from, to)` of the file.
@@ -209,7 +235,7 @@ impl Recording {
         if to < from || to > self.size {
             return Err(format!("the recording is damaged: it points at bytes {from}..{to} of {}", self.size));
         }
-        let bytes = read_range(&self.source, from, to).await?;
+        let bytes = read_range(&self.source, self.size, from, to).await?;
         self.fetched.set(self.fetched.get() + bytes.len() as u64);
         if bytes.len() as u64 != to - from {
             return Err(format!("asked for bytes {from}..{to}, got {}", bytes.len()));
@@ -218,27 +244,39 @@ impl Recording {
     }
 }
 
-async fn size_of(source: &Source) -> Result<u64, String> {
+/// The file's size, and whether it is the live view of a session being
+/// recorded (the server's `X-Tandem-Live` header).
+async fn size_of(source: &Source) -> Result<(u64, bool), String> {
     match source {
-        Source::Local(file) => Ok(file.size() as u64),
+        Source::Local(file) => Ok((file.size() as u64, false)),
         Source::Server { id } => {
             // A one-byte range answers with the total in Content-Range.
-            let response = fetch(&file_url(id), Some("bytes=0-0")).await?;
-            let range = response.headers().get("content-range").ok().flatten().unwrap_or_default();
-            range
+            let response = fetch(&file_url(id, None), Some("bytes=0-0")).await?;
+            let header = |name: &str| response.headers().get(name).ok().flatten().unwrap_or_default();
+            let range = header("content-range");
+            let size = range
                 .rsplit('/')
                 .next()
                 .and_then(|total| total.parse().ok())
-                .ok_or_else(|| format!("the server did not say the file's size (Content-Range: {range:?})"))
+                .ok_or_else(|| format!("the server did not say the file's size (Content-Range: {range:?})"))?;
+            Ok((size, header("x-tandem-live") == "1"))
         }
     }
 }
 
-fn file_url(id: &str) -> String {
-    format!("/api/sessions/{}/file", js_sys::encode_uri_component(id))
+/// The session's file; with `size`, pinned to the file (or the live view
+/// of a session being recorded) of that size, so that every read after
+/// the first is of the same file.
+fn file_url(id: &str, size: Option<u64>) -> String {
+    let url = format!("/api/sessions/{}/file", js_sys::encode_uri_component(id));
+    match size {
+        Some(size) => format!("{url}?size={size}"),
+        None => url,
+    }
 }
 
-async fn read_range(source: &Source, from: u64, to: u64) -> Result<Vec<u8>, String> {
+/// Bytes `[from, to)` of `source`, whose size is `size`.
+async fn read_range(source: &Source, size: u64, from: u64, to: u64) -> Result<Vec<u8>, String> {
     if to <= from {
         return Ok(Vec::new());
     }
@@ -249,7 +287,7 @@ async fn read_range(source: &Source, from: u64, to: u64) -> Result<Vec<u8>, Stri
         }
         Source::Server { id } => {
             let range = format!("bytes={from}-{}", to - 1);
-            let response = fetch(&file_url(id), Some(&range)).await?;
+            let response = fetch(&file_url(id, Some(size)), Some(&range)).await?;
             if response.status() != 206 {
                 return Err(format!("the server answered {} to a range request", response.status()));
             }

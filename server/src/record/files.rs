@@ -20,9 +20,10 @@ pub enum OnCollision {
 }
 
 /// Creates `path` (or, with [`OnCollision::Suffix`], the first free name
-/// after it) for writing; returns the file and the path it has.
+/// after it) for writing, and reading back (the live view reads the chunks
+/// just written); returns the file and the path it has.
 pub fn create_new(path: &Path, on_collision: OnCollision) -> Result<(File, PathBuf)> {
-    let create = |p: &Path| OpenOptions::new().write(true).create_new(true).open(p);
+    let create = |p: &Path| OpenOptions::new().read(true).write(true).create_new(true).open(p);
     match (create(path), on_collision) {
         (Ok(file), _) => Ok((file, path.to_owned())),
         (Err(e), OnCollision::Suffix) if e.kind() == ErrorKind::AlreadyExists => {

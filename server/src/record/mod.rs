@@ -23,6 +23,7 @@
 
 mod files;
 mod inspect;
+pub mod live;
 #[cfg(test)]
 mod mutation_tests;
 mod recorder;
@@ -77,5 +78,134 @@ mod tests {
         }
         assert!(recorder.status().lost > 0, "a stopped recorder loses, it does not block");
         recorder.stop();
+    }
+}
+
+/// Chunks compressed by mcap's own encoders (the C zstd and lz4 libraries)
+/// read back through the shared pure-Rust decoders, the browser's too.
+#[cfg(test)]
+mod codec_tests {
+    use tandem_shared::session::file::{
+        FileError, chunk_messages, chunks_in_window, decompress, messages_in, summary_from, summary_start,
+    };
+
+    /// A file of 3,000 JSON messages on two channels, 16 KiB chunks.
+    fn file(compression: Option<mcap::Compression>) -> Vec<u8> {
+        let mut out = std::io::Cursor::new(Vec::new());
+        let options = mcap::WriteOptions::new().compression(compression).chunk_size(Some(16 << 10));
+        let mut writer = options.create(&mut out).unwrap();
+        let schema = writer.add_schema("Sample", "jsonschema", br#"{"type":"object"}"#).unwrap();
+        let a = writer.add_channel(schema, "/a", "json", &Default::default()).unwrap();
+        let b = writer.add_channel(schema, "/b", "json", &Default::default()).unwrap();
+        for k in 0..3000u32 {
+            let log_time = 1_800_000_000_000_000_000 + u64::from(k) * 1_000_000;
+            let header = mcap::records::MessageHeader {
+                channel_id: if k % 3 == 0 { b } else { a },
+                sequence: k,
+                log_time,
+                publish_time: log_time,
+            };
+            let data = format!(r#"{{"k":{k},"x":{:.6}}}"#, f64::from(k).sin());
+            writer.write_to_known_channel(&header, data.as_bytes()).unwrap();
+        }
+        writer.finish().unwrap();
+        drop(writer);
+        out.into_inner()
+    }
+
+    fn summary(bytes: &[u8]) -> mcap::Summary {
+        let size = bytes.len() as u64;
+        let start = summary_start(&bytes[bytes.len() - 37..], size).unwrap().unwrap();
+        summary_from(&bytes[start as usize..], start, size).unwrap().unwrap()
+    }
+
+    type Read = Vec<(String, u64, Vec<u8>)>;
+
+    /// Every message through the linear reader and through the chunks of
+    /// the window `[from, to)` (log times).
+    fn read(bytes: &[u8], from: u64, to: u64) -> (Read, Read) {
+        let (linear, damage) = messages_in(bytes);
+        assert!(damage.is_none(), "{damage:?}");
+        let linear = linear.into_iter().map(|m| (m.channel.topic.clone(), m.log_time, m.data.into_owned())).collect();
+        let summary = summary(bytes);
+        let mut indexed = Vec::new();
+        for chunk in chunks_in_window(&summary, from, to) {
+            let range = chunk.chunk_start_offset as usize..(chunk.chunk_start_offset + chunk.chunk_length) as usize;
+            for m in chunk_messages(&summary, chunk, &bytes[range]).unwrap() {
+                if (from..to).contains(&m.log_time) {
+                    indexed.push((m.channel.topic.clone(), m.log_time, m.data.into_owned()));
+                }
+            }
+        }
+        (linear, indexed)
+    }
+
+    #[test]
+    fn zstd_and_lz4_chunks_read_the_same_as_uncompressed_ones_by_either_reader() {
+        let plain = file(None);
+        let (expected, expected_indexed) = read(&plain, 0, u64::MAX);
+        assert_eq!(expected.len(), 3000);
+        assert_eq!(expected_indexed, expected);
+        for (compression, name) in [(mcap::Compression::Zstd, "zstd"), (mcap::Compression::Lz4, "lz4")] {
+            let bytes = file(Some(compression));
+            let chunks = summary(&bytes).chunk_indexes;
+            assert!(chunks.len() > 4 && chunks.iter().all(|c| c.compression == name), "{name}: {chunks:?}");
+            assert!(bytes.len() * 4 < plain.len() * 3, "{name}: {} bytes against {}", bytes.len(), plain.len());
+            let (linear, indexed) = read(&bytes, 0, u64::MAX);
+            assert_eq!(linear, expected, "{name}, front to back");
+            assert_eq!(indexed, expected, "{name}, by the summary");
+            // A window reads only the chunks it overlaps, and gives the
+            // same messages as a filter over everything.
+            let (from, to) = (1_800_000_001_000_000_000, 1_800_000_001_500_000_000);
+            let (_, window) = read(&bytes, from, to);
+            let filtered: Read = expected.iter().filter(|m| (from..to).contains(&m.1)).cloned().collect();
+            assert_eq!(window, filtered, "{name}: the window's messages");
+            let summary = summary(&bytes);
+            assert!(chunks_in_window(&summary, from, to).len() * 3 < chunks.len(), "{name}: too many chunks read");
+        }
+    }
+
+    #[test]
+    fn a_compressed_chunk_that_holds_more_than_it_says_is_an_error_not_an_allocation() {
+        let records = vec![b'x'; 1 << 20];
+        let packed = zstd_frame(&records);
+        // Unpacked into at most the stated size plus one: the caller sees
+        // the mismatch, and nothing is allocated for the rest.
+        let out = decompress("zstd", &packed, 1000).unwrap();
+        assert_eq!(out.len(), 1001);
+        assert_eq!(decompress("zstd", &packed, records.len()).unwrap(), records);
+        assert!(decompress("brotli", &packed, 10).unwrap_err().contains("unknown compression 'brotli'"));
+        assert!(decompress("zstd", &packed[..packed.len() / 2], records.len()).is_err(), "a frame cut short");
+        assert!(decompress("lz4", &packed, records.len()).is_err(), "zstd bytes are not an lz4 frame");
+
+        // In a file: the chunk's stated size is less than its records.
+        let mut bytes = file(Some(mcap::Compression::Zstd));
+        let chunk = summary(&bytes).chunk_indexes[0].clone();
+        // A chunk record: opcode, length (8), message_start_time (8),
+        // message_end_time (8), uncompressed_size (8), ...
+        let at = chunk.chunk_start_offset as usize + 1 + 8 + 16;
+        bytes[at..at + 8].copy_from_slice(&100u64.to_le_bytes());
+        let range = chunk.chunk_start_offset as usize..(chunk.chunk_start_offset + chunk.chunk_length) as usize;
+        let summary = summary(&bytes);
+        // By the summary: the chunk is not the one its index describes.
+        let error = chunk_messages(&summary, &chunk, &bytes[range]).unwrap_err();
+        assert!(matches!(error, FileError::Chunk { offset, .. } if offset == chunk.chunk_start_offset), "{error}");
+        let index = format!(
+            "its index says zstd, {} bytes stored, {} unpacked;",
+            chunk.compressed_size, chunk.uncompressed_size
+        );
+        let found = format!("the chunk says zstd, {} bytes stored, 100 unpacked", chunk.compressed_size);
+        assert!(error.to_string().contains(&index) && error.to_string().contains(&found), "{error}");
+        // Front to back, without the index: unpacked up to the stated size
+        // plus one byte, and refused.
+        let (read, damage) = messages_in(&bytes);
+        assert!(read.is_empty(), "the first chunk is the damaged one");
+        let damage = damage.expect("the linear reader finds it too").to_string();
+        assert!(damage.contains(&format!("the chunk at byte {}", chunk.chunk_start_offset)), "{damage}");
+        assert!(damage.contains("101 bytes of records where the header says 100"), "{damage}");
+    }
+
+    fn zstd_frame(bytes: &[u8]) -> Vec<u8> {
+        zstd::bulk::compress(bytes, 3).unwrap()
     }
 }

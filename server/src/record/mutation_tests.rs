@@ -2,7 +2,9 @@
 //! flipped, lengths and summary fields replaced by hostile values, cut
 //! short, extended), through everything that reads them: `inspect`,
 //! `repair`, `replay`, `import`, and the browser's reading path (summary
-//! check, indexed reader; the linear reader for a file without a summary).
+//! check, chunks by their index; the linear reader for a file without a
+//! summary). The session's chunks are zstd (as the recorder writes them),
+//! so the mutants reach the pure-Rust decoder too.
 //! Every case must end in a result or an error, never a panic, inside a
 //! memory cap: the cases run in a child process under `ulimit -v`, so an
 //! allocation sized by the file aborts the test.
@@ -17,7 +19,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tandem_shared::Thresholds;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::session::file::{FOOTER_TAIL, indexed_reader_options, messages_in, summary_from, summary_start};
+use tandem_shared::session::file::{
+    FOOTER_TAIL, chunk_messages, chunks_in_window, messages_in, summary_from, summary_start,
+};
 
 use super::{OnCollision, inspect, repair};
 use crate::ros::Topics;
@@ -224,8 +228,8 @@ fn replay(file: &Path) -> anyhow::Result<()> {
 }
 
 /// What `web/src/recording.rs` does with a file: its summary, checked,
-/// then every message through the indexed reader; without a summary, the
-/// linear reader.
+/// then every chunk it indexes, unpacked; without a summary, the linear
+/// reader.
 fn read_like_the_browser(bytes: &[u8]) -> anyhow::Result<()> {
     let size = bytes.len() as u64;
     let start = summary_start(&bytes[bytes.len().saturating_sub(FOOTER_TAIL as usize)..], size)?;
@@ -237,16 +241,11 @@ fn read_like_the_browser(bytes: &[u8]) -> anyhow::Result<()> {
         let (_, damage) = messages_in(bytes);
         return damage.map_or(Ok(()), |e| Err(e.into()));
     };
-    let mut reader = mcap::sans_io::IndexedReader::new_with_options(&summary, indexed_reader_options())?;
-    while let Some(event) = reader.next_event() {
-        match event? {
-            mcap::sans_io::IndexedReadEvent::Message { .. } => {}
-            mcap::sans_io::IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                let chunk =
-                    bytes.get(offset as usize..offset as usize + length).ok_or(anyhow::anyhow!("past the end"))?;
-                reader.insert_chunk_record_data(offset, chunk)?;
-            }
-        }
+    for chunk in chunks_in_window(&summary, 0, u64::MAX) {
+        let (offset, end) =
+            (chunk.chunk_start_offset as usize, (chunk.chunk_start_offset + chunk.chunk_length) as usize);
+        let record = bytes.get(offset..end).ok_or(anyhow::anyhow!("past the end"))?;
+        chunk_messages(&summary, chunk, record)?;
     }
     // The linear reader on a file that has a summary too.
     if let (_, Some(damage)) = messages_in(bytes) {

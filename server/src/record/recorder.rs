@@ -18,6 +18,7 @@ use tandem_shared::session::topics::SessionConfig;
 
 use std::fs::File;
 
+use super::live::Views;
 use super::{OnCollision, SessionInfo, SessionWriter, Written, create_new};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
@@ -65,6 +66,10 @@ pub struct RecorderStatus {
     /// What the file holds up to its last closed chunk.
     #[serde(skip_serializing)]
     pub durable: Written,
+    /// The session as complete files, one per recent chunk close
+    /// ([`super::live`]): what `/api/sessions/{id}/file` serves of it.
+    #[serde(skip_serializing)]
+    pub views: Views,
 }
 
 impl RecorderStatus {
@@ -84,7 +89,10 @@ impl RecorderStatus {
         let (first, last) = self.durable.span_ns.unwrap_or((0, 0));
         Some(SessionInfo {
             id: self.session.clone()?,
-            size_bytes: std::fs::metadata(path).ok()?.len(),
+            size_bytes: match self.views.latest() {
+                Some(view) => view.size(),
+                None => std::fs::metadata(path).ok()?.len(),
+            },
             started_unix_ms: Some(self.started_ms),
             duration_s: (last - first) as f64 / 1e9,
             counts: self.durable.counts.iter().map(|(topic, n)| (topic.to_string(), *n)).collect(),
@@ -266,7 +274,12 @@ pub(super) fn run(
                 return;
             }
             let flush_ms = flushing.elapsed().as_secs_f64() * 1e3;
+            // A view that cannot be made costs the live view, never the recording.
+            let view = session.live_view().map_err(|e| tracing::warn!("no live view of the session: {e:#}")).ok();
             if let Ok(mut s) = status.lock() {
+                if let Some(view) = view {
+                    s.views.push(Arc::new(view));
+                }
                 s.durable = session.written.clone();
                 s.flush_ms = Some(flush_ms);
                 s.flush_ms_max = s.flush_ms_max.max(flush_ms);

@@ -17,6 +17,8 @@ use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
 use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint};
 
 use super::Record;
+use super::live::{Account, Ledger, LiveView, SchemaRecord};
+use mcap::records::SchemaHeader;
 
 /// An open session file, with its channel ids and the session clock.
 pub struct SessionWriter {
@@ -35,6 +37,11 @@ pub struct SessionWriter {
     /// trial time seen (a smaller one means a new trial).
     pub(super) trial_offset_s: f64,
     pub(super) last_trial_t: f64,
+    /// The latest session time logged (s), and where the open chunk began:
+    /// a chunk is closed every [`CHUNK_S`] of session time, so a session
+    /// simulated at 100 times real time has the chunks of a real one.
+    pub(super) latest_s: f64,
+    pub(super) chunk_from_s: f64,
     /// The session clock's zero, in Unix epoch ns: every log time is this
     /// plus the session time, so tools that show wall-clock times (Foxglove)
     /// show when it happened.
@@ -44,6 +51,11 @@ pub struct SessionWriter {
     /// What has been written so far (the recorder publishes it at each
     /// chunk close, so that listing the live session reads nothing).
     pub(super) written: Written,
+    /// The schemas and channels as registered, and where the closed chunks
+    /// lie: what the live view's summary is made of ([`super::live`]).
+    pub(super) schemas: Vec<SchemaRecord>,
+    pub(super) channels: Vec<mcap::records::Channel>,
+    pub(super) ledger: Ledger,
 }
 
 /// What a session holds so far: messages per topic and their log times.
@@ -76,18 +88,50 @@ impl SessionWriter {
             sequence: 0,
             messages: 0,
             trial_offset_s: 0.0,
+            latest_s: 0.0,
+            chunk_from_s: 0.0,
             last_trial_t: 0.0,
             origin_ns: started_unix_ns,
             index: SessionIndex::default(),
             written: Written::default(),
+            schemas: Vec::new(),
+            channels: Vec::new(),
+            ledger: Ledger::default(),
         };
         for channel in topics::channels() {
             let schema = channel.schema.to_string();
-            let schema_id = session.mcap(|w| w.add_schema(channel.schema_name, "jsonschema", schema.as_bytes()))?;
+            let (name, encoding) = (channel.schema_name, "jsonschema");
+            let schema_id = session.mcap(|w| w.add_schema(name, encoding, schema.as_bytes()))?;
             let channel_id = session.mcap(|w| w.add_channel(schema_id, channel.topic, "json", &BTreeMap::new()))?;
             session.channel.insert(channel.topic, channel_id);
+            let header = SchemaHeader { id: schema_id, name: name.into(), encoding: encoding.into() };
+            session.schemas.push(SchemaRecord { header, data: schema.into_bytes() });
+            session.channels.push(mcap::records::Channel {
+                id: channel_id,
+                schema_id,
+                topic: channel.topic.into(),
+                message_encoding: "json".into(),
+                metadata: BTreeMap::new(),
+            });
         }
         Ok(session)
+    }
+
+    /// The session as a complete file up to its last closed chunk (call
+    /// after [`SessionWriter::flush`]): the chunks written since the last
+    /// call are indexed, and the tail made from what has been written.
+    pub(super) fn live_view(&mut self) -> Result<LiveView> {
+        let len = self.sync.metadata().with_context(|| format!("cannot stat {}", self.path.display()))?.len();
+        self.ledger.scan(&self.sync, len)?;
+        let counts = self.written.counts.iter().map(|(topic, n)| (self.channel[topic], *n)).collect();
+        let account = Account {
+            schemas: &self.schemas,
+            channels: &self.channels,
+            counts,
+            span_ns: self.written.span_ns,
+            index: index_metadata(&self.index)?,
+        };
+        self.ledger.view(&account)
     }
 
     /// One operation on the mcap writer; a failure retires it for good.
@@ -108,8 +152,15 @@ impl SessionWriter {
     /// Closes the current chunk and writes it to the disk (fsync: the data,
     /// not the metadata, which is all a reader of the chunks needs).
     pub(super) fn flush(&mut self) -> Result<()> {
-        self.mcap(|w| w.flush())?;
+        self.close_chunk()?;
         self.sync.sync_data().with_context(|| format!("cannot sync {}", self.path.display()))
+    }
+
+    /// Closes the current chunk (written to the file, not synced).
+    fn close_chunk(&mut self) -> Result<()> {
+        self.mcap(|w| w.flush())?;
+        self.chunk_from_s = self.latest_s;
+        Ok(())
     }
 
     /// The session index, the summary and the MCAP indexes: the file is complete.
@@ -143,9 +194,13 @@ impl SessionWriter {
         self.sequence = self.sequence.wrapping_add(1);
         let header =
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
+        if session_s >= self.chunk_from_s + CHUNK_S {
+            self.close_chunk()?;
+        }
         self.mcap(|w| w.write_to_known_channel(&header, &data))?;
         self.messages += 1;
         self.written.note(topic, log_time);
+        self.latest_s = self.latest_s.max(session_s);
         Ok(())
     }
 
@@ -250,9 +305,34 @@ pub(super) fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Meta
     Ok(mcap::records::Metadata { name: INDEX_METADATA.into(), metadata })
 }
 
-/// How sessions are written: chunks uncompressed (the browser's MCAP reader
-/// has no zstd or lz4; the server's has them only to import rosbag2 files),
-/// at most mcap's default 768 KiB each, so that a seek reads under a megabyte.
+/// A chunk holds at most this much session time (s): a live session's
+/// recorder closes one every wall-clock second anyway (and syncs it), and
+/// a faster simulation gets the same layout, so that its seeks read what a
+/// real session's do.
+pub const CHUNK_S: f64 = 1.0;
+
+/// How sessions are written: chunks of at most mcap's default 768 KiB of
+/// records and a second of session ([`CHUNK_S`], about 180 KiB), so that a
+/// seek unpacks well under a megabyte, compressed with zstd at
+/// [`ZSTD_LEVEL`] on the recorder's own thread: no compression workers,
+/// which would compete with the control thread for this machine's cores.
+/// Every reader, the browser's too, unpacks them with
+/// [`tandem_shared::session::file::decompress`]. The message indexes stay:
+/// Foxglove's reader finds a chunk's messages through them.
 pub(super) fn write_options() -> mcap::WriteOptions {
-    mcap::WriteOptions::new().profile("").library(concat!("tandem ", env!("CARGO_PKG_VERSION"))).compression(None)
+    mcap::WriteOptions::new()
+        .profile("")
+        .library(concat!("tandem ", env!("CARGO_PKG_VERSION")))
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(ZSTD_LEVEL)
+        .compression_threads(0)
 }
+
+/// Measured on a live session's one-second chunks (Python's zstandard,
+/// the same library): level 3, zstd's default, packs them 5.0 times at
+/// 1.2 ms of CPU per second of session; level 6, 5.6 times at 3.1 ms
+/// (0.3 % of a core); level 15, 6.3 times at 24 ms. The message indexes
+/// (16 bytes a message, about 800 messages a second) stay uncompressed,
+/// so the whole file is 3.8 (level 3) and 4.1 (level 6) times smaller
+/// than with uncompressed chunks.
+pub const ZSTD_LEVEL: u32 = 6;

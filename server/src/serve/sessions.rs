@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use axum::Json;
-use axum::extract::{Path, Request, State};
+use axum::extract::{Path, Query, Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use tandem_shared::protocol::ErrorCode;
@@ -15,6 +15,7 @@ use tower_http::services::ServeFile;
 
 use super::AppState;
 use super::api_error::{ApiError, Operator};
+use crate::record::live::LiveView;
 use crate::record::{SessionInfo, is_plain_file, session_files};
 
 /// The file of session `id`, which must be a plain name (no path; dots
@@ -99,13 +100,36 @@ const MAX_RANGES: usize = 8;
 /// `ServeFile` streams in 64 KiB reads, each a trip through the blocking
 /// pool, which on a small machine running the control loop took 50-200 ms
 /// per chunk instead of one or two.
+///
+/// The session being recorded is served as its latest live view (the
+/// chunks closed so far with a summary: `record::live`), or, with
+/// `?size=N`, as the view of that size a reader opened a moment ago, so
+/// that its requests read one consistent file. A complete file asked for
+/// at another size than its own is refused the same way (412).
 pub async fn file(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
+    Query(query): Query<FileQuery>,
     request: Request,
 ) -> Result<Response, ApiError> {
     let path = session_file(&state, &id)?;
     let range = request.headers().get(header::RANGE).and_then(|r| r.to_str().ok()).map(str::to_owned);
+    let recording = state.recorder.status();
+    if recording.file.as_deref() == Some(path.as_path())
+        && let Some(latest) = recording.views.latest()
+    {
+        let view = match query.size {
+            None => latest.clone(),
+            Some(size) => recording.views.of_size(size).cloned().ok_or_else(|| moved_on(&id, size))?,
+        };
+        return live_file(path, view, range.as_deref()).await;
+    }
+    if let Some(size) = query.size {
+        let actual = tokio::fs::metadata(&path).await.map(|m| m.len()).unwrap_or(0);
+        if actual != size {
+            return Err(moved_on(&id, size));
+        }
+    }
     if let (Some(range), Ok(permit)) = (range, state.direct_ranges.clone().try_acquire_owned()) {
         let direct = path.clone();
         if let Some(response) = blocking("cannot read the session", move || Ok(read_range(&direct, &range))).await? {
@@ -115,6 +139,81 @@ pub async fn file(
         }
     }
     Ok(ServeFile::new(path).oneshot(request).await.into_response())
+}
+
+/// `?size=N`: the size of the file (or live view) the reader opened.
+#[derive(Debug, serde::Deserialize)]
+pub struct FileQuery {
+    size: Option<u64>,
+}
+
+fn moved_on(id: &str, size: u64) -> ApiError {
+    let message = format!(
+        "session '{id}' is no longer {size} bytes long (a live view moves on with every chunk, and a few \
+         seconds of them are kept): open it again"
+    );
+    ApiError::new(StatusCode::PRECONDITION_FAILED, ErrorCode::Unavailable, message)
+}
+
+/// Says that a session file is the live view of the session being
+/// recorded: the page offers to follow it.
+const LIVE: header::HeaderName = header::HeaderName::from_static("x-tandem-live");
+
+/// A live view, or a range of it, streamed in blocks of [`DIRECT_RANGE_MAX`]
+/// read as the client takes them: the file below the view's data length,
+/// the summary made in memory above it. Never cached: the next view differs.
+async fn live_file(path: PathBuf, view: Arc<LiveView>, range: Option<&str>) -> Result<Response, ApiError> {
+    let size = view.size();
+    let unsatisfiable = || {
+        let content_range = format!("bytes */{size}");
+        Ok((StatusCode::RANGE_NOT_SATISFIABLE, [(header::CONTENT_RANGE, content_range)]).into_response())
+    };
+    let (status, start, end) = match range {
+        None => (StatusCode::OK, 0, size),
+        Some(range) if range.contains(',') => return unsatisfiable(), // one range at a time
+        Some(range) => match http_range_header::parse_range_header(range).map(|r| r.validate(size)) {
+            Ok(Ok(ranges)) if ranges.len() == 1 => {
+                (StatusCode::PARTIAL_CONTENT, *ranges[0].start(), *ranges[0].end() + 1)
+            }
+            _ => return unsatisfiable(),
+        },
+    };
+    let file = Arc::new(
+        std::fs::File::open(&path).map_err(|e| ApiError::internal(format!("cannot read {}: {e}", path.display())))?,
+    );
+    let blocks = futures_util::stream::unfold(start, move |at| {
+        let (file, view) = (file.clone(), view.clone());
+        async move {
+            if at >= end {
+                return None;
+            }
+            let to = end.min(at + DIRECT_RANGE_MAX);
+            let read = tokio::task::spawn_blocking(move || view.read(&file, at, to)).await;
+            let block = match read {
+                Ok(Ok(bytes)) => Ok(axum::body::Bytes::from(bytes)),
+                Ok(Err(e)) => Err(std::io::Error::other(format!("{e:#}"))),
+                Err(e) => Err(std::io::Error::other(e)),
+            };
+            // A failed read ends the body short: the client sees it cut.
+            let next = if block.is_ok() { to } else { end };
+            Some((block, next))
+        }
+    });
+    let body = axum::body::Body::from_stream(blocks);
+    let headers = [
+        (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+        (header::ACCEPT_RANGES, "bytes".to_owned()),
+        (header::CACHE_CONTROL, "no-store".to_owned()),
+        (header::CONTENT_LENGTH, (end - start).to_string()),
+        (LIVE, "1".to_owned()),
+    ];
+    Ok(match status {
+        StatusCode::PARTIAL_CONTENT => {
+            let content_range = [(header::CONTENT_RANGE, format!("bytes {start}-{}/{size}", end - 1))];
+            (status, headers, content_range, body).into_response()
+        }
+        _ => (status, headers, body).into_response(),
+    })
 }
 
 /// A body that holds a [`DIRECT_IN_FLIGHT`] permit until it is sent or

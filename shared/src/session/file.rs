@@ -14,18 +14,24 @@
 //! A failure is a [`FileError`] that says where, never a panic: the browser
 //! runs the e-stop button in the same wasm instance.
 //!
-//! [`MessageReader`] reads a file front to back without its summary (a file
-//! still being written, or cut short): it is fed bytes by its caller, holds
-//! at most one chunk, and stops at the first damaged record. It takes each
-//! chunk whole and unpacks it itself: mcap 0.24's streaming decompression
-//! loops for ever on a compressed chunk whose sizes lie (a chunk that
-//! claims more uncompressed bytes than its compressed ones hold).
+//! Two readers, both fed bytes by their caller:
+//! - [`MessageReader`] reads a file front to back without its summary (a
+//!   file still being written, or cut short): it holds at most one chunk,
+//!   and stops at the first damaged record.
+//! - [`chunks_in_window`] and [`chunk_messages`] read by the summary: the
+//!   chunks that overlap a time window, each located by its chunk index
+//!   and unpacked alone (a seek reads one chunk).
+//!
+//! Both take each chunk whole and unpack it here ([`decompress`], pure Rust,
+//! so the browser reads the zstd chunks the server writes): mcap 0.24's
+//! streaming decompression loops for ever on a compressed chunk whose sizes
+//! lie (a chunk that claims more uncompressed bytes than its compressed ones
+//! hold), and its codecs are C libraries that do not build for the browser.
 
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use mcap::records::{Metadata, Record};
-use mcap::sans_io::indexed_reader::IndexedReaderOptions;
+use mcap::records::{ChunkIndex, Metadata, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::SummaryReaderOptions;
 use mcap::{Channel, McapError, Message, Schema, Summary};
@@ -114,7 +120,7 @@ pub fn summary_from(tail: &[u8], start: u64, file_size: u64) -> Result<Option<Su
 }
 
 /// A record's opcode, body and what follows it, if its length fits.
-fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
+pub fn split_record(bytes: &[u8]) -> Option<(u8, &[u8], &[u8])> {
     let (&op, rest) = bytes.split_first()?;
     let len = usize::try_from(u64::from_le_bytes(rest.get(..8)?.try_into().ok()?)).ok()?;
     let body = rest.get(8..8usize.checked_add(len)?)?;
@@ -198,11 +204,6 @@ pub fn summary_reader_options(file_size: u64) -> SummaryReaderOptions {
     SummaryReaderOptions::default().with_file_size(file_size).with_record_length_limit(MAX_RECORD_BYTES)
 }
 
-/// The indexed reader's options, bounded like every other reader.
-pub fn indexed_reader_options() -> IndexedReaderOptions {
-    IndexedReaderOptions::new().with_record_length_limit(MAX_RECORD_BYTES)
-}
-
 /// Checks that every chunk and metadata record the summary points at lies
 /// inside a file of `file_size` bytes, within [`MAX_RECORD_BYTES`], and
 /// that an uncompressed chunk's compressed and uncompressed sizes agree.
@@ -282,15 +283,48 @@ pub enum ReadEvent {
 pub struct MessageReader {
     reader: LinearReader,
     wiring: Wiring,
+    /// Where the next record starts in the file (the reader gives the
+    /// records after the start magic one after another, chunks whole).
+    position: u64,
 }
 
-/// Unpacks a chunk compressed with `compression` (`zstd`, `lz4`) into at
-/// most `uncompressed_size` bytes. The browser has none (Tandem's own
-/// sessions are uncompressed); the server passes zstd and lz4.
-pub type Decompress = fn(compression: &str, data: &[u8], uncompressed_size: usize) -> Result<Vec<u8>, String>;
+/// A chunk's records compressed with `compression` (`zstd` or `lz4`, the
+/// codecs the MCAP spec names), unpacked into at most `size` bytes plus
+/// one: a chunk that holds more is caught by its caller's size check, never
+/// an allocation sized by the file. A zstd frame's window is bounded by
+/// [`MAX_RECORD_BYTES`] too (a chunk never needs more). Pure Rust (ruzstd,
+/// lz4_flex): the same code in the server and the browser.
+pub fn decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    decompress_with(compression, data, size)
+}
+
+/// How a reader unpacks a chunk's records: [`decompress`] in every build;
+/// a native build may pass a faster one with the same bound (the server's
+/// C zstd unpacks about six times as fast as ruzstd: an hour's `tandem
+/// replay` is mostly unpacking).
+pub type Decompress = fn(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String>;
+
+fn decompress_with(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let limit = size as u64 + 1;
+    let mut out = Vec::with_capacity(size.min(MAX_RECORD_BYTES));
+    let read = match compression {
+        "zstd" => {
+            let window = MAX_RECORD_BYTES as u64;
+            let decoder = ruzstd::decoding::StreamingDecoder::new_with_max_window_size(data, window)
+                .map_err(|e| e.to_string())?;
+            decoder.take(limit).read_to_end(&mut out)
+        }
+        "lz4" => lz4_flex::frame::FrameDecoder::new(data).take(limit).read_to_end(&mut out),
+        other => return Err(format!("unknown compression '{other}'")),
+    };
+    read.map_err(|e| e.to_string())?;
+    Ok(out)
+}
 
 /// The schemas and channels read so far, the messages of the current
 /// chunk not yet given, and whether the data ended.
+#[derive(Default)]
 struct Wiring {
     schemas: HashMap<u16, Arc<Schema<'static>>>,
     channels: HashMap<u16, Arc<Channel<'static>>>,
@@ -306,26 +340,23 @@ impl Default for MessageReader {
 }
 
 impl MessageReader {
-    /// A reader of uncompressed files (a compressed chunk is an error).
+    /// A reader that unpacks chunks with [`decompress`].
     pub fn new() -> Self {
-        Self::with_decompress(None)
+        Self::with_decompress(decompress)
     }
 
-    /// A reader that unpacks compressed chunks with `decompress`.
-    pub fn with_decompress(decompress: Option<Decompress>) -> Self {
+    /// A reader that unpacks chunks with `decompress`.
+    pub fn with_decompress(decompress: Decompress) -> Self {
         let options = LinearReaderOptions::default()
             // A file still being written, or cut short, has no end magic.
             .with_skip_end_magic(true)
             .with_emit_chunks(true)
             .with_record_length_limit(MAX_RECORD_BYTES);
-        let wiring = Wiring {
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
-            unpacked: Default::default(),
-            decompress,
-            ended: false,
-        };
-        MessageReader { reader: LinearReader::new_with_options(options), wiring }
+        MessageReader {
+            reader: LinearReader::new_with_options(options),
+            wiring: Wiring { decompress: Some(decompress), ..Wiring::default() },
+            position: mcap::MAGIC.len() as u64,
+        }
     }
 
     /// Room for `n` more bytes of the file.
@@ -341,20 +372,22 @@ impl MessageReader {
     /// The next step; `None` at the end of the messages. An error ends the
     /// reading: what came before it stands.
     pub fn next_event(&mut self) -> Option<Result<ReadEvent, FileError>> {
-        let MessageReader { reader, wiring } = self;
+        let MessageReader { reader, wiring, position } = self;
         if let Some(message) = wiring.unpacked.pop_front() {
             return Some(Ok(ReadEvent::Message(message)));
         }
         while !wiring.ended {
+            let at = *position;
             let record = match reader.next_event()? {
                 Ok(LinearReadEvent::ReadRequest(n)) => return Some(Ok(ReadEvent::Need(n))),
                 Ok(LinearReadEvent::Record { opcode, data }) => {
+                    *position += 1 + 8 + data.len() as u64;
                     check_record(opcode, data).map(|()| mcap::parse_record(opcode, data))
                 }
                 Err(e) => Err(e.into()),
             };
             let taken = match record {
-                Ok(Ok(Record::Chunk { header, data })) => wiring.unpack(&header, &data).map(|()| None),
+                Ok(Ok(Record::Chunk { header, data })) => wiring.unpack(&header, &data, at).map(|()| None),
                 Ok(record) => wiring.take(record).map_err(FileError::from),
                 Err(e) => Err(e),
             };
@@ -378,21 +411,19 @@ impl MessageReader {
 impl Wiring {
     /// A chunk's records, its sizes and CRC checked: its messages wait in
     /// `unpacked`.
-    fn unpack(&mut self, header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), FileError> {
-        let problem = |problem: String| FileError::Chunk { offset: 0, problem };
+    fn unpack(&mut self, header: &mcap::records::ChunkHeader, data: &[u8], offset: u64) -> Result<(), FileError> {
+        let problem = |problem: String| FileError::Chunk { offset, problem };
         let size = usize::try_from(header.uncompressed_size)
             .ok()
             .filter(|size| *size <= MAX_RECORD_BYTES)
             .ok_or_else(|| problem(format!("{} bytes uncompressed, over the limit", header.uncompressed_size)))?;
         let unpacked;
-        let records: &[u8] = match (header.compression.as_str(), self.decompress) {
-            ("", _) => data,
-            (compression, Some(decompress)) => {
+        let records: &[u8] = match header.compression.as_str() {
+            "" => data,
+            compression => {
+                let decompress = self.decompress.unwrap_or(decompress);
                 unpacked = decompress(compression, data, size).map_err(|e| problem(format!("{compression}: {e}")))?;
                 &unpacked
-            }
-            (compression, None) => {
-                return Err(problem(format!("compressed with {compression}, which this reader cannot read")));
             }
         };
         if records.len() != size {
@@ -461,6 +492,54 @@ impl Wiring {
         }
         Ok(None)
     }
+}
+
+/// The chunks of `summary` that may hold messages logged in
+/// `[start_ns, end_ns)` (log times), in file order: each is read at its
+/// index's `chunk_start_offset`, `chunk_length` bytes, and given to
+/// [`chunk_messages`].
+pub fn chunks_in_window(summary: &Summary, start_ns: u64, end_ns: u64) -> Vec<&ChunkIndex> {
+    let mut chunks: Vec<&ChunkIndex> = summary
+        .chunk_indexes
+        .iter()
+        .filter(|c| c.message_start_time < end_ns && c.message_end_time >= start_ns)
+        .collect();
+    chunks.sort_by_key(|c| c.chunk_start_offset);
+    chunks
+}
+
+/// The messages of one chunk record (opcode, length and body, as read
+/// where `index` says: `chunk_length` bytes at `chunk_start_offset`), in
+/// the order written, wired to the summary's channels (and to any the
+/// chunk itself declares). The summary has been checked
+/// ([`summary_from`]); the chunk is checked here: that it is the chunk its
+/// index describes (the same compression and sizes), its CRC, every record
+/// inside it.
+pub fn chunk_messages(
+    summary: &Summary,
+    index: &ChunkIndex,
+    record: &[u8],
+) -> Result<Vec<Message<'static>>, FileError> {
+    let offset = index.chunk_start_offset;
+    let problem = |problem: String| FileError::Chunk { offset, problem };
+    let (op, body, _) = split_record(record).ok_or_else(|| problem("its record runs past its end".into()))?;
+    check_record(op, body)?;
+    let Record::Chunk { header, data } = mcap::parse_record(op, body)? else {
+        return Err(problem("the chunk index points at another record".into()));
+    };
+    let said = |compression: &str, stored: u64, unpacked: u64| {
+        let compression = if compression.is_empty() { "uncompressed" } else { compression };
+        format!("{compression}, {stored} bytes stored, {unpacked} unpacked")
+    };
+    let described = said(&index.compression, index.compressed_size, index.uncompressed_size);
+    let found = said(&header.compression, header.compressed_size, header.uncompressed_size);
+    if described != found {
+        return Err(problem(format!("its index says {described}; the chunk says {found}")));
+    }
+    let mut wiring =
+        Wiring { schemas: summary.schemas.clone(), channels: summary.channels.clone(), ..Wiring::default() };
+    wiring.unpack(&header, &data, offset)?;
+    Ok(wiring.unpacked.into())
 }
 
 /// The messages of a file held in memory, up to the first damaged record,

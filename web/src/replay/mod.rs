@@ -6,7 +6,9 @@
 //! frames, two seconds of session time per window → a detached [`Link`](crate::link::Link) →
 //! the live page's views. The cursor moves by playing (0.1x to 10x), by
 //! stepping one frame, by clicking the timeline, or by jumping to an event
-//! of the session's index. Nothing is computed on the server.
+//! of the session's index. Nothing is computed on the server. The session
+//! being recorded opens too (the server's live view of it): "follow live"
+//! keeps the cursor at its end as it grows, and any seek goes back.
 //!
 //! What-if: the trial under the cursor's `/tandem/flow_inputs` → the shared
 //! [`Rerun`](tandem_shared::session::replay::Rerun) → decisions and modes drawn under the recorded ones on the
@@ -27,7 +29,7 @@ use serde::Deserialize;
 use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
 use crate::recording::{Source, fetch_text};
 
-use player::{Replay, TICK};
+use player::{REFRESH, Replay, TICK};
 use timeline::{Controls, Timeline};
 use what_if::{DecisionList, WhatIfPanel};
 
@@ -56,8 +58,10 @@ pub fn ReplayPage() -> impl IntoView {
         replay.open(Source::Server { id: id.clone() }, id);
     }
     let handle = set_interval_with_handle(move || replay.tick(TICK), TICK).ok();
+    // A live session's newer view: about one chunk (a second) each time.
+    let refresh = set_interval_with_handle(move || replay.refresh(), REFRESH).ok();
     on_cleanup(move || {
-        if let Some(h) = handle {
+        for h in [handle, refresh].into_iter().flatten() {
             h.clear();
         }
     });

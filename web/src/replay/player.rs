@@ -27,6 +27,8 @@ pub(super) const WINDOW_NS: u64 = 2_000_000_000;
 pub(super) const HISTORY_NS: u64 = 30_000_000_000;
 /// Playback ticks this often.
 pub(super) const TICK: Duration = Duration::from_millis(40);
+/// A live session's view is opened again this often.
+pub(super) const REFRESH: Duration = Duration::from_secs(1);
 /// The speeds offered.
 pub(super) const SPEEDS: [f64; 7] = [0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0];
 
@@ -77,6 +79,11 @@ pub(super) struct Replay {
     pub(super) error: RwSignal<Option<String>>,
     pub(super) busy: RwSignal<Option<String>>,
     pub(super) whatif: RwSignal<Option<WhatIfRun>>,
+    /// The open session is being recorded ([`Recording::live`]), and the
+    /// cursor follows its end as it grows (until the user moves it).
+    pub(super) live: RwSignal<bool>,
+    pub(super) following: RwSignal<bool>,
+    refreshing: StoredValue<bool>,
 }
 
 impl Replay {
@@ -93,12 +100,16 @@ impl Replay {
             error: RwSignal::new(None),
             busy: RwSignal::new(None),
             whatif: RwSignal::new(None),
+            live: RwSignal::new(false),
+            following: RwSignal::new(false),
+            refreshing: StoredValue::new(false),
         }
     }
 
     pub(super) fn open(self, source: Source, name: String) {
         let started = perf::now_ms();
         self.playing.set(false);
+        self.following.set(false);
         self.whatif.set(None);
         self.error.set(None);
         self.busy.set(Some(format!("opening {name}")));
@@ -143,9 +154,61 @@ impl Replay {
             actions: recording.index.actions.clone(),
             recorded_thresholds: config.thresholds,
         }));
+        self.live.set(recording.live);
         self.recording.set_value(Some(recording));
         self.cache.set_value(Cache::default());
         self.seek_now(self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.start_ns))).await
+    }
+
+    /// Starts or stops following a live session's end; starting jumps there.
+    pub(super) fn follow(self, on: bool) {
+        self.following.set(on);
+        if on {
+            self.playing.set(false);
+            self.refresh();
+        }
+    }
+
+    /// Opens the newer view of a live session (one at a time): the index
+    /// and the end grow, the window the old end fell in is read again, and
+    /// a following cursor moves to the new end. Called every second.
+    pub(super) fn refresh(self) {
+        if !self.live.get_untracked() || self.refreshing.get_value() {
+            return;
+        }
+        self.refreshing.set_value(true);
+        leptos::task::spawn_local(async move {
+            if let Err(e) = self.refresh_now().await {
+                self.error.set(Some(e));
+            }
+            self.refreshing.set_value(false);
+        });
+    }
+
+    async fn refresh_now(self) -> Result<(), String> {
+        let Some(old) = self.recording() else { return Ok(()) };
+        let recording = Rc::new(Recording::open(old.source().clone()).await?);
+        if recording.size() > old.size() {
+            let stale = self.window_of(old.end_ns);
+            self.cache.update_value(|c| c.loaded.retain(|w| *w < stale));
+            self.opened.update(|o| {
+                if let Some(o) = o {
+                    o.end_ns = recording.end_ns;
+                    o.size = recording.size();
+                    o.trial_starts = recording.index.trial_starts.clone();
+                    o.decisions = recording.index.decisions.clone();
+                    o.actions = recording.index.actions.clone();
+                }
+            });
+            if recording.live != self.live.get_untracked() {
+                self.live.set(recording.live); // the session has finished
+            }
+            self.recording.set_value(Some(recording.clone()));
+        }
+        if self.following.get_untracked() {
+            self.seek_now(recording.end_ns).await?;
+        }
+        Ok(())
     }
 
     pub(super) fn recording(self) -> Option<Rc<Recording>> {
@@ -182,7 +245,9 @@ impl Replay {
 
     /// Moves the cursor and shows the frame there as soon as its window is
     /// read; the 30 s of history behind it follow.
+    /// The user's seek: it stops following a live session's end.
     pub(super) fn seek(self, ns: u64) {
+        self.following.set(false);
         leptos::task::spawn_local(async move {
             if let Err(e) = self.seek_now(ns).await {
                 self.error.set(Some(e));
@@ -279,6 +344,7 @@ impl Replay {
     /// To the next frame after the cursor.
     pub(super) fn step(self) {
         self.playing.set(false);
+        self.following.set(false);
         leptos::task::spawn_local(async move {
             let cursor = self.cursor_ns.get_untracked();
             for _ in 0..2 {

@@ -50,6 +50,13 @@ pub(super) fn Controls(replay: Replay) -> impl IntoView {
                     {SPEEDS.iter().map(|&s| view! { <option value=s.to_string() selected=s == 1.0>{format!("{s}x")}</option> }).collect_view()}
                 </select>
             </label>
+            {move || replay.live.get().then(|| view! {
+                <label class="follow" title="the session is being recorded: keep the cursor at its end">
+                    <input type="checkbox" data-testid="follow-live" prop:checked=move || replay.following.get()
+                        on:change=move |ev| replay.follow(event_target_checked(&ev)) />
+                    "follow live"
+                </label>
+            })}
             <span class="replay-time" data-testid="replay-time">{time}</span>
         </div>
     }
