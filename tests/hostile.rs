@@ -395,6 +395,46 @@ async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_the
     std::fs::write(sessions.path().join("session-big.mcap"), &big).unwrap();
     let dir = sessions.path().to_str().unwrap();
     let server = Server::start_with(&["--sessions", dir, "--send-timeout-s", "3"]);
+    stall_300_readers(&server, "session-big", [8388607, 1048575], "300 slow range readers").await;
+}
+
+#[tokio::test]
+async fn three_hundred_slow_readers_of_the_live_view_hold_no_memory_either() {
+    raise_descriptor_limit(4096);
+    let server = Server::start_with(&["--send-timeout-s", "3"]);
+    // The session being recorded, grown past 2 MiB at ten times real time
+    // (a reader that held a megabyte block each would hold 256 MB): every
+    // reader asks for all of its live view, or its first megabyte, and
+    // stops reading.
+    let fast = server.speed_up(10.0).await;
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: serde_json::Value = serde_json::from_str(&health).unwrap();
+    let id = health["recording"]["session"].as_str().unwrap().to_owned();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let size = loop {
+        assert!(Instant::now() < deadline, "the live view never grew past 2 MiB");
+        let (_, head, _) =
+            server.http_bytes("GET", &format!("/api/sessions/{id}/file"), &[("Range", "bytes=0-0")], "").await;
+        let line = head.lines().find(|l| l.to_ascii_lowercase().starts_with("content-range:")).unwrap().to_owned();
+        let size: u64 = line.rsplit('/').next().unwrap().trim().parse().unwrap();
+        if size > 2 << 20 {
+            break size;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
+    // Back to real time, and long enough for the lateness window (the last
+    // 8 s) to hold only what follows, not a simulation ten times as heavy
+    // catching up. (A new connection: the first fell behind its frames.)
+    drop(fast);
+    let _real_time = server.speed_up(1.0).await;
+    tokio::time::sleep(Duration::from_millis(8500)).await;
+    stall_300_readers(&server, &id, [size - 1, 1048575], "300 slow readers of the live view").await;
+}
+
+/// 300 readers ask for a range of session `id` (bytes 0 to each of `lasts`
+/// in turn), read a kilobyte and stall: the server's memory stays bounded,
+/// every one is answered and closed, and the loop stays on time.
+async fn stall_300_readers(server: &Server, id: &str, lasts: [u64; 2], what: &str) {
     let mut client = server.connect().await;
     client.next_of("hello").await;
     let before = server.rss_kib();
@@ -402,9 +442,9 @@ async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_the
     let mut readers = Vec::new();
     for i in 0..300 {
         let mut tcp = tokio::net::TcpStream::connect(&server.address).await.unwrap();
-        let last = if i % 2 == 0 { 8388607 } else { 1048575 };
+        let last = lasts[i % 2];
         let request = format!(
-            "GET /api/sessions/session-big/file HTTP/1.1\r\nHost: {}\r\nRange: bytes=0-{last}\r\n\r\n",
+            "GET /api/sessions/{id}/file HTTP/1.1\r\nHost: {}\r\nRange: bytes=0-{last}\r\n\r\n",
             server.address
         );
         tcp.write_all(request.as_bytes()).await.unwrap();
@@ -432,17 +472,17 @@ async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_the
         closed += matches!(ended, Ok(Ok(_)) | Ok(Err(_))) as u32;
     }
     eprintln!(
-        "300 slow range readers: {partial} answered 206, {refused} refused with 503, {closed} closed by {:?}; RSS grew {:.1} MB",
+        "{what}: {partial} answered 206, {refused} refused with 503, {closed} closed by {:?}; RSS grew {:.1} MB",
         flooded.elapsed(),
         grew_kib as f64 / 1024.0
     );
-    assert!(partial >= 200, "{partial} readers got their range started");
-    assert_eq!(partial + refused, 300, "every reader was answered");
-    assert_eq!(closed, 300, "every connection ended");
+    assert!(partial >= 200, "{what}: {partial} readers got their range started");
+    assert_eq!(partial + refused, 300, "{what}: every reader was answered");
+    assert_eq!(closed, 300, "{what}: every connection ended");
     // 150 × 8 MiB + 150 × 1 MiB would be 1.4 GB held; streamed, each holds
     // a read buffer, and at most 16 megabyte ranges are held whole.
-    assert!(grew_kib < 64 * 1024, "RSS grew {grew_kib} KiB under 300 slow readers");
-    control_on_time(&server, "300 slow range readers").await;
+    assert!(grew_kib < 64 * 1024, "{what}: RSS grew {grew_kib} KiB");
+    control_on_time(server, what).await;
     drop(readers);
     let mut ui = server.connect().await;
     ui.next_of("hello").await;

@@ -122,7 +122,8 @@ pub async fn file(
             None => latest.clone(),
             Some(size) => recording.views.of_size(size).cloned().ok_or_else(|| moved_on(&id, size))?,
         };
-        return live_file(path, view, range.as_deref()).await;
+        let permit = state.direct_ranges.clone().try_acquire_owned().ok();
+        return live_file(path, view, range.as_deref(), permit).await;
     }
     if let Some(size) = query.size {
         let actual = tokio::fs::metadata(&path).await.map(|m| m.len()).unwrap_or(0);
@@ -155,14 +156,26 @@ fn moved_on(id: &str, size: u64) -> ApiError {
     ApiError::new(StatusCode::PRECONDITION_FAILED, ErrorCode::Unavailable, message)
 }
 
+/// A live view's block when no [`DIRECT_IN_FLIGHT`] permit is free.
+const LIVE_BLOCK: u64 = 64 << 10;
+
 /// Says that a session file is the live view of the session being
 /// recorded: the page offers to follow it.
 const LIVE: header::HeaderName = header::HeaderName::from_static("x-tandem-live");
 
-/// A live view, or a range of it, streamed in blocks of [`DIRECT_RANGE_MAX`]
-/// read as the client takes them: the file below the view's data length,
-/// the summary made in memory above it. Never cached: the next view differs.
-async fn live_file(path: PathBuf, view: Arc<LiveView>, range: Option<&str>) -> Result<Response, ApiError> {
+/// A live view, or a range of it, streamed in blocks read as the client
+/// takes them: the file below the view's data length, the summary made in
+/// memory above it. Never cached: the next view differs. A block is
+/// [`DIRECT_RANGE_MAX`] (a browser's run of chunks in one read) while the
+/// response holds one of the [`DIRECT_IN_FLIGHT`] permits, and
+/// [`LIVE_BLOCK`] otherwise, so that slow readers pin at most 16 MiB plus
+/// 64 KiB each, as for the finished files.
+async fn live_file(
+    path: PathBuf,
+    view: Arc<LiveView>,
+    range: Option<&str>,
+    permit: Option<tokio::sync::OwnedSemaphorePermit>,
+) -> Result<Response, ApiError> {
     let size = view.size();
     let unsatisfiable = || {
         let content_range = format!("bytes */{size}");
@@ -181,13 +194,15 @@ async fn live_file(path: PathBuf, view: Arc<LiveView>, range: Option<&str>) -> R
     let file = Arc::new(
         std::fs::File::open(&path).map_err(|e| ApiError::internal(format!("cannot read {}: {e}", path.display())))?,
     );
-    let blocks = futures_util::stream::unfold(start, move |at| {
+    let block_len = if permit.is_some() { DIRECT_RANGE_MAX } else { LIVE_BLOCK };
+    // The permit goes with the stream: it is returned when the body is sent or dropped.
+    let blocks = futures_util::stream::unfold((start, permit), move |(at, permit)| {
         let (file, view) = (file.clone(), view.clone());
         async move {
             if at >= end {
                 return None;
             }
-            let to = end.min(at + DIRECT_RANGE_MAX);
+            let to = end.min(at + block_len);
             let read = tokio::task::spawn_blocking(move || view.read(&file, at, to)).await;
             let block = match read {
                 Ok(Ok(bytes)) => Ok(axum::body::Bytes::from(bytes)),
@@ -196,7 +211,7 @@ async fn live_file(path: PathBuf, view: Arc<LiveView>, range: Option<&str>) -> R
             };
             // A failed read ends the body short: the client sees it cut.
             let next = if block.is_ok() { to } else { end };
-            Some((block, next))
+            Some((block, (next, permit)))
         }
     });
     let body = axum::body::Body::from_stream(blocks);
