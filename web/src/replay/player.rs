@@ -188,6 +188,10 @@ impl Replay {
     async fn refresh_now(self) -> Result<(), String> {
         let Some(old) = self.recording() else { return Ok(()) };
         let recording = Rc::new(Recording::open(old.source().clone()).await?);
+        let still_open = self.recording().is_some_and(|now| Rc::ptr_eq(&now, &old));
+        if !still_open {
+            return Ok(()); // another session was opened meanwhile
+        }
         if recording.size() > old.size() {
             let stale = self.window_of(old.end_ns);
             self.cache.update_value(|c| c.loaded.retain(|w| *w < stale));
@@ -244,8 +248,8 @@ impl Replay {
     }
 
     /// Moves the cursor and shows the frame there as soon as its window is
-    /// read; the 30 s of history behind it follow.
-    /// The user's seek: it stops following a live session's end.
+    /// read; the 30 s of history behind it follow. This is the user's seek:
+    /// it stops following a live session's end.
     pub(super) fn seek(self, ns: u64) {
         self.following.set(false);
         leptos::task::spawn_local(async move {
