@@ -114,6 +114,24 @@ ensure_ros_env() {
     ensure_ros_types
 }
 
+# The camera detector (detector/, `tandem-detector`) in its own venv at
+# target/detector-venv: MediaPipe 0.10.18 (the last wheel with the Pose
+# models inside), pyrealsense2, rclpy and geometry_msgs from PyPI, and its
+# tests' pytest and scikit-image. Reinstalled when detector/pyproject.toml
+# changes (the package itself is installed editable).
+ensure_detector_env() {
+    local stamp
+    stamp=$(sha256sum detector/pyproject.toml | cut -c1-16)
+    if ! [ -x target/detector-venv/bin/tandem-detector ] \
+        || [ "$(cat target/detector-venv/stamp 2>/dev/null)" != "$stamp" ] \
+        || ! target/detector-venv/bin/python -c "import mediapipe, pyrealsense2, rclpy, geometry_msgs.msg, skimage, pytest" 2>/dev/null; then
+        log "python venv with the camera detector: MediaPipe, pyrealsense2, rclpy (target/detector-venv)"
+        python3 -m venv target/detector-venv
+        target/detector-venv/bin/pip install --quiet -e 'detector[test]'
+        echo "$stamp" > target/detector-venv/stamp
+    fi
+}
+
 # The interface packages PyPI lacks (tests/ros_types: controller_manager_msgs
 # for the peer's rclpy controller manager on Fast DDS), built for the ROS
 # venv by scripts/ros-types.sh into target/ros-types; rebuilt when their

@@ -11,5 +11,6 @@ ensure_wasm_target
 ensure_browser
 ensure_python_env
 ensure_ros_env
+ensure_detector_env
 log "toolchain: $(cargo --version); wasm32 via $WASM_TOOLCHAIN"
 bash scripts/build-web.sh

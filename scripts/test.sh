@@ -38,5 +38,13 @@ cargo test --workspace --exclude tandem-web --locked "${TEST_FEATURES[@]}"
 log "the ROS 2 Humble build's message layouts"
 cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --locked ros::msgs
 
+log "the camera detector (detector/tests, pytest; DDS on loopback)"
+detector_tests="ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST target/detector-venv/bin/python -m pytest -q -p no:cacheprovider detector/tests"
+if unshare -n sh -c 'ip link set lo up' 2>/dev/null; then
+    unshare -n sh -c "ip link set lo up && $detector_tests"
+else
+    sh -c "$detector_tests"
+fi
+
 log "same decisions natively and in wasm"
 bash scripts/wasm-determinism.sh

@@ -78,3 +78,24 @@ fn bad_arguments_fail_clearly() {
     let out = tandem(&[&"eval", &"--system", &"optimal"]);
     assert_eq!(out.code, 2, "clap rejects an unknown system: {}", out.stderr);
 }
+
+/// A camera pose as `tandem-detector calibrate` writes it (position,
+/// orientation, and a look_at on its axis) is read; an orientation that
+/// disagrees with look_at is refused, naming the camera.
+#[test]
+fn a_calibrated_camera_pose_is_read_and_one_off_its_look_at_refused() {
+    let shipped = std::fs::read_to_string(example("workcell.toml")).unwrap();
+    let side = "[[camera]]\nname = \"side\"\nposition = [0.55, 1.3, 0.45]\nlook_at = [0.55, 0.0, 0.1]\n";
+    assert!(shipped.contains(side), "the shipped side camera");
+    let dir = Scratch::new();
+    // The shipped side camera rolled 20 degrees about its view.
+    let calibrated = "[[camera]]\nname = \"side\"\nposition = [0.55, 1.3, 0.45]\nlook_at = [0.55, 0.0, 0.1]\n\
+        orientation = [0.137828, 0.781659, -0.599046, 0.105628]\n";
+    let cell = dir.file("calibrated.toml", &shipped.replace(side, calibrated));
+    let out = tandem(&[&"eval", &"--cell", &cell, &"--trials", &"1"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let off_axis = calibrated.replace("look_at = [0.55, 0.0, 0.1]", "look_at = [0.55, 0.0, 0.6]");
+    let cell = dir.file("off.toml", &shipped.replace(side, &off_axis));
+    let out = tandem(&[&"eval", &"--cell", &cell, &"--trials", &"1"]);
+    assert_fails_clearly(&out, "off.toml", &["camera 'side'", "off the optical axis of orientation"]);
+}

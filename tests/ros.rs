@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 use support::ros::{
     Peer, Services, event_at, hold_after, in_private_network, kick_until_moving, moved_between, operator_resumes,
-    refusals_after, ros_config, ros_config_for, still_after, this_test, wait_for_safety, wall_now,
+    refusals_after, ros_config, ros_config_for, ros_workcell_config, still_after, this_test, wait_for_safety, wall_now,
 };
 use support::server::{Client, Server};
 
@@ -588,5 +588,88 @@ fn a_stderr_nobody_reads_does_not_stall_control() {
         assert_eq!(status, 200, "{body}");
         let p99 = body["control_lateness_us"]["p99"].as_u64().unwrap();
         assert!(p99 < 2000, "control periods started {p99} µs late (p99)");
+    });
+}
+
+/// The camera detector (`detector/`, MediaPipe on a replayed sequence: the
+/// photograph of a person sliding across the top camera's view, with
+/// synthetic depth) feeds `tandem serve --ros`, beside the rest of the
+/// peer (its fake driver; its own cameras off): Tandem's fused wrist
+/// follows the points the detector publishes.
+#[test]
+fn the_camera_detector_drives_the_fused_wrist() {
+    in_private_network(&this_test("the_camera_detector_drives_the_fused_wrist"), || {
+        let venv = support::repo().join("target/detector-venv/bin");
+        assert!(venv.join("tandem-detector").exists(), "run scripts/setup.sh: it installs the detector");
+        let scratch = support::Scratch::new();
+        // MediaPipe's wrist on this sequence moves by about 2 cm from one
+        // point to the next where the photograph moves by 3 mm: the top
+        // camera's noise model says so, as a lab's cell file should say
+        // what its detector measures (with the shipped 4 mm the filter
+        // takes that jitter for motion, and overshoots).
+        let config = ros_workcell_config(&scratch);
+        let cell = std::fs::read_to_string(&config).unwrap();
+        let shipped = "noise_m = [0.004, 0.004, 0.01] # across the image (x, y) and in depth";
+        assert!(cell.contains(shipped), "the top camera's noise line");
+        std::fs::write(&config, cell.replacen(shipped, "noise_m = [0.02, 0.02, 0.03]", 1)).unwrap();
+        let replay = scratch.path().join("replay");
+        let made = std::process::Command::new(venv.join("python"))
+            .arg(support::repo().join("detector/tests/sequences.py"))
+            .arg(&replay)
+            .status()
+            .unwrap();
+        assert!(made.success(), "the replayed sequence is written");
+        let server = Server::start_with(&["--ros", "--config", config.to_str().unwrap()]);
+        let mut detector = std::process::Command::new(venv.join("tandem-detector"))
+            .args(["--camera", "top", "--config", config.to_str().unwrap(), "--replay"])
+            .arg(&replay)
+            .arg("--loop")
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+            .env("ROS_DOMAIN_ID", "0")
+            .spawn()
+            .expect("the detector starts");
+        let report = Peer::start("steady", 20.0, &["--cameras", "detector"]).report();
+        let _ = detector.kill();
+        let _ = detector.wait();
+        drop(server);
+        let track = |name: &str| -> Vec<(f64, [f64; 3])> { serde_json::from_value(report[name].clone()).unwrap() };
+        let (points, fused) = (track("detector_points"), track("fused_track"));
+        // The detector published (several a second even on a busy machine)
+        // and its points moved.
+        assert!(points.len() > 60, "{} points from the detector in 20 s", points.len());
+        // The axis along which the points moved most, and how far.
+        let along = |t: &[(f64, [f64; 3])], axis: usize| {
+            let v = t.iter().map(|(_, p)| p[axis]);
+            v.clone().fold(f64::NEG_INFINITY, f64::max) - v.fold(f64::INFINITY, f64::min)
+        };
+        let axis = (0..3).max_by(|a, b| along(&points, *a).total_cmp(&along(&points, *b))).unwrap();
+        let span = along(&points, axis);
+        assert!(span > 0.08, "the detector's points spanned {span} m");
+        // Tandem's wrist beside the detector's point of the same moment
+        // (interpolated between the two around it).
+        let pairs: Vec<([f64; 3], [f64; 3])> = fused
+            .iter()
+            .filter_map(|(t, w)| {
+                let next = points.iter().position(|(at, _)| at > t)?;
+                let ((t0, a), (t1, b)) = (points.get(next.checked_sub(1)?)?, points[next]);
+                let k = (t - t0) / (t1 - t0);
+                Some((*w, std::array::from_fn(|i| a[i] + k * (b[i] - a[i]))))
+            })
+            .collect();
+        assert!(pairs.len() > 100, "{} of Tandem's wrists beside the detector's points", pairs.len());
+        let distance = |(w, p): &([f64; 3], [f64; 3])| (0..3).map(|i| (w[i] - p[i]).powi(2)).sum::<f64>().sqrt();
+        let median = support::median(&pairs.iter().map(distance).collect::<Vec<_>>());
+        let correlation = support::correlation(&pairs.iter().map(|(w, p)| (w[axis], p[axis])).collect::<Vec<_>>());
+        eprintln!(
+            "detector: {} points over {span:.3} m; Tandem: {} wrists, a median {median:.4} m from them, \
+             correlation {correlation:.3} along their motion",
+            points.len(),
+            fused.len(),
+        );
+        // MediaPipe's wrist jitters by 1-2 cm from point to point, which the
+        // filter smooths: Tandem's wrist within 3 cm of the points, and
+        // moving with them.
+        assert!(median < 0.03, "Tandem's wrist is a median {median} m from the detector's points");
+        assert!(correlation > 0.8, "Tandem's wrist does not move with the points: correlation {correlation}");
     });
 }

@@ -37,6 +37,10 @@ script:
   once Tandem is in approach: a 30 N push for 0.3 s (contact), then 8 N
                  (guidance moves the robot), then the joint states stop
 
+With `--cameras detector` the peer publishes no wrist: the detector
+(`tandem-detector`, detector/) does, in `base`, and the peer takes the last
+point it published as the wrist that Tandem's fused one is compared with.
+
 With `--script steady` the wrist stays at the first task and the test
 drives the faults through stdin, one word a line, applied at the next
 500 Hz tick and logged with their time: `kick` (the arm is pushed half a
@@ -98,10 +102,19 @@ class FakeUr(Node):
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
         )
         self.program_pub = self.create_publisher(Bool, "/io_and_status_controller/robot_program_running", latched)
-        self.camera_pubs = [
-            (self.create_publisher(PointStamped, "/camera_top/wrist", 10), "base_link", -1.0),
-            (self.create_publisher(PointStamped, "/camera_side/wrist", 10), "base", 1.0),
-        ]
+        # With --cameras detector: [wall time, point] as the detector's
+        # points and Tandem's fused wrist arrive.
+        self.detector_points = []
+        self.fused_track = []
+        if args.cameras == "peer":
+            self.camera_pubs = [
+                (self.create_publisher(PointStamped, "/camera_top/wrist", 10), "base_link", -1.0),
+                (self.create_publisher(PointStamped, "/camera_side/wrist", 10), "base", 1.0),
+            ]
+        else:
+            self.camera_pubs = []
+            for camera in ("top", "side"):
+                self.create_subscription(PointStamped, f"/camera_{camera}/wrist", self.on_detector_point, 10)
         # Both forward controllers are configured, so both subscribe; only
         # the active one acts on what it hears.
         for name in ("forward_velocity_controller", "forward_position_controller"):
@@ -211,9 +224,18 @@ class FakeUr(Node):
                 if not self.modes or self.modes[-1] != frame["mode"]:
                     self.modes.append(frame["mode"])
                 self.end_effector = frame["end_effector"]
-                if frame.get("wrist") is not None:
+                if frame.get("wrist") is not None and (self.camera_pubs or self.detector_points):
                     w = frame["wrist"]
                     self.wrist_error.append(math.dist(w, self.wrist))
+                    if not self.camera_pubs:
+                        self.fused_track.append([time.time(), w])
+
+    def on_detector_point(self, msg):
+        """A point the detector published: the wrist, in `base`."""
+        with self.lock:
+            if msg.header.frame_id == "base":
+                self.wrist = [msg.point.x, msg.point.y, msg.point.z]
+                self.detector_points.append([time.time(), self.wrist])
 
     def on_markers(self, msg):
         with self.lock:
@@ -346,6 +368,12 @@ def main():
     )
     parser.add_argument("--no-speed-scaling", action="store_true", help="never publish speed scaling")
     parser.add_argument(
+        "--cameras",
+        choices=["peer", "detector"],
+        default="peer",
+        help="who publishes the wrist: the peer's two fake cameras, or tandem-detector",
+    )
+    parser.add_argument(
         "--services",
         choices=["cyclone", "fastdds"],
         default="cyclone",
@@ -428,7 +456,7 @@ def main():
             msg = Float64()
             msg.data = 100.0
             node.scaling_pub.publish(msg)
-        if tick % 17 == 0:
+        if tick % 17 == 0 and args.cameras == "peer":
             node.move_wrist(t if args.script == "full" else 0.0)
             node.publish_cameras()
         tick += 1
@@ -459,6 +487,9 @@ def main():
                 "last_markers": node.last_markers,
                 "modes": node.modes,
                 "wrist_error_m": sorted(node.wrist_error)[len(node.wrist_error) // 2] if node.wrist_error else None,
+                "wrist_errors": len(node.wrist_error),
+                "detector_points": node.detector_points,
+                "fused_track": node.fused_track,
                 "hold_after_stop_s": (
                     node.hold_after_stop_at - node.joints_stopped_at
                     if node.hold_after_stop_at and node.joints_stopped_at

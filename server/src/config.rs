@@ -109,7 +109,8 @@ fn parse_cell(path: &Path) -> Result<Workcell> {
     Ok(cell)
 }
 
-/// A whole workcell, validated.
+/// A whole workcell, validated. A camera's `orientation`, as
+/// `tandem-detector calibrate` writes it, is checked against its `look_at`.
 pub fn load_workcell(path: &Path) -> Result<Workcell> {
     let cell = parse_cell(path)?;
     cell.validate().map_err(|e| anyhow!("{}: {e}", path.display()))?;

@@ -87,9 +87,19 @@ pub fn ros_config(scratch: &super::Scratch, extra: &str) -> std::path::PathBuf {
 
 /// [`ros_config`] for the peer's controller manager under `services`.
 pub fn ros_config_for(scratch: &super::Scratch, services: Services, extra: &str) -> std::path::PathBuf {
-    let cell = std::fs::read_to_string(super::example("cell.toml")).unwrap();
+    ros_config_of(scratch, "cell.toml", services, extra)
+}
+
+/// [`ros_config`] on the full example workcell, whose camera tables the
+/// camera detector (`tandem-detector`) reads too.
+pub fn ros_workcell_config(scratch: &super::Scratch) -> std::path::PathBuf {
+    ros_config_of(scratch, "workcell.toml", Services::Cyclone, "")
+}
+
+fn ros_config_of(scratch: &super::Scratch, example: &str, services: Services, extra: &str) -> std::path::PathBuf {
+    let cell = std::fs::read_to_string(super::example(example)).unwrap();
     let rmw = services.rmw();
-    scratch.file("cell.toml", &format!("{cell}\n[ros]\nrmw = \"{rmw}\"\n{extra}\n"))
+    scratch.file(example, &format!("{cell}\n[ros]\nrmw = \"{rmw}\"\n{extra}\n"))
 }
 
 /// The rclpy peer (`tests/ros_peer.py`): a fake UR driver and cameras.

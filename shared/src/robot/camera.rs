@@ -5,8 +5,14 @@
 //! [`to_detection`] is the one conversion from a camera-frame point to the
 //! base frame: the simulated cameras' reports and the ROS 2 bridge's
 //! `PointStamped` in a camera frame both go through it.
+//!
+//! A camera's orientation is `orientation` when the file gives it (as
+//! `tandem-detector calibrate` writes it), else it follows from `look_at`
+//! by [`CameraConfig::pose`]'s convention, which the detector
+//! (`detector/tandem_detector/workcell.py`) shares:
+//! `tests/fixtures/camera_poses.json` pins it for both.
 
-use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::field_error::FieldError;
@@ -25,6 +31,13 @@ pub struct CameraConfig {
     #[serde(with = "crate::xyz::point")]
     #[schemars(with = "[f64; 3]")]
     pub look_at: Point3<f64>,
+    /// The optical frame's orientation in the workcell frame (z along the
+    /// view, x right, y down): a unit quaternion `[x, y, z, w]`, ROS's
+    /// order. Left out, it follows from `look_at` (see [`CameraConfig::pose`]);
+    /// given, `look_at` must lie on its optical axis, within
+    /// [`LOOK_AT_AGREEMENT_DEG`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<[f64; 4]>,
     /// Noise standard deviation across the image (x, y) and in depth (m).
     #[serde(default = "default_noise", with = "crate::xyz::vector")]
     #[schemars(with = "[f64; 3]")]
@@ -70,9 +83,22 @@ fn default_link_radius() -> f64 {
     0.05
 }
 
+/// How far `look_at` may point from the optical axis that `orientation`
+/// gives (degrees): a calibration writes both, rounded.
+pub const LOOK_AT_AGREEMENT_DEG: f64 = 1.0;
+
+/// How far from 1 the norm of a given `orientation` may be.
+const UNIT_NORM_TOLERANCE: f64 = 1e-3;
+
 impl CameraConfig {
-    /// Camera to workcell: optical z along the view, x right, y down.
+    /// Camera to workcell: optical z along the view, x right, y down. From
+    /// `orientation` when given; else from `look_at`, with the image's x
+    /// level: "up" is the workcell's z, or its x for a view within 26° of
+    /// vertical, and x = forward × up, y = forward × x.
     pub fn pose(&self) -> Isometry3<f64> {
+        if let Some(rotation) = self.given_orientation() {
+            return Isometry3::from_parts(self.position.coords.into(), rotation);
+        }
         let forward = (self.look_at - self.position).normalize();
         // Pick an "up" that is not parallel to the view.
         let up = if forward.z.abs() > 0.9 { Vector3::x() } else { Vector3::z() };
@@ -81,6 +107,21 @@ impl CameraConfig {
         let rotation =
             UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[right, down, forward]));
         Isometry3::from_parts(self.position.coords.into(), rotation)
+    }
+
+    /// `orientation` as a rotation, normalised.
+    fn given_orientation(&self) -> Option<UnitQuaternion<f64>> {
+        self.orientation.map(|[x, y, z, w]| UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
+    }
+
+    /// The same camera moved by `motion` (a change of frame): its points
+    /// and, when given, its orientation.
+    pub fn transformed(&self, motion: &Isometry3<f64>) -> CameraConfig {
+        let orientation = self.given_orientation().map(|q| {
+            let q = motion.rotation * q;
+            [q.i, q.j, q.k, q.w]
+        });
+        CameraConfig { position: motion * self.position, look_at: motion * self.look_at, orientation, ..self.clone() }
     }
 
     /// The measurement covariance in the camera frame (m²).
@@ -110,6 +151,17 @@ impl CameraConfig {
         if (self.look_at - self.position).norm() < 1e-6 {
             return Err(CameraError::NoAxis);
         }
+        if let Some(q) = self.orientation {
+            let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm.is_finite() && (norm - 1.0).abs() <= UNIT_NORM_TOLERANCE) {
+                return Err(field("orientation", norm, "a unit quaternion [x, y, z, w] (this is its norm)"));
+            }
+            let axis = self.pose().rotation * Vector3::z();
+            let off_deg = axis.angle(&(self.look_at - self.position)).to_degrees();
+            if off_deg > LOOK_AT_AGREEMENT_DEG {
+                return Err(CameraError::LookAtOffAxis { off_deg });
+            }
+        }
         if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
             return Err(field("rate_hz", self.rate_hz, "a rate in (0, 1000] Hz"));
         }
@@ -132,6 +184,10 @@ pub enum CameraError {
     Field(#[from] FieldError),
     #[error("look_at must differ from position (the optical axis has no direction)")]
     NoAxis,
+    #[error(
+        "look_at is {off_deg:.1}° off the optical axis of orientation (at most {LOOK_AT_AGREEMENT_DEG}°): fix one, or leave orientation out"
+    )]
+    LookAtOffAxis { off_deg: f64 },
 }
 
 /// A camera's report: the wrist in the camera frame.
@@ -151,5 +207,73 @@ pub fn to_detection(camera_pose: &Isometry3<f64>, covariance_camera: &Matrix3<f6
         stamp: point.stamp,
         position: camera_pose * point.p_camera,
         covariance: r.matrix() * covariance_camera * r.matrix().transpose(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::workcell::{BasePose, Workcell, default_cameras};
+
+    fn xyzw(q: UnitQuaternion<f64>) -> [f64; 4] {
+        [q.i, q.j, q.k, q.w]
+    }
+
+    /// The detector places its points by the same poses: its tests and this
+    /// one read the same file.
+    #[test]
+    fn the_look_at_convention_is_the_one_the_detector_shares() {
+        let fixture: serde_json::Value =
+            serde_json::from_str(include_str!("../../../tests/fixtures/camera_poses.json")).unwrap();
+        for camera in default_cameras() {
+            let pinned = &fixture[&camera.name];
+            let [x, y, z, w]: [f64; 4] = serde_json::from_value(pinned["orientation"].clone()).unwrap();
+            let position: [f64; 3] = serde_json::from_value(pinned["position"].clone()).unwrap();
+            let pose = camera.pose();
+            let expected = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+            assert!(pose.rotation.angle_to(&expected) < 1e-9, "{}: {:?}", camera.name, xyzw(pose.rotation));
+            assert!((pose.translation.vector - Vector3::from(position)).norm() < 1e-12, "{}", camera.name);
+        }
+    }
+
+    #[test]
+    fn an_orientation_gives_the_roll_that_look_at_cannot() {
+        let top = default_cameras()[0].clone();
+        let level = top.pose().rotation;
+        let rolled = level * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians());
+        let camera = CameraConfig { orientation: Some(xyzw(rolled)), ..top };
+        camera.validate().unwrap();
+        let pose = camera.pose();
+        assert!(pose.rotation.angle_to(&rolled) < 1e-12);
+        // The same optical axis, the image's x turned 30°.
+        assert!((pose.rotation * Vector3::z()).angle(&(level * Vector3::z())) < 1e-12);
+        assert!(((pose.rotation * Vector3::x()).angle(&(level * Vector3::x())).to_degrees() - 30.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_orientation_off_look_at_or_not_a_unit_quaternion_is_refused() {
+        let top = default_cameras()[0].clone();
+        let tilted = top.pose().rotation * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians());
+        let camera = CameraConfig { orientation: Some(xyzw(tilted)), ..top.clone() };
+        assert_eq!(
+            camera.validate().unwrap_err().to_string(),
+            "look_at is 5.0° off the optical axis of orientation (at most 1°): fix one, or leave orientation out"
+        );
+        let camera = CameraConfig { orientation: Some([0.0, 0.0, 0.0, 2.0]), ..top };
+        assert!(matches!(camera.validate(), Err(CameraError::Field(f)) if f.field == "orientation" && f.value == 2.0));
+    }
+
+    #[test]
+    fn the_base_frame_turns_a_given_orientation_with_the_points() {
+        let mut cell = Workcell::default();
+        cell.robot.base = BasePose { position: Point3::new(1.0, 0.2, 0.0), yaw_deg: 90.0 };
+        let side = &mut cell.camera[1];
+        side.orientation = Some(xyzw(side.pose().rotation * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3)));
+        let expected = cell.robot.base.isometry().inverse() * cell.camera[1].pose();
+        let moved = &cell.in_base_frame().camera[1];
+        moved.validate().unwrap();
+        let got = moved.pose();
+        assert!((got.translation.vector - expected.translation.vector).norm() < 1e-12);
+        assert!(got.rotation.angle_to(&expected.rotation) < 1e-12);
     }
 }

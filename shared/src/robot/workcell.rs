@@ -260,6 +260,7 @@ pub fn default_cameras() -> Vec<CameraConfig> {
         outlier: 0.01,
         rate_hz: 30.0,
         link_radius_m: 0.05,
+        orientation: None,
     };
     vec![camera("top", [0.55, 0.0, 1.6], [0.55, 0.0, 0.0]), camera("side", [0.55, 1.3, 0.45], [0.55, 0.0, 0.1])]
 }
@@ -415,8 +416,7 @@ impl Workcell {
             r.center = to_base * r.center;
         }
         for c in &mut cell.camera {
-            c.position = to_base * c.position;
-            c.look_at = to_base * c.look_at;
+            *c = c.transformed(&to_base);
         }
         cell.human.rest = to_base * cell.human.rest;
         cell.robot.motion.home = to_base * cell.robot.motion.home;

@@ -137,6 +137,7 @@ mod tests {
             outlier: 0.0,
             rate_hz: 30.0,
             link_radius_m: 0.05,
+            orientation: None,
         }
     }
 
