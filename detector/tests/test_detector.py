@@ -141,3 +141,24 @@ def test_no_depth_under_the_wrist_publishes_nothing(tmp_path, cell, listener):
     assert result.returncode == 0, result.stderr
     assert listener.messages == []
     assert "0 points from 20 frames" in result.stderr, result.stderr
+
+
+def test_recorded_frames_replay_as_they_were(tmp_path, cell, ros_domain):
+    """`--record DIR` writes what `--replay DIR` reads: the same pixels,
+    depths and intrinsics, stamped when they were captured (here: read)."""
+    import cv2
+
+    frames = [sequences.shifted(sequences.photograph("camera"), dx) for dx in (0, 5, 10)]
+    source = sequences.write(tmp_path / "source", frames)
+    copy = tmp_path / "copy"
+    started = time.time()
+    result = detector("--camera", "top", "--config", cell, "--replay", source, "--every-frame", "--record", copy)
+    assert result.returncode == 0, result.stderr
+    assert json.loads((copy / "intrinsics.json").read_text()) == sequences.INTRINSICS
+    stamps = [float(line.split(",")[1]) for line in (copy / "frames.csv").read_text().splitlines()[1:]]
+    assert len(stamps) == 3 and started < stamps[0] < stamps[1] < stamps[2] < time.time(), stamps
+    for k, rgb in enumerate(frames):
+        color = cv2.cvtColor(cv2.imread(str(copy / "color" / f"{k:06d}.png")), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(copy / "depth" / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(color, rgb)
+        assert np.array_equal(depth, sequences.depth_image())
