@@ -151,11 +151,15 @@ def calibrate(argv: list[str]) -> None:
         print(f"written to {args.config}")
 
 
+def stop(*_):
+    """SIGTERM ends the loop as Ctrl-C does, so the camera is released."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
-    # SIGTERM ends the loop as Ctrl-C does, so the camera is released.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, stop)
     try:
         if argv[:1] == ["calibrate"]:
             calibrate(argv[1:])
