@@ -125,13 +125,15 @@ def test_the_published_point_is_the_deprojected_wrist_in_the_base_frame(tmp_path
 
 
 def test_a_photograph_without_a_person_publishes_nothing(tmp_path, cell, listener):
-    replay = sequences.write(tmp_path / "replay", [sequences.shifted(sequences.photograph("coffee"), 20)] * 45)
-    result = detector("--camera", "top", "--config", cell, "--replay", replay, "--every-frame")
+    # 4 s at the recorded pace: long enough for the listener to discover
+    # the detector's publisher, so that silence means something.
+    replay = sequences.write(tmp_path / "replay", [sequences.shifted(sequences.photograph("coffee"), 20)] * 120)
+    result = detector("--camera", "top", "--config", cell, "--replay", replay)
     assert result.returncode == 0, result.stderr
     time.sleep(0.5)
     assert listener.saw_publisher, "the detector's publisher was never seen, so silence proves nothing"
     assert listener.messages == []
-    assert "0 points from 45 frames" in result.stderr, result.stderr
+    assert "done, 0 points from" in result.stderr, result.stderr
 
 
 def test_no_depth_under_the_wrist_publishes_nothing(tmp_path, cell, listener):
