@@ -85,13 +85,15 @@ ensure_browser() {
 }
 
 # A Python virtual environment with the test peers' packages (the `mcap`
-# reader, `mcap-ros2-support` to write rosbag2 files, `jsonschema` to check
-# every recorded message against its channel's schema), at target/venv.
+# reader, `mcap-ros2-support` to write rosbag2 files, `rosbags` to read the
+# exported rosbag2 bags as rosbag2 does, `jsonschema` to check every recorded
+# message against its channel's schema), at target/venv.
 ensure_python_env() {
-    if ! [ -x target/venv/bin/python ] || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, jsonschema" 2>/dev/null; then
-        log "python venv with mcap and mcap-ros2-support (target/venv)"
+    if ! [ -x target/venv/bin/python ] \
+        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, rosbags.rosbag2, jsonschema" 2>/dev/null; then
+        log "python venv with mcap, mcap-ros2-support and rosbags (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap mcap-ros2-support jsonschema
+        target/venv/bin/pip install --quiet mcap mcap-ros2-support rosbags jsonschema
     fi
 }
 

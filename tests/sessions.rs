@@ -357,6 +357,90 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     assert!(out.stderr.contains("none of the topics"), "{}", out.stderr);
 }
 
+/// A rosbag2 bag as the independent reader (`tests/read_rosbag.py`, the
+/// `rosbags` package) sees it.
+fn read_rosbag(bag: &Path) -> Value {
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests/read_rosbag.py"))
+        .arg(bag)
+        .output()
+        .expect("target/venv has rosbags (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+    serde_json::from_slice(&python.stdout).unwrap()
+}
+
+#[test]
+fn an_exported_session_is_a_rosbag2_bag_whose_import_makes_the_same_decisions() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("ur5e_trial.mcap");
+    write_rosbag(&bag, &[]);
+    let first = dir.path().join("session-first.mcap");
+    assert_eq!(tandem(&[&"sessions", &"import", &bag, &"--out", &first]).code, 0);
+
+    let exported = dir.path().join("bags").join("trial_export");
+    let out = tandem(&[&"sessions", &"export", &first, &"--rosbag2", &exported]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(out.stdout.contains("/force_torque_sensor_broadcaster/wrench: 7000"), "{}", out.stdout);
+    assert!(exported.join("metadata.yaml").is_file() && exported.join("trial_export_0.mcap").is_file());
+
+    // rosbag2's layout, read by an independent reader: every message
+    // decodes against Jazzy's own types, the stored definitions declare
+    // Jazzy's fields, and the stamps are the bag's.
+    let theirs = read_rosbag(&exported);
+    assert_eq!(theirs["failures"], json!({}), "{theirs}");
+    assert_eq!(theirs["decoded"], theirs["info"]["message_count"]);
+    for ros_type in ["sensor_msgs/msg/JointState", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/PointStamped"]
+    {
+        assert_eq!(theirs["definitions_match_jazzy"][ros_type], true, "{ros_type}: {theirs}");
+    }
+    let topics = &theirs["topics"];
+    assert_eq!(topics["/force_torque_sensor_broadcaster/wrench"]["count"], 7000, "every force sample");
+    for camera in ["top", "side"] {
+        let wrist = &topics[format!("/camera_{camera}/wrist")];
+        assert!(wrist["count"].as_u64().unwrap() > 300, "{camera}: {wrist}");
+        assert_eq!(theirs["wrist_frames"][format!("/camera_{camera}/wrist")], json!(["base"]));
+    }
+    let joints = topics["/joint_states"]["count"].as_u64().unwrap();
+    assert!((415..=425).contains(&joints), "a joint state per 30 Hz frame: {joints}");
+    for (topic, t) in topics.as_object().unwrap() {
+        assert_eq!(t["stamps_are_log_times"], true, "{topic}");
+        let first = t["first_stamp"].as_u64().unwrap();
+        assert!((1_700_000_000_000_000_000..1_700_000_001_000_000_000).contains(&first), "{topic}: {first} ns");
+    }
+    assert_eq!(theirs["first_joints"]["name"][0], "shoulder_pan_joint");
+    assert!((theirs["first_joints"]["position"][0].as_f64().unwrap() - std::f64::consts::PI).abs() < 1e-12);
+    assert!((0.5..2.0).contains(&theirs["max_force_n"].as_f64().unwrap()), "about 1 N: {theirs}");
+
+    // Imported again, the bag gives the same decisions at the same times,
+    // and that session replays them exactly.
+    let again = dir.path().join("session-again.mcap");
+    let out = tandem(&[&"sessions", &"import", &exported, &"--out", &again]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let (before, _, _) = replay(&first, &[]);
+    let (after, differences, summary) = replay(&again, &[]);
+    assert!(before.iter().any(|e| e["event"] == "alignment_started" && e["region"] == "1"), "{before:#?}");
+    assert_eq!(after.len(), before.len(), "{after:#?}");
+    for (a, b) in after.iter().zip(&before) {
+        assert_eq!((&a["event"], &a["region"]), (&b["event"], &b["region"]));
+        assert!((a["t"].as_f64().unwrap() - b["t"].as_f64().unwrap()).abs() < 1e-6, "{a} against {b}");
+    }
+    assert!(differences.is_empty() && summary["recorded_events"] == after.len(), "{summary}");
+
+    // Nothing is overwritten; a session cut short is refused, and leaves no bag.
+    let out = tandem(&[&"sessions", &"export", &again, &"--rosbag2", &exported]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("already exists; it is not overwritten"), "{}", out.stderr);
+    assert_eq!(read_rosbag(&exported)["decoded"], theirs["decoded"], "the first export is intact");
+    let bytes = std::fs::read(&first).unwrap();
+    let cut = dir.path().join("session-cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let partial = dir.path().join("partial");
+    let out = tandem(&[&"sessions", &"export", &cut, &"--rosbag2", &partial]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("tandem sessions repair"), "{}", out.stderr);
+    assert!(!partial.exists(), "no half-written bag is left");
+}
+
 #[test]
 fn stamps_a_bag_cannot_mean_are_skipped_and_counted_and_the_length_is_capped() {
     let dir = tempfile::tempdir().unwrap();

@@ -2,6 +2,11 @@
 //! messages) of a real workcell turned into a Tandem session, which then
 //! replays, and re-runs with other thresholds, like any recorded one.
 //!
+//! The bag is one MCAP file, or a bag's folder as `ros2 bag record` (and
+//! `tandem sessions export`) writes it: its `.mcap` files are read in the
+//! order of their split index (`NAME_0.mcap`, `NAME_1.mcap`, ...), one
+//! stream of messages.
+//!
 //! Data flow, in the bag's stamp order: joint states → forward kinematics
 //! (the end-effector); wrench → force magnitude → the flow's force input;
 //! each camera's wrist point → the same fusion filter as the live system →
@@ -29,10 +34,10 @@
 //!   queue shows what Tandem would have asked the robot to do.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Point3;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::{Flow, ItvtConfig};
@@ -111,7 +116,7 @@ pub fn import(
     thresholds: Thresholds,
     max_duration_s: f64,
 ) -> Result<Imported> {
-    let bag_reader = BagReader::new(bag, cell, topics);
+    let bag_reader = BagReader::new(bag, cell, topics)?;
     let window = bag_reader.stamp_window()?;
     let mut skipped = Skipped::default();
     let mut t0 = f64::INFINITY;
@@ -172,35 +177,63 @@ pub fn import(
     Ok(Imported { path, messages, frames: run.seq, events: run.events, duration_s: last_t, skipped })
 }
 
-/// A bag's messages on Tandem's topics, decoded, streamed from the file.
+/// The MCAP files of `bag`: itself, or a bag folder's `.mcap` files in the
+/// order of their split index (the number after the name's last `_`), the
+/// files without one after them by name.
+pub fn bag_files(bag: &Path) -> Result<Vec<PathBuf>> {
+    if !bag.is_dir() {
+        return Ok(vec![bag.to_owned()]);
+    }
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(bag).with_context(|| format!("cannot read the bag folder {}", bag.display()))? {
+        let path = entry.with_context(|| format!("cannot read the bag folder {}", bag.display()))?.path();
+        if path.extension().is_some_and(|e| e == "mcap") && path.is_file() {
+            files.push(path);
+        }
+    }
+    let split_index = |path: &PathBuf| {
+        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        stem.rsplit_once('_').and_then(|(_, n)| n.parse::<u64>().ok()).unwrap_or(u64::MAX)
+    };
+    files.sort_by_key(|p| (split_index(p), p.clone()));
+    if files.is_empty() {
+        bail!("{}: a folder without .mcap files; is it a rosbag2 bag recorded with -s mcap?", bag.display());
+    }
+    Ok(files)
+}
+
+/// A bag's messages on Tandem's topics, decoded, streamed from its files.
 struct BagReader<'a> {
     bag: &'a Path,
+    files: Vec<PathBuf>,
     topics: &'a Topics,
     wrist_topics: BTreeMap<String, usize>,
 }
 
 impl<'a> BagReader<'a> {
-    fn new(bag: &'a Path, cell: &Workcell, topics: &'a Topics) -> Self {
+    fn new(bag: &'a Path, cell: &Workcell, topics: &'a Topics) -> Result<Self> {
         let wrist_topics = cell.camera.iter().enumerate().map(|(i, c)| (topics.wrist_of(&c.name), i)).collect();
-        BagReader { bag, topics, wrist_topics }
+        Ok(BagReader { bag, files: bag_files(bag)?, topics, wrist_topics })
     }
 
     fn wanted(&self, topic: &str) -> bool {
         topic == self.topics.joint_states || topic == self.topics.wrench || self.wrist_topics.contains_key(topic)
     }
 
-    /// Every message in the order of the file; a damaged bag is an error.
+    /// Every message in the order of the files; a damaged file is an error.
     fn messages(&self, mut each: impl FnMut(mcap::Message<'static>) -> Result<()>) -> Result<()> {
-        let mut messages = FileMessages::open(self.bag)?;
-        for message in messages.by_ref() {
-            if self.wanted(&message.channel.topic) {
-                each(message)?;
+        for file in &self.files {
+            let mut messages = FileMessages::open(file)?;
+            for message in messages.by_ref() {
+                if self.wanted(&message.channel.topic) {
+                    each(message)?;
+                }
+            }
+            if let Some(damage) = messages.damage {
+                bail!("{}: not an MCAP file, or damaged: {damage}", file.display());
             }
         }
-        match messages.damage {
-            Some(damage) => bail!("{}: not an MCAP file, or damaged: {damage}", self.bag.display()),
-            None => Ok(()),
-        }
+        Ok(())
     }
 
     /// The stamps believed: the receive times of Tandem's topics, widened
@@ -459,6 +492,21 @@ mod tests {
         assert!((placed.position - expected).norm() < 1e-12);
         assert!((placed.position - p).norm() > 0.1, "the top camera is not at the base");
         assert_eq!(placed.covariance, kept.covariance, "the camera's noise either way");
+    }
+
+    #[test]
+    fn a_bag_folder_is_read_in_split_order() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["trial_10.mcap", "trial_2.mcap", "metadata.yaml", "notes.mcap", "trial_0.mcap"] {
+            std::fs::write(dir.path().join(name), b"").unwrap();
+        }
+        let names: Vec<String> =
+            bag_files(dir.path()).unwrap().iter().map(|p| p.file_name().unwrap().to_string_lossy().into()).collect();
+        assert_eq!(names, ["trial_0.mcap", "trial_2.mcap", "trial_10.mcap", "notes.mcap"]);
+        let one = dir.path().join("trial_2.mcap");
+        assert_eq!(bag_files(&one).unwrap(), vec![one], "a file is itself");
+        let empty = tempfile::tempdir().unwrap();
+        assert!(bag_files(empty.path()).unwrap_err().to_string().contains("without .mcap files"));
     }
 
     #[test]

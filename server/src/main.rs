@@ -8,6 +8,8 @@
 mod commands;
 mod config;
 #[cfg(not(target_arch = "wasm32"))]
+mod export;
+#[cfg(not(target_arch = "wasm32"))]
 mod import;
 mod input;
 #[cfg(not(target_arch = "wasm32"))]
@@ -46,7 +48,7 @@ enum Command {
     /// Serve the live system (the simulated workcell) with its API and operator UI.
     #[cfg(not(target_arch = "wasm32"))]
     Serve(serve::ServeArgs),
-    /// Recorded sessions: list, show, repair.
+    /// Recorded sessions: list, show, repair, import a rosbag2 bag, export one.
     #[cfg(not(target_arch = "wasm32"))]
     Sessions(commands::sessions::SessionsArgs),
     /// Re-run a recorded session's decisions, with other thresholds if given; prints events and differences as JSON lines.

@@ -2,7 +2,8 @@
 //!
 //! `list` (a folder), `show` (one file: duration, message counts per topic),
 //! `repair` (rewrite a file cut short by a crash as a complete one),
-//! `import` (a rosbag2 recording as a session: `import.rs`).
+//! `import` (a rosbag2 recording as a session: `import.rs`), `export`
+//! (a session's inputs as a rosbag2 bag: `export.rs`).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -65,6 +66,18 @@ pub enum SessionsCommand {
         /// The longest session to write (s); later messages are left out, and counted.
         #[arg(long, value_name = "S", default_value_t = crate::import::DEFAULT_MAX_DURATION_S)]
         max_duration: f64,
+    },
+    /// Write a session's inputs (joint states, wrench, each camera's wrist
+    /// points) as a rosbag2 bag of the messages `import` reads, for
+    /// `ros2 bag play`.
+    Export {
+        file: PathBuf,
+        /// The bag's folder, created (never overwritten): `DIR/metadata.yaml` and `DIR/DIR_0.mcap`.
+        #[arg(long, value_name = "DIR")]
+        rosbag2: PathBuf,
+        /// The topic names (joint_states, wrench, wrist with `{camera}`); default the UR driver's.
+        #[arg(long, value_name = "TOPICS.toml")]
+        topics: Option<PathBuf>,
     },
 }
 
@@ -131,6 +144,22 @@ pub fn run(args: &SessionsArgs, out: &mut impl Write) -> Result<()> {
                     skipped.late,
                     crate::import::REORDER_S
                 )?;
+            }
+        }
+        SessionsCommand::Export { file, rosbag2, topics } => {
+            let topics = load_topics(topics.as_deref())?;
+            let done = crate::export::export_rosbag2(file, rosbag2, &topics)?;
+            let messages: u64 = done.counts.values().sum();
+            writeln!(
+                out,
+                "{}: {messages} messages, {:.1} s → {} ({})",
+                file.display(),
+                done.duration_s,
+                done.bag.display(),
+                done.file.display()
+            )?;
+            for (topic, count) in &done.counts {
+                writeln!(out, "  {topic}: {count}")?;
             }
         }
     }

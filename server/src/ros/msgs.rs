@@ -350,6 +350,51 @@ ros_types! {
     SafetyMode => "ur_dashboard_msgs" / "SafetyMode",
 }
 
+/// A message's definition as `ros2 bag record` stores it in a rosbag2
+/// MCAP file (schema encoding `ros2msg`): the type's fields, then each type
+/// it uses after a line of 80 `=` and `MSG: package/Name`. Readers of the
+/// bag (`ros2 bag play`, Foxglove, the Python `rosbags`) decode the CDR
+/// payloads by it. Comments and constants of the `.msg` files are left out.
+pub trait Definition: RosType {
+    const DEFINITION: &'static str;
+}
+
+/// A stamped message's definition: `std_msgs/Header header`, then its own
+/// `fields`, the header's types, and the `sections` of the types it uses.
+macro_rules! stamped_definition {
+    ($fields:literal $(, $name:literal => $section:literal)*) => {
+        concat!(
+            "std_msgs/Header header\n", $fields,
+            "================================================================================\n",
+            "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n",
+            "================================================================================\n",
+            "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n",
+            $("================================================================================\n",
+            "MSG: ", $name, "\n", $section,)*
+        )
+    };
+}
+
+impl Definition for JointState {
+    const DEFINITION: &'static str =
+        stamped_definition!("string[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n");
+}
+
+impl Definition for WrenchStamped {
+    const DEFINITION: &'static str = stamped_definition!(
+        "geometry_msgs/Wrench wrench\n",
+        "geometry_msgs/Wrench" => "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n",
+        "geometry_msgs/Vector3" => "float64 x\nfloat64 y\nfloat64 z\n"
+    );
+}
+
+impl Definition for PointStamped {
+    const DEFINITION: &'static str = stamped_definition!(
+        "geometry_msgs/Point point\n",
+        "geometry_msgs/Point" => "float64 x\nfloat64 y\nfloat64 z\n"
+    );
+}
+
 // The services' halves: `ros2-client` names them from the service type.
 impl ros2_client::Message for Empty {}
 impl ros2_client::Message for ListControllersResponse {}
@@ -378,9 +423,9 @@ pub fn from_cdr<'de, T: Deserialize<'de>>(payload: &'de [u8]) -> Result<T, CdrEr
     }
 }
 
-/// A message as a ROS 2 publisher sends it: little-endian CDR (tests; the
-/// bridge's publishers encode through RustDDS).
-#[cfg(test)]
+/// A message as a ROS 2 publisher sends it: little-endian CDR (the
+/// rosbag2 export, and tests; the bridge's publishers encode through
+/// RustDDS).
 pub fn to_cdr<T: Serialize>(message: &T) -> Result<Vec<u8>, cdr_encoding::Error> {
     let mut payload = vec![0x00, 0x01, 0x00, 0x00];
     cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut payload, message)?;
