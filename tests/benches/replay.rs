@@ -24,7 +24,7 @@ use support::tandem;
 const SESSION_S: f64 = 3600.0;
 const SPEED: f64 = 100.0;
 const LOADS: usize = 3;
-const SEEKS: usize = 20;
+const SEEKS: usize = 60;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
@@ -136,7 +136,7 @@ async fn run() {
     browser.goto(&url).await.unwrap();
     figure(&browser, "replay_open_ms").await;
     let fetched_at_open = figure(&browser, "replay_fetched_bytes").await;
-    let mut seeks = Vec::new();
+    let (mut seeks, mut reads, mut shows) = (Vec::new(), Vec::new(), Vec::new());
     let mut position = 0.37_f64;
     for k in 1..=SEEKS {
         // Spread over the hour, in no order (a golden-ratio walk).
@@ -150,6 +150,8 @@ async fn run() {
         // One more than the seeks so far (the open's own seek is the first).
         wait_for_script(&browser, &format!("return window.__tandem.replay_seeks >= {}", k + 1), 30).await;
         seeks.push(figure(&browser, "replay_seek_ms").await);
+        reads.push(figure(&browser, "replay_seek_read_ms").await);
+        shows.push(figure(&browser, "replay_seek_show_ms").await);
     }
     let fetched = figure(&browser, "replay_fetched_bytes").await;
     let timings = browser
@@ -168,12 +170,19 @@ async fn run() {
         percentile(&durations, 0.5),
         durations.last().unwrap()
     );
-    seeks.sort_by(f64::total_cmp);
+    for figures in [&mut seeks, &mut reads, &mut shows] {
+        figures.sort_by(f64::total_cmp);
+    }
     println!(
-        "seek anywhere to its frame on screen: p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms (over {SEEKS} seeks)",
+        "seek anywhere to its frame on screen: p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms (over {SEEKS} seeks); \
+         of which reading the frame p50 {:.0} ms, p95 {:.0} ms, and showing it p50 {:.0} ms, p95 {:.0} ms",
         percentile(&seeks, 0.5),
         percentile(&seeks, 0.95),
-        seeks.last().unwrap()
+        seeks.last().unwrap(),
+        percentile(&reads, 0.5),
+        percentile(&reads, 0.95),
+        percentile(&shows, 0.5),
+        percentile(&shows, 0.95)
     );
     println!(
         "bytes read: {:.2} MB to open, {:.1} MB after the seeks (each also reads the 30 s of history behind it)",

@@ -180,15 +180,30 @@ impl Recording {
     /// time), in log-time order. Reads only the chunks that overlap the
     /// window.
     pub async fn messages(&self, topic_names: &[&str], start_ns: u64, end_ns: u64) -> Result<Vec<Message>, String> {
+        Ok(self.messages_while(topic_names, start_ns, end_ns, &|| true).await?.unwrap_or_default())
+    }
+
+    /// [`Recording::messages`] while `wanted()` holds, asked before each
+    /// read and after it: `None` once it does not (a newer seek has moved
+    /// on), so a stale read is never unpacked. The page has one thread: a
+    /// chunk unpacked for nobody is a seek's frame shown that much later.
+    pub async fn messages_while(
+        &self,
+        topic_names: &[&str],
+        start_ns: u64,
+        end_ns: u64,
+        wanted: &dyn Fn() -> bool,
+    ) -> Result<Option<Vec<Message>>, String> {
         let summary = match &self.layout {
             Layout::Whole(all) => {
-                let wanted =
+                let in_window =
                     |m: &&Message| topic_names.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
-                return Ok(all
-                    .iter()
-                    .filter(wanted)
-                    .map(|m| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() })
-                    .collect());
+                return Ok(Some(
+                    all.iter()
+                        .filter(in_window)
+                        .map(|m| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() })
+                        .collect(),
+                ));
             }
             Layout::Indexed(summary) => summary,
         };
@@ -206,17 +221,23 @@ impl Recording {
             while last + 1 < chunks.len() && end_of(chunks[last + 1]).saturating_sub(start) <= RUN_BYTES {
                 last += 1;
             }
+            if !wanted() {
+                return Ok(None);
+            }
             let bytes = self.read(start, end_of(chunks[last]).max(start)).await?;
+            if !wanted() {
+                return Ok(None);
+            }
             for chunk in &chunks[next..=last] {
                 let at = (chunk.chunk_start_offset - start) as usize;
                 let record = at.checked_add(chunk.chunk_length as usize).and_then(|end| bytes.get(at..end));
                 let record = record.ok_or("the recording is damaged: its chunk indexes overlap")?;
                 let messages =
                     chunk_messages(summary, chunk, record).map_err(|e| format!("the recording is damaged: {e}"))?;
-                let wanted = |m: &mcap::Message| {
+                let in_window = |m: &mcap::Message| {
                     topic_names.contains(&m.channel.topic.as_str()) && (from_ns..to_ns).contains(&m.log_time)
                 };
-                out.extend(messages.into_iter().filter(wanted).map(|m| Message {
+                out.extend(messages.into_iter().filter(in_window).map(|m| Message {
                     topic: m.channel.topic.clone(),
                     log_time: topics::session_ns(m.log_time, self.origin_ns),
                     data: m.data.into_owned(),
@@ -227,7 +248,7 @@ impl Recording {
         // Chunks may overlap in time (a message logged late); the pages
         // take messages in log-time order, as written within one time.
         out.sort_by_key(|m| m.log_time);
-        Ok(out)
+        Ok(Some(out))
     }
 
     /// Bytes `[from, to)` of the file.

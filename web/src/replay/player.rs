@@ -1,6 +1,13 @@
 //! The player: the open session, a cache of its state frames (two seconds
 //! of session time a window), the cursor and playback, and the what-if run
 //! of the trial under the cursor. The components read it through signals.
+//!
+//! A seek shows its frame first, read from the [`MOMENT_NS`] under the
+//! cursor (a chunk or two), then reads its window and the history behind
+//! it. The page has one thread, so history that a newer seek has left
+//! behind is abandoned before it is unpacked: measured on a generated hour
+//! (`--bench replay`, 60 seeks), seeks went from p50 54 / p95 139 ms to
+//! p50 41 / p95 109 ms.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::rc::Rc;
@@ -25,6 +32,10 @@ use crate::thresholds::patch;
 pub(super) const WINDOW_NS: u64 = 2_000_000_000;
 /// The history views show this much before the cursor (ns).
 pub(super) const HISTORY_NS: u64 = 30_000_000_000;
+/// A seek first reads only this much before the cursor (ns), to show its
+/// frame: three frames at 30 Hz, one chunk (a second) or two. The window
+/// and the history behind it follow.
+pub(super) const MOMENT_NS: u64 = 100_000_000;
 /// Playback ticks this often.
 pub(super) const TICK: Duration = Duration::from_millis(40);
 /// A live session's view is opened again this often.
@@ -224,19 +235,49 @@ impl Replay {
         ns.saturating_sub(start) / WINDOW_NS
     }
 
+    /// Reads the frames of the [`MOMENT_NS`] up to `ns` into the cache,
+    /// without marking a window read; true when one was found.
+    async fn read_moment(self, ns: u64) -> Result<bool, String> {
+        let Some(recording) = self.recording() else { return Ok(false) };
+        let messages = recording.messages(&[topics::STATE], ns.saturating_sub(MOMENT_NS), ns + 1).await?;
+        let frames: Vec<(u64, StateFrame)> = messages
+            .into_iter()
+            .filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f)))
+            .collect();
+        let found = !frames.is_empty();
+        self.cache.update_value(|c| c.frames.extend(frames));
+        Ok(found)
+    }
+
     /// Reads one window of frames, unless it is cached or on its way.
     pub(super) async fn ensure_window(self, window: u64) -> Result<(), String> {
-        let wanted = self.cache.with_value(|c| !c.loaded.contains(&window) && !c.loading.contains(&window));
-        let Some(recording) = self.recording().filter(|_| wanted) else { return Ok(()) };
+        self.ensure_window_while(window, &|| true).await
+    }
+
+    /// Reads one window of frames while the views need it: while it lies in
+    /// the history of the cursor, wherever a newer seek has moved it (see
+    /// [`Recording::messages_while`]). A window left unread stays unread.
+    pub(super) async fn ensure_window_near_cursor(self, window: u64) -> Result<(), String> {
+        let near_cursor = move || {
+            let cursor = self.cursor_ns.get_untracked();
+            (self.window_of(cursor.saturating_sub(HISTORY_NS))..=self.window_of(cursor)).contains(&window)
+        };
+        self.ensure_window_while(window, &near_cursor).await
+    }
+
+    async fn ensure_window_while(self, window: u64, wanted: &dyn Fn() -> bool) -> Result<(), String> {
+        let needed = self.cache.with_value(|c| !c.loaded.contains(&window) && !c.loading.contains(&window));
+        let Some(recording) = self.recording().filter(|_| needed) else { return Ok(()) };
         self.cache.update_value(|c| {
             c.loading.insert(window);
         });
         let from = recording.start_ns + window * WINDOW_NS;
-        let messages = recording.messages(&[topics::STATE], from, from + WINDOW_NS).await;
+        let messages = recording.messages_while(&[topics::STATE], from, from + WINDOW_NS, wanted).await;
         self.cache.update_value(|c| {
             c.loading.remove(&window);
         });
-        let frames: Vec<(u64, StateFrame)> = messages?
+        let Some(messages) = messages? else { return Ok(()) };
+        let frames: Vec<(u64, StateFrame)> = messages
             .into_iter()
             .filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f)))
             .collect();
@@ -263,16 +304,29 @@ impl Replay {
         let started = perf::now_ms();
         let ns = self.clamp(ns);
         self.cursor_ns.set(ns);
-        self.ensure_window(self.window_of(ns)).await?;
+        let window = self.window_of(ns);
+        let cached = self.cache.with_value(|c| c.loaded.contains(&window));
+        // The frame first, from the chunk under the cursor; its whole
+        // window only if that moment holds none (a gap in the session).
+        if !cached && !self.read_moment(ns).await? {
+            self.ensure_window(window).await?;
+        }
+        let read = perf::now_ms();
         self.show(ns, true);
-        perf::record("replay_seek_ms", perf::now_ms() - started);
+        let shown = perf::now_ms();
+        perf::record("replay_seek_read_ms", read - started);
+        perf::record("replay_seek_show_ms", shown - read);
+        perf::record("replay_seek_ms", shown - started);
         perf::count("replay_seeks");
+        // The window and the history behind it, while the cursor stays: a
+        // newer seek (or playback) that has moved on stops them.
+        self.ensure_window_near_cursor(window).await?;
         let first = self.window_of(ns.saturating_sub(HISTORY_NS));
         for window in (first..self.window_of(ns)).rev() {
             if self.cursor_ns.get_untracked() != ns {
-                return Ok(()); // a newer seek (or playback) has moved on
+                return Ok(());
             }
-            self.ensure_window(window).await?;
+            self.ensure_window_near_cursor(window).await?;
         }
         if self.cursor_ns.get_untracked() == ns {
             self.show(ns, true);
