@@ -30,16 +30,22 @@ fn show(file: &Path) -> Value {
     serde_json::from_str(&out.stdout).unwrap()
 }
 
+/// The JSON a Python reader in `tests/` prints about `path`, run in
+/// target/venv (scripts/setup.sh installs its packages).
+fn python_reader(script: &str, path: &Path) -> Value {
+    let python = Command::new(repo().join("target/venv/bin/python"))
+        .arg(repo().join("tests").join(script))
+        .arg(path)
+        .output()
+        .expect("target/venv (scripts/setup.sh)");
+    assert!(python.status.success(), "{script}: {}", String::from_utf8_lossy(&python.stderr));
+    serde_json::from_slice(&python.stdout).unwrap()
+}
+
 /// What the independent reader (`tests/read_session.py`, Python's `mcap`)
 /// finds in `file`.
 fn independent_reader(file: &Path) -> Value {
-    let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/read_session.py"))
-        .arg(file)
-        .output()
-        .expect("target/venv has the mcap reader (scripts/setup.sh)");
-    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
-    serde_json::from_slice(&python.stdout).unwrap()
+    python_reader("read_session.py", file)
 }
 
 async fn sim_time(server: &Server) -> f64 {
@@ -360,13 +366,7 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
 /// A rosbag2 bag as the independent reader (`tests/read_rosbag.py`, the
 /// `rosbags` package) sees it.
 fn read_rosbag(bag: &Path) -> Value {
-    let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/read_rosbag.py"))
-        .arg(bag)
-        .output()
-        .expect("target/venv has rosbags (scripts/setup.sh)");
-    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
-    serde_json::from_slice(&python.stdout).unwrap()
+    python_reader("read_rosbag.py", bag)
 }
 
 #[test]
