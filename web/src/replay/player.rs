@@ -66,6 +66,12 @@ pub(super) struct Opened {
     pub(super) recorded_thresholds: Thresholds,
 }
 
+/// The state frames of `/tandem/state` messages, by log time (a message
+/// that does not parse is left out).
+fn state_frames(messages: Vec<crate::recording::Message>) -> Vec<(u64, StateFrame)> {
+    messages.into_iter().filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f))).collect()
+}
+
 /// The `/tandem/config` fields a replay needs.
 #[derive(Deserialize)]
 pub(super) struct RecordedConfig {
@@ -240,10 +246,7 @@ impl Replay {
     async fn read_moment(self, ns: u64) -> Result<bool, String> {
         let Some(recording) = self.recording() else { return Ok(false) };
         let messages = recording.messages(&[topics::STATE], ns.saturating_sub(MOMENT_NS), ns + 1).await?;
-        let frames: Vec<(u64, StateFrame)> = messages
-            .into_iter()
-            .filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f)))
-            .collect();
+        let frames = state_frames(messages);
         let found = !frames.is_empty();
         self.cache.update_value(|c| c.frames.extend(frames));
         Ok(found)
@@ -277,10 +280,7 @@ impl Replay {
             c.loading.remove(&window);
         });
         let Some(messages) = messages? else { return Ok(()) };
-        let frames: Vec<(u64, StateFrame)> = messages
-            .into_iter()
-            .filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f)))
-            .collect();
+        let frames = state_frames(messages);
         self.cache.update_value(|c| {
             c.frames.extend(frames);
             c.loaded.insert(window);
