@@ -85,15 +85,35 @@ ensure_browser() {
 }
 
 # A Python virtual environment with the test peers' packages (the `mcap`
-# reader, `mcap-ros2-support` to write rosbag2 files, `rosbags` to read the
-# exported rosbag2 bags as rosbag2 does, `jsonschema` to check every recorded
-# message against its channel's schema), at target/venv.
+# reader, `mcap-ros2-support` to write rosbag2 files, `mcap-protobuf-support`
+# to decode the Foxglove channels, `rosbags` to read the exported rosbag2
+# bags as rosbag2 does, `jsonschema` to check every recorded message against
+# its channel's schema), at target/venv.
 ensure_python_env() {
     if ! [ -x target/venv/bin/python ] \
-        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, rosbags.rosbag2, jsonschema" 2>/dev/null; then
-        log "python venv with mcap, mcap-ros2-support and rosbags (target/venv)"
+        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema" 2>/dev/null; then
+        log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support and rosbags (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap mcap-ros2-support rosbags jsonschema
+        target/venv/bin/pip install --quiet mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema
+    fi
+}
+
+# Foxglove's own npm packages for the tests (tests/npm/package-lock.json:
+# @foxglove/schemas, whose JSON Schemas the recorded Foxglove messages are
+# checked against, and @foxglove/ws-protocol's client), at
+# target/npm/node_modules; reinstalled when the lock file changes.
+ensure_node_packages() {
+    local stamp
+    command -v node >/dev/null 2>&1 || apt_install nodejs
+    command -v npm >/dev/null 2>&1 || apt_install npm
+    stamp=$(sha256sum tests/npm/package-lock.json | cut -c1-16)
+    if [ "$(cat target/npm/stamp 2>/dev/null)" != "$stamp" ] \
+        || ! [ -f target/npm/node_modules/@foxglove/schemas/package.json ]; then
+        log "Foxglove's npm packages for the tests (target/npm)"
+        mkdir -p target/npm
+        cp tests/npm/package.json tests/npm/package-lock.json target/npm/
+        (cd target/npm && npm ci --no-audit --no-fund --loglevel=error)
+        echo "$stamp" > target/npm/stamp
     fi
 }
 

@@ -10,6 +10,7 @@ need_rust
 ensure_wasm_target
 ensure_browser
 ensure_python_env
+ensure_node_packages
 ensure_ros_env
 ensure_detector_env
 log "toolchain: $(cargo --version); wasm32 via $WASM_TOOLCHAIN"

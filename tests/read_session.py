@@ -2,33 +2,87 @@
 PyPI): prints, as JSON, the message count per topic, each channel's message
 and schema encodings, the threshold changes, the actions in the session's
 `tandem.index` metadata, the first and last log times and the config
-message's (ns), the compressions its chunks name (from its summary), and each message checked against its channel's JSON Schema
-(`jsonschema`, the draft the schema names): how many were, and the first
-failure per topic. Every message must parse as JSON.
+message's (ns), the compressions its chunks name (from its summary), and
+each message checked against its channel's JSON Schema (`jsonschema`, the
+draft the schema names): how many were, and the first failure per topic.
+Every JSON message must parse.
 
-Usage: read_session.py FILE.mcap
+The Foxglove channels (protobuf, schemas named `foxglove.*`) are decoded
+with the descriptors the file carries (`mcap-protobuf-support`), turned
+into the JSON form Foxglove's JSON Schemas describe (times as `sec` and
+`nsec`, enums as numbers, every field present), and checked against the
+schema of the same name in Foxglove's npm package `@foxglove/schemas`,
+whose `node_modules` folder is the second argument (without it they are
+only counted). The first message of each is printed whole (`first`).
+
+Usage: read_session.py FILE.mcap [NODE_MODULES]
 """
+import base64
 import json
+import subprocess
 import sys
 
 import jsonschema
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 
-def main(path):
+def foxglove_schemas(node_modules):
+    """Every JSON Schema of @foxglove/schemas, by its title (foxglove.Log, ...)."""
+    script = ("const s = require('@foxglove/schemas/jsonschema');"
+              "console.log(JSON.stringify(Object.fromEntries(Object.values(s).map(v => [v.title, v]))))")
+    out = subprocess.run(["node", "-e", script], env={"NODE_PATH": node_modules, "PATH": "/usr/bin:/bin"},
+                         check=True, capture_output=True, text=True)
+    return json.loads(out.stdout)
+
+
+def as_foxglove_json(message):
+    """A protobuf message in the JSON form of Foxglove's JSON Schemas."""
+    def value(field, v):
+        if field.message_type is not None:
+            if field.message_type.full_name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
+                return {"sec": v.seconds, "nsec": v.nanos}
+            return as_foxglove_json(v)
+        if field.type == field.TYPE_BYTES:
+            return base64.b64encode(v).decode()
+        return v
+    out = {}
+    for field in message.DESCRIPTOR.fields:
+        v = getattr(message, field.name)
+        repeated = field.is_repeated
+        out[field.name] = [value(field, x) for x in v] if repeated else value(field, v)
+    return out
+
+
+def validator(document):
+    jsonschema.validators.validator_for(document).check_schema(document)
+    return jsonschema.validators.validator_for(document)(document)
+
+
+def main(path, node_modules=None):
     counts, encodings, thresholds = {}, {}, []
     log_times = {"first": None, "last": None, "config": None}
-    validators, validated, invalid = {}, 0, {}
+    validators, decoders, validated, invalid = {}, {}, 0, {}
+    theirs = foxglove_schemas(node_modules) if node_modules else None
+    first = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             encodings[channel.topic] = [channel.message_encoding, schema.encoding if schema else None]
-            body = json.loads(message.data)
-            if schema is not None and schema.encoding == "jsonschema":
+            body, document = None, None
+            if channel.message_encoding == "json":
+                body = json.loads(message.data)
+                if schema is not None and schema.encoding == "jsonschema":
+                    document = lambda: json.loads(schema.data)
+            elif channel.message_encoding == "protobuf" and theirs is not None:
+                if schema.id not in decoders:
+                    decoders[schema.id] = DecoderFactory().decoder_for("protobuf", schema)
+                body = as_foxglove_json(decoders[schema.id](message.data))
+                document = lambda: theirs[schema.name]
+                first.setdefault(channel.topic, body)
+            if document is not None:
                 if schema.id not in validators:
-                    document = json.loads(schema.data)
-                    jsonschema.validators.validator_for(document).check_schema(document)
-                    validators[schema.id] = jsonschema.validators.validator_for(document)(document)
+                    validators[schema.id] = validator(document())
                 error = jsonschema.exceptions.best_match(validators[schema.id].iter_errors(body))
                 validated += 1
                 if error is not None and channel.topic not in invalid:
@@ -55,8 +109,9 @@ def main(path):
         "chunk_compressions": compressions,
         "validated": validated,
         "invalid": invalid,
+        "first": first,
     }))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:])

@@ -33,9 +33,14 @@ fn show(file: &Path) -> Value {
 /// The JSON a Python reader in `tests/` prints about `path`, run in
 /// target/venv (scripts/setup.sh installs its packages).
 fn python_reader(script: &str, path: &Path) -> Value {
+    python_reader_with(script, path, &[])
+}
+
+fn python_reader_with(script: &str, path: &Path, args: &[&Path]) -> Value {
     let python = Command::new(repo().join("target/venv/bin/python"))
         .arg(repo().join("tests").join(script))
         .arg(path)
+        .args(args)
         .output()
         .expect("target/venv (scripts/setup.sh)");
     assert!(python.status.success(), "{script}: {}", String::from_utf8_lossy(&python.stderr));
@@ -43,9 +48,10 @@ fn python_reader(script: &str, path: &Path) -> Value {
 }
 
 /// What the independent reader (`tests/read_session.py`, Python's `mcap`)
-/// finds in `file`.
+/// finds in `file`, the Foxglove channels checked against Foxglove's own
+/// JSON Schemas (npm `@foxglove/schemas`, target/npm: scripts/setup.sh).
 fn independent_reader(file: &Path) -> Value {
-    python_reader("read_session.py", file)
+    python_reader_with("read_session.py", file, &[&repo().join("target/npm/node_modules")])
 }
 
 async fn sim_time(server: &Server) -> f64 {
@@ -91,7 +97,28 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
         assert!(theirs["counts"][topic].as_u64().unwrap_or(0) > 0, "{topic} recorded: {theirs}");
         assert_eq!(theirs["encodings"][topic], serde_json::json!(["json", "jsonschema"]), "{topic}");
     }
+    // Foxglove's channels: its own types, protobuf, one scene and one tool
+    // pose per frame, the regions when they change; each message valid under
+    // Foxglove's JSON Schema for its type.
     let states = theirs["counts"]["/tandem/state"].as_u64().unwrap();
+    for topic in ["/foxglove/scene", "/foxglove/tf"] {
+        assert_eq!(theirs["counts"][topic].as_u64(), Some(states), "{topic}: one per frame");
+    }
+    let regions = theirs["counts"]["/foxglove/regions"].as_u64().unwrap();
+    assert!((3..states).contains(&regions), "at least once a second, not every frame: {regions} for {states}");
+    for topic in ["/foxglove/scene", "/foxglove/regions", "/foxglove/tf"] {
+        assert_eq!(theirs["encodings"][topic], json!(["protobuf", "protobuf"]), "{topic}");
+    }
+    let arm = &theirs["first"]["/foxglove/scene"]["entities"][0];
+    assert_eq!(arm["id"], "arm");
+    assert_eq!(arm["frame_id"], "base");
+    assert_eq!(arm["lines"][0]["points"].as_array().unwrap().len(), 7, "six links: {arm}");
+    let sec = arm["timestamp"]["sec"].as_u64().unwrap();
+    assert!(sec * 1_000_000_000 + 60_000_000_000 > before_ns, "stamped with the Unix time: {sec}");
+    let cubes = theirs["first"]["/foxglove/regions"]["entities"].as_array().unwrap();
+    assert!(cubes.len() >= 2 && cubes.iter().all(|e| e["cubes"].as_array().unwrap().len() == 1), "{cubes:?}");
+    let tool = &theirs["first"]["/foxglove/tf"]["transforms"][0];
+    assert_eq!((&tool["parent_frame_id"], &tool["child_frame_id"]), (&json!("base"), &json!("tool0")));
     assert!(states >= 75, "about 3 s at 30 Hz, got {states}");
     let wrench = theirs["counts"]["/tandem/wrench"].as_u64().unwrap();
     assert!(wrench >= states * 15, "500 Hz force samples: {wrench} for {states} frames");

@@ -9,6 +9,7 @@ mod commands;
 mod config;
 #[cfg(not(target_arch = "wasm32"))]
 mod export;
+mod foxglove_view;
 #[cfg(not(target_arch = "wasm32"))]
 mod import;
 mod input;

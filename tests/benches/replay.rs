@@ -4,7 +4,7 @@
 //! what-if re-run of one trial. Targets: first frame < 2 s, seek < 100 ms.
 //!
 //! The hour is recorded by a real `tandem serve` running the simulated
-//! workcell at 100 times real time (about 40 s), through the same recorder
+//! workcell at 50 times real time (about 75 s), through the same recorder
 //! as a live session. It prints the file's size against the same chunks
 //! uncompressed (the format before zstd: every chunk's records stored as
 //! they are) and the recorder thread's CPU time for the hour.
@@ -22,7 +22,11 @@ use support::server::Server;
 use support::tandem;
 
 const SESSION_S: f64 = 3600.0;
-const SPEED: f64 = 100.0;
+/// At 100 times real time this 2-core machine's recorder thread falls
+/// behind (the control thread simulating at that pace takes a core) and
+/// loses messages, before Foxglove's channels as after; at 50 it keeps up.
+/// Every figure is per hour of session, whatever the pace.
+const SPEED: f64 = 50.0;
 const LOADS: usize = 3;
 const SEEKS: usize = 60;
 
@@ -37,15 +41,24 @@ async fn record_one_hour(dir: &str) -> String {
     let _operator = server.speed_up(SPEED).await;
     tokio::time::sleep(Duration::from_secs_f64(SESSION_S / SPEED + 3.0)).await;
     let recorder_cpu_s = server.thread_cpu_s("tandem-recorder");
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: serde_json::Value = serde_json::from_str(&health).unwrap();
     server.signal("INT");
     server.wait_for_exit(Duration::from_secs(120));
     let file = std::fs::read_dir(dir).unwrap().next().unwrap().unwrap().path();
-    let per_hour = describe(&file, started.elapsed());
+    let session_s: f64 = serde_json::from_str::<serde_json::Value>(&tandem(&[&"sessions", &"show", &file]).stdout)
+        .unwrap()["duration_s"]
+        .as_f64()
+        .unwrap();
+    let per_hour = 3600.0 / session_s;
     println!(
-        "recorder thread CPU: {:.2} s per hour of session ({:.2} % of a core at real time)",
+        "recorder thread CPU: {:.2} s per hour of session ({:.2} % of a core at real time); lost at {SPEED}x: {} by the recorder, {} by the control thread's outbox",
         recorder_cpu_s * per_hour,
-        recorder_cpu_s * per_hour / 36.0
+        recorder_cpu_s * per_hour / 36.0,
+        health["recording"]["lost"],
+        health["outbox_lost"],
     );
+    describe(&file, started.elapsed());
     file.file_stem().unwrap().to_str().unwrap().to_owned()
 }
 

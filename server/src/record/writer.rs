@@ -18,6 +18,7 @@ use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConf
 
 use super::Record;
 use super::live::{Account, Ledger, LiveView, SchemaRecord};
+use crate::foxglove_view::{self, Scene};
 use mcap::records::SchemaHeader;
 
 /// An open session file, with its channel ids and the session clock.
@@ -56,6 +57,8 @@ pub struct SessionWriter {
     pub(super) schemas: Vec<SchemaRecord>,
     pub(super) channels: Vec<mcap::records::Channel>,
     pub(super) ledger: Ledger,
+    /// The workcell's part of Foxglove's scene (from the config).
+    pub(super) scene: Scene,
 }
 
 /// What a session holds so far: messages per topic and their log times.
@@ -97,24 +100,47 @@ impl SessionWriter {
             schemas: Vec::new(),
             channels: Vec::new(),
             ledger: Ledger::default(),
+            scene: Scene::default(),
         };
         for channel in topics::channels() {
             let schema = channel.schema.to_string();
-            let (name, encoding) = (channel.schema_name, "jsonschema");
-            let schema_id = session.mcap(|w| w.add_schema(name, encoding, schema.as_bytes()))?;
-            let channel_id = session.mcap(|w| w.add_channel(schema_id, channel.topic, "json", &BTreeMap::new()))?;
-            session.channel.insert(channel.topic, channel_id);
-            let header = SchemaHeader { id: schema_id, name: name.into(), encoding: encoding.into() };
-            session.schemas.push(SchemaRecord { header, data: schema.into_bytes() });
-            session.channels.push(mcap::records::Channel {
-                id: channel_id,
-                schema_id,
-                topic: channel.topic.into(),
-                message_encoding: "json".into(),
-                metadata: BTreeMap::new(),
-            });
+            session.register(channel.topic, channel.schema_name, "jsonschema", schema.into_bytes(), "json")?;
+        }
+        for channel in foxglove_view::channels() {
+            let schema = channel.schema;
+            session.register(
+                channel.topic,
+                &schema.name,
+                &schema.encoding,
+                schema.data.into_owned(),
+                &channel.message_encoding,
+            )?;
         }
         Ok(session)
+    }
+
+    /// Adds a schema and its channel, and keeps both for the live view.
+    fn register(
+        &mut self,
+        topic: &'static str,
+        name: &str,
+        encoding: &str,
+        schema: Vec<u8>,
+        message_encoding: &str,
+    ) -> Result<()> {
+        let schema_id = self.mcap(|w| w.add_schema(name, encoding, &schema))?;
+        let channel_id = self.mcap(|w| w.add_channel(schema_id, topic, message_encoding, &BTreeMap::new()))?;
+        self.channel.insert(topic, channel_id);
+        let header = SchemaHeader { id: schema_id, name: name.into(), encoding: encoding.into() };
+        self.schemas.push(SchemaRecord { header, data: schema });
+        self.channels.push(mcap::records::Channel {
+            id: channel_id,
+            schema_id,
+            topic: topic.into(),
+            message_encoding: message_encoding.into(),
+            metadata: BTreeMap::new(),
+        });
+        Ok(())
     }
 
     /// The session as a complete file up to its last closed chunk (call
@@ -175,6 +201,7 @@ impl SessionWriter {
         let mut metadata = BTreeMap::new();
         metadata.insert("started_unix_ms".to_owned(), (self.origin_ns / 1_000_000).to_string());
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
+        self.scene = Scene::new(&config.workcell);
         self.put(topics::CONFIG, 0.0, config)
     }
 
@@ -189,15 +216,35 @@ impl SessionWriter {
 
     pub(super) fn put(&mut self, topic: &'static str, session_s: f64, message: &impl Serialize) -> Result<()> {
         let data = serde_json::to_vec(message)?;
+        self.put_bytes(topic, session_s, &data)
+    }
+
+    /// A Foxglove message, made by `message` from its log time.
+    fn put_foxglove<M: foxglove::Encode>(
+        &mut self,
+        topic: &'static str,
+        session_s: f64,
+        message: impl FnOnce(u64) -> M,
+    ) -> Result<()> {
+        let data = foxglove_view::encode(&message(self.log_time(session_s)));
+        self.put_bytes(topic, session_s, &data)
+    }
+
+    /// The log time (Unix epoch ns) of session time `session_s`.
+    fn log_time(&self, session_s: f64) -> u64 {
+        self.origin_ns + (session_s.max(0.0) * 1e9).round() as u64
+    }
+
+    fn put_bytes(&mut self, topic: &'static str, session_s: f64, data: &[u8]) -> Result<()> {
         let channel_id = self.channel[topic];
-        let log_time = self.origin_ns + (session_s.max(0.0) * 1e9).round() as u64;
+        let log_time = self.log_time(session_s);
         self.sequence = self.sequence.wrapping_add(1);
         let header =
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
         if session_s >= self.chunk_from_s + CHUNK_S {
             self.close_chunk()?;
         }
-        self.mcap(|w| w.write_to_known_channel(&header, &data))?;
+        self.mcap(|w| w.write_to_known_channel(&header, data))?;
         self.messages += 1;
         self.written.note(topic, log_time);
         self.latest_s = self.latest_s.max(session_s);
@@ -210,7 +257,8 @@ impl SessionWriter {
             Record::Event(event) => {
                 let s = self.session_time(event.t);
                 self.index.note_event(event);
-                self.put(topics::EVENTS, s, event)
+                self.put(topics::EVENTS, s, event)?;
+                self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::event_log(event, ns))
             }
             Record::Thresholds(change) => {
                 let s = self.session_time(change.t.max(self.last_trial_t));
@@ -219,7 +267,8 @@ impl SessionWriter {
             Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
             Record::Safety(event) => {
                 let s = self.session_time(event.t);
-                self.put(topics::SAFETY, s, event)
+                self.put(topics::SAFETY, s, event)?;
+                self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::safety_log(event, ns))
             }
             Record::Action(action) => {
                 let s = self.session_time(action.t.max(self.last_trial_t));
@@ -270,6 +319,14 @@ impl SessionWriter {
             queue: f.queue.clone(),
         };
         self.put(topics::INTENTIONS, s, &intentions)?;
+        let mut scene = std::mem::take(&mut self.scene);
+        let regions = scene.regions(f, self.log_time(s));
+        self.put_foxglove(foxglove_view::SCENE, s, |ns| scene.update(f, ns))?;
+        if let Some(regions) = regions {
+            self.put_foxglove(foxglove_view::REGIONS, s, |_| regions)?;
+        }
+        self.put_foxglove(foxglove_view::TRANSFORMS, s, |ns| scene.transforms(f, ns))?;
+        self.scene = scene;
         let mut frame = f.clone();
         frame.dropped = 0;
         frame.seq = 0;

@@ -11,6 +11,11 @@
 //! Replay reads [`CONFIG`], [`STATE`], [`EVENTS`], [`THRESHOLDS`],
 //! [`FLOW_INPUTS`] and [`SAFETY`]; the others split a frame into its inputs
 //! and outputs for other tools (Foxglove, the Python `mcap` reader).
+//!
+//! Beside these, the recorder writes Foxglove's own channels
+//! (`/foxglove/scene`, `/foxglove/tf`, `/foxglove/log`: Foxglove's message
+//! types in protobuf, `server/src/foxglove_view.rs`), which no Tandem
+//! reader reads: they are derived from the channels here.
 
 use nalgebra::Point3;
 use schemars::JsonSchema;

@@ -4,20 +4,20 @@ use nalgebra::Vector3;
 use tandem_shared::protocol::StateFrame;
 
 use super::node::ros_now;
+use crate::foxglove_view::{posterior, region_rgba};
 use crate::ros::BASE_FRAME;
 use crate::ros::msgs::{ColorRgba, Header, Marker, MarkerArray, Pose, Xyz};
 
 /// RViz's view of a frame: each region shaded by its posterior (grey at 0,
-/// green at 1), and the fused wrist as a red sphere (deleted while there is
+/// bluish green at 1, as in Foxglove's scene: `foxglove_view::region_rgba`), and the fused wrist as a red sphere (deleted while there is
 /// none), in the base frame.
 pub fn markers(frame: &StateFrame, regions: &[tandem_shared::Region]) -> MarkerArray {
     let header = Header { stamp: ros_now(), frame_id: BASE_FRAME.into() };
-    let posterior = |name: &str| frame.posteriors.iter().find(|(n, _)| n == name).map_or(0.0, |(_, p)| *p);
     let mut markers: Vec<Marker> = regions
         .iter()
         .enumerate()
         .map(|(i, region)| {
-            let p = posterior(&region.name).clamp(0.0, 1.0) as f32;
+            let [r, g, b, a] = region_rgba(posterior(frame, &region.name)).map(|c| c as f32);
             let size = region.half_size.map_or(Vector3::repeat(0.05), |h| h * 2.0);
             Marker {
                 header: header.clone(),
@@ -27,7 +27,7 @@ pub fn markers(frame: &StateFrame, regions: &[tandem_shared::Region]) -> MarkerA
                 action: Marker::ADD,
                 pose: Pose { position: xyz(&region.center.coords), ..Default::default() },
                 scale: Xyz { x: size.x, y: size.y, z: size.z.max(0.005) },
-                color: ColorRgba { r: 0.5 * (1.0 - p), g: 0.5 + 0.5 * p, b: 0.5 * (1.0 - p), a: 0.3 + 0.6 * p },
+                color: ColorRgba { r, g, b, a },
                 text: region.name.clone(),
                 ..Default::default()
             }
