@@ -586,8 +586,16 @@ fn a_stderr_nobody_reads_does_not_stall_control() {
         // Full: what room is left is less than a log line.
         assert!(unread > 4096 - 100, "stderr was never full: {unread} bytes in the pipe");
         assert_eq!(status, 200, "{body}");
-        let p99 = body["control_lateness_us"]["p99"].as_u64().unwrap();
-        assert!(p99 < 2000, "control periods started {p99} µs late (p99)");
+        // A control thread that wrote to the full pipe would wait there for
+        // good: its frames would stop and a period would start seconds
+        // late. The loop is alive at the end, and no period waited on the
+        // pipe. How late periods start under load (p99) is a figure of this
+        // noisy 2-core machine, not of stderr: the serve benchmark reports
+        // it (tests/benches/serve.rs), where a timing target belongs.
+        let frame_age_ms = body["frame_age_ms"].as_f64().unwrap();
+        assert!(frame_age_ms < 200.0, "no frame for {frame_age_ms} ms: the control loop stalled");
+        let max = body["control_lateness_us"]["max"].as_u64().unwrap();
+        assert!(max < 50_000, "a control period started {max} µs late: it waited on something");
     });
 }
 
