@@ -9,6 +9,7 @@ mod commands;
 mod config;
 #[cfg(not(target_arch = "wasm32"))]
 mod export;
+#[cfg(not(target_arch = "wasm32"))]
 mod foxglove_view;
 #[cfg(not(target_arch = "wasm32"))]
 mod import;
