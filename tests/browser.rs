@@ -305,15 +305,26 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     wait_for_script(&browser, logged, 10).await;
 
     // Play at 2x: the session clock runs twice as fast as the wall clock.
+    // Both are read in the page, half a second after play and two seconds
+    // later: WebDriver's round trips (a second or more on a busy machine)
+    // are in neither.
     let speed = browser.find(Locator::Css(&by_test_id("speed"))).await.unwrap();
     speed.select_by_value("2").await.unwrap();
-    let before = replay_time(&browser).await;
-    let started = Instant::now();
-    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
-    tokio::time::sleep(Duration::from_millis(2000)).await;
-    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
-    let wall = started.elapsed().as_secs_f64();
-    let advanced = replay_time(&browser).await - before;
+    let play_for_2_s = "const done = arguments[arguments.length - 1]; \
+        const session = () => parseFloat(document.querySelector(\"[data-testid='replay-time']\").textContent\
+            .replace(/^session /, '').split(' ')[0]); \
+        const play = document.querySelector(\"[data-testid='play']\"); \
+        play.click(); \
+        setTimeout(() => { \
+            const [s0, w0] = [session(), performance.now()]; \
+            setTimeout(() => { \
+                const [s1, w1] = [session(), performance.now()]; \
+                play.click(); \
+                done([s1 - s0, (w1 - w0) / 1000]); \
+            }, 2000); \
+        }, 500);";
+    let measured = browser.execute_async(play_for_2_s, vec![]).await.unwrap();
+    let (advanced, wall) = (measured[0].as_f64().unwrap(), measured[1].as_f64().unwrap());
     assert!((advanced / wall - 2.0).abs() < 0.5, "2x: {advanced:.2} s of session in {wall:.2} s of wall time");
     browser.find(Locator::Css(&by_test_id("step"))).await.unwrap().click().await.unwrap();
 

@@ -57,7 +57,7 @@ pub fn ReplayPage() -> impl IntoView {
     if let Some(id) = id_from_hash() {
         replay.open(Source::Server { id: id.clone() }, id);
     }
-    let handle = set_interval_with_handle(move || replay.tick(TICK), TICK).ok();
+    let handle = set_interval_with_handle(move || replay.tick(), TICK).ok();
     // A live session's newer view: about one chunk (a second) each time.
     let refresh = set_interval_with_handle(move || replay.refresh(), REFRESH).ok();
     on_cleanup(move || {

@@ -38,6 +38,12 @@ pub(super) const HISTORY_NS: u64 = 30_000_000_000;
 pub(super) const MOMENT_NS: u64 = 100_000_000;
 /// Playback ticks this often.
 pub(super) const TICK: Duration = Duration::from_millis(40);
+/// The most wall time one tick counts. Playback follows the page's clock
+/// (`performance.now()`), not the number of ticks: a page busy unpacking
+/// history, or a timer the browser delays, still plays at the chosen
+/// speed. A gap longer than this (a hidden tab's timers run once a
+/// second) counts as this much, so the cursor never leaps ahead.
+pub(super) const MAX_TICK_MS: f64 = 1000.0;
 /// A live session's view is opened again this often.
 pub(super) const REFRESH: Duration = Duration::from_secs(1);
 /// The speeds offered.
@@ -101,6 +107,8 @@ pub(super) struct Replay {
     pub(super) live: RwSignal<bool>,
     pub(super) following: RwSignal<bool>,
     refreshing: StoredValue<bool>,
+    /// The page's clock at the last playback tick (ms), while playing.
+    last_tick_ms: StoredValue<Option<f64>>,
 }
 
 impl Replay {
@@ -120,6 +128,7 @@ impl Replay {
             live: RwSignal::new(false),
             following: RwSignal::new(false),
             refreshing: StoredValue::new(false),
+            last_tick_ms: StoredValue::new(None),
         }
     }
 
@@ -375,13 +384,21 @@ impl Replay {
         }
     }
 
-    /// One playback tick: the cursor moves by the wall time times the speed.
-    pub(super) fn tick(self, wall: Duration) {
+    /// One playback tick: the cursor moves by the wall time since the last
+    /// tick (by the page's clock, at most [`MAX_TICK_MS`]) times the speed.
+    pub(super) fn tick(self) {
+        let now_ms = perf::now_ms();
         if !self.playing.get_untracked() {
+            self.last_tick_ms.set_value(None);
             return;
         }
+        let wall_ms = self
+            .last_tick_ms
+            .get_value()
+            .map_or(TICK.as_secs_f64() * 1e3, |last| (now_ms - last).clamp(0.0, MAX_TICK_MS));
+        self.last_tick_ms.set_value(Some(now_ms));
         let end = self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.end_ns));
-        let advance = (wall.as_nanos() as f64 * self.speed.get_untracked()) as u64;
+        let advance = (wall_ms * 1e6 * self.speed.get_untracked()) as u64;
         let ns = (self.cursor_ns.get_untracked() + advance).min(end);
         self.cursor_ns.set(ns);
         if ns >= end {
