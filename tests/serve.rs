@@ -338,3 +338,126 @@ async fn a_missing_ui_bundle_is_a_clear_error_and_the_api_still_runs() {
     let (status, _) = server.http("GET", "/api/health", &[], "").await;
     assert_eq!(status, 200);
 }
+
+/// A websocket client of `--foxglove` that subscribes to every channel and
+/// then never reads.
+async fn foxglove_client_that_never_reads(
+    address: &str,
+) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
+    use futures_util::SinkExt;
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://{address}").into_client_request().unwrap();
+    request.headers_mut().insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    loop {
+        let message = tokio::time::timeout(Duration::from_secs(10), ws.next()).await;
+        let Ok(Some(Ok(message))) = message else { panic!("no advertisement from the Foxglove server: {message:?}") };
+        let Message::Text(text) = message else { continue };
+        let message: Value = serde_json::from_str(&text).unwrap();
+        if message["op"] == "advertise" {
+            let subscriptions: Vec<Value> = message["channels"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .enumerate()
+                .map(|(i, c)| json!({"id": i, "channelId": c["id"]}))
+                .collect();
+            let subscribe = json!({"op": "subscribe", "subscriptions": subscriptions}).to_string();
+            ws.send(Message::Text(subscribe.into())).await.unwrap();
+            return ws;
+        }
+    }
+}
+
+#[tokio::test]
+async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_one_delays_nothing() {
+    let server = Server::start_with(&["--foxglove", "127.0.0.1:0"]);
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: Value = serde_json::from_str(&health).unwrap();
+    let address = health["foxglove"]["address"].as_str().expect("/api/health names the Foxglove server").to_owned();
+    let _stalled = foxglove_client_that_never_reads(&address).await;
+
+    // Foxglove's own client library, under Node, for 4 s.
+    let repo = support::repo();
+    let node_modules = repo.join("target/npm/node_modules");
+    let seen = tempfile::NamedTempFile::new().unwrap();
+    // Blocking is fine: the stalled client is meant not to be polled.
+    let node = std::process::Command::new("node")
+        .arg(repo.join("tests/foxglove_client.js"))
+        .arg(format!("ws://{address}"))
+        .arg("4")
+        .env("NODE_PATH", &node_modules)
+        .stdout(seen.reopen().unwrap())
+        .output()
+        .expect("node (scripts/setup.sh)");
+    assert!(node.status.success(), "{}", String::from_utf8_lossy(&node.stderr));
+    let python = std::process::Command::new(repo.join("target/venv/bin/python"))
+        .arg(repo.join("tests/read_live.py"))
+        .arg(seen.path())
+        .arg(&node_modules)
+        .output()
+        .expect("target/venv (scripts/setup.sh)");
+    assert!(python.status.success(), "{}", String::from_utf8_lossy(&python.stderr));
+    let live: Value = serde_json::from_slice(&python.stdout).unwrap();
+
+    // Read-only: no publishing, parameters or services offered.
+    assert_eq!(live["capabilities"], json!([]), "{}", live["capabilities"]);
+    for (topic, schema) in [
+        ("/foxglove/scene", "foxglove.SceneUpdate"),
+        ("/foxglove/regions", "foxglove.SceneUpdate"),
+        ("/foxglove/tf", "foxglove.FrameTransforms"),
+        ("/foxglove/log", "foxglove.Log"),
+        ("/tandem/intentions", "tandem.Intentions"),
+        ("/tandem/wrench", "tandem.Wrench"),
+    ] {
+        assert_eq!(live["advertised"][topic][1], schema, "{topic}: {}", live["advertised"]);
+    }
+    // Live at 30 Hz, while the stalled client holds its subscriptions.
+    for topic in ["/foxglove/scene", "/foxglove/tf", "/tandem/intentions"] {
+        let hz = live["rates_hz"][topic].as_f64().unwrap_or(0.0);
+        assert!((hz - 30.0).abs() < 6.0, "{topic}: {hz:.1} Hz ({})", live["counts"]);
+    }
+    // The force samples, all of them (the plant's 500 Hz).
+    let force_hz = live["rates_hz"]["/tandem/wrench"].as_f64().unwrap_or(0.0);
+    assert!(force_hz > 400.0, "/tandem/wrench: {force_hz:.1} Hz");
+    // The regions at least once a second.
+    assert!(live["counts"]["/foxglove/regions"].as_u64().unwrap_or(0) >= 3, "{}", live["counts"]);
+    // Every message valid against Foxglove's own schemas (and Tandem's for JSON).
+    assert_eq!(live["invalid"], json!({}), "{}", live["invalid"]);
+    assert!(live["validated"].as_u64().unwrap() > 300, "{}", live["validated"]);
+    let scene = &live["first"]["/foxglove/scene"];
+    assert_eq!(scene["entities"][0]["id"], "arm", "{scene}");
+    assert_eq!(scene["entities"][0]["lines"][0]["points"].as_array().unwrap().len(), 7, "six links: {scene}");
+    let posteriors = live["first"]["/tandem/intentions"]["posteriors"].as_object().unwrap();
+    assert_eq!(posteriors.len(), 8, "{posteriors:?}");
+    // Log times are the wall clock's: a message arrives within a second of its time.
+    assert!(live["worst_lag_ms"].as_f64().unwrap() < 1000.0, "{}", live["worst_lag_ms"]);
+
+    // The cell never waited: no frame skipped by the server, and none old.
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: Value = serde_json::from_str(&health).unwrap();
+    assert_eq!(health["status"], "ok", "{health}");
+    assert!(health["foxglove"]["clients"].as_u64().unwrap() >= 1, "{health}");
+    assert_eq!(health["foxglove"]["following"], true, "{health}");
+    eprintln!("foxglove: {} Hz, {} frames skipped", live["rates_hz"], health["foxglove"]["frames_skipped"]);
+}
+
+#[test]
+fn a_foxglove_port_in_use_stops_the_server_before_the_cell_starts() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let address = taken.local_addr().unwrap().to_string();
+    let sessions = tempfile::tempdir().unwrap();
+    let out = support::tandem(&[
+        &"serve",
+        &"--bind",
+        &"127.0.0.1:0",
+        &"--foxglove",
+        &address,
+        &"--sessions",
+        &sessions.path(),
+    ]);
+    assert_ne!(out.code, 0);
+    assert!(out.stderr.contains(&format!("cannot serve Foxglove on {address}")), "{}", out.stderr);
+    // Nothing was recorded: the recorder had not started.
+    assert_eq!(std::fs::read_dir(sessions.path()).unwrap().count(), 0);
+}

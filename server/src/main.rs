@@ -49,7 +49,7 @@ enum Command {
     Eval(commands::eval::EvalArgs),
     /// Serve the live system (the simulated workcell) with its API and operator UI.
     #[cfg(not(target_arch = "wasm32"))]
-    Serve(serve::ServeArgs),
+    Serve(Box<serve::ServeArgs>),
     /// Recorded sessions: list, show, repair, import a rosbag2 bag, export one.
     #[cfg(not(target_arch = "wasm32"))]
     Sessions(commands::sessions::SessionsArgs),

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::flow::cell::{CellError, ITVT_KAPPA, Region, build_it_tree, build_vt_tree};
-use crate::flow::itvt::{Event, Itvt, Mode, Timers, Tree};
+use crate::flow::itvt::{Event, Itvt, Mode, Snapshot, Timers, Tree};
 use crate::flow::thresholds::{FieldError, Range, Thresholds, ThresholdsPatch};
 use crate::hit::tree::NodeSpec;
 use crate::robot::camera::CameraConfig;
@@ -297,6 +297,19 @@ impl StateFrame {
             estopped: plant.estopped,
             stale: plant.stale,
             truth: plant.truth,
+        }
+    }
+
+    /// The flow's part of the frame, as the flow gave it
+    /// (`/tandem/intentions` in sessions and live for Foxglove).
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            t: self.t,
+            tree: self.tree,
+            mode: self.mode,
+            posteriors: self.posteriors.clone(),
+            timers: self.timers.clone(),
+            queue: self.queue.clone(),
         }
     }
 }

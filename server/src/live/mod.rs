@@ -305,6 +305,12 @@ impl Live {
         self.outlets.latest.load_full()
     }
 
+    /// [`latest`](Self::latest), for a task that outlives this borrow.
+    pub fn latest_reader(&self) -> impl Fn() -> Option<Arc<StateFrame>> + Send + 'static {
+        let outlets = self.outlets.clone();
+        move || outlets.latest.load_full()
+    }
+
     /// Events and threshold changes from now on.
     /// Tells every client something: for other threads than the control
     /// loop's (the recorder's).

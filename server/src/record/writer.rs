@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::{FlowInput, FlowInputs};
-use tandem_shared::flow::itvt::{Flow, Snapshot};
+use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::StateFrame;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
@@ -310,15 +310,7 @@ impl SessionWriter {
         }
         self.put(topics::END_EFFECTOR, s, &TimedPoint { t: f.t, position: f.end_effector })?;
         self.put(topics::ROBOT_STATUS, s, &RobotStatus { t: f.t, estopped: f.estopped })?;
-        let intentions = Snapshot {
-            t: f.t,
-            tree: f.tree,
-            mode: f.mode,
-            posteriors: f.posteriors.clone(),
-            timers: f.timers.clone(),
-            queue: f.queue.clone(),
-        };
-        self.put(topics::INTENTIONS, s, &intentions)?;
+        self.put(topics::INTENTIONS, s, &f.snapshot())?;
         let mut scene = std::mem::take(&mut self.scene);
         let regions = scene.regions(f, self.log_time(s));
         self.put_foxglove(foxglove_view::SCENE, s, |ns| scene.update(f, ns))?;

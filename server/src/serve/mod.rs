@@ -7,6 +7,7 @@
 //! `Live::command_async`.
 
 mod api_error;
+mod foxglove_live;
 mod guard;
 mod listen;
 mod rest;
@@ -129,6 +130,11 @@ pub struct ServeArgs {
     /// as real-time setups do), so that frames reach clients sooner.
     #[arg(long)]
     pub allow_deep_idle: bool,
+    /// Also serve the live cell to Foxglove (or Lichtblick) over its
+    /// WebSocket protocol on this address, read-only (it has no sign-in:
+    /// keep it on loopback, e.g. 127.0.0.1:8765). Off by default.
+    #[arg(long, value_name = "ADDR")]
+    pub foxglove: Option<SocketAddr>,
     /// Folder of the operator UI: `./static`, else the source tree's.
     #[arg(long, value_name = "DIR")]
     pub static_dir: Option<PathBuf>,
@@ -163,6 +169,8 @@ pub struct AppState {
     pub ui: PathBuf,
     /// With `--ros`: the node's traffic and latency counters.
     pub ros: Option<Arc<BridgeStats>>,
+    /// With `--foxglove`: the Foxglove server (taken at shutdown).
+    pub foxglove: std::sync::Mutex<Option<foxglove_live::FoxgloveLive>>,
 }
 
 impl AppState {
@@ -219,6 +227,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         ..crate::record::session_config(&cell, thresholds)?
     };
     let (layout, trees) = (config.layout.clone(), config.trees.clone());
+    // Its port is taken before anything starts (a recording, the plant).
+    let mut foxglove =
+        args.foxglove.map(|a| runtime.block_on(foxglove_live::FoxgloveLive::bind(a, &cell))).transpose()?;
     let recorder = Recorder::start(&args.sessions, &config)?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
@@ -234,6 +245,10 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     // the control thread polls: not through the runtime, which may be busy.
     for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(signal, live.hold_flag()).context("cannot watch SIGTERM/SIGINT")?;
+    }
+    if let Some(foxglove) = &mut foxglove {
+        let _runtime = runtime.enter();
+        foxglove.follow(&live);
     }
     let notify = live.notifier();
     recorder.on_stop(move |message| {
@@ -257,6 +272,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         frame_text: ws::FrameText::default(),
         ui: ui_folder(args.static_dir.as_deref()),
         ros: ros_stats,
+        foxglove: std::sync::Mutex::new(foxglove),
     });
     runtime.block_on(serve(state, args, tls, stop))
 }
@@ -335,6 +351,10 @@ async fn serve(
     // Open websockets still hold the state: stop through shared references.
     state.live.stop();
     state.live.relayed(std::time::Duration::from_secs(1)).await;
+    let foxglove = state.foxglove.lock().ok().and_then(|mut f| f.take());
+    if let Some(foxglove) = foxglove {
+        foxglove.stop().await;
+    }
     state.recorder.stop();
     Ok(())
 }

@@ -67,6 +67,8 @@ pub async fn health(State(state): State<Arc<AppState>>) -> Response {
         // stderr writer's (stderr blocked).
         "log_lines_lost": crate::rtlog::lost() + crate::rtlog::stderr_lost(),
         "recording": state.recorder.status(),
+        // With --foxglove: its address, clients and the frames it skipped.
+        "foxglove": state.foxglove.lock().ok().and_then(|f| f.as_ref().map(|f| f.status())),
     });
     let code = if problem.is_some() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
     (code, Json(body)).into_response()

@@ -1,0 +1,80 @@
+"""What Foxglove's own client saw of `tandem serve --foxglove`
+(tests/foxglove_client.js's JSON lines, in FILE), decoded and checked as
+tests/read_session.py checks a recording: protobuf channels with the
+descriptors they were advertised with, against the schema of the same name
+in npm `@foxglove/schemas` (its node_modules folder is the second argument);
+JSON channels against the JSON Schema they were advertised with.
+
+Prints, as JSON: the server's capabilities, the topics advertised, per topic
+the message count and rate (messages a second between the first and the last
+received), how many messages were validated and the first failure per topic,
+the first message of each topic whole, and the largest gap (ms) between a
+message's log time and the wall clock at which it was received.
+
+Usage: read_live.py FILE NODE_MODULES
+"""
+import base64
+import json
+import sys
+
+import jsonschema
+from mcap.records import Schema
+from mcap_protobuf.decoder import DecoderFactory
+
+from read_session import as_foxglove_json, foxglove_schemas, validator
+
+
+def main(path, node_modules):
+    theirs = foxglove_schemas(node_modules)
+    capabilities, channels, statuses = None, {}, []
+    decoders, validators, validated, invalid = {}, {}, 0, {}
+    received, first, worst_lag_ms = {}, {}, 0.0
+    with open(path) as f:
+        lines = [json.loads(line) for line in f if line.strip()]
+    for line in lines:
+        if line["op"] == "serverInfo":
+            capabilities = line.get("capabilities", [])
+        elif line["op"] == "status":
+            statuses.append(line)
+        elif line["op"] == "advertise":
+            for c in line["channels"]:
+                channels[c["topic"]] = c
+        elif line["op"] == "message":
+            topic = line["topic"]
+            c = channels[topic]
+            data = base64.b64decode(line["data"])
+            if c["encoding"] == "protobuf":
+                if topic not in decoders:
+                    schema = Schema(id=c["id"], name=c["schemaName"], encoding="protobuf",
+                                    data=base64.b64decode(c["schema"]))
+                    decoders[topic] = DecoderFactory().decoder_for("protobuf", schema)
+                    validators[topic] = validator(theirs[c["schemaName"]])
+                body = as_foxglove_json(decoders[topic](data))
+            else:
+                if topic not in validators:
+                    validators[topic] = validator(json.loads(c["schema"]))
+                body = json.loads(data)
+            error = jsonschema.exceptions.best_match(validators[topic].iter_errors(body))
+            validated += 1
+            if error is not None and topic not in invalid:
+                invalid[topic] = f"{error.json_path}: {error.message}"
+            first.setdefault(topic, body)
+            received.setdefault(topic, []).append(line["received_ms"])
+            worst_lag_ms = max(worst_lag_ms, abs(line["received_ms"] - int(line["log_time_ns"]) / 1e6))
+    rates = {t: (len(r) - 1) / ((r[-1] - r[0]) / 1e3) if len(r) > 1 and r[-1] > r[0] else 0.0
+             for t, r in received.items()}
+    print(json.dumps({
+        "capabilities": capabilities,
+        "advertised": {t: [c["encoding"], c["schemaName"]] for t, c in channels.items()},
+        "statuses": statuses,
+        "counts": {t: len(r) for t, r in received.items()},
+        "rates_hz": rates,
+        "validated": validated,
+        "invalid": invalid,
+        "first": first,
+        "worst_lag_ms": worst_lag_ms,
+    }))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
