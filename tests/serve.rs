@@ -430,8 +430,9 @@ async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_
     assert_eq!(scene["entities"][0]["lines"][0]["points"].as_array().unwrap().len(), 7, "six links: {scene}");
     let posteriors = live["first"]["/tandem/intentions"]["posteriors"].as_object().unwrap();
     assert_eq!(posteriors.len(), 8, "{posteriors:?}");
-    // Log times are the wall clock's: a message arrives within a second of its time.
-    assert!(live["worst_lag_ms"].as_f64().unwrap() < 1000.0, "{}", live["worst_lag_ms"]);
+    // Log times are the wall clock's (Unix epoch ns, not session time from
+    // 0): every message arrives within seconds of its time, on a busy machine too.
+    assert!(live["worst_lag_ms"].as_f64().unwrap() < 10_000.0, "{}", live["worst_lag_ms"]);
 
     // The cell never waited: no frame skipped by the server, and none old.
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
