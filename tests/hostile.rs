@@ -128,6 +128,7 @@ fn raise_descriptor_limit(wanted: u64) {
 
 #[tokio::test]
 async fn two_thousand_half_open_connections_are_capped_then_timed_out_and_the_ui_gets_in() {
+    let _timing = crate::support::TIMING.read().await;
     raise_descriptor_limit(8192);
     let server = Server::start_with(&["--max-connections", "256", "--header-timeout-s", "2"]);
     let mut client = server.connect().await;
@@ -174,6 +175,7 @@ async fn two_thousand_half_open_connections_are_capped_then_timed_out_and_the_ui
 
 #[tokio::test]
 async fn a_megabyte_websocket_message_closes_only_its_own_connection() {
+    let _timing = crate::support::TIMING.read().await;
     let server = Server::start();
     let mut bystander = server.connect().await;
     bystander.next_of("hello").await;
@@ -204,6 +206,7 @@ async fn a_silent_websocket_is_closed_and_one_that_answers_pings_stays() {
 
 #[tokio::test]
 async fn failed_sign_ins_are_logged_with_the_address_and_slowed_after_five() {
+    let _timing = crate::support::TIMING.read().await;
     let log = tempfile::NamedTempFile::new().unwrap();
     let server = Server::start_with_stderr(&[], log.reopen().unwrap().into());
     let mut client = server.connect().await;
@@ -249,6 +252,7 @@ async fn a_given_operator_token_is_never_printed() {
 // not starved by them inside the test process.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_operator_in_charge() {
+    let _timing = crate::support::TIMING.read().await;
     let server = Server::start();
     let mut operator = server.connect().await;
     operator.next_of("hello").await;
@@ -307,6 +311,7 @@ async fn an_estop_flood_from_fifty_observers_leaves_control_on_time_and_the_oper
 
 #[tokio::test]
 async fn twenty_parallel_session_lists_read_no_file_whole() {
+    let _timing = crate::support::TIMING.read().await;
     let sessions = tempfile::tempdir().unwrap();
     let dir = sessions.path().to_str().unwrap();
     let server = Server::start_with(&["--sessions", dir]);
@@ -386,6 +391,7 @@ async fn support_http(address: &str, path: &str) -> (u16, String) {
 
 #[tokio::test]
 async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_they_stall() {
+    let _timing = crate::support::TIMING.read().await;
     raise_descriptor_limit(4096);
     let sessions = tempfile::tempdir().unwrap();
     // A 16 MiB file: every other reader asks for 8 MiB of it (streamed),
@@ -400,6 +406,7 @@ async fn three_hundred_slow_range_readers_hold_no_memory_and_are_closed_when_the
 
 #[tokio::test]
 async fn three_hundred_slow_readers_of_the_live_view_hold_no_memory_either() {
+    let _timing = crate::support::TIMING.read().await;
     raise_descriptor_limit(4096);
     let server = Server::start_with(&["--send-timeout-s", "3"]);
     // The session being recorded, grown past 2 MiB at ten times real time

@@ -371,6 +371,8 @@ async fn foxglove_client_that_never_reads(
 
 #[tokio::test]
 async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_one_delays_nothing() {
+    // Node and Python below take the CPU for seconds: not while an attack's lateness is measured.
+    let _timing = support::TIMING.write().await;
     let server = Server::start_with(&["--foxglove", "127.0.0.1:0"]);
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     let health: Value = serde_json::from_str(&health).unwrap();

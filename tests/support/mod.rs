@@ -10,6 +10,13 @@ pub mod server;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// Held for reading by the tests that measure how late the control loop
+/// runs under an attack (`tests/hostile.rs`), and for writing by a test
+/// that loads the CPU outside any server for seconds (Node and Python
+/// decoding and checking thousands of messages), so that the two never
+/// share this machine's two cores: the lateness measured is the attack's.
+pub static TIMING: tokio::sync::RwLock<()> = tokio::sync::RwLock::const_new(());
+
 /// The repository's root (the tests run from `server/`).
 pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_owned()
