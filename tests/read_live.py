@@ -17,17 +17,16 @@ import base64
 import json
 import sys
 
-import jsonschema
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
-from read_session import as_foxglove_json, foxglove_schemas, validator
+from read_session import Checker, as_foxglove_json, foxglove_schemas
 
 
 def main(path, node_modules):
     theirs = foxglove_schemas(node_modules)
     capabilities, channels, statuses = None, {}, []
-    decoders, validators, validated, invalid = {}, {}, 0, {}
+    decoders, checker = {}, Checker()
     received, first, worst_lag_ms = {}, {}, 0.0
     with open(path) as f:
         lines = [json.loads(line) for line in f if line.strip()]
@@ -48,16 +47,12 @@ def main(path, node_modules):
                     schema = Schema(id=c["id"], name=c["schemaName"], encoding="protobuf",
                                     data=base64.b64decode(c["schema"]))
                     decoders[topic] = DecoderFactory().decoder_for("protobuf", schema)
-                    validators[topic] = validator(theirs[c["schemaName"]])
                 body = as_foxglove_json(decoders[topic](data))
+                document = lambda: theirs[c["schemaName"]]
             else:
-                if topic not in validators:
-                    validators[topic] = validator(json.loads(c["schema"]))
                 body = json.loads(data)
-            error = jsonschema.exceptions.best_match(validators[topic].iter_errors(body))
-            validated += 1
-            if error is not None and topic not in invalid:
-                invalid[topic] = f"{error.json_path}: {error.message}"
+                document = lambda: json.loads(c["schema"])
+            checker.check(topic, document, topic, body)
             first.setdefault(topic, body)
             received.setdefault(topic, []).append(line["received_ms"])
             worst_lag_ms = max(worst_lag_ms, abs(line["received_ms"] - int(line["log_time_ns"]) / 1e6))
@@ -69,8 +64,8 @@ def main(path, node_modules):
         "statuses": statuses,
         "counts": {t: len(r) for t, r in received.items()},
         "rates_hz": rates,
-        "validated": validated,
-        "invalid": invalid,
+        "validated": checker.validated,
+        "invalid": checker.invalid,
         "first": first,
         "worst_lag_ms": worst_lag_ms,
     }))

@@ -59,10 +59,27 @@ def validator(document):
     return jsonschema.validators.validator_for(document)(document)
 
 
+class Checker:
+    """Messages checked against their schemas: a validator per key (made
+    once, from `document()`), how many were checked, and the first failure
+    per topic."""
+
+    def __init__(self):
+        self.validators, self.validated, self.invalid = {}, 0, {}
+
+    def check(self, key, document, topic, body):
+        if key not in self.validators:
+            self.validators[key] = validator(document())
+        error = jsonschema.exceptions.best_match(self.validators[key].iter_errors(body))
+        self.validated += 1
+        if error is not None and topic not in self.invalid:
+            self.invalid[topic] = f"{error.json_path}: {error.message}"
+
+
 def main(path, node_modules=None):
     counts, encodings, thresholds = {}, {}, []
     log_times = {"first": None, "last": None, "config": None}
-    validators, decoders, validated, invalid = {}, {}, 0, {}
+    checker, decoders = Checker(), {}
     theirs = foxglove_schemas(node_modules) if node_modules else None
     first = {}
     with open(path, "rb") as f:
@@ -81,12 +98,7 @@ def main(path, node_modules=None):
                 document = lambda: theirs[schema.name]
                 first.setdefault(channel.topic, body)
             if document is not None:
-                if schema.id not in validators:
-                    validators[schema.id] = validator(document())
-                error = jsonschema.exceptions.best_match(validators[schema.id].iter_errors(body))
-                validated += 1
-                if error is not None and channel.topic not in invalid:
-                    invalid[channel.topic] = f"{error.json_path}: {error.message}"
+                checker.check(schema.id, document, channel.topic, body)
             t = message.log_time
             log_times["first"] = t if log_times["first"] is None else min(log_times["first"], t)
             log_times["last"] = t if log_times["last"] is None else max(log_times["last"], t)
@@ -107,8 +119,8 @@ def main(path, node_modules=None):
         "index_actions": actions,
         "log_times": log_times,
         "chunk_compressions": compressions,
-        "validated": validated,
-        "invalid": invalid,
+        "validated": checker.validated,
+        "invalid": checker.invalid,
         "first": first,
     }))
 

@@ -233,10 +233,13 @@ impl Follower {
                         Err(RecvError::Closed) => return,
                     }
                     let Some(frame) = latest() else { continue };
-                    if let Some(last) = last_seq {
-                        self.frames_skipped.fetch_add(frame.seq.saturating_sub(last + 1), Ordering::Relaxed);
+                    match last_seq {
+                        Some(last) if frame.seq <= last => continue,
+                        Some(last) => {
+                            self.frames_skipped.fetch_add(frame.seq - last - 1, Ordering::Relaxed);
+                        }
+                        None => {}
                     }
-                    if last_seq.is_some_and(|last| frame.seq <= last) { continue; }
                     last_seq = Some(frame.seq);
                     self.frame(&frame);
                 }
