@@ -7,6 +7,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
 
+# A CI build compiles once: incremental caches would only fill the disk
+# (gigabytes over the feature sets the tests build).
+export CARGO_INCREMENTAL=0
+
 bash scripts/setup.sh
 need_rust
 ensure_wasm_target
@@ -48,3 +52,5 @@ fi
 
 log "same decisions natively and in wasm"
 bash scripts/wasm-determinism.sh
+
+log "target/ holds $(du -sh target | cut -f1) ($(df -h --output=avail . | tail -1 | tr -d ' ') free)"
