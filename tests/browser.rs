@@ -328,12 +328,14 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
     assert!((advanced / wall - 2.0).abs() < 0.5, "2x: {advanced:.2} s of session in {wall:.2} s of wall time");
     browser.find(Locator::Css(&by_test_id("step"))).await.unwrap().click().await.unwrap();
 
-    // What-if: unchanged, the re-run makes the recorded decisions exactly.
+    // What-if: unchanged, the re-run of the whole session makes every
+    // recorded decision exactly.
     browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
     let summary =
         wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 30)
             .await;
-    assert!(summary.as_str().unwrap().contains("exactly"), "{summary}");
+    let exactly = format!("1 trial(s): the re-run makes the recorded decisions exactly ({} of them)", jumps.len());
+    assert!(summary.as_str().unwrap().starts_with(&exactly), "{summary}, not {exactly}");
     // A longer alignment dwell changes them, and the differences are marked.
     let field = browser.find(Locator::Css(&by_test_id("whatif-align_dwell_s"))).await.unwrap();
     field.clear().await.unwrap();

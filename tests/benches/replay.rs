@@ -147,8 +147,14 @@ async fn run() {
 
     let browser = driver.browser().await;
     browser.goto(&url).await.unwrap();
-    figure(&browser, "replay_open_ms").await;
+    let open = figure(&browser, "replay_open_ms").await;
     let fetched_at_open = figure(&browser, "replay_fetched_bytes").await;
+    println!(
+        "opening: {open:.0} ms, of which the summary's read {:.0} ms and parse {:.0} ms, the session index {:.0} ms",
+        figure(&browser, "replay_summary_read_ms").await,
+        figure(&browser, "replay_summary_parse_ms").await,
+        figure(&browser, "replay_index_ms").await
+    );
     let (mut seeks, mut reads, mut shows) = (Vec::new(), Vec::new(), Vec::new());
     let mut position = 0.37_f64;
     for k in 1..=SEEKS {
@@ -203,12 +209,39 @@ async fn run() {
         fetched / 1e6
     );
 
-    browser.find(fantoccini::Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    // What-if over the whole hour: the first run reads and packs the flow
+    // inputs, a second one (other thresholds) re-runs them only.
+    let run = by_test_id("whatif-run");
+    browser.find(fantoccini::Locator::Css(&run)).await.unwrap().click().await.unwrap();
     let whatif = figure(&browser, "whatif_ms").await;
-    let summary =
-        wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 60)
-            .await;
-    println!("what-if re-run of the trial under the cursor: {whatif:.0} ms ({})", summary.as_str().unwrap());
+    let summary = wait_for_script(
+        &browser,
+        "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent",
+        120,
+    )
+    .await;
+    let (read, calls) = (figure(&browser, "whatif_read_ms").await, figure(&browser, "whatif_calls").await);
+    let fetched = figure(&browser, "replay_fetched_bytes").await;
+    println!(
+        "what-if of the whole session: {whatif:.0} ms, of which reading and packing {calls:.0} calls {read:.0} ms, \
+         re-running {:.0} ms ({}); {:.1} MB read in all",
+        figure(&browser, "whatif_rerun_ms").await,
+        summary.as_str().unwrap(),
+        fetched / 1e6
+    );
+    let field = browser.find(fantoccini::Locator::Css(&by_test_id("whatif-align_dwell_s"))).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys("4.5\u{E004}").await.unwrap();
+    browser.execute("window.__tandem.whatif_ms = undefined", vec![]).await.unwrap();
+    browser.find(fantoccini::Locator::Css(&run)).await.unwrap().click().await.unwrap();
+    let again = figure(&browser, "whatif_ms").await;
+    let summary = wait_for_script(
+        &browser,
+        "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent",
+        120,
+    )
+    .await;
+    println!("a second what-if (align_dwell_s 4.5): {again:.0} ms ({})", summary.as_str().unwrap());
     browser.close().await.unwrap();
 }
 

@@ -26,7 +26,7 @@
 //! instance that reads the file also runs the live page's e-stop.
 
 use tandem_shared::session::file::{
-    FOOTER_TAIL, chunk_messages, chunks_in_window, messages_in, metadata_range, parse_metadata, summary_from,
+    FOOTER_TAIL, chunk_messages, chunks_of_topics, messages_in, metadata_range, parse_metadata, summary_from,
     summary_start,
 };
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
@@ -101,7 +101,9 @@ impl Recording {
                     recording.origin_ns = stats.message_start_time;
                     recording.end_ns = topics::session_ns(stats.message_end_time, recording.origin_ns);
                 }
+                let started = crate::perf::now_ms();
                 recording.index = recording.read_index(&summary).await?.unwrap_or_default();
+                crate::perf::record("replay_index_ms", crate::perf::now_ms() - started);
                 recording.layout = Layout::Indexed(Box::new(summary));
             }
             None if size <= WHOLE_MAX => recording.read_whole().await?,
@@ -137,8 +139,13 @@ impl Recording {
         let footer_from = self.size.saturating_sub(FOOTER_TAIL);
         let footer = self.read(footer_from, self.size).await?;
         let Some(start) = summary_start(&footer, self.size).map_err(|e| e.to_string())? else { return Ok(None) };
+        let started = crate::perf::now_ms();
         let tail = self.read(start, self.size).await?;
-        summary_from(&tail, start, self.size).map_err(|e| e.to_string())
+        let read = crate::perf::now_ms();
+        let summary = summary_from(&tail, start, self.size).map_err(|e| e.to_string());
+        crate::perf::record("replay_summary_read_ms", read - started);
+        crate::perf::record("replay_summary_parse_ms", crate::perf::now_ms() - read);
+        summary
     }
 
     async fn read_index(&self, summary: &mcap::Summary) -> Result<Option<SessionIndex>, String> {
@@ -194,22 +201,40 @@ impl Recording {
         end_ns: u64,
         wanted: &dyn Fn() -> bool,
     ) -> Result<Option<Vec<Message>>, String> {
+        let mut out = Vec::new();
+        let read = self.each_run(topic_names, start_ns, end_ns, wanted, &mut |run| out.extend(run)).await?;
+        // Chunks may overlap in time (a message logged late); the pages
+        // take messages in log-time order, as written within one time.
+        out.sort_by_key(|m| m.log_time);
+        Ok(read.then_some(out))
+    }
+
+    /// The messages of `topic_names` logged in `[start_ns, end_ns)`, handed
+    /// to `each` a request's run of chunks at a time, in file order (each
+    /// run's in log-time order), while `wanted()` holds, as in
+    /// [`Recording::messages_while`]: false once it does not. Only chunks
+    /// that hold those topics are unpacked; a what-if reads a whole
+    /// session's flow inputs this way without holding them all as JSON.
+    pub async fn each_run(
+        &self,
+        topic_names: &[&str],
+        start_ns: u64,
+        end_ns: u64,
+        wanted: &dyn Fn() -> bool,
+        each: &mut dyn FnMut(Vec<Message>),
+    ) -> Result<bool, String> {
         let summary = match &self.layout {
             Layout::Whole(all) => {
                 let in_window =
                     |m: &&Message| topic_names.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
-                return Ok(Some(
-                    all.iter()
-                        .filter(in_window)
-                        .map(|m| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() })
-                        .collect(),
-                ));
+                let copy = |m: &Message| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() };
+                each(all.iter().filter(in_window).map(copy).collect());
+                return Ok(true);
             }
             Layout::Indexed(summary) => summary,
         };
         let (from_ns, to_ns) = (self.origin_ns.saturating_add(start_ns), self.origin_ns.saturating_add(end_ns));
-        let mut out = Vec::new();
-        let chunks = chunks_in_window(summary, from_ns, to_ns);
+        let chunks = chunks_of_topics(summary, topic_names, from_ns, to_ns);
         let end_of = |c: &mcap::records::ChunkIndex| c.chunk_start_offset.saturating_add(c.chunk_length);
         let mut next = 0;
         while next < chunks.len() {
@@ -222,12 +247,13 @@ impl Recording {
                 last += 1;
             }
             if !wanted() {
-                return Ok(None);
+                return Ok(false);
             }
             let bytes = self.read(start, end_of(chunks[last]).max(start)).await?;
             if !wanted() {
-                return Ok(None);
+                return Ok(false);
             }
+            let mut run = Vec::new();
             for chunk in &chunks[next..=last] {
                 let at = (chunk.chunk_start_offset - start) as usize;
                 let record = at.checked_add(chunk.chunk_length as usize).and_then(|end| bytes.get(at..end));
@@ -237,18 +263,17 @@ impl Recording {
                 let in_window = |m: &mcap::Message| {
                     topic_names.contains(&m.channel.topic.as_str()) && (from_ns..to_ns).contains(&m.log_time)
                 };
-                out.extend(messages.into_iter().filter(in_window).map(|m| Message {
+                run.extend(messages.into_iter().filter(in_window).map(|m| Message {
                     topic: m.channel.topic.clone(),
                     log_time: topics::session_ns(m.log_time, self.origin_ns),
                     data: m.data.into_owned(),
                 }));
             }
+            run.sort_by_key(|m| m.log_time);
+            each(run);
             next = last + 1;
         }
-        // Chunks may overlap in time (a message logged late); the pages
-        // take messages in log-time order, as written within one time.
-        out.sort_by_key(|m| m.log_time);
-        Ok(Some(out))
+        Ok(true)
     }
 
     /// Bytes `[from, to)` of the file.

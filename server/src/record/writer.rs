@@ -59,6 +59,9 @@ pub struct SessionWriter {
     pub(super) ledger: Ledger,
     /// The workcell's part of Foxglove's scene (from the config).
     pub(super) scene: Scene,
+    /// The flow inputs logged since the last chunk close, written as a
+    /// chunk of their own right after it ([`SessionWriter::close_chunk`]).
+    pub(super) flow_pending: Vec<(mcap::records::MessageHeader, Vec<u8>)>,
 }
 
 /// What a session holds so far: messages per topic and their log times.
@@ -101,6 +104,7 @@ impl SessionWriter {
             channels: Vec::new(),
             ledger: Ledger::default(),
             scene: Scene::default(),
+            flow_pending: Vec::new(),
         };
         for channel in topics::channels() {
             let schema = channel.schema.to_string();
@@ -182,15 +186,30 @@ impl SessionWriter {
         self.sync.sync_data().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 
-    /// Closes the current chunk (written to the file, not synced).
+    /// Closes the current chunk, then writes the flow inputs logged during
+    /// it as a chunk of their own (both to the file, not synced).
+    ///
+    /// The flow inputs are most of a session's JSON and only what-if reads
+    /// them; in chunks of their own, a what-if over the whole session reads
+    /// them without unpacking the scene, and a seek reads the scene without
+    /// unpacking them (each chunk's message indexes name its channels:
+    /// [`tandem_shared::session::file::chunks_of_topics`]).
     fn close_chunk(&mut self) -> Result<()> {
         self.mcap(|w| w.flush())?;
+        if !self.flow_pending.is_empty() {
+            let pending = std::mem::take(&mut self.flow_pending);
+            for (header, data) in &pending {
+                self.mcap(|w| w.write_to_known_channel(header, data))?;
+            }
+            self.mcap(|w| w.flush())?;
+        }
         self.chunk_from_s = self.latest_s;
         Ok(())
     }
 
     /// The session index, the summary and the MCAP indexes: the file is complete.
     pub fn finish(&mut self) -> Result<()> {
+        self.close_chunk()?;
         let index = index_metadata(&self.index)?;
         self.mcap(|w| w.write_metadata(&index))?;
         self.mcap(|w| w.finish().map(drop))?;
@@ -244,7 +263,11 @@ impl SessionWriter {
         if session_s >= self.chunk_from_s + CHUNK_S {
             self.close_chunk()?;
         }
-        self.mcap(|w| w.write_to_known_channel(&header, data))?;
+        if topic == topics::FLOW_INPUTS {
+            self.flow_pending.push((header, data.to_vec()));
+        } else {
+            self.mcap(|w| w.write_to_known_channel(&header, data))?;
+        }
         self.messages += 1;
         self.written.note(topic, log_time);
         self.latest_s = self.latest_s.max(session_s);
@@ -385,3 +408,74 @@ pub(super) fn write_options() -> mcap::WriteOptions {
 /// so the whole file is 3.8 (level 3) and 4.1 (level 6) times smaller
 /// than with uncompressed chunks.
 pub const ZSTD_LEVEL: u32 = 6;
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+    use std::sync::Arc;
+
+    use tandem_shared::flow::itvt::ItvtConfig;
+    use tandem_shared::session::file::{FOOTER_TAIL, chunk_messages, chunks_of_topics, summary_from, summary_start};
+
+    use super::*;
+
+    /// The protocol's example frame at trial time `t`.
+    fn frame(t: f64) -> Arc<StateFrame> {
+        let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
+        let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
+        // Its detections and force samples carry their own times: none here.
+        Arc::new(StateFrame { t, detections: Vec::new(), forces: Vec::new(), ..*frame })
+    }
+
+    #[test]
+    fn the_flow_inputs_go_into_chunks_of_their_own_which_a_reader_picks_by_topic() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("session.mcap");
+        let (file, path) = super::super::create_new(&path, super::super::OnCollision::Refuse).unwrap();
+        let mut session = SessionWriter::new(file, &path, 1_800_000_000_000_000_000).unwrap();
+        session.write_config(&session_config(&Workcell::default(), Thresholds::default()).unwrap()).unwrap();
+        let mut written = vec![FlowInput::Start { config: ItvtConfig::new(Vec::new()) }];
+        session.write(&Record::FlowInputs(written.clone())).unwrap();
+        // Five seconds at 30 Hz, a batch of force samples before each frame.
+        for k in 1..150 {
+            let t = f64::from(k) / 30.0;
+            let batch: Vec<FlowInput> =
+                (0..16).map(|j| FlowInput::Force { t: t - f64::from(j) * 0.002, force_n: 0.5 }).collect();
+            session.write(&Record::FlowInputs(batch.clone())).unwrap();
+            written.extend(batch);
+            session.write(&Record::Frame(frame(t))).unwrap();
+        }
+        session.finish().unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        let size = bytes.len() as u64;
+        let start = summary_start(&bytes[bytes.len() - FOOTER_TAIL as usize..], size).unwrap().unwrap();
+        let summary = summary_from(&bytes[start as usize..], start, size).unwrap().unwrap();
+        let id = |topic: &str| summary.channels.values().find(|c| c.topic == topic).unwrap().id;
+        let flow = id(topics::FLOW_INPUTS);
+        let holds = |c: &mcap::records::ChunkIndex| c.message_index_offsets.keys().copied().collect::<BTreeSet<u16>>();
+        let flow_chunks: Vec<_> = summary.chunk_indexes.iter().filter(|c| holds(c).contains(&flow)).collect();
+        assert!(flow_chunks.len() >= 5, "a chunk of flow inputs a second: {}", flow_chunks.len());
+        assert!(flow_chunks.iter().all(|c| holds(c) == [flow].into()), "flow inputs alone in their chunks");
+
+        // By topic: the state's chunks hold no flow inputs, and the flow
+        // inputs' chunks give back every call, in order.
+        let state = chunks_of_topics(&summary, &[topics::STATE], 0, u64::MAX);
+        assert!(!state.is_empty() && state.iter().all(|c| !holds(c).contains(&flow)));
+        // (The chunk of the schemas and channels, closed by the first
+        // metadata record, holds no message and so has no message index:
+        // it may hold anything, and is read too.)
+        let chunks = chunks_of_topics(&summary, &[topics::FLOW_INPUTS], 0, u64::MAX);
+        let indexed: Vec<_> = chunks.iter().copied().filter(|c| !c.message_index_offsets.is_empty()).collect();
+        assert_eq!(indexed, flow_chunks);
+        let mut read = Vec::new();
+        for chunk in chunks {
+            let at = chunk.chunk_start_offset as usize;
+            let record = &bytes[at..at + chunk.chunk_length as usize];
+            for m in chunk_messages(&summary, chunk, record).unwrap() {
+                read.extend(serde_json::from_slice::<FlowInputs>(&m.data).unwrap().inputs);
+            }
+        }
+        assert_eq!(read, written);
+    }
+}

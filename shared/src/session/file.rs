@@ -18,9 +18,10 @@
 //! - [`MessageReader`] reads a file front to back without its summary (a
 //!   file still being written, or cut short): it holds at most one chunk,
 //!   and stops at the first damaged record.
-//! - [`chunks_in_window`] and [`chunk_messages`] read by the summary: the
-//!   chunks that overlap a time window, each located by its chunk index
-//!   and unpacked alone (a seek reads one chunk).
+//! - [`chunks_in_window`] (or [`chunks_of_topics`]) and [`chunk_messages`]
+//!   read by the summary: the chunks that overlap a time window (and hold
+//!   the topics asked for), each located by its chunk index and unpacked
+//!   alone (a seek reads one chunk).
 //!
 //! Both take each chunk whole and unpack it here ([`decompress`], pure Rust,
 //! so the browser reads the zstd chunks the server writes): mcap 0.24's
@@ -506,6 +507,24 @@ pub fn chunks_in_window(summary: &Summary, start_ns: u64, end_ns: u64) -> Vec<&C
         .collect();
     chunks.sort_by_key(|c| c.chunk_start_offset);
     chunks
+}
+
+/// The chunks of [`chunks_in_window`] that may hold messages of
+/// `topic_names`: a chunk's message indexes name the channels it holds (a
+/// Tandem session keeps its flow inputs in chunks of their own), and a
+/// chunk written without them may hold any.
+pub fn chunks_of_topics<'s>(
+    summary: &'s Summary,
+    topic_names: &[&str],
+    start_ns: u64,
+    end_ns: u64,
+) -> Vec<&'s ChunkIndex> {
+    let wanted: Vec<u16> =
+        summary.channels.values().filter(|c| topic_names.contains(&c.topic.as_str())).map(|c| c.id).collect();
+    let holds = |c: &ChunkIndex| {
+        c.message_index_offsets.is_empty() || wanted.iter().any(|id| c.message_index_offsets.contains_key(id))
+    };
+    chunks_in_window(summary, start_ns, end_ns).into_iter().filter(|c| holds(c)).collect()
 }
 
 /// The messages of one chunk record (opcode, length and body, as read

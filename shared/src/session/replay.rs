@@ -28,7 +28,7 @@
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::flow::calls::{FlowInput, FlowInputs};
+use crate::flow::calls::{CallLog, FlowInput, FlowInputs};
 use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
 use crate::flow::thresholds::{FieldError, Thresholds, ThresholdsPatch};
 use crate::hit::tracker::{Observation, TrackError};
@@ -116,6 +116,11 @@ impl Rerun {
     /// Feeds one recorded batch.
     pub fn feed_batch(&mut self, batch: &FlowInputs) -> Result<(), RerunError> {
         batch.inputs.iter().try_for_each(|input| self.feed(batch.trial_start_s, input))
+    }
+
+    /// Feeds every call of a packed log, in order.
+    pub fn feed_log(&mut self, log: &CallLog) -> Result<(), RerunError> {
+        log.calls().try_for_each(|(trial_start_s, input)| self.feed(trial_start_s, &input))
     }
 
     /// Feeds one call; `trial_start_s` places its trial on the session clock.
@@ -387,23 +392,16 @@ pub fn recorded_modes(trial_starts: &[f64], decisions: &[Decision]) -> Vec<(f64,
     modes
 }
 
-/// One trial's recorded calls (the batches of a session's
-/// `/tandem/flow_inputs`, any trials) re-run with `what_if`, and the
-/// differences from that trial's recorded decisions.
-pub fn rerun_trial<'a>(
-    batches: impl IntoIterator<Item = &'a FlowInputs>,
-    trial: usize,
-    trial_start_s: f64,
+/// A whole session's recorded calls (packed: [`CallLog`]) re-run with
+/// `what_if`, and the differences from the recorded decisions, every trial's.
+pub fn rerun_session(
+    log: &CallLog,
     what_if: WhatIf,
     recorded: &[Decision],
 ) -> Result<(Rerun, Vec<Difference>), RerunError> {
     let mut rerun = Rerun::new(what_if);
-    for batch in batches.into_iter().filter(|b| b.trial_start_s == trial_start_s) {
-        rerun.feed_batch(batch)?;
-    }
-    let rerun_decisions: Vec<Decision> = rerun.decisions().iter().cloned().map(|d| Decision { trial, ..d }).collect();
-    let recorded: Vec<Decision> = recorded.iter().filter(|d| d.trial == trial).cloned().collect();
-    let diffs = differences(&recorded, &rerun_decisions);
+    rerun.feed_log(log)?;
+    let diffs = differences(recorded, rerun.decisions());
     Ok((rerun, diffs))
 }
 
@@ -546,20 +544,29 @@ mod tests {
     }
 
     #[test]
-    fn a_trial_rerun_compares_with_that_trials_decisions_only() {
+    fn a_session_rerun_from_its_packed_log_compares_every_trials_decisions() {
         let (inputs, events) = logged_trial(40.0);
-        let batches = [
-            FlowInputs { trial_start_s: 0.0, inputs: inputs.clone() },
-            FlowInputs { trial_start_s: 100.0, inputs: inputs.clone() },
-        ];
+        // Two trials, in batches of 16 calls as the live loop logs them.
+        let batches: Vec<FlowInputs> = [0.0, 100.0]
+            .into_iter()
+            .flat_map(|start| inputs.chunks(16).map(move |c| FlowInputs { trial_start_s: start, inputs: c.to_vec() }))
+            .collect();
+        let mut log = CallLog::default();
+        batches.iter().for_each(|b| log.push(b));
         let mut recorded = decisions(&events);
         recorded.extend(events.iter().map(|e| Decision { session_s: 100.0 + e.t, trial: 1, event: e.clone() }));
-        let (rerun, diffs) = rerun_trial(&batches, 1, 100.0, WhatIf::default(), &recorded).unwrap();
-        assert_eq!(rerun.decisions().len(), events.len(), "one trial's inputs, not both");
+        let (rerun, diffs) = rerun_session(&log, WhatIf::default(), &recorded).unwrap();
+        assert_eq!(rerun.decisions(), recorded, "both trials, on the session clock, numbered");
         assert!(diffs.is_empty(), "{diffs:?}");
+        // The same as feeding the batches themselves.
+        let mut direct = Rerun::new(WhatIf::default());
+        batches.iter().try_for_each(|b| direct.feed_batch(b)).unwrap();
+        assert_eq!(direct.decisions(), rerun.decisions());
+        assert_eq!(direct.modes(), rerun.modes());
         let patch = WhatIf::from(ThresholdsPatch { align_dwell_s: Some(4.0), ..Default::default() });
-        let (_, diffs) = rerun_trial(&batches, 1, 100.0, patch, &recorded).unwrap();
-        assert!(!diffs.is_empty() && diffs.iter().all(|d| d.trial == 1), "{diffs:?}");
+        let (_, diffs) = rerun_session(&log, patch, &recorded).unwrap();
+        let trials: std::collections::BTreeSet<usize> = diffs.iter().map(|d| d.trial).collect();
+        assert_eq!(trials, [0, 1].into(), "a difference in each trial: {diffs:?}");
     }
 
     #[test]

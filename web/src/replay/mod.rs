@@ -10,7 +10,8 @@
 //! being recorded opens too (the server's live view of it): "follow live"
 //! keeps the cursor at its end as it grows, and any seek goes back.
 //!
-//! What-if: the trial under the cursor's `/tandem/flow_inputs` → the shared
+//! What-if: the whole session's `/tandem/flow_inputs` (read once, from the
+//! chunks that hold them, and packed: [`CallLog`](tandem_shared::flow::calls::CallLog)) → the shared
 //! [`Rerun`](tandem_shared::session::replay::Rerun) → decisions and modes drawn under the recorded ones on the
 //! timeline, every difference marked and listed (`replay::differences`).
 //! The modes of both come from the shared crate (`recorded_modes`, the

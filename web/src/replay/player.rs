@@ -1,6 +1,6 @@
 //! The player: the open session, a cache of its state frames (two seconds
 //! of session time a window), the cursor and playback, and the what-if run
-//! of the trial under the cursor. The components read it through signals.
+//! of the whole session. The components read it through signals.
 //!
 //! A seek shows its frame first, read from the [`MOMENT_NS`] under the
 //! cursor (a chunk or two), then reads its window and the history behind
@@ -15,10 +15,10 @@ use std::time::Duration;
 
 use leptos::prelude::*;
 use serde::Deserialize;
-use tandem_shared::flow::calls::FlowInputs;
+use tandem_shared::flow::calls::{CallLog, FlowInputs};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::session::replay::{Decision, WhatIf, rerun_trial};
+use tandem_shared::session::replay::{Decision, WhatIf, rerun_session};
 use tandem_shared::session::topics;
 use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 
@@ -57,6 +57,15 @@ pub(super) struct Cache {
     pub(super) loading: BTreeSet<u64>,
 }
 
+/// The open session's flow inputs, packed for what-if, and how far they
+/// have been read (session ns).
+#[derive(Default)]
+pub(super) struct Calls {
+    pub(super) log: CallLog,
+    read_to_ns: u64,
+    reading: bool,
+}
+
 /// What the page knows of the open session (plain data, for signals).
 #[derive(Clone, PartialEq)]
 pub(super) struct Opened {
@@ -76,6 +85,18 @@ pub(super) struct Opened {
 /// that does not parse is left out).
 fn state_frames(messages: Vec<crate::recording::Message>) -> Vec<(u64, StateFrame)> {
     messages.into_iter().filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f))).collect()
+}
+
+/// Waits `ms` on a timer (the page goes on meanwhile).
+async fn pause_ms(ms: i32) {
+    let promise = js_sys::Promise::new(&mut |resolve, _| {
+        let timer =
+            web_sys::window().and_then(|w| w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms).ok());
+        if timer.is_none() {
+            let _ = resolve.call0(&wasm_bindgen::JsValue::NULL);
+        }
+    });
+    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
 }
 
 /// The `/tandem/config` fields a replay needs.
@@ -102,6 +123,9 @@ pub(super) struct Replay {
     pub(super) error: RwSignal<Option<String>>,
     pub(super) busy: RwSignal<Option<String>>,
     pub(super) whatif: RwSignal<Option<WhatIfRun>>,
+    pub(super) calls: StoredValue<Calls, LocalStorage>,
+    /// Counts the sessions opened: a read for an earlier one stops.
+    generation: StoredValue<u64>,
     /// The open session is being recorded ([`Recording::live`]), and the
     /// cursor follows its end as it grows (until the user moves it).
     pub(super) live: RwSignal<bool>,
@@ -125,6 +149,8 @@ impl Replay {
             error: RwSignal::new(None),
             busy: RwSignal::new(None),
             whatif: RwSignal::new(None),
+            calls: StoredValue::new_local(Calls::default()),
+            generation: StoredValue::new(0),
             live: RwSignal::new(false),
             following: RwSignal::new(false),
             refreshing: StoredValue::new(false),
@@ -137,6 +163,8 @@ impl Replay {
         self.playing.set(false);
         self.following.set(false);
         self.whatif.set(None);
+        self.generation.update_value(|g| *g += 1);
+        self.calls.set_value(Calls::default());
         self.error.set(None);
         self.busy.set(Some(format!("opening {name}")));
         leptos::task::spawn_local(async move {
@@ -436,48 +464,88 @@ impl Replay {
         });
     }
 
-    /// Re-runs the trial under the cursor with the given thresholds (and
-    /// flow and κ, when changed).
+    /// Re-runs the whole session with the given thresholds (and flow and
+    /// κ, when changed), from its flow inputs as packed once
+    /// ([`Replay::read_calls`]).
     pub(super) fn what_if(self, draft: BTreeMap<String, f64>, flow: Option<Flow>, kappa: Option<f64>) {
         let Some(opened) = self.opened.get_untracked() else { return };
-        let Some(recording) = self.recording() else { return };
         let thresholds = patch(&draft, &as_map(&opened.recorded_thresholds)).unwrap_or_default();
         let what_if = WhatIf { thresholds, flow, kappa };
-        let cursor_s = self.cursor_ns.get_untracked() as f64 / 1e9;
-        let trial = opened.trial_starts.iter().rposition(|&s| s <= cursor_s + 1e-6).unwrap_or(0);
-        let Some(&trial_start_s) = opened.trial_starts.get(trial) else {
-            self.error.set(Some("this session recorded no flow inputs: it cannot be re-run".into()));
-            return;
-        };
-        let span_end_s = opened.trial_starts.get(trial + 1).copied().unwrap_or(opened.end_ns as f64 / 1e9);
-        let span = ((trial_start_s * 1e9) as u64, (span_end_s * 1e9) as u64);
-        self.busy.set(Some(format!("re-running trial {}", trial + 1)));
+        self.busy.set(Some("re-running the session".into()));
         leptos::task::spawn_local(async move {
             let started = perf::now_ms();
-            // A millisecond either side: log times are rounded to the nanosecond.
-            let messages =
-                recording.messages(&[topics::FLOW_INPUTS], span.0.saturating_sub(1_000_000), span.1 + 1_000_000);
-            let result = match messages.await {
-                Ok(messages) => messages
-                    .iter()
-                    .map(|m| serde_json::from_slice::<FlowInputs>(&m.data).map_err(|e| format!("flow inputs: {e}")))
-                    .collect::<Result<Vec<_>, _>>()
-                    .and_then(|batches| {
-                        rerun_trial(&batches, trial, trial_start_s, what_if, &opened.decisions)
-                            .map_err(|e| e.to_string())
-                    }),
+            let result = match self.read_calls().await {
+                Ok(()) if self.calls.with_value(|c| c.log.is_empty()) => {
+                    Err("this session recorded no flow inputs: it cannot be re-run".into())
+                }
+                Ok(()) => {
+                    let rerun_started = perf::now_ms();
+                    let result = self.calls.with_value(|c| rerun_session(&c.log, what_if, &opened.decisions));
+                    perf::record("whatif_rerun_ms", perf::now_ms() - rerun_started);
+                    result.map_err(|e| e.to_string())
+                }
                 Err(e) => Err(e),
             };
             match result {
-                Ok((rerun, diffs)) => {
+                Ok((rerun, differences)) => {
                     let decisions = rerun.decisions().to_vec();
                     let modes = rerun.modes().to_vec();
-                    self.whatif.set(Some(WhatIfRun { trial, span, modes, decisions, differences: diffs }));
+                    let trials = opened.trial_starts.len();
+                    self.whatif.set(Some(WhatIfRun { trials, end_ns: opened.end_ns, modes, decisions, differences }));
                     perf::record("whatif_ms", perf::now_ms() - started);
                 }
                 Err(e) => self.error.set(Some(e)),
             }
             self.busy.set(None);
         });
+    }
+
+    /// Reads the flow inputs logged since the last read into the packed
+    /// log: the whole session the first time, a live session's new chunks
+    /// after that. Only the chunks that hold flow inputs are unpacked (a
+    /// session writes them apart), and each request's worth is parsed and
+    /// packed at once, so an hour's JSON is never held whole. One read at a
+    /// time: a second caller waits for the first, then reads what is left.
+    pub(super) async fn read_calls(self) -> Result<(), String> {
+        while self.calls.with_value(|c| c.reading) {
+            pause_ms(50).await;
+        }
+        let Some(recording) = self.recording() else { return Ok(()) };
+        let generation = self.generation.get_value();
+        let (from, to) = (self.calls.with_value(|c| c.read_to_ns), recording.end_ns + 1);
+        if from >= to {
+            return Ok(());
+        }
+        let started = perf::now_ms();
+        self.calls.update_value(|c| c.reading = true);
+        let same_session = move || self.generation.get_value() == generation;
+        let mut failed = None;
+        let mut pack = |run: Vec<crate::recording::Message>| {
+            for m in &run {
+                if failed.is_some() {
+                    return;
+                }
+                match serde_json::from_slice::<FlowInputs>(&m.data) {
+                    Ok(batch) => self.calls.update_value(|c| c.log.push(&batch)),
+                    Err(e) => failed = Some(format!("the flow inputs at {:.3} s: {e}", m.log_time as f64 / 1e9)),
+                }
+            }
+        };
+        let read = recording.each_run(&[topics::FLOW_INPUTS], from, to, &same_session, &mut pack).await;
+        if !same_session() {
+            return Ok(()); // another session was opened meanwhile: its log is new
+        }
+        self.calls.update_value(|c| {
+            c.reading = false;
+            if matches!(read, Ok(true)) && failed.is_none() {
+                c.read_to_ns = to;
+            }
+        });
+        perf::record("whatif_read_ms", perf::now_ms() - started);
+        perf::record("whatif_calls", self.calls.with_value(|c| c.log.len()) as f64);
+        match (read, failed) {
+            (Err(e), _) | (_, Some(e)) => Err(e),
+            _ => Ok(()),
+        }
     }
 }

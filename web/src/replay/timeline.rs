@@ -108,7 +108,7 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
                     let title = d.summary.clone();
                     view! { <path d=format!("M{x:.1},58 l-5,-8 h10 z") class="difference-mark" data-testid="difference-mark"><title>{title}</title></path> }
                 }).collect_view();
-                view! { {lane(modes, w.span.1 as f64 / 1e9, 22.0)} {marks} }
+                view! { {lane(modes, w.end_ns as f64 / 1e9, 22.0)} {marks} }
             })
         })
     };

@@ -1,4 +1,4 @@
-//! What-if: the result of a re-run of one trial, the list of its
+//! What-if: the result of a re-run of the whole session, the list of its
 //! differences from the recorded decisions, and the panel that sets the
 //! thresholds, flow and κ to re-run with.
 
@@ -13,12 +13,12 @@ use super::player::Replay;
 use crate::link::as_map;
 use crate::thresholds::range_text;
 
-/// The result of a what-if run over one trial.
+/// The result of a what-if run over the whole session.
 #[derive(Clone, PartialEq)]
 pub(super) struct WhatIfRun {
-    pub(super) trial: usize,
-    /// The trial's span on the session clock (ns).
-    pub(super) span: (u64, u64),
+    pub(super) trials: usize,
+    /// Where the session re-run ends on the session clock (ns).
+    pub(super) end_ns: u64,
     pub(super) modes: Vec<ModeSpan>,
     pub(super) decisions: Vec<Decision>,
     pub(super) differences: Vec<Difference>,
@@ -87,15 +87,15 @@ pub(super) fn WhatIfPanel(replay: Replay) -> impl IntoView {
                 view! { <li data-testid="difference"><button on:click=move |_| replay.seek(ns)>{d.summary.clone()}</button></li> }
             }).collect_view();
             let headline = if w.differences.is_empty() {
-                format!("Trial {}: the re-run makes the recorded decisions exactly ({} of them).", w.trial + 1, w.decisions.len())
+                format!("{} trial(s): the re-run makes the recorded decisions exactly ({} of them).", w.trials, w.decisions.len())
             } else {
-                format!("Trial {}: {} difference(s).", w.trial + 1, w.differences.len())
+                format!("{} trial(s): {} difference(s).", w.trials, w.differences.len())
             };
             view! { <p data-testid="whatif-summary">{headline}</p><ul class="differences">{items}</ul> }
         }))
     };
     view! {
-        <p class="legend">"Re-run the trial under the cursor with these thresholds (the recorded inputs, in this browser)."</p>
+        <p class="legend">"Re-run the whole session with these thresholds (the recorded inputs, in this browser)."</p>
         {rows}
         <label class="threshold"><span class="name">"flow (trees)"</span>
             <select data-testid="whatif-flow" on:change=on_flow>
@@ -109,7 +109,7 @@ pub(super) fn WhatIfPanel(replay: Replay) -> impl IntoView {
             <span class="range">"[0, 1]"</span></label>
         <div class="buttons">
             <button data-testid="whatif-run"
-                on:click=move |_| replay.what_if(draft.get_untracked(), flow.get_untracked(), kappa.get_untracked())>"re-run trial"</button>
+                on:click=move |_| replay.what_if(draft.get_untracked(), flow.get_untracked(), kappa.get_untracked())>"re-run session"</button>
             <button on:click=move |_| draft.set(recorded.get_untracked())>"recorded values"</button>
         </div>
         {summary}
