@@ -542,6 +542,7 @@ impl Replay {
             }
         });
         perf::record("whatif_read_ms", perf::now_ms() - started);
+        perf::record("replay_fetched_bytes", recording.fetched.get() as f64);
         perf::record("whatif_calls", self.calls.with_value(|c| c.log.len()) as f64);
         match (read, failed) {
             (Err(e), _) | (_, Some(e)) => Err(e),
