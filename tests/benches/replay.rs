@@ -109,6 +109,15 @@ async fn figure(browser: &fantoccini::Client, name: &str) -> f64 {
     wait_for_script(browser, &script, 60).await.as_f64().unwrap()
 }
 
+/// Clicks "re-run session" and waits for the result: its time (ms) and summary.
+async fn what_if(browser: &fantoccini::Client) -> (f64, String) {
+    browser.execute("window.__tandem.whatif_ms = undefined", vec![]).await.unwrap();
+    browser.find(fantoccini::Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    let ms = figure(browser, "whatif_ms").await;
+    let summary = "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent";
+    (ms, wait_for_script(browser, summary, 120).await.as_str().unwrap().to_owned())
+}
+
 async fn run() {
     // TANDEM_BENCH_SESSIONS=DIR replays the largest session already there
     // (TANDEM_BENCH_KEEP=DIR records the hour into DIR and keeps it).
@@ -211,37 +220,20 @@ async fn run() {
 
     // What-if over the whole hour: the first run reads and packs the flow
     // inputs, a second one (other thresholds) re-runs them only.
-    let run = by_test_id("whatif-run");
-    browser.find(fantoccini::Locator::Css(&run)).await.unwrap().click().await.unwrap();
-    let whatif = figure(&browser, "whatif_ms").await;
-    let summary = wait_for_script(
-        &browser,
-        "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent",
-        120,
-    )
-    .await;
+    let (whatif, summary) = what_if(&browser).await;
     let (read, calls) = (figure(&browser, "whatif_read_ms").await, figure(&browser, "whatif_calls").await);
     let fetched = figure(&browser, "replay_fetched_bytes").await;
     println!(
         "what-if of the whole session: {whatif:.0} ms, of which reading and packing {calls:.0} calls {read:.0} ms, \
-         re-running {:.0} ms ({}); {:.1} MB read in all",
+         re-running {:.0} ms ({summary}); {:.1} MB read in all",
         figure(&browser, "whatif_rerun_ms").await,
-        summary.as_str().unwrap(),
         fetched / 1e6
     );
     let field = browser.find(fantoccini::Locator::Css(&by_test_id("whatif-align_dwell_s"))).await.unwrap();
     field.clear().await.unwrap();
     field.send_keys("4.5\u{E004}").await.unwrap();
-    browser.execute("window.__tandem.whatif_ms = undefined", vec![]).await.unwrap();
-    browser.find(fantoccini::Locator::Css(&run)).await.unwrap().click().await.unwrap();
-    let again = figure(&browser, "whatif_ms").await;
-    let summary = wait_for_script(
-        &browser,
-        "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent",
-        120,
-    )
-    .await;
-    println!("a second what-if (align_dwell_s 4.5): {again:.0} ms ({})", summary.as_str().unwrap());
+    let (again, summary) = what_if(&browser).await;
+    println!("a second what-if (align_dwell_s 4.5): {again:.0} ms ({summary})");
     browser.close().await.unwrap();
 }
 
