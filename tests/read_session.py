@@ -15,6 +15,11 @@ schema of the same name in Foxglove's npm package `@foxglove/schemas`,
 whose `node_modules` folder is the second argument (without it they are
 only counted). The first message of each is printed whole (`first`).
 
+The flow's call log (`/tandem/flow_inputs`, protobuf `tandem.FlowInputs`,
+calls by column) is decoded with its descriptor from the file and checked
+for what its schema cannot say: every call of a known kind, every column
+as long as its calls need. `flow_calls` counts the calls by kind.
+
 Usage: read_session.py FILE.mcap [NODE_MODULES]
 """
 import base64
@@ -54,6 +59,36 @@ def as_foxglove_json(message):
     return out
 
 
+# The kinds of call in a tandem.FlowInputs message's `calls` bytes, and the
+# columns each call takes entries from (name, entries per call).
+CALLS = {
+    1: ("start", [("start_config_json", 1)]),
+    2: ("force", [("force_t_s", 1), ("force_n", 1)]),
+    3: ("track", [("track_t_s", 1), ("wrist_m", 3)]),
+    4: ("track_with_end_effector", [("track_t_s", 1), ("wrist_m", 3), ("end_effector_m", 3)]),
+    5: ("pop_task", [("pop_task_t_s", 1)]),
+    6: ("thresholds", [("thresholds_t_s", 1), ("thresholds_json", 1)]),
+}
+
+
+def check_calls(batch, flow_calls):
+    """Counts a tandem.FlowInputs batch's calls; what is wrong with it, or None."""
+    needed = {}
+    for byte in batch.calls:
+        if byte not in CALLS:
+            return f"a call of unknown kind {byte}"
+        name, columns = CALLS[byte]
+        flow_calls[name] = flow_calls.get(name, 0) + 1
+        for column, n in columns:
+            needed[column] = needed.get(column, 0) + n
+    for field in batch.DESCRIPTOR.fields:
+        if field.is_repeated and len(getattr(batch, field.name)) != needed.get(field.name, 0):
+            return f"{field.name} holds {len(getattr(batch, field.name))} entries for {needed.get(field.name, 0)}"
+    for text in list(batch.start_config_json) + list(batch.thresholds_json):
+        json.loads(text)
+    return None
+
+
 def validator(document):
     jsonschema.validators.validator_for(document).check_schema(document)
     return jsonschema.validators.validator_for(document)(document)
@@ -71,15 +106,19 @@ class Checker:
         if key not in self.validators:
             self.validators[key] = validator(document())
         error = jsonschema.exceptions.best_match(self.validators[key].iter_errors(body))
+        self.note(topic, None if error is None else f"{error.json_path}: {error.message}")
+
+    def note(self, topic, problem):
+        """A message checked some other way: what was wrong with it, or None."""
         self.validated += 1
-        if error is not None and topic not in self.invalid:
-            self.invalid[topic] = f"{error.json_path}: {error.message}"
+        if problem is not None and topic not in self.invalid:
+            self.invalid[topic] = problem
 
 
 def main(path, node_modules=None):
     counts, encodings, thresholds = {}, {}, []
     log_times = {"first": None, "last": None, "config": None}
-    checker, decoders = Checker(), {}
+    checker, decoders, flow_calls = Checker(), {}, {}
     theirs = foxglove_schemas(node_modules) if node_modules else None
     first = {}
     with open(path, "rb") as f:
@@ -91,6 +130,10 @@ def main(path, node_modules=None):
                 body = json.loads(message.data)
                 if schema is not None and schema.encoding == "jsonschema":
                     document = lambda: json.loads(schema.data)
+            elif channel.message_encoding == "protobuf" and schema.name == "tandem.FlowInputs":
+                if schema.id not in decoders:
+                    decoders[schema.id] = DecoderFactory().decoder_for("protobuf", schema)
+                checker.note(channel.topic, check_calls(decoders[schema.id](message.data), flow_calls))
             elif channel.message_encoding == "protobuf" and theirs is not None:
                 if schema.id not in decoders:
                     decoders[schema.id] = DecoderFactory().decoder_for("protobuf", schema)
@@ -122,6 +165,7 @@ def main(path, node_modules=None):
         "validated": checker.validated,
         "invalid": checker.invalid,
         "first": first,
+        "flow_calls": flow_calls,
     }))
 
 

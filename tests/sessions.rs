@@ -109,6 +109,16 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     for topic in ["/foxglove/scene", "/foxglove/regions", "/foxglove/tf"] {
         assert_eq!(theirs["encodings"][topic], json!(["protobuf", "protobuf"]), "{topic}");
     }
+    // The flow's call log: protobuf by column, its descriptor in the file;
+    // a force call for each 500 Hz sample, a track for each fresh fused
+    // wrist (a frame's wrist also coasts a moment after the last one).
+    assert_eq!(theirs["encodings"]["/tandem/flow_inputs"], json!(["protobuf", "protobuf"]));
+    let calls = &theirs["flow_calls"];
+    assert_eq!((&calls["start"], &calls["thresholds"]), (&json!(1), &json!(1)), "{calls}");
+    assert_eq!(calls["force"], theirs["counts"]["/tandem/wrench"], "{calls}");
+    let tracks = calls["track"].as_u64().unwrap_or(0) + calls["track_with_end_effector"].as_u64().unwrap_or(0);
+    let wrists = theirs["counts"]["/tandem/wrist"].as_u64().unwrap();
+    assert!(tracks <= wrists && tracks + wrists / 10 >= wrists, "{tracks} tracks for {wrists} wrists: {calls}");
     let arm = &theirs["first"]["/foxglove/scene"]["entities"][0];
     assert_eq!(arm["id"], "arm");
     assert_eq!(arm["frame_id"], "base");
@@ -160,6 +170,40 @@ fn a_session_from_before_unix_log_times_still_shows_and_replays_the_same() {
         events.iter().map(|e| (e["session_s"].as_f64().unwrap(), e["event"].as_str().unwrap())).collect();
     assert_eq!(at, [(4.734, "alignment_started"), (8.1, "alignment_ended"), (8.1, "task_queued")], "{summary}");
     assert!(differences.is_empty() && summary["trials"] == 1, "{summary}");
+}
+
+/// A session whose flow inputs are protobuf by column (`tandem.FlowInputs`),
+/// kept as written by the first Tandem that wrote them (`tandem serve
+/// --seed 3`, about 19 s, `align_dwell_s` set to 2.5 at about 6 s): what a
+/// later change of the format must still read the same.
+const FIXTURE_PROTOBUF_CALLS: &str = "tests/fixtures/session-protobuf-call-log.mcap";
+
+#[test]
+fn a_session_with_the_protobuf_call_log_shows_replays_and_reads_the_same() {
+    let file = repo().join(FIXTURE_PROTOBUF_CALLS);
+    let info = show(&file);
+    assert_eq!((&info["complete"], &info["started_unix_ms"]), (&json!(true), &json!(1797597492871u64)), "{info}");
+    assert_eq!(
+        (&info["counts"]["/tandem/flow_inputs"], &info["counts"]["/tandem/wrench"]),
+        (&json!(399), &json!(6586))
+    );
+    let (events, differences, summary) = replay(&file, &[]);
+    let at: Vec<(f64, &str)> =
+        events.iter().map(|e| (e["session_s"].as_f64().unwrap(), e["event"].as_str().unwrap())).collect();
+    assert_eq!(at, [(4.734, "alignment_started"), (8.1, "alignment_ended"), (8.1, "task_queued")], "{summary}");
+    assert!(differences.is_empty() && summary["trials"] == 1, "{summary}");
+    // Every call came back: a longer dwell than the trial's 3.4 s of
+    // alignment loses all three decisions.
+    let dir = tempfile::tempdir().unwrap();
+    let longer = dir.path().join("longer.toml");
+    std::fs::write(&longer, "align_dwell_s = 6.0\n").unwrap();
+    let (_, differences, summary) = replay(&file, &["--thresholds", longer.to_str().unwrap()]);
+    assert_eq!((differences.len(), &summary["lost"]), (3, &json!(3)), "{summary}");
+    // And the independent reader decodes them with the file's descriptor.
+    let theirs = independent_reader(&file);
+    assert_eq!(theirs["invalid"], json!({}));
+    let calls = json!({"start": 1, "force": 6586, "track_with_end_effector": 389, "thresholds": 1, "pop_task": 1});
+    assert_eq!(theirs["flow_calls"], calls);
 }
 
 #[tokio::test]

@@ -1,13 +1,15 @@
 //! Benchmark of replay in headless Chromium on a generated 1-hour session:
 //! time from navigation to the first frame on screen, and the time from a
 //! seek anywhere (a click on the timeline) to its frame on screen, plus a
-//! what-if re-run of one trial. Targets: first frame < 2 s, seek < 100 ms.
+//! what-if re-run of the whole session. Targets: first frame < 2 s, seek
+//! < 100 ms, what-if < 2 s.
 //!
 //! The hour is recorded by a real `tandem serve` running the simulated
 //! workcell at 50 times real time (about 75 s), through the same recorder
 //! as a live session. It prints the file's size against the same chunks
-//! uncompressed (the format before zstd: every chunk's records stored as
-//! they are) and the recorder thread's CPU time for the hour.
+//! uncompressed (every chunk's records stored as they are) and against the
+//! format before zstd and the packed call log (also the flow inputs as
+//! JSON), and the recorder thread's CPU time for the hour.
 //!
 //! Run: `cargo bench -p tandem-server --bench replay` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
@@ -74,13 +76,16 @@ fn describe(file: &std::path::Path, recorded_in: Duration) -> f64 {
         info["indexed_decisions"],
         recorded_in.as_secs_f64()
     );
-    let (size, uncompressed) = sizes(&std::fs::read(file).unwrap());
+    let (size, uncompressed, before) = sizes(&std::fs::read(file).unwrap());
     let per_hour = 3600.0 / duration_s;
     println!(
-        "size: {:.1} MB per hour zstd, against {:.1} MB per hour with the same chunks uncompressed ({:.1}x smaller)",
+        "size: {:.1} MB per hour zstd, against {:.1} MB per hour with the same chunks uncompressed ({:.1}x smaller) \
+         and {:.1} MB per hour in the format before (uncompressed, the flow inputs as JSON: {:.1}x smaller)",
         size as f64 / 1e6 * per_hour,
         uncompressed as f64 / 1e6 * per_hour,
-        uncompressed as f64 / size as f64
+        uncompressed as f64 / size as f64,
+        before as f64 / 1e6 * per_hour,
+        before as f64 / size as f64
     );
     let replaying = Instant::now();
     let replay = tandem(&[&"replay", &file]);
@@ -89,11 +94,15 @@ fn describe(file: &std::path::Path, recorded_in: Duration) -> f64 {
     per_hour
 }
 
-/// A session file's size, and what it would be with every chunk's records
+/// A session file's size; what it would be with every chunk's records
 /// stored uncompressed (the chunk header names no compression: 4 bytes
-/// less per zstd chunk).
-fn sizes(bytes: &[u8]) -> (u64, u64) {
-    use tandem_shared::session::file::{FOOTER_TAIL, summary_from, summary_start};
+/// less per zstd chunk); and what it would be in the format before
+/// compression and the packed call log: uncompressed, and the flow
+/// inputs as JSON (each message as long as its batch in JSON).
+fn sizes(bytes: &[u8]) -> (u64, u64, u64) {
+    use tandem_shared::flow::calls::packed;
+    use tandem_shared::session::file::{FOOTER_TAIL, chunk_messages, chunks_of_topics, summary_from, summary_start};
+    use tandem_shared::session::topics::FLOW_INPUTS;
     let size = bytes.len() as u64;
     let start = summary_start(&bytes[bytes.len() - FOOTER_TAIL as usize..], size).unwrap().unwrap();
     let summary = summary_from(&bytes[start as usize..], start, size).unwrap().unwrap();
@@ -101,7 +110,17 @@ fn sizes(bytes: &[u8]) -> (u64, u64) {
         .chunk_indexes
         .iter()
         .fold(size, |total, c| total - c.compressed_size - c.compression.len() as u64 + c.uncompressed_size);
-    (size, uncompressed)
+    let mut as_json = uncompressed;
+    for chunk in chunks_of_topics(&summary, &[FLOW_INPUTS], 0, u64::MAX) {
+        let at = chunk.chunk_start_offset as usize;
+        for m in chunk_messages(&summary, chunk, &bytes[at..at + chunk.chunk_length as usize]).unwrap() {
+            if m.channel.topic == FLOW_INPUTS && m.channel.message_encoding == "protobuf" {
+                let batch = packed::decode("protobuf", &m.data).unwrap().unpack().unwrap();
+                as_json = as_json + serde_json::to_vec(&batch).unwrap().len() as u64 - m.data.len() as u64;
+            }
+        }
+    }
+    (size, uncompressed, as_json)
 }
 
 async fn figure(browser: &fantoccini::Client, name: &str) -> f64 {
@@ -222,9 +241,11 @@ async fn run() {
     // inputs, a second one (other thresholds) re-runs them only.
     let (whatif, summary) = what_if(&browser).await;
     let (read, calls) = (figure(&browser, "whatif_read_ms").await, figure(&browser, "whatif_calls").await);
+    let (fetch, decode) = (figure(&browser, "whatif_fetch_ms").await, figure(&browser, "whatif_decode_ms").await);
     let fetched = figure(&browser, "replay_fetched_bytes").await;
     println!(
-        "what-if of the whole session: {whatif:.0} ms, of which reading and packing {calls:.0} calls {read:.0} ms, \
+        "what-if of the whole session: {whatif:.0} ms, of which reading and packing {calls:.0} calls {read:.0} ms \
+         (fetching {fetch:.0} ms, decoding and packing {decode:.0} ms, unpacking chunks the rest), \
          re-running {:.0} ms ({summary}); {:.1} MB read in all",
         figure(&browser, "whatif_rerun_ms").await,
         fetched / 1e6

@@ -25,6 +25,7 @@
 //! failure is an `Err` the page shows. Nothing here may panic: the wasm
 //! instance that reads the file also runs the live page's e-stop.
 
+use futures_util::StreamExt;
 use tandem_shared::session::file::{
     FOOTER_TAIL, chunk_messages, chunks_of_topics, messages_in, metadata_range, parse_metadata, summary_from,
     summary_start,
@@ -43,9 +44,11 @@ pub enum Source {
     Local(web_sys::File),
 }
 
-/// One message: its topic, session time (ns) and JSON payload.
+/// One message: its channel, session time (ns) and payload.
 pub struct Message {
-    pub topic: String,
+    /// Its channel: topic, and the message encoding (flow inputs are
+    /// protobuf, or an older session's JSON).
+    pub channel: std::sync::Arc<mcap::Channel<'static>>,
     pub log_time: u64,
     pub data: Vec<u8>,
 }
@@ -67,8 +70,11 @@ pub struct Recording {
     pub end_ns: u64,
     /// The file's earliest log time: session time 0.
     origin_ns: u64,
-    /// Bytes fetched so far (for the figures).
+    /// Bytes fetched so far, and the time spent waiting for them (ms, the
+    /// wait for the next of several requests in flight counted once; for
+    /// the figures).
     pub fetched: std::cell::Cell<u64>,
+    pub fetch_ms: std::cell::Cell<f64>,
     /// A live view of the session being recorded (the server says so).
     pub live: bool,
 }
@@ -77,6 +83,10 @@ pub struct Recording {
 /// the largest range the server reads whole (larger ones it streams, more
 /// slowly), about 30 s of a session.
 const RUN_BYTES: u64 = 1 << 20;
+
+/// At most this many requests of one read in flight at once (a browser
+/// opens up to six connections to a server).
+const IN_FLIGHT: usize = 4;
 
 /// The largest file without a summary that is read whole (bytes).
 const WHOLE_MAX: u64 = 256 << 20;
@@ -94,6 +104,7 @@ impl Recording {
             end_ns: 0,
             origin_ns: 0,
             fetched: std::cell::Cell::new(0),
+            fetch_ms: std::cell::Cell::new(0.0),
         };
         match recording.read_summary().await? {
             Some(summary) => {
@@ -170,9 +181,9 @@ impl Recording {
         }
         self.origin_ns = readable.iter().map(|m| m.log_time).min().unwrap_or(0);
         for message in readable {
-            let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
+            let _ = flow.add(&message.channel, message.log_time, &message.data);
             messages.push(Message {
-                topic: message.channel.topic.clone(),
+                channel: message.channel.clone(),
                 log_time: topics::session_ns(message.log_time, self.origin_ns),
                 data: message.data.into_owned(),
             });
@@ -214,7 +225,7 @@ impl Recording {
     /// run's in log-time order), while `wanted()` holds, as in
     /// [`Recording::messages_while`]: false once it does not. Only chunks
     /// that hold those topics are unpacked; a what-if reads a whole
-    /// session's flow inputs this way without holding them all as JSON.
+    /// session's flow inputs this way without holding them all at once.
     pub async fn each_run(
         &self,
         topic_names: &[&str],
@@ -225,9 +236,11 @@ impl Recording {
     ) -> Result<bool, String> {
         let summary = match &self.layout {
             Layout::Whole(all) => {
-                let in_window =
-                    |m: &&Message| topic_names.contains(&m.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time);
-                let copy = |m: &Message| Message { topic: m.topic.clone(), log_time: m.log_time, data: m.data.clone() };
+                let in_window = |m: &&Message| {
+                    topic_names.contains(&m.channel.topic.as_str()) && (start_ns..end_ns).contains(&m.log_time)
+                };
+                let copy =
+                    |m: &Message| Message { channel: m.channel.clone(), log_time: m.log_time, data: m.data.clone() };
                 each(all.iter().filter(in_window).map(copy).collect());
                 return Ok(true);
             }
@@ -236,25 +249,39 @@ impl Recording {
         let (from_ns, to_ns) = (self.origin_ns.saturating_add(start_ns), self.origin_ns.saturating_add(end_ns));
         let chunks = chunks_of_topics(summary, topic_names, from_ns, to_ns);
         let end_of = |c: &mcap::records::ChunkIndex| c.chunk_start_offset.saturating_add(c.chunk_length);
+        // Runs of chunks, each read in one request (with the message
+        // indexes between them): a second's chunk is tens of kilobytes, and
+        // a request per chunk made a seek a string of round trips.
+        let mut runs = Vec::new();
         let mut next = 0;
         while next < chunks.len() {
-            // A run of chunks in one request (with the message indexes
-            // between them): a second's chunk is tens of kilobytes, and a
-            // request per chunk made a seek a string of round trips.
             let start = chunks[next].chunk_start_offset;
             let mut last = next;
             while last + 1 < chunks.len() && end_of(chunks[last + 1]).saturating_sub(start) <= RUN_BYTES {
                 last += 1;
             }
+            runs.push((next, last));
+            next = last + 1;
+        }
+        // A few requests in flight while the page unpacks the one before:
+        // a what-if reads an hour in about a hundred runs, and one at a
+        // time it waited on each.
+        let mut reads = futures_util::stream::iter(runs.iter().map(|&(first, last)| {
+            let (start, end) = (chunks[first].chunk_start_offset, end_of(chunks[last]));
+            async move { if wanted() { self.read_untimed(start, end.max(start)).await.map(Some) } else { Ok(None) } }
+        }))
+        .buffered(IN_FLIGHT);
+        for &(first, last) in &runs {
+            let waiting = crate::perf::now_ms();
+            let read = reads.next().await;
+            self.fetch_ms.set(self.fetch_ms.get() + (crate::perf::now_ms() - waiting));
+            let Some(bytes) = read.transpose()?.flatten() else { return Ok(false) };
             if !wanted() {
                 return Ok(false);
             }
-            let bytes = self.read(start, end_of(chunks[last]).max(start)).await?;
-            if !wanted() {
-                return Ok(false);
-            }
+            let start = chunks[first].chunk_start_offset;
             let mut run = Vec::new();
-            for chunk in &chunks[next..=last] {
+            for chunk in &chunks[first..=last] {
                 let at = (chunk.chunk_start_offset - start) as usize;
                 let record = at.checked_add(chunk.chunk_length as usize).and_then(|end| bytes.get(at..end));
                 let record = record.ok_or("the recording is damaged: its chunk indexes overlap")?;
@@ -264,20 +291,26 @@ impl Recording {
                     topic_names.contains(&m.channel.topic.as_str()) && (from_ns..to_ns).contains(&m.log_time)
                 };
                 run.extend(messages.into_iter().filter(in_window).map(|m| Message {
-                    topic: m.channel.topic.clone(),
+                    channel: m.channel,
                     log_time: topics::session_ns(m.log_time, self.origin_ns),
                     data: m.data.into_owned(),
                 }));
             }
             run.sort_by_key(|m| m.log_time);
             each(run);
-            next = last + 1;
         }
         Ok(true)
     }
 
-    /// Bytes `[from, to)` of the file.
+    /// Bytes `from..to`, counting the time waited for them.
     async fn read(&self, from: u64, to: u64) -> Result<Vec<u8>, String> {
+        let started = crate::perf::now_ms();
+        let bytes = self.read_untimed(from, to).await;
+        self.fetch_ms.set(self.fetch_ms.get() + (crate::perf::now_ms() - started));
+        bytes
+    }
+
+    async fn read_untimed(&self, from: u64, to: u64) -> Result<Vec<u8>, String> {
         if to < from || to > self.size {
             return Err(format!("the recording is damaged: it points at bytes {from}..{to} of {}", self.size));
         }

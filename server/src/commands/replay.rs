@@ -2,7 +2,7 @@
 //! the recorded thresholds or other ones, as JSON lines.
 //!
 //! Data flow: SESSION.mcap (`/tandem/flow_inputs`, `/tandem/events`) (+
-//! T.toml, the thresholds to change, and optionally another flow or κ) → [`RecordedFlow::rerun`] → on stdout,
+//! T.toml, the thresholds to change, and optionally another flow or κ) → [`rerun_session`] → on stdout,
 //! one line per re-run event (the `tandem itvt` format, plus `trial` and
 //! `session_s`), one per difference from the recording
 //! (`"event": "difference"`), and a last `"event": "summary"` line. Readers
@@ -15,7 +15,7 @@ use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
 use serde_json::json;
 use tandem_shared::flow::itvt::Flow;
-use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, differences};
+use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, rerun_session};
 use tandem_shared::session::topics;
 
 use crate::config::load_thresholds_patch;
@@ -64,12 +64,13 @@ pub fn run(args: &ReplayArgs, out: &mut impl Write) -> Result<()> {
     let what_if =
         WhatIf { thresholds: load_thresholds_patch(args.thresholds.as_deref())?, flow: args.flow, kappa: args.kappa };
     let flow = read_flow(&args.file)?;
-    let rerun = flow.rerun(what_if).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
+    let calls = flow.calls().with_context(|| format!("{}: the flow inputs", args.file.display()))?;
+    let recorded = flow.decisions();
+    let (rerun, diffs) =
+        rerun_session(&calls, what_if, &recorded).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
     for Decision { trial, session_s, event } in rerun.decisions() {
         write_line(out, &EventLine { trial: *trial, session_s: *session_s, event })?;
     }
-    let recorded = flow.decisions();
-    let diffs = differences(&recorded, rerun.decisions());
     for difference in &diffs {
         write_line(out, &DifferenceLine { event: "difference", difference })?;
     }
@@ -100,7 +101,7 @@ fn write_line(out: &mut impl Write, line: &impl Serialize) -> Result<()> {
 fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
     let mut flow = RecordedFlow::default();
     for message in FileMessages::open(path)? {
-        flow.add(&message.channel.topic, message.log_time, &message.data).with_context(|| {
+        flow.add(&message.channel, message.log_time, &message.data).with_context(|| {
             format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time)
         })?;
     }

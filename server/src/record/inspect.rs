@@ -283,7 +283,7 @@ pub fn repair(damaged: &Path, out: &Path) -> Result<u64> {
         let mut flow = RecordedFlow::default();
         for message in messages {
             // A message that does not parse is still kept; the index skips it.
-            let _ = flow.add(&message.channel.topic, message.log_time, &message.data);
+            let _ = flow.add(&message.channel, message.log_time, &message.data);
             writer.write(&message)?;
             kept += 1;
         }

@@ -1,5 +1,6 @@
-//! [`SessionWriter`]: an open session file (MCAP: chunked, indexed, JSON
-//! messages), its channel ids and the session clock across trials.
+//! [`SessionWriter`]: an open session file (MCAP: chunked, indexed; JSON
+//! messages but for the flow's call log and Foxglove's channels, which are
+//! protobuf), its channel ids and the session clock across trials.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -7,9 +8,10 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use prost::Message as _;
 use serde::Serialize;
 use tandem_shared::Thresholds;
-use tandem_shared::flow::calls::{FlowInput, FlowInputs};
+use tandem_shared::flow::calls::{FlowInput, PackedCalls};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::StateFrame;
 use tandem_shared::robot::workcell::Workcell;
@@ -106,9 +108,8 @@ impl SessionWriter {
             scene: Scene::default(),
             flow_pending: Vec::new(),
         };
-        for channel in topics::channels() {
-            let schema = channel.schema.to_string();
-            session.register(channel.topic, channel.schema_name, "jsonschema", schema.into_bytes(), "json")?;
+        for c in topics::channels() {
+            session.register(c.topic, c.schema_name, c.schema_encoding, c.schema, c.message_encoding)?;
         }
         for channel in foxglove_view::channels() {
             let schema = channel.schema;
@@ -310,9 +311,9 @@ impl SessionWriter {
         for input in &inputs[1..] {
             self.session_time(input.t());
         }
-        let batch = FlowInputs { trial_start_s, inputs: inputs.to_vec() };
+        let batch = PackedCalls::pack(trial_start_s, inputs);
         self.index.note_batch(&batch);
-        self.put(topics::FLOW_INPUTS, s, &batch)
+        self.put_bytes(topics::FLOW_INPUTS, s, &batch.encode_to_vec())
     }
 
     /// A frame is both inputs and outputs: each goes to its own channel,
@@ -414,6 +415,7 @@ mod tests {
     use std::collections::BTreeSet;
     use std::sync::Arc;
 
+    use tandem_shared::flow::calls::packed;
     use tandem_shared::flow::itvt::ItvtConfig;
     use tandem_shared::session::file::{FOOTER_TAIL, chunk_messages, chunks_of_topics, summary_from, summary_start};
 
@@ -473,7 +475,8 @@ mod tests {
             let at = chunk.chunk_start_offset as usize;
             let record = &bytes[at..at + chunk.chunk_length as usize];
             for m in chunk_messages(&summary, chunk, record).unwrap() {
-                read.extend(serde_json::from_slice::<FlowInputs>(&m.data).unwrap().inputs);
+                assert_eq!(m.channel.message_encoding, "protobuf");
+                read.extend(packed::decode("protobuf", &m.data).unwrap().unpack().unwrap().inputs);
             }
         }
         assert_eq!(read, written);

@@ -95,7 +95,7 @@ struct Channels {
     wrench: Arc<RawChannel>,
 }
 
-/// Tandem's JSON channel of `topic`, its schema from the session format.
+/// Tandem's channel of `topic` (its schema and encodings from the session format).
 fn json_channel(context: &Arc<Context>, topic: &str) -> Result<Arc<RawChannel>> {
     let channel = topics::channels()
         .into_iter()
@@ -103,8 +103,8 @@ fn json_channel(context: &Arc<Context>, topic: &str) -> Result<Arc<RawChannel>> 
         .with_context(|| format!("the session format has no channel {topic}"))?;
     Ok(ChannelBuilder::new(channel.topic)
         .context(context)
-        .message_encoding("json")
-        .schema(Schema::new(channel.schema_name, "jsonschema", channel.schema.to_string().into_bytes()))
+        .message_encoding(channel.message_encoding)
+        .schema(Schema::new(channel.schema_name, channel.schema_encoding, channel.schema))
         .build_raw()?)
 }
 

@@ -14,8 +14,10 @@
 //!   ([`FlowInput::PopTask`]), from the re-run's own queue.
 //! - **What-if thresholds are a patch.** The fields the user sets hold for
 //!   the whole session; the other fields follow the recorded changes. An
-//!   empty [`WhatIf`] re-runs the recording exactly, to the bit (JSON
-//!   numbers round-trip: `serde_json`'s `float_roundtrip` is on).
+//!   empty [`WhatIf`] re-runs the recording exactly, to the bit (the call
+//!   log keeps each double's bits, `crate::flow::calls::packed`; an older
+//!   session's JSON numbers round-trip: `serde_json`'s `float_roundtrip`
+//!   is on).
 //! - **The trees.** A what-if may also change the flow (HIT-ITVT, HIT-IT,
 //!   task only: which trees are tracked) and κ, for every trial.
 //! - **Matching decisions.** A recorded and a re-run event match when they
@@ -28,7 +30,7 @@
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::flow::calls::{CallLog, FlowInput, FlowInputs};
+use crate::flow::calls::{Call, CallLog, CallsError, FlowInput, PackedCalls};
 use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
 use crate::flow::thresholds::{FieldError, Thresholds, ThresholdsPatch};
 use crate::hit::tracker::{Observation, TrackError};
@@ -37,6 +39,15 @@ use crate::session::topics;
 /// Two decisions of the same kind this close in time are the same decision,
 /// made earlier or later (s).
 pub const MATCH_WINDOW_S: f64 = 3.0;
+
+/// A recorded message that does not read.
+#[derive(Debug, thiserror::Error)]
+pub enum MessageError {
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    #[error(transparent)]
+    Calls(#[from] CallsError),
+}
 
 /// Why a recording cannot be re-run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -111,11 +122,6 @@ impl Rerun {
             decisions: Vec::new(),
             modes: Vec::new(),
         }
-    }
-
-    /// Feeds one recorded batch.
-    pub fn feed_batch(&mut self, batch: &FlowInputs) -> Result<(), RerunError> {
-        batch.inputs.iter().try_for_each(|input| self.feed(batch.trial_start_s, input))
     }
 
     /// Feeds every call of a packed log, in order.
@@ -194,7 +200,7 @@ impl Rerun {
 /// any order (a file read front to back, or a browser's ranged reads).
 #[derive(Debug, Default, Clone)]
 pub struct RecordedFlow {
-    batches: Vec<(u64, FlowInputs)>,
+    batches: Vec<(u64, PackedCalls)>,
     events: Vec<(u64, Event)>,
     actions: Vec<(u64, Action)>,
     /// The earliest log time seen: the session clock's zero
@@ -205,11 +211,17 @@ pub struct RecordedFlow {
 impl RecordedFlow {
     /// Takes one message; topics other than flow inputs, events and actions
     /// only set the session clock's zero. `log_time_ns` is the message's
-    /// MCAP log time; give every message, the config's included.
-    pub fn add(&mut self, topic_name: &str, log_time_ns: u64, data: &[u8]) -> Result<(), serde_json::Error> {
+    /// MCAP log time; give every message, the config's included. The
+    /// channel's message encoding says how to read the flow inputs
+    /// (protobuf, or an older session's JSON).
+    pub fn add(&mut self, channel: &mcap::Channel, log_time_ns: u64, data: &[u8]) -> Result<(), MessageError> {
         self.origin_ns = Some(self.origin_ns.map_or(log_time_ns, |o| o.min(log_time_ns)));
-        match topic_name {
-            topics::FLOW_INPUTS => self.batches.push((log_time_ns, serde_json::from_slice(data)?)),
+        match channel.topic.as_str() {
+            topics::FLOW_INPUTS => {
+                let batch = crate::flow::calls::packed::decode(&channel.message_encoding, data)?;
+                batch.check()?;
+                self.batches.push((log_time_ns, batch));
+            }
             topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::ACTIONS => self.actions.push((log_time_ns, serde_json::from_slice(data)?)),
             _ => {}
@@ -227,8 +239,8 @@ impl RecordedFlow {
         !self.batches.is_empty()
     }
 
-    fn sorted_batches(&self) -> Vec<&FlowInputs> {
-        let mut batches: Vec<&(u64, FlowInputs)> = self.batches.iter().collect();
+    fn sorted_batches(&self) -> Vec<&PackedCalls> {
+        let mut batches: Vec<&(u64, PackedCalls)> = self.batches.iter().collect();
         batches.sort_by_key(|(at, _)| *at);
         batches.into_iter().map(|(_, b)| b).collect()
     }
@@ -238,7 +250,7 @@ impl RecordedFlow {
         let mut starts: Vec<f64> = self
             .sorted_batches()
             .into_iter()
-            .filter(|b| b.inputs.iter().any(|i| matches!(i, FlowInput::Start { .. })))
+            .filter(|b| b.calls.contains(&(Call::Start as u8)))
             .map(|b| b.trial_start_s)
             .collect();
         starts.dedup();
@@ -274,13 +286,11 @@ impl RecordedFlow {
         SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions(), actions }
     }
 
-    /// Every recorded call through a new flow, with the what-if's changes.
-    pub fn rerun(&self, what_if: impl Into<WhatIf>) -> Result<Rerun, RerunError> {
-        let mut rerun = Rerun::new(what_if);
-        for batch in self.sorted_batches() {
-            rerun.feed_batch(batch)?;
-        }
-        Ok(rerun)
+    /// Every recorded call, in log-time order, packed.
+    pub fn calls(&self) -> Result<CallLog, CallsError> {
+        let mut log = CallLog::default();
+        self.sorted_batches().into_iter().try_for_each(|batch| log.push(batch))?;
+        Ok(log)
     }
 }
 
@@ -328,8 +338,8 @@ pub struct Logged {
 
 impl SessionIndex {
     /// Notes a recorded batch (a trial may start in it).
-    pub fn note_batch(&mut self, batch: &FlowInputs) {
-        if batch.inputs.iter().any(|i| matches!(i, FlowInput::Start { .. })) {
+    pub fn note_batch(&mut self, batch: &PackedCalls) {
+        if batch.calls.contains(&(Call::Start as u8)) {
             self.trial_starts.push(batch.trial_start_s);
         }
     }
@@ -488,6 +498,7 @@ fn lost_word(kind: &EventKind) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::flow::calls::FlowInputs;
     use crate::robot::controller::System;
     use crate::robot::workcell::Workcell;
     use crate::sim::trial::TrialSpec;
@@ -552,7 +563,7 @@ mod tests {
             .flat_map(|start| inputs.chunks(16).map(move |c| FlowInputs { trial_start_s: start, inputs: c.to_vec() }))
             .collect();
         let mut log = CallLog::default();
-        batches.iter().for_each(|b| log.push(b));
+        batches.iter().for_each(|b| log.push(&PackedCalls::pack(b.trial_start_s, &b.inputs)).unwrap());
         let mut recorded = decisions(&events);
         recorded.extend(events.iter().map(|e| Decision { session_s: 100.0 + e.t, trial: 1, event: e.clone() }));
         let (rerun, diffs) = rerun_session(&log, WhatIf::default(), &recorded).unwrap();
@@ -560,7 +571,9 @@ mod tests {
         assert!(diffs.is_empty(), "{diffs:?}");
         // The same as feeding the batches themselves.
         let mut direct = Rerun::new(WhatIf::default());
-        batches.iter().try_for_each(|b| direct.feed_batch(b)).unwrap();
+        batches.iter().flat_map(|b| b.inputs.iter().map(|i| (b.trial_start_s, i))).for_each(|(s, i)| {
+            direct.feed(s, i).unwrap();
+        });
         assert_eq!(direct.decisions(), rerun.decisions());
         assert_eq!(direct.modes(), rerun.modes());
         let patch = WhatIf::from(ThresholdsPatch { align_dwell_s: Some(4.0), ..Default::default() });

@@ -1,5 +1,5 @@
 //! The channels of a session file (MCAP): their topics, message types and
-//! JSON Schemas ([`channels`]), one place for the recorder
+//! schemas ([`channels`]), one place for the recorder
 //! (`server/src/record`) that writes them and the readers (replay, the
 //! browser's player, `tandem sessions`) that read them.
 //!
@@ -21,7 +21,7 @@ use nalgebra::Point3;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::flow::calls::FlowInputs;
+use crate::flow::calls::packed;
 use crate::flow::itvt::{Event, Snapshot};
 use crate::flow::thresholds::Thresholds;
 use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
@@ -37,7 +37,8 @@ pub const STATE: &str = "/tandem/state";
 pub const EVENTS: &str = "/tandem/events";
 /// Every threshold change.
 pub const THRESHOLDS: &str = "/tandem/thresholds";
-/// The flow's call log ([`crate::flow::calls::FlowInputs`]).
+/// The flow's call log, in protobuf ([`crate::flow::calls::PackedCalls`];
+/// older sessions: JSON [`crate::flow::calls::FlowInputs`]).
 pub const FLOW_INPUTS: &str = "/tandem/flow_inputs";
 /// Every safety message (freshness, holds, faults).
 pub const SAFETY: &str = "/tandem/safety";
@@ -124,23 +125,32 @@ pub struct RobotStatus {
     pub estopped: bool,
 }
 
-/// One channel of a session file: its topic, the name of its schema, and
-/// the JSON Schema of its messages, derived from the Rust type the
-/// recorder writes (and its doc comments).
+/// One channel of a session file: its topic, its schema's name, encoding
+/// and data, and its messages' encoding. Tandem's channels are JSON with a
+/// JSON Schema derived from the Rust type the recorder writes (and its doc
+/// comments), but for the flow's call log, protobuf with its descriptor
+/// ([`crate::flow::calls::packed`]).
 #[derive(Debug, Clone)]
 pub struct Channel {
     pub topic: &'static str,
     pub schema_name: &'static str,
-    pub schema: serde_json::Value,
+    /// `jsonschema` or `protobuf`.
+    pub schema_encoding: &'static str,
+    /// The schema record's data: a JSON Schema, or an encoded protobuf
+    /// `FileDescriptorSet`.
+    pub schema: Vec<u8>,
+    /// `json` or `protobuf`.
+    pub message_encoding: &'static str,
 }
 
-/// The channel of `topic`, whose messages are `T`s.
+/// The JSON channel of `topic`, whose messages are `T`s.
 fn channel<T: JsonSchema>(topic: &'static str, schema_name: &'static str) -> Channel {
     let mut schema = serde_json::to_value(schemars::schema_for!(T)).unwrap_or_default();
     if let Some(object) = schema.as_object_mut() {
         object.insert("title".into(), schema_name.into());
     }
-    Channel { topic, schema_name, schema }
+    let schema = schema.to_string().into_bytes();
+    Channel { topic, schema_name, schema_encoding: "jsonschema", schema, message_encoding: "json" }
 }
 
 /// Every channel of a session, in the order the recorder registers them:
@@ -152,7 +162,13 @@ pub fn channels() -> Vec<Channel> {
         channel::<Snapshot>(INTENTIONS, "tandem.Intentions"),
         channel::<Event>(EVENTS, "tandem.Event"),
         channel::<SafetyEvent>(SAFETY, "tandem.Safety"),
-        channel::<FlowInputs>(FLOW_INPUTS, "tandem.FlowInputs"),
+        Channel {
+            topic: FLOW_INPUTS,
+            schema_name: packed::SCHEMA_NAME,
+            schema_encoding: "protobuf",
+            schema: packed::descriptor_set(),
+            message_encoding: "protobuf",
+        },
         channel::<Action>(ACTIONS, "tandem.Action"),
         channel::<ThresholdsMessage>(THRESHOLDS, "tandem.Thresholds"),
         channel::<DetectionReport>(DETECTIONS, "tandem.Detection"),
@@ -168,6 +184,12 @@ pub fn channels() -> Vec<Channel> {
 mod tests {
     use super::*;
 
+    /// A JSON channel's schema, parsed.
+    fn json_schema(c: &Channel) -> serde_json::Value {
+        assert_eq!((c.schema_encoding, c.message_encoding), ("jsonschema", "json"), "{}", c.topic);
+        serde_json::from_slice(&c.schema).unwrap()
+    }
+
     #[test]
     fn every_topic_has_one_channel_with_an_object_schema_named_for_it() {
         let channels = channels();
@@ -176,16 +198,22 @@ mod tests {
         topics.dedup();
         assert_eq!(topics.len(), channels.len(), "one channel per topic");
         assert_eq!(topics.len(), 14);
-        for c in &channels {
-            assert_eq!(c.schema["title"], c.schema_name, "{}", c.topic);
-            assert_eq!(c.schema["type"], "object", "{}: {}", c.topic, c.schema);
-            assert!(c.schema["$schema"].as_str().is_some_and(|s| s.contains("2020-12")), "{}", c.topic);
+        for c in channels.iter().filter(|c| c.topic != FLOW_INPUTS) {
+            let schema = json_schema(c);
+            assert_eq!(schema["title"], c.schema_name, "{}", c.topic);
+            assert_eq!(schema["type"], "object", "{}: {schema}", c.topic);
+            assert!(schema["$schema"].as_str().is_some_and(|s| s.contains("2020-12")), "{}", c.topic);
         }
+        let flow = channels.iter().find(|c| c.topic == FLOW_INPUTS).unwrap();
+        assert_eq!(
+            (flow.schema_name, flow.schema_encoding, flow.message_encoding),
+            ("tandem.FlowInputs", "protobuf", "protobuf")
+        );
     }
 
     #[test]
     fn schemas_carry_the_types_fields_and_their_docs() {
-        let state = &channels()[1].schema;
+        let state = json_schema(&channels()[1]);
         let properties = &state["properties"];
         for field in ["t", "wrist", "joints", "tree", "mode", "posteriors", "forces", "estopped"] {
             assert!(properties.get(field).is_some(), "StateFrame.{field} in {state}");
@@ -193,7 +221,7 @@ mod tests {
         let text = state.to_string();
         assert!(text.contains("Sample time (s, the system's clock)"), "doc comments become descriptions");
         // An event is tagged by its kind, each kind with its own fields.
-        let event = channels().into_iter().find(|c| c.topic == EVENTS).unwrap().schema.to_string();
+        let event = json_schema(&channels().into_iter().find(|c| c.topic == EVENTS).unwrap()).to_string();
         for kind in ["alignment_started", "cooperation_detected", "contact", "release"] {
             assert!(event.contains(kind), "{kind} in {event}");
         }

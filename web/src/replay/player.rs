@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use leptos::prelude::*;
 use serde::Deserialize;
-use tandem_shared::flow::calls::{CallLog, FlowInputs};
+use tandem_shared::flow::calls::{CallLog, packed};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::session::replay::{Decision, WhatIf, rerun_session};
@@ -503,8 +503,9 @@ impl Replay {
     /// Reads the flow inputs logged since the last read into the packed
     /// log: the whole session the first time, a live session's new chunks
     /// after that. Only the chunks that hold flow inputs are unpacked (a
-    /// session writes them apart), and each request's worth is parsed and
-    /// packed at once, so an hour's JSON is never held whole. One read at a
+    /// session writes them apart), and each request's worth is decoded
+    /// (protobuf, or an older session's JSON) and packed at once, so an
+    /// hour's messages are never held whole. One read at a
     /// time: a second caller waits for the first, then reads what is left.
     pub(super) async fn read_calls(self) -> Result<(), String> {
         while self.calls.with_value(|c| c.reading) {
@@ -517,19 +518,24 @@ impl Replay {
             return Ok(());
         }
         let started = perf::now_ms();
+        let fetch_ms = recording.fetch_ms.get();
+        let mut decode_ms = 0.0;
         self.calls.update_value(|c| c.reading = true);
         let same_session = move || self.generation.get_value() == generation;
         let mut failed = None;
         let mut pack = |run: Vec<crate::recording::Message>| {
+            let decoding = perf::now_ms();
             for m in &run {
                 if failed.is_some() {
-                    return;
+                    break;
                 }
-                match serde_json::from_slice::<FlowInputs>(&m.data) {
-                    Ok(batch) => self.calls.update_value(|c| c.log.push(&batch)),
-                    Err(e) => failed = Some(format!("the flow inputs at {:.3} s: {e}", m.log_time as f64 / 1e9)),
+                let pushed = packed::decode(&m.channel.message_encoding, &m.data)
+                    .and_then(|batch| self.calls.try_update_value(|c| c.log.push(&batch)).unwrap_or(Ok(())));
+                if let Err(e) = pushed {
+                    failed = Some(format!("the flow inputs at {:.3} s: {e}", m.log_time as f64 / 1e9));
                 }
             }
+            decode_ms += perf::now_ms() - decoding;
         };
         let read = recording.each_run(&[topics::FLOW_INPUTS], from, to, &same_session, &mut pack).await;
         if !same_session() {
@@ -541,7 +547,11 @@ impl Replay {
                 c.read_to_ns = to;
             }
         });
+        // The read's time is the fetches', the decoding's and the rest
+        // (unpacking the chunks, mostly).
         perf::record("whatif_read_ms", perf::now_ms() - started);
+        perf::record("whatif_fetch_ms", recording.fetch_ms.get() - fetch_ms);
+        perf::record("whatif_decode_ms", decode_ms);
         perf::record("replay_fetched_bytes", recording.fetched.get() as f64);
         perf::record("whatif_calls", self.calls.with_value(|c| c.log.len()) as f64);
         match (read, failed) {

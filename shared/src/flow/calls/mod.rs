@@ -9,6 +9,10 @@ use serde::{Deserialize, Serialize};
 use crate::flow::itvt::ItvtConfig;
 use crate::flow::thresholds::Thresholds;
 
+pub mod packed;
+
+pub use packed::{Call, CallsError, PackedCalls};
+
 /// One call of the live loop into the ITVT flow.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "call", rename_all = "snake_case")]
@@ -60,13 +64,16 @@ pub struct FlowInputs {
 /// 500 Hz, which as [`FlowInput`] values (the size of the largest, a
 /// trial's configuration) would take hundreds of megabytes of a browser's
 /// memory. Here a call is a byte of kind and its numbers in the column of
-/// that kind: 17 bytes a force sample, about 40 MB an hour. Built once
-/// from the recorded batches ([`CallLog::push`], in log-time order) and
-/// read back, the same calls with the same bits, by [`CallLog::calls`].
+/// that kind, as in the file ([`PackedCalls`]): 17 bytes a force sample,
+/// about 40 MB an hour. Built once from the recorded batches
+/// ([`CallLog::push`], in log-time order) and read back, the same calls
+/// with the same bits, by [`CallLog::calls`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CallLog {
-    kinds: Vec<Kind>,
-    /// The batches' `trial_start_s`, one per [`Kind::TrialStart`].
+    /// A [`Call`] byte per call, and [`TRIAL_START`] before each batch
+    /// whose trial starts elsewhere than the previous batch's.
+    calls: Vec<u8>,
+    /// The batches' `trial_start_s`, one per [`TRIAL_START`].
     trial_starts_s: Vec<f64>,
     starts: Vec<ItvtConfig>,
     /// `[t, force_n]`.
@@ -78,63 +85,38 @@ pub struct CallLog {
     thresholds: Vec<(f64, Thresholds)>,
 }
 
-/// Which column a [`CallLog`] entry's fields are in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    /// Not a call: the following calls' batches start their trial at the
-    /// next `trial_starts_s`.
-    TrialStart,
-    Start,
-    Force,
-    Track,
-    TrackWithEndEffector,
-    PopTask,
-    Thresholds,
-}
+/// Not a call, in [`CallLog`]'s bytes: the following calls' batches start
+/// their trial at the next `trial_starts_s`.
+const TRIAL_START: u8 = 0;
 
 impl CallLog {
-    /// Appends a batch's calls (batches in the order they were logged).
-    pub fn push(&mut self, batch: &FlowInputs) {
+    /// Appends a batch's calls (batches in the order they were logged). A
+    /// batch whose columns do not match its calls, or whose JSON does not
+    /// read, is an error and adds nothing.
+    pub fn push(&mut self, batch: &PackedCalls) -> Result<(), CallsError> {
+        batch.check()?;
+        let starts =
+            batch.start_config_json.iter().map(|s| packed::call_json(s)).collect::<Result<Vec<ItvtConfig>, _>>()?;
+        let thresholds =
+            batch.thresholds_json.iter().map(|s| packed::call_json(s)).collect::<Result<Vec<Thresholds>, _>>()?;
         if self.trial_starts_s.last() != Some(&batch.trial_start_s) {
-            self.kinds.push(Kind::TrialStart);
+            self.calls.push(TRIAL_START);
             self.trial_starts_s.push(batch.trial_start_s);
         }
-        for input in &batch.inputs {
-            let kind = match input {
-                FlowInput::Start { config } => {
-                    self.starts.push(config.clone());
-                    Kind::Start
-                }
-                FlowInput::Force { t, force_n } => {
-                    self.forces.push([*t, *force_n]);
-                    Kind::Force
-                }
-                FlowInput::Track { t, wrist, end_effector } => {
-                    self.tracks.push([*t, wrist.x, wrist.y, wrist.z]);
-                    match end_effector {
-                        Some(e) => {
-                            self.end_effectors.push([e.x, e.y, e.z]);
-                            Kind::TrackWithEndEffector
-                        }
-                        None => Kind::Track,
-                    }
-                }
-                FlowInput::PopTask { t } => {
-                    self.pops.push(*t);
-                    Kind::PopTask
-                }
-                FlowInput::Thresholds { t, thresholds } => {
-                    self.thresholds.push((*t, *thresholds));
-                    Kind::Thresholds
-                }
-            };
-            self.kinds.push(kind);
-        }
+        self.calls.extend_from_slice(&batch.calls);
+        self.starts.extend(starts);
+        self.forces.extend(batch.force_t_s.iter().zip(&batch.force_n).map(|(t, f)| [*t, *f]));
+        let wrists = batch.wrist_m.chunks_exact(3);
+        self.tracks.extend(batch.track_t_s.iter().zip(wrists).map(|(t, w)| [*t, w[0], w[1], w[2]]));
+        self.end_effectors.extend(batch.end_effector_m.chunks_exact(3).map(|e| [e[0], e[1], e[2]]));
+        self.pops.extend_from_slice(&batch.pop_task_t_s);
+        self.thresholds.extend(batch.thresholds_t_s.iter().copied().zip(thresholds));
+        Ok(())
     }
 
     /// How many calls the log holds.
     pub fn len(&self) -> usize {
-        self.kinds.len() - self.trial_starts_s.len()
+        self.calls.len() - self.trial_starts_s.len()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -143,47 +125,34 @@ impl CallLog {
 
     /// Every call in the order pushed, with its batch's `trial_start_s`.
     pub fn calls(&self) -> impl Iterator<Item = (f64, FlowInput)> + '_ {
-        let mut at = Columns::default();
+        let mut at = packed::Cursor::default();
         let mut trial_start_s = 0.0;
-        self.kinds.iter().filter_map(move |kind| {
-            let input = match kind {
-                Kind::TrialStart => {
-                    trial_start_s = self.trial_starts_s[at.next(Kind::TrialStart)];
-                    return None;
-                }
-                Kind::Start => FlowInput::Start { config: self.starts[at.next(*kind)].clone() },
-                Kind::Force => {
-                    let [t, force_n] = self.forces[at.next(*kind)];
+        self.calls.iter().filter_map(move |&byte| {
+            if byte == TRIAL_START {
+                trial_start_s = self.trial_starts_s[at.next_of(TRIAL_START as usize)];
+                return None;
+            }
+            // Every other byte is a call's: they were checked when pushed.
+            let input = match Call::from_byte(byte).ok()? {
+                Call::Start => FlowInput::Start { config: self.starts[at.next(Call::Start)].clone() },
+                Call::Force => {
+                    let [t, force_n] = self.forces[at.next(Call::Force)];
                     FlowInput::Force { t, force_n }
                 }
-                Kind::Track | Kind::TrackWithEndEffector => {
-                    let [t, x, y, z] = self.tracks[at.next(Kind::Track)];
-                    let end_effector = (*kind == Kind::TrackWithEndEffector)
-                        .then(|| Point3::from(self.end_effectors[at.next(Kind::TrackWithEndEffector)]));
+                call @ (Call::Track | Call::TrackWithEndEffector) => {
+                    let [t, x, y, z] = self.tracks[at.next(Call::Track)];
+                    let end_effector = (call == Call::TrackWithEndEffector)
+                        .then(|| Point3::from(self.end_effectors[at.next(Call::TrackWithEndEffector)]));
                     FlowInput::Track { t, wrist: Point3::new(x, y, z), end_effector }
                 }
-                Kind::PopTask => FlowInput::PopTask { t: self.pops[at.next(*kind)] },
-                Kind::Thresholds => {
-                    let (t, thresholds) = self.thresholds[at.next(*kind)];
+                Call::PopTask => FlowInput::PopTask { t: self.pops[at.next(Call::PopTask)] },
+                Call::Thresholds => {
+                    let (t, thresholds) = self.thresholds[at.next(Call::Thresholds)];
                     FlowInput::Thresholds { t, thresholds }
                 }
             };
             Some((trial_start_s, input))
         })
-    }
-}
-
-/// The next unread entry of each column, while reading a [`CallLog`].
-#[derive(Default)]
-struct Columns([usize; 7]);
-
-impl Columns {
-    /// The next entry of `kind`'s column (an end effector's column is
-    /// [`Kind::TrackWithEndEffector`]'s; a track's wrist, both tracks').
-    fn next(&mut self, kind: Kind) -> usize {
-        let at = &mut self.0[kind as usize];
-        *at += 1;
-        *at - 1
     }
 }
 
@@ -217,7 +186,7 @@ mod tests {
             batch(190.25, vec![]),
         ];
         let mut log = CallLog::default();
-        batches.iter().for_each(|b| log.push(b));
+        batches.iter().for_each(|b| log.push(&PackedCalls::pack(b.trial_start_s, &b.inputs)).unwrap());
         let expected: Vec<(f64, FlowInput)> =
             batches.iter().flat_map(|b| b.inputs.iter().map(|i| (b.trial_start_s, i.clone()))).collect();
         let got: Vec<(f64, FlowInput)> = log.calls().collect();
