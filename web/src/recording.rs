@@ -84,9 +84,12 @@ pub struct Recording {
 /// slowly), about 30 s of a session.
 const RUN_BYTES: u64 = 1 << 20;
 
-/// At most this many requests of one read in flight at once (a browser
-/// opens up to six connections to a server).
-const IN_FLIGHT: usize = 4;
+/// At most this many requests of one read in flight at once: the six
+/// connections a browser opens to a server. The page's websocket (the
+/// e-stop) is not one of them; another request (a live session's newer
+/// view) waits for the first of these to finish, about 10 ms. An hour's
+/// what-if took 1.73 s with four, 1.44 s with six (the replay bench).
+const IN_FLIGHT: usize = 6;
 
 /// The largest file without a summary that is read whole (bytes).
 const WHOLE_MAX: u64 = 256 << 20;
