@@ -363,6 +363,66 @@ async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differen
 }
 
 #[tokio::test]
+async fn a_session_in_parts_lists_together_and_a_later_part_opens_on_the_session_clock_and_reruns_exactly() {
+    // A minute of the workcell at ten times real time, a part every 20 s.
+    let sessions = tempfile::tempdir().unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let mut recording = Server::start_with(&["--sessions", dir, "--session-part-s", "20"]);
+    let _operator = recording.speed_up(10.0).await;
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    recording.signal("INT");
+    recording.wait_for_exit(Duration::from_secs(15));
+    drop(recording);
+
+    let server = Server::start_with(&["--sessions", dir]);
+    let (_, listed) = server.http("GET", "/api/sessions", &[], "").await;
+    let listed: Vec<Value> = serde_json::from_str(&listed).unwrap();
+    // The later part with the most decisions.
+    let later = listed.iter().filter(|s| s["part"]["number"].as_u64().unwrap_or(0) > 1);
+    let part = later.max_by_key(|s| s["indexed_decisions"].as_u64()).expect("a session of several parts");
+    let (id, session) = (part["id"].as_str().unwrap(), part["part"]["session"].as_str().unwrap());
+    let from_s = part["part"]["from_s"].as_f64().unwrap();
+    let decisions = part["indexed_decisions"].as_u64().unwrap();
+    assert!(decisions >= 1 && from_s >= 19.9, "{part}");
+
+    let driver = Driver::start();
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    let group = by_test_id(&format!("session-{session}"));
+    let heading =
+        wait_for_script(&browser, &format!("return document.querySelector(\"{group}\")?.textContent"), 20).await;
+    // (The server that shows them records a session of its own beside them.)
+    let parts = listed.iter().filter(|s| s["part"]["session"] == session).count();
+    assert!(parts >= 3, "{listed:?}");
+    assert!(heading.as_str().unwrap().starts_with(&format!("{session}: {parts} parts")), "{heading}");
+    let open = by_test_id(&format!("open-{id}"));
+    browser.find(Locator::Css(&open)).await.unwrap().click().await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    // It opens at its own start, on the session's clock (its first frame,
+    // shown), with its decisions.
+    let at = replay_time(&browser).await;
+    assert!(at > from_s && at < from_s + 0.1, "opens at {at} s, its part from {from_s} s");
+    let mode = "const t = document.querySelector('.workcell-panel')?.textContent; \
+        return t && t.includes('mode: ') && !t.includes('mode: –')";
+    wait_for_script(&browser, mode, 10).await;
+    let time = text_of(&browser, "replay-time").await;
+    let trial_s = time.split("trial time ").nth(1).map(|t| t.trim_end_matches(" s").parse::<f64>());
+    assert!(matches!(trial_s, Some(Ok(_))), "a frame's trial time: {time}");
+    let jumps = browser.find_all(Locator::Css(&by_test_id("event-jump"))).await.unwrap();
+    assert_eq!(jumps.len() as u64, decisions);
+    // What-if re-runs the session from its first part: this part's
+    // decisions come out exactly.
+    browser.find(Locator::Css(&by_test_id("whatif-run"))).await.unwrap().click().await.unwrap();
+    let summary =
+        wait_for_script(&browser, "return document.querySelector(\"[data-testid='whatif-summary']\")?.textContent", 30)
+            .await;
+    let exactly = format!("the re-run makes the recorded decisions exactly ({decisions} of them)");
+    assert!(summary.as_str().unwrap().contains(&exactly), "{summary}, not {exactly}");
+    screenshot(&browser, "replay-part").await;
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
 async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
     let server = Server::start();
     let (_, health) = server.http("GET", "/api/health", &[], "").await;

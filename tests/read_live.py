@@ -7,7 +7,8 @@ JSON channels against the JSON Schema they were advertised with.
 
 Prints, as JSON: the server's capabilities, the topics advertised, per topic
 the message count and rate (messages a second between the first and the last
-received), how many messages were validated and the first failure per topic,
+received), the force samples `/tandem/wrench` brought (a frame's in each
+message), how many messages were validated and the first failure per topic,
 the first message of each topic whole, and the largest gap (ms) between a
 message's log time and the wall clock at which it was received.
 
@@ -27,7 +28,7 @@ def main(path, node_modules):
     theirs = foxglove_schemas(node_modules)
     capabilities, channels, statuses = None, {}, []
     decoders, checker = {}, Checker()
-    received, first, worst_lag_ms = {}, {}, 0.0
+    received, first, worst_lag_ms, force_samples = {}, {}, 0.0, 0
     with open(path) as f:
         lines = [json.loads(line) for line in f if line.strip()]
     for line in lines:
@@ -55,6 +56,8 @@ def main(path, node_modules):
             checker.check(topic, document, topic, body)
             first.setdefault(topic, body)
             received.setdefault(topic, []).append(line["received_ms"])
+            if topic == "/tandem/wrench":
+                force_samples += len(body["samples"])
             worst_lag_ms = max(worst_lag_ms, abs(line["received_ms"] - int(line["log_time_ns"]) / 1e6))
     rates = {t: (len(r) - 1) / ((r[-1] - r[0]) / 1e3) if len(r) > 1 and r[-1] > r[0] else 0.0
              for t, r in received.items()}
@@ -64,6 +67,7 @@ def main(path, node_modules):
         "statuses": statuses,
         "counts": {t: len(r) for t, r in received.items()},
         "rates_hz": rates,
+        "force_samples": force_samples,
         "validated": checker.validated,
         "invalid": checker.invalid,
         "first": first,

@@ -18,7 +18,9 @@ only counted). The first message of each is printed whole (`first`).
 The flow's call log (`/tandem/flow_inputs`, protobuf `tandem.FlowInputs`,
 calls by column) is decoded with its descriptor from the file and checked
 for what its schema cannot say: every call of a known kind, every column
-as long as its calls need. `flow_calls` counts the calls by kind.
+as long as its calls need. `flow_calls` counts the calls by kind, and
+`wrench_samples` the force samples of `/tandem/wrench` (a frame's in a
+message; older sessions: one a message).
 
 Usage: read_session.py FILE.mcap [NODE_MODULES]
 """
@@ -120,7 +122,7 @@ def main(path, node_modules=None):
     log_times = {"first": None, "last": None, "config": None}
     checker, decoders, flow_calls = Checker(), {}, {}
     theirs = foxglove_schemas(node_modules) if node_modules else None
-    first = {}
+    first, wrench_samples = {}, 0
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
@@ -149,6 +151,8 @@ def main(path, node_modules=None):
                 log_times["config"] = t
             if channel.topic == "/tandem/thresholds":
                 thresholds.append(body)
+            if channel.topic == "/tandem/wrench":
+                wrench_samples += len(body["samples"]) if "samples" in body else 1
         f.seek(0)
         summary = make_reader(f).get_summary()
         compressions = sorted({c.compression for c in summary.chunk_indexes}) if summary else None
@@ -166,6 +170,7 @@ def main(path, node_modules=None):
         "invalid": checker.invalid,
         "first": first,
         "flow_calls": flow_calls,
+        "wrench_samples": wrench_samples,
     }))
 
 

@@ -420,8 +420,12 @@ async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_
         assert!((hz - 30.0).abs() < 6.0, "{topic}: {hz:.1} Hz ({})", live["counts"]);
     }
     // The force samples, all of them (the plant's 500 Hz).
+    // A frame's in each message, as in a recording.
     let force_hz = live["rates_hz"]["/tandem/wrench"].as_f64().unwrap_or(0.0);
-    assert!(force_hz > 400.0, "/tandem/wrench: {force_hz:.1} Hz");
+    let samples = live["force_samples"].as_f64().unwrap_or(0.0);
+    let per_message = samples / live["counts"]["/tandem/wrench"].as_f64().unwrap_or(f64::INFINITY);
+    assert!((force_hz - 30.0).abs() < 6.0, "/tandem/wrench: {force_hz:.1} Hz");
+    assert!(force_hz * per_message > 400.0, "{samples} force samples at {force_hz:.1} Hz: {per_message:.1} a message");
     // The regions at least once a second.
     assert!(live["counts"]["/foxglove/regions"].as_u64().unwrap_or(0) >= 3, "{}", live["counts"]);
     // Every message valid against Foxglove's own schemas (and Tandem's for JSON).

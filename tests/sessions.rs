@@ -115,7 +115,7 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     assert_eq!(theirs["encodings"]["/tandem/flow_inputs"], json!(["protobuf", "protobuf"]));
     let calls = &theirs["flow_calls"];
     assert_eq!((&calls["start"], &calls["thresholds"]), (&json!(1), &json!(1)), "{calls}");
-    assert_eq!(calls["force"], theirs["counts"]["/tandem/wrench"], "{calls}");
+    assert_eq!(calls["force"], theirs["wrench_samples"], "every force sample recorded, and fed to the flow: {calls}");
     let tracks = calls["track"].as_u64().unwrap_or(0) + calls["track_with_end_effector"].as_u64().unwrap_or(0);
     let wrists = theirs["counts"]["/tandem/wrist"].as_u64().unwrap();
     assert!(tracks <= wrists && tracks + wrists / 10 >= wrists, "{tracks} tracks for {wrists} wrists: {calls}");
@@ -130,8 +130,11 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     let tool = &theirs["first"]["/foxglove/tf"]["transforms"][0];
     assert_eq!((&tool["parent_frame_id"], &tool["child_frame_id"]), (&json!("base"), &json!("tool0")));
     assert!(states >= 75, "about 3 s at 30 Hz, got {states}");
-    let wrench = theirs["counts"]["/tandem/wrench"].as_u64().unwrap();
+    let wrench = theirs["wrench_samples"].as_u64().unwrap();
     assert!(wrench >= states * 15, "500 Hz force samples: {wrench} for {states} frames");
+    // A frame's samples in one message: not one message per sample.
+    let wrench_messages = theirs["counts"]["/tandem/wrench"].as_u64().unwrap();
+    assert!(wrench_messages <= states + 1, "{wrench_messages} wrench messages for {states} frames");
     assert_eq!(theirs["thresholds"].as_array().unwrap().len(), 1);
     assert_eq!(theirs["thresholds"][0]["thresholds"]["coop_enter"], 0.85);
     let by = theirs["thresholds"][0]["changed_by"].as_str().unwrap();
@@ -145,6 +148,43 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
     let minute = 60_000_000_000;
     assert!(first + minute > before_ns && first < after_ns, "{first} ns: not between {before_ns} and {after_ns}");
     assert!(last >= first + 2_000_000_000 && last < after_ns + minute, "{first}..{last} ns for a 3 s run");
+
+    foxglove_scene_as_drawn(&file);
+}
+
+/// Foxglove's scene of `file` as an independent reader draws it
+/// (`tests/render_scene.py`, from the protobuf on `/foxglove/scene` and
+/// `/foxglove/regions` alone), held against Tandem's own channels at that
+/// moment, and screenshot by Chromium into
+/// `target/screenshots/foxglove-scene.png`.
+fn foxglove_scene_as_drawn(file: &Path) {
+    let folder = repo().join("target/screenshots");
+    std::fs::create_dir_all(&folder).unwrap();
+    let svg = folder.join("foxglove-scene.svg");
+    let drawn = python_reader_with("render_scene.py", file, &[&svg]);
+    let entities = drawn["entities"].as_array().unwrap();
+    assert!(entities.iter().all(|e| e["frame_id"] == "base"), "{drawn}");
+    let entity = |id: &str| entities.iter().find(|e| e["id"] == id).unwrap_or_else(|| panic!("{id} in {drawn}"));
+    // The arm: six links from the base, the tool on to the tool point,
+    // which is where the session's end effector was at that moment.
+    let arm = entity("arm");
+    let links = arm["lines"][0].as_array().unwrap();
+    assert_eq!((links.len(), &links[0]), (7, &json!([0.0, 0.0, 0.0])), "{arm}");
+    assert_eq!(arm["lines"][1], json!([links[6], drawn["end_effector"]]), "the tool: {arm}");
+    assert_eq!(arm["spheres"][0]["at"], drawn["end_effector"], "{arm}");
+    // Every region of the config, a cube at its centre, labelled.
+    for region in drawn["regions"].as_array().unwrap() {
+        let cube = entity(&format!("region/{}", region["name"].as_str().unwrap()));
+        assert_eq!((&cube["cubes"][0]["at"], &cube["texts"][0]), (&region["center"], &region["name"]), "{cube}");
+    }
+    let png = folder.join("foxglove-scene.png");
+    let shot = Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--window-size=900,480"])
+        .arg(format!("--screenshot={}", png.display()))
+        .arg(format!("file://{}", svg.display()))
+        .output()
+        .expect("chromium (scripts/setup.sh)");
+    assert!(shot.status.success() && png.metadata().unwrap().len() > 5000, "{}", String::from_utf8_lossy(&shot.stderr));
 }
 
 fn unix_ns() -> u64 {
@@ -413,7 +453,8 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     assert_eq!(info["complete"], true, "{info}");
     let states = info["counts"]["/tandem/state"].as_u64().unwrap();
     assert!((400..=425).contains(&states), "14 s at 30 Hz: {states} frames");
-    assert_eq!(info["counts"]["/tandem/wrench"], 7000, "every 500 Hz wrench sample");
+    let theirs = python_reader("read_session.py", &session);
+    assert_eq!(theirs["wrench_samples"], 7000, "every 500 Hz wrench sample");
 
     // The wrist dwelt over region 1: an alignment there, and the replay
     // re-runs the imported decisions exactly.
@@ -534,7 +575,8 @@ fn stamps_a_bag_cannot_mean_are_skipped_and_counted_and_the_length_is_capped() {
     let info = show(&session);
     let states = info["counts"]["/tandem/state"].as_u64().unwrap();
     assert!((400..=425).contains(&states), "14 s at 30 Hz: {states} frames");
-    assert_eq!(info["counts"]["/tandem/wrench"], 7000, "the good samples, none of the bad");
+    let theirs = python_reader("read_session.py", &session);
+    assert_eq!(theirs["wrench_samples"], 7000, "the good samples, none of the bad");
 
     // --max-duration cuts the session, and says how much it left out.
     let short = dir.path().join("session-short.mcap");
@@ -646,4 +688,138 @@ async fn who_sent_each_estop_resume_and_threshold_change_is_recorded_and_told() 
             && said[1].starts_with("\"resume\" \"operator@"),
         "{said:?}"
     );
+}
+
+/// The `/tandem/config` message a session file opens with.
+fn first_config(file: &Path) -> Value {
+    let bytes = std::fs::read(file).unwrap();
+    let (messages, damage) = tandem_shared::session::file::messages_in(&bytes);
+    assert!(damage.is_none(), "{damage:?}");
+    let config = messages.iter().find(|m| m.channel.topic == "/tandem/config").expect("a config");
+    serde_json::from_slice(&config.data).unwrap()
+}
+
+/// The `.mcap` files in `dir`, by name.
+fn session_files(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    files
+}
+
+#[tokio::test]
+async fn a_session_that_rolls_over_is_parts_each_complete_and_a_later_one_replays_from_the_start() {
+    // A minute of the workcell at ten times real time, a part every 15 s.
+    let mut server = Server::start_with(&["--session-part-s", "15"]);
+    let mut operator = server.speed_up(10.0).await;
+    // A threshold change in the first part, which the later ones begin with.
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let reply = operator.command(json!({"type": "set_thresholds", "id": 3, "thresholds": {"align_enter": 0.75}})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    tokio::time::sleep(Duration::from_millis(5200)).await;
+    // The session list names each file's part (the last one is being recorded).
+    let (status, listed) = server.http("GET", "/api/sessions", &[], "").await;
+    assert_eq!(status, 200, "{listed}");
+    let listed: Vec<Value> = serde_json::from_str(&listed).unwrap();
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+
+    let mut files = session_files(&server.sessions);
+    // `session-1797…-part10` sorts before `-part2`: order by the part's number.
+    let infos: Vec<Value> = files.iter().map(|f| show(f)).collect();
+    let mut by_number: Vec<(u64, PathBuf, Value)> = files
+        .drain(..)
+        .zip(infos)
+        .map(|(f, i)| (i["part"]["number"].as_u64().unwrap_or_else(|| panic!("a part: {i}")), f, i))
+        .collect();
+    by_number.sort_by_key(|(n, _, _)| *n);
+    let numbers: Vec<u64> = by_number.iter().map(|(n, _, _)| *n).collect();
+    assert!(numbers.len() >= 3 && numbers == (1..=numbers.len() as u64).collect::<Vec<_>>(), "{numbers:?}");
+    assert!(listed.len() >= numbers.len() - 1 && listed.iter().all(|s| s["part"]["number"].is_u64()), "{listed:?}");
+    let session = by_number[0].1.file_stem().unwrap().to_str().unwrap().to_owned();
+    let mut decisions = 0;
+    let mut last_log_ns = 0;
+    for (n, file, info) in &by_number {
+        // Each part complete, named for its session, on the session's clock.
+        let part = &info["part"];
+        assert_eq!(info["complete"], true, "{info}");
+        assert_eq!(part["session"], session.as_str());
+        if *n > 1 {
+            assert_eq!(file.file_stem().unwrap().to_str().unwrap(), format!("{session}-part{n}"));
+            assert_eq!(part["previous"], by_number[*n as usize - 2].1.file_stem().unwrap().to_str().unwrap());
+            let from_s = part["from_s"].as_f64().unwrap();
+            assert!((from_s - 15.0 * (*n - 1) as f64).abs() < 0.05 * *n as f64, "part {n} from {from_s} s");
+        }
+        assert!(info["duration_s"].as_f64().unwrap() <= 15.1, "{info}");
+        // Every message valid, every log time after the part before's.
+        let theirs = python_reader("read_session.py", file);
+        assert_eq!(theirs["invalid"], json!({}), "part {n}");
+        let (first, last) =
+            (theirs["log_times"]["first"].as_u64().unwrap(), theirs["log_times"]["last"].as_u64().unwrap());
+        assert_eq!(theirs["log_times"]["config"].as_u64(), Some(first), "each part opens with the config");
+        assert!(first >= last_log_ns, "part {n} starts at {first} ns, before {last_log_ns}");
+        last_log_ns = last;
+        decisions += info["indexed_decisions"].as_u64().unwrap();
+        let config = first_config(file);
+        let changed = theirs["thresholds"].as_array().unwrap().len();
+        assert_eq!(
+            (*n, changed, config["thresholds"]["align_enter"].as_f64()),
+            (*n, usize::from(*n == 1), Some(if *n == 1 { 0.8 } else { 0.75 })),
+            "part {n}"
+        );
+        // A part re-runs from the session's start: every decision through it.
+        let (events, differences, summary) = replay(file, &[]);
+        assert_eq!(summary["recorded_events"], decisions, "part {n}: {summary}");
+        assert_eq!(events.len() as u64, decisions, "part {n}: {summary}");
+        assert!(differences.is_empty(), "part {n}: {differences:?}");
+    }
+    assert!(decisions >= 5, "a minute of work decides things: {decisions}");
+    let last = &by_number.last().unwrap().1;
+
+    // The what-if goes through every part: longer dwells change decisions.
+    let stricter = server.sessions.join("stricter.toml");
+    std::fs::write(&stricter, "align_dwell_s = 4.0\ncoop_dwell_s = 3.0\n").unwrap();
+    let (_, differences, summary) = replay(last, &["--thresholds", stricter.to_str().unwrap()]);
+    assert!(!differences.is_empty(), "{summary}");
+
+    // A part cut short (a crash in its hour) keeps its place: its config
+    // says where it lies, which the scan of it and its repair carry.
+    let cut = tempfile::tempdir().unwrap();
+    for (_, file, _) in &by_number[..2] {
+        std::fs::copy(file, cut.path().join(file.file_name().unwrap())).unwrap();
+    }
+    let third = &by_number[2].1;
+    let bytes = std::fs::read(third).unwrap();
+    let damaged = cut.path().join(third.file_name().unwrap());
+    std::fs::write(&damaged, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let info = show(&damaged);
+    assert_eq!((&info["complete"], &info["part"]["number"]), (&json!(false), &json!(3)), "{info}");
+    let repaired = cut.path().join("repaired.mcap");
+    let out = tandem(&[&"sessions", &"repair", &damaged, &"--out", &repaired]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let info = show(&repaired);
+    assert_eq!(info["part"], by_number[2].2["part"], "{info}");
+    let before: u64 = by_number[..2].iter().map(|(_, _, i)| i["indexed_decisions"].as_u64().unwrap()).sum();
+    let (events, differences, summary) = replay(&repaired, &[]);
+    assert_eq!(summary["recorded_events"], before + info["indexed_decisions"].as_u64().unwrap(), "{summary}");
+    assert!(events.len() as u64 >= before, "{summary}");
+    // Only where the cut fell may a decision lack the calls behind it (the
+    // calls of a second follow that second's chunk).
+    let end_s = info["part"]["from_s"].as_f64().unwrap() + info["duration_s"].as_f64().unwrap();
+    for d in &differences {
+        let at = d["recorded_s"].as_f64().or(d["rerun_s"].as_f64()).unwrap();
+        assert!(d["change"] == "lost" && at > end_s - 1.5, "{d} in a part cut at {end_s} s");
+    }
+
+    // Without the parts before it, a part says which one it needs.
+    let alone = tempfile::tempdir().unwrap();
+    let copy = alone.path().join(last.file_name().unwrap());
+    std::fs::copy(last, &copy).unwrap();
+    let out = tandem(&[&"replay", &copy]);
+    assert_eq!(out.code, 1, "{}", out.stdout);
+    let previous = by_number[by_number.len() - 2].1.file_name().unwrap().to_str().unwrap().to_owned();
+    assert!(out.stderr.contains("its flow goes on from part") && out.stderr.contains(&previous), "{}", out.stderr);
 }

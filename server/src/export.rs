@@ -16,7 +16,8 @@
 //!   30 Hz tick). A frame from before the first measurement holds zeros in
 //!   its place and is left out.
 //! - `/tandem/wrench` → `geometry_msgs/WrenchStamped` in `tool0`, every
-//!   sample. A session keeps the force's magnitude, not its direction, so
+//!   sample (a message holds a frame's samples, logged at the first one's
+//!   time; the others are stamped after it by their sample times). A session keeps the force's magnitude, not its direction, so
 //!   the export puts it on z (the import reads the magnitude back exactly).
 //! - `/tandem/camera/detections` → one `geometry_msgs/PointStamped` topic
 //!   per camera (`wrist` with `{camera}`), in the base frame `base`.
@@ -36,7 +37,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 use serde::Serialize;
-use tandem_shared::protocol::{DetectionReport, ForceSample};
+use tandem_shared::protocol::DetectionReport;
 use tandem_shared::session::topics::{self, JointStates};
 
 use crate::record::{FileMessages, OnCollision, create_new};
@@ -164,12 +165,19 @@ impl<W: Write + std::io::Seek> BagWriter<W> {
                 self.write(&topics.joint_states, stamp_ns, &m)
             }
             topics::WRENCH => {
-                let force: ForceSample = serde_json::from_slice(&message.data)?;
-                let m = WrenchStamped {
-                    header: Header { stamp, frame_id: TOOL_FRAME.into() },
-                    wrench: Wrench { force: Xyz { x: 0.0, y: 0.0, z: force.force_n }, torque: Xyz::default() },
-                };
-                self.write(&topics.wrench, stamp_ns, &m)
+                let samples = topics::Wrench::samples_of(&message.data)?;
+                let Some(first_t) = samples.first().map(|s| s.t) else { return Ok(()) };
+                for force in samples {
+                    // The message's log time is its first sample's; the
+                    // others follow by their sample times.
+                    let stamp_ns = stamp_ns + ((force.t - first_t).max(0.0) * 1e9).round() as u64;
+                    let m = WrenchStamped {
+                        header: Header { stamp: ros_time(stamp_ns)?, frame_id: TOOL_FRAME.into() },
+                        wrench: Wrench { force: Xyz { x: 0.0, y: 0.0, z: force.force_n }, torque: Xyz::default() },
+                    };
+                    self.write(&topics.wrench, stamp_ns, &m)?;
+                }
+                Ok(())
             }
             topics::DETECTIONS => {
                 let detection: DetectionReport = serde_json::from_slice(&message.data)?;
@@ -352,20 +360,28 @@ mod tests {
         bag.take(&message(topics::JOINT_STATES, joints), &topics).unwrap();
         let unmeasured = r#"{"t":0.0,"position":[0,0,0,0,0,0],"velocity":[0,0,0,0,0,0]}"#;
         bag.take(&message(topics::JOINT_STATES, unmeasured), &topics).unwrap();
+        // A session's from before frames' samples were batched: one each.
         bag.take(&message(topics::WRENCH, r#"{"t":0.5,"force_n":3.25}"#), &topics).unwrap();
+        let batch = r#"{"samples":[{"t":0.5,"force_n":1.0},{"t":0.502,"force_n":2.0}]}"#;
+        bag.take(&message(topics::WRENCH, batch), &topics).unwrap();
         let seen = r#"{"camera":"top","stamp":0.5,"position":[0.5,-0.25,0.75]}"#;
         bag.take(&message(topics::DETECTIONS, seen), &topics).unwrap();
         bag.take(&message(topics::STATE, "{}"), &topics).unwrap();
         let expected: BTreeMap<String, u64> = [
             ("/joint_states".to_owned(), 1),
-            ("/force_torque_sensor_broadcaster/wrench".to_owned(), 1),
+            ("/force_torque_sensor_broadcaster/wrench".to_owned(), 3),
             ("/camera_top/wrist".to_owned(), 1),
         ]
         .into();
         assert_eq!(bag.counts, expected, "the unmeasured joints and the state frame are left out");
+        assert_eq!(
+            bag.span_ns,
+            Some((1_700_000_000_500_000_000, 1_700_000_000_502_000_000)),
+            "each at its sample time"
+        );
         let metadata = bag.finish("b_0.mcap").unwrap();
         let info = serde_json::to_value(&metadata).unwrap()["rosbag2_bagfile_information"].clone();
-        assert_eq!(info["message_count"], 3);
+        assert_eq!(info["message_count"], 5);
         assert_eq!(info["starting_time"]["nanoseconds_since_epoch"], 1_700_000_000_500_000_000u64);
         let types: Vec<&str> = info["topics_with_message_count"]
             .as_array()

@@ -8,7 +8,8 @@
 //! Foxglove type by hand. Tandem's own JSON channels stay beside these, and
 //! they are what Foxglove's plot and state panels read: the posteriors
 //! (`/tandem/intentions.posteriors.<node>`), the mode
-//! (`/tandem/intentions.mode`), the force (`/tandem/wrench.force_n`).
+//! (`/tandem/intentions.mode`), the force (an XY plot of
+//! `/tandem/wrench.samples[:].t` against `.samples[:].force_n`).
 //!
 //! Conventions:
 //! - Everything is in Tandem's robot base frame, `base` (the frame of
@@ -127,7 +128,7 @@ impl Scene {
         let entity =
             |id: String| SceneEntity { timestamp: Some(stamp), frame_id: BASE_FRAME.into(), id, ..Default::default() };
         let mut entities = vec![SceneEntity {
-            lines: vec![arm(&frame.joints.position)],
+            lines: arm(&frame.joints.position, &frame.end_effector).into(),
             spheres: vec![sphere(&frame.end_effector, TOOL_DIAMETER_M, YELLOW, 1.0)],
             ..entity("arm".into())
         }];
@@ -282,18 +283,20 @@ fn region_color(p: f64) -> Color {
 
 /// The arm as a line of [`LINK_DIAMETER_M`] through every joint's origin
 /// and the flange (Tandem's UR5e kinematics, `tandem_shared::robot::ur5e`),
-/// the links as the operator UI draws them.
-fn arm(q: &[f64; 6]) -> LinePrimitive {
+/// the links as the operator UI draws them; then the tool, a line of
+/// [`TOOL_DIAMETER_M`] from the flange to the tool point `tcp`.
+fn arm(q: &[f64; 6], tcp: &Point3<f64>) -> [LinePrimitive; 2] {
     let origins = Ur5e::default().forward(&(*q).into()).joint_positions();
-    LinePrimitive {
+    let line = |points: &[Point3<f64>], thickness: f64, rgb: [f64; 3]| LinePrimitive {
         r#type: LineType::LineStrip as i32,
         pose: Some(pose(&Isometry3::identity())),
-        thickness: LINK_DIAMETER_M,
+        thickness,
         scale_invariant: false,
-        points: origins.iter().map(|p| Point3Msg { x: p.x, y: p.y, z: p.z }).collect(),
-        color: Some(color(BLUE, 0.9)),
+        points: points.iter().map(|p| Point3Msg { x: p.x, y: p.y, z: p.z }).collect(),
+        color: Some(color(rgb, 0.9)),
         ..Default::default()
-    }
+    };
+    [line(&origins, LINK_DIAMETER_M, BLUE), line(&[origins[6], *tcp], TOOL_DIAMETER_M, YELLOW)]
 }
 
 fn sphere(at: &Point3<f64>, diameter_m: f64, rgb: [f64; 3], alpha: f64) -> SpherePrimitive {
@@ -337,16 +340,20 @@ mod tests {
     }
 
     #[test]
-    fn the_arm_runs_through_every_joint_origin_to_the_flange() {
+    fn the_arm_runs_through_every_joint_origin_to_the_flange_and_its_tool_on_to_the_tool_point() {
         let q = [0.3, -1.2, 1.0, -1.4, -1.57, 0.2];
         let origins = Ur5e::default().forward(&q.into()).joint_positions();
-        let line = arm(&q);
+        let tcp = Point3::new(0.35, 0.15, 0.26);
+        let [line, tool] = arm(&q, &tcp);
         assert_eq!(line.points.len(), 7, "six links");
         for (point, origin) in line.points.iter().zip(&origins) {
             assert_eq!([point.x, point.y, point.z], [origin.x, origin.y, origin.z]);
         }
         assert_eq!(line.thickness, LINK_DIAMETER_M);
         assert_eq!(line.pose, Some(pose(&Isometry3::identity())));
+        let ends: Vec<[f64; 3]> = tool.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        assert_eq!(ends, [[origins[6].x, origins[6].y, origins[6].z], [tcp.x, tcp.y, tcp.z]], "flange to tool point");
+        assert_eq!(tool.thickness, TOOL_DIAMETER_M);
     }
 
     #[test]

@@ -8,8 +8,8 @@
 //! workcell at 50 times real time (about 75 s), through the same recorder
 //! as a live session. It prints the file's size against the same chunks
 //! uncompressed (every chunk's records stored as they are) and against the
-//! format before zstd and the packed call log (also the flow inputs as
-//! JSON), and the recorder thread's CPU time for the hour.
+//! format before zstd, the packed call log and the batched force samples
+//! (also the flow inputs as JSON, and a wrench message a sample), and the recorder thread's CPU time for the hour.
 //!
 //! Run: `cargo bench -p tandem-server --bench replay` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
@@ -39,7 +39,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// Records an hour of the simulated workcell into `dir`; returns its id.
 async fn record_one_hour(dir: &str) -> String {
     let started = Instant::now();
-    let mut server = Server::start_with(&["--sessions", dir]);
+    // One file: a little over an hour would otherwise roll over into a second part.
+    let mut server = Server::start_with(&["--sessions", dir, "--session-part-s", "0"]);
     let _operator = server.speed_up(SPEED).await;
     tokio::time::sleep(Duration::from_secs_f64(SESSION_S / SPEED + 3.0)).await;
     let recorder_cpu_s = server.thread_cpu_s("tandem-recorder");
@@ -80,7 +81,7 @@ fn describe(file: &std::path::Path, recorded_in: Duration) -> f64 {
     let per_hour = 3600.0 / duration_s;
     println!(
         "size: {:.1} MB per hour zstd, against {:.1} MB per hour with the same chunks uncompressed ({:.1}x smaller) \
-         and {:.1} MB per hour in the format before (uncompressed, the flow inputs as JSON: {:.1}x smaller)",
+         and {:.1} MB per hour in the format before (uncompressed, the flow inputs as JSON, a wrench message a sample: {:.1}x smaller)",
         size as f64 / 1e6 * per_hour,
         uncompressed as f64 / 1e6 * per_hour,
         uncompressed as f64 / size as f64,
@@ -97,12 +98,16 @@ fn describe(file: &std::path::Path, recorded_in: Duration) -> f64 {
 /// A session file's size; what it would be with every chunk's records
 /// stored uncompressed (the chunk header names no compression: 4 bytes
 /// less per zstd chunk); and what it would be in the format before
-/// compression and the packed call log: uncompressed, and the flow
-/// inputs as JSON (each message as long as its batch in JSON).
+/// compression, the packed call log and the batched force samples:
+/// uncompressed, the flow inputs as JSON (each message as long as its
+/// batch in JSON), and a `/tandem/wrench` message per sample (each
+/// sample's JSON, its message record's 31 bytes of header and its 16 bytes
+/// of message index, for the batch's).
 fn sizes(bytes: &[u8]) -> (u64, u64, u64) {
     use tandem_shared::flow::calls::packed;
     use tandem_shared::session::file::{FOOTER_TAIL, chunk_messages, chunks_of_topics, summary_from, summary_start};
-    use tandem_shared::session::topics::FLOW_INPUTS;
+    use tandem_shared::session::topics::{FLOW_INPUTS, WRENCH, Wrench};
+    const PER_MESSAGE: u64 = 31 + 16;
     let size = bytes.len() as u64;
     let start = summary_start(&bytes[bytes.len() - FOOTER_TAIL as usize..], size).unwrap().unwrap();
     let summary = summary_from(&bytes[start as usize..], start, size).unwrap().unwrap();
@@ -111,12 +116,19 @@ fn sizes(bytes: &[u8]) -> (u64, u64, u64) {
         .iter()
         .fold(size, |total, c| total - c.compressed_size - c.compression.len() as u64 + c.uncompressed_size);
     let mut as_json = uncompressed;
-    for chunk in chunks_of_topics(&summary, &[FLOW_INPUTS], 0, u64::MAX) {
+    for chunk in chunks_of_topics(&summary, &[FLOW_INPUTS, WRENCH], 0, u64::MAX) {
         let at = chunk.chunk_start_offset as usize;
         for m in chunk_messages(&summary, chunk, &bytes[at..at + chunk.chunk_length as usize]).unwrap() {
             if m.channel.topic == FLOW_INPUTS && m.channel.message_encoding == "protobuf" {
                 let batch = packed::decode("protobuf", &m.data).unwrap().unpack().unwrap();
                 as_json = as_json + serde_json::to_vec(&batch).unwrap().len() as u64 - m.data.len() as u64;
+            } else if m.channel.topic == WRENCH {
+                let one_each: u64 = Wrench::samples_of(&m.data)
+                    .unwrap()
+                    .iter()
+                    .map(|sample| PER_MESSAGE + serde_json::to_vec(sample).unwrap().len() as u64)
+                    .sum();
+                as_json = as_json + one_each - (PER_MESSAGE + m.data.len() as u64);
             }
         }
     }

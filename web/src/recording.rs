@@ -18,7 +18,8 @@
 //! The file's log times are Unix epoch ns (older sessions' count from 0);
 //! everything this module gives or takes is session time, ns since the
 //! earliest log time ([`topics::session_ns`]), so the pages never see the
-//! difference.
+//! difference; a later part of a session that rolled over counts from its
+//! first part's start (its index says where), so it opens an hour in.
 //!
 //! A file can be damaged or hostile: every length it claims is checked
 //! (`tandem_shared::session::file`) before anything is allocated, and every
@@ -65,10 +66,11 @@ pub struct Recording {
     layout: Layout,
     pub index: SessionIndex,
     /// First and last session times (ns): `start_ns` is 0 unless the file
-    /// lost its first messages.
+    /// lost its first messages, or is a later part of its session.
     pub start_ns: u64,
     pub end_ns: u64,
-    /// The file's earliest log time: session time 0.
+    /// Session time 0: the file's earliest log time, or for a part of a
+    /// session that rolled over, its first part's start.
     origin_ns: u64,
     /// Bytes fetched so far, and the time spent waiting for them (ms, the
     /// wait for the next of several requests in flight counted once; for
@@ -111,13 +113,17 @@ impl Recording {
         };
         match recording.read_summary().await? {
             Some(summary) => {
-                if let Some(stats) = &summary.stats {
-                    recording.origin_ns = stats.message_start_time;
-                    recording.end_ns = topics::session_ns(stats.message_end_time, recording.origin_ns);
-                }
                 let started = crate::perf::now_ms();
                 recording.index = recording.read_index(&summary).await?.unwrap_or_default();
                 crate::perf::record("replay_index_ms", crate::perf::now_ms() - started);
+                if let Some(stats) = &summary.stats {
+                    // A later part of a session is on the session's clock:
+                    // it starts where the part before it ended.
+                    let part_origin = recording.index.part.as_ref().map(|p| p.origin_unix_ns);
+                    recording.origin_ns = part_origin.unwrap_or(stats.message_start_time);
+                    recording.start_ns = topics::session_ns(stats.message_start_time, recording.origin_ns);
+                    recording.end_ns = topics::session_ns(stats.message_end_time, recording.origin_ns);
+                }
                 recording.layout = Layout::Indexed(Box::new(summary));
             }
             None if size <= WHOLE_MAX => recording.read_whole().await?,
@@ -182,9 +188,14 @@ impl Recording {
         if let (true, Some(damage)) = (readable.is_empty(), damage) {
             return Err(damage.to_string());
         }
-        self.origin_ns = readable.iter().map(|m| m.log_time).min().unwrap_or(0);
-        for message in readable {
+        for message in &readable {
             let _ = flow.add(&message.channel, message.log_time, &message.data);
+        }
+        // A later part's config says where the session's clock starts.
+        let earliest = readable.iter().map(|m| m.log_time).min().unwrap_or(0);
+        self.origin_ns = flow.part().map_or(earliest, |p| p.origin_unix_ns);
+        self.start_ns = topics::session_ns(earliest, self.origin_ns);
+        for message in readable {
             messages.push(Message {
                 channel: message.channel.clone(),
                 log_time: topics::session_ns(message.log_time, self.origin_ns),

@@ -7,6 +7,11 @@
 //! `session_s`), one per difference from the recording
 //! (`"event": "difference"`), and a last `"event": "summary"` line. Readers
 //! that dispatch on `event` skip the lines they do not know.
+//!
+//! A later part of a session that rolled over into several files is
+//! re-run from the session's start: every part from the first through the
+//! one given, read from beside it (`tandem serve --session-part-s`), and
+//! every decision of those parts compared.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -19,7 +24,7 @@ use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow,
 use tandem_shared::session::topics;
 
 use crate::config::load_thresholds_patch;
-use crate::record::FileMessages;
+use crate::record::{FileMessages, parts_through};
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
@@ -97,13 +102,19 @@ fn write_line(out: &mut impl Write, line: &impl Serialize) -> Result<()> {
     Ok(())
 }
 
-/// The flow inputs and events of a session file, up to any damage.
+/// The flow inputs and events of a session file, up to any damage; of a
+/// later part of a session, those of every part from the first through it
+/// (its flow goes on from theirs), on the session's clock.
 fn read_flow(path: &std::path::Path) -> Result<RecordedFlow> {
     let mut flow = RecordedFlow::default();
-    for message in FileMessages::open(path)? {
-        flow.add(&message.channel, message.log_time, &message.data).with_context(|| {
-            format!("{}: a {} message at {} ns", path.display(), message.channel.topic, message.log_time)
-        })?;
+    // The session's clock and trials: each later part's config names them.
+    let files = parts_through(path)?;
+    for file in &files {
+        for message in FileMessages::open(file)? {
+            flow.add(&message.channel, message.log_time, &message.data).with_context(|| {
+                format!("{}: a {} message at {} ns", file.display(), message.channel.topic, message.log_time)
+            })?;
+        }
     }
     if !flow.has_inputs() {
         return Err(anyhow!(

@@ -15,7 +15,8 @@ use serde::Serialize;
 use tandem_shared::session::file::{
     FOOTER_TAIL, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from, summary_start,
 };
-use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex};
+use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex, SessionPart};
+use tandem_shared::session::topics;
 
 use super::{index_metadata, same_file, write_into_place, write_options};
 
@@ -49,6 +50,10 @@ pub struct SessionInfo {
     pub complete: bool,
     /// Decisions in the file's `tandem.index` (none in a file cut short).
     pub indexed_decisions: Option<usize>,
+    /// Which part of its session the file is, if the session rolled over
+    /// into several (from its `tandem.index`): how the list groups them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub part: Option<SessionPart>,
 }
 
 /// Reads a session's summary and metadata from the end of the file (an
@@ -58,7 +63,7 @@ pub struct SessionInfo {
 pub fn inspect(path: &Path) -> Result<SessionInfo> {
     let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let size_bytes = file.metadata()?.len();
-    let id = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let id = super::session_id(path);
     let mut info = SessionInfo {
         id,
         size_bytes,
@@ -67,6 +72,7 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
         counts: BTreeMap::new(),
         complete: false,
         indexed_decisions: None,
+        part: None,
     };
     let summary = read_summary(&mut file, size_bytes).ok().flatten();
     let (mut first, mut last) = (u64::MAX, 0u64);
@@ -81,12 +87,17 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
             (first, last) = (stats.message_start_time, stats.message_end_time);
             info.started_unix_ms = read_metadata(&mut file, summary, "session")
                 .and_then(|m| m.metadata.get("started_unix_ms")?.parse().ok());
-            info.indexed_decisions = read_metadata(&mut file, summary, INDEX_METADATA)
-                .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok())
-                .map(|index| index.decisions.len());
+            let index = read_metadata(&mut file, summary, INDEX_METADATA)
+                .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok());
+            info.indexed_decisions = index.as_ref().map(|index| index.decisions.len());
+            info.part = index.and_then(|index| index.part);
         }
         None => {
             for message in FileMessages::open(path)? {
+                if message.channel.topic == topics::CONFIG {
+                    // A later part cut short still says where it lies.
+                    info.part = SessionPart::of_config(&message.data).ok().flatten();
+                }
                 *info.counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
                 first = first.min(message.log_time);
                 last = last.max(message.log_time);
@@ -95,6 +106,38 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
     }
     info.duration_s = if last >= first { (last - first) as f64 / 1e9 } else { 0.0 };
     Ok(info)
+}
+
+/// The files of `path`'s session from its first part through `path` (a
+/// session in one file: `path` alone), each part's `previous` found beside
+/// it; a part whose earlier parts are missing is an error that names the
+/// missing one.
+pub fn parts_through(path: &Path) -> Result<Vec<PathBuf>> {
+    let mut chain = vec![path.to_owned()];
+    let mut at = inspect(path)?.part;
+    while let Some(SessionPart { previous: Some(previous), number, session, .. }) = at {
+        let file = path.with_file_name(format!("{previous}.mcap"));
+        let found = inspect(&file).with_context(|| {
+            format!(
+                "{} is part {number} of session {session}: its flow goes on from part {}, {}, which is not readable",
+                path.display(),
+                number - 1,
+                file.display()
+            )
+        })?;
+        at = found.part.filter(|p| p.number + 1 == number && p.session == session);
+        if at.is_none() {
+            bail!(
+                "{} is not part {} of session {session}, which {} goes on from",
+                file.display(),
+                number - 1,
+                path.display()
+            );
+        }
+        chain.push(file);
+    }
+    chain.reverse();
+    Ok(chain)
 }
 
 /// [`inspect`] with the results of files without a summary remembered, so a

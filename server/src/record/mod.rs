@@ -54,6 +54,7 @@ mod tests {
             Path::new("/dev/full"),
             0,
             &session_config(&Workcell::default(), Default::default()).unwrap(),
+            None,
         )
         .unwrap();
         let (told, heard) = std::sync::mpsc::channel();
@@ -78,6 +79,47 @@ mod tests {
         }
         assert!(recorder.status().lost > 0, "a stopped recorder loses, it does not block");
         recorder.stop();
+    }
+
+    /// The protocol's example frame at trial time `t`, without detections
+    /// or force samples.
+    fn frame(t: f64) -> std::sync::Arc<tandem_shared::protocol::StateFrame> {
+        let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
+        let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
+        std::sync::Arc::new(tandem_shared::protocol::StateFrame {
+            t,
+            detections: Vec::new(),
+            forces: Vec::new(),
+            ..*frame
+        })
+    }
+
+    #[test]
+    fn a_next_part_that_cannot_be_created_stops_the_recording_with_the_last_part_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = dir.path().join("session-1.mcap");
+        // Every name the next part could take is taken (by a folder).
+        std::fs::create_dir(dir.path().join("session-1-part2.mcap")).unwrap();
+        for n in 2..1000 {
+            std::fs::create_dir(dir.path().join(format!("session-1-part2-{n}.mcap"))).unwrap();
+        }
+        let (file, path) = create_new(&first, OnCollision::Refuse).unwrap();
+        let config = session_config(&Workcell::default(), Default::default()).unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let (told, heard) = std::sync::mpsc::channel();
+        recorder.on_stop(move |why| told.send(why).unwrap());
+        let handle = recorder.handle();
+        for k in 0..60 {
+            handle.record(Record::Frame(frame(f64::from(k) / 30.0)));
+        }
+        let why = heard.recv_timeout(Duration::from_secs(10)).expect("the clients are told");
+        assert!(why.contains("cannot go on in the session's next part") && why.contains("998 suffixed names"), "{why}");
+        handle.record(Record::Frame(frame(2.0)));
+        recorder.stop();
+        // The file it ended is complete: a session in one file.
+        let info = inspect(&path).unwrap();
+        assert!(info.complete && info.part.is_none(), "{info:?}");
+        assert!((info.counts["/tandem/state"] as f64 - 31.0).abs() <= 1.0, "to the frame at 1 s: {:?}", info.counts);
     }
 }
 

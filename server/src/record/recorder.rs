@@ -14,12 +14,13 @@ use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
 use tandem_shared::robot::streams::SafetyEvent;
+use tandem_shared::session::replay::SessionPart;
 use tandem_shared::session::topics::SessionConfig;
 
 use std::fs::File;
 
 use super::live::Views;
-use super::{OnCollision, SessionInfo, SessionWriter, Written, create_new};
+use super::{OnCollision, SessionInfo, SessionWriter, Written, create_new, session_id};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 pub(super) const QUEUE: usize = 8192;
@@ -70,12 +71,14 @@ pub struct RecorderStatus {
     /// ([`super::live`]): what `/api/sessions/{id}/file` serves of it.
     #[serde(skip_serializing)]
     pub views: Views,
+    /// The part of the session being written, once it has rolled over.
+    #[serde(skip_serializing)]
+    pub part: Option<SessionPart>,
 }
 
 impl RecorderStatus {
     fn of(path: &Path) -> Self {
-        let session = path.file_stem().map(|s| s.to_string_lossy().into_owned());
-        RecorderStatus { file: Some(path.to_owned()), session, ..Default::default() }
+        RecorderStatus { file: Some(path.to_owned()), session: Some(session_id(path)), ..Default::default() }
     }
 
     /// The summary of the session being recorded, from the recorder's own
@@ -98,6 +101,7 @@ impl RecorderStatus {
             counts: self.durable.counts.iter().map(|(topic, n)| (topic.to_string(), *n)).collect(),
             complete: false,
             indexed_decisions: None,
+            part: self.part.clone(),
         })
     }
 }
@@ -131,16 +135,22 @@ pub struct Recorder {
     pub(super) thread: Mutex<Option<std::thread::JoinHandle<()>>>,
 }
 
+/// How long a session file runs by default before the session goes on in
+/// the next (s): an hour, about 200 MB.
+pub const PART_S: f64 = 3600.0;
+
 impl Recorder {
-    /// Starts recording into a new file in `dir`, beginning with `config`.
-    pub fn start(dir: &Path, config: &SessionConfig) -> Result<Recorder> {
+    /// Starts recording into a new file in `dir`, beginning with `config`;
+    /// every `part_s` of session time (if any) the session goes on in a new
+    /// file, its next part.
+    pub fn start(dir: &Path, config: &SessionConfig, part_s: Option<f64>) -> Result<Recorder> {
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
         if let Err(e) = std::fs::create_dir_all(dir) {
             return Ok(Recorder::stopped(&path, format!("cannot create the sessions folder {}: {e}", dir.display())));
         }
         match create_new(&path, OnCollision::Suffix) {
-            Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config),
+            Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config, part_s),
             Err(e) => Ok(Recorder::stopped(&path, format!("cannot start recording: {e:#}"))),
         }
     }
@@ -161,7 +171,13 @@ impl Recorder {
 
     /// A file that cannot even be started (a full disk) gives a recorder
     /// that is already stopped and says why: the server runs on without.
-    pub(super) fn start_into(file: File, path: &Path, started_ms: u64, config: &SessionConfig) -> Result<Recorder> {
+    pub(super) fn start_into(
+        file: File,
+        path: &Path,
+        started_ms: u64,
+        config: &SessionConfig,
+        part_s: Option<f64>,
+    ) -> Result<Recorder> {
         let session =
             SessionWriter::new(file, path, started_ms * 1_000_000).and_then(|mut s| s.write_config(config).map(|()| s));
         let session = match session {
@@ -181,7 +197,7 @@ impl Recorder {
         let thread_on_stop = on_stop.clone();
         let thread = std::thread::Builder::new()
             .name("tandem-recorder".into())
-            .spawn(move || run(session, inbox, thread_status, thread_closing, thread_on_stop))?;
+            .spawn(move || run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop))?;
         Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
     }
 
@@ -228,6 +244,7 @@ impl Drop for Recorder {
 
 pub(super) fn run(
     mut session: SessionWriter,
+    part_s: Option<f64>,
     inbox: Receiver<Record>,
     status: Arc<Mutex<RecorderStatus>>,
     closing: Arc<AtomicBool>,
@@ -263,6 +280,36 @@ pub(super) fn run(
                 if let Ok(mut s) = status.lock() {
                     s.messages = session.messages;
                 }
+                if let (Record::Frame(_), Some(part_s)) = (&record, part_s)
+                    && session.part_is_full(part_s)
+                {
+                    // The status is held while the files change hands, so
+                    // that a listing never sees the one half-finished or the
+                    // other empty (a listing or `/api/health` waits that long,
+                    // tens of milliseconds; the loops never take this lock).
+                    let mut held = status.lock();
+                    match next_part(&mut session) {
+                        Ok(next) => {
+                            session = next;
+                            if let Ok(s) = held.as_deref_mut() {
+                                *s = RecorderStatus {
+                                    started_ms: session.log_time_of_start() / 1_000_000,
+                                    durable: session.written.clone(),
+                                    part: session.index.part.clone(),
+                                    messages: s.messages,
+                                    flush_ms: s.flush_ms,
+                                    flush_ms_max: s.flush_ms_max,
+                                    ..RecorderStatus::of(&session.path)
+                                };
+                            }
+                        }
+                        Err(e) => {
+                            drop(held);
+                            fail(format!("cannot go on in the session's next part: {e:#}"));
+                            return;
+                        }
+                    }
+                }
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
@@ -290,4 +337,33 @@ pub(super) fn run(
     if let Err(e) = session.finish() {
         fail(format!("cannot finish {}: {e:#}", session.path.display()));
     }
+}
+
+/// Ends `session`'s file and goes on in its next part, a new file beside
+/// it (on the recorder's thread: finishing an hour's file writes its
+/// summary, about a megabyte, and syncs it, while the queue holds ten
+/// seconds of messages). A part that cannot be created stops the
+/// recording, the finished file whole.
+fn next_part(session: &mut SessionWriter) -> Result<SessionWriter> {
+    let rolling = Instant::now();
+    let (file, path) = match create_new(&session.next_part_path(), OnCollision::Suffix) {
+        Ok(created) => created,
+        Err(e) => {
+            return Err(match session.finish() {
+                Ok(()) => e,
+                Err(finishing) => {
+                    e.context(format!("and {} cannot be finished: {finishing:#}", session.path.display()))
+                }
+            });
+        }
+    };
+    let next = session.next_part(file, &path)?;
+    tracing::info!(
+        "{} ends after {:.0} s; the session goes on in {} (rolled over in {:.0} ms)",
+        session.path.display(),
+        session.last_frame_s - session.from_s,
+        path.display(),
+        rolling.elapsed().as_secs_f64() * 1e3
+    );
+    Ok(next)
 }

@@ -15,8 +15,8 @@ use tandem_shared::flow::calls::{FlowInput, PackedCalls};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::StateFrame;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
-use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint};
+use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex, SessionPart};
+use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint, Wrench};
 
 use super::Record;
 use super::live::{Account, Ledger, LiveView, SchemaRecord};
@@ -64,6 +64,15 @@ pub struct SessionWriter {
     /// The flow inputs logged since the last chunk close, written as a
     /// chunk of their own right after it ([`SessionWriter::close_chunk`]).
     pub(super) flow_pending: Vec<(mcap::records::MessageHeader, Vec<u8>)>,
+    /// The config as it stands (the thresholds change): what the next part
+    /// of the session begins with.
+    pub(super) config: Option<SessionConfig>,
+    /// Where this file begins on the session clock (s): 0, or a later
+    /// part's start. Nothing in it is logged before (a camera's capture
+    /// stamp from before the part began is logged at its start).
+    pub(super) from_s: f64,
+    /// The session time of the last frame written (s): a part ends there.
+    pub(super) last_frame_s: f64,
 }
 
 /// What a session holds so far: messages per topic and their log times.
@@ -107,6 +116,9 @@ impl SessionWriter {
             ledger: Ledger::default(),
             scene: Scene::default(),
             flow_pending: Vec::new(),
+            config: None,
+            from_s: 0.0,
+            last_frame_s: 0.0,
         };
         for c in topics::channels() {
             session.register(c.topic, c.schema_name, c.schema_encoding, c.schema, c.message_encoding)?;
@@ -217,12 +229,86 @@ impl SessionWriter {
         self.sync.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 
+    /// The file's first message: the config, at the file's start (the
+    /// session clock's zero, or a later part's start).
     pub fn write_config(&mut self, config: &SessionConfig) -> Result<()> {
         let mut metadata = BTreeMap::new();
-        metadata.insert("started_unix_ms".to_owned(), (self.origin_ns / 1_000_000).to_string());
+        metadata.insert("started_unix_ms".to_owned(), (self.log_time_of_start() / 1_000_000).to_string());
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
         self.scene = Scene::new(&config.workcell);
-        self.put(topics::CONFIG, 0.0, config)
+        self.config = Some(config.clone());
+        self.put(topics::CONFIG, self.from_s, config)
+    }
+
+    /// The log time of the file's start (Unix epoch ns).
+    pub fn log_time_of_start(&self) -> u64 {
+        self.log_time(self.from_s)
+    }
+
+    /// Whether this file holds `part_s` of session time or more: the
+    /// recorder then ends it after the frame just written, and goes on in
+    /// the next part ([`SessionWriter::next_part`]).
+    pub fn part_is_full(&self, part_s: f64) -> bool {
+        self.last_frame_s - self.from_s >= part_s
+    }
+
+    /// Where the next part of this session goes: beside this file, named
+    /// for the session (its first part) and the part's number,
+    /// `session-1797598037676-part2.mcap`.
+    pub fn next_part_path(&self) -> PathBuf {
+        let part = self.part();
+        self.path.with_file_name(format!("{}-part{}.mcap", part.session, part.number + 1))
+    }
+
+    /// This file's place in its session, as it would be if the session
+    /// rolled over now: a first part, unless it is a later one already.
+    fn part(&self) -> SessionPart {
+        self.index.part.clone().unwrap_or_else(|| SessionPart {
+            session: session_id(&self.path),
+            number: 1,
+            previous: None,
+            origin_unix_ns: self.origin_ns,
+            from_s: 0.0,
+            trial_starts: Vec::new(),
+        })
+    }
+
+    /// Ends this file after its last frame ([`SessionWriter::finish`], its
+    /// index naming its part) and begins the session's next part in `file`
+    /// (at `path`): the same session clock and trial, the trial starts so
+    /// far, the config with the thresholds of now, and the calls into the
+    /// flow going on where they were (`tandem_shared::session::replay::SessionPart`).
+    pub fn next_part(&mut self, file: File, path: &Path) -> Result<SessionWriter> {
+        let config = self.config.clone().context("the session has no config to begin its next part with")?;
+        let this = self.part();
+        self.index.part = Some(this.clone());
+        self.finish()?;
+        let from_s = self.last_frame_s;
+        let mut next = SessionWriter::new(file, path, self.origin_ns)?;
+        next.trial_offset_s = self.trial_offset_s;
+        next.last_trial_t = self.last_trial_t;
+        (next.latest_s, next.chunk_from_s, next.from_s, next.last_frame_s) = (from_s, from_s, from_s, from_s);
+        next.index.trial_starts = self.index.trial_starts.clone();
+        next.index.part = Some(SessionPart {
+            number: this.number + 1,
+            previous: Some(session_id(&self.path)),
+            from_s,
+            trial_starts: self.index.trial_starts.clone(),
+            ..this
+        });
+        next.write_config(&SessionConfig { part: next.index.part.clone(), ..config })?;
+        Ok(next)
+    }
+
+    /// Session time (s) of a message stamped `t` that is no sample of the
+    /// trial (a threshold change, a command): at its own time or the latest
+    /// trial time, whichever is later, and never the start of a trial. A
+    /// threshold change is stamped with the control thread's time when it
+    /// took effect, before the flow calls of that moment are handed on:
+    /// taken as a trial time, their earlier times read as a new trial, and
+    /// the session clock leapt ahead by the trial so far.
+    fn session_time_of_change(&self, t: f64) -> f64 {
+        self.trial_offset_s + t.max(self.last_trial_t)
     }
 
     /// Session time (s) of a trial time `t`, noticing new trials.
@@ -256,6 +342,7 @@ impl SessionWriter {
     }
 
     fn put_bytes(&mut self, topic: &'static str, session_s: f64, data: &[u8]) -> Result<()> {
+        let session_s = session_s.max(self.from_s);
         let channel_id = self.channel[topic];
         let log_time = self.log_time(session_s);
         self.sequence = self.sequence.wrapping_add(1);
@@ -285,7 +372,10 @@ impl SessionWriter {
                 self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::event_log(event, ns))
             }
             Record::Thresholds(change) => {
-                let s = self.session_time(change.t.max(self.last_trial_t));
+                if let Some(config) = &mut self.config {
+                    config.thresholds = change.thresholds;
+                }
+                let s = self.session_time_of_change(change.t);
                 self.put(topics::THRESHOLDS, s, change)
             }
             Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
@@ -295,7 +385,7 @@ impl SessionWriter {
                 self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::safety_log(event, ns))
             }
             Record::Action(action) => {
-                let s = self.session_time(action.t.max(self.last_trial_t));
+                let s = self.session_time_of_change(action.t);
                 self.index.note_action(s, action);
                 self.put(topics::ACTIONS, s, action)
             }
@@ -329,8 +419,8 @@ impl SessionWriter {
         }
         let joints = JointStates { t: f.t, position: f.joints.position, velocity: f.joints.velocity };
         self.put(topics::JOINT_STATES, s, &joints)?;
-        for force in &f.forces {
-            self.put(topics::WRENCH, force.t + offset, force)?;
+        if let Some(first) = f.forces.first() {
+            self.put(topics::WRENCH, first.t + offset, &Wrench { samples: f.forces.clone() })?;
         }
         self.put(topics::END_EFFECTOR, s, &TimedPoint { t: f.t, position: f.end_effector })?;
         self.put(topics::ROBOT_STATUS, s, &RobotStatus { t: f.t, estopped: f.estopped })?;
@@ -346,6 +436,7 @@ impl SessionWriter {
         let mut frame = f.clone();
         frame.dropped = 0;
         frame.seq = 0;
+        self.last_frame_s = s;
         self.put(topics::STATE, s, &frame)
     }
 }
@@ -358,6 +449,7 @@ impl SessionWriter {
 pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<SessionConfig> {
     let (layout, trees) = crate::serve::describe(cell)?;
     Ok(SessionConfig {
+        part: None,
         version: env!("CARGO_PKG_VERSION").into(),
         simulated: false,
         ros: None,
@@ -369,6 +461,11 @@ pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<Session
         trees,
         thresholds,
     })
+}
+
+/// A session file's id: its name without `.mcap`.
+pub fn session_id(path: &Path) -> String {
+    path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
 /// The session index as an MCAP metadata record (`tandem.index`, one JSON value).
@@ -417,6 +514,7 @@ mod tests {
 
     use tandem_shared::flow::calls::packed;
     use tandem_shared::flow::itvt::ItvtConfig;
+    use tandem_shared::protocol::ThresholdsMessage;
     use tandem_shared::session::file::{FOOTER_TAIL, chunk_messages, chunks_of_topics, summary_from, summary_start};
 
     use super::*;
@@ -427,6 +525,27 @@ mod tests {
         let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
         // Its detections and force samples carry their own times: none here.
         Arc::new(StateFrame { t, detections: Vec::new(), forces: Vec::new(), ..*frame })
+    }
+
+    #[test]
+    fn a_threshold_change_before_its_moments_flow_calls_starts_no_trial() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, path) =
+            super::super::create_new(&dir.path().join("s.mcap"), super::super::OnCollision::Refuse).unwrap();
+        let mut session = SessionWriter::new(file, &path, 1_800_000_000_000_000_000).unwrap();
+        session.write_config(&session_config(&Workcell::default(), Thresholds::default()).unwrap()).unwrap();
+        session.write(&Record::Frame(frame(8.032))).unwrap();
+        // The change is stamped with the control thread's time; the force
+        // samples before it reach the recorder after it, then the frame.
+        let change = ThresholdsMessage { thresholds: Thresholds::default(), changed_by: "operator".into(), t: 8.05 };
+        session.write(&Record::Thresholds(change)).unwrap();
+        session.write(&Record::FlowInputs(vec![FlowInput::Force { t: 8.04, force_n: 0.5 }])).unwrap();
+        session.write(&Record::Frame(frame(8.066))).unwrap();
+        assert_eq!((session.trial_offset_s, session.last_frame_s), (0.0, 8.066), "one trial, on its own clock");
+        // A trial's time that goes back is a new trial.
+        session.write(&Record::FlowInputs(vec![FlowInput::Force { t: 0.002, force_n: 0.5 }])).unwrap();
+        assert_eq!(session.trial_offset_s, 8.066);
+        session.finish().unwrap();
     }
 
     #[test]

@@ -47,7 +47,7 @@ use serde::Serialize;
 use tandem_shared::protocol::StateFrame;
 use tandem_shared::robot::streams::SafetyEvent;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::session::topics;
+use tandem_shared::session::topics::{self, Wrench};
 use tokio::sync::broadcast::error::RecvError;
 
 use crate::foxglove_view::{self, LOG, REGIONS, SCENE, Scene, TRANSFORMS};
@@ -262,11 +262,11 @@ impl Follower {
             c.regions.log_with_time(&regions, ns);
         }
         log_json(&c.intentions, &frame.snapshot(), ns);
-        // The frame's force samples (500 Hz), stamped back from the frame's
-        // time by their session times.
-        for force in &frame.forces {
-            let behind_ns = ((frame.t - force.t).max(0.0) * 1e9) as u64;
-            log_json(&c.wrench, force, ns.saturating_sub(behind_ns));
+        // The frame's force samples (500 Hz) in one message, as recorded,
+        // stamped back from the frame's time to the first one's.
+        if let Some(first) = frame.forces.first() {
+            let behind_ns = ((frame.t - first.t).max(0.0) * 1e9) as u64;
+            log_json(&c.wrench, &Wrench { samples: frame.forces.clone() }, ns.saturating_sub(behind_ns));
         }
     }
 

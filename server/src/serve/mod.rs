@@ -80,9 +80,14 @@ pub struct ServeArgs {
     /// Seed of the simulated workcell.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Where sessions are recorded, one MCAP file per run.
+    /// Where sessions are recorded, one MCAP file per run (and per part).
     #[arg(long, value_name = "DIR", default_value = "sessions")]
     pub sessions: PathBuf,
+    /// A session goes on in a new file, its next part, after this much
+    /// session time (s), so that no file grows without end; each part is a
+    /// complete file, and the session list groups them. 0: one file.
+    #[arg(long, value_name = "S", default_value_t = crate::record::PART_S, value_parser = part_seconds)]
+    pub session_part_s: f64,
     /// The operator token (at least 8 characters); generated if none is
     /// given. An argument shows in `ps`: prefer `--operator-token-file` or
     /// the environment variable. A given token is never printed.
@@ -230,7 +235,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     // Its port is taken before anything starts (a recording, the plant).
     let mut foxglove =
         args.foxglove.map(|a| runtime.block_on(foxglove_live::FoxgloveLive::bind(a, &cell))).transpose()?;
-    let recorder = Recorder::start(&args.sessions, &config)?;
+    let part_s = (args.session_part_s > 0.0).then_some(args.session_part_s);
+    let recorder = Recorder::start(&args.sessions, &config, part_s)?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
     let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
@@ -376,6 +382,14 @@ fn positive_seconds(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(s) if s.is_finite() && s > 0.0 && s <= 3600.0 => Ok(s),
         _ => Err(format!("{text} is not a time in (0, 3600] s")),
+    }
+}
+
+/// `--session-part-s`: 0 (one file), or from a second (a chunk) to a week.
+fn part_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s == 0.0 || (s.is_finite() && (1.0..=604_800.0).contains(&s)) => Ok(s),
+        _ => Err(format!("{text} is not 0 (one file) or a time in [1, 604800] s")),
     }
 }
 

@@ -66,11 +66,15 @@ fn summary_of(
     }
 }
 
-/// Every session, newest first.
+/// Every session file, newest first. The folder is read before the
+/// recorder's status: a file listed is then either the one being recorded
+/// or one the recorder has finished (a session that rolls over finishes a
+/// part and begins the next while its status is held).
 pub async fn list(State(state): State<Arc<AppState>>) -> Result<Json<Vec<SessionInfo>>, ApiError> {
     let sessions = blocking("cannot list the sessions", move || {
+        let files = session_files(&state.sessions)?;
         let live = live_session(&state);
-        Ok(session_files(&state.sessions)?.iter().filter_map(|path| summary_of(&state, &live, path).ok()).collect())
+        Ok(files.iter().filter_map(|path| summary_of(&state, &live, path).ok()).collect())
     })
     .await?;
     Ok(Json(sessions))

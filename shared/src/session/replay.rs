@@ -204,8 +204,10 @@ pub struct RecordedFlow {
     events: Vec<(u64, Event)>,
     actions: Vec<(u64, Action)>,
     /// The earliest log time seen: the session clock's zero
-    /// ([`topics::session_ns`]).
+    /// ([`topics::session_ns`]), unless a part's config says where it is.
     origin_ns: Option<u64>,
+    /// The latest part's place in its session, from its config.
+    part: Option<SessionPart>,
 }
 
 impl RecordedFlow {
@@ -217,6 +219,11 @@ impl RecordedFlow {
     pub fn add(&mut self, channel: &mcap::Channel, log_time_ns: u64, data: &[u8]) -> Result<(), MessageError> {
         self.origin_ns = Some(self.origin_ns.map_or(log_time_ns, |o| o.min(log_time_ns)));
         match channel.topic.as_str() {
+            topics::CONFIG => {
+                if let Some(part) = SessionPart::of_config(data)? {
+                    self.part = Some(part);
+                }
+            }
             topics::FLOW_INPUTS => {
                 let batch = crate::flow::calls::packed::decode(&channel.message_encoding, data)?;
                 batch.check()?;
@@ -229,9 +236,17 @@ impl RecordedFlow {
         Ok(())
     }
 
-    /// A log time as session time (s).
+    /// A log time as session time (s): from the session's start, which a
+    /// later part's config names.
     fn session_s(&self, log_time_ns: u64) -> f64 {
-        topics::session_ns(log_time_ns, self.origin_ns.unwrap_or(0)) as f64 / 1e9
+        let origin = self.part.as_ref().map(|p| p.origin_unix_ns).or(self.origin_ns).unwrap_or(0);
+        topics::session_ns(log_time_ns, origin) as f64 / 1e9
+    }
+
+    /// The place in its session of the (latest) part gathered, if it is a
+    /// later part of a session that rolled over.
+    pub fn part(&self) -> Option<&SessionPart> {
+        self.part.as_ref()
     }
 
     /// Whether the recording logged its flow inputs (older ones did not).
@@ -245,14 +260,19 @@ impl RecordedFlow {
         batches.into_iter().map(|(_, b)| b).collect()
     }
 
-    /// Session time (s) at which each trial starts.
+    /// Session time (s) at which each trial starts: those a later part's
+    /// config names, and those of the calls gathered.
     pub fn trial_starts(&self) -> Vec<f64> {
-        let mut starts: Vec<f64> = self
-            .sorted_batches()
-            .into_iter()
-            .filter(|b| b.calls.contains(&(Call::Start as u8)))
-            .map(|b| b.trial_start_s)
+        let before = self.part.iter().flat_map(|p| p.trial_starts.iter().copied());
+        let mut starts: Vec<f64> = before
+            .chain(
+                self.sorted_batches()
+                    .into_iter()
+                    .filter(|b| b.calls.contains(&(Call::Start as u8)))
+                    .map(|b| b.trial_start_s),
+            )
             .collect();
+        starts.sort_by(f64::total_cmp);
         starts.dedup();
         starts
     }
@@ -283,7 +303,12 @@ impl RecordedFlow {
             .map(|(at, action)| Logged { session_s: self.session_s(*at), action: action.clone() })
             .collect();
         actions.sort_by(|a, b| a.session_s.total_cmp(&b.session_s));
-        SessionIndex { trial_starts: self.trial_starts(), decisions: self.decisions(), actions }
+        SessionIndex {
+            trial_starts: self.trial_starts(),
+            decisions: self.decisions(),
+            actions,
+            part: self.part.clone(),
+        }
     }
 
     /// Every recorded call, in log-time order, packed.
@@ -309,6 +334,75 @@ pub struct SessionIndex {
     /// Who did what, in order (sessions recorded before 0.1 have none).
     #[serde(default)]
     pub actions: Vec<Logged>,
+    /// Where this file lies in a session recorded in parts; `None` for a
+    /// session in one file. Its trial starts are the whole session's so
+    /// far (a trial may have begun in an earlier part), its decisions and
+    /// actions its own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<SessionPart>,
+}
+
+/// A part of a session that rolled over into several files (`tandem serve
+/// --session-part-s`). Every part is a complete MCAP file that opens on
+/// its own, and all are on the session's one clock: a part's log times go
+/// on from the one before, and its session times count from the first
+/// part's start ([`SessionPart::origin_unix_ns`]), so that a part that
+/// starts an hour in shows 3600 s. A part ends after a state frame; the
+/// next begins with the session's config (with the thresholds of that
+/// moment) and goes on with the calls into the flow where they were, in
+/// the middle of a trial as like as not: re-running a part feeds the
+/// calls of every part before it first ([`SessionPart::previous`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SessionPart {
+    /// The session's id: its first part's.
+    pub session: String,
+    /// This part's number, from 1.
+    pub number: u32,
+    /// The id of the part before this one (in the same folder).
+    pub previous: Option<String>,
+    /// The session clock's zero (Unix epoch ns): the first part's config's
+    /// log time.
+    pub origin_unix_ns: u64,
+    /// Where this part begins on the session clock (s): the time of the
+    /// last frame of the part before (0 for the first).
+    pub from_s: f64,
+    /// When each trial before this part began (s): the part's decisions
+    /// are numbered by the session's trials.
+    #[serde(default)]
+    pub trial_starts: Vec<f64>,
+}
+
+impl SessionPart {
+    /// The part a `/tandem/config` message names, if any.
+    pub fn of_config(data: &[u8]) -> Result<Option<SessionPart>, serde_json::Error> {
+        #[derive(Deserialize)]
+        struct PartOf {
+            #[serde(default)]
+            part: Option<SessionPart>,
+        }
+        Ok(serde_json::from_slice::<PartOf>(data)?.part)
+    }
+
+    /// Whether a decision at `session_s` of a re-run from the session's
+    /// start belongs to this part, not to one before it. The part before
+    /// ended with a frame at [`SessionPart::from_s`], and everything of
+    /// that moment (its calls, its events) came before the frame, so it is
+    /// that part's; everything later is this part's or a later one's.
+    pub fn holds(&self, session_s: f64) -> bool {
+        self.number <= 1 || session_s > self.from_s
+    }
+
+    /// A re-run from the session's start, cut to this part: its decisions
+    /// within the part, and its modes from the one the part opens in.
+    pub fn window(&self, decisions: &[Decision], modes: &[ModeSpan]) -> (Vec<Decision>, Vec<ModeSpan>) {
+        let decisions = decisions.iter().filter(|d| self.holds(d.session_s)).cloned().collect();
+        let opening = modes.iter().rposition(|m| !self.holds(m.session_s));
+        let modes = modes[opening.unwrap_or(0)..]
+            .iter()
+            .map(|m| ModeSpan { session_s: m.session_s.max(self.from_s), ..*m })
+            .collect();
+        (decisions, modes)
+    }
 }
 
 /// `/tandem/actions`: a command that took effect, and who sent it.
@@ -539,6 +633,38 @@ mod tests {
         let rerun_events: Vec<Event> = rerun.decisions().iter().map(|d| d.event.clone()).collect();
         assert_eq!(rerun_events, events);
         assert!(differences(&decisions(&events), rerun.decisions()).is_empty());
+    }
+
+    #[test]
+    fn a_part_of_a_session_gets_its_own_decisions_from_a_rerun_from_the_start() {
+        let (inputs, events) = logged_trial(60.0);
+        let whole = rerun(&inputs, ThresholdsPatch::default());
+        assert!(whole.decisions().len() >= 5, "{events:?}");
+        // The session rolls over at a frame at the time of its third
+        // decision: that moment's calls and decisions are the first part's.
+        let from_s = whole.decisions()[2].session_s;
+        let cut = inputs.iter().rposition(|i| i.t() <= from_s).unwrap() + 1;
+        let first = rerun(&inputs[..cut], ThresholdsPatch::default());
+        let part = SessionPart {
+            session: "s".into(),
+            number: 2,
+            previous: Some("s".into()),
+            origin_unix_ns: 0,
+            from_s,
+            trial_starts: vec![0.0],
+        };
+        let (second, modes) = part.window(whole.decisions(), whole.modes());
+        let mut both = first.decisions().to_vec();
+        both.extend(second.iter().cloned());
+        assert_eq!(both, whole.decisions(), "the parts' decisions are the session's, each once");
+        assert!(!second.is_empty() && second.iter().all(|d| d.session_s > from_s), "{second:?}");
+        // The second part opens in the mode the first ended in.
+        let ended_in = first.modes().last().unwrap();
+        assert_eq!((modes[0].session_s, modes[0].tree, modes[0].mode), (from_s, ended_in.tree, ended_in.mode));
+        assert!(modes[1..].iter().all(|m| m.session_s > from_s), "{modes:?}");
+        // A first part, or a session in one file, keeps everything.
+        let one = SessionPart { number: 1, previous: None, from_s: 0.0, ..part };
+        assert_eq!(one.window(whole.decisions(), whole.modes()), (whole.decisions().to_vec(), whole.modes().to_vec()));
     }
 
     #[test]

@@ -27,7 +27,7 @@ use crate::flow::thresholds::Thresholds;
 use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
 use crate::robot::streams::SafetyEvent;
 use crate::robot::workcell::Workcell;
-use crate::session::replay::Action;
+use crate::session::replay::{Action, SessionPart};
 
 /// The session's configuration: workcell, layout, trees, thresholds.
 pub const CONFIG: &str = "/tandem/config";
@@ -48,7 +48,8 @@ pub const DETECTIONS: &str = "/tandem/camera/detections";
 pub const WRIST: &str = "/tandem/wrist";
 /// The arm's measured joint positions and velocities.
 pub const JOINT_STATES: &str = "/tandem/joint_states";
-/// The force at the tool, every 500 Hz sample.
+/// The force at the tool, every 500 Hz sample: a frame's samples in one
+/// message ([`Wrench`]; older sessions: a message per sample).
 pub const WRENCH: &str = "/tandem/wrench";
 /// The tool point.
 pub const END_EFFECTOR: &str = "/tandem/end_effector";
@@ -92,6 +93,11 @@ pub struct SessionConfig {
     pub trees: Trees,
     /// The thresholds at the start (changes: [`THRESHOLDS`]).
     pub thresholds: Thresholds,
+    /// A later part of a session that rolled over: where it lies in the
+    /// session. Here as well as in the part's index, so that a part cut
+    /// short (no index) keeps its place, which a repair carries over.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<SessionPart>,
 }
 
 /// `/tandem/wrist` and `/tandem/end_effector`: a point at a sample time.
@@ -114,6 +120,35 @@ pub struct JointStates {
     pub position: [f64; 6],
     /// (rad/s).
     pub velocity: [f64; 6],
+}
+
+/// `/tandem/wrench`: the force samples (500 Hz) a frame brought, in order,
+/// logged at the first one's time. A message per frame rather than per
+/// sample: an MCAP message costs 47 bytes beside its data (its record
+/// header and its message index entry, which is never compressed), and at
+/// 500 Hz those were a quarter of an hour's file. Foxglove plots them
+/// against their own times with an XY plot of
+/// `/tandem/wrench.samples[:].t` and `.samples[:].force_n`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Wrench {
+    pub samples: Vec<ForceSample>,
+}
+
+impl Wrench {
+    /// The samples of a `/tandem/wrench` message: a [`Wrench`], or a
+    /// session's from before it, one [`ForceSample`] a message.
+    pub fn samples_of(data: &[u8]) -> Result<Vec<ForceSample>, serde_json::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Batch(Wrench),
+            One(ForceSample),
+        }
+        Ok(match serde_json::from_slice(data)? {
+            Either::Batch(wrench) => wrench.samples,
+            Either::One(sample) => vec![sample],
+        })
+    }
 }
 
 /// `/tandem/robot_status`.
@@ -174,7 +209,7 @@ pub fn channels() -> Vec<Channel> {
         channel::<DetectionReport>(DETECTIONS, "tandem.Detection"),
         channel::<TimedPoint>(WRIST, "tandem.Wrist"),
         channel::<JointStates>(JOINT_STATES, "tandem.JointStates"),
-        channel::<ForceSample>(WRENCH, "tandem.Wrench"),
+        channel::<Wrench>(WRENCH, "tandem.Wrench"),
         channel::<TimedPoint>(END_EFFECTOR, "tandem.EndEffector"),
         channel::<RobotStatus>(ROBOT_STATUS, "tandem.RobotStatus"),
     ]
@@ -209,6 +244,18 @@ mod tests {
             (flow.schema_name, flow.schema_encoding, flow.message_encoding),
             ("tandem.FlowInputs", "protobuf", "protobuf")
         );
+    }
+
+    #[test]
+    fn a_wrench_message_reads_as_its_samples_in_either_form() {
+        let samples = vec![ForceSample { t: 0.5, force_n: 3.25 }, ForceSample { t: 0.502, force_n: -0.0 }];
+        let batch = serde_json::to_vec(&Wrench { samples: samples.clone() }).unwrap();
+        let read = Wrench::samples_of(&batch).unwrap();
+        assert_eq!(read, samples);
+        assert!(read[1].force_n.is_sign_negative(), "the bits kept");
+        assert_eq!(Wrench::samples_of(br#"{"t":0.5,"force_n":3.25}"#).unwrap(), samples[..1]);
+        assert!(Wrench::samples_of(br#"{"samples":[{"t":0.5}]}"#).is_err());
+        assert!(Wrench::samples_of(br#"{"t":"soon","force_n":1}"#).is_err());
     }
 
     #[test]

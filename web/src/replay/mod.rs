@@ -26,6 +26,7 @@
 
 use leptos::prelude::*;
 use serde::Deserialize;
+use tandem_shared::session::replay::SessionPart;
 
 use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
 use crate::recording::{Source, fetch_text};
@@ -50,6 +51,26 @@ struct ListedSession {
     size_bytes: u64,
     duration_s: f64,
     complete: bool,
+    /// Set when the session rolled over into several files.
+    #[serde(default)]
+    part: Option<SessionPart>,
+}
+
+/// The listed files by session, newest session first: a session's parts
+/// together, in order (the server lists files newest first).
+fn by_session(list: Vec<ListedSession>) -> Vec<(String, Vec<ListedSession>)> {
+    let mut sessions: Vec<(String, Vec<ListedSession>)> = Vec::new();
+    for file in list {
+        let session = file.part.as_ref().map_or_else(|| file.id.clone(), |p| p.session.clone());
+        match sessions.iter_mut().find(|(s, _)| *s == session) {
+            Some((_, files)) => files.push(file),
+            None => sessions.push((session, vec![file])),
+        }
+    }
+    for (_, files) in &mut sessions {
+        files.sort_by_key(|f| f.part.as_ref().map_or(0, |p| p.number));
+    }
+    sessions
 }
 
 #[component]
@@ -116,18 +137,38 @@ fn SessionPicker(replay: Replay) -> impl IntoView {
             Ok(list) => view! {
                 <table class="sessions">
                     <tr><th>"session"</th><th>"length"</th><th>"size"</th><th></th></tr>
-                    {list.into_iter().map(|s| {
-                        let (id, label) = (s.id.clone(), s.id.clone());
-                        let state = if s.complete { "" } else { " (recording or cut short)" };
-                        view! {
-                            <tr>
-                                <td>{label}{state}</td>
-                                <td>{format!("{:.0} s", s.duration_s)}</td>
-                                <td>{format!("{:.1} MB", s.size_bytes as f64 / 1e6)}</td>
-                                <td><button data-testid=format!("open-{id}")
-                                    on:click=move |_| replay.open(Source::Server { id: id.clone() }, id.clone())>"open"</button></td>
-                            </tr>
-                        }
+                    {by_session(list).into_iter().map(|(session, files)| {
+                        // A session in parts: a row for the whole, then one per part.
+                        let head = (files.len() > 1 || files[0].part.is_some()).then(|| {
+                            let length: f64 = files.iter().map(|f| f.duration_s).sum();
+                            let size: u64 = files.iter().map(|f| f.size_bytes).sum();
+                            view! {
+                                <tr class="session-group" data-testid=format!("session-{session}")>
+                                    <td>{format!("{session}: {} parts", files.len())}</td>
+                                    <td>{format!("{length:.0} s")}</td>
+                                    <td>{format!("{:.1} MB", size as f64 / 1e6)}</td><td></td>
+                                </tr>
+                            }
+                        });
+                        let rows = files.into_iter().map(|s| {
+                            let id = s.id.clone();
+                            let label = match &s.part {
+                                Some(p) => format!("part {}, from {:.0} s", p.number, p.from_s),
+                                None => s.id.clone(),
+                            };
+                            let state = if s.complete { "" } else { " (recording or cut short)" };
+                            let class = if s.part.is_some() { "session-part" } else { "" };
+                            view! {
+                                <tr class=class>
+                                    <td>{label}{state}</td>
+                                    <td>{format!("{:.0} s", s.duration_s)}</td>
+                                    <td>{format!("{:.1} MB", s.size_bytes as f64 / 1e6)}</td>
+                                    <td><button data-testid=format!("open-{id}")
+                                        on:click=move |_| replay.open(Source::Server { id: id.clone() }, id.clone())>"open"</button></td>
+                                </tr>
+                            }
+                        }).collect_view();
+                        view! { {head}{rows} }
                     }).collect_view()}
                 </table>
             }.into_any(),

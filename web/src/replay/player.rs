@@ -18,7 +18,7 @@ use serde::Deserialize;
 use tandem_shared::flow::calls::{CallLog, packed};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::session::replay::{Decision, WhatIf, rerun_session};
+use tandem_shared::session::replay::{Decision, SessionPart, WhatIf, differences as differences_of, rerun_session};
 use tandem_shared::session::topics;
 use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 
@@ -79,6 +79,8 @@ pub(super) struct Opened {
     /// Who did what, from the session's index.
     pub(super) actions: Vec<tandem_shared::session::replay::Logged>,
     pub(super) recorded_thresholds: Thresholds,
+    /// Which part of its session this file is, if the session rolled over.
+    pub(super) part: Option<SessionPart>,
 }
 
 /// The state frames of `/tandem/state` messages, by log time (a message
@@ -207,11 +209,22 @@ impl Replay {
             decisions: recording.index.decisions.clone(),
             actions: recording.index.actions.clone(),
             recorded_thresholds: config.thresholds,
+            part: recording.index.part.clone(),
         }));
         self.live.set(recording.live);
+        let start = recording.start_ns;
+        // A later part begins with the config, a frame period before its
+        // first frame (the part before ended with the frame of that
+        // moment): it opens at that first frame.
+        let first_frame = match recording.index.part.as_ref().filter(|p| p.number > 1) {
+            Some(_) => {
+                recording.messages(&[topics::STATE], start, start + MOMENT_NS).await?.first().map(|m| m.log_time)
+            }
+            None => None,
+        };
         self.recording.set_value(Some(recording));
         self.cache.set_value(Cache::default());
-        self.seek_now(self.opened.with_untracked(|o| o.as_ref().map_or(0, |o| o.start_ns))).await
+        self.seek_now(first_frame.unwrap_or(start)).await
     }
 
     /// Starts or stops following a live session's end; starting jumps there.
@@ -256,6 +269,7 @@ impl Replay {
                     o.trial_starts = recording.index.trial_starts.clone();
                     o.decisions = recording.index.decisions.clone();
                     o.actions = recording.index.actions.clone();
+                    o.part = recording.index.part.clone();
                 }
             });
             if recording.live != self.live.get_untracked() {
@@ -488,8 +502,15 @@ impl Replay {
             };
             match result {
                 Ok((rerun, differences)) => {
-                    let decisions = rerun.decisions().to_vec();
-                    let modes = rerun.modes().to_vec();
+                    // A later part: the re-run from the session's start, cut to it.
+                    let ((decisions, modes), differences) = match &opened.part {
+                        Some(part) => {
+                            let window = part.window(rerun.decisions(), rerun.modes());
+                            let differences = differences_of(&opened.decisions, &window.0);
+                            (window, differences)
+                        }
+                        None => ((rerun.decisions().to_vec(), rerun.modes().to_vec()), differences),
+                    };
                     let trials = opened.trial_starts.len();
                     self.whatif.set(Some(WhatIfRun { trials, end_ns: opened.end_ns, modes, decisions, differences }));
                     perf::record("whatif_ms", perf::now_ms() - started);
@@ -525,19 +546,18 @@ impl Replay {
         let mut failed = None;
         let mut pack = |run: Vec<crate::recording::Message>| {
             let decoding = perf::now_ms();
-            for m in &run {
-                if failed.is_some() {
-                    break;
-                }
-                let pushed = packed::decode(&m.channel.message_encoding, &m.data)
-                    .and_then(|batch| self.calls.try_update_value(|c| c.log.push(&batch)).unwrap_or(Ok(())));
-                if let Err(e) = pushed {
-                    failed = Some(format!("the flow inputs at {:.3} s: {e}", m.log_time as f64 / 1e9));
-                }
+            if failed.is_none() {
+                failed = self.pack(&run).err();
             }
             decode_ms += perf::now_ms() - decoding;
         };
-        let read = recording.each_run(&[topics::FLOW_INPUTS], from, to, &same_session, &mut pack).await;
+        // A later part of a session goes on from the flow of the parts
+        // before it: their calls first, the first time.
+        let earlier = if from == 0 { self.read_earlier_parts(&recording, &same_session).await } else { Ok(true) };
+        let read = match earlier {
+            Ok(true) => recording.each_run(&[topics::FLOW_INPUTS], from, to, &same_session, &mut pack).await,
+            other => other,
+        };
         if !same_session() {
             return Ok(()); // another session was opened meanwhile: its log is new
         }
@@ -545,6 +565,10 @@ impl Replay {
             c.reading = false;
             if matches!(read, Ok(true)) && failed.is_none() {
                 c.read_to_ns = to;
+            } else {
+                // Read again from the start next time.
+                c.log = CallLog::default();
+                c.read_to_ns = 0;
             }
         });
         // The read's time is the fetches', the decoding's and the rest
@@ -558,5 +582,61 @@ impl Replay {
             (Err(e), _) | (_, Some(e)) => Err(e),
             _ => Ok(()),
         }
+    }
+
+    /// Decodes a run of flow-input messages (protobuf, or an older
+    /// session's JSON) onto the packed log.
+    fn pack(self, run: &[crate::recording::Message]) -> Result<(), String> {
+        for m in run {
+            packed::decode(&m.channel.message_encoding, &m.data)
+                .and_then(|batch| self.calls.try_update_value(|c| c.log.push(&batch)).unwrap_or(Ok(())))
+                .map_err(|e| format!("the flow inputs at {:.3} s: {e}", m.log_time as f64 / 1e9))?;
+        }
+        Ok(())
+    }
+
+    /// Of a later part of a session, the calls of every part before it,
+    /// oldest first, onto the log: each opened from the server by the id
+    /// its successor names (`SessionPart::previous`). `Ok(false)` when
+    /// another session was opened meanwhile.
+    async fn read_earlier_parts(self, recording: &Recording, wanted: &dyn Fn() -> bool) -> Result<bool, String> {
+        let Some(part) = recording.index.part.clone().filter(|p| p.number > 1) else { return Ok(true) };
+        if !matches!(recording.source(), Source::Server { .. }) {
+            return Err(format!(
+                "this file is part {} of session {}: a what-if re-runs the session from its first part, which the \
+                 server's copy can reach (or `tandem replay` beside the other parts), not a file opened here",
+                part.number, part.session
+            ));
+        }
+        let mut earlier = Vec::new();
+        let mut previous = part.previous.clone();
+        // At most the parts before it: a chain that loops is damage.
+        while let Some(id) = previous.filter(|_| earlier.len() + 1 < part.number as usize) {
+            let opened = Recording::open(Source::Server { id: id.clone() })
+                .await
+                .map_err(|e| format!("{id}, the part this one goes on from: {e}"))?;
+            previous = opened.index.part.as_ref().and_then(|p| p.previous.clone());
+            earlier.push(opened);
+        }
+        if earlier.len() + 1 != part.number as usize {
+            return Err(format!(
+                "part {} of session {} names {} parts before it",
+                part.number,
+                part.session,
+                earlier.len()
+            ));
+        }
+        let mut failed = None;
+        let mut pack = |run: Vec<crate::recording::Message>| {
+            if failed.is_none() {
+                failed = self.pack(&run).err();
+            }
+        };
+        for before in earlier.iter().rev() {
+            if !before.each_run(&[topics::FLOW_INPUTS], 0, before.end_ns + 1, wanted, &mut pack).await? {
+                return Ok(false);
+            }
+        }
+        failed.map_or(Ok(true), Err)
     }
 }
