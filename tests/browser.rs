@@ -465,6 +465,32 @@ async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
     browser.close().await.unwrap();
 }
 
+#[tokio::test]
+async fn following_a_session_that_rolls_over_goes_on_into_its_next_part() {
+    let server = Server::start_with(&["--session-part-s", "4"]);
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    let health: Value = serde_json::from_str(&health).unwrap();
+    let id = health["recording"]["session"].as_str().expect("a session is being recorded").to_owned();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let driver = Driver::start();
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/#/replay/{id}", server.address)).await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap().click().await.unwrap();
+    // The first part ends about 4 s in; the page opens the second, and follows it.
+    let second = format!(
+        "return document.querySelector(\"[data-testid='replay-info']\")?.textContent.startsWith('{id}-part2: ')"
+    );
+    wait_for_script(&browser, &second, 20).await;
+    let follow = browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap();
+    assert_eq!(follow.prop("checked").await.unwrap().as_deref(), Some("true"), "still following");
+    let first = wait_until(&browser, |t| t > 4.0, "the cursor goes on past the first part").await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let later = replay_time(&browser).await;
+    assert!(later > first + 1.0 && later < 8.5, "following part 2: {first:.2} s, then {later:.2} s");
+    browser.close().await.unwrap();
+}
+
 /// The replay cursor's session time once `wanted` holds of it (10 s at most).
 async fn wait_until(browser: &Client, wanted: impl Fn(f64) -> bool, what: &str) -> f64 {
     let deadline = Instant::now() + Duration::from_secs(10);

@@ -45,6 +45,7 @@ fn id_from_hash() -> Option<String> {
     hash.strip_prefix("#/replay/").filter(|id| !id.is_empty()).map(str::to_owned)
 }
 
+/// A session file as `/api/sessions` lists it.
 #[derive(Clone, Deserialize, PartialEq)]
 struct ListedSession {
     id: String,

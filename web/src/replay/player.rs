@@ -25,7 +25,7 @@ use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 use super::what_if::WhatIfRun;
 use crate::link::{Link, as_map};
 use crate::perf;
-use crate::recording::{Recording, Source};
+use crate::recording::{Recording, Source, fetch_text};
 use crate::thresholds::patch;
 
 /// Session time per cached window of frames (ns).
@@ -161,6 +161,11 @@ impl Replay {
     }
 
     pub(super) fn open(self, source: Source, name: String) {
+        self.open_and_follow(source, name, false);
+    }
+
+    /// Opens a session, and (`follow`) follows its live end once open.
+    fn open_and_follow(self, source: Source, name: String, follow: bool) {
         let started = perf::now_ms();
         self.playing.set(false);
         self.following.set(false);
@@ -175,6 +180,9 @@ impl Replay {
                     perf::record("replay_open_ms", perf::now_ms() - started);
                     // performance.now() counts from the page's navigation.
                     perf::record("replay_first_frame_since_load_ms", perf::now_ms());
+                    if follow {
+                        self.follow(true);
+                    }
                 }
                 Err(e) => self.error.set(Some(e)),
             }
@@ -238,7 +246,8 @@ impl Replay {
 
     /// Opens the newer view of a live session (one at a time): the index
     /// and the end grow, the window the old end fell in is read again, and
-    /// a following cursor moves to the new end. Called every second.
+    /// a following cursor moves to the new end; a followed session that
+    /// rolls over is followed into its next part. Called every second.
     pub(super) fn refresh(self) {
         if !self.live.get_untracked() || self.refreshing.get_value() {
             return;
@@ -259,7 +268,8 @@ impl Replay {
         if !still_open {
             return Ok(()); // another session was opened meanwhile
         }
-        if recording.size() > old.size() {
+        let finished = old.live && !recording.live;
+        if recording.size() > old.size() || finished {
             let stale = self.window_of(old.end_ns);
             self.cache.update_value(|c| c.loaded.retain(|w| *w < stale));
             self.opened.update(|o| {
@@ -277,8 +287,26 @@ impl Replay {
             }
             self.recording.set_value(Some(recording.clone()));
         }
+        // A session that rolled over goes on in its next part: a page
+        // following it goes on there.
+        if finished && self.following.get_untracked() {
+            return self.follow_into_next_part(&recording).await;
+        }
         if self.following.get_untracked() {
             self.seek_now(recording.end_ns).await?;
+        }
+        Ok(())
+    }
+
+    /// Opens and follows the part that goes on from `finished`, if the
+    /// server lists one (else the page stays at the finished end).
+    async fn follow_into_next_part(self, finished: &Recording) -> Result<(), String> {
+        let Source::Server { id } = finished.source() else { return Ok(()) };
+        let listed = fetch_text("/api/sessions").await?;
+        let listed: Vec<super::ListedSession> = serde_json::from_str(&listed).map_err(|e| e.to_string())?;
+        let next = listed.into_iter().find(|s| s.part.as_ref().and_then(|p| p.previous.as_ref()) == Some(id));
+        if let Some(next) = next {
+            self.open_and_follow(Source::Server { id: next.id.clone() }, next.id, true);
         }
         Ok(())
     }
