@@ -85,6 +85,24 @@ pub struct CallLog {
     thresholds: Vec<(f64, Thresholds)>,
 }
 
+/// The next unread entry of each kind's columns, while reading calls (a
+/// track's wrist is [`Call::Track`]'s for both kinds of track; column 0 is
+/// free for [`CallLog`]'s trial starts).
+#[derive(Default)]
+struct Cursor([usize; 7]);
+
+impl Cursor {
+    fn next(&mut self, call: Call) -> usize {
+        self.next_of(call as usize)
+    }
+
+    fn next_of(&mut self, column: usize) -> usize {
+        let at = &mut self.0[column];
+        *at += 1;
+        *at - 1
+    }
+}
+
 /// Not a call, in [`CallLog`]'s bytes: the following calls' batches start
 /// their trial at the next `trial_starts_s`.
 const TRIAL_START: u8 = 0;
@@ -125,7 +143,7 @@ impl CallLog {
 
     /// Every call in the order pushed, with its batch's `trial_start_s`.
     pub fn calls(&self) -> impl Iterator<Item = (f64, FlowInput)> + '_ {
-        let mut at = packed::Cursor::default();
+        let mut at = Cursor::default();
         let mut trial_start_s = 0.0;
         self.calls.iter().filter_map(move |&byte| {
             if byte == TRIAL_START {

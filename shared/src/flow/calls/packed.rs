@@ -19,7 +19,6 @@
 //! `tandem.Config` and `tandem.Thresholds` channels' forms) in string
 //! columns.
 
-use nalgebra::Point3;
 use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
@@ -167,38 +166,12 @@ impl PackedCalls {
         p
     }
 
-    /// The batch's calls, as the flow takes them.
+    /// The batch's calls, as the flow takes them: read as a one-batch
+    /// [`super::CallLog`] reads them (checked, and the JSON parsed, alike).
     pub fn unpack(&self) -> Result<FlowInputs, CallsError> {
-        self.check()?;
-        let mut at = Cursor::default();
-        let mut inputs = Vec::with_capacity(self.calls.len());
-        for &byte in &self.calls {
-            inputs.push(match Call::from_byte(byte)? {
-                Call::Start => {
-                    let json = &self.start_config_json[at.next(Call::Start)];
-                    FlowInput::Start { config: call_json(json)? }
-                }
-                Call::Force => {
-                    let i = at.next(Call::Force);
-                    FlowInput::Force { t: self.force_t_s[i], force_n: self.force_n[i] }
-                }
-                call @ (Call::Track | Call::TrackWithEndEffector) => {
-                    let i = at.next(Call::Track);
-                    let end_effector = (call == Call::TrackWithEndEffector)
-                        .then(|| point(&self.end_effector_m, at.next(Call::TrackWithEndEffector)));
-                    FlowInput::Track { t: self.track_t_s[i], wrist: point(&self.wrist_m, i), end_effector }
-                }
-                Call::PopTask => FlowInput::PopTask { t: self.pop_task_t_s[at.next(Call::PopTask)] },
-                Call::Thresholds => {
-                    let i = at.next(Call::Thresholds);
-                    FlowInput::Thresholds {
-                        t: self.thresholds_t_s[i],
-                        thresholds: call_json(&self.thresholds_json[i])?,
-                    }
-                }
-            });
-        }
-        Ok(FlowInputs { trial_start_s: self.trial_start_s, inputs })
+        let mut log = super::CallLog::default();
+        log.push(self)?;
+        Ok(FlowInputs { trial_start_s: self.trial_start_s, inputs: log.calls().map(|(_, input)| input).collect() })
     }
 
     /// How many calls of each kind the batch names (a track with an end
@@ -242,29 +215,6 @@ impl PackedCalls {
 /// A call's JSON column entry (a configuration, thresholds), read.
 pub(super) fn call_json<T: serde::de::DeserializeOwned>(json: &str) -> Result<T, CallsError> {
     serde_json::from_str(json).map_err(CallsError::CallJson)
-}
-
-/// The point at entry `i` of a column of x, y, z triples.
-fn point(column: &[f64], i: usize) -> Point3<f64> {
-    Point3::new(column[3 * i], column[3 * i + 1], column[3 * i + 2])
-}
-
-/// The next unread entry of each kind's columns, while reading calls (a
-/// track's wrist is [`Call::Track`]'s for both kinds of track; column 0 is
-/// free for [`super::CallLog`]'s trial starts).
-#[derive(Default)]
-pub(super) struct Cursor([usize; 7]);
-
-impl Cursor {
-    pub(super) fn next(&mut self, call: Call) -> usize {
-        self.next_of(call as usize)
-    }
-
-    pub(super) fn next_of(&mut self, column: usize) -> usize {
-        let at = &mut self.0[column];
-        *at += 1;
-        *at - 1
-    }
 }
 
 /// The fields of [`PackedCalls`] as its descriptor declares them: name,
@@ -332,6 +282,7 @@ mod tests {
     use super::*;
     use crate::flow::itvt::ItvtConfig;
     use crate::flow::thresholds::Thresholds;
+    use nalgebra::Point3;
     use prost::encoding::{DecodeContext, WireType, decode_key, skip_field};
 
     /// A batch with every kind of call, and doubles whose bits a careless
