@@ -71,12 +71,13 @@ pub fn run(args: &ReplayArgs, out: &mut impl Write) -> Result<()> {
     let flow = read_flow(&args.file)?;
     let calls = flow.calls().with_context(|| format!("{}: the flow inputs", args.file.display()))?;
     let recorded = flow.decisions();
-    let (rerun, diffs) =
-        rerun_session(&calls, what_if, &recorded).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
-    for Decision { trial, session_s, event } in rerun.decisions() {
+    // Every decision of the parts read, from the session's start: no window.
+    let rerun = rerun_session(&calls, what_if, &recorded, None).map_err(|e| anyhow!("{}: {e}", args.file.display()))?;
+    let diffs = &rerun.differences;
+    for Decision { trial, session_s, event } in &rerun.decisions {
         write_line(out, &EventLine { trial: *trial, session_s: *session_s, event })?;
     }
-    for difference in &diffs {
+    for difference in diffs {
         write_line(out, &DifferenceLine { event: "difference", difference })?;
     }
     let count = |change| diffs.iter().filter(|d| d.change == change).count();
@@ -84,7 +85,7 @@ pub fn run(args: &ReplayArgs, out: &mut impl Write) -> Result<()> {
         "event": "summary",
         "trials": flow.trial_starts().len(),
         "recorded_events": recorded.len(),
-        "rerun_events": rerun.decisions().len(),
+        "rerun_events": rerun.decisions.len(),
         "differences": diffs.len(),
         "gained": count(Change::Gained),
         "lost": count(Change::Lost),

@@ -496,17 +496,35 @@ pub fn recorded_modes(trial_starts: &[f64], decisions: &[Decision]) -> Vec<(f64,
     modes
 }
 
+/// What a re-run of a session made: its decisions and its modes, in
+/// order, and how they differ from the recorded decisions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RerunOutcome {
+    pub decisions: Vec<Decision>,
+    pub modes: Vec<ModeSpan>,
+    pub differences: Vec<Difference>,
+}
+
 /// A whole session's recorded calls (packed: [`CallLog`]) re-run with
-/// `what_if`, and the differences from the recorded decisions, every trial's.
+/// `what_if`, and the differences from the `recorded` decisions, every
+/// trial's. Of a later part of a session (`part`), `log` holds the calls
+/// from the session's start and `recorded` that part's decisions: the
+/// re-run is cut to the part ([`SessionPart::window`]) before it is
+/// compared.
 pub fn rerun_session(
     log: &CallLog,
     what_if: WhatIf,
     recorded: &[Decision],
-) -> Result<(Rerun, Vec<Difference>), RerunError> {
+    part: Option<&SessionPart>,
+) -> Result<RerunOutcome, RerunError> {
     let mut rerun = Rerun::new(what_if);
     rerun.feed_log(log)?;
-    let diffs = differences(recorded, rerun.decisions());
-    Ok((rerun, diffs))
+    let (decisions, modes) = match part {
+        Some(part) => part.window(rerun.decisions(), rerun.modes()),
+        None => (rerun.decisions, rerun.modes),
+    };
+    let differences = differences(recorded, &decisions);
+    Ok(RerunOutcome { decisions, modes, differences })
 }
 
 /// Every difference between two decision lists, in time order.
@@ -692,18 +710,18 @@ mod tests {
         batches.iter().for_each(|b| log.push(&PackedCalls::pack(b.trial_start_s, &b.inputs)).unwrap());
         let mut recorded = decisions(&events);
         recorded.extend(events.iter().map(|e| Decision { session_s: 100.0 + e.t, trial: 1, event: e.clone() }));
-        let (rerun, diffs) = rerun_session(&log, WhatIf::default(), &recorded).unwrap();
-        assert_eq!(rerun.decisions(), recorded, "both trials, on the session clock, numbered");
-        assert!(diffs.is_empty(), "{diffs:?}");
+        let rerun = rerun_session(&log, WhatIf::default(), &recorded, None).unwrap();
+        assert_eq!(rerun.decisions, recorded, "both trials, on the session clock, numbered");
+        assert!(rerun.differences.is_empty(), "{:?}", rerun.differences);
         // The same as feeding the batches themselves.
         let mut direct = Rerun::new(WhatIf::default());
         batches.iter().flat_map(|b| b.inputs.iter().map(|i| (b.trial_start_s, i))).for_each(|(s, i)| {
             direct.feed(s, i).unwrap();
         });
-        assert_eq!(direct.decisions(), rerun.decisions());
-        assert_eq!(direct.modes(), rerun.modes());
+        assert_eq!(direct.decisions(), rerun.decisions);
+        assert_eq!(direct.modes(), rerun.modes);
         let patch = WhatIf::from(ThresholdsPatch { align_dwell_s: Some(4.0), ..Default::default() });
-        let (_, diffs) = rerun_session(&log, patch, &recorded).unwrap();
+        let diffs = rerun_session(&log, patch, &recorded, None).unwrap().differences;
         let trials: std::collections::BTreeSet<usize> = diffs.iter().map(|d| d.trial).collect();
         assert_eq!(trials, [0, 1].into(), "a difference in each trial: {diffs:?}");
     }

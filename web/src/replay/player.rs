@@ -18,7 +18,7 @@ use serde::Deserialize;
 use tandem_shared::flow::calls::{CallLog, packed};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::{Hello, Role, StateFrame, ThresholdRange, Trees, WorkcellLayout};
-use tandem_shared::session::replay::{Decision, SessionPart, WhatIf, differences as differences_of, rerun_session};
+use tandem_shared::session::replay::{Decision, RerunOutcome, SessionPart, WhatIf, rerun_session};
 use tandem_shared::session::topics;
 use tandem_shared::{Thresholds, protocol::PROTOCOL_VERSION};
 
@@ -522,23 +522,16 @@ impl Replay {
                 }
                 Ok(()) => {
                     let rerun_started = perf::now_ms();
-                    let result = self.calls.with_value(|c| rerun_session(&c.log, what_if, &opened.decisions));
+                    // A later part: the re-run from the session's start, cut to it.
+                    let part = opened.part.as_ref();
+                    let result = self.calls.with_value(|c| rerun_session(&c.log, what_if, &opened.decisions, part));
                     perf::record("whatif_rerun_ms", perf::now_ms() - rerun_started);
                     result.map_err(|e| e.to_string())
                 }
                 Err(e) => Err(e),
             };
             match result {
-                Ok((rerun, differences)) => {
-                    // A later part: the re-run from the session's start, cut to it.
-                    let ((decisions, modes), differences) = match &opened.part {
-                        Some(part) => {
-                            let window = part.window(rerun.decisions(), rerun.modes());
-                            let differences = differences_of(&opened.decisions, &window.0);
-                            (window, differences)
-                        }
-                        None => ((rerun.decisions().to_vec(), rerun.modes().to_vec()), differences),
-                    };
+                Ok(RerunOutcome { decisions, modes, differences }) => {
                     let trials = opened.trial_starts.len();
                     self.whatif.set(Some(WhatIfRun { trials, end_ns: opened.end_ns, modes, decisions, differences }));
                     perf::record("whatif_ms", perf::now_ms() - started);
