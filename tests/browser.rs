@@ -422,17 +422,24 @@ async fn a_session_in_parts_lists_together_and_a_later_part_opens_on_the_session
     browser.close().await.unwrap();
 }
 
-#[tokio::test]
-async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
-    let server = Server::start();
+/// The replay page of the session `server` is recording, opened `after`
+/// it began: the browser (and the driver it lives in) and the session's id.
+async fn open_the_session_being_recorded(server: &Server, after: Duration) -> (Driver, Client, String) {
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     let health: Value = serde_json::from_str(&health).unwrap();
     let id = health["recording"]["session"].as_str().expect("a session is being recorded").to_owned();
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    tokio::time::sleep(after).await;
     let driver = Driver::start();
     let browser = driver.browser().await;
     browser.goto(&format!("http://{}/#/replay/{id}", server.address)).await.unwrap();
     figure(&browser, "replay_open_ms").await;
+    (driver, browser, id)
+}
+
+#[tokio::test]
+async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
+    let server = Server::start();
+    let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(3)).await;
     let info = text_of(&browser, "replay-info").await;
     assert!(info.starts_with(&format!("{id}: ")) && !info.contains("read whole"), "opened by its summary: {info}");
     assert!(replay_time(&browser).await < 0.5, "it opens at the start");
@@ -468,14 +475,7 @@ async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
 #[tokio::test]
 async fn following_a_session_that_rolls_over_goes_on_into_its_next_part() {
     let server = Server::start_with(&["--session-part-s", "4"]);
-    let (_, health) = server.http("GET", "/api/health", &[], "").await;
-    let health: Value = serde_json::from_str(&health).unwrap();
-    let id = health["recording"]["session"].as_str().expect("a session is being recorded").to_owned();
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    let driver = Driver::start();
-    let browser = driver.browser().await;
-    browser.goto(&format!("http://{}/#/replay/{id}", server.address)).await.unwrap();
-    figure(&browser, "replay_open_ms").await;
+    let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_millis(1500)).await;
     browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap().click().await.unwrap();
     // The first part ends about 4 s in; the page opens the second, and follows it.
     let second = format!(
