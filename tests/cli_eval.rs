@@ -53,6 +53,86 @@ fn prints_table_one_with_n_a_where_a_system_has_no_such_measure() {
     assert_eq!(recoveries.matches("N/A").count(), 2, "baselines have no recoveries: {recoveries}");
 }
 
+/// The done-when checks 1-4 of issue 15 on a seeded run of 60 trials per
+/// system (about 10 s): the verification tree's function, the human work it
+/// saves, the HIT systems' reliability, and Table I's ordering.
+#[test]
+fn the_simulated_study_shows_the_papers_mechanism() {
+    let dir = Scratch::new();
+    let json = dir.file("study.json", "");
+    let out = tandem(&[&"eval", &"--trials", &"60", &"--seed", &"11", &"--json", &json]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let system =
+        |name: &str| report["systems"].as_array().unwrap().iter().find(|s| s["system"] == name).unwrap().clone();
+    let total = |s: &serde_json::Value, field: &str| -> u64 {
+        s["trials"].as_array().unwrap().iter().map(|t| t[field].as_u64().unwrap()).sum()
+    };
+    let mean = |s: &serde_json::Value, field: &str| s["summary"][field]["mean"].as_f64().unwrap();
+    let se = |s: &serde_json::Value, field: &str| s["summary"][field]["se"].as_f64().unwrap();
+    let (it, itvt) = (system("hit-it"), system("hit-itvt"));
+
+    // 1. The VT tree ends at least half of the false cooperations before
+    //    any contact; without it there is nothing to end them.
+    let (abnormal, caught) = (total(&itvt, "abnormal"), total(&itvt, "abnormal_caught"));
+    assert!(abnormal > 0, "the run has false cooperations to catch");
+    assert!(2 * caught >= abnormal, "VT caught {caught} of {abnormal} false cooperations");
+    assert_eq!(total(&it, "abnormal_caught"), 0);
+    assert!(total(&it, "abnormal") > 0, "HIT-IT meets false cooperations too");
+
+    // 2. HIT-ITVT saves human energy and force: by more than 2 SE, paired
+    //    by trial and over Table II's subsets.
+    let comparison = &report["hit_it_minus_hit_itvt"];
+    for metric in ["human_energy_j", "human_force_n"] {
+        for kind in ["paired", "abnormal_trials"] {
+            let d = &comparison[kind][metric];
+            let (diff, se) = (d["mean"].as_f64().unwrap(), d["se"].as_f64().unwrap());
+            assert!(diff > 2.0 * se, "{kind} {metric}: HIT-IT - HIT-ITVT = {diff:.3} ± {se:.3}");
+        }
+    }
+
+    // 3. Every HIT trial finishes with every part assembled; at least 95 %
+    //    of the guided recovery pushes assemble their part; recoveries are
+    //    as many as the Coexistence baseline's failures, within 2 SE.
+    let coexistence = system("coexistence");
+    for s in [&it, &itvt] {
+        let name = s["system"].as_str().unwrap();
+        for t in s["trials"].as_array().unwrap() {
+            assert_eq!(t["finished"], true, "{name}: a trial hit the cap");
+            assert_eq!(t["failures"], 0, "{name}: a part left unassembled");
+        }
+        let (recoveries, assembled) = (total(s, "failure_recoveries"), total(s, "recoveries_assembled"));
+        assert!(
+            assembled as f64 >= 0.95 * recoveries as f64,
+            "{name}: {assembled} of {recoveries} recoveries assembled"
+        );
+        let gap = (mean(s, "failure_recoveries") - mean(&coexistence, "failures")).abs();
+        let se = (se(s, "failure_recoveries").powi(2) + se(&coexistence, "failures").powi(2)).sqrt();
+        assert!(gap <= 2.0 * se, "{name}: recoveries and Coexistence failures differ by {gap:.2} (SE {se:.2})");
+    }
+
+    // 4. Table I's ordering: Cooperation needs the most human energy,
+    //    Coexistence leaves the most failures.
+    let all = ["coexistence", "cooperation", "hit-it", "hit-itvt"].map(system);
+    let most =
+        |field: &str| all.iter().max_by(|a, b| mean(a, field).total_cmp(&mean(b, field))).unwrap()["system"].clone();
+    assert_eq!(most("human_energy_j"), "cooperation");
+    assert_eq!(most("failures"), "coexistence");
+}
+
+#[test]
+fn table_prints_tables_one_and_two_beside_the_papers_numbers() {
+    let out = tandem(&[&"eval", &"--trials", &"2", &"--seed", &"5", &"--table"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let text = out.stdout;
+    for expected in ["Table I", "Table II", "171.12 ± 45.41", "8.88 ± 7.21", "paper (33)", "simulated"] {
+        assert!(text.contains(expected), "{expected} missing:\n{text}");
+    }
+    // Each system: a simulated row and a paper row, with every column.
+    let simulated = text.lines().filter(|l| l.trim_start().starts_with("simulated")).count();
+    assert_eq!(simulated, 4 + 2, "four systems in Table I, two in Table II:\n{text}");
+}
+
 #[test]
 fn plots_are_written_as_svg_for_each_system() {
     let dir = tempfile::tempdir().unwrap();

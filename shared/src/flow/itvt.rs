@@ -30,10 +30,12 @@
 //! - Tracking pauses during guidance. *Chosen:* when it resumes, the wrist
 //!   history restarts, so no step spans the pause.
 //! - *Chosen:* the release region is the task region nearest the
-//!   end-effector, horizontally, within `release_radius_m` (none beyond: a
-//!   human who pushes the robot away is not asking for a push). It is
-//!   re-opened (may be queued again) and a pending push there is dropped
-//!   from the queue, since the recovery push does it.
+//!   end-effector, horizontally, within `release_radius_m` (none beyond:
+//!   the recovery push there cannot land on a part). It is re-opened (may
+//!   be queued again) and a pending push there is dropped from the queue,
+//!   since the recovery push does it. The controller pushes after every
+//!   release, region or none, as the paper does (Sec. V-B), unless
+//!   `robot.push.recover_near_regions_only` says otherwise.
 //! - [`Flow`] selects the paper's system or an ablation: without the VT tree
 //!   (HIT-IT) the approach lasts until contact; with task-level tracking
 //!   alone (the Coexistence baseline) there is no cooperation at all.

@@ -185,9 +185,9 @@ impl Controller {
             }
             EventKind::Release { region } => {
                 // The recovery push: straight down from where the human left
-                // the tool. A release away from every region pushes nothing.
+                // the tool (unless configured to push only over a region).
                 self.admittance_velocity = Vector3::zeros();
-                if region.is_some() {
+                if region.is_some() || !self.config.push.recover_near_regions_only {
                     let target = Point3::new(tool.x, tool.y, part_top_z);
                     self.push = Some(Push { region: None, target, phase: PushPhase::Descend });
                 }

@@ -81,6 +81,13 @@ pub struct PushConfig {
     /// Height above the part where the descent starts (m).
     pub approach_height_m: f64,
     pub descend_speed_mps: f64,
+    /// After a release the robot pushes straight down where the human left
+    /// the tool, wherever that is (the paper, Sec. V-B: "the robot
+    /// immediately executes a pushing action at that position"). With
+    /// `true` it pushes only after a release over a task region (within the
+    /// flow's `release_radius_m`), so that a tool the human moved out of its
+    /// way is not pushed onto the table. Off by default, as in the paper.
+    pub recover_near_regions_only: bool,
 }
 
 impl Default for PushConfig {
@@ -92,6 +99,7 @@ impl Default for PushConfig {
             contact_stiffness_n_m: 5000.0,
             approach_height_m: 0.08,
             descend_speed_mps: 0.04,
+            recover_near_regions_only: false,
         }
     }
 }
@@ -178,9 +186,22 @@ pub struct HumanParams {
     /// Chance that a request for help is abandoned halfway (the human
     /// goes back to fix the alignment first).
     pub change_mind_prob: f64,
+    /// Chance that a good push is taken for a failed one: the human asks
+    /// for help, then looks again and withdraws the request (Fig. 6a).
+    pub misjudge_prob: f64,
+    /// The human's reaction time to an intruding robot (s, drawn uniformly
+    /// for each intrusion). Choice reaction times to a visual stimulus lie
+    /// between 0.3 and 0.5 s (Welford, *Reaction Times*, Academic Press,
+    /// 1980; Kosinski, "A literature review on reaction time", Clemson
+    /// University, 2013): longer than a simple reaction (about 0.2 s), since
+    /// the human must first judge that the robot is in the way.
+    pub reaction_s: [f64; 2],
     /// How long the human waits for the robot to react before doing the
     /// push itself or giving up (s).
     pub patience_s: f64,
+    /// How many times the human asks for help with a part (each for
+    /// `patience_s`, reaching out afresh) before it gives the part up.
+    pub requests: u32,
     /// After an alignment, how long the human gives an idle robot before
     /// concluding that it will not push on its own (s).
     pub expect_push_s: f64,
@@ -189,6 +210,13 @@ pub struct HumanParams {
     /// admittance-controlled robot without oscillating.
     pub grip_stiffness_n_m: f64,
     pub grip_damping_ns_m: f64,
+    /// The arm's stiffness while placing the tool the last few millimetres
+    /// (N/m). People co-contract their muscles for precise positioning,
+    /// which raises the arm's endpoint stiffness two- to fourfold (Gomi and
+    /// Osu, J. Neurosci. 18(21), 1998; Burdet et al., Nature 414, 2001).
+    /// Against the admittance's dead band it sets how far from the hand the
+    /// tool stops: dead band / stiffness.
+    pub precision_stiffness_n_m: f64,
     /// The pull with which a grab starts (N).
     pub grab_force_n: f64,
     /// Largest force the hand applies (N).
@@ -210,10 +238,14 @@ impl Default for HumanParams {
             linger_s: [0.6, 1.0],
             pass_near_prob: 0.12,
             change_mind_prob: 0.2,
+            misjudge_prob: 0.1,
+            reaction_s: [0.3, 0.5],
             patience_s: 8.0,
+            requests: 3,
             expect_push_s: 2.5,
             grip_stiffness_n_m: 250.0,
             grip_damping_ns_m: 40.0,
+            precision_stiffness_n_m: 800.0,
             grab_force_n: 26.0,
             max_force_n: 45.0,
             placement_error_m: 0.002,
@@ -340,6 +372,7 @@ impl Workcell {
             ("human.align_s", self.human.align_s),
             ("human.realign_s", self.human.realign_s),
             ("human.inspect_s", self.human.inspect_s),
+            ("human.reaction_s", self.human.reaction_s),
             ("human.linger_s", self.human.linger_s),
         ] {
             if !(min >= 0.0 && max >= min && max <= MAX_INTERVAL_S) {
@@ -392,10 +425,13 @@ impl Workcell {
             ("human.guide_speed_mps", human.guide_speed_mps, positive(5.0)),
             ("human.pass_near_prob", human.pass_near_prob, PROBABILITY),
             ("human.change_mind_prob", human.change_mind_prob, PROBABILITY),
+            ("human.misjudge_prob", human.misjudge_prob, PROBABILITY),
             ("human.patience_s", human.patience_s, positive(MAX_INTERVAL_S)),
+            ("human.requests", f64::from(human.requests), positive(100.0)),
             ("human.expect_push_s", human.expect_push_s, non_negative(MAX_INTERVAL_S)),
             ("human.grip_stiffness_n_m", human.grip_stiffness_n_m, positive(1e5)),
             ("human.grip_damping_ns_m", human.grip_damping_ns_m, non_negative(1e4)),
+            ("human.precision_stiffness_n_m", human.precision_stiffness_n_m, positive(1e5)),
             ("human.grab_force_n", human.grab_force_n, non_negative(500.0)),
             ("human.max_force_n", human.max_force_n, positive(500.0)),
             ("human.placement_error_m", human.placement_error_m, non_negative(0.1)),

@@ -45,20 +45,36 @@ pub struct TrialMetrics {
     pub human_force_n: f64,
     /// Work of the hand on the robot, `∫ |F · v| dt` (J).
     pub human_energy_j: f64,
-    /// Parts not assembled at the end.
+    /// Parts not assembled at the end (the paper's "Failures #").
     pub failures: u32,
     /// Of those, parts the human gave up on (the robot did not respond).
     pub abandoned: u32,
-    /// Recovery pushes after hand guidance (HIT systems only).
+    /// Failure recoveries: releases after guidance the human asked for,
+    /// each followed by the robot's push (HIT systems only).
     pub failure_recoveries: Option<u32>,
-    /// Cooperation detections when the human did not want to cooperate.
+    /// Of those, recovery pushes that assembled their part.
+    pub recoveries_assembled: Option<u32>,
+    /// False cooperations (the paper's "Abnormal #", Fig. 6): approaches
+    /// that did not end in guidance the human asked for, whether the human
+    /// never wanted help (a reach passing by) or withdrew its request.
     pub abnormal: Option<u32>,
-    /// Of those, caught by the VT tree (`abnormal_detected`).
+    /// Of those, ended by the VT tree (`abnormal_detected`) before any
+    /// contact; none in HIT-IT, by construction.
+    pub abnormal_caught: Option<u32>,
+    /// Every `abnormal_detected` of the trial (HIT-ITVT).
     pub abnormal_detected: Option<u32>,
+    /// Of those, while the human did ask for help: a cooperation refused.
+    pub help_refused: Option<u32>,
     /// Every push that met a part, and how many assembled it.
     pub pushes: u32,
     pub successful_pushes: u32,
+    /// Frame-wise task accuracy with the labels of the paper's Fig. 8:
+    /// the region while dwelling or working there, failure recovery while
+    /// asking for help, guiding or pressing, prep otherwise.
     pub task_accuracy: Option<f64>,
+    /// The same with each reach labelled by its destination from its first
+    /// sample (the labelling before issue 15).
+    pub task_accuracy_reach: Option<f64>,
     pub interaction_accuracy: Option<f64>,
     pub verification_accuracy: Option<f64>,
     /// Mean distance between the fused and the true wrist (m).

@@ -28,7 +28,7 @@ use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
 use crate::robot::ur5e::{Joints, Kinematics, tool_down};
 use crate::robot::workcell::{PushConfig, Workcell};
 use crate::sim::camera::SimCamera;
-use crate::sim::human::{Human, HumanSample, Intent, PartState, RobotView};
+use crate::sim::human::{Doing, Human, HumanSample, Intent, PartState, RobotView};
 use crate::sim::noise::gauss;
 use crate::sim::trial::{SimError, TraceFrame, Trial, TrialMetrics, TrialSpec};
 
@@ -67,10 +67,22 @@ struct Score {
     human_energy_j: f64,
     pushes: u32,
     successful_pushes: u32,
+    /// Releases after guidance the human asked for (failure recoveries),
+    /// and how many of their pushes assembled the part.
     recoveries: u32,
+    recoveries_assembled: u32,
+    /// False cooperations: approaches that did not end in guidance the
+    /// human asked for (Fig. 6); of those, caught by the VT tree before
+    /// any contact.
     abnormal: u32,
+    abnormal_caught: u32,
+    /// Every `abnormal_detected`, and those while the human did ask for help.
     abnormal_detected: u32,
+    help_refused: u32,
+    /// Task accuracy with the paper's Fig. 8 labels, and with each reach
+    /// labelled by its destination.
     task: Tally,
+    task_reach: Tally,
     interaction: Tally,
     verification: Tally,
     fusion_error_sum: f64,
@@ -116,6 +128,12 @@ pub struct World {
     previous_wrist: Option<Point3<f64>>,
     /// The part the tool is pressing, so that one press counts once.
     pressing: Option<usize>,
+    /// An approach is under way (cooperation detected, no contact yet).
+    approaching: bool,
+    /// The guidance under way was asked for (the hand grabbed to be helped).
+    guided: bool,
+    /// A guided release's push has yet to meet its part.
+    recovery_push_pending: bool,
     state: Option<WorldState>,
     score: Score,
     completion_s: Option<f64>,
@@ -174,6 +192,9 @@ impl World {
             previous_tool: None,
             previous_wrist: None,
             pressing: None,
+            approaching: false,
+            guided: false,
+            recovery_push_pending: false,
             state: None,
             score: Score::default(),
             completion_s: None,
@@ -320,6 +341,9 @@ impl World {
                     let inside = (tool.x - c.x).abs() <= push.tolerance_m && (tool.y - c.y).abs() <= push.tolerance_m;
                     self.parts[r] = if inside { PartState::Assembled } else { PartState::Failed };
                     self.score.successful_pushes += inside as u32;
+                    if std::mem::take(&mut self.recovery_push_pending) {
+                        self.score.recoveries_assembled += inside as u32;
+                    }
                 }
             }
             (_, false) => self.pressing = None,
@@ -354,11 +378,22 @@ impl World {
 
     fn score_frame(&mut self, t: f64, tool: &Point3<f64>, sample: &HumanSample, sensed: &Vector3<f64>) -> TraceFrame {
         let help_label = self.core.regions().len();
-        let truth_task = match sample.intent {
+        let prep = self.core.regions().iter().position(|r| !r.is_task()).unwrap_or(0);
+        // Fig. 8: a recovery runs from the help request until the release,
+        // the paper's (force under `release_force_n` for `release_dwell_s`
+        // after the hand lets go), in both layers.
+        let releasing = self.guided && self.core.mode() == Mode::Guidance;
+        let truth_task = match sample.doing {
+            _ if releasing => help_label,
+            Doing::At(r) => r,
+            Doing::Recovering => help_label,
+            Doing::Moving => prep,
+        };
+        let truth_reach = match sample.intent {
             Intent::Region(r) => r,
             Intent::Help => help_label,
         };
-        let truth_cooperation = sample.intent == Intent::Help;
+        let truth_cooperation = sample.intent == Intent::Help || releasing;
         let mut frame = TraceFrame {
             t,
             wrist: sample.wrist,
@@ -387,6 +422,7 @@ impl World {
             self.core.regions().iter().position(|r| &r.name == best)
         };
         self.score.task.add(frame.predicted_task == Some(truth_task));
+        self.score.task_reach.add(frame.predicted_task == Some(truth_reach));
         let marginal = |name| tree.find(name).map(|id| filter.marginal(id));
         let above = |a, b| marginal(a).zip(marginal(b)).map(|(a, b)| a > b);
         frame.predicted_cooperation = match (itvt.mode(), itvt.tree()) {
@@ -408,11 +444,34 @@ impl World {
 
     /// Hands this period's events to the controller, and counts them.
     fn dispatch_events(&mut self, tool: &Point3<f64>, sample: &HumanSample) {
+        let asking = sample.intent == Intent::Help;
         for event in self.core.events() {
             match &event.kind {
-                EventKind::CooperationDetected if sample.intent != Intent::Help => self.score.abnormal += 1,
-                EventKind::AbnormalDetected => self.score.abnormal_detected += 1,
-                EventKind::Release { region: Some(_) } => self.score.recoveries += 1,
+                EventKind::CooperationDetected => self.approaching = true,
+                EventKind::AbnormalDetected => {
+                    self.score.abnormal_detected += 1;
+                    if std::mem::take(&mut self.approaching) {
+                        if asking {
+                            self.score.help_refused += 1;
+                        } else {
+                            self.score.abnormal += 1;
+                            self.score.abnormal_caught += 1;
+                        }
+                    }
+                }
+                EventKind::Contact { .. } => {
+                    // A contact ends the approach: guidance asked for, or a
+                    // hand counteracting a robot it did not want.
+                    if std::mem::take(&mut self.approaching) && !asking {
+                        self.score.abnormal += 1;
+                    }
+                    self.guided = asking;
+                }
+                EventKind::Release { .. } => {
+                    let guided = std::mem::take(&mut self.guided);
+                    self.score.recoveries += guided as u32;
+                    self.recovery_push_pending |= guided;
+                }
                 _ => {}
             }
         }
@@ -455,6 +514,9 @@ impl World {
     /// Ends the trial: its metrics, events and (if recorded) trace.
     pub fn into_trial(self) -> Trial {
         let system = self.spec.system;
+        // An approach still under way at the end, towards a hand that does
+        // not want it, is a false cooperation too.
+        let unanswered = self.approaching && self.state.is_some_and(|s| s.human.intent != Intent::Help);
         let s = &self.score;
         let completion_s = self.completion_s.unwrap_or(self.max_trial_s);
         let task_regions = self.core.regions().iter().zip(&self.parts).filter(|(r, _)| r.is_task());
@@ -471,11 +533,15 @@ impl World {
             failures: task_regions.filter(|(_, p)| **p != PartState::Assembled).count() as u32,
             abandoned: self.parts.iter().filter(|p| **p == PartState::Abandoned).count() as u32,
             failure_recoveries: hit.then_some(s.recoveries),
-            abnormal: hit.then_some(s.abnormal),
+            recoveries_assembled: hit.then_some(s.recoveries_assembled),
+            abnormal: hit.then_some(s.abnormal + unanswered as u32),
+            abnormal_caught: hit.then_some(s.abnormal_caught),
             abnormal_detected: itvt.then_some(s.abnormal_detected),
+            help_refused: itvt.then_some(s.help_refused),
             pushes: s.pushes,
             successful_pushes: s.successful_pushes,
             task_accuracy: if tracks { s.task.ratio() } else { None },
+            task_accuracy_reach: if tracks { s.task_reach.ratio() } else { None },
             interaction_accuracy: if hit { s.interaction.ratio() } else { None },
             verification_accuracy: if itvt { s.verification.ratio() } else { None },
             fusion_error_m: if s.fusion_frames > 0 { s.fusion_error_sum / s.fusion_frames as f64 } else { 0.0 },
@@ -489,6 +555,35 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_human_lets_go_of_a_guided_tool_only_at_rest_and_its_push_assembles_the_part() {
+        let mut let_go = 0;
+        for index in 0..4 {
+            let spec = TrialSpec { system: System::HitItvt, seed: 21, index, record: false };
+            let mut world = World::new(&Workcell::default(), &Thresholds::default(), &spec).unwrap();
+            let (mut previous, mut previous_tool): (String, Option<Point3<f64>>) = (String::new(), None);
+            while !world.done() {
+                world.step();
+                let activity = world.human_activity();
+                let tool = world.state().unwrap().tool;
+                if previous.starts_with("guiding") && activity.starts_with("waiting for a push") {
+                    let speed = (tool - previous_tool.unwrap()).norm() / CONTROL_PERIOD_S;
+                    // At rest, or the robot already pushing on its own.
+                    let pushing = tool.z < world.state().unwrap().human.wrist.z - 0.02;
+                    assert!(speed < 0.003 || pushing, "trial {index}: let go at {speed:.4} m/s");
+                    let_go += 1;
+                }
+                if activity != "idle" {
+                    previous = activity; // (a step ends a period before the next begins)
+                }
+                previous_tool = Some(tool);
+            }
+            let m = world.into_trial().metrics;
+            assert_eq!(m.recoveries_assembled, m.failure_recoveries, "trial {index}: every guided push assembled");
+        }
+        assert!(let_go > 0, "the trials had guided recoveries");
+    }
 
     #[test]
     fn stream_seeds_differ_by_stream_and_trial() {

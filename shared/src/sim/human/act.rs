@@ -3,11 +3,12 @@
 
 use nalgebra::{Point3, Vector3};
 
-use super::plan::{Active, DwellDone, Path, Step};
+use super::plan::{Active, Ask, DwellDone, Path, Step};
 use super::{
-    FOLLOW_GAIN, GRAB_PULL_S, GUIDE_HEIGHT_M, Human, Intent, LAGGING_M, LET_GO_AFTER_S, NUDGE_GAIN, NUDGE_MAX_M,
-    PLACED_M, PRESS_DEPTH_M, PRESS_DURATION_S, PartState, REACH_M, ROBOT_BUSY_GRACE_S, ROBOT_BUSY_MPS, RobotView,
-    TOOL_COMING_MPS, TOOL_STILL_MPS, TOOL_WAITING_S, WORKING_HEIGHT_M,
+    ANSWERED_M, FOLLOW_GAIN, GRAB_PULL_S, GUIDE_HEIGHT_M, HARD_PULL_N, Human, Intent, LAGGING_M, LET_GO_AFTER_S,
+    NUDGE_GAIN, NUDGE_MAX_M, PLACED_M, PRESS_DEPTH_M, PRESS_DURATION_S, PULLED_DOWN_M, PartState, REACH_M,
+    ROBOT_BUSY_GRACE_S, ROBOT_BUSY_MPS, RobotView, STEP_BACK_M, TOOL_AT_REST_MPS, TOOL_COMING_MPS, TOOL_STILL_MPS,
+    TOOL_WAITING_S, WORKING_HEIGHT_M,
 };
 
 /// What one period of a step did.
@@ -57,8 +58,7 @@ impl Human {
             Step::Guide { part } => self.guide(t, part, arrived, &mut active, robot),
             Step::WaitPush { part } => self.wait_push(t, part, &mut active, robot, parts),
             Step::PressDown { part } => self.press_down(t, part, arrived, &mut active, robot, parts),
-            Step::PushAway { intent } if arrived => done(intent),
-            Step::PushAway { intent } => Acted { force: self.grip_force(t, &active, robot), ..going(intent) },
+            Step::PushAway { intent } => self.push_away(t, intent, arrived, &mut active, robot),
             Step::Rest => Acted { finished: arrived && t >= active.deadline, ..going(Intent::Region(self.prep)) },
         };
         if !acted.finished {
@@ -92,24 +92,42 @@ impl Human {
         robot: &RobotView,
         parts: &mut [PartState],
     ) -> Acted {
-        let asked_at = *self.help_since[part].get_or_insert(active.since);
         let finished = Acted::done(Intent::Help);
-        // Help is for an aligned part; a failed one is re-aligned first.
-        if parts[part] != PartState::Aligned {
-            self.help_since[part] = None;
-            return finished;
-        }
-        if t >= active.deadline {
-            // A change of mind: fix the alignment first, then ask again.
-            for step in self.fix_steps(part, false).into_iter().rev() {
-                self.then_do(step);
+        let Step::AskHelp { ask, .. } = active.step else { unreachable!("asking for help") };
+        if ask == Ask::Mistaken {
+            // Looking again: the part is assembled after all (the job's
+            // next steps go and look).
+            if t >= active.deadline {
+                return finished;
             }
-            return finished;
-        }
-        if t - asked_at > self.params.patience_s {
-            parts[part] = PartState::Abandoned;
-            self.help_since[part] = None;
-            return finished;
+        } else {
+            let asked_at = *self.help_since[part].get_or_insert(active.since);
+            // Help is for an aligned part; a failed one is re-aligned first.
+            if parts[part] != PartState::Aligned {
+                self.help_since[part] = None;
+                return finished;
+            }
+            if t >= active.deadline {
+                // A change of mind: fix the alignment first, then ask again,
+                // afresh: the human withdrew this request itself.
+                self.help_since[part] = None;
+                for step in self.fix_steps(part, Ask::Firm).into_iter().rev() {
+                    self.then_do(step);
+                }
+                return finished;
+            }
+            if t - asked_at > self.params.patience_s * f64::from(self.params.requests) {
+                parts[part] = PartState::Abandoned;
+                self.help_since[part] = None;
+                return finished;
+            }
+            if t - active.since > self.params.patience_s {
+                // No answer: take the hand back and reach out again.
+                let back = self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M;
+                self.then_do(Step::AskHelp { part, ask: Ask::Firm });
+                self.then_do(Step::MoveTo { target: back, intent: Intent::Help });
+                return finished;
+            }
         }
         if arrived {
             // Stay beside the tool as it moves.
@@ -122,7 +140,17 @@ impl Human {
             let coming =
                 robot.tool_velocity.dot(&to_hand) > TOOL_COMING_MPS * to_hand.norm() && robot.tool.z > WORKING_HEIGHT_M;
             let waiting = self.tool_still_since.is_some_and(|since| t - since > TOOL_WAITING_S);
-            if to_hand.norm() < REACH_M && (coming || waiting) {
+            // How far the tool has come to the hand since it arrived.
+            let dt = t - self.last_t.unwrap_or(t);
+            active.tool_came_m += robot.tool_velocity.dot(&to_hand).max(0.0) / to_hand.norm().max(1e-6) * dt;
+            let ready = match self.robot_yields {
+                // A robot that once resisted the hand is taken only once it
+                // has answered: come to the hand, and stopped there.
+                Some(false) => waiting && active.tool_came_m > ANSWERED_M,
+                _ => coming || waiting,
+            };
+            // A mistaken request is withdrawn before the tool is taken.
+            if to_hand.norm() < REACH_M && ready && ask != Ask::Mistaken {
                 self.then_do(Step::Guide { part });
                 return finished;
             }
@@ -145,20 +173,62 @@ impl Human {
             // Watch the tool, not the hand: nudge it the last bit.
             self.nudge(active, target, robot);
         }
-        let force = self.grip_force(t, active, robot);
-        let lagging = (self.hand - robot.tool).norm() > LAGGING_M;
-        let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < TOOL_STILL_MPS;
+        let force = self.grip_force(t, active, robot, arrived);
+        let placed = (robot.tool - target).norm() < PLACED_M && robot.tool_velocity.norm() < TOOL_AT_REST_MPS;
+        // The robot pushes on its own (it took the hand's stillness for a
+        // release): the tool pulls down away from the still hand, which
+        // lets go and watches.
+        let pushing = arrived
+            && robot.tool.z < self.hand.z - PULLED_DOWN_M
+            && robot.tool_velocity.z < -ROBOT_BUSY_MPS
+            && self.hand_velocity.norm() < TOOL_STILL_MPS;
         let finished = Acted::done(Intent::Help);
-        if lagging && t - active.since > LET_GO_AFTER_S {
+        if self.lets_go(t, active, robot, &force) {
             // The robot does not follow: let go and wait for it again.
-            self.then_do(Step::AskHelp { part, may_change_mind: false });
+            self.then_do(Step::AskHelp { part, ask: Ask::Firm });
             return finished;
         }
-        if arrived && placed {
+        if arrived && (placed || pushing) {
             self.then_do(Step::WaitPush { part });
             return finished;
         }
         Acted { intent: Intent::Help, finished: false, force }
+    }
+
+    /// Guiding an intruding tool out of the way, and letting go once it is at
+    /// rest there; the interrupted step then resumes.
+    pub(super) fn push_away(
+        &mut self,
+        t: f64,
+        intent: Intent,
+        arrived: bool,
+        active: &mut Active,
+        robot: &RobotView,
+    ) -> Acted {
+        let at_rest = robot.tool_velocity.norm() < TOOL_AT_REST_MPS;
+        let force = self.grip_force(t, active, robot, false);
+        if (arrived && at_rest) || self.lets_go(t, active, robot, &force) {
+            return Acted::done(intent);
+        }
+        Acted { force, ..Acted::going(intent) }
+    }
+
+    /// True when the hand gives up holding the tool: the robot does not
+    /// follow (the hand has left it behind), or it resists a hard pull for
+    /// a while after the grab began. A robot that resisted is remembered:
+    /// the human no longer takes it while it merely stands still.
+    fn lets_go(&mut self, t: f64, active: &mut Active, robot: &RobotView, force: &Vector3<f64>) -> bool {
+        let settled_grip = t - active.since > LET_GO_AFTER_S;
+        if t - active.since > GRAB_PULL_S && force.norm() > HARD_PULL_N {
+            active.resisted_since.get_or_insert(t);
+        } else {
+            active.resisted_since = None;
+        }
+        let resisted = active.resisted_since.is_some_and(|since| t - since > LET_GO_AFTER_S);
+        if resisted {
+            self.robot_yields = Some(false);
+        }
+        resisted || ((self.hand - robot.tool).norm() > LAGGING_M && settled_grip)
     }
 
     /// Moves the hand's correction toward putting the tool at `target`,
@@ -219,7 +289,7 @@ impl Human {
                 active.deadline = t;
             }
         }
-        let force = self.grip_force(t, active, robot);
+        let force = self.grip_force(t, active, robot, arrived && !pressing);
         if parts[part] != PartState::Aligned || t - active.since > self.params.patience_s {
             if parts[part] == PartState::Aligned {
                 parts[part] = PartState::Abandoned;
@@ -231,9 +301,16 @@ impl Human {
 
     /// The hand's pull on a gripped tool: the arm's impedance (a spring and a
     /// damper to where the hand is), plus the firm pull that starts a grab.
-    pub(super) fn grip_force(&self, t: f64, active: &Active, robot: &RobotView) -> Vector3<f64> {
-        let mut force = (self.hand - robot.tool) * self.params.grip_stiffness_n_m
-            + (self.hand_velocity - robot.tool_velocity) * self.params.grip_damping_ns_m;
+    /// While `precise` (placing the tool the last bit) the arm stiffens, with
+    /// its damping scaled to keep the same damping ratio.
+    pub(super) fn grip_force(&self, t: f64, active: &Active, robot: &RobotView, precise: bool) -> Vector3<f64> {
+        let (stiffness, damping) = if precise {
+            let k = self.params.precision_stiffness_n_m;
+            (k, self.params.grip_damping_ns_m * (k / self.params.grip_stiffness_n_m).sqrt())
+        } else {
+            (self.params.grip_stiffness_n_m, self.params.grip_damping_ns_m)
+        };
+        let mut force = (self.hand - robot.tool) * stiffness + (self.hand_velocity - robot.tool_velocity) * damping;
         if active.grabbed_at.is_some_and(|at| t - at < GRAB_PULL_S) {
             let toward = active.path.map_or(Vector3::zeros(), |p| p.to - robot.tool);
             if toward.norm() > 1e-6 {

@@ -20,9 +20,18 @@
 //! - It gives up on a part when the robot does not respond within
 //!   `patience_s`.
 //! - Sometimes it fools a tracker: a reach passes by the tool on its way
-//!   somewhere else, or a request for help is abandoned halfway to fix an
-//!   alignment first. A robot that comes at the hand when not asked to is
-//!   pushed away.
+//!   somewhere else, a request for help is abandoned halfway to fix an
+//!   alignment first (Fig. 8e-f), or a good push is taken for a failed one
+//!   and the request is withdrawn once the human looks again (Fig. 6a).
+//! - It counteracts a robot only when the robot intrudes: when the tool
+//!   comes within grabbing reach of a hand working at a location, or a
+//!   collision is imminent. It responds after a human reaction time: it
+//!   grabs the tool, guides it out of its way, lets go once the tool is at
+//!   rest, and carries on. A robot that merely approaches a hand on its way
+//!   elsewhere is left behind: the human keeps to its step, and a hand
+//!   lingering by the tool withdraws (Sec. IV-C, Fig. 6).
+//! - It lets go of a tool it guides only once the tool is at rest where it
+//!   wants it, as a person putting an object down does.
 
 //!
 //! [`plan`] holds the human's agenda (jobs as steps) and how each step
@@ -84,7 +93,34 @@ pub struct HumanSample {
     pub wrist: Point3<f64>,
     /// Force of the hand on the tool (N, base frame); zero unless gripping.
     pub hand_force: Vector3<f64>,
+    /// The goal of the reach under way (a reach is labelled by its
+    /// destination from its first sample).
     pub intent: Intent,
+    /// What the human does, as the paper's Fig. 8 labels frames.
+    pub doing: Doing,
+}
+
+/// What the human does, in the labels of the paper's Fig. 8 (caption):
+/// the task label is the region while dwelling or working there, failure
+/// recovery while asking for help, guiding or pressing, and prep otherwise
+/// (moving between locations, picking, resting).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Doing {
+    /// Dwelling or working at a region (index into the regions).
+    At(usize),
+    /// Asking the robot for help, guiding it, or pressing through it.
+    Recovering,
+    /// Anything else: labelled prep.
+    Moving,
+}
+
+/// How the human responds to an intruding robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Response {
+    /// Grab it and guide it out of the way; the step under way resumes.
+    Counteract(Intent),
+    /// Take the hand away (a linger by the tool ends).
+    Withdraw,
 }
 
 /// The simulated human.
@@ -103,13 +139,21 @@ pub struct Human {
     /// Jobs to do, first first.
     agenda: VecDeque<Vec<Step>>,
     active: Option<Active>,
-    /// A step interrupted to push an unwanted robot away.
+    /// A step interrupted to push an intruding robot away.
     interrupted: Option<Active>,
+    /// When the human will respond to the intrusion under way (its
+    /// reaction time after the intrusion began).
+    react_at: Option<f64>,
+    /// The tool came within reach of the hand on its own (it closed in),
+    /// rather than the hand coming to it or putting it there.
+    tool_came: bool,
     /// What the human last saw of each part, and when it will notice a change.
     seen: Vec<PartState>,
     noticing: Vec<Option<f64>>,
     /// Failed parts the human has noticed and will fix when free.
     to_fix: Vec<bool>,
+    /// When the human will (wrongly) take a good push for a failed one.
+    misjudging: Vec<Option<f64>>,
     /// When an aligned part should have been pushed by an idle robot, and
     /// when the human stops waiting for a busy one.
     expect_push: Vec<Option<(f64, f64)>>,
@@ -122,8 +166,14 @@ pub struct Human {
     /// parts on its own. Unknown at first; it is learnt from what the robot
     /// did, never from what system it runs.
     robot_pushes: Option<bool>,
+    /// Whether this robot yields to a hand that takes it while it stands
+    /// still, learnt the same way (from a grab it resisted).
+    robot_yields: Option<bool>,
     /// Since when the tool has stood still.
     tool_still_since: Option<f64>,
+    /// Where the robot waited when the human first saw it: where an
+    /// intruding robot is put back, out of the human's way.
+    robot_home: Option<Point3<f64>>,
 }
 /// Distance from the tool at which the hand can grab it (m).
 const REACH_M: f64 = 0.10;
@@ -133,7 +183,7 @@ const STANDOFF_M: f64 = 0.07;
 const WRIST_ABOVE_PART_M: f64 = 0.04;
 /// How close to its target the human places the tool before letting go or
 /// pressing: well inside a push's tolerance (m).
-const PLACED_M: f64 = 0.006;
+const PLACED_M: f64 = 0.004;
 /// A tool moving below this height is working on a part, not coming to a hand (m).
 const WORKING_HEIGHT_M: f64 = 0.12;
 /// Height above a part where the human leaves the tool for a push (m).
@@ -145,12 +195,24 @@ const FOLLOW_GAIN: f64 = 0.02;
 const TOOL_COMING_MPS: f64 = 0.03;
 /// A tool still for this long beside the hand is there to be taken (s).
 const TOOL_WAITING_S: f64 = 0.5;
+/// A tool that has come this far towards the waiting hand has answered
+/// its request (m): a visible move, unlike an idle robot's stillness.
+const ANSWERED_M: f64 = 0.005;
 /// A tool slower than this is still (m/s).
 const TOOL_STILL_MPS: f64 = 0.02;
+/// A held tool slower than this is at rest in the hand: the human lets go
+/// only then, so that the tool stays where it was put (m/s). Below it the
+/// admittance's coasting after the hand lets go (velocity × M/D = 0.9 s)
+/// is under 3 mm.
+const TOOL_AT_REST_MPS: f64 = 0.003;
 /// A hand this far from the tool it guides has lost it (m).
 const LAGGING_M: f64 = 0.15;
-/// A guide that lags for longer than this after it started lets go (s).
+/// A guide that lags, or is resisted, for longer than this after it
+/// started lets go (s).
 const LET_GO_AFTER_S: f64 = 1.0;
+/// A pull this hard is the hand meeting a robot that does not yield: an
+/// admittance moves at a few newtons (N).
+const HARD_PULL_N: f64 = 20.0;
 /// How much of the tool's error the hand corrects each period, and the
 /// largest correction it makes (m): a person nudges, never yanks.
 const NUDGE_GAIN: f64 = 0.002;
@@ -159,18 +221,22 @@ const NUDGE_MAX_M: f64 = 0.05;
 /// it this much more time before the human presses by hand (s).
 const ROBOT_BUSY_MPS: f64 = 0.01;
 const ROBOT_BUSY_GRACE_S: f64 = 0.5;
+/// A guided tool this far below the still hand, and going down, is the
+/// robot pushing on its own (m).
+const PULLED_DOWN_M: f64 = 0.02;
 /// A press by hand goes this far below the part's top (m), in this long (s).
 const PRESS_DEPTH_M: f64 = 0.03;
 const PRESS_DURATION_S: f64 = 1.5;
 
-/// A tool this close to the hand and closing faster than this, when the
-/// human has not asked for it, is coming at the hand (m, m/s).
-const UNWANTED_NEAR_M: f64 = 0.12;
-const UNWANTED_CLOSING_MPS: f64 = 0.05;
-/// How far the hand steps back from a tool about to push (m), and how far
-/// it shoves an unwanted one away (m).
+/// A tool closing on the hand faster than this is coming at it (m/s).
+const CLOSING_MPS: f64 = 0.05;
+/// A collision is imminent when a closing tool would touch the hand within
+/// this time: the gap (distance less the hand's radius) over the closing
+/// speed (s, m).
+const IMMINENT_S: f64 = 0.5;
+const HAND_RADIUS_M: f64 = 0.04;
+/// How far the hand steps back from a tool about to push (m).
 const STEP_BACK_M: f64 = 0.3;
-const SHOVE_M: f64 = 0.2;
 /// The firm pull that starts a grab lasts this long (s).
 const GRAB_PULL_S: f64 = 0.4;
 /// A request for help that the human abandons is abandoned this long after
@@ -203,9 +269,12 @@ impl Human {
             agenda: VecDeque::new(),
             active: None,
             interrupted: None,
+            react_at: None,
+            tool_came: false,
             seen: vec![PartState::Unaligned; regions.len()],
             noticing: vec![None; regions.len()],
             to_fix: vec![false; regions.len()],
+            misjudging: vec![None; regions.len()],
             expect_push: vec![None; regions.len()],
             help_since: vec![None; regions.len()],
             sway_phase: [rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3, rng.random::<f64>() * 6.3],
@@ -213,7 +282,9 @@ impl Human {
             rng,
             done_at: None,
             robot_pushes: None,
+            robot_yields: None,
             tool_still_since: None,
+            robot_home: None,
         };
         for r in tasks {
             human.plan_place(r);
@@ -240,7 +311,7 @@ impl Human {
             Step::Guide { part } => format!("guiding the robot to {}", name(part)),
             Step::WaitPush { part } => format!("waiting for a push at {}", name(part)),
             Step::PressDown { part } => format!("pushing {} through the robot", name(part)),
-            Step::PushAway { .. } => "pushing the robot away".into(),
+            Step::PushAway { .. } => "pushing the robot out of the way".into(),
             Step::Rest => "resting".into(),
         }
     }
@@ -256,6 +327,7 @@ impl Human {
     /// Advances the human to `t`. `parts` is the world's truth; the human
     /// changes it only by aligning and by giving up.
     pub fn step(&mut self, t: f64, robot: &RobotView, parts: &mut [PartState]) -> HumanSample {
+        self.robot_home.get_or_insert(robot.tool);
         if robot.tool_velocity.norm() < TOOL_STILL_MPS {
             self.tool_still_since.get_or_insert(t);
         } else {
@@ -265,12 +337,10 @@ impl Human {
         if self.active.is_none() {
             self.start_next(t, robot, parts);
         }
-        if let Some(intent) = self.unwanted_approach(robot) {
-            self.interrupted = self.active.take();
-            self.begin(t, Step::PushAway { intent }, robot);
-        }
+        self.respond_to_intrusion(t, robot);
         let before = self.hand;
         let (intent, hand_force) = self.act(t, robot, parts);
+        let doing = self.doing(t, intent);
         if let Some(last) = self.last_t
             && t > last
         {
@@ -280,7 +350,19 @@ impl Human {
         let sway = Vector3::from(std::array::from_fn(|i| {
             SWAY_M * libm::sin(t * (0.7 + 0.2 * i as f64) * std::f64::consts::TAU + self.sway_phase[i])
         }));
-        HumanSample { wrist: self.hand + sway, hand_force, intent }
+        HumanSample { wrist: self.hand + sway, hand_force, intent, doing }
+    }
+
+    /// What the human does, as the paper's Fig. 8 labels it.
+    fn doing(&self, t: f64, intent: Intent) -> Doing {
+        let Some(active) = &self.active else { return Doing::Moving };
+        let arrived = active.path.is_none_or(|p| p.done(t));
+        match active.step {
+            Step::AskHelp { .. } | Step::Guide { .. } | Step::PressDown { .. } => Doing::Recovering,
+            Step::Dwell { intent: Intent::Region(r), .. } if arrived => Doing::At(r),
+            _ if intent == Intent::Help => Doing::Recovering,
+            _ => Doing::Moving,
+        }
     }
 
     /// Notices failed pushes and parts an idle robot leaves alone.
@@ -295,6 +377,12 @@ impl Human {
                     if self.seen[r] == PartState::Aligned && !self.pressing(r) {
                         self.robot_pushes = Some(true);
                     }
+                    if part == PartState::Assembled
+                        && self.seen[r] == PartState::Aligned
+                        && self.rng.random::<f64>() < self.params.misjudge_prob
+                    {
+                        self.misjudging[r] = Some(t + self.uniform(self.params.inspect_s));
+                    }
                     self.expect_push[r] = None;
                 }
                 if part != PartState::Failed {
@@ -307,6 +395,12 @@ impl Human {
                 self.noticing[r] = None;
                 self.seen[r] = PartState::Failed;
                 self.to_fix[r] = true;
+            }
+            if let Some(at) = self.misjudging[r]
+                && t >= at
+            {
+                self.misjudging[r] = None;
+                self.plan_mistaken_request(r);
             }
             if self.to_fix[r] && !self.busy_with(r) {
                 self.to_fix[r] = false;
@@ -331,19 +425,79 @@ impl Human {
         }
     }
 
-    /// A tool coming at the hand when the human has not asked for it: the
-    /// intention of the step it interrupts.
-    fn unwanted_approach(&self, robot: &RobotView) -> Option<Intent> {
-        let active = self.active.as_ref()?;
-        // Passing by the tool is the human's own doing; other steps are not.
-        let intent = match active.step {
-            Step::MoveTo { intent, .. } | Step::Dwell { intent, .. } => intent,
-            _ => return None,
+    /// Responds to an intruding robot, a reaction time after the intrusion
+    /// began (if it still intrudes then).
+    fn respond_to_intrusion(&mut self, t: f64, robot: &RobotView) {
+        let to_hand = self.hand - robot.tool;
+        let welcome = self.active.as_ref().is_none_or(|a| {
+            matches!(a.step, Step::AskHelp { .. } | Step::Guide { .. } | Step::PressDown { .. } | Step::PushAway { .. })
+        });
+        if to_hand.norm() >= REACH_M || welcome {
+            self.tool_came = false;
+        } else if self.closing_speed(robot) > CLOSING_MPS {
+            self.tool_came = true;
+        }
+        let Some(response) = self.intrusion(t, robot) else {
+            self.react_at = None;
+            return;
         };
+        let at = match self.react_at {
+            Some(at) => at,
+            None => {
+                let at = t + self.uniform(self.params.reaction_s);
+                *self.react_at.insert(at)
+            }
+        };
+        if t < at {
+            return;
+        }
+        self.react_at = None;
+        match response {
+            Response::Counteract(intent) => {
+                self.interrupted = self.active.take();
+                self.begin(t, Step::PushAway { intent }, robot);
+            }
+            Response::Withdraw => {
+                if let Some(active) = &mut self.active {
+                    active.deadline = t; // a linger ends now
+                }
+            }
+        }
+    }
+
+    /// Whether the robot intrudes on what the human does, and how the human
+    /// will respond. The human's own steps only: when it asks for the robot
+    /// or holds it, the robot is welcome.
+    fn intrusion(&self, t: f64, robot: &RobotView) -> Option<Response> {
+        let active = self.active.as_ref()?;
         let to_hand = self.hand - robot.tool;
         let distance = to_hand.norm();
-        let closing_speed = robot.tool_velocity.dot(&to_hand) / distance.max(1e-6);
-        (distance < UNWANTED_NEAR_M && closing_speed > UNWANTED_CLOSING_MPS).then_some(intent)
+        if distance >= REACH_M {
+            return None;
+        }
+        let closing_speed = self.closing_speed(robot);
+        let closing = closing_speed > CLOSING_MPS;
+        let imminent = closing && (distance - HAND_RADIUS_M).max(0.0) < closing_speed * IMMINENT_S;
+        let arrived = active.path.is_none_or(|p| p.done(t));
+        match active.step {
+            // Working at a location: a tool that came within reach is in
+            // the way (one the hand put there itself is not).
+            Step::Dwell { intent, .. } if arrived && self.tool_came => Some(Response::Counteract(intent)),
+            // Lingering by the tool on the way elsewhere: the hand withdraws.
+            Step::PassTool { .. } if closing && arrived => Some(Response::Withdraw),
+            Step::MoveTo { intent, .. } | Step::Dwell { intent, .. } | Step::PassTool { intent } if imminent => {
+                Some(Response::Counteract(intent))
+            }
+            Step::WaitPush { part } if imminent => Some(Response::Counteract(Intent::Region(part))),
+            Step::Rest if imminent => Some(Response::Counteract(Intent::Region(self.prep))),
+            _ => None,
+        }
+    }
+
+    /// How fast the tool closes in on the hand (m/s; negative: moving apart).
+    fn closing_speed(&self, robot: &RobotView) -> f64 {
+        let to_hand = self.hand - robot.tool;
+        (robot.tool_velocity - self.hand_velocity).dot(&to_hand) / to_hand.norm().max(1e-6)
     }
 
     /// True when the human itself is pressing part `r` through the robot.
@@ -426,6 +580,74 @@ mod tests {
         let (human, parts, _) = run(5, fleeing, 150.0);
         assert!(parts.iter().take(4).all(|p| *p == PartState::Abandoned), "{parts:?}");
         assert!(human.done_at().is_some());
+    }
+
+    /// Steps a human with the parked robot until it works at a part, then
+    /// brings the tool at its hand at `speed` (m/s) from 0.2 m away.
+    /// Returns when the tool entered reach, and when the hand gripped it.
+    fn tool_comes_at_a_working_hand(seed: u64, speed: f64) -> (f64, Option<f64>) {
+        let regions = default_regions();
+        let mut parts = vec![PartState::Unaligned; regions.len()];
+        let mut human = Human::new(HumanParams::default(), regions, ChaCha8Rng::seed_from_u64(seed));
+        let mut k = 0;
+        let mut t = 0.0;
+        while !human.activity().starts_with("aligning")
+            || human.active.as_ref().unwrap().path.is_some_and(|p| !p.done(t))
+        {
+            t = k as f64 / 500.0;
+            human.step(t, &PARKED, &mut parts);
+            k += 1;
+        }
+        let hand = human.hand;
+        let start = hand + Vector3::new(-0.2, 0.0, 0.05);
+        let (mut entered, mut gripped) = (None, None);
+        let mut tool = start;
+        for _ in 0..1500 {
+            t = k as f64 / 500.0;
+            let to_hand = hand - tool;
+            let velocity = if to_hand.norm() > 0.05 { to_hand.normalize() * speed } else { Vector3::zeros() };
+            let sample = human.step(t, &RobotView { tool, tool_velocity: velocity }, &mut parts);
+            if entered.is_none() && (sample.wrist - tool).norm() < REACH_M {
+                entered = Some(t);
+            }
+            if gripped.is_none() && sample.hand_force.norm() > 0.0 {
+                gripped = Some(t);
+            }
+            tool += velocity / 500.0;
+            k += 1;
+        }
+        (entered.expect("the tool reached the hand"), gripped)
+    }
+
+    #[test]
+    fn a_robot_coming_at_a_working_hand_is_pushed_off_after_a_reaction_time() {
+        for seed in 0..6 {
+            let (entered, gripped) = tool_comes_at_a_working_hand(seed, 0.15);
+            let gripped = gripped.expect("an intruding robot is counteracted");
+            let reaction = gripped - entered;
+            // The sway moves the wrist by millimetres, so entering reach is
+            // known to a period or two.
+            assert!((0.29..=0.52).contains(&reaction), "seed {seed}: reacted after {reaction:.3} s");
+        }
+    }
+
+    #[test]
+    fn a_robot_waiting_by_the_hand_is_not_pushed_off() {
+        // A tool the hand finds standing by its work never came at it.
+        let regions = default_regions();
+        let part = regions[0].center + Vector3::new(0.0, 0.0, WRIST_ABOVE_PART_M);
+        let beside = RobotView { tool: part + Vector3::new(-0.06, 0.0, 0.02), tool_velocity: Vector3::zeros() };
+        let mut parts = vec![PartState::Unaligned; regions.len()];
+        let mut human = Human::new(HumanParams::default(), regions, ChaCha8Rng::seed_from_u64(2));
+        let mut aligned_at_0 = false;
+        for k in 0..(200.0 * 500.0) as usize {
+            let sample = human.step(k as f64 / 500.0, &beside, &mut parts);
+            aligned_at_0 |= human.activity() == "aligning 0";
+            if human.activity() == "aligning 0" {
+                assert_eq!(sample.hand_force, Vector3::zeros(), "the hand works beside the still tool");
+            }
+        }
+        assert!(aligned_at_0, "the human worked at part 0, next to the tool");
     }
 
     #[test]

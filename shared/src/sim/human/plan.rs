@@ -5,8 +5,8 @@ use nalgebra::{Point3, Vector3};
 use rand::Rng;
 
 use super::{
-    CHANGE_MIND_S, GUIDE_HEIGHT_M, Human, Intent, MIN_JERK_PEAK_TO_MEAN, MIN_REACH_S, PartState, RobotView, SHOVE_M,
-    STANDOFF_M, STEP_BACK_M,
+    CHANGE_MIND_S, GUIDE_HEIGHT_M, Human, Intent, MIN_JERK_PEAK_TO_MEAN, MIN_REACH_S, PartState, RobotView, STANDOFF_M,
+    STEP_BACK_M,
 };
 use crate::sim::noise::gauss;
 
@@ -51,7 +51,7 @@ pub(super) enum Step {
     },
     AskHelp {
         part: usize,
-        may_change_mind: bool,
+        ask: Ask,
     },
     Guide {
         part: usize,
@@ -67,6 +67,18 @@ pub(super) enum Step {
         intent: Intent,
     },
     Rest,
+}
+
+/// How firmly the human asks for help.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Ask {
+    /// Until the robot comes, or patience runs out.
+    Firm,
+    /// May be abandoned halfway, to fix the alignment first (Fig. 8e-f).
+    MayChangeMind,
+    /// The part is in fact assembled: the request is withdrawn once the
+    /// human looks again (Fig. 6a).
+    Mistaken,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -85,6 +97,11 @@ pub(super) struct Active {
     pub(super) deadline: f64,
     /// For a grip: when the grab started.
     pub(super) grabbed_at: Option<f64>,
+    /// For a grip: since when the robot has resisted a hard pull.
+    pub(super) resisted_since: Option<f64>,
+    /// For a request for help: how far the tool has come towards the hand
+    /// since the hand arrived beside it (m).
+    pub(super) tool_came_m: f64,
     /// Where the hand is relative to its path (the human's corrections).
     pub(super) offset: Vector3<f64>,
 }
@@ -113,7 +130,7 @@ impl Human {
         self.agenda.push_back(job);
     }
 
-    pub(super) fn fix_steps(&self, r: usize, may_change_mind: bool) -> [Step; 3] {
+    pub(super) fn fix_steps(&self, r: usize, ask: Ask) -> [Step; 3] {
         [
             Step::MoveTo { target: self.part_point(r), intent: Intent::Region(r) },
             Step::Dwell {
@@ -122,19 +139,30 @@ impl Human {
                 intent: Intent::Region(r),
                 then: DwellDone::Aligned(r),
             },
-            Step::AskHelp { part: r, may_change_mind },
+            Step::AskHelp { part: r, ask },
         ]
     }
 
     /// Re-align a part, then ask for help with it: the next job.
     pub(super) fn plan_fix(&mut self, r: usize) {
-        let job = self.fix_steps(r, true).to_vec();
+        let job = self.fix_steps(r, Ask::MayChangeMind).to_vec();
         self.agenda.push_front(job);
+    }
+
+    /// Ask for help with a part wrongly believed failed, then look at it
+    /// again (and find it assembled): the next job.
+    pub(super) fn plan_mistaken_request(&mut self, r: usize) {
+        let at = self.part_point(r);
+        self.agenda.push_front(vec![
+            Step::AskHelp { part: r, ask: Ask::Mistaken },
+            Step::MoveTo { target: at, intent: Intent::Region(r) },
+            Step::Dwell { at, range: self.params.inspect_s, intent: Intent::Region(r), then: DwellDone::Nothing },
+        ]);
     }
 
     /// Fetch the robot to push a part it left alone: the next job.
     pub(super) fn plan_fetch_robot(&mut self, r: usize) {
-        self.agenda.push_front(vec![Step::AskHelp { part: r, may_change_mind: false }]);
+        self.agenda.push_front(vec![Step::AskHelp { part: r, ask: Ask::Firm }]);
     }
 
     /// What the job under way does next (before its remaining steps).
@@ -171,6 +199,8 @@ impl Human {
             path: None,
             deadline: f64::INFINITY,
             grabbed_at: None,
+            resisted_since: None,
+            tool_came_m: 0.0,
             offset: Vector3::zeros(),
         };
         match step {
@@ -188,9 +218,14 @@ impl Human {
                 let arrive = active.path.map_or(t, |p| p.t0 + p.duration);
                 active.deadline = arrive + self.uniform(range);
             }
-            Step::AskHelp { may_change_mind, .. } => {
+            Step::AskHelp { ask, .. } => {
                 active.path = Some(self.path_to(t, self.beside_tool(robot), self.params.peak_speed_mps));
-                if may_change_mind && self.rng.random::<f64>() < self.params.change_mind_prob {
+                let withdraws = match ask {
+                    Ask::Firm => false,
+                    Ask::MayChangeMind => self.rng.random::<f64>() < self.params.change_mind_prob,
+                    Ask::Mistaken => true,
+                };
+                if withdraws {
                     let reach = active.path.unwrap().duration;
                     active.deadline = t + reach + self.uniform(CHANGE_MIND_S);
                 }
@@ -220,10 +255,13 @@ impl Human {
                 active.grabbed_at = Some(t);
             }
             Step::PushAway { .. } => {
-                // Back towards where the robot stands (its base), level.
-                let back = Vector3::new(-robot.tool.x, -robot.tool.y, 0.0);
-                let dir = if back.norm() > 1e-6 { back.normalize() } else { -Vector3::x() };
-                active.path = Some(self.path_to(t, robot.tool + dir * SHOVE_M, self.params.guide_speed_mps * 2.0));
+                // Grab the tool and move it out of the way: back to where
+                // the robot waited. Nothing needs placing precisely, so the
+                // hand moves at the speed of its own reaches, not the slow
+                // speed of guiding to a part (speed falls with the accuracy
+                // a movement needs: Fitts, J. Exp. Psychol. 47(6), 1954).
+                let out_of_the_way = self.robot_home.unwrap_or(robot.tool);
+                active.path = Some(self.path_to(t, out_of_the_way, self.params.peak_speed_mps));
                 active.grabbed_at = Some(t);
             }
             Step::Rest => {
