@@ -306,6 +306,7 @@ impl Human {
             Step::MoveTo { .. } => "reaching".into(),
             Step::PassTool { .. } => "passing the robot".into(),
             Step::Dwell { then: DwellDone::Aligned(r), .. } => format!("aligning {}", name(r)),
+            Step::Dwell { intent: Intent::Region(r), .. } if *r != self.prep => format!("looking at {}", name(r)),
             Step::Dwell { .. } => "picking a part".into(),
             Step::AskHelp { part, .. } => format!("asking help with {}", name(part)),
             Step::Guide { part } => format!("guiding the robot to {}", name(part)),
@@ -648,6 +649,28 @@ mod tests {
             }
         }
         assert!(aligned_at_0, "the human worked at part 0, next to the tool");
+    }
+
+    #[test]
+    fn a_mistaken_request_for_help_is_withdrawn_before_the_tool_is_taken() {
+        // Fig. 6a: the part is assembled; the human asks for help anyway,
+        // then looks again, and never takes the tool, although it stands
+        // still by the hand (a firm request would take it).
+        let regions = default_regions();
+        let mut parts = vec![PartState::Assembled; regions.len()];
+        let mut human = Human::new(HumanParams::default(), regions, ChaCha8Rng::seed_from_u64(4));
+        human.agenda.clear();
+        human.plan_mistaken_request(1);
+        let (mut asked, mut looked) = (false, false);
+        for k in 0..(15.0 * 500.0) as usize {
+            let sample = human.step(k as f64 / 500.0, &PARKED, &mut parts);
+            assert_eq!(sample.hand_force, Vector3::zeros(), "the tool is never taken");
+            asked |= sample.intent == Intent::Help && (sample.wrist - PARKED.tool).norm() < REACH_M;
+            looked |= asked && human.activity() == "looking at 1";
+        }
+        assert!(asked, "the hand reached the tool, asking for help");
+        assert!(looked, "then withdrew to look at the part again");
+        assert_eq!(parts[1], PartState::Assembled);
     }
 
     #[test]
