@@ -128,8 +128,6 @@ pub struct World {
     previous_wrist: Option<Point3<f64>>,
     /// The part the tool is pressing, so that one press counts once.
     pressing: Option<usize>,
-    /// An approach is under way (cooperation detected, no contact yet).
-    approaching: bool,
     /// The guidance under way was asked for (the hand grabbed to be helped).
     guided: bool,
     /// A guided release's push has yet to meet its part.
@@ -192,7 +190,6 @@ impl World {
             previous_tool: None,
             previous_wrist: None,
             pressing: None,
-            approaching: false,
             guided: false,
             recovery_push_pending: false,
             state: None,
@@ -444,25 +441,24 @@ impl World {
 
     /// Hands this period's events to the controller, and counts them.
     fn dispatch_events(&mut self, tool: &Point3<f64>, sample: &HumanSample) {
+        // Both `abnormal_detected` and a contact end an approach (the flow
+        // raises them only then), the first before any contact.
         let asking = sample.intent == Intent::Help;
         for event in self.core.events() {
             match &event.kind {
-                EventKind::CooperationDetected => self.approaching = true,
                 EventKind::AbnormalDetected => {
                     self.score.abnormal_detected += 1;
-                    if std::mem::take(&mut self.approaching) {
-                        if asking {
-                            self.score.help_refused += 1;
-                        } else {
-                            self.score.abnormal += 1;
-                            self.score.abnormal_caught += 1;
-                        }
+                    if asking {
+                        self.score.help_refused += 1;
+                    } else {
+                        self.score.abnormal += 1;
+                        self.score.abnormal_caught += 1;
                     }
                 }
                 EventKind::Contact { .. } => {
-                    // A contact ends the approach: guidance asked for, or a
-                    // hand counteracting a robot it did not want.
-                    if std::mem::take(&mut self.approaching) && !asking {
+                    // Guidance asked for, or a hand counteracting a robot it
+                    // did not want.
+                    if !asking {
                         self.score.abnormal += 1;
                     }
                     self.guided = asking;
@@ -516,7 +512,8 @@ impl World {
         let system = self.spec.system;
         // An approach still under way at the end, towards a hand that does
         // not want it, is a false cooperation too.
-        let unanswered = self.approaching && self.state.is_some_and(|s| s.human.intent != Intent::Help);
+        let approaching = self.core.mode() == Mode::Approach;
+        let unanswered = approaching && self.state.is_some_and(|s| s.human.intent != Intent::Help);
         let s = &self.score;
         let completion_s = self.completion_s.unwrap_or(self.max_trial_s);
         let task_regions = self.core.regions().iter().zip(&self.parts).filter(|(r, _)| r.is_task());
