@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
 # Builds the operator UI (web/, Leptos) into static/pkg/, where `tandem
 # serve` serves it: cargo for wasm32, then wasm-bindgen at exactly the
-# version in Cargo.lock (installed once into ~/.cache/tandem).
-#
-# wasm-opt is not used: Debian's binaryen 108 breaks wasm-bindgen's output,
-# and the bundle loads in well under a second on loopback without it.
+# version in Cargo.lock (installed once into ~/.cache/tandem), then
+# binaryen's wasm-opt (npm, pinned in web/npm), and last brotli and gzip, so
+# that `tandem serve` sends the bundle compressed without compressing it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
@@ -12,6 +11,7 @@ source scripts/lib.sh
 need_rust
 ensure_wasm_target
 bindgen=$(ensure_wasm_bindgen)
+wasm_opt=$(ensure_web_tools)
 
 log "building the UI (wasm32, profile web, via $WASM_TOOLCHAIN)"
 wasm_cargo build --profile web -p tandem-web --locked
@@ -21,4 +21,17 @@ case "$WASM_TOOLCHAIN" in
 esac
 rm -rf static/pkg
 "$bindgen" --target web --no-typescript --out-dir static/pkg "$wasm"
-log "UI bundle: $(du -h static/pkg/tandem_web_bg.wasm | cut -f1) in static/pkg"
+bundle=static/pkg/tandem_web_bg.wasm
+before=$(stat -c %s "$bundle")
+# -O3 for speed, not -Oz: the live view's frame time matters more than the
+# bytes, which brotli shrinks anyway. The features are those rustc's wasm32
+# target enables, which wasm-bindgen's output keeps.
+"$wasm_opt" -O3 --enable-bulk-memory --enable-mutable-globals --enable-nontrapping-float-to-int \
+    --enable-sign-ext --enable-reference-types --enable-multivalue "$bundle" -o "$bundle.opt"
+mv "$bundle.opt" "$bundle"
+for file in static/pkg/*.wasm static/pkg/*.js; do
+    brotli --best --force --keep "$file"
+    gzip --best --force --keep "$file"
+done
+log "UI bundle: $(numfmt --to=iec "$before") from wasm-bindgen, $(numfmt --to=iec "$(stat -c %s "$bundle")") after wasm-opt," \
+    "$(numfmt --to=iec "$(stat -c %s "$bundle.br")") with brotli, $(numfmt --to=iec "$(stat -c %s "$bundle.gz")") with gzip (static/pkg)"

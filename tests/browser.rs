@@ -60,6 +60,30 @@ async fn the_live_page_mounts_and_its_numbers_change_as_frames_arrive() {
     assert!((0.0..=1.0).contains(&posterior));
     let regions = browser.find_all(Locator::Css("svg.cell .region rect")).await.unwrap();
     assert_eq!(regions.len(), 10, "four regions and prep, in two views");
+    // One colour per intention: each ribbon's legend has colours of its
+    // own, and a region is drawn in the cell in its legend's colour.
+    let colours = "const legends = {}; \
+        for (const p of document.querySelectorAll(\"[data-testid='ribbon-legends'] [data-layer]\")) \
+            legends[p.dataset.layer] = [...p.querySelectorAll('.swatch')].map(s => [s.nextElementSibling.textContent, getComputedStyle(s).backgroundColor]); \
+        const cell = [...document.querySelectorAll('svg.cell .region')].map(g => [g.querySelector('text').textContent, getComputedStyle(g.querySelector('rect')).fill]); \
+        return [legends, cell]";
+    let found = browser.execute(colours, vec![]).await.unwrap();
+    let legends = found[0].as_object().unwrap();
+    assert_eq!(legends.len(), 3, "a legend per ribbon: {found}");
+    let task: std::collections::HashMap<&str, &str> =
+        legends["task"].as_array().unwrap().iter().map(|e| (e[0].as_str().unwrap(), e[1].as_str().unwrap())).collect();
+    assert_eq!(task.len(), 6, "four regions, prep and failure recovery: {found}");
+    for (layer, keys) in legends {
+        let mut distinct: Vec<&str> = keys.as_array().unwrap().iter().map(|e| e[1].as_str().unwrap()).collect();
+        let n = distinct.len();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(distinct.len(), n, "the {layer} ribbon repeats a colour: {keys}");
+    }
+    for region in found[1].as_array().unwrap() {
+        let name = region[0].as_str().unwrap();
+        assert_eq!(Some(&region[1].as_str().unwrap()), task.get(name), "region {name} in the cell and in the legend");
+    }
     screenshot(&browser, "live").await;
     browser.close().await.unwrap();
 }
@@ -69,12 +93,27 @@ async fn the_operator_signs_in_and_moves_a_threshold() {
     let server = Server::start();
     let driver = Driver::start();
     let browser = open(&server, &driver, "").await;
+    // On a laptop's screen, the thresholds sit beside the cell: both whole
+    // in view, without scrolling.
+    resize(&browser, 1280, 800).await;
+    let in_view = "const r = document.querySelector(SELECTOR).getBoundingClientRect(); \
+        return r.width > 0 && r.top >= 0 && r.left >= 0 && r.bottom <= innerHeight && r.right <= innerWidth";
+    for selector in ["[data-testid='workcell']", ".thresholds-panel"] {
+        let script = in_view.replace("SELECTOR", &format!("{selector:?}"));
+        assert_eq!(
+            browser.execute(&script, vec![]).await.unwrap(),
+            true,
+            "{selector} is not whole in view at 1280×800"
+        );
+    }
+    let mark = "return parseFloat(document.querySelector(\"[data-timer='alignment'] .mark\").style.left) === SHARE";
+    wait_for_script(&browser, &mark.replace("SHARE", "40"), 10).await; // 2 s on the timer's 5 s scale
     browser.find(Locator::Css(&by_test_id("token"))).await.unwrap().send_keys(&server.token).await.unwrap();
     browser.find(Locator::Css(&by_test_id("sign-in"))).await.unwrap().click().await.unwrap();
     wait_for_script(&browser, "return document.querySelector(\"[data-testid='role']\").textContent === 'operator'", 10)
         .await;
 
-    let field = browser.find(Locator::Css("tr[data-field='align_dwell_s'] input.number")).await.unwrap();
+    let field = browser.find(Locator::Css("[data-field='align_dwell_s'] input.number")).await.unwrap();
     field.clear().await.unwrap();
     field.send_keys("3.5\u{E004}").await.unwrap(); // typed, then Tab: the change event
     browser.find(Locator::Css(&by_test_id("apply"))).await.unwrap().click().await.unwrap();
@@ -90,6 +129,8 @@ async fn the_operator_signs_in_and_moves_a_threshold() {
     )
     .await;
     assert!(log.as_str().unwrap().contains("align_dwell_s 2 → 3.5"), "{log}");
+    // The dwell bar's mark moved with the threshold in force.
+    wait_for_script(&browser, &mark.replace("SHARE", "70"), 10).await;
     browser.close().await.unwrap();
 }
 
@@ -98,13 +139,12 @@ async fn an_observer_cannot_change_thresholds() {
     let server = Server::start();
     let driver = Driver::start();
     let browser = open(&server, &driver, "").await;
-    wait_for_script(&browser, "return document.querySelector(\"tr[data-field='align_dwell_s'] input.number\")", 10)
-        .await;
-    let disabled = "return document.querySelector(\"tr[data-field='align_dwell_s'] input.number\").disabled \
+    wait_for_script(&browser, "return document.querySelector(\"[data-field='align_dwell_s'] input.number\")", 10).await;
+    let disabled = "return document.querySelector(\"[data-field='align_dwell_s'] input.number\").disabled \
                     && document.querySelector(\"[data-testid='apply']\").disabled";
     assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "read-only for observers");
     // Even a page tampered with gets a refusal from the server.
-    let tamper = "const input = document.querySelector(\"tr[data-field='align_dwell_s'] input.number\");
+    let tamper = "const input = document.querySelector(\"[data-field='align_dwell_s'] input.number\");
                   input.disabled = false; input.value = '4'; input.dispatchEvent(new Event('change'));
                   const apply = document.querySelector(\"[data-testid='apply']\");
                   apply.disabled = false; apply.click();";
@@ -601,4 +641,203 @@ async fn wait_for_script_or_none(browser: &Client, script: &str, seconds: u64) -
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     false
+}
+
+// ------------------------------------------------------------- page quality
+
+/// The window sizes every page must fit (issue 18): laptops to 1440p.
+const WINDOW_SIZES: [(u32, u32); 4] = [(1280, 800), (1440, 900), (1920, 1080), (2560, 1440)];
+
+/// What does not fit on the page now: horizontal overflow of the document,
+/// any element of the main panels whose content is wider than its box, and
+/// any text of a diagram outside the diagram. Empty when everything fits.
+const WHAT_DOES_NOT_FIT: &str = r#"
+    const bad = [];
+    const name = el => el.tagName.toLowerCase() + (el.className && el.className.baseVal === undefined && el.className
+        ? '.' + el.className.split(' ').join('.') : '') + (el.dataset && el.dataset.testid ? `[${el.dataset.testid}]` : '');
+    const root = document.documentElement;
+    if (root.scrollWidth > window.innerWidth) bad.push(`the page is ${root.scrollWidth} px wide in ${window.innerWidth}`);
+    for (const el of document.querySelectorAll('main .panel, main .panel *')) {
+        if (el instanceof SVGElement && !(el instanceof SVGSVGElement)) continue;
+        if (getComputedStyle(el).display === 'inline' || el.clientWidth === 0) continue;
+        if (el.scrollWidth > el.clientWidth + 1) bad.push(`${name(el)}: content ${el.scrollWidth} px in ${el.clientWidth}`);
+    }
+    for (const svg of document.querySelectorAll('main svg')) {
+        const box = svg.getBoundingClientRect();
+        for (const text of svg.querySelectorAll('text')) {
+            const r = text.getBoundingClientRect();
+            if (r.width === 0) continue;
+            if (r.left < box.left - 1 || r.right > box.right + 1 || r.top < box.top - 1 || r.bottom > box.bottom + 1)
+                bad.push(`${name(svg)}: "${text.textContent}" outside the diagram`);
+        }
+    }
+    return bad;
+"#;
+
+/// Sets the browser's viewport to `width` × `height` CSS pixels.
+async fn resize(browser: &Client, width: u32, height: u32) {
+    let inner = "return [window.innerWidth, window.innerHeight]";
+    let mut size = (width, height);
+    // The window has decorations even headless: grow it by what they take.
+    for _ in 0..2 {
+        browser.set_window_size(size.0, size.1).await.unwrap();
+        let got = browser.execute(inner, vec![]).await.unwrap();
+        let got = (got[0].as_u64().unwrap() as u32, got[1].as_u64().unwrap() as u32);
+        if got == (width, height) {
+            return;
+        }
+        size = (size.0 + width - got.0, size.1 + height - got.1);
+    }
+    panic!("the viewport never became {width}×{height}");
+}
+
+#[tokio::test]
+async fn every_page_fits_its_window_at_four_sizes() {
+    let sessions = tempfile::tempdir().unwrap();
+    let server = Server::start_with(&["--sessions", sessions.path().to_str().unwrap()]);
+    let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(3)).await;
+    let pages = [("live", String::new()), ("lab", "#/lab".to_owned()), ("replay", format!("#/replay/{id}"))];
+    let mut failures = Vec::new();
+    for (page, hash) in &pages {
+        browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
+        let ready = match *page {
+            "replay" => "return document.querySelector(\".tree-box .node\")",
+            "lab" => "return document.querySelector(\".lab-tree .node, .lab-tree\")",
+            _ => "return document.querySelector(\"[data-testid='sim-time']\")",
+        };
+        wait_for_script(&browser, ready, 30).await;
+        for (width, height) in WINDOW_SIZES {
+            resize(&browser, width, height).await;
+            // Two frames for the layout to settle after the resize.
+            tokio::time::sleep(Duration::from_millis(400)).await;
+            let bad = browser.execute(WHAT_DOES_NOT_FIT, vec![]).await.unwrap();
+            for what in bad.as_array().unwrap() {
+                failures.push(format!("{page} at {width}×{height}: {}", what.as_str().unwrap()));
+            }
+            if *page == "live" {
+                screenshot(&browser, &format!("fit-{page}-{width}x{height}")).await;
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{} things do not fit:\n{}", failures.len(), failures.join("\n"));
+    browser.close().await.unwrap();
+}
+
+async fn estopped(server: &Server) -> bool {
+    let (_, health) = server.http("GET", "/api/health", &[], "").await;
+    serde_json::from_str::<Value>(&health).unwrap()["estopped"].as_bool().unwrap()
+}
+
+#[tokio::test]
+async fn the_estop_key_stops_the_robot_from_every_page_even_inside_a_text_field() {
+    let sessions = tempfile::tempdir().unwrap();
+    let server = Server::start_with(&["--sessions", sessions.path().to_str().unwrap()]);
+    let mut operator = server.speed_up(1.0).await;
+    let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(2)).await;
+    // Typed into a text field where the page has one: the lab's tree, the
+    // live page's operator token.
+    let pages = [
+        ("replay", format!("#/replay/{id}"), "body"),
+        ("lab", "#/lab".to_owned(), "[data-testid='tree-json']"),
+        ("live", String::new(), "[data-testid='token']"),
+    ];
+    for (n, (page, hash, target)) in pages.iter().enumerate() {
+        browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
+        wait_for_script(
+            &browser,
+            "return document.querySelector(\"[data-testid='connection']\")?.textContent === 'connected'",
+            30,
+        )
+        .await;
+        assert!(!estopped(&server).await, "running before the key on the {page} page");
+        let target = browser.find(Locator::Css(target)).await.unwrap();
+        target.send_keys(&char::from(fantoccini::key::Key::Escape).to_string()).await.unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !estopped(&server).await {
+            assert!(Instant::now() < deadline, "Esc did not stop the robot from the {page} page");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let reply = operator.command(serde_json::json!({"type": "resume", "id": 10 + n})).await;
+        assert_eq!(reply["ok"], true, "{reply}");
+    }
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
+async fn the_page_loads_with_a_favicon_and_a_compressed_bundle() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    // Every request the page made succeeded (the favicon's too), and the
+    // bundle came compressed: fewer bytes on the wire than in the file.
+    let entries = "return performance.getEntriesByType('resource').map(e => \
+        [e.name, e.responseStatus, e.transferSize, e.encodedBodySize, e.decodedBodySize])";
+    let entries = wait_for_script(&browser, entries, 10).await;
+    let mut wasm = None;
+    for entry in entries.as_array().unwrap() {
+        let (name, status) = (entry[0].as_str().unwrap(), entry[1].as_u64().unwrap());
+        assert!(status == 200 || status == 101, "{name} answered {status}");
+        if name.ends_with(".wasm") {
+            wasm = Some((entry[3].as_f64().unwrap(), entry[4].as_f64().unwrap()));
+        }
+    }
+    let (encoded, decoded) = wasm.expect("the page loaded the wasm bundle");
+    assert!(encoded < decoded / 2.0, "the bundle came as {encoded} bytes of {decoded}");
+    let favicon = "return document.querySelector('link[rel=icon]')?.href";
+    let href = wait_for_script(&browser, favicon, 5).await;
+    let path = href.as_str().unwrap().split(&server.address).nth(1).unwrap().to_owned();
+    let (status, head, body) = server.http_bytes("GET", &path, &[], "").await;
+    assert_eq!(status, 200, "{path}");
+    assert!(head.to_ascii_lowercase().contains("content-type: image/svg+xml"), "{head}");
+    assert!(String::from_utf8(body).unwrap().contains("<svg"));
+    // Brotli where the client takes it, gzip else, as files built beside
+    // the bundle; the type is the bundle's own.
+    for (accepts, sent) in [("br, gzip", "br"), ("gzip", "gzip")] {
+        let headers = [("Accept-Encoding", accepts)];
+        let (status, head, body) = server.http_bytes("GET", "/pkg/tandem_web_bg.wasm", &headers, "").await;
+        let head = head.to_ascii_lowercase();
+        assert_eq!(status, 200);
+        assert!(head.contains(&format!("content-encoding: {sent}")), "{head}");
+        assert!(head.contains("content-type: application/wasm"), "{head}");
+        assert!((body.len() as f64) < decoded / 2.0, "{sent}: {} bytes", body.len());
+    }
+    // A file the UI does not have is 404, not "the UI is not built".
+    assert_eq!(server.http("GET", "/favicon.ico", &[], "").await.0, 404);
+    browser.close().await.unwrap();
+}
+
+/// axe-core's serious and critical violations on the page shown now, one
+/// line each: the rule, what it says, and where.
+async fn accessibility_violations(browser: &Client) -> Vec<String> {
+    let axe = support::repo().join("target/npm/node_modules/axe-core/axe.min.js");
+    let axe = std::fs::read_to_string(&axe).expect("axe-core is installed (scripts/setup.sh: target/npm)");
+    browser.execute(&axe, vec![]).await.unwrap();
+    let run = "const done = arguments[arguments.length - 1]; \
+        axe.run(document, { resultTypes: ['violations'] }).then(r => done(r.violations \
+            .filter(v => v.impact === 'serious' || v.impact === 'critical') \
+            .map(v => `${v.impact} ${v.id}: ${v.help} at ${v.nodes.map(n => n.target.join(' ')).slice(0, 5).join(', ')}`)), \
+            e => done([`axe failed: ${e}`]))";
+    let found = browser.execute_async(run, vec![]).await.unwrap();
+    found.as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_owned()).collect()
+}
+
+#[tokio::test]
+async fn every_page_passes_axe_core_with_no_serious_violation() {
+    let sessions = tempfile::tempdir().unwrap();
+    let server = Server::start_with(&["--sessions", sessions.path().to_str().unwrap()]);
+    let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(3)).await;
+    let pages = [
+        ("live", String::new(), "[data-testid='sim-time']"),
+        ("lab", "#/lab".to_owned(), ".lab-tree"),
+        ("replay list", "#/replay".to_owned(), "table.sessions"),
+        ("replay", format!("#/replay/{id}"), ".tree-box .node"),
+    ];
+    let mut failures = Vec::new();
+    for (page, hash, ready) in pages {
+        browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
+        wait_for_script(&browser, &format!("return document.querySelector({ready:?})"), 30).await;
+        failures.extend(accessibility_violations(&browser).await.into_iter().map(|v| format!("{page}: {v}")));
+    }
+    assert!(failures.is_empty(), "{} violations:\n{}", failures.len(), failures.join("\n"));
+    browser.close().await.unwrap();
 }

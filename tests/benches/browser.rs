@@ -1,7 +1,8 @@
 //! Benchmark of the operator UI in headless Chromium (the Performance API):
-//! time to the first state on screen after load, the live view's frame time
-//! at 30 Hz, and the tree lab on a 1-hour trajectory (108,000 samples, IT
-//! tree). Targets: first state < 1 s, frame time < 8 ms, lab run < 1 s.
+//! the bytes a page load transfers, the time to the first state on screen
+//! after load, the live view's frame time at 30 Hz, and the tree lab on a
+//! 1-hour trajectory (108,000 samples, IT tree). Targets: first state < 1 s,
+//! frame time < 8 ms, lab run < 1 s.
 //!
 //! Run: `cargo bench -p tandem-server --bench browser` (needs the UI bundle
 //! and chromium-driver: scripts/setup.sh).
@@ -38,13 +39,24 @@ async fn run() {
     let server = Server::start();
     let driver = Driver::start();
     let mut firsts = Vec::new();
+    let mut transferred = None;
     for _ in 0..LOADS {
         let browser = driver.browser().await;
         browser.goto(&format!("http://{}/", server.address)).await.unwrap();
         let first = wait_for_script(&browser, "return window.__tandem && window.__tandem.first_state_ms", 30).await;
         firsts.push(first.as_f64().unwrap());
+        // What the page's files cost on the wire (a fresh profile: no cache).
+        let sizes = "return performance.getEntriesByType('resource').concat(performance.getEntriesByType('navigation')) \
+            .reduce((s, e) => [s[0] + e.transferSize, s[1] + e.decodedBodySize], [0, 0])";
+        transferred.get_or_insert(browser.execute(sizes, vec![]).await.unwrap());
         browser.close().await.unwrap();
     }
+    let transferred = transferred.unwrap();
+    println!(
+        "page load: {:.0} KiB transferred for {:.0} KiB of files (HTML, CSS, JS, wasm, favicon)",
+        transferred[0].as_f64().unwrap() / 1024.0,
+        transferred[1].as_f64().unwrap() / 1024.0
+    );
     firsts.sort_by(f64::total_cmp);
     println!(
         "first state on screen after load: median {:.0} ms, worst {:.0} ms (over {LOADS} fresh loads)",

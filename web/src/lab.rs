@@ -158,7 +158,7 @@ fn TreeEditor(link: Link, lab: Lab) -> impl IntoView {
                 <label>"load " <input type="file" accept=".json" data-testid="tree-file"
                     on:change=move |e| read_file(&e, move |_, text| tree_text.set(text)) /></label>
             </div>
-            <textarea class="json" spellcheck="false" data-testid="tree-json"
+            <textarea class="json" spellcheck="false" data-testid="tree-json" aria-label="the tree, as JSON"
                 prop:value=move || tree_text.get() on:input=move |e| tree_text.set(event_target_value(&e)) />
             <p class="error" data-testid="tree-error">{move || tree.with(|t| t.as_ref().err().cloned())}</p>
             <ul class="tree">{move || tree.with(|t| t.as_ref().ok().map(|t| lab_node(t.to_spec(), true, run, sample)))}</ul>
@@ -223,7 +223,7 @@ fn SamplePlayer(lab: Lab) -> impl IntoView {
                 <label>" jump to t = "<input type="number" class="number" step="0.1" data-testid="jump"
                     on:change=move |e| jump(event_target_value(&e)) />" s"</label>
             </div>
-            <input type="range" class="scrub" min="0" max=move || len().saturating_sub(1).to_string()
+            <input type="range" class="scrub" aria-label="sample" min="0" max=move || len().saturating_sub(1).to_string()
                 prop:value=move || sample.get().to_string()
                 on:input=move |e| { if let Ok(v) = event_target_value(&e).parse() { sample.set(v) } } />
             <p>"sample " <span data-testid="sample">{move || sample.get() + 1}</span> " of " {len}
@@ -360,7 +360,7 @@ fn Chart(run: RwSignal<Option<Arc<LabRun>>>, sample: RwSignal<usize>) -> impl In
                             .map(|(i, p)| format!("{:.1},{:.1}", x(i), CHART_H * (1.0 - p)))
                             .collect::<Vec<_>>()
                             .join(" ");
-                        view! { <polyline points=points stroke=crate::live::colour(&name)><title>{name.clone()}</title></polyline> }
+                        view! { <polyline points=points stroke=crate::palette::colour(&name)><title>{name.clone()}</title></polyline> }
                     })
                     .collect_view(),
             )

@@ -15,12 +15,14 @@
 //! | [`lab`] | the tree lab's page (its computation: `tandem_shared::sim::lab`) |
 //! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
+//! | [`palette`] | one colour per intention, colour-blind safe |
 //! | [`perf`] | figures the browser tests read off `window.__tandem` |
 
 pub mod history;
 pub mod lab;
 pub mod link;
 pub mod live;
+pub mod palette;
 pub mod perf;
 pub mod recording;
 pub mod replay;
@@ -30,6 +32,9 @@ use leptos::prelude::*;
 use tandem_shared::protocol::ClientMessage;
 
 use crate::link::{Link, Status};
+
+/// The key that stops the robot from any page (`KeyboardEvent.key`).
+const ESTOP_KEY: &str = "Escape";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Page {
@@ -55,6 +60,15 @@ fn App() -> impl IntoView {
     let page = RwSignal::new(page_from_hash());
     let listener = window_event_listener(leptos::ev::hashchange, move |_| page.set(page_from_hash()));
     on_cleanup(move || listener.remove());
+    // The e-stop key works from anywhere on every page, inside a text field
+    // too: nothing else on the page uses it.
+    let estop_key = window_event_listener(leptos::ev::keydown, move |e| {
+        if e.key() == ESTOP_KEY && !e.repeat() {
+            e.prevent_default();
+            link.send(|id| ClientMessage::Estop { id });
+        }
+    });
+    on_cleanup(move || estop_key.remove());
     view! {
         <header>
             <h1>"Tandem"</h1>
@@ -64,8 +78,9 @@ fn App() -> impl IntoView {
                 <a href="#/replay" class:current=move || page.get() == Page::Replay>"replay"</a>
             </nav>
             <StatusBar link=link />
-            <button class="estop" data-testid="estop" title="stop the robot now (any client may)"
-                on:click=move |_| { link.send(|id| ClientMessage::Estop { id }); }>"E-STOP"</button>
+            <button class="estop" data-testid="estop" title="stop the robot now (any client may; key: Esc)"
+                aria-keyshortcuts=ESTOP_KEY
+                on:click=move |_| { link.send(|id| ClientMessage::Estop { id }); }>"E-STOP "<kbd>"Esc"</kbd></button>
         </header>
         <Banner link=link />
         <main class:stale=move || page.get() == Page::Live && link.silent_s.get().is_some()>

@@ -60,10 +60,7 @@ pub fn ThresholdPanel(link: Link) -> impl IntoView {
     view! {
         <div class="thresholds" data-testid="thresholds">
             <SignIn link=link />
-            <table>
-                <thead><tr><th>"threshold"</th><th></th><th>"value"</th><th>"valid"</th></tr></thead>
-                <tbody>{rows}</tbody>
-            </table>
+            <div class="threshold-rows">{rows}</div>
             <div class="actions">
                 <button data-testid="apply" disabled=move || !operator() || draft.get() == current.get() on:click=apply>"apply"</button>
                 <button data-testid="revert" disabled=move || draft.get() == current.get() on:click=move |_| draft.set(current.get_untracked())>"revert"</button>
@@ -95,17 +92,21 @@ fn threshold_row(
     let set2 = set.clone();
     let changed = move || draft.with(|d| d.get(&f3).copied()) != current.with(|c| c.get(&f3).copied());
     let step = ((r.max - r.min) / 200.0).to_string();
+    let id = format!("threshold-{}", r.field);
+    // Two lines, to fit a side column: the name and the valid range, then
+    // the slider and the number.
     view! {
-        <tr class:changed=changed data-field=r.field.clone()>
-            <td class="name">{r.field.clone()}</td>
-            <td><input type="range" min=r.min.to_string() max=r.max.to_string() step=step.clone()
+        <div class="threshold-row" class:changed=changed data-field=r.field.clone()>
+            <label class="name" for=id.clone()>{r.field.clone()}</label>
+            <span class="range">{range_text(&r)}</span>
+            <input type="range" min=r.min.to_string() max=r.max.to_string() step=step.clone()
+                aria-label=format!("{} (slider)", r.field)
                 prop:value=move || value.get().to_string() disabled=move || !operator()
-                on:input=move |e| set(event_target_value(&e)) /></td>
-            <td><input type="number" class="number" min=r.min.to_string() max=r.max.to_string() step=step
+                on:input=move |e| set(event_target_value(&e)) />
+            <input type="number" class="number" id=id min=r.min.to_string() max=r.max.to_string() step=step
                 prop:value=move || value.get().to_string() disabled=move || !operator()
-                on:change=move |e| set2(event_target_value(&e)) /></td>
-            <td class="range">{range_text(&r)}</td>
-        </tr>
+                on:change=move |e| set2(event_target_value(&e)) />
+        </div>
     }
 }
 

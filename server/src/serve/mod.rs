@@ -469,7 +469,14 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .route("/api/sessions/{id}/file", get(sessions::file))
         .route("/", get(rest::index))
         .route("/index.html", get(rest::index))
-        .fallback_service(ServeDir::new(static_dir).fallback(get(rest::no_ui)))
+        // The bundle's files come precompressed (scripts/build-web.sh writes
+        // `.br` and `.gz` beside them): no compression on the server's cores.
+        .fallback_service(
+            ServeDir::new(static_dir)
+                .precompressed_br()
+                .precompressed_gzip()
+                .fallback(get(rest::not_found).with_state(state.clone())),
+        )
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(RequestBodyTimeoutLayer::new(BODY_TIMEOUT))
         .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, HANDLER_TIMEOUT))

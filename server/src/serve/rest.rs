@@ -145,6 +145,16 @@ pub async fn index(State(state): State<Arc<AppState>>) -> Result<Response, ApiEr
     Ok(Html(page).into_response())
 }
 
+/// A path no route and no file of the UI answers: 404, or the page that
+/// says how to build the UI when it is not built.
+pub async fn not_found(State(state): State<Arc<AppState>>) -> Response {
+    if state.ui.join(super::UI_BUNDLE).exists() {
+        (StatusCode::NOT_FOUND, "no such page or file\n").into_response()
+    } else {
+        no_ui().await
+    }
+}
+
 pub async fn no_ui() -> Response {
     let page = "<!doctype html><title>Tandem</title><h1>The operator UI is not built</h1>\
                 <p>The server runs: the API is at <code>/api/health</code> and <code>/ws</code>. \

@@ -9,6 +9,7 @@ use tandem_shared::protocol::StateFrame;
 
 use super::{fixed, posterior};
 use crate::link::Link;
+use crate::palette::colour;
 
 #[component]
 pub fn IntentionPanel(link: Link) -> impl IntoView {
@@ -62,7 +63,8 @@ pub fn tree_node(name: String, value: Memo<Option<f64>>, children: impl IntoView
         <li>
             <div class="node" data-node=name>
                 <span class="name">{label}</span>
-                <span class="bar"><span class="fill" style:width=move || format!("{:.1}%", 100.0 * value.get().unwrap_or(0.0))></span></span>
+                <span class="bar"><span class="fill" style:background=colour(&name)
+                    style:width=move || format!("{:.1}%", 100.0 * value.get().unwrap_or(0.0))></span></span>
                 <span class="value">{move || fixed(value.get(), 3)}</span>
             </div>
             <ul>{children}</ul>
@@ -101,17 +103,31 @@ fn ModeMachine(link: Link) -> impl IntoView {
     }
 }
 
+/// The span of a dwell timer's bar (s), unless its threshold is longer.
+const TIMER_SCALE_S: f64 = 5.0;
+
+/// Where `s` lies on the bar of a timer whose threshold is `limit_s`: a
+/// fixed time scale, so that a changed threshold moves its mark.
+fn on_timer_scale(s: f64, limit_s: f64) -> String {
+    let scale = TIMER_SCALE_S.max(1.25 * limit_s);
+    format!("{:.1}%", (100.0 * s / scale).min(100.0))
+}
+
 #[component]
 fn Timers(link: Link) -> impl IntoView {
     let t = move || link.hello.with(|h| h.as_ref().map(|h| h.thresholds)).unwrap_or_default();
     let timer = move |label: &'static str, value: fn(&StateFrame) -> f64, limit: Box<dyn Fn() -> f64 + Send + Sync>| {
         let limit = std::sync::Arc::new(limit);
         let l2 = limit.clone();
+        let l3 = limit.clone();
         let now = move || link.frame.with(|f| f.as_ref().map_or(0.0, value));
         view! {
-            <div class="timer">
+            <div class="timer" data-timer=label>
                 <span class="name">{label}</span>
-                <span class="bar"><span class="fill" style:width=move || format!("{:.1}%", (100.0 * now() / limit()).min(100.0))></span></span>
+                <span class="bar">
+                    <span class="fill" style:width=move || on_timer_scale(now(), limit())></span>
+                    <span class="mark" title="threshold" style:left=move || on_timer_scale(l3(), l3())></span>
+                </span>
                 <span class="value">{move || format!("{:.2} / {} s", now(), l2())}</span>
             </div>
         }

@@ -17,7 +17,7 @@ use leptos::prelude::*;
 use tandem_shared::protocol::{ClientMessage, Role, SimAction, StateFrame};
 
 pub use intentions::{IntentionPanel, tree_node};
-pub use plots::{ForcePlot, Ribbons, colour};
+pub use plots::{ForcePlot, Ribbons};
 pub use workcell::WorkcellView;
 
 use crate::link::Link;

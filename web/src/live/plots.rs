@@ -3,16 +3,12 @@
 //! the tool with its contact and release thresholds.
 
 use leptos::prelude::*;
+use tandem_shared::hit::tree::NodeSpec;
 
 use super::fixed;
 use crate::history::{Beliefs, WINDOW_S};
 use crate::link::Link;
-
-/// A stable colour per intention name.
-pub fn colour(name: &str) -> String {
-    let hash = name.bytes().fold(7u32, |h, b| h.wrapping_mul(31).wrapping_add(b as u32));
-    format!("hsl({}, 65%, 55%)", (hash % 12) * 30)
-}
+use crate::palette::colour;
 
 /// Runs of equal values as (start t, end t, value).
 fn runs(beliefs: &[&Beliefs], pick: Pick) -> Vec<(f64, f64, String)> {
@@ -73,27 +69,48 @@ pub fn Ribbons(link: Link) -> impl IntoView {
             </g>
         }
     };
-    let legend = move || {
-        link.history.with(|h| {
-            let mut names: Vec<String> = h
-                .beliefs
-                .iter()
-                .flat_map(|b| [&b.task, &b.interaction, &b.verification].into_iter().flatten().cloned())
-                .collect();
-            names.sort();
-            names.dedup();
-            names
-                .into_iter()
-                .map(|n| view! { <span class="swatch" style:background=colour(&n)></span><span>{n}" "</span> })
-                .collect_view()
-        })
+    // A legend per ribbon, from the trees: the task layer's leaves, the
+    // interaction layer's IT branches, the verification layer's VT ones.
+    let legend = move |layer: usize| {
+        let names = link.hello.with(|h| {
+            h.as_ref().map_or_else(Vec::new, |h| match layer {
+                0 => leaves(&h.trees.it),
+                1 => h.trees.it.children.iter().map(|c| c.name.clone()).collect(),
+                _ => h.trees.vt.children.iter().map(|c| c.name.clone()).collect(),
+            })
+        });
+        names
+            .into_iter()
+            .map(|n| view! { <span class="swatch" style:background=colour(&n)></span><span class="key">{n}</span> })
+            .collect_view()
     };
     view! {
         <svg viewBox=format!("0 0 {} 100", RIBBON_W + 100.0) class="ribbons" data-testid="ribbons">
             {rows.into_iter().enumerate().map(|(i, r)| row(r, i as f64 * 33.0)).collect_view()}
         </svg>
-        <p class="legend">{legend}<Show when=simulated>" (thin bars: the simulated human's truth)"</Show></p>
+        <div class="ribbon-legends" data-testid="ribbon-legends">
+            {rows.iter().enumerate().map(|(i, (label, _, _))| view! {
+                <p class="legend" data-layer=*label><span class="layer">{*label}</span>{move || legend(i)}</p>
+            }).collect_view()}
+            <Show when=simulated><p class="legend">"thin bars: the simulated human's truth"</p></Show>
+        </div>
     }
+}
+
+/// The distinct leaf names of a tree, in order.
+fn leaves(spec: &NodeSpec) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![spec];
+    while let Some(node) = stack.pop() {
+        if node.children.is_empty() {
+            if !out.contains(&node.name) {
+                out.push(node.name.clone());
+            }
+        } else {
+            stack.extend(node.children.iter().rev());
+        }
+    }
+    out
 }
 
 // -------------------------------------------------------------------- force

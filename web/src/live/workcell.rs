@@ -12,6 +12,7 @@ use tandem_shared::robot::ur5e::Ur5e;
 use super::{fixed, posterior};
 use crate::history::History;
 use crate::link::Link;
+use crate::palette::colour;
 
 /// A view of the base frame onto an SVG: which two axes, and their extent.
 #[derive(Clone, Copy)]
@@ -123,7 +124,7 @@ fn Regions(link: Link, projection: Projection) -> impl IntoView {
         view! {
             <g class="region">
                 <rect x=format!("{x:.1}") y=format!("{y:.1}") width=format!("{w:.1}")
-                    height=format!("{h:.1}") fill-opacity=opacity />
+                    height=format!("{h:.1}") fill=colour(&label) stroke=colour(&label) fill-opacity=opacity />
                 <text x=format!("{:.1}", x + 3.0) y=format!("{:.1}", y + 14.0)>{label}</text>
             </g>
         }
