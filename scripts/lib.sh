@@ -98,24 +98,34 @@ ensure_python_env() {
     fi
 }
 
-# Foxglove's own npm packages for the tests (tests/npm/package-lock.json:
-# @foxglove/schemas, whose JSON Schemas the recorded Foxglove messages are
-# checked against, and @foxglove/ws-protocol's client), at
-# target/npm/node_modules; reinstalled when the lock file changes.
-ensure_node_packages() {
-    local stamp
-    command -v node >/dev/null 2>&1 || apt_install nodejs
-    command -v npm >/dev/null 2>&1 || apt_install npm
-    stamp=$(sha256sum tests/npm/package-lock.json | cut -c1-16)
-    if [ "$(cat target/npm/stamp 2>/dev/null)" != "$stamp" ] \
-        || ! [ -f target/npm/node_modules/@foxglove/schemas/package.json ] \
-        || ! [ -f target/npm/node_modules/axe-core/axe.min.js ]; then
-        log "npm packages for the tests: Foxglove's, axe-core (target/npm)"
-        mkdir -p target/npm
-        cp tests/npm/package.json tests/npm/package-lock.json target/npm/
-        (cd target/npm && npm ci --no-audit --no-fund --loglevel=error)
-        echo "$stamp" > target/npm/stamp
+# The npm packages of `$1`'s package-lock.json, installed into `$2` (whose
+# node_modules must then hold each of the remaining arguments); again when
+# the lock file changes. `$3` names them for the log. Output goes to stderr.
+npm_install_locked() {
+    local from=$1 into=$2 what=$3 stamp file missing=
+    shift 3
+    command -v node >/dev/null 2>&1 || apt_install nodejs >&2
+    command -v npm >/dev/null 2>&1 || apt_install npm >&2
+    stamp=$(sha256sum "$from/package-lock.json" | cut -c1-16)
+    for file in "$@"; do
+        [ -e "$into/node_modules/$file" ] || missing=1
+    done
+    if [ "$(cat "$into/stamp" 2>/dev/null)" != "$stamp" ] || [ -n "$missing" ]; then
+        log "$what ($into)"
+        mkdir -p "$into"
+        cp "$from/package.json" "$from/package-lock.json" "$into/"
+        (cd "$into" && npm ci --no-audit --no-fund --loglevel=error) >&2
+        echo "$stamp" > "$into/stamp"
     fi
+}
+
+# The tests' npm packages (tests/npm/package-lock.json): Foxglove's
+# @foxglove/schemas, whose JSON Schemas the recorded Foxglove messages are
+# checked against, and @foxglove/ws-protocol's client; axe-core, the
+# accessibility checker the browser tests run in the page. At target/npm.
+ensure_node_packages() {
+    npm_install_locked tests/npm target/npm "npm packages for the tests: Foxglove's, axe-core" \
+        @foxglove/schemas/package.json axe-core/axe.min.js
 }
 
 # The UI build's tools: binaryen's wasm-opt from npm at the version in
@@ -123,20 +133,9 @@ ensure_node_packages() {
 # output), at target/web-npm; brotli and gzip to precompress the bundle.
 # Prints the path of wasm-opt.
 ensure_web_tools() {
-    local stamp
-    command -v node >/dev/null 2>&1 || apt_install nodejs >&2
-    command -v npm >/dev/null 2>&1 || apt_install npm >&2
     command -v brotli >/dev/null 2>&1 || apt_install brotli >&2
     command -v gzip >/dev/null 2>&1 || apt_install gzip >&2
-    stamp=$(sha256sum web/npm/package-lock.json | cut -c1-16)
-    if [ "$(cat target/web-npm/stamp 2>/dev/null)" != "$stamp" ] \
-        || ! [ -x target/web-npm/node_modules/.bin/wasm-opt ]; then
-        log "binaryen's wasm-opt for the UI build (target/web-npm)"
-        mkdir -p target/web-npm
-        cp web/npm/package.json web/npm/package-lock.json target/web-npm/
-        (cd target/web-npm && npm ci --no-audit --no-fund --loglevel=error) >&2
-        echo "$stamp" > target/web-npm/stamp
-    fi
+    npm_install_locked web/npm target/web-npm "binaryen's wasm-opt for the UI build" .bin/wasm-opt
     echo "$PWD/target/web-npm/node_modules/.bin/wasm-opt"
 }
 

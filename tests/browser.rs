@@ -165,8 +165,7 @@ async fn e_stop_from_the_page_stops_the_robot() {
     sim_time(&browser).await;
     browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
     wait_for_script(&browser, "return document.querySelector(\"[data-testid='estopped']\")", 5).await;
-    let (_, health) = server.http("GET", "/api/health", &[], "").await;
-    assert_eq!(serde_json::from_str::<Value>(&health).unwrap()["estopped"], true);
+    assert!(estopped(&server).await, "the server says the robot is stopped");
     // The event log says who stopped it, from where.
     let logged = "return [...document.querySelectorAll(\"[data-testid='event-log'] .action\")]\
         .some(a => a.textContent.startsWith('estop by observer@127.0.0.1:'))";
@@ -624,8 +623,7 @@ async fn corrupted_sessions_show_an_error_and_the_live_page_still_stops_the_robo
     sim_time(&browser).await;
     browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
     wait_for_script(&browser, "return document.querySelector(\"[data-testid='estopped']\")", 5).await;
-    let (_, health) = server.http("GET", "/api/health", &[], "").await;
-    assert_eq!(serde_json::from_str::<Value>(&health).unwrap()["estopped"], true);
+    assert!(estopped(&server).await, "the server says the robot is stopped");
     browser.close().await.unwrap();
 }
 
@@ -674,6 +672,22 @@ const WHAT_DOES_NOT_FIT: &str = r#"
     return bad;
 "#;
 
+/// Every page, as (name, URL hash, a selector that shows it is drawn), the
+/// replay opened on `session`.
+fn every_page(session: &str) -> Vec<(&'static str, String, &'static str)> {
+    vec![
+        ("live", String::new(), "[data-testid='sim-time']"),
+        ("lab", "#/lab".to_owned(), ".lab-tree"),
+        ("replay", format!("#/replay/{session}"), ".tree-box .node"),
+    ]
+}
+
+/// Goes to the page at `hash` and waits until `ready` matches.
+async fn show_page(browser: &Client, server: &Server, hash: &str, ready: &str) {
+    browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
+    wait_for_script(browser, &format!("return document.querySelector({ready:?})"), 30).await;
+}
+
 /// Sets the browser's viewport to `width` × `height` CSS pixels.
 async fn resize(browser: &Client, width: u32, height: u32) {
     let inner = "return [window.innerWidth, window.innerHeight]";
@@ -696,16 +710,9 @@ async fn every_page_fits_its_window_at_four_sizes() {
     let sessions = tempfile::tempdir().unwrap();
     let server = Server::start_with(&["--sessions", sessions.path().to_str().unwrap()]);
     let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(3)).await;
-    let pages = [("live", String::new()), ("lab", "#/lab".to_owned()), ("replay", format!("#/replay/{id}"))];
     let mut failures = Vec::new();
-    for (page, hash) in &pages {
-        browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
-        let ready = match *page {
-            "replay" => "return document.querySelector(\".tree-box .node\")",
-            "lab" => "return document.querySelector(\".lab-tree .node, .lab-tree\")",
-            _ => "return document.querySelector(\"[data-testid='sim-time']\")",
-        };
-        wait_for_script(&browser, ready, 30).await;
+    for (page, hash, ready) in every_page(&id) {
+        show_page(&browser, &server, &hash, ready).await;
         for (width, height) in WINDOW_SIZES {
             resize(&browser, width, height).await;
             // Two frames for the layout to settle after the resize.
@@ -714,7 +721,7 @@ async fn every_page_fits_its_window_at_four_sizes() {
             for what in bad.as_array().unwrap() {
                 failures.push(format!("{page} at {width}×{height}: {}", what.as_str().unwrap()));
             }
-            if *page == "live" {
+            if page == "live" {
                 screenshot(&browser, &format!("fit-{page}-{width}x{height}")).await;
             }
         }
@@ -826,16 +833,11 @@ async fn every_page_passes_axe_core_with_no_serious_violation() {
     let sessions = tempfile::tempdir().unwrap();
     let server = Server::start_with(&["--sessions", sessions.path().to_str().unwrap()]);
     let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_secs(3)).await;
-    let pages = [
-        ("live", String::new(), "[data-testid='sim-time']"),
-        ("lab", "#/lab".to_owned(), ".lab-tree"),
-        ("replay list", "#/replay".to_owned(), "table.sessions"),
-        ("replay", format!("#/replay/{id}"), ".tree-box .node"),
-    ];
+    let mut pages = every_page(&id);
+    pages.insert(2, ("replay list", "#/replay".to_owned(), "table.sessions"));
     let mut failures = Vec::new();
     for (page, hash, ready) in pages {
-        browser.goto(&format!("http://{}/{hash}", server.address)).await.unwrap();
-        wait_for_script(&browser, &format!("return document.querySelector({ready:?})"), 30).await;
+        show_page(&browser, &server, &hash, ready).await;
         failures.extend(accessibility_violations(&browser).await.into_iter().map(|v| format!("{page}: {v}")));
     }
     assert!(failures.is_empty(), "{} violations:\n{}", failures.len(), failures.join("\n"));

@@ -80,20 +80,17 @@ fn most_likely<'a>(frame: &StateFrame, names: impl Iterator<Item = &'a str>) -> 
     names.filter_map(|n| posterior(n).map(|p| (n, p))).max_by(|a, b| a.1.total_cmp(&b.1)).map(|(n, _)| n.to_owned())
 }
 
-fn leaf_names(node: &NodeSpec, out: &mut Vec<String>) {
+/// A tree's leaf names, depth first: the task layer's intentions of the IT
+/// tree (names are unique within a tree).
+pub fn leaf_names(node: &NodeSpec) -> Vec<String> {
     if node.children.is_empty() {
-        out.push(node.name.clone());
+        return vec![node.name.clone()];
     }
-    for child in &node.children {
-        leaf_names(child, out);
-    }
+    node.children.iter().flat_map(leaf_names).collect()
 }
 
 fn beliefs(frame: &StateFrame, trees: Option<&Trees>) -> Beliefs {
-    let mut tasks = Vec::new();
-    if let Some(trees) = trees {
-        leaf_names(&trees.it, &mut tasks);
-    }
+    let tasks = trees.map(|t| leaf_names(&t.it)).unwrap_or_default();
     let in_it = frame.tree == Tree::It;
     let truth = frame.truth.as_ref();
     Beliefs {

@@ -60,12 +60,15 @@ fn App() -> impl IntoView {
     let page = RwSignal::new(page_from_hash());
     let listener = window_event_listener(leptos::ev::hashchange, move |_| page.set(page_from_hash()));
     on_cleanup(move || listener.remove());
+    let estop = move || {
+        link.send(|id| ClientMessage::Estop { id });
+    };
     // The e-stop key works from anywhere on every page, inside a text field
     // too: nothing else on the page uses it.
     let estop_key = window_event_listener(leptos::ev::keydown, move |e| {
         if e.key() == ESTOP_KEY && !e.repeat() {
             e.prevent_default();
-            link.send(|id| ClientMessage::Estop { id });
+            estop();
         }
     });
     on_cleanup(move || estop_key.remove());
@@ -80,7 +83,7 @@ fn App() -> impl IntoView {
             <StatusBar link=link />
             <button class="estop" data-testid="estop" title="stop the robot now (any client may; key: Esc)"
                 aria-keyshortcuts=ESTOP_KEY
-                on:click=move |_| { link.send(|id| ClientMessage::Estop { id }); }>"E-STOP "<kbd>"Esc"</kbd></button>
+                on:click=move |_| estop()>"E-STOP "<kbd>"Esc"</kbd></button>
         </header>
         <Banner link=link />
         <main class:stale=move || page.get() == Page::Live && link.silent_s.get().is_some()>

@@ -136,7 +136,7 @@ pub async fn put_thresholds(
 /// The UI folder has no `index.html`: say how to build it.
 /// The page, once the bundle it loads is there.
 pub async fn index(State(state): State<Arc<AppState>>) -> Result<Response, ApiError> {
-    if !state.ui.join(super::UI_BUNDLE).exists() {
+    if !ui_built(&state) {
         return Ok(no_ui().await);
     }
     let page = tokio::fs::read_to_string(state.ui.join("index.html"))
@@ -148,11 +148,12 @@ pub async fn index(State(state): State<Arc<AppState>>) -> Result<Response, ApiEr
 /// A path no route and no file of the UI answers: 404, or the page that
 /// says how to build the UI when it is not built.
 pub async fn not_found(State(state): State<Arc<AppState>>) -> Response {
-    if state.ui.join(super::UI_BUNDLE).exists() {
-        (StatusCode::NOT_FOUND, "no such page or file\n").into_response()
-    } else {
-        no_ui().await
-    }
+    if ui_built(&state) { (StatusCode::NOT_FOUND, "no such page or file\n").into_response() } else { no_ui().await }
+}
+
+/// Whether `scripts/build-web.sh` has built the UI's bundle.
+fn ui_built(state: &AppState) -> bool {
+    state.ui.join(super::UI_BUNDLE).exists()
 }
 
 pub async fn no_ui() -> Response {

@@ -3,10 +3,9 @@
 //! the tool with its contact and release thresholds.
 
 use leptos::prelude::*;
-use tandem_shared::hit::tree::NodeSpec;
 
 use super::fixed;
-use crate::history::{Beliefs, WINDOW_S};
+use crate::history::{Beliefs, WINDOW_S, leaf_names};
 use crate::link::Link;
 use crate::palette::colour;
 
@@ -74,7 +73,7 @@ pub fn Ribbons(link: Link) -> impl IntoView {
     let legend = move |layer: usize| {
         let names = link.hello.with(|h| {
             h.as_ref().map_or_else(Vec::new, |h| match layer {
-                0 => leaves(&h.trees.it),
+                0 => leaf_names(&h.trees.it),
                 1 => h.trees.it.children.iter().map(|c| c.name.clone()).collect(),
                 _ => h.trees.vt.children.iter().map(|c| c.name.clone()).collect(),
             })
@@ -95,22 +94,6 @@ pub fn Ribbons(link: Link) -> impl IntoView {
             <Show when=simulated><p class="legend">"thin bars: the simulated human's truth"</p></Show>
         </div>
     }
-}
-
-/// The distinct leaf names of a tree, in order.
-fn leaves(spec: &NodeSpec) -> Vec<String> {
-    let mut out = Vec::new();
-    let mut stack = vec![spec];
-    while let Some(node) = stack.pop() {
-        if node.children.is_empty() {
-            if !out.contains(&node.name) {
-                out.push(node.name.clone());
-            }
-        } else {
-            stack.extend(node.children.iter().rev());
-        }
-    }
-    out
 }
 
 // -------------------------------------------------------------------- force
