@@ -293,19 +293,25 @@ async fn figure(browser: &Client, name: &str) -> f64 {
     wait_for_script(browser, &script, 20).await.as_f64().unwrap()
 }
 
+/// Stops `recording` as Ctrl-C does (its session file then complete) and
+/// returns the id of the one session in its folder.
+fn stop_recording(mut recording: Server, folder: &std::path::Path) -> String {
+    recording.signal("INT");
+    recording.wait_for_exit(Duration::from_secs(15));
+    drop(recording);
+    let file = std::fs::read_dir(folder).unwrap().next().unwrap().unwrap().path();
+    file.file_stem().unwrap().to_str().unwrap().to_owned()
+}
+
 #[tokio::test]
 async fn a_recorded_session_replays_seeks_plays_at_2x_and_marks_what_if_differences() {
     // A minute of the workcell, recorded at ten times real time.
     let sessions = tempfile::tempdir().unwrap();
     let dir = sessions.path().to_str().unwrap();
-    let mut recording = Server::start_with(&["--sessions", dir]);
+    let recording = Server::start_with(&["--sessions", dir]);
     let _operator = recording.speed_up(10.0).await;
     tokio::time::sleep(Duration::from_secs(6)).await;
-    recording.signal("INT");
-    recording.wait_for_exit(Duration::from_secs(15));
-    drop(recording);
-    let id = std::fs::read_dir(sessions.path()).unwrap().next().unwrap().unwrap().path();
-    let id = id.file_stem().unwrap().to_str().unwrap().to_owned();
+    let id = stop_recording(recording, sessions.path());
 
     let server = Server::start_with(&["--sessions", dir]);
     let driver = Driver::start();
@@ -569,12 +575,9 @@ fn with_lying_chunk_index(mut bytes: Vec<u8>) -> Vec<u8> {
 async fn corrupted_sessions_show_an_error_and_the_live_page_still_stops_the_robot() {
     let sessions = tempfile::tempdir().unwrap();
     let dir = sessions.path().to_str().unwrap();
-    let mut recording = Server::start_with(&["--sessions", dir]);
+    let recording = Server::start_with(&["--sessions", dir]);
     tokio::time::sleep(Duration::from_secs(3)).await;
-    recording.signal("INT");
-    recording.wait_for_exit(Duration::from_secs(15));
-    drop(recording);
-    let good = std::fs::read_dir(sessions.path()).unwrap().next().unwrap().unwrap().path();
+    let good = sessions.path().join(format!("{}.mcap", stop_recording(recording, sessions.path())));
     let bytes = std::fs::read(&good).unwrap();
     std::fs::remove_file(&good).unwrap();
     let mut cut = bytes[..bytes.len() * 2 / 3].to_vec();
@@ -841,5 +844,95 @@ async fn every_page_passes_axe_core_with_no_serious_violation() {
         failures.extend(accessibility_violations(&browser).await.into_iter().map(|v| format!("{page}: {v}")));
     }
     assert!(failures.is_empty(), "{} violations:\n{}", failures.len(), failures.join("\n"));
+    browser.close().await.unwrap();
+}
+
+/// Signs the page in as the operator (on the live page).
+async fn sign_in(browser: &Client, server: &Server) {
+    browser.find(Locator::Css(&by_test_id("token"))).await.unwrap().send_keys(&server.token).await.unwrap();
+    browser.find(Locator::Css(&by_test_id("sign-in"))).await.unwrap().click().await.unwrap();
+    wait_for_script(browser, "return document.querySelector(\"[data-testid='role']\").textContent === 'operator'", 10)
+        .await;
+}
+
+/// Waits until the element `test_id` says `wanted` (within 20 s).
+async fn wait_for_text(browser: &Client, test_id: &str, wanted: &str) {
+    let script = format!("return document.querySelector({:?})?.textContent.includes({wanted:?})", by_test_id(test_id));
+    if !wait_for_script_or_none(browser, &script, 20).await {
+        panic!("{test_id} never said {wanted:?}: it says {:?}", text_of(browser, test_id).await);
+    }
+}
+
+#[tokio::test]
+async fn the_study_and_a_note_made_with_its_key_survive_a_restart_and_the_note_is_a_mark_to_jump_to() {
+    use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+    let sessions = tempfile::tempdir().unwrap();
+    let dir = sessions.path().to_str().unwrap();
+    let recording = Server::start_with(&["--sessions", dir]);
+    let driver = Driver::start();
+    let browser = open(&recording, &driver, "").await;
+    sign_in(&browser, &recording).await;
+    for (field, value) in [("study-participant", "P07"), ("study-condition", "hit_itvt"), ("study-trial", "3")] {
+        browser.find(Locator::Css(&by_test_id(field))).await.unwrap().send_keys(value).await.unwrap();
+    }
+    browser.find(Locator::Css(&by_test_id("set-study"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "study-in-force", "P07 · hit_itvt · trial 3").await;
+    while sim_time(&browser).await < 2.0 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // The note key, pressed on the page (not in a field), takes the moment
+    // on screen and puts the cursor in the note field.
+    browser.execute("document.activeElement.blur()", vec![]).await.unwrap();
+    let key =
+        KeyActions::new("keyboard".into()).then(KeyAction::Down { value: 'n' }).then(KeyAction::Up { value: 'n' });
+    browser.perform_actions(key).await.unwrap();
+    wait_for_text(&browser, "note-moment", "at ").await;
+    let moment = text_of(&browser, "note-moment").await;
+    let at: f64 = moment.trim_start_matches("at ").trim_end_matches(" s").parse().unwrap();
+    assert!(at >= 2.0, "{moment}");
+    let focused = browser.execute("return document.activeElement.dataset.testid", vec![]).await.unwrap();
+    assert_eq!(focused, "note-text");
+    // Typing takes a while; the note keeps the moment of the key.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let typed = browser.find(Locator::Css(&by_test_id("note-text"))).await.unwrap();
+    typed.send_keys("part dropped\u{E007}").await.unwrap(); // then Enter
+    wait_for_text(&browser, "event-log", &format!("{at:.2} s note: part dropped (operator@")).await;
+    browser.close().await.unwrap();
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let id = stop_recording(recording, sessions.path());
+
+    // Another server on the same folder: the list shows the study, an
+    // operator corrects it, and the note is a mark on the timeline.
+    let server = Server::start_with(&["--sessions", dir]);
+    let browser = open(&server, &driver, "").await;
+    sign_in(&browser, &server).await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    wait_for_text(&browser, &format!("study-{id}"), "P07 · hit_itvt · trial 3").await;
+    browser.find(Locator::Css(&by_test_id(&format!("edit-study-{id}")))).await.unwrap().click().await.unwrap();
+    let participant = browser.find(Locator::Css(&by_test_id("edit-participant"))).await.unwrap();
+    participant.clear().await.unwrap();
+    participant.send_keys("P08").await.unwrap();
+    browser.find(Locator::Css(&by_test_id("save-study"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, &format!("study-{id}"), "P08 · hit_itvt · trial 3").await;
+    let (_, listed) = server.http("GET", &format!("/api/sessions/{id}"), &[], "").await;
+    assert_eq!(serde_json::from_str::<Value>(&listed).unwrap()["study"]["participant"], "P08", "{listed}");
+
+    browser.find(Locator::Css(&by_test_id(&format!("open-{id}")))).await.unwrap().click().await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    let marks = browser.find_all(Locator::Css(&by_test_id("note-mark"))).await.unwrap();
+    assert_eq!(marks.len(), 1, "one note, one mark");
+    // Away first, then to the note by its mark.
+    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    browser.find(Locator::Css(&by_test_id("play"))).await.unwrap().click().await.unwrap();
+    marks[0].click().await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while (replay_time(&browser).await - at).abs() > 0.01 {
+        assert!(Instant::now() < deadline, "the mark did not jump to {at} s: at {}", replay_time(&browser).await);
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    wait_for_text(&browser, "event-log", "note: part dropped").await;
+    wait_for_text(&browser, "notes", &format!("{at:.2} s  note: part dropped")).await;
+    screenshot(&browser, "replay-note").await;
     browser.close().await.unwrap();
 }

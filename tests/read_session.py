@@ -1,7 +1,8 @@
 """An independent reader of Tandem's session files (the `mcap` package from
 PyPI): prints, as JSON, the message count per topic, each channel's message
-and schema encodings, the threshold changes, the actions in the session's
-`tandem.index` metadata, the first and last log times and the config
+and schema encodings, the threshold changes, the actions, notes and study
+in the session's `tandem.index` metadata, its other metadata records by
+name (`session`, `study`), the first and last log times and the config
 message's (ns), the compressions its chunks name (from its summary), and
 each message checked against its channel's JSON Schema (`jsonschema`, the
 draft the schema names): how many were, and the first failure per topic.
@@ -157,13 +158,19 @@ def main(path, node_modules=None):
         summary = make_reader(f).get_summary()
         compressions = sorted({c.compression for c in summary.chunk_indexes}) if summary else None
         f.seek(0)
-        index = [json.loads(m.metadata["index"]) for m in make_reader(f).iter_metadata() if m.name == "tandem.index"]
+        metadata = list(make_reader(f).iter_metadata())
+        index = [json.loads(m.metadata["index"]) for m in metadata if m.name == "tandem.index"]
+        other_metadata = {m.name: dict(m.metadata) for m in metadata if m.name != "tandem.index"}
     actions = index[0].get("actions", []) if index else None
+    notes = index[0].get("notes", []) if index else None
     print(json.dumps({
         "counts": counts,
         "encodings": encodings,
         "thresholds": thresholds,
         "index_actions": actions,
+        "index_notes": notes,
+        "index_study": index[0].get("study") if index else None,
+        "metadata": other_metadata,
         "log_times": log_times,
         "chunk_compressions": compressions,
         "validated": checker.validated,

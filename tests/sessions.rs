@@ -823,3 +823,109 @@ async fn a_session_that_rolls_over_is_parts_each_complete_and_a_later_one_replay
     let previous = by_number[by_number.len() - 2].1.file_name().unwrap().to_str().unwrap().to_owned();
     assert!(out.stderr.contains("its flow goes on from part") && out.stderr.contains(&previous), "{}", out.stderr);
 }
+
+/// A study set and notes made while recording, told to every client,
+/// recorded in the file, listed after a restart, and corrected after the
+/// fact in a sidecar that leaves the recording untouched.
+#[tokio::test]
+async fn the_study_and_notes_are_told_recorded_listed_after_a_restart_and_corrected_after_the_fact() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().to_str().unwrap().to_owned();
+    let mut server = Server::start_with(&["--sessions", &dir]);
+    let mut observer = server.connect().await;
+    observer.next_of("hello").await;
+    let study = json!({"participant": " P07 ", "condition": "hit_itvt", "trial": 3});
+    for (id, command) in [
+        (1, json!({"type": "set_study", "id": 1, "study": study})),
+        (2, json!({"type": "note", "id": 2, "text": "part dropped"})),
+    ] {
+        let reply = observer.command(command).await;
+        assert_eq!((reply["id"].clone(), reply["error"]["code"].clone()), (json!(id), json!("forbidden")));
+    }
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    let reply = operator.command(json!({"type": "set_study", "id": 2, "study": study})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let told = observer.next_of("study").await;
+    assert_eq!(told["study"], json!({"participant": "P07", "condition": "hit_itvt", "trial": 3}), "trimmed: {told}");
+    assert!(told["changed_by"].as_str().unwrap().starts_with("operator@127.0.0.1:"), "{told}");
+    // Bad ones are refused with the field named.
+    let reply = operator.command(json!({"type": "note", "id": 3, "text": "  "})).await;
+    assert_eq!((reply["error"]["code"].clone(), reply["error"]["field"].clone()), (json!("bad_field"), json!("text")));
+    let reply = operator.command(json!({"type": "set_study", "id": 4, "study": {"trial": 0}})).await;
+    assert_eq!(reply["error"]["field"], "trial", "{reply}");
+    // A note about a moment a second back keeps that moment.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let now = sim_time(&server).await;
+    let at = now - 1.0;
+    let reply = operator.command(json!({"type": "note", "id": 5, "text": "participant paused", "t": at})).await;
+    assert_eq!(reply["ok"], true, "{reply}");
+    let note = observer.next_of("note").await;
+    assert_eq!((note["text"].clone(), note["t"].as_f64()), (json!("participant paused"), Some(at)), "{note}");
+    let reply = operator.command(json!({"type": "note", "id": 6, "text": "part dropped"})).await;
+    assert_eq!(reply["ok"], true);
+    assert!(observer.next_of("note").await["t"].as_f64().unwrap() >= now, "no t: the newest frame's");
+    // A client that connects later is told the study in its hello.
+    let mut late = server.connect().await;
+    assert_eq!(late.next_of("hello").await["study"]["study"]["participant"], "P07");
+    let (_, list) = server.http("GET", "/api/sessions", &[], "").await;
+    let list: Value = serde_json::from_str(&list).unwrap();
+    assert_eq!(list[0]["study"]["participant"], "P07", "the session being recorded: {list}");
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    drop(server);
+
+    let file = session_file(scratch.path());
+    let id = file.file_stem().unwrap().to_str().unwrap().to_owned();
+    let theirs = independent_reader(&file);
+    assert_eq!(
+        (theirs["counts"]["/tandem/study"].clone(), theirs["counts"]["/tandem/notes"].clone()),
+        (json!(1), json!(2))
+    );
+    assert_eq!(theirs["invalid"], json!({}), "every message fits its schema: {}", theirs["invalid"]);
+    assert_eq!(theirs["metadata"]["study"], json!({"participant": "P07", "condition": "hit_itvt", "trial": "3"}));
+    assert_eq!(theirs["index_study"]["participant"], "P07");
+    let notes = theirs["index_notes"].as_array().unwrap();
+    let texts: Vec<&str> = notes.iter().map(|n| n["note"]["text"].as_str().unwrap()).collect();
+    assert_eq!(texts, ["participant paused", "part dropped"], "in session-time order");
+    assert!((notes[0]["session_s"].as_f64().unwrap() - at).abs() < 1e-6, "at its moment: {notes:?}");
+    let recorded = std::fs::read(&file).unwrap();
+
+    // After a restart the old session lists its study; it is corrected
+    // after the fact by an operator only, and the recording is untouched.
+    let server = Server::start_with(&["--sessions", &dir]);
+    let (_, list) = server.http("GET", "/api/sessions", &[], "").await;
+    let list: Vec<Value> = serde_json::from_str(&list).unwrap();
+    let old = list.iter().find(|s| s["id"] == id.as_str()).expect("listed");
+    assert_eq!(old["study"], json!({"participant": "P07", "condition": "hit_itvt", "trial": 3}), "{old}");
+    let path = format!("/api/sessions/{id}/study");
+    let correction = r#"{"participant": "P08", "condition": "baseline", "trial": 3}"#;
+    assert_eq!(server.http("PUT", &path, &[], correction).await.0, 403);
+    let bearer = format!("Bearer {}", server.token);
+    let (status, body) = server.http("PUT", &path, &[("Authorization", &bearer)], correction).await;
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(serde_json::from_str::<Value>(&body).unwrap()["study"]["participant"], "P08");
+    let (status, body) = server.http("PUT", &path, &[("Authorization", &bearer)], r#"{"trial": -1}"#).await;
+    assert_eq!(status, 400, "{body}");
+    let (_, shown) = server.http("GET", &format!("/api/sessions/{id}"), &[], "").await;
+    assert_eq!(serde_json::from_str::<Value>(&shown).unwrap()["study"]["condition"], "baseline");
+    // Over the websocket too, naming the session; an unknown one is not found.
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    let fix = json!({"type": "set_study", "id": 2, "session": id, "study": {"participant": "P09"}});
+    assert_eq!(operator.command(fix).await["ok"], true);
+    let missing = json!({"type": "set_study", "id": 3, "session": "no-such", "study": {}});
+    assert_eq!(operator.command(missing).await["error"]["code"], "not_found");
+    let sidecar: Value = serde_json::from_slice(&std::fs::read(file.with_extension("study.json")).unwrap()).unwrap();
+    let edits: Vec<&str> =
+        sidecar["edits"].as_array().unwrap().iter().map(|e| e["study"]["participant"].as_str().unwrap()).collect();
+    assert_eq!(edits, ["P08", "P09"], "every correction kept: {sidecar}");
+    assert_eq!(std::fs::read(&file).unwrap(), recorded, "the recording is never rewritten");
+    // Deleting the session takes its corrections with it.
+    let (status, _) = server.http("DELETE", &format!("/api/sessions/{id}"), &[("Authorization", &bearer)], "").await;
+    assert_eq!(status, 204);
+    assert!(!file.exists() && !file.with_extension("study.json").exists());
+}

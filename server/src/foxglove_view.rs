@@ -254,6 +254,11 @@ pub fn safety_log(event: &SafetyEvent, log_time_ns: u64) -> Log {
     log(level, "tandem.safety", event.describe(), log_time_ns)
 }
 
+/// A researcher's note as a log line (`tandem.note`), at the moment it is about.
+pub fn note_log(note: &tandem_shared::protocol::study::Note, log_time_ns: u64) -> Log {
+    log(Level::Info, "tandem.note", note.describe(), log_time_ns)
+}
+
 fn log(level: Level, name: &str, message: String, log_time_ns: u64) -> Log {
     Log {
         timestamp: Some(timestamp(log_time_ns)),

@@ -10,6 +10,7 @@ use nalgebra::Point3;
 
 use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
 use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
+use tandem_shared::protocol::study::{Note, Study, StudyMessage};
 use tandem_shared::protocol::*;
 use tandem_shared::robot::workcell::Workcell;
 
@@ -37,6 +38,7 @@ fn hello() {
         thresholds: Thresholds::default(),
         threshold_ranges: ThresholdRange::all(),
         state_rate_hz: 30.0,
+        study: None,
     }));
     golden("hello.json", &message);
 }
@@ -130,6 +132,18 @@ fn event_thresholds_and_replies() {
             detail: Some("the safety mode is PROTECTIVE_STOP (3)".into()),
         }),
     );
+    golden(
+        "study.json",
+        &ServerMessage::Study(StudyMessage {
+            study: Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) },
+            changed_by: "operator@127.0.0.1:50122".into(),
+            t: 2.4,
+        }),
+    );
+    golden(
+        "note.json",
+        &ServerMessage::Note(Note { t: 41.2, text: "part dropped".into(), by: "operator@127.0.0.1:50122".into() }),
+    );
     let error =
         parse_client_message(r#"{"type":"set_thresholds","id":8,"thresholds":{"coop_enter":1.5}}"#).unwrap_err();
     golden("reply_error.json", &ServerMessage::Reply(Reply::error(Some(8), error)));
@@ -148,6 +162,12 @@ fn client_commands() {
         ClientMessage::ResetTrial { id: Some(5) },
         ClientMessage::SimControl { id: Some(6), action: SimAction::Speed, periods: None, factor: Some(2.0) },
         ClientMessage::Subscribe { id: Some(7), state_rate_hz: 10.0 },
+        ClientMessage::SetStudy {
+            id: Some(8),
+            session: None,
+            study: Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) },
+        },
+        ClientMessage::Note { id: Some(9), text: "participant paused".into(), t: Some(41.2) },
     ];
     // Every example parses back to itself through the real parser.
     for command in &commands {

@@ -12,6 +12,7 @@
 //! | [`history`] | the last 30 s of frames (trails, ribbons, force) |
 //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
+//! | [`study`] | participant, condition and trial of the session; notes (key N) |
 //! | [`lab`] | the tree lab's page (its computation: `tandem_shared::sim::lab`) |
 //! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
@@ -26,6 +27,7 @@ pub mod palette;
 pub mod perf;
 pub mod recording;
 pub mod replay;
+pub mod study;
 pub mod thresholds;
 
 use leptos::prelude::*;
@@ -90,7 +92,7 @@ fn App() -> impl IntoView {
             {move || match page.get() {
                 Page::Live => view! { <live::LivePage link=link /> }.into_any(),
                 Page::Lab => view! { <lab::LabPage link=link /> }.into_any(),
-                Page::Replay => view! { <replay::ReplayPage /> }.into_any(),
+                Page::Replay => view! { <replay::ReplayPage link=link /> }.into_any(),
             }}
         </main>
     }

@@ -57,6 +57,8 @@ pub struct Link {
     /// Who did what: (sample time, "estop by observer@…"), from the
     /// server's action notices; the event log shows them among the events.
     pub actions: RwSignal<Vec<(f64, String)>>,
+    /// The researchers' notes: (the moment each is about, "note: … (by)").
+    pub notes: RwSignal<Vec<(f64, String)>>,
     /// Every threshold change seen on this connection, newest last.
     pub threshold_changes: RwSignal<Vec<ThresholdChange>>,
     pub role: RwSignal<Role>,
@@ -102,6 +104,15 @@ pub fn as_map(t: &Thresholds) -> std::collections::BTreeMap<String, f64> {
     t.fields().into_iter().map(|(field, value)| (field.to_owned(), value)).collect()
 }
 
+/// Appends to a log, keeping its newest [`EVENT_LOG`].
+fn push_capped<T: Send + Sync + 'static>(log: RwSignal<Vec<T>>, item: T) {
+    log.update(|log| {
+        log.push(item);
+        let excess = log.len().saturating_sub(EVENT_LOG);
+        log.drain(..excess);
+    });
+}
+
 thread_local! {
     static SOCKET: RefCell<Option<WebSocket>> = const { RefCell::new(None) };
 }
@@ -134,6 +145,7 @@ impl Link {
             history: RwSignal::new(History::default()),
             events: RwSignal::new(Vec::new()),
             actions: RwSignal::new(Vec::new()),
+            notes: RwSignal::new(Vec::new()),
             threshold_changes: RwSignal::new(Vec::new()),
             role: RwSignal::new(Role::Observer),
             last_reply: RwSignal::new(None),
@@ -218,11 +230,7 @@ impl Link {
                 self.hello.set(Some(*hello));
             }
             ServerMessage::State(frame) => self.on_frame(*frame, received_ms),
-            ServerMessage::Event(e) => self.events.update(|events| {
-                events.push(e.event);
-                let excess = events.len().saturating_sub(EVENT_LOG);
-                events.drain(..excess);
-            }),
+            ServerMessage::Event(e) => push_capped(self.events, e.event),
             ServerMessage::Thresholds(message) => {
                 let before = self.hello.with_untracked(|h| h.as_ref().map(|h| h.thresholds));
                 let change = ThresholdChange::new(before.as_ref(), &message);
@@ -236,11 +244,7 @@ impl Link {
             ServerMessage::Notice(notice) => {
                 if notice.code == Notice::ACTION {
                     let t = self.frame.with_untracked(|f| f.as_ref().map_or(0.0, |f| f.t));
-                    self.actions.update(|actions| {
-                        actions.push((t, notice.message.clone()));
-                        let excess = actions.len().saturating_sub(EVENT_LOG);
-                        actions.drain(..excess);
-                    });
+                    push_capped(self.actions, (t, notice.message.clone()));
                 }
                 self.notice.set(Some(notice));
             }
@@ -250,6 +254,12 @@ impl Link {
                 code: if event.fresh { "input_fresh" } else { "input_stale" }.into(),
                 message: event.describe(),
             })),
+            ServerMessage::Note(note) => push_capped(self.notes, (note.t, note.describe())),
+            ServerMessage::Study(message) => self.hello.update(|h| {
+                if let Some(h) = h {
+                    h.study = Some(message);
+                }
+            }),
             ServerMessage::Reply(reply) => {
                 if reply.ok && reply.id.is_some() && reply.id == self.pending_auth.get_value() {
                     self.role.set(Role::Operator);

@@ -127,6 +127,11 @@ pub enum Published {
     Notice(tandem_shared::protocol::Notice),
     /// A real robot's input stream went stale or came back.
     Safety(SafetyEvent),
+    /// From outside the loop (the web tasks, which record it): the study
+    /// the session belongs to, as set.
+    Study(tandem_shared::protocol::study::StudyMessage),
+    /// From outside the loop (the web tasks, which record it): a note.
+    Note(tandem_shared::protocol::study::Note),
 }
 
 /// What a command did, as the control thread saw it.
@@ -317,6 +322,12 @@ impl Live {
     pub fn notifier(&self) -> impl Fn(tandem_shared::protocol::Notice) + Send + 'static {
         let published = self.outlets.published.clone();
         move |notice| drop(published.send(Published::Notice(notice)))
+    }
+
+    /// Tells every client a study or a note (from the web tasks, never the
+    /// control loop's): not recorded here, the sender records it.
+    pub fn announce(&self, message: Published) {
+        let _ = self.outlets.published.send(message);
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<Published> {

@@ -107,7 +107,7 @@ impl Outlets {
                             Published::Event(e) => Some(Record::Event(e.clone())),
                             Published::Thresholds(t) => Some(Record::Thresholds(t.clone())),
                             Published::Safety(e) => Some(Record::Safety(e.clone())),
-                            Published::Notice(_) => None,
+                            Published::Notice(_) | Published::Study(_) | Published::Note(_) => None,
                         };
                         if let (Some(recorder), Some(record)) = (&recorder, record) {
                             recorder.record(record);

@@ -12,6 +12,7 @@ use std::time::SystemTime;
 
 use anyhow::{Context, Result, anyhow, bail};
 use serde::Serialize;
+use tandem_shared::protocol::study::{Study, StudyMessage};
 use tandem_shared::session::file::{
     FOOTER_TAIL, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from, summary_start,
 };
@@ -54,6 +55,10 @@ pub struct SessionInfo {
     /// into several (from its `tandem.index`): how the list groups them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub part: Option<SessionPart>,
+    /// The study the session belongs to: a correction's (its sidecar,
+    /// [`super::StudySidecar`]), else as recorded (its `tandem.index`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub study: Option<Study>,
 }
 
 /// Reads a session's summary and metadata from the end of the file (an
@@ -73,6 +78,7 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
         complete: false,
         indexed_decisions: None,
         part: None,
+        study: None,
     };
     let summary = read_summary(&mut file, size_bytes).ok().flatten();
     let (mut first, mut last) = (u64::MAX, 0u64);
@@ -90,13 +96,18 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
             let index = read_metadata(&mut file, summary, INDEX_METADATA)
                 .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok());
             info.indexed_decisions = index.as_ref().map(|index| index.decisions.len());
-            info.part = index.and_then(|index| index.part);
+            (info.part, info.study) = index.map_or((None, None), |index| (index.part, index.study));
         }
         None => {
             for message in FileMessages::open(path)? {
                 if message.channel.topic == topics::CONFIG {
                     // A later part cut short still says where it lies.
                     info.part = SessionPart::of_config(&message.data).ok().flatten();
+                }
+                if message.channel.topic == topics::STUDY
+                    && let Ok(set) = serde_json::from_slice::<StudyMessage>(&message.data)
+                {
+                    info.study = Some(set.study).filter(|s| !s.is_empty());
                 }
                 *info.counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
                 first = first.min(message.log_time);

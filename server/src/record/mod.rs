@@ -27,11 +27,13 @@ pub mod live;
 #[cfg(test)]
 mod mutation_tests;
 mod recorder;
+mod study;
 mod writer;
 
 pub use files::*;
 pub use inspect::*;
 pub use recorder::*;
+pub use study::*;
 pub use writer::*;
 
 #[cfg(test)]
@@ -120,6 +122,69 @@ mod tests {
         let info = inspect(&path).unwrap();
         assert!(info.complete && info.part.is_none(), "{info:?}");
         assert!((info.counts["/tandem/state"] as f64 - 31.0).abs() <= 1.0, "to the frame at 1 s: {:?}", info.counts);
+    }
+
+    /// The index of `path` as written, and as gathered again from its
+    /// messages (what a repair writes).
+    fn index_written_and_gathered(
+        path: &Path,
+    ) -> (tandem_shared::session::replay::SessionIndex, tandem_shared::session::replay::SessionIndex) {
+        let mut file = std::fs::File::open(path).unwrap();
+        let size = file.metadata().unwrap().len();
+        let summary = inspect::read_summary(&mut file, size).unwrap().unwrap();
+        let written =
+            inspect::read_metadata(&mut file, &summary, tandem_shared::session::replay::INDEX_METADATA).unwrap();
+        let written = serde_json::from_str(&written.metadata["index"]).unwrap();
+        let mut flow = tandem_shared::session::replay::RecordedFlow::default();
+        for m in FileMessages::open(path).unwrap() {
+            flow.add(&m.channel, m.log_time, &m.data).unwrap();
+        }
+        (written, flow.index())
+    }
+
+    #[test]
+    fn a_study_holds_for_every_later_part_and_a_note_keeps_its_moment_in_the_index_and_its_repair() {
+        use tandem_shared::protocol::study::{Note, Study, StudyMessage};
+        let dir = tempfile::tempdir().unwrap();
+        let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
+        let config = session_config(&Workcell::default(), Default::default()).unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let handle = recorder.handle();
+        let study = Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) };
+        for k in 0..75 {
+            let t = f64::from(k) / 30.0;
+            handle.record(Record::Frame(frame(t)));
+            if k == 10 {
+                handle.record(Record::Study(StudyMessage { study: study.clone(), changed_by: "op".into(), t }));
+            }
+            if k == 50 {
+                // About a moment a second back, in the part before.
+                handle.record(Record::Note(Note { t: t - 1.0, text: "part dropped".into(), by: "op".into() }));
+            }
+        }
+        // Parts roll over as the recorder writes (not while it closes).
+        let started = Instant::now();
+        while recorder.status().part.is_none_or(|p| p.number < 3) {
+            assert!(started.elapsed() < Duration::from_secs(10), "never rolled over twice: {:?}", recorder.status());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        recorder.stop();
+        let mut parts: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+        parts.sort_by_key(|p| inspect(p).unwrap().part.map_or(0, |p| p.number));
+        assert_eq!(parts.len(), 3, "2.5 s in parts of 1 s: {parts:?}");
+        for part in &parts {
+            assert_eq!(inspect(part).unwrap().study.as_ref(), Some(&study), "{}", part.display());
+        }
+        // The note was made in part 2 about a moment of part 1: logged and
+        // indexed at the part's start (nothing in a part is before it).
+        let (written, gathered) = index_written_and_gathered(&parts[1]);
+        assert_eq!(written.notes.len(), 1, "{written:?}");
+        let part_from_s = written.part.as_ref().unwrap().from_s;
+        assert!((written.notes[0].session_s - part_from_s.max(50.0 / 30.0 - 1.0)).abs() < 1e-9, "{:?}", written.notes);
+        assert_eq!(gathered.notes.iter().map(|n| &n.note.text).collect::<Vec<_>>(), ["part dropped"]);
+        assert!((gathered.notes[0].session_s - written.notes[0].session_s).abs() < 1e-6);
+        let (written, gathered) = index_written_and_gathered(&parts[0]);
+        assert_eq!((written.study.as_ref(), gathered.study.as_ref()), (Some(&study), Some(&study)));
     }
 }
 

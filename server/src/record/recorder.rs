@@ -39,8 +39,13 @@ pub enum Record {
     Safety(SafetyEvent),
     /// A command a client sent, and who sent it.
     Action(Action),
+    /// The study the session belongs to, as an operator set it.
+    Study(StudyMessage),
+    /// A researcher's note.
+    Note(Note),
 }
 
+use tandem_shared::protocol::study::{Note, StudyMessage};
 pub use tandem_shared::session::replay::Action;
 
 /// The recording's state, for `/api/health`.
@@ -102,6 +107,7 @@ impl RecorderStatus {
             complete: false,
             indexed_decisions: None,
             part: self.part.clone(),
+            study: None,
         })
     }
 }

@@ -14,6 +14,7 @@ use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::{FlowInput, PackedCalls};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::StateFrame;
+use tandem_shared::protocol::study::Study;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex, SessionPart};
 use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint, Wrench};
@@ -225,6 +226,9 @@ impl SessionWriter {
         self.close_chunk()?;
         let index = index_metadata(&self.index)?;
         self.mcap(|w| w.write_metadata(&index))?;
+        if let Some(study) = self.index.study.as_ref().map(study_metadata) {
+            self.mcap(|w| w.write_metadata(&study))?;
+        }
         self.mcap(|w| w.finish().map(drop))?;
         self.sync.sync_all().with_context(|| format!("cannot sync {}", self.path.display()))
     }
@@ -289,6 +293,8 @@ impl SessionWriter {
         next.last_trial_t = self.last_trial_t;
         (next.latest_s, next.chunk_from_s, next.from_s, next.last_frame_s) = (from_s, from_s, from_s, from_s);
         next.index.trial_starts = self.index.trial_starts.clone();
+        // A study set before the part began holds for the parts after.
+        next.index.study = self.index.study.clone();
         next.index.part = Some(SessionPart {
             number: this.number + 1,
             previous: Some(session_id(&self.path)),
@@ -389,6 +395,19 @@ impl SessionWriter {
                 self.index.note_action(s, action);
                 self.put(topics::ACTIONS, s, action)
             }
+            Record::Study(set) => {
+                let s = self.session_time_of_change(set.t);
+                self.index.study = Some(set.study.clone()).filter(|s| !s.is_empty());
+                self.put(topics::STUDY, s, set)
+            }
+            Record::Note(note) => {
+                // At the moment it is about, which may be a little before
+                // the newest message (never in an earlier trial).
+                let s = (self.trial_offset_s + note.t.min(self.last_trial_t)).max(self.from_s);
+                self.index.add_note(s, note);
+                self.put(topics::NOTES, s, note)?;
+                self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::note_log(note, ns))
+            }
         }
     }
 
@@ -466,6 +485,20 @@ pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<Session
 /// A session file's id: its name without `.mcap`.
 pub fn session_id(path: &Path) -> String {
     path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// The name of the MCAP metadata record of the study a session belongs
+/// to: plain strings, for tools that show a file's metadata (Foxglove's
+/// panel, `mcap info`); Tandem itself reads the index's.
+pub const STUDY_METADATA: &str = "study";
+
+/// The study as an MCAP metadata record ([`STUDY_METADATA`]).
+fn study_metadata(study: &Study) -> mcap::records::Metadata {
+    let mut metadata = BTreeMap::new();
+    metadata.insert("participant".to_owned(), study.participant.clone());
+    metadata.insert("condition".to_owned(), study.condition.clone());
+    metadata.insert("trial".to_owned(), study.trial.map(|t| t.to_string()).unwrap_or_default());
+    mcap::records::Metadata { name: STUDY_METADATA.into(), metadata }
 }
 
 /// The session index as an MCAP metadata record (`tandem.index`, one JSON value).

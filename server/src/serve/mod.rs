@@ -13,6 +13,7 @@ mod listen;
 mod rest;
 mod sessions;
 mod sign_in;
+mod study;
 mod tls;
 mod ws;
 
@@ -176,6 +177,8 @@ pub struct AppState {
     pub ros: Option<Arc<BridgeStats>>,
     /// With `--foxglove`: the Foxglove server (taken at shutdown).
     pub foxglove: std::sync::Mutex<Option<foxglove_live::FoxgloveLive>>,
+    /// The study of the session being recorded, once set ([`study`]).
+    pub study: std::sync::Mutex<Option<tandem_shared::protocol::study::StudyMessage>>,
 }
 
 impl AppState {
@@ -279,6 +282,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         ui: ui_folder(args.static_dir.as_deref()),
         ros: ros_stats,
         foxglove: std::sync::Mutex::new(foxglove),
+        study: Default::default(),
     });
     runtime.block_on(serve(state, args, tls, stop))
 }
@@ -467,6 +471,7 @@ fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Router {
         .route("/api/sessions", get(sessions::list))
         .route("/api/sessions/{id}", get(sessions::show).delete(sessions::delete))
         .route("/api/sessions/{id}/file", get(sessions::file))
+        .route("/api/sessions/{id}/study", axum::routing::put(study::put))
         .route("/", get(rest::index))
         .route("/index.html", get(rest::index))
         // The bundle's files come precompressed (scripts/build-web.sh writes

@@ -1,6 +1,7 @@
 //! The recorded sessions: list, metadata, the file itself (with HTTP range
 //! requests, so that the browser can read parts of a large one), and delete
-//! (operator only; never the session being recorded).
+//! (operator only; never the session being recorded). Correcting a
+//! session's study is `super::study`'s.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -21,7 +22,7 @@ use crate::record::{SessionInfo, is_plain_file, session_files};
 /// The file of session `id`, which must be a plain name (no path; dots
 /// only inside, as in `session-1.repaired`), and a regular file in the
 /// sessions folder (a symlink is not followed).
-fn session_file(state: &AppState, id: &str) -> Result<PathBuf, ApiError> {
+pub(super) fn session_file(state: &AppState, id: &str) -> Result<PathBuf, ApiError> {
     let plain = !id.is_empty()
         && !id.starts_with('.')
         && !id.contains("..")
@@ -35,7 +36,7 @@ fn session_file(state: &AppState, id: &str) -> Result<PathBuf, ApiError> {
 
 /// Runs blocking file work on the blocking pool; its failure (or the
 /// task's) is a 500 that says what failed.
-async fn blocking<T: Send + 'static>(
+pub(super) async fn blocking<T: Send + 'static>(
     what: &'static str,
     work: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
 ) -> Result<T, ApiError> {
@@ -60,10 +61,10 @@ fn summary_of(
     live: &Option<(PathBuf, SessionInfo)>,
     path: &std::path::Path,
 ) -> anyhow::Result<SessionInfo> {
-    match live {
-        Some((file, info)) if file == path => Ok(info.clone()),
-        _ => state.inspected.inspect(path),
-    }
+    Ok(match live {
+        Some((file, info)) if file == path => state.with_study(info.clone(), path, true),
+        _ => state.with_study(state.inspected.inspect(path)?, path, false),
+    })
 }
 
 /// Every session file, newest first. The folder is read before the
@@ -306,5 +307,13 @@ pub async fn delete(
     tokio::fs::remove_file(&path)
         .await
         .map_err(|e| ApiError::internal(format!("cannot delete {}: {e}", path.display())))?;
+    // Its study corrections go with it (a sidecar alone would name nothing).
+    let sidecar = crate::record::sidecar_path(&path);
+    match tokio::fs::remove_file(&sidecar).await {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(ApiError::internal(format!("deleted {}, but not {}: {e}", path.display(), sidecar.display())));
+        }
+        _ => {}
+    }
     Ok(StatusCode::NO_CONTENT)
 }

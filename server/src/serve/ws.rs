@@ -59,6 +59,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         thresholds: state.live.thresholds(),
         threshold_ranges: state.threshold_ranges.clone(),
         state_rate_hz: FULL_RATE_HZ,
+        study: state.study(),
     }));
     let mut writer = tokio::spawn(write_loop(
         sink,
@@ -135,6 +136,20 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
         ClientMessage::Subscribe { state_rate_hz, .. } => {
             let _ = rate.send(state_rate_hz);
             return Reply::ok(id);
+        }
+        // Bookkeeping, beside the control loop: it never reaches the robot.
+        ClientMessage::SetStudy { session, study, .. } => {
+            let by = format!("operator@{peer}");
+            return match state.set_study(session, study, by).await {
+                Ok(()) => Reply::ok(id),
+                Err(e) => Reply::error(id, e.error),
+            };
+        }
+        ClientMessage::Note { text, t, .. } => {
+            return match state.add_note(&text, t, format!("operator@{peer}")) {
+                Ok(_) => Reply::ok(id),
+                Err(e) => Reply::error(id, e),
+            };
         }
         ClientMessage::SetThresholds { thresholds, .. } => {
             Command::SetThresholds { patch: thresholds, by: format!("operator@{peer}") }
@@ -239,6 +254,8 @@ async fn write_loop(
                     Ok(Published::Thresholds(t)) => ServerMessage::Thresholds(t),
                     Ok(Published::Notice(n)) => ServerMessage::Notice(n),
                     Ok(Published::Safety(e)) => ServerMessage::Safety(e),
+                    Ok(Published::Study(s)) => ServerMessage::Study(s),
+                    Ok(Published::Note(n)) => ServerMessage::Note(n),
                     // Events, notices and safety messages are never dropped
                     // for a slow client: it is closed instead, and on
                     // reconnecting gets the state afresh.

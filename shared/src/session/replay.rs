@@ -34,6 +34,7 @@ use crate::flow::calls::{Call, CallLog, CallsError, FlowInput, PackedCalls};
 use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, Mode, Tree};
 use crate::flow::thresholds::{FieldError, Thresholds, ThresholdsPatch};
 use crate::hit::tracker::{Observation, TrackError};
+use crate::protocol::study::{LoggedNote, Note, Study, StudyMessage};
 use crate::session::topics;
 
 /// Two decisions of the same kind this close in time are the same decision,
@@ -203,6 +204,9 @@ pub struct RecordedFlow {
     batches: Vec<(u64, PackedCalls)>,
     events: Vec<(u64, Event)>,
     actions: Vec<(u64, Action)>,
+    notes: Vec<(u64, Note)>,
+    /// The latest study set, by log time.
+    study: Option<(u64, Study)>,
     /// The earliest log time seen: the session clock's zero
     /// ([`topics::session_ns`]), unless a part's config says where it is.
     origin_ns: Option<u64>,
@@ -231,6 +235,13 @@ impl RecordedFlow {
             }
             topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::ACTIONS => self.actions.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::NOTES => self.notes.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::STUDY => {
+                let set: StudyMessage = serde_json::from_slice(data)?;
+                if self.study.as_ref().is_none_or(|(at, _)| *at <= log_time_ns) {
+                    self.study = Some((log_time_ns, set.study));
+                }
+            }
             _ => {}
         }
         Ok(())
@@ -295,18 +306,23 @@ impl RecordedFlow {
             .collect()
     }
 
+    /// Messages gathered at their log times, at their session times, in order.
+    fn at_session_times<'a, T: Clone>(&self, logged: &'a [(u64, T)]) -> impl Iterator<Item = (f64, T)> + use<'a, T> {
+        let mut timed: Vec<(f64, T)> = logged.iter().map(|(at, m)| (self.session_s(*at), m.clone())).collect();
+        timed.sort_by(|a, b| a.0.total_cmp(&b.0));
+        timed.into_iter()
+    }
+
     /// The index of what was gathered (to repair a file that lacks one).
     pub fn index(&self) -> SessionIndex {
-        let mut actions: Vec<Logged> = self
-            .actions
-            .iter()
-            .map(|(at, action)| Logged { session_s: self.session_s(*at), action: action.clone() })
-            .collect();
-        actions.sort_by(|a, b| a.session_s.total_cmp(&b.session_s));
+        let actions = self.at_session_times(&self.actions).map(|(session_s, action)| Logged { session_s, action });
+        let notes = self.at_session_times(&self.notes).map(|(session_s, note)| LoggedNote { session_s, note });
         SessionIndex {
             trial_starts: self.trial_starts(),
             decisions: self.decisions(),
-            actions,
+            actions: actions.collect(),
+            notes: notes.collect(),
+            study: self.study.as_ref().map(|(_, s)| s.clone()).filter(|s| !s.is_empty()),
             part: self.part.clone(),
         }
     }
@@ -334,6 +350,14 @@ pub struct SessionIndex {
     /// Who did what, in order (sessions recorded before 0.1 have none).
     #[serde(default)]
     pub actions: Vec<Logged>,
+    /// The researchers' notes, in session-time order (older sessions have none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<LoggedNote>,
+    /// The study the session belongs to, as last set while recording;
+    /// a sidecar `<id>.study.json` written after the fact overrides it
+    /// (`tandem serve`'s `PUT /api/sessions/{id}/study`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<Study>,
     /// Where this file lies in a session recorded in parts; `None` for a
     /// session in one file. Its trial starts are the whole session's so
     /// far (a trial may have begun in an earlier part), its decisions and
@@ -436,6 +460,11 @@ impl SessionIndex {
         if batch.calls.contains(&(Call::Start as u8)) {
             self.trial_starts.push(batch.trial_start_s);
         }
+    }
+
+    /// Notes a recorded note at session time `session_s`.
+    pub fn add_note(&mut self, session_s: f64, note: &Note) {
+        self.notes.push(LoggedNote { session_s, note: note.clone() });
     }
 
     /// Notes a recorded action at session time `session_s`.

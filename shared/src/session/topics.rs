@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::flow::calls::packed;
 use crate::flow::itvt::{Event, Snapshot};
 use crate::flow::thresholds::Thresholds;
+use crate::protocol::study::{Note, StudyMessage};
 use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
 use crate::robot::streams::SafetyEvent;
 use crate::robot::workcell::Workcell;
@@ -61,6 +62,12 @@ pub const INTENTIONS: &str = "/tandem/intentions";
 /// with the sender's role and address (threshold changes carry theirs in
 /// [`THRESHOLDS`]).
 pub const ACTIONS: &str = "/tandem/actions";
+/// Which participant, condition and trial the session belongs to, each
+/// time an operator sets it ([`crate::protocol::study::StudyMessage`]).
+pub const STUDY: &str = "/tandem/study";
+/// The researchers' timestamped notes ([`crate::protocol::study::Note`]),
+/// logged at the moment each is about.
+pub const NOTES: &str = "/tandem/notes";
 
 /// A log time as session time (ns): `log_time_ns` less the session's
 /// `origin_ns`, its earliest log time (the [`CONFIG`] message's). A log
@@ -205,6 +212,8 @@ pub fn channels() -> Vec<Channel> {
             message_encoding: "protobuf",
         },
         channel::<Action>(ACTIONS, "tandem.Action"),
+        channel::<StudyMessage>(STUDY, "tandem.Study"),
+        channel::<Note>(NOTES, "tandem.Note"),
         channel::<ThresholdsMessage>(THRESHOLDS, "tandem.Thresholds"),
         channel::<DetectionReport>(DETECTIONS, "tandem.Detection"),
         channel::<TimedPoint>(WRIST, "tandem.Wrist"),
@@ -232,7 +241,7 @@ mod tests {
         topics.sort();
         topics.dedup();
         assert_eq!(topics.len(), channels.len(), "one channel per topic");
-        assert_eq!(topics.len(), 14);
+        assert_eq!(topics.len(), 16);
         for c in channels.iter().filter(|c| c.topic != FLOW_INPUTS) {
             let schema = json_schema(c);
             assert_eq!(schema["title"], c.schema_name, "{}", c.topic);

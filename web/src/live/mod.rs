@@ -21,6 +21,7 @@ pub use plots::{ForcePlot, Ribbons};
 pub use workcell::WorkcellView;
 
 use crate::link::Link;
+use crate::study::StudyPanel;
 use crate::thresholds::ThresholdPanel;
 
 #[component]
@@ -51,6 +52,7 @@ pub fn LivePage(link: Link) -> impl IntoView {
                 <h2>"Thresholds"</h2>
                 <ThresholdPanel link=link />
                 <SimControls link=link />
+                <StudyPanel link=link />
             </section>
         </div>
     }
@@ -67,8 +69,8 @@ fn posterior(frame: &StateFrame, name: &str) -> Option<f64> {
 
 // ------------------------------------------------------------------- events
 
-/// The flow's events and who did what (e-stops, resumes, resets,
-/// simulation controls), newest first.
+/// The flow's events, who did what (e-stops, resumes, resets, simulation
+/// controls) and the researchers' notes, newest first.
 #[component]
 pub fn EventLog(link: Link) -> impl IntoView {
     let lines = move || {
@@ -85,7 +87,8 @@ pub fn EventLog(link: Link) -> impl IntoView {
         });
         link.actions
             .with(|actions| lines.extend(actions.iter().rev().take(60).map(|(t, a)| (*t, "action", a.clone()))));
-        // Newest first; an action after an event of the same time.
+        link.notes.with(|notes| lines.extend(notes.iter().rev().take(60).map(|(t, n)| (*t, "note", n.clone()))));
+        // Newest first; at the same time: action, then kind, then note.
         lines.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(b.1)));
         lines.truncate(60);
         lines

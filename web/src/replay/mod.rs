@@ -26,8 +26,11 @@
 
 use leptos::prelude::*;
 use serde::Deserialize;
+use tandem_shared::protocol::study::Study;
+use tandem_shared::protocol::{ClientMessage, Role};
 use tandem_shared::session::replay::SessionPart;
 
+use crate::link::Link;
 use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
 use crate::recording::{Source, fetch_text};
 
@@ -55,6 +58,9 @@ struct ListedSession {
     /// Set when the session rolled over into several files.
     #[serde(default)]
     part: Option<SessionPart>,
+    /// The study it belongs to (a correction's, else as recorded).
+    #[serde(default)]
+    study: Option<Study>,
 }
 
 /// The listed files by session, newest session first: a session's parts
@@ -74,8 +80,12 @@ fn by_session(list: Vec<ListedSession>) -> Vec<(String, Vec<ListedSession>)> {
     sessions
 }
 
+/// `link`: the page's own connection to the server, through which an
+/// operator corrects a session's study (the replay itself runs on a
+/// detached link of its own).
 #[component]
-pub fn ReplayPage() -> impl IntoView {
+pub fn ReplayPage(link: Link) -> impl IntoView {
+    let server = link;
     let replay = Replay::new();
     if let Some(id) = id_from_hash() {
         replay.open(Source::Server { id: id.clone() }, id);
@@ -93,7 +103,7 @@ pub fn ReplayPage() -> impl IntoView {
         <div class="replay">
             <section class="panel replay-source">
                 <h2>"Sessions"</h2>
-                <SessionPicker replay=replay />
+                <SessionPicker replay=replay link=server />
                 {move || replay.busy.get().map(|b| view! { <p class="busy" data-testid="replay-busy">{b}"…"</p> })}
                 {move || replay.error.get().map(|e| view! { <p class="error" data-testid="replay-error">{e}</p> })}
             </section>
@@ -120,11 +130,13 @@ pub fn ReplayPage() -> impl IntoView {
 }
 
 #[component]
-fn SessionPicker(replay: Replay) -> impl IntoView {
+fn SessionPicker(replay: Replay, link: Link) -> impl IntoView {
     let sessions = LocalResource::new(|| async {
         let text = fetch_text("/api/sessions").await?;
         serde_json::from_str::<Vec<ListedSession>>(&text).map_err(|e| e.to_string())
     });
+    let editing = RwSignal::new(None::<(String, Study)>);
+    let saved = move || sessions.refetch();
     let on_file = move |ev: leptos::ev::Event| {
         let input: web_sys::HtmlInputElement = event_target(&ev);
         if let Some(file) = input.files().and_then(|f| f.get(0)) {
@@ -137,7 +149,7 @@ fn SessionPicker(replay: Replay) -> impl IntoView {
             Ok(list) if list.is_empty() => view! { <p>"No sessions recorded yet."</p> }.into_any(),
             Ok(list) => view! {
                 <table class="sessions">
-                    <tr><th>"session"</th><th>"length"</th><th>"size"</th><th></th></tr>
+                    <tr><th>"session"</th><th>"study"</th><th>"length"</th><th>"size"</th><th></th></tr>
                     {by_session(list).into_iter().map(|(session, files)| {
                         // A session in parts: a row for the whole, then one per part.
                         let head = (files.len() > 1 || files[0].part.is_some()).then(|| {
@@ -145,7 +157,7 @@ fn SessionPicker(replay: Replay) -> impl IntoView {
                             let size: u64 = files.iter().map(|f| f.size_bytes).sum();
                             view! {
                                 <tr class="session-group" data-testid=format!("session-{session}")>
-                                    <td>{format!("{session}: {} parts", files.len())}</td>
+                                    <td>{format!("{session}: {} parts", files.len())}</td><td></td>
                                     <td>{format!("{length:.0} s")}</td>
                                     <td>{format!("{:.1} MB", size as f64 / 1e6)}</td><td></td>
                                 </tr>
@@ -159,13 +171,19 @@ fn SessionPicker(replay: Replay) -> impl IntoView {
                             };
                             let state = if s.complete { "" } else { " (recording or cut short)" };
                             let class = if s.part.is_some() { "session-part" } else { "" };
+                            let study = s.study.clone().unwrap_or_default();
+                            let edit = (id.clone(), study.clone());
+                            let open = id.clone();
                             view! {
                                 <tr class=class>
                                     <td>{label}{state}</td>
+                                    <td data-testid=format!("study-{id}")>{study.describe()}</td>
                                     <td>{format!("{:.0} s", s.duration_s)}</td>
                                     <td>{format!("{:.1} MB", s.size_bytes as f64 / 1e6)}</td>
                                     <td><button data-testid=format!("open-{id}")
-                                        on:click=move |_| replay.open(Source::Server { id: id.clone() }, id.clone())>"open"</button></td>
+                                        on:click=move |_| replay.open(Source::Server { id: open.clone() }, open.clone())>"open"</button>
+                                        " "<button data-testid=format!("edit-study-{id}")
+                                        on:click=move |_| editing.set(Some(edit.clone()))>"edit study"</button></td>
                                 </tr>
                             }
                         }).collect_view();
@@ -178,7 +196,67 @@ fn SessionPicker(replay: Replay) -> impl IntoView {
     };
     view! {
         {list}
+        {move || editing.get().map(|(id, study)| view! { <StudyEditor link=link id=id study=study editing=editing saved=saved /> })}
         <label class="file">"or open a local .mcap file: "
             <input type="file" accept=".mcap" data-testid="open-file" on:change=on_file /></label>
+    }
+}
+
+/// Corrects a recorded session's study after the fact (`set_study` with
+/// its id): the server keeps every correction in the session's sidecar.
+#[component]
+fn StudyEditor(
+    link: Link,
+    id: String,
+    study: Study,
+    editing: RwSignal<Option<(String, Study)>>,
+    saved: impl Fn() + Copy + Send + Sync + 'static,
+) -> impl IntoView {
+    let operator = move || link.role.get() == Role::Operator;
+    let participant = RwSignal::new(study.participant);
+    let condition = RwSignal::new(study.condition);
+    let trial = RwSignal::new(study.trial.map(|t| t.to_string()).unwrap_or_default());
+    let sent = StoredValue::new(None::<u64>);
+    let error = RwSignal::new(None::<String>);
+    Effect::new(move |_| {
+        let Some(reply) = link.last_reply.get() else { return };
+        if reply.id.is_none() || reply.id != sent.get_value() {
+            return;
+        }
+        sent.set_value(None);
+        match reply.error {
+            None => {
+                editing.set(None);
+                saved();
+            }
+            Some(e) => error.set(Some(format!("{}: {}", e.field.as_deref().unwrap_or("error"), e.message))),
+        }
+    });
+    let session = id.clone();
+    let save = move |_| {
+        let trial = trial.get_untracked().trim().parse::<u32>().ok();
+        let study = Study { participant: participant.get_untracked(), condition: condition.get_untracked(), trial };
+        sent.set_value(Some(link.next_id()));
+        link.send(|id| ClientMessage::SetStudy { id, session: Some(session.clone()), study });
+    };
+    view! {
+        <div class="study-editor" data-testid="study-editor">
+            <h3>{format!("Study of {id}")}</h3>
+            <div class="study-fields">
+                <label for="edit-participant">"participant"</label>
+                <input id="edit-participant" data-testid="edit-participant" prop:value=move || participant.get()
+                    on:input=move |e| participant.set(event_target_value(&e)) />
+                <label for="edit-condition">"condition"</label>
+                <input id="edit-condition" data-testid="edit-condition" prop:value=move || condition.get()
+                    on:input=move |e| condition.set(event_target_value(&e)) />
+                <label for="edit-trial">"trial"</label>
+                <input id="edit-trial" type="number" min="1" step="1" data-testid="edit-trial" prop:value=move || trial.get()
+                    on:input=move |e| trial.set(event_target_value(&e)) />
+            </div>
+            <button data-testid="save-study" disabled=move || !operator() on:click=save>"save"</button>
+            " "<button on:click=move |_| editing.set(None)>"cancel"</button>
+            <Show when=move || !operator()><span class="range">" sign in on the live page to correct a study"</span></Show>
+            <p class="error" data-testid="study-error">{move || error.get()}</p>
+        </div>
     }
 }

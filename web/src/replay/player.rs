@@ -78,6 +78,8 @@ pub(super) struct Opened {
     pub(super) decisions: Vec<Decision>,
     /// Who did what, from the session's index.
     pub(super) actions: Vec<tandem_shared::session::replay::Logged>,
+    /// The researchers' notes, from the session's index.
+    pub(super) notes: Vec<tandem_shared::protocol::study::LoggedNote>,
     pub(super) recorded_thresholds: Thresholds,
     /// Which part of its session this file is, if the session rolled over.
     pub(super) part: Option<SessionPart>,
@@ -206,6 +208,7 @@ impl Replay {
             thresholds: config.thresholds,
             threshold_ranges: ThresholdRange::all(),
             state_rate_hz: 30.0,
+            study: None,
         }));
         self.opened.set(Some(Opened {
             name,
@@ -216,6 +219,7 @@ impl Replay {
             trial_starts: recording.index.trial_starts.clone(),
             decisions: recording.index.decisions.clone(),
             actions: recording.index.actions.clone(),
+            notes: recording.index.notes.clone(),
             recorded_thresholds: config.thresholds,
             part: recording.index.part.clone(),
         }));
@@ -279,6 +283,7 @@ impl Replay {
                     o.trial_starts = recording.index.trial_starts.clone();
                     o.decisions = recording.index.decisions.clone();
                     o.actions = recording.index.actions.clone();
+                    o.notes = recording.index.notes.clone();
                     o.part = recording.index.part.clone();
                 }
             });
@@ -448,6 +453,13 @@ impl Replay {
             })
         });
         self.link.actions.set(actions);
+        let notes = self.opened.with_untracked(|o| {
+            o.as_ref().map_or_else(Vec::new, |o| {
+                let upto = o.notes.partition_point(|n| n.session_s <= session_s);
+                o.notes[upto.saturating_sub(200)..upto].iter().map(|n| (n.note.t, n.note.describe())).collect()
+            })
+        });
+        self.link.notes.set(notes);
         perf::record("replay_frames_cached", self.cache.with_value(|c| c.frames.len()) as f64);
         if let Some(r) = self.recording() {
             perf::record("replay_fetched_bytes", r.fetched.get() as f64);

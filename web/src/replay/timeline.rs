@@ -112,6 +112,38 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
             })
         })
     };
+    // The researchers' notes: a flag each at the top, and a list below;
+    // either jumps to the note's moment.
+    let notes = move || replay.opened.with(|o| o.as_ref().map(|o| o.notes.clone()).unwrap_or_default());
+    let note_marks = move || {
+        notes()
+            .into_iter()
+            .map(|n| {
+                let x = x_of_s(n.session_s);
+                let ns = (n.session_s * 1e9) as u64;
+                let jump = move |ev: leptos::ev::MouseEvent| {
+                    ev.stop_propagation();
+                    replay.seek(ns);
+                };
+                view! {
+                    <path d=format!("M{x:.1},0 v24 M{x:.1},1 h14 l-4,5 l4,5 h-14 z") class="note-mark" data-testid="note-mark"
+                        on:click=jump><title>{format!("{:.2} s: {}", n.session_s, n.note.text)}</title></path>
+                }
+            })
+            .collect_view()
+    };
+    let note_list = move || {
+        notes()
+            .into_iter()
+            .map(|n| {
+                let ns = (n.session_s * 1e9) as u64;
+                view! {
+                    <li><button data-testid="note-jump" on:click=move |_| replay.seek(ns)>
+                        {format!("{:.2} s  {}", n.session_s, n.note.describe())}</button></li>
+                }
+            })
+            .collect_view()
+    };
     let cursor = move || x_of_s(replay.cursor_ns.get() as f64 / 1e9);
     // The svg itself: a click may land on a bar inside it.
     let svg = NodeRef::<leptos::svg::Svg>::new();
@@ -134,8 +166,10 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
             <rect x="0" y="0" width=TIMELINE_W height="60" class="timeline-bg" />
             {recorded}
             {rerun}
+            {note_marks}
             <line x1=cursor x2=cursor y1="0" y2="60" class="cursor" />
         </svg>
-        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · click or drag to seek"</p>
+        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · ⚑ a note · click or drag to seek"</p>
+        <ul class="notes" data-testid="notes">{note_list}</ul>
     }
 }

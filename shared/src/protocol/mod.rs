@@ -23,6 +23,10 @@ use crate::robot::fusion::Detection;
 use crate::robot::ur5e::Joints;
 use crate::robot::workcell::Workcell;
 
+pub mod study;
+
+use study::{Note, Study, StudyMessage};
+
 /// Bumped on any incompatible change to the messages.
 pub const PROTOCOL_VERSION: u32 = 1;
 
@@ -81,6 +85,10 @@ pub enum ServerMessage {
     /// On a real robot: an input stream went stale (the robot is held) or
     /// came back.
     Safety(crate::robot::streams::SafetyEvent),
+    /// The study the session belongs to, whenever it is set.
+    Study(StudyMessage),
+    /// A researcher's note about a moment of the session.
+    Note(Note),
 }
 
 /// How much a notice matters.
@@ -122,6 +130,9 @@ pub struct Hello {
     pub threshold_ranges: Vec<ThresholdRange>,
     /// The rate of state frames, unless the client subscribes to a lower one.
     pub state_rate_hz: f64,
+    /// The study the session being recorded belongs to, once it is set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<StudyMessage>,
 }
 
 /// The valid range of one threshold (the cross-field bounds
@@ -446,6 +457,26 @@ pub enum ClientMessage {
         id: Option<u64>,
         state_rate_hz: f64,
     },
+    /// Say which participant, condition and trial a session belongs to
+    /// (all of it: a field left out is cleared): the session being
+    /// recorded, or, with `session`, a recorded one corrected after the
+    /// fact (its id, as `/api/sessions` lists it).
+    SetStudy {
+        #[serde(default)]
+        id: Option<u64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        session: Option<String>,
+        study: Study,
+    },
+    /// Note a moment: `t` is the sample time the note is about (s, the
+    /// trial's clock; the newest frame's when left out, and never later).
+    Note {
+        #[serde(default)]
+        id: Option<u64>,
+        text: String,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        t: Option<f64>,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -473,7 +504,9 @@ impl ClientMessage {
             | ClientMessage::Resume { id }
             | ClientMessage::ResetTrial { id }
             | ClientMessage::SimControl { id, .. }
-            | ClientMessage::Subscribe { id, .. } => *id,
+            | ClientMessage::Subscribe { id, .. }
+            | ClientMessage::SetStudy { id, .. }
+            | ClientMessage::Note { id, .. } => *id,
         }
     }
 
@@ -487,6 +520,8 @@ impl ClientMessage {
             ClientMessage::ResetTrial { .. } => "reset_trial",
             ClientMessage::SimControl { .. } => "sim_control",
             ClientMessage::Subscribe { .. } => "subscribe",
+            ClientMessage::SetStudy { .. } => "set_study",
+            ClientMessage::Note { .. } => "note",
         }
     }
 
@@ -517,6 +552,14 @@ impl ClientMessage {
                 _ => Err(bad_field("action", "pause and play take neither periods nor factor")),
             },
             ClientMessage::Subscribe { state_rate_hz, .. } => range("state_rate_hz", *state_rate_hz, STATE_RATE_RANGE),
+            ClientMessage::SetStudy { study, .. } => study.checked().map(drop),
+            ClientMessage::Note { text, t, .. } => {
+                Note::checked_text(text)?;
+                match t {
+                    Some(t) => range("t", *t, (0.0, f64::MAX)),
+                    None => Ok(()),
+                }
+            }
             ClientMessage::SetThresholds { thresholds, .. } => {
                 thresholds.apply(&Thresholds::default()).map(|_| ()).or_else(|e| {
                     // Cross-field bounds depend on the live values; only a
@@ -643,7 +686,7 @@ pub fn parse_client_message(text: &str) -> Result<ClientMessage, ProtocolError> 
     Ok(message)
 }
 
-fn bad_field(field: &str, problem: &str) -> ProtocolError {
+pub(crate) fn bad_field(field: &str, problem: &str) -> ProtocolError {
     ProtocolError {
         code: ErrorCode::BadField,
         field: Some(field.to_owned()),
@@ -673,6 +716,8 @@ mod tests {
             ClientMessage::ResetTrial { id: None },
             ClientMessage::SimControl { id: None, action: SimAction::Pause, periods: None, factor: None },
             ClientMessage::Subscribe { id: None, state_rate_hz: 5.0 },
+            ClientMessage::SetStudy { id: None, session: None, study: Study::default() },
+            ClientMessage::Note { id: None, text: "n".into(), t: None },
         ];
         let tags: Vec<String> =
             samples.iter().map(|m| serde_json::to_value(m).unwrap()["type"].as_str().unwrap().to_owned()).collect();
@@ -681,6 +726,23 @@ mod tests {
 
     fn error_of(text: &str) -> ProtocolError {
         parse_client_message(text).unwrap_err()
+    }
+
+    #[test]
+    fn study_and_note_commands_need_an_operator_and_say_what_is_wrong() {
+        let m = parse_client_message(r#"{"type":"set_study","study":{"participant":"P07"}}"#).unwrap();
+        assert!(m.needs_operator());
+        let m = parse_client_message(r#"{"type":"note","text":"paused","t":3.5}"#).unwrap();
+        assert_eq!(m, ClientMessage::Note { id: None, text: "paused".into(), t: Some(3.5) });
+        assert!(m.needs_operator());
+        let e = error_of(r#"{"type":"note","text":"paused","t":-1}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::OutOfRange, Some("t")), "{e}");
+        let e = error_of(r#"{"type":"note","text":""}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("text")), "{e}");
+        let e = error_of(r#"{"type":"set_study","study":{"name":"Ann"}}"#);
+        assert_eq!(e.code, ErrorCode::BadField, "a study has no name field: {e}");
+        let e = error_of(r#"{"type":"set_study","study":{"trial":200000}}"#);
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::OutOfRange, Some("trial")), "{e}");
     }
 
     #[test]

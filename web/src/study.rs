@@ -1,0 +1,120 @@
+//! Study bookkeeping on the live page: which participant, condition and
+//! trial the session being recorded belongs to (`set_study`), and notes
+//! about moments of it (`note`). The server records both and tells every
+//! client; this panel only sends and shows.
+//!
+//! The note key ([`NOTE_KEY`], outside a text field) takes the moment: the
+//! sample time of the frame on screen when it is pressed, then puts the
+//! cursor in the note field. Enter sends the note at that moment, however
+//! long the typing took; Escape is the e-stop, as everywhere.
+
+use leptos::prelude::*;
+use tandem_shared::protocol::study::Study;
+use tandem_shared::protocol::{ClientMessage, Role};
+use wasm_bindgen::JsCast;
+
+use crate::link::Link;
+
+/// The key that begins a note at the moment on screen (`KeyboardEvent.key`).
+pub const NOTE_KEY: &str = "n";
+
+/// Whether a key event comes from a place that takes text: the note key
+/// must not fire while someone types a token or a threshold.
+fn in_text_field(e: &web_sys::KeyboardEvent) -> bool {
+    e.target().and_then(|t| t.dyn_into::<web_sys::Element>().ok()).is_some_and(|el| {
+        matches!(el.tag_name().as_str(), "INPUT" | "TEXTAREA" | "SELECT")
+            || el.closest("[contenteditable]").ok().flatten().is_some()
+    })
+}
+
+#[component]
+pub fn StudyPanel(link: Link) -> impl IntoView {
+    let operator = move || link.role.get() == Role::Operator;
+    let current = Memo::new(move |_| link.hello.with(|h| h.as_ref().and_then(|h| h.study.clone())));
+    let participant = RwSignal::new(String::new());
+    let condition = RwSignal::new(String::new());
+    let trial = RwSignal::new(String::new());
+    // The study in force (ours or another operator's) fills the form.
+    Effect::new(move |_| {
+        let study = current.get().map(|m| m.study).unwrap_or_default();
+        participant.set(study.participant);
+        condition.set(study.condition);
+        trial.set(study.trial.map(|t| t.to_string()).unwrap_or_default());
+    });
+    let set_study = move |_| {
+        let trial = trial.get_untracked().trim().parse::<u32>().ok();
+        let study = Study { participant: participant.get_untracked(), condition: condition.get_untracked(), trial };
+        link.send(|id| ClientMessage::SetStudy { id, session: None, study });
+    };
+    let in_force = move || {
+        current.get().map_or_else(
+            || "not set".to_owned(),
+            |m| format!("{} (set by {} at {:.1} s)", m.study.describe(), m.changed_by, m.t),
+        )
+    };
+
+    let text = RwSignal::new(String::new());
+    // The moment a note is about, taken when it was begun.
+    let note_at = RwSignal::new(None::<f64>);
+    let field = NodeRef::<leptos::html::Input>::new();
+    let frame_t = move || link.frame.with_untracked(|f| f.as_ref().map(|f| f.t));
+    let begin_note = move || {
+        note_at.set(frame_t());
+        if let Some(input) = field.get_untracked() {
+            let _ = input.focus();
+        }
+    };
+    let send_note = move || {
+        let words = text.get_untracked();
+        if words.trim().is_empty() {
+            return;
+        }
+        let t = note_at.get_untracked().or_else(frame_t);
+        if link.send(|id| ClientMessage::Note { id, text: words, t }) {
+            text.set(String::new());
+            note_at.set(None);
+        }
+    };
+    let key = window_event_listener(leptos::ev::keydown, move |e| {
+        let plain = !(e.ctrl_key() || e.meta_key() || e.alt_key() || e.repeat());
+        if plain && e.key().eq_ignore_ascii_case(NOTE_KEY) && !in_text_field(&e) && operator() {
+            e.prevent_default();
+            begin_note();
+        }
+    });
+    on_cleanup(move || key.remove());
+    let on_note_key = move |e: leptos::ev::KeyboardEvent| {
+        if e.key() == "Enter" {
+            e.prevent_default();
+            send_note();
+        }
+    };
+    let moment = move || note_at.get().map(|t| format!("at {t:.2} s")).unwrap_or_else(|| "at the moment sent".into());
+
+    view! {
+        <div class="study" data-testid="study">
+            <h3>"Study"</h3>
+            <p class="in-force" data-testid="study-in-force">{in_force}</p>
+            <div class="study-fields">
+                <label for="study-participant">"participant"</label>
+                <input id="study-participant" data-testid="study-participant" placeholder="P07" disabled=move || !operator()
+                    prop:value=move || participant.get() on:input=move |e| participant.set(event_target_value(&e)) />
+                <label for="study-condition">"condition"</label>
+                <input id="study-condition" data-testid="study-condition" placeholder="hit_itvt" disabled=move || !operator()
+                    prop:value=move || condition.get() on:input=move |e| condition.set(event_target_value(&e)) />
+                <label for="study-trial">"trial"</label>
+                <input id="study-trial" type="number" min="1" step="1" data-testid="study-trial" disabled=move || !operator()
+                    prop:value=move || trial.get() on:input=move |e| trial.set(event_target_value(&e)) />
+            </div>
+            <button data-testid="set-study" disabled=move || !operator() on:click=set_study>"set study"</button>
+            <div class="note-row">
+                <label for="note-text">"note "<kbd>"N"</kbd>" "<span class="range" data-testid="note-moment">{moment}</span></label>
+                <input id="note-text" node_ref=field data-testid="note-text" placeholder="participant paused" disabled=move || !operator()
+                    aria-keyshortcuts="N" prop:value=move || text.get()
+                    on:focus=move |_| if note_at.get_untracked().is_none() { note_at.set(frame_t()) }
+                    on:input=move |e| text.set(event_target_value(&e)) on:keydown=on_note_key />
+                <button data-testid="add-note" disabled=move || !operator() on:click=move |_| send_note()>"add note"</button>
+            </div>
+        </div>
+    }
+}
