@@ -594,9 +594,10 @@ pub enum ErrorCode {
     BadToken,
     /// The command does not apply here (e.g. `sim_control` with a real robot).
     Unavailable,
-    /// REST: no such thing (a session, a fault kind).
+    /// REST, and `set_study` naming a session: no such thing (a session, a fault kind).
     NotFound,
-    /// REST: the server failed (a disk, a blocking task); the message says how.
+    /// REST, and `set_study` naming a session: the server failed (a disk, a
+    /// blocking task); the message says how.
     Internal,
 }
 
