@@ -464,6 +464,21 @@ async fn a_session_in_parts_lists_together_and_a_later_part_opens_on_the_session
     let exactly = format!("the re-run makes the recorded decisions exactly ({decisions} of them)");
     assert!(summary.as_str().unwrap().contains(&exactly), "{summary}, not {exactly}");
     screenshot(&browser, "replay-part").await;
+    // The session's study is corrected as one: every part's.
+    browser.goto(&format!("http://{}/#/", server.address)).await.unwrap();
+    sign_in(&browser, &server).await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    let edit = by_test_id(&format!("edit-session-study-{session}"));
+    wait_for_script(&browser, &format!("return document.querySelector(\"{edit}\")"), 20).await;
+    browser.find(Locator::Css(&edit)).await.unwrap().click().await.unwrap();
+    browser.find(Locator::Css(&by_test_id("edit-participant"))).await.unwrap().send_keys("P11").await.unwrap();
+    browser.find(Locator::Css(&by_test_id("save-study"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, &format!("session-study-{session}"), "P11").await;
+    let (_, listed) = server.http("GET", "/api/sessions", &[], "").await;
+    let listed: Vec<Value> = serde_json::from_str(&listed).unwrap();
+    let studies: Vec<&Value> =
+        listed.iter().filter(|s| s["part"]["session"] == session).map(|s| &s["study"]["participant"]).collect();
+    assert!(studies.len() == parts && studies.iter().all(|p| *p == "P11"), "{studies:?}");
     browser.close().await.unwrap();
 }
 
@@ -695,17 +710,23 @@ async fn show_page(browser: &Client, server: &Server, hash: &str, ready: &str) {
 async fn resize(browser: &Client, width: u32, height: u32) {
     let inner = "return [window.innerWidth, window.innerHeight]";
     let mut size = (width, height);
+    let mut got = (0, 0);
     // The window has decorations even headless: grow it by what they take.
-    for _ in 0..2 {
+    // A busy machine may report the old viewport for a moment: a few tries.
+    for _ in 0..5 {
         browser.set_window_size(size.0, size.1).await.unwrap();
-        let got = browser.execute(inner, vec![]).await.unwrap();
-        let got = (got[0].as_u64().unwrap() as u32, got[1].as_u64().unwrap() as u32);
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let viewport = browser.execute(inner, vec![]).await.unwrap();
+        got = (viewport[0].as_u64().unwrap() as u32, viewport[1].as_u64().unwrap() as u32);
         if got == (width, height) {
             return;
         }
         size = (size.0 + width - got.0, size.1 + height - got.1);
     }
-    panic!("the viewport never became {width}×{height}");
+    panic!(
+        "the viewport never became {width}×{height}: it is {}×{} in a window of {}×{}",
+        got.0, got.1, size.0, size.1
+    );
 }
 
 #[tokio::test]

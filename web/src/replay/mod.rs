@@ -135,7 +135,9 @@ fn SessionPicker(replay: Replay, link: Link) -> impl IntoView {
         let text = fetch_text("/api/sessions").await?;
         serde_json::from_str::<Vec<ListedSession>>(&text).map_err(|e| e.to_string())
     });
-    let editing = RwSignal::new(None::<(String, Study)>);
+    // The files whose study is being corrected (a session in parts: all of
+    // them), and the study they start from.
+    let editing = RwSignal::new(None::<(Vec<String>, Study)>);
     let saved = move || sessions.refetch();
     let on_file = move |ev: leptos::ev::Event| {
         let input: web_sys::HtmlInputElement = event_target(&ev);
@@ -155,11 +157,17 @@ fn SessionPicker(replay: Replay, link: Link) -> impl IntoView {
                         let head = (files.len() > 1 || files[0].part.is_some()).then(|| {
                             let length: f64 = files.iter().map(|f| f.duration_s).sum();
                             let size: u64 = files.iter().map(|f| f.size_bytes).sum();
+                            // The newest part's study: a study set goes on into the parts after.
+                            let study = files.last().and_then(|f| f.study.clone()).unwrap_or_default();
+                            let edit = (files.iter().map(|f| f.id.clone()).collect::<Vec<_>>(), study.clone());
                             view! {
                                 <tr class="session-group" data-testid=format!("session-{session}")>
-                                    <td>{format!("{session}: {} parts", files.len())}</td><td></td>
+                                    <td>{format!("{session}: {} parts", files.len())}</td>
+                                    <td data-testid=format!("session-study-{session}")>{study.describe()}</td>
                                     <td>{format!("{length:.0} s")}</td>
-                                    <td>{format!("{:.1} MB", size as f64 / 1e6)}</td><td></td>
+                                    <td>{format!("{:.1} MB", size as f64 / 1e6)}</td>
+                                    <td><button data-testid=format!("edit-session-study-{session}") title="correct every part"
+                                        on:click=move |_| editing.set(Some(edit.clone()))>"edit study"</button></td>
                                 </tr>
                             }
                         });
@@ -172,7 +180,7 @@ fn SessionPicker(replay: Replay, link: Link) -> impl IntoView {
                             let state = if s.complete { "" } else { " (recording or cut short)" };
                             let class = if s.part.is_some() { "session-part" } else { "" };
                             let study = s.study.clone().unwrap_or_default();
-                            let edit = (id.clone(), study.clone());
+                            let edit = (vec![id.clone()], study.clone());
                             let open = id.clone();
                             view! {
                                 <tr class=class>
@@ -196,52 +204,58 @@ fn SessionPicker(replay: Replay, link: Link) -> impl IntoView {
     };
     view! {
         {list}
-        {move || editing.get().map(|(id, study)| view! { <StudyEditor link=link id=id study=study editing=editing saved=saved /> })}
+        {move || editing.get().map(|(ids, study)| view! { <StudyEditor link=link ids=ids study=study editing=editing saved=saved /> })}
         <label class="file">"or open a local .mcap file: "
             <input type="file" accept=".mcap" data-testid="open-file" on:change=on_file /></label>
     }
 }
 
-/// Corrects a recorded session's study after the fact (`set_study` with
-/// its id): the server keeps every correction in the session's sidecar.
+/// Corrects recorded files' study after the fact (`set_study` naming each
+/// file: a session in parts has every part corrected): the server keeps
+/// every correction in each file's sidecar.
 #[component]
 fn StudyEditor(
     link: Link,
-    id: String,
+    ids: Vec<String>,
     study: Study,
-    editing: RwSignal<Option<(String, Study)>>,
+    editing: RwSignal<Option<(Vec<String>, Study)>>,
     saved: impl Fn() + Copy + Send + Sync + 'static,
 ) -> impl IntoView {
     let operator = move || link.role.get() == Role::Operator;
     let participant = RwSignal::new(study.participant);
     let condition = RwSignal::new(study.condition);
     let trial = RwSignal::new(study.trial.map(|t| t.to_string()).unwrap_or_default());
-    let sent = StoredValue::new(None::<u64>);
+    // The ids of the commands sent and not yet answered.
+    let pending = StoredValue::new(Vec::<u64>::new());
     let error = RwSignal::new(None::<String>);
     Effect::new(move |_| {
         let Some(reply) = link.last_reply.get() else { return };
-        if reply.id.is_none() || reply.id != sent.get_value() {
-            return;
-        }
-        sent.set_value(None);
-        match reply.error {
-            None => {
-                editing.set(None);
-                saved();
-            }
-            Some(e) => error.set(Some(format!("{}: {}", e.field.as_deref().unwrap_or("error"), e.message))),
+        let Some(id) = reply.id.filter(|id| pending.with_value(|p| p.contains(id))) else { return };
+        pending.update_value(|p| p.retain(|&p| p != id));
+        if let Some(e) = reply.error {
+            error.set(Some(format!("{}: {}", e.field.as_deref().unwrap_or("error"), e.message)));
+        } else if pending.with_value(Vec::is_empty) && error.get_untracked().is_none() {
+            editing.set(None);
+            saved();
         }
     });
-    let session = id.clone();
+    let title = match ids.as_slice() {
+        [one] => format!("Study of {one}"),
+        many => format!("Study of {} and its {} parts", many[0], many.len()),
+    };
     let save = move |_| {
         let trial = trial.get_untracked().trim().parse::<u32>().ok();
         let study = Study { participant: participant.get_untracked(), condition: condition.get_untracked(), trial };
-        sent.set_value(Some(link.next_id()));
-        link.send(|id| ClientMessage::SetStudy { id, session: Some(session.clone()), study });
+        error.set(None);
+        for session in &ids {
+            pending.update_value(|p| p.push(link.next_id()));
+            let (session, study) = (Some(session.clone()), study.clone());
+            link.send(|id| ClientMessage::SetStudy { id, session, study });
+        }
     };
     view! {
         <div class="study-editor" data-testid="study-editor">
-            <h3>{format!("Study of {id}")}</h3>
+            <h3>{title}</h3>
             <div class="study-fields">
                 <label for="edit-participant">"participant"</label>
                 <input id="edit-participant" data-testid="edit-participant" prop:value=move || participant.get()

@@ -85,6 +85,13 @@ pub(super) struct Opened {
     pub(super) part: Option<SessionPart>,
 }
 
+/// A session time (s) as the cursor's session ns, to the nearest, as the
+/// recorder rounds log times: a jump to a decision or a note lands on the
+/// frame of its moment, not the one before.
+pub(super) fn ns_of(session_s: f64) -> u64 {
+    (session_s.max(0.0) * 1e9).round() as u64
+}
+
 /// The state frames of `/tandem/state` messages, by log time (a message
 /// that does not parse is left out).
 fn state_frames(messages: Vec<crate::recording::Message>) -> Vec<(u64, StateFrame)> {
@@ -438,7 +445,9 @@ impl Replay {
             self.shown_ns.set_value(newest);
         }
         self.link.show_frames(frames, from == ns.saturating_sub(HISTORY_NS));
-        let session_s = ns as f64 / 1e9;
+        // Log times are whole nanoseconds: a microsecond of slack keeps in
+        // the log what a jump to it lands on.
+        let session_s = ns as f64 / 1e9 + 1e-6;
         let events = self.opened.with_untracked(|o| {
             o.as_ref().map_or_else(Vec::new, |o| {
                 let upto = o.decisions.partition_point(|d| d.session_s <= session_s);

@@ -5,7 +5,7 @@ use leptos::prelude::*;
 use tandem_shared::flow::itvt::Mode;
 use tandem_shared::session::replay::recorded_modes;
 
-use super::player::{Replay, SPEEDS};
+use super::player::{Replay, SPEEDS, ns_of};
 use crate::live::fixed;
 
 /// A mode's lane style (`lane-coexistence` and so on in the page's CSS).
@@ -120,7 +120,7 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
             .into_iter()
             .map(|n| {
                 let x = x_of_s(n.session_s);
-                let ns = (n.session_s * 1e9) as u64;
+                let ns = ns_of(n.session_s);
                 let jump = move |ev: leptos::ev::MouseEvent| {
                     ev.stop_propagation();
                     replay.seek(ns);
@@ -136,7 +136,7 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
         notes()
             .into_iter()
             .map(|n| {
-                let ns = (n.session_s * 1e9) as u64;
+                let ns = ns_of(n.session_s);
                 view! {
                     <li><button data-testid="note-jump" on:click=move |_| replay.seek(ns)>
                         {format!("{:.2} s  {}", n.session_s, n.note.describe())}</button></li>

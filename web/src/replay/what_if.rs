@@ -9,7 +9,7 @@ use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::ThresholdRange;
 use tandem_shared::session::replay::{Decision, Difference, ModeSpan};
 
-use super::player::Replay;
+use super::player::{Replay, ns_of};
 use crate::link::as_map;
 use crate::thresholds::range_text;
 
@@ -32,7 +32,7 @@ pub(super) fn DecisionList(replay: Replay) -> impl IntoView {
                 o.decisions
                     .iter()
                     .map(|d| {
-                        let ns = (d.session_s * 1e9) as u64;
+                        let ns = ns_of(d.session_s);
                         let what = serde_json::to_value(&d.event.kind)
                             .ok()
                             .and_then(|v| v.get("event").and_then(|e| e.as_str()).map(str::to_owned))
@@ -83,7 +83,7 @@ pub(super) fn WhatIfPanel(replay: Replay) -> impl IntoView {
     let summary = move || {
         replay.whatif.with(|w| w.as_ref().map(|w| {
             let items = w.differences.iter().map(|d| {
-                let ns = (d.session_s() * 1e9) as u64;
+                let ns = ns_of(d.session_s());
                 view! { <li data-testid="difference"><button on:click=move |_| replay.seek(ns)>{d.summary.clone()}</button></li> }
             }).collect_view();
             let headline = if w.differences.is_empty() {
