@@ -534,20 +534,23 @@ async fn the_session_being_recorded_opens_follows_live_and_seeks_back() {
 
 #[tokio::test]
 async fn following_a_session_that_rolls_over_goes_on_into_its_next_part() {
-    let server = Server::start_with(&["--session-part-s", "4"]);
+    // Parts of 8 s: an open that is still reading when its part ends is
+    // refused (the file it pinned is gone), and opening takes seconds on a
+    // busy machine.
+    let server = Server::start_with(&["--session-part-s", "8"]);
     let (_driver, browser, id) = open_the_session_being_recorded(&server, Duration::from_millis(1500)).await;
     browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap().click().await.unwrap();
-    // The first part ends about 4 s in; the page opens the second, and follows it.
+    // The first part ends about 8 s in; the page opens the second, and follows it.
     let second = format!(
         "return document.querySelector(\"[data-testid='replay-info']\")?.textContent.startsWith('{id}-part2: ')"
     );
     wait_for_script(&browser, &second, 20).await;
     let follow = browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap();
     assert_eq!(follow.prop("checked").await.unwrap().as_deref(), Some("true"), "still following");
-    let first = wait_until(&browser, |t| t > 4.0, "the cursor goes on past the first part").await;
+    let first = wait_until(&browser, |t| t > 8.0, "the cursor goes on past the first part").await;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let later = replay_time(&browser).await;
-    assert!(later > first + 1.0 && later < 8.5, "following part 2: {first:.2} s, then {later:.2} s");
+    assert!(later > first + 1.0 && later < 16.5, "following part 2: {first:.2} s, then {later:.2} s");
     browser.close().await.unwrap();
 }
 
