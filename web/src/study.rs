@@ -27,23 +27,72 @@ fn in_text_field(e: &web_sys::KeyboardEvent) -> bool {
     })
 }
 
+/// A study being edited, a signal per field (the trial as typed).
+#[derive(Clone, Copy)]
+pub struct StudyDraft {
+    participant: RwSignal<String>,
+    condition: RwSignal<String>,
+    trial: RwSignal<String>,
+}
+
+impl StudyDraft {
+    pub fn new(study: &Study) -> Self {
+        let draft = StudyDraft {
+            participant: RwSignal::new(String::new()),
+            condition: RwSignal::new(String::new()),
+            trial: RwSignal::new(String::new()),
+        };
+        draft.fill(study);
+        draft
+    }
+
+    pub fn fill(self, study: &Study) {
+        self.participant.set(study.participant.clone());
+        self.condition.set(study.condition.clone());
+        self.trial.set(study.trial.map(|t| t.to_string()).unwrap_or_default());
+    }
+
+    /// The study as typed (a trial that is not a number is left out).
+    pub fn study(self) -> Study {
+        Study {
+            participant: self.participant.get_untracked(),
+            condition: self.condition.get_untracked(),
+            trial: self.trial.get_untracked().trim().parse::<u32>().ok(),
+        }
+    }
+}
+
+/// The participant, condition and trial fields of `draft`; their ids and
+/// test ids are `{prefix}-participant` and so on.
+#[component]
+pub fn StudyFields(draft: StudyDraft, prefix: &'static str, #[prop(into)] disabled: Signal<bool>) -> impl IntoView {
+    let field = move |name: &'static str, value: RwSignal<String>, placeholder: &'static str, number: bool| {
+        let id = format!("{prefix}-{name}");
+        view! {
+            <label for=id.clone()>{name}</label>
+            <input id=id.clone() data-testid=id type=if number { "number" } else { "text" } min="1" step="1"
+                placeholder=placeholder disabled=move || disabled.get()
+                prop:value=move || value.get() on:input=move |e| value.set(event_target_value(&e)) />
+        }
+    };
+    view! {
+        <div class="study-fields">
+            {field("participant", draft.participant, "P07", false)}
+            {field("condition", draft.condition, "hit_itvt", false)}
+            {field("trial", draft.trial, "", true)}
+        </div>
+    }
+}
+
 #[component]
 pub fn StudyPanel(link: Link) -> impl IntoView {
     let operator = move || link.role.get() == Role::Operator;
     let current = Memo::new(move |_| link.hello.with(|h| h.as_ref().and_then(|h| h.study.clone())));
-    let participant = RwSignal::new(String::new());
-    let condition = RwSignal::new(String::new());
-    let trial = RwSignal::new(String::new());
+    let draft = StudyDraft::new(&Study::default());
     // The study in force (ours or another operator's) fills the form.
-    Effect::new(move |_| {
-        let study = current.get().map(|m| m.study).unwrap_or_default();
-        participant.set(study.participant);
-        condition.set(study.condition);
-        trial.set(study.trial.map(|t| t.to_string()).unwrap_or_default());
-    });
+    Effect::new(move |_| draft.fill(&current.get().map(|m| m.study).unwrap_or_default()));
     let set_study = move |_| {
-        let trial = trial.get_untracked().trim().parse::<u32>().ok();
-        let study = Study { participant: participant.get_untracked(), condition: condition.get_untracked(), trial };
+        let study = draft.study();
         link.send(|id| ClientMessage::SetStudy { id, session: None, study });
     };
     let in_force = move || {
@@ -95,17 +144,7 @@ pub fn StudyPanel(link: Link) -> impl IntoView {
         <div class="study" data-testid="study">
             <h3>"Study"</h3>
             <p class="in-force" data-testid="study-in-force">{in_force}</p>
-            <div class="study-fields">
-                <label for="study-participant">"participant"</label>
-                <input id="study-participant" data-testid="study-participant" placeholder="P07" disabled=move || !operator()
-                    prop:value=move || participant.get() on:input=move |e| participant.set(event_target_value(&e)) />
-                <label for="study-condition">"condition"</label>
-                <input id="study-condition" data-testid="study-condition" placeholder="hit_itvt" disabled=move || !operator()
-                    prop:value=move || condition.get() on:input=move |e| condition.set(event_target_value(&e)) />
-                <label for="study-trial">"trial"</label>
-                <input id="study-trial" type="number" min="1" step="1" data-testid="study-trial" disabled=move || !operator()
-                    prop:value=move || trial.get() on:input=move |e| trial.set(event_target_value(&e)) />
-            </div>
+            <StudyFields draft=draft prefix="study" disabled=Signal::derive(move || !operator()) />
             <button data-testid="set-study" disabled=move || !operator() on:click=set_study>"set study"</button>
             <div class="note-row">
                 <label for="note-text">"note "<kbd>"N"</kbd>" "<span class="range" data-testid="note-moment">{moment}</span></label>

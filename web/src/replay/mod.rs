@@ -33,6 +33,7 @@ use tandem_shared::session::replay::SessionPart;
 use crate::link::Link;
 use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
 use crate::recording::{Source, fetch_text};
+use crate::study::{StudyDraft, StudyFields};
 
 use player::{REFRESH, Replay, TICK};
 use timeline::{Controls, Timeline};
@@ -222,9 +223,7 @@ fn StudyEditor(
     saved: impl Fn() + Copy + Send + Sync + 'static,
 ) -> impl IntoView {
     let operator = move || link.role.get() == Role::Operator;
-    let participant = RwSignal::new(study.participant);
-    let condition = RwSignal::new(study.condition);
-    let trial = RwSignal::new(study.trial.map(|t| t.to_string()).unwrap_or_default());
+    let draft = StudyDraft::new(&study);
     // The ids of the commands sent and not yet answered.
     let pending = StoredValue::new(Vec::<u64>::new());
     let error = RwSignal::new(None::<String>);
@@ -244,8 +243,7 @@ fn StudyEditor(
         many => format!("Study of {} and its {} parts", many[0], many.len()),
     };
     let save = move |_| {
-        let trial = trial.get_untracked().trim().parse::<u32>().ok();
-        let study = Study { participant: participant.get_untracked(), condition: condition.get_untracked(), trial };
+        let study = draft.study();
         error.set(None);
         for session in &ids {
             pending.update_value(|p| p.push(link.next_id()));
@@ -256,17 +254,7 @@ fn StudyEditor(
     view! {
         <div class="study-editor" data-testid="study-editor">
             <h3>{title}</h3>
-            <div class="study-fields">
-                <label for="edit-participant">"participant"</label>
-                <input id="edit-participant" data-testid="edit-participant" prop:value=move || participant.get()
-                    on:input=move |e| participant.set(event_target_value(&e)) />
-                <label for="edit-condition">"condition"</label>
-                <input id="edit-condition" data-testid="edit-condition" prop:value=move || condition.get()
-                    on:input=move |e| condition.set(event_target_value(&e)) />
-                <label for="edit-trial">"trial"</label>
-                <input id="edit-trial" type="number" min="1" step="1" data-testid="edit-trial" prop:value=move || trial.get()
-                    on:input=move |e| trial.set(event_target_value(&e)) />
-            </div>
+            <StudyFields draft=draft prefix="edit" disabled=false />
             <button data-testid="save-study" disabled=move || !operator() on:click=save>"save"</button>
             " "<button on:click=move |_| editing.set(None)>"cancel"</button>
             <Show when=move || !operator()><span class="range">" sign in on the live page to correct a study"</span></Show>
