@@ -13,7 +13,8 @@
 //!   and reaches for the robot to ask for help.
 //! - It grabs the tool once the tool is within reach and either comes to
 //!   the hand or stands still (a robot that moves away is not ready), guides
-//!   it above the part, and lets go. If the robot then does not push, the
+//!   it above the part, and lets go. It waits for the robot's push with its
+//!   hand back at rest, out of the way; if the robot then does not push, the
 //!   human pushes down through it.
 //! - An aligned part that an idle robot leaves alone for `expect_push_s` is
 //!   pushed the same way: the human fetches the robot.
@@ -235,7 +236,8 @@ const CLOSING_MPS: f64 = 0.05;
 /// speed (s, m).
 const IMMINENT_S: f64 = 0.5;
 const HAND_RADIUS_M: f64 = 0.04;
-/// How far the hand steps back from a tool about to push (m).
+/// How far the hand steps back from a tool about to push when it expects
+/// to press itself, and when it takes back a request for help (m).
 const STEP_BACK_M: f64 = 0.3;
 /// The firm pull that starts a grab lasts this long (s).
 const GRAB_PULL_S: f64 = 0.4;
@@ -671,6 +673,39 @@ mod tests {
         assert!(asked, "the hand reached the tool, asking for help");
         assert!(looked, "then withdrew to look at the part again");
         assert_eq!(parts[1], PartState::Assembled);
+    }
+
+    #[test]
+    fn a_hand_waiting_for_the_robots_push_rests_unless_it_expects_to_press() {
+        // Just released above part 1 after guiding the tool there.
+        for (robot_pushes, rests) in [(None, true), (Some(true), true), (Some(false), false)] {
+            let regions = default_regions();
+            let mut parts = vec![PartState::Aligned; regions.len()];
+            let mut human = Human::new(HumanParams::default(), regions, ChaCha8Rng::seed_from_u64(3));
+            human.agenda.clear();
+            human.robot_pushes = robot_pushes;
+            let released_at = human.part_point(1) + Vector3::new(0.0, 0.0, GUIDE_HEIGHT_M);
+            human.hand = released_at;
+            human.job = VecDeque::from([Step::WaitPush { part: 1 }]);
+            let mut wrist_at = |until_s: f64| {
+                let mut wrist = human.hand;
+                for k in 0..(until_s * 500.0) as usize {
+                    wrist = human.step(k as f64 / 500.0, &PARKED, &mut parts).wrist;
+                }
+                assert!(human.activity().starts_with("waiting for a push"), "{}", human.activity());
+                wrist
+            };
+            let rest = HumanParams::default().rest;
+            if rests {
+                let wrist = wrist_at(2.0);
+                assert!((wrist - rest).norm() < 0.01, "{robot_pushes:?}: waits at {wrist}, not at rest");
+            } else {
+                let wrist = wrist_at(0.95);
+                let stepped = (wrist - released_at).norm();
+                assert!((stepped - STEP_BACK_M).abs() < 0.01, "{robot_pushes:?}: stepped back {stepped} m");
+                assert!((wrist - rest).norm() > 0.1, "{robot_pushes:?}: went to rest");
+            }
+        }
     }
 
     #[test]

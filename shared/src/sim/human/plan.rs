@@ -238,8 +238,19 @@ impl Human {
                 active.grabbed_at = Some(t);
             }
             Step::WaitPush { part } => {
-                // Step back from a tool that is about to move, and watch.
-                let back = self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M;
+                // Take the hand out of the way of a tool about to push, and
+                // watch. A robot expected to push takes several seconds, so
+                // the hand goes back to where it rests: people do not hold an
+                // arm out unsupported for nothing, since a static shoulder
+                // load is tiring (Chaffin, "Localized
+                // muscle fatigue", J. Occup. Med. 15(4), 1973), and people
+                // working beside a robot are taught to keep their hands clear
+                // of it while it works. A human who has seen that this robot
+                // leaves the push to it only steps back, to press soon.
+                let back = match self.robot_pushes {
+                    Some(false) => self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M,
+                    _ => self.params.rest,
+                };
                 active.path = Some(self.path_to(t, back, self.params.peak_speed_mps));
                 // The release takes 1.5 s to register, the push a few more.
                 let _ = part;
