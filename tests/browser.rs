@@ -554,6 +554,53 @@ async fn following_a_session_that_rolls_over_goes_on_into_its_next_part() {
     browser.close().await.unwrap();
 }
 
+#[tokio::test]
+async fn an_open_whose_part_ends_while_it_reads_opens_again_by_itself() {
+    // Parts of 12 s: the page is loaded and the open held well before the
+    // first part ends, even on a busy machine.
+    let server = Server::start_with(&["--session-part-s", "12"]);
+    let recording = |health: &str| {
+        let health: Value = serde_json::from_str(health).unwrap();
+        health["recording"]["session"].as_str().expect("a session is being recorded").to_owned()
+    };
+    let id = recording(&server.http("GET", "/api/health", &[], "").await.1);
+    let driver = Driver::start();
+    let browser = driver.browser().await;
+    browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
+    let open = by_test_id(&format!("open-{id}"));
+    wait_for_script(&browser, &format!("return document.querySelector(\"{open}\")"), 20).await;
+    // Hold the open's reads of the view it pinned (`?size=`) until its part
+    // has ended: the view is then a complete file of another size (412).
+    let hold = "window.__held = []; window.__file_statuses = []; const real = window.fetch.bind(window); \
+        window.fetch = (request, init) => { \
+          const url = typeof request === 'string' ? request : request.url; \
+          const go = () => real(request, init).then(r => { \
+            if (url.includes('/file')) window.__file_statuses.push(r.status); return r; }); \
+          if (url.includes('?size=') && !window.__released) \
+            return new Promise(resolve => window.__held.push(() => resolve(go()))); \
+          return go(); }; \
+        window.__release = () => { window.__released = true; window.__held.splice(0).forEach(f => f()); };";
+    browser.execute(hold, vec![]).await.unwrap();
+    browser.find(Locator::Css(&open)).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, "return window.__held.length > 0", 20).await;
+    let still = recording(&server.http("GET", "/api/health", &[], "").await.1);
+    assert_eq!(still, id, "the open was held while its part was still being recorded");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while recording(&server.http("GET", "/api/health", &[], "").await.1) == id {
+        assert!(Instant::now() < deadline, "the first part never ended");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    browser.execute("window.__release()", vec![]).await.unwrap();
+    figure(&browser, "replay_open_ms").await;
+    let statuses = browser.execute("return window.__file_statuses", vec![]).await.unwrap();
+    assert!(statuses.as_array().unwrap().contains(&Value::from(412)), "the pinned read was refused: {statuses}");
+    let info = text_of(&browser, "replay-info").await;
+    assert!(info.starts_with(&format!("{id}: ")), "the ended part opened: {info}");
+    let error = browser.execute("return document.querySelector(\"[data-testid='replay-error']\")?.textContent", vec![]);
+    assert_eq!(error.await.unwrap(), Value::Null, "no error is shown");
+    browser.close().await.unwrap();
+}
+
 /// The replay cursor's session time once `wanted` holds of it (10 s at most).
 async fn wait_until(browser: &Client, wanted: impl Fn(f64) -> bool, what: &str) -> f64 {
     let deadline = Instant::now() + Duration::from_secs(10);

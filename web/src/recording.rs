@@ -13,7 +13,8 @@
 //! (its chunks so far and a summary made from the recorder's account), and
 //! every read after the first is pinned to the size first seen (`?size=`),
 //! so that the view cannot change under a reader. [`Recording::live`] says
-//! it is one; opening it again gives the newer view.
+//! it is one; opening it again gives the newer view, and an open whose view
+//! moves on while it reads starts again by itself.
 //!
 //! The file's log times are Unix epoch ns (older sessions' count from 0);
 //! everything this module gives or takes is session time, ns since the
@@ -96,9 +97,29 @@ const IN_FLIGHT: usize = 6;
 /// The largest file without a summary that is read whole (bytes).
 const WHOLE_MAX: u64 = 256 << 20;
 
+/// How many times opening the session being recorded starts again when
+/// the live view it pinned moves on while it reads (its part ended and is a
+/// complete file now, or the views the server keeps went past it): each try
+/// reads a few hundred kilobytes, and a view is kept for seconds.
+const OPEN_TRIES: u32 = 3;
+
 impl Recording {
+    /// Opens `source`: its size, then its summary and index. The session
+    /// being recorded is opened again, at its newer size, when the view
+    /// first seen moves on under the reads (the server answers 412): the
+    /// page then shows what is there now instead of an error.
     pub async fn open(source: Source) -> Result<Recording, String> {
-        let (size, live) = size_of(&source).await?;
+        let mut tries = 1;
+        loop {
+            let (size, live) = size_of(&source).await?;
+            match Self::open_at(source.clone(), size, live).await {
+                Err(_) if live && tries < OPEN_TRIES && moved_on(&source, size).await => tries += 1,
+                opened => return opened,
+            }
+        }
+    }
+
+    async fn open_at(source: Source, size: u64, live: bool) -> Result<Recording, String> {
         let mut recording = Recording {
             live,
             source,
@@ -355,6 +376,12 @@ async fn size_of(source: &Source) -> Result<(u64, bool), String> {
             Ok((size, header("x-tandem-live") == "1"))
         }
     }
+}
+
+/// Whether the server's file of `source` is no longer `size` bytes long:
+/// the live view a reader pinned has moved on.
+async fn moved_on(source: &Source, size: u64) -> bool {
+    size_of(source).await.is_ok_and(|(now, _)| now != size)
 }
 
 /// The session's file; with `size`, pinned to the file (or the live view
