@@ -7,8 +7,8 @@ use super::plan::{Active, Ask, DwellDone, Path, Step};
 use super::{
     ANSWERED_M, FOLLOW_GAIN, GRAB_PULL_S, GUIDE_HEIGHT_M, HARD_PULL_N, Human, Intent, LAGGING_M, LET_GO_AFTER_S,
     NUDGE_GAIN, NUDGE_MAX_M, PLACED_M, PRESS_DEPTH_M, PRESS_DURATION_S, PULLED_DOWN_M, PartState, REACH_M,
-    ROBOT_BUSY_GRACE_S, ROBOT_BUSY_MPS, RobotView, STEP_BACK_M, TOOL_AT_REST_MPS, TOOL_COMING_MPS, TOOL_STILL_MPS,
-    TOOL_WAITING_S, WORKING_HEIGHT_M,
+    ROBOT_BUSY_GRACE_S, ROBOT_BUSY_MPS, RobotView, TOOL_AT_REST_MPS, TOOL_COMING_MPS, TOOL_STILL_MPS, TOOL_WAITING_S,
+    WORKING_HEIGHT_M,
 };
 
 /// What one period of a step did.
@@ -123,7 +123,7 @@ impl Human {
             }
             if t - active.since > self.params.patience_s {
                 // No answer: take the hand back and reach out again.
-                let back = self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M;
+                let back = self.stepped_back();
                 self.then_do(Step::AskHelp { part, ask: Ask::Firm });
                 self.then_do(Step::MoveTo { target: back, intent: Intent::Help });
                 return finished;

@@ -237,27 +237,23 @@ impl Human {
                 active.path = Some(self.path_to(t, above, self.params.guide_speed_mps));
                 active.grabbed_at = Some(t);
             }
-            Step::WaitPush { part } => {
+            Step::WaitPush { .. } => {
                 // Take the hand out of the way of a tool about to push, and
-                // watch. A robot expected to push takes several seconds, so
+                // watch. A robot expected to push takes several seconds (the
+                // release takes 1.5 s to register, the push a few more), so
                 // the hand goes back to where it rests: people do not hold an
                 // arm out unsupported for nothing, since a static shoulder
-                // load is tiring (Chaffin, "Localized
-                // muscle fatigue", J. Occup. Med. 15(4), 1973), and people
-                // working beside a robot are taught to keep their hands clear
-                // of it while it works. A human who has seen that this robot
-                // leaves the push to it only steps back, to press soon.
-                let back = match self.robot_pushes {
-                    Some(false) => self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M,
-                    _ => self.params.rest,
+                // load is tiring (Chaffin, "Localized muscle fatigue", J.
+                // Occup. Med. 15(4), 1973), and people working beside a robot
+                // are taught to keep their hands clear of it while it works.
+                // A human who has seen that this robot leaves the push to it
+                // only steps back, to press soon.
+                let (back, deadline) = match self.robot_pushes {
+                    Some(false) => (self.stepped_back(), t + 1.0),
+                    _ => (self.params.rest, t + 1.5 + self.params.expect_push_s + 3.0),
                 };
                 active.path = Some(self.path_to(t, back, self.params.peak_speed_mps));
-                // The release takes 1.5 s to register, the push a few more.
-                let _ = part;
-                active.deadline = match self.robot_pushes {
-                    Some(false) => t + 1.0,
-                    _ => t + 1.5 + self.params.expect_push_s + 3.0,
-                };
+                active.deadline = deadline;
             }
             Step::PressDown { part } => {
                 // First line the tool up over the part; pressing comes after.
@@ -281,6 +277,12 @@ impl Human {
             }
         }
         self.active = Some(active);
+    }
+
+    /// Where the hand steps back to from where it is: `STEP_BACK_M` toward
+    /// its rest.
+    pub(super) fn stepped_back(&self) -> Point3<f64> {
+        self.hand + (self.params.rest - self.hand).normalize() * STEP_BACK_M
     }
 
     /// A point next to the tool, on the side of the hand.
