@@ -484,10 +484,15 @@ async fn a_session_in_parts_lists_together_and_a_later_part_opens_on_the_session
 
 /// The replay page of the session `server` is recording, opened `after`
 /// it began: the browser (and the driver it lives in) and the session's id.
-async fn open_the_session_being_recorded(server: &Server, after: Duration) -> (Driver, Client, String) {
+/// The id of the session (or part) `server` is recording now.
+async fn session_being_recorded(server: &Server) -> String {
     let (_, health) = server.http("GET", "/api/health", &[], "").await;
     let health: Value = serde_json::from_str(&health).unwrap();
-    let id = health["recording"]["session"].as_str().expect("a session is being recorded").to_owned();
+    health["recording"]["session"].as_str().expect("a session is being recorded").to_owned()
+}
+
+async fn open_the_session_being_recorded(server: &Server, after: Duration) -> (Driver, Client, String) {
+    let id = session_being_recorded(server).await;
     tokio::time::sleep(after).await;
     let driver = Driver::start();
     let browser = driver.browser().await;
@@ -559,11 +564,7 @@ async fn an_open_whose_part_ends_while_it_reads_opens_again_by_itself() {
     // Parts of 12 s: the page is loaded and the open held well before the
     // first part ends, even on a busy machine.
     let server = Server::start_with(&["--session-part-s", "12"]);
-    let recording = |health: &str| {
-        let health: Value = serde_json::from_str(health).unwrap();
-        health["recording"]["session"].as_str().expect("a session is being recorded").to_owned()
-    };
-    let id = recording(&server.http("GET", "/api/health", &[], "").await.1);
+    let id = session_being_recorded(&server).await;
     let driver = Driver::start();
     let browser = driver.browser().await;
     browser.goto(&format!("http://{}/#/replay", server.address)).await.unwrap();
@@ -583,10 +584,10 @@ async fn an_open_whose_part_ends_while_it_reads_opens_again_by_itself() {
     browser.execute(hold, vec![]).await.unwrap();
     browser.find(Locator::Css(&open)).await.unwrap().click().await.unwrap();
     wait_for_script(&browser, "return window.__held.length > 0", 20).await;
-    let still = recording(&server.http("GET", "/api/health", &[], "").await.1);
+    let still = session_being_recorded(&server).await;
     assert_eq!(still, id, "the open was held while its part was still being recorded");
     let deadline = Instant::now() + Duration::from_secs(30);
-    while recording(&server.http("GET", "/api/health", &[], "").await.1) == id {
+    while session_being_recorded(&server).await == id {
         assert!(Instant::now() < deadline, "the first part never ended");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }

@@ -109,13 +109,19 @@ impl Recording {
     /// first seen moves on under the reads (the server answers 412): the
     /// page then shows what is there now instead of an error.
     pub async fn open(source: Source) -> Result<Recording, String> {
+        let (mut size, mut live) = size_of(&source).await?;
         let mut tries = 1;
         loop {
-            let (size, live) = size_of(&source).await?;
-            match Self::open_at(source.clone(), size, live).await {
-                Err(_) if live && tries < OPEN_TRIES && moved_on(&source, size).await => tries += 1,
+            let error = match Self::open_at(source.clone(), size, live).await {
+                Err(error) if live && tries < OPEN_TRIES => error,
                 opened => return opened,
+            };
+            // Moved on: the server's file has another size now.
+            match size_of(&source).await {
+                Ok((now, now_live)) if now != size => (size, live) = (now, now_live),
+                _ => return Err(error),
             }
+            tries += 1;
         }
     }
 
@@ -376,12 +382,6 @@ async fn size_of(source: &Source) -> Result<(u64, bool), String> {
             Ok((size, header("x-tandem-live") == "1"))
         }
     }
-}
-
-/// Whether the server's file of `source` is no longer `size` bytes long:
-/// the live view a reader pinned has moved on.
-async fn moved_on(source: &Source, size: u64) -> bool {
-    size_of(source).await.is_ok_and(|(now, _)| now != size)
 }
 
 /// The session's file; with `size`, pinned to the file (or the live view
