@@ -3,7 +3,105 @@
 # Every step is idempotent: a machine that has what a step installs skips it.
 
 log() { printf '\033[1m==> %s\033[0m\n' "$*" >&2; }
+
+# The timing table: `step NAME COMMAND...` runs the command and notes how
+# long it took; `timing_table` (an EXIT trap) prints every row at the end,
+# failed or not, so that CI's log says where the time went on every run.
+# `note_time NAME SECONDS` adds a row measured elsewhere (a test binary).
+TIMINGS_FILE=
+now_ms() { echo $(($(date +%s%N) / 1000000)); }
+timing_start() {
+    TIMINGS_FILE=$(mktemp)
+    TIMING_T0=$(now_ms)
+    trap 'timing_table $?' EXIT
+}
+note_time() {
+    if [ -n "$TIMINGS_FILE" ]; then printf '%s\t%s\n' "$1" "$2" >> "$TIMINGS_FILE"; fi
+}
+step() {
+    local name=$1 t0 status=0
+    shift
+    log "$name"
+    t0=$(now_ms)
+    "$@" || status=$?
+    [ "$status" = 0 ] || name="$name (FAILED: exit $status)"
+    note_time "$name" "$(awk -v ms=$(($(now_ms) - t0)) 'BEGIN { printf "%.1f", ms / 1000 }')"
+    return "$status"
+}
+timing_table() {
+    local status=$1
+    if [ -n "$TIMINGS_FILE" ] && [ -f "$TIMINGS_FILE" ]; then
+        note_time "total" "$(awk -v ms=$(($(now_ms) - TIMING_T0)) 'BEGIN { printf "%.1f", ms / 1000 }')"
+        awk -F '\t' 'BEGIN { printf "\n%-66s %9s\n%-66s %9s\n", "timing table: step", "seconds", "----", "-------" }
+            { printf "%-66s %9.1f\n", $1, $2 }' "$TIMINGS_FILE" >&2
+        rm -f "$TIMINGS_FILE"
+    fi
+    return "$status"
+}
+
+# `cargo test ...`, with a row in the timing table for each test binary
+# (libtest's own "finished in" figure, by the target cargo names before it).
+timed_cargo_test() {
+    local out status=0
+    out=$(mktemp)
+    cargo test "$@" 2>&1 | tee "$out" || status=${PIPESTATUS[0]}
+    awk '
+        /^ *Running / {
+            bin = $NF; gsub(/[()]/, "", bin); sub(/.*\//, "", bin); sub(/-[0-9a-f]+$/, "", bin)
+            source = ($2 == "unittests") ? $3 : $2
+            target = bin " (" source ")"; next
+        }
+        /^ *Doc-tests / { target = $2 " (doc-tests)"; next }
+        /^test result:/ && target != "" {
+            for (i = 1; i <= NF; i++) if ($i == "in") { s = $(i + 1); sub(/s$/, "", s) }
+            printf "  test %s\t%s\n", target, s; target = ""
+        }' "$out" >> "${TIMINGS_FILE:-/dev/null}"
+    rm -f "$out"
+    return "$status"
+}
 die() { printf 'error: %s\n' "$*" >&2; exit 1; }
+
+# Where Tandem's scripts keep what outlives a clone: wasm-bindgen, sccache
+# and its cache.
+TANDEM_CACHE="${XDG_CACHE_HOME:-$HOME/.cache}/tandem"
+
+# The test build's tools: Debian's mold, which links the large test
+# binaries in a fraction of ld's time, and sccache (a wheel on PyPI), a
+# compiler cache outside the clone (`$TANDEM_CACHE/sccache`), so that a
+# fresh clone on the same machine does not compile unchanged dependencies
+# again. Both only make the build faster: an empty cache builds the same.
+ensure_build_tools() {
+    command -v mold >/dev/null 2>&1 || apt_install mold
+    if ! [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
+        log "sccache, the compiler cache ($TANDEM_CACHE/sccache-venv)"
+        mkdir -p "$TANDEM_CACHE"
+        python3 -m venv "$TANDEM_CACHE/sccache-venv"
+        "$TANDEM_CACHE/sccache-venv/bin/pip" install --quiet sccache
+    fi
+}
+
+# The test command's build, one per feature set: each build runs clippy as
+# it compiles (clippy-driver as the workspace's compiler, warnings denied),
+# so no separate `cargo clippy` pass checks the dependencies again. Native
+# code links with mold; every crate goes through sccache (set
+# TANDEM_NO_SCCACHE=1 to build without it). No incremental caches: a CI
+# build compiles once, and they would only fill the disk.
+use_test_build() {
+    export CARGO_INCREMENTAL=0
+    export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C link-arg=-fuse-ld=mold -D warnings"
+    export CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUSTFLAGS="-D warnings"
+    export CARGO_TARGET_WASM32_WASIP1_RUSTFLAGS="-D warnings"
+    local clippy
+    clippy="$(dirname "$(rustup which cargo 2>/dev/null || command -v cargo)")/clippy-driver"
+    [ -x "$clippy" ] || die "clippy-driver not found beside cargo: rustup component add clippy"
+    export RUSTC_WORKSPACE_WRAPPER="$clippy"
+    if [ -z "${TANDEM_NO_SCCACHE:-}" ] && [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
+        export RUSTC_WRAPPER="$TANDEM_CACHE/sccache-venv/bin/sccache"
+        export SCCACHE_DIR="$TANDEM_CACHE/sccache"
+        export SCCACHE_CACHE_SIZE="${SCCACHE_CACHE_SIZE:-20G}"
+        "$RUSTC_WRAPPER" --start-server >/dev/null 2>&1 || true
+    fi
+}
 
 # The Rust toolchain comes by rustup on these machines.
 need_rust() {
@@ -53,6 +151,9 @@ wasm_cargo() {
     case "$WASM_TOOLCHAIN" in
         rustup) cargo "$subcommand" --target wasm32-unknown-unknown "$@" ;;
         debian)
+            # Debian's rustc has no clippy, and rustup's clippy-driver must
+            # not wrap it.
+            env -u RUSTC_WORKSPACE_WRAPPER -u RUSTC_WRAPPER \
             RUSTC=/usr/bin/rustc RUSTDOC=/usr/bin/rustdoc RUSTC_BOOTSTRAP=1 \
             CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_LINKER=wasm-ld-16 \
                 /usr/bin/cargo "$subcommand" --target wasm32-unknown-unknown \
@@ -67,7 +168,7 @@ ensure_wasm_bindgen() {
     local version root
     version=$(awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' Cargo.lock)
     [ -n "$version" ] || die "no wasm-bindgen in Cargo.lock"
-    root="${XDG_CACHE_HOME:-$HOME/.cache}/tandem/wasm-bindgen-$version"
+    root="$TANDEM_CACHE/wasm-bindgen-$version"
     if ! [ -x "$root/bin/wasm-bindgen" ]; then
         log "installing wasm-bindgen-cli $version (once; a few minutes)"
         # --locked first; the registry mirror may lack a locked dependency.
@@ -147,7 +248,7 @@ ensure_ros_env() {
         || ! target/ros-venv/bin/python -c "import rclpy, catkin_pkg, sensor_msgs.msg, geometry_msgs.msg, std_msgs.msg, visualization_msgs.msg, rmw_fastrtps_cpp, cyclonedds.domain" 2>/dev/null; then
         # cyclonedds: the peer's robot modes and its controller manager under
         # Cyclone's service mapping, whose message packages PyPI lacks
-        # (tests/ros_driver.py); catkin_pkg: rosidl's .msg translator, for
+        # (tests/peers/ros_driver.py); catkin_pkg: rosidl's .msg translator, for
         # the same packages under Fast DDS (ensure_ros_types).
         log "python venv with ROS 2 Jazzy's rclpy and messages, and Cyclone DDS (target/ros-venv)"
         python3 -m venv target/ros-venv
@@ -176,7 +277,7 @@ ensure_detector_env() {
     fi
 }
 
-# The interface packages PyPI lacks (tests/ros_types: controller_manager_msgs
+# The interface packages PyPI lacks (tests/peers/ros_types: controller_manager_msgs
 # for the peer's rclpy controller manager on Fast DDS), built for the ROS
 # venv by scripts/ros-types.sh into target/ros-types; rebuilt when their
 # sources change.
@@ -186,7 +287,7 @@ ensure_ros_types() {
     python_include=$(target/ros-venv/bin/python -c "import sysconfig; print(sysconfig.get_paths()['include'])")
     [ -f "$python_include/Python.h" ] || apt_install python3-dev
     local stamp
-    stamp=$(cat scripts/ros-types.sh $(find tests/ros_types -type f -not -name '*.pyc' | sort) | sha256sum | cut -c1-16)
+    stamp=$(cat scripts/ros-types.sh $(find tests/peers/ros_types -type f -not -name '*.pyc' | sort) | sha256sum | cut -c1-16)
     if [ "$(cat target/ros-types/stamp 2>/dev/null)" != "$stamp" ]; then
         log "ROS 2 interface packages PyPI lacks, for the test peer (target/ros-types)"
         bash scripts/ros-types.sh target/ros-venv target/ros-types

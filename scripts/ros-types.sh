@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds the ROS 2 interface packages the test peer needs that PyPI does not
-# carry (tests/ros_types/<package>, our own .msg/.srv files of the wire
+# carry (tests/peers/ros_types/<package>, our own .msg/.srv files of the wire
 # layouts Tandem speaks), for rclpy on rmw_fastrtps_cpp: what colcon and
 # rosidl's CMake would do, with the rosidl generators from PyPI and gcc.
 #
@@ -27,11 +27,11 @@ c_library() { gcc -shared -fPIC -O1 "${includes[@]}" "$@"; }
 cxx_library() { g++ -shared -fPIC -O1 -std=c++17 "${includes[@]}" "$@"; }
 sources() { find "$1" -name "$2" | sort; }
 
-for package_dir in "$here"/tests/ros_types/*/; do
+for package_dir in "$here"/tests/peers/ros_types/*/; do
     package=$(basename "$package_dir")
     gen="$out/generated/$package"
-    "$py" "$here/tests/ros_types/generate.py" "$package_dir" "$gen" "$venv/share" >/dev/null 2>&1 \
-        || "$py" "$here/tests/ros_types/generate.py" "$package_dir" "$gen" "$venv/share"
+    "$py" "$here/tests/peers/ros_types/generate.py" "$package_dir" "$gen" "$venv/share" >/dev/null 2>&1 \
+        || "$py" "$here/tests/peers/ros_types/generate.py" "$package_dir" "$gen" "$venv/share"
     mkdir -p "$out/include/$package"
     for kind in c fastrtps_c introspection_c; do cp -r "$gen/$kind/." "$out/include/$package/"; done
     # The dependencies' libraries: every package here depends on

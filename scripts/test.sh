@@ -1,56 +1,50 @@
 #!/usr/bin/env bash
-# Sets up the machine (toolchains, Chromium, the UI bundle), then runs every
-# check and every test of the workspace: formatting, clippy (natively and for
-# the wasm32 UI), the unit, property, end-to-end and browser tests, and the
-# native-versus-wasm determinism check.
+# Sets up the test rig, then runs every check and every test of the
+# workspace: formatting, clippy (natively and for the wasm32 UI), the unit,
+# property, end-to-end and browser tests, the UI's unit tests, the camera
+# detector's tests and the native-versus-wasm determinism check. It ends
+# with a timing table of every step and every test binary (printed even
+# when a step fails). docs/development.md says what each step is for.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh
+timing_start
 
-# A CI build compiles once: incremental caches would only fill the disk
-# (gigabytes over the feature sets the tests build).
-export CARGO_INCREMENTAL=0
-
-bash scripts/setup.sh
+step "setup: toolchains and the test rig" bash scripts/setup.sh --tests
 need_rust
 ensure_wasm_target
-
-log "cargo fmt --check"
-cargo fmt --all --check
+use_test_build
 
 # The tests inject faults (a panicking control step, a failed ROS node) into
 # a test build of the server: `fault-injection`, never in a build that
-# drives a robot. Clippy checks both builds.
+# drives a robot. The Humble build below is the one without it.
 TEST_FEATURES=(--features tandem-server/fault-injection)
 
-log "cargo clippy --all-targets -- -D warnings"
-cargo clippy --workspace --exclude tandem-web --all-targets --locked "${TEST_FEATURES[@]}" -- -D warnings
-cargo clippy -p tandem-server --all-targets --locked -- -D warnings
-
-log "clippy of the UI for wasm32 ($WASM_TOOLCHAIN)"
-if [ "$WASM_TOOLCHAIN" = rustup ]; then
-    wasm_cargo clippy -p tandem-web --locked -- -D warnings
-else
-    wasm_cargo check -p tandem-web --locked # Debian's rustc-web has no clippy
-fi
-
-log "cargo test --workspace (the UI is tested in Chromium: tests/browser.rs)"
-cargo test --workspace --exclude tandem-web --locked "${TEST_FEATURES[@]}"
-
+step "cargo fmt --check" cargo fmt --all --check
+# Every build below is also clippy's pass over what it compiles (use_test_build).
+step "build + clippy: the UI bundle (wasm32, profile web)" bash scripts/build-web.sh
+step "build + clippy: workspace with fault-injection, all targets" \
+    cargo test --workspace --exclude tandem-web --all-targets --no-run --locked "${TEST_FEATURES[@]}"
 # The ROS 2 Humble build: its controller_manager_msgs and Marker layouts
-# differ from Jazzy's, and these tests write them field by field.
-log "the ROS 2 Humble build's message layouts"
-cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --locked ros::msgs
+# differ from Jazzy's, and these tests write them field by field. It is
+# also the build without fault-injection, so clippy sees that code too.
+step "build + clippy: ROS 2 Humble, without fault-injection" \
+    cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --no-run --locked
+step "build + clippy: the UI's pure logic, natively" cargo test -p tandem-web --lib --no-run --locked
 
-log "the camera detector (detector/tests, pytest; DDS on loopback)"
+step "tests: workspace (unit, property, end-to-end, browser)" \
+    timed_cargo_test --workspace --exclude tandem-web --locked "${TEST_FEATURES[@]}"
+step "tests: the ROS 2 Humble message layouts" \
+    cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --locked ros::msgs
+step "tests: the UI's pure logic" timed_cargo_test -p tandem-web --lib --locked
+
 detector_tests="ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST target/detector-venv/bin/python -m pytest -q -p no:cacheprovider detector/tests"
 if unshare -n sh -c 'ip link set lo up' 2>/dev/null; then
-    unshare -n sh -c "ip link set lo up && $detector_tests"
+    step "tests: the camera detector (pytest, DDS on loopback)" unshare -n sh -c "ip link set lo up && $detector_tests"
 else
-    sh -c "$detector_tests"
+    step "tests: the camera detector (pytest, DDS on loopback)" sh -c "$detector_tests"
 fi
 
-log "same decisions natively and in wasm"
-bash scripts/wasm-determinism.sh
+step "tests: same decisions natively and in wasm" env TANDEM_NATIVE=target/debug/tandem bash scripts/wasm-determinism.sh
 
 log "target/ holds $(du -sh target | cut -f1) ($(df -h --output=avail . | tail -1 | tr -d ' ') free)"

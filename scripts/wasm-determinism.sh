@@ -19,11 +19,20 @@ if ! rustup target list --installed 2>/dev/null | grep -qx wasm32-wasip1 \
     exit 0
 fi
 
-log "cargo build --release (native and wasm32-wasip1)"
-cargo build -q --release --locked -p tandem-server
-cargo build -q --release --locked -p tandem-server --target wasm32-wasip1
-native=target/release/tandem
-wasm=target/wasm32-wasip1/release/tandem.wasm
+# Debug builds (the test command's): Rust neither contracts nor reorders
+# floating-point operations at any optimisation level, and the shared
+# crate's trigonometry is libm's (nalgebra's `libm-force`), so the bits do
+# not depend on the profile. The native binary is the test build's when
+# the test command gives it (TANDEM_NATIVE), else built here.
+native=${TANDEM_NATIVE:-}
+if [ -z "$native" ]; then
+    log "cargo build (native)"
+    cargo build -q --locked -p tandem-server --bin tandem
+    native=target/debug/tandem
+fi
+log "cargo build (wasm32-wasip1)"
+cargo build -q --locked -p tandem-server --bin tandem --target wasm32-wasip1
+wasm=target/wasm32-wasip1/debug/tandem.wasm
 ex="$PWD/examples"
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT

@@ -436,7 +436,7 @@ mod tests {
     fn a_hold_is_an_error_and_its_clearing_a_warning() {
         let mut event = SafetyEvent {
             t: 1.0,
-            stream: tandem_shared::robot::streams::Stream::Wrist,
+            stream: tandem_shared::robot::streams::HoldCause::Wrist,
             fresh: false,
             silent_s: Some(0.31),
             detail: None,

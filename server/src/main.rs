@@ -16,6 +16,8 @@ mod import;
 mod input;
 #[cfg(not(target_arch = "wasm32"))]
 mod live;
+#[cfg(all(test, not(target_arch = "wasm32")))]
+mod mutation_tests;
 mod plots;
 #[cfg(not(target_arch = "wasm32"))]
 mod record;

@@ -12,7 +12,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use tandem_shared::Thresholds;
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::sim::trial::{TrialSpec, run_trial};
+use tandem_shared::sim::trial::TrialSpec;
+use tandem_shared::sim::world::run_trial;
 
 fn bench_trial(c: &mut Criterion) {
     let cell = Workcell::default();

@@ -116,7 +116,7 @@ fn event_thresholds_and_replies() {
         "safety.json",
         &ServerMessage::Safety(tandem_shared::robot::streams::SafetyEvent {
             t: 84.312,
-            stream: tandem_shared::robot::streams::Stream::JointStates,
+            stream: tandem_shared::robot::streams::HoldCause::JointStates,
             fresh: false,
             silent_s: Some(0.102),
             detail: None,
@@ -126,7 +126,7 @@ fn event_thresholds_and_replies() {
         "safety_protective_stop.json",
         &ServerMessage::Safety(tandem_shared::robot::streams::SafetyEvent {
             t: 91.004,
-            stream: tandem_shared::robot::streams::Stream::SafetyMode,
+            stream: tandem_shared::robot::streams::HoldCause::SafetyMode,
             fresh: false,
             silent_s: None,
             detail: Some("the safety mode is PROTECTIVE_STOP (3)".into()),

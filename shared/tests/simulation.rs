@@ -11,7 +11,8 @@ use tandem_shared::robot::controller::System;
 use tandem_shared::robot::fusion::{FusionParams, WristFusion};
 use tandem_shared::robot::workcell::{Workcell, default_cameras};
 use tandem_shared::sim::camera::SimCamera;
-use tandem_shared::sim::trial::{TrialMetrics, TrialSpec, run_trial};
+use tandem_shared::sim::trial::{TrialMetrics, TrialSpec};
+use tandem_shared::sim::world::run_trial;
 
 const TRIALS: u64 = 8;
 

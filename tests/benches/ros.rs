@@ -1,5 +1,5 @@
 //! Benchmark of `tandem serve --ros` against the rclpy peer
-//! (`tests/ros_peer.py`, a fake UR5e driver and two cameras), in two parts:
+//! (`tests/peers/ros_peer.py`, a fake UR5e driver and two cameras), in two parts:
 //!
 //! 1. **Rates and latency**: the time from a wrench message's header stamp
 //!    (the peer's clock at publication) to the publication of the first

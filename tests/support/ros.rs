@@ -1,5 +1,5 @@
 //! The ROS 2 side of the tests and the benchmark: a private network
-//! namespace, the rclpy peer (`tests/ros_peer.py`) and its report, and an
+//! namespace, the rclpy peer (`tests/peers/ros_peer.py`) and its report, and an
 //! operator who resumes the held robot.
 
 use std::process::{Command, Stdio};
@@ -102,7 +102,7 @@ fn ros_config_of(scratch: &super::Scratch, example: &str, services: Services, ex
     scratch.file(example, &format!("{cell}\n[ros]\nrmw = \"{rmw}\"\n{extra}\n"))
 }
 
-/// The rclpy peer (`tests/ros_peer.py`): a fake UR driver and cameras.
+/// The rclpy peer (`tests/peers/ros_peer.py`): a fake UR driver and cameras.
 pub struct Peer {
     child: std::process::Child,
     stdin: Option<std::process::ChildStdin>,
@@ -116,7 +116,7 @@ impl Peer {
         let python = super::repo().join("target/ros-venv/bin/python");
         assert!(python.exists(), "{} is missing: run scripts/setup.sh (it installs the ROS 2 peer)", python.display());
         let mut child = Command::new(python)
-            .arg(super::repo().join("tests/ros_peer.py"))
+            .arg(super::repo().join("tests/peers/ros_peer.py"))
             .args(["--script", script, "--seconds", &seconds.to_string()])
             .args(args)
             .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

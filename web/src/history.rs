@@ -113,3 +113,75 @@ fn beliefs(frame: &StateFrame, trees: Option<&Trees>) -> Beliefs {
             .map(|t| if t.cooperation { names::NORMAL } else { names::ABNORMAL }.to_owned()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use tandem_shared::protocol::{ServerMessage, Trees};
+    use tandem_shared::robot::workcell::Workcell;
+
+    use super::*;
+
+    /// The protocol's example frame (IT tree, region 1 most likely, the
+    /// truth "1") at sample time `t`.
+    fn frame(t: f64) -> StateFrame {
+        let message = serde_json::from_str(include_str!("../../docs/protocol/state.json"));
+        let Ok(ServerMessage::State(frame)) = message else { panic!("{message:?}") };
+        let forces = frame.forces.iter().map(|f| ForceSample { t: t + f.t - frame.t, ..*f }).collect();
+        StateFrame { t, forces, ..*frame }
+    }
+
+    fn trees() -> Trees {
+        let cell = Workcell::default().in_base_frame();
+        Trees::of(&cell.region).unwrap()
+    }
+
+    #[test]
+    fn the_most_likely_intention_of_each_layer_and_the_truth_under_it() {
+        let mut history = History::default();
+        history.push(&frame(12.5), Some(&trees()));
+        let beliefs = history.beliefs.back().unwrap();
+        assert_eq!(beliefs.task.as_deref(), Some("1"));
+        assert_eq!(beliefs.interaction.as_deref(), Some(names::COEXISTENCE));
+        assert_eq!(beliefs.verification, None, "the VT tree is not active");
+        assert_eq!(beliefs.truth_task.as_deref(), Some("1"));
+        assert_eq!(beliefs.truth_interaction.as_deref(), Some(names::COEXISTENCE));
+        assert_eq!(beliefs.truth_verification, None);
+    }
+
+    #[test]
+    fn in_the_vt_tree_the_task_layer_is_a_gap_and_verification_is_shown() {
+        let mut vt = frame(3.0);
+        vt.tree = Tree::Vt;
+        vt.posteriors = vec![(names::NORMAL.to_owned(), 0.2), (names::ABNORMAL.to_owned(), 0.8)];
+        let mut history = History::default();
+        history.push(&vt, Some(&trees()));
+        let beliefs = history.beliefs.back().unwrap();
+        assert_eq!((beliefs.task.as_deref(), beliefs.interaction.as_deref()), (None, None));
+        assert_eq!(beliefs.verification.as_deref(), Some(names::ABNORMAL));
+        assert_eq!(beliefs.truth_verification.as_deref(), Some(names::ABNORMAL), "no help wanted: abnormal");
+    }
+
+    #[test]
+    fn the_window_keeps_30_s_and_a_new_trial_starts_afresh() {
+        let mut history = History::default();
+        for i in 0..=400 {
+            history.push(&frame(f64::from(i) * 0.1), None);
+        }
+        let oldest = history.beliefs.front().unwrap().t;
+        assert!((oldest - (40.0 - WINDOW_S)).abs() < 1e-9, "{oldest}");
+        assert!(history.forces.front().unwrap().t >= 40.0 - WINDOW_S);
+        assert!(history.wrist.front().unwrap().0 >= 40.0 - WINDOW_S);
+        assert_eq!(history.lab.len(), 401, "the lab keeps its five minutes");
+        history.push(&frame(1.0), None);
+        assert_eq!(history.beliefs.len(), 1, "time went back: a new trial");
+        assert_eq!(history.lab.len(), 1);
+    }
+
+    #[test]
+    fn the_task_layer_is_the_it_trees_leaves_depth_first() {
+        let leaves = leaf_names(&trees().it);
+        assert!(leaves.starts_with(&["0".to_owned(), "1".to_owned()]), "{leaves:?}");
+        assert_eq!(leaves.last().map(String::as_str), Some(names::FAILURE_RECOVERY), "{leaves:?}");
+        assert!(!leaves.iter().any(|l| l == names::COEXISTENCE || l == names::COOPERATION), "{leaves:?}");
+    }
+}

@@ -32,7 +32,7 @@ use tandem_shared::session::file::{
     FOOTER_TAIL, chunk_messages, chunks_of_topics, messages_in, metadata_range, parse_metadata, summary_from,
     summary_start,
 };
-use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex};
+use tandem_shared::session::index::{INDEX_METADATA, SessionIndex};
 use tandem_shared::session::topics;
 use wasm_bindgen::JsCast;
 use wasm_bindgen_futures::JsFuture;

@@ -157,3 +157,29 @@ pub fn StudyPanel(link: Link) -> impl IntoView {
         </div>
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_draft_gives_back_the_study_it_was_filled_with() {
+        let study = Study { participant: "P03".into(), condition: "hit-it".into(), trial: Some(4) };
+        let draft = StudyDraft::new(&study);
+        assert_eq!(draft.study(), study);
+        let other = Study { participant: "P04".into(), condition: String::new(), trial: None };
+        draft.fill(&other);
+        assert_eq!(draft.study(), other, "an empty trial field is no trial");
+    }
+
+    #[test]
+    fn a_trial_is_read_as_typed_and_left_out_when_it_is_no_number() {
+        let draft = StudyDraft::new(&Study::default());
+        draft.trial.set(" 12 ".into());
+        assert_eq!(draft.study().trial, Some(12), "spaces around it are fine");
+        for typed in ["twelve", "-1", "1.5", ""] {
+            draft.trial.set(typed.into());
+            assert_eq!(draft.study().trial, None, "{typed:?}");
+        }
+    }
+}

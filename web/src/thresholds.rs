@@ -145,3 +145,24 @@ fn ChangeLog(link: Link) -> impl IntoView {
     };
     view! { <ul class="changes" data-testid="threshold-changes">{entries}</ul> }
 }
+
+#[cfg(test)]
+mod tests {
+    use tandem_shared::Thresholds;
+
+    use super::*;
+
+    #[test]
+    fn a_patch_holds_only_the_fields_that_changed() {
+        let current = as_map(&Thresholds::default());
+        assert_eq!(patch(&current, &current), None, "nothing changed");
+        let mut draft = current.clone();
+        draft.insert("align_enter".into(), 0.7);
+        let changed = patch(&draft, &current).unwrap();
+        let mut expected = ThresholdsPatch::default();
+        assert!(expected.set("align_enter", 0.7));
+        assert_eq!(changed, expected);
+        draft.insert("no_such_threshold".into(), 1.0);
+        assert_eq!(patch(&draft, &current), None, "an unknown field is no patch");
+    }
+}

@@ -20,7 +20,8 @@ use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
 use serde_json::json;
 use tandem_shared::flow::itvt::Flow;
-use tandem_shared::session::replay::{Change, Decision, Difference, RecordedFlow, WhatIf, rerun_session};
+use tandem_shared::session::index::Decision;
+use tandem_shared::session::replay::{Change, Difference, RecordedFlow, WhatIf, rerun_session};
 use tandem_shared::session::topics;
 
 use crate::config::load_thresholds_patch;

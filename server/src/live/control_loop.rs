@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use tandem_shared::protocol::{ErrorCode, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage};
 use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
-use tandem_shared::robot::streams::{SafetyEvent, Stream};
+use tandem_shared::robot::streams::{HoldCause, SafetyEvent};
 
 #[cfg(feature = "fault-injection")]
 use super::Fault;
@@ -125,7 +125,7 @@ impl ControlLoop {
         rtlog::log(Level::Error, format!("{reason}; the robot is held, and stays held until Tandem restarts"));
         self.outlets.fault.store(Some(Arc::new(Failure::now(reason.clone()))));
         self.fail_safe();
-        self.emit_hold(Stream::ControlLoop, reason);
+        self.emit_hold(HoldCause::ControlLoop, reason);
     }
 
     /// Whether a step has panicked: from then on the loop only holds.
@@ -134,7 +134,7 @@ impl ControlLoop {
     }
 
     /// Tells the clients (and the recording) that `stream` holds the robot.
-    pub(super) fn emit_hold(&self, stream: Stream, detail: String) {
+    pub(super) fn emit_hold(&self, stream: HoldCause, detail: String) {
         let event = SafetyEvent { t: self.plant.t(), stream, fresh: false, silent_s: None, detail: Some(detail) };
         self.outlets.emit(Outgoing::Published(Published::Safety(event)));
     }
@@ -158,7 +158,7 @@ impl ControlLoop {
         let _ = self.plant.set_estop(true);
         // The flow's calls so far go first: records stay in time order.
         self.flush_flow_inputs();
-        self.emit_hold(Stream::Shutdown, "Tandem is stopping (SIGTERM or Ctrl-C)".into());
+        self.emit_hold(HoldCause::Shutdown, "Tandem is stopping (SIGTERM or Ctrl-C)".into());
     }
 
     pub(super) fn step(&mut self) {

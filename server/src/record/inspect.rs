@@ -16,7 +16,8 @@ use tandem_shared::protocol::study::{Study, StudyMessage};
 use tandem_shared::session::file::{
     FOOTER_TAIL, MessageReader, ReadEvent, metadata_range, parse_metadata, summary_from, summary_start,
 };
-use tandem_shared::session::replay::{INDEX_METADATA, RecordedFlow, SessionIndex, SessionPart};
+use tandem_shared::session::index::{INDEX_METADATA, SessionIndex, SessionPart};
+use tandem_shared::session::replay::RecordedFlow;
 use tandem_shared::session::topics;
 
 use super::{index_metadata, same_file, write_into_place, write_options};
@@ -354,10 +355,8 @@ mod cache_tests {
     #[test]
     fn a_file_cut_short_is_scanned_once_however_many_ask_at_once() {
         let dir = tempfile::tempdir().unwrap();
-        let bag = dir.path().join("bag.mcap");
-        std::fs::write(&bag, super::super::mutation_tests::rosbag()).unwrap();
         let session = dir.path().join("session.mcap");
-        super::super::mutation_tests::import(&bag, &session).unwrap();
+        super::super::write_example_session(&session, 150);
         // Cut short: the summary and the footer gone, as a kill leaves it.
         let bytes = std::fs::read(&session).unwrap();
         let tail = &bytes[bytes.len() - FOOTER_TAIL as usize..];

@@ -21,11 +21,10 @@
 //!   clock's zero, so it is the earliest ([`topics::session_ns`] reads it
 //!   back; sessions from before counted from 0 and read the same way).
 
+mod clock;
 mod files;
 mod inspect;
 pub mod live;
-#[cfg(test)]
-mod mutation_tests;
 mod recorder;
 mod study;
 mod writer;
@@ -35,6 +34,55 @@ pub use inspect::*;
 pub use recorder::*;
 pub use study::*;
 pub use writer::*;
+
+use std::sync::Arc;
+
+use tandem_shared::flow::calls::FlowInput;
+use tandem_shared::flow::itvt::Event;
+use tandem_shared::protocol::study::{Note, StudyMessage};
+use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
+use tandem_shared::robot::streams::SafetyEvent;
+pub use tandem_shared::session::index::Action;
+
+/// What the recorder is given.
+#[derive(Debug, Clone)]
+pub enum Record {
+    Frame(Arc<StateFrame>),
+    Event(Event),
+    Thresholds(ThresholdsMessage),
+    /// The calls into the decision flow, in order (see `tandem_shared::session::replay`).
+    FlowInputs(Vec<FlowInput>),
+    /// A real robot's input stream went stale or came back.
+    Safety(SafetyEvent),
+    /// A command a client sent, and who sent it.
+    Action(Action),
+    /// The study the session belongs to, as an operator set it.
+    Study(StudyMessage),
+    /// A researcher's note.
+    Note(Note),
+}
+
+/// The protocol's example frame at trial time `t`, without detections or
+/// force samples: what the record tests write.
+#[cfg(test)]
+fn example_frame(t: f64) -> Arc<StateFrame> {
+    let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
+    let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
+    Arc::new(StateFrame { t, detections: Vec::new(), forces: Vec::new(), ..*frame })
+}
+
+/// A complete session at `path` of `frames` example frames at 30 Hz.
+#[cfg(test)]
+fn write_example_session(path: &std::path::Path, frames: usize) {
+    let (file, path) = create_new(path, OnCollision::Refuse).unwrap();
+    let mut session = SessionWriter::new(file, &path, 1_800_000_000_000_000_000).unwrap();
+    let config = session_config(&tandem_shared::robot::workcell::Workcell::default(), Default::default()).unwrap();
+    session.write_config(&config).unwrap();
+    for i in 0..frames {
+        session.write(&Record::Frame(example_frame(i as f64 / 30.0))).unwrap();
+    }
+    session.finish().unwrap();
+}
 
 #[cfg(test)]
 mod tests {
@@ -74,6 +122,8 @@ mod tests {
         }
         let why = recorder.status().stopped.unwrap();
         assert!(why.contains("No space left on device"), "{why}");
+        // Clients are told the session's id; the host's path is the log's.
+        assert!(why.contains("session full") && !why.contains("/dev/"), "{why}");
         let said = heard.recv_timeout(Duration::from_secs(5)).expect("the clients are told");
         assert_eq!(said, why);
         for _ in 0..2 * QUEUE {
@@ -81,19 +131,6 @@ mod tests {
         }
         assert!(recorder.status().lost > 0, "a stopped recorder loses, it does not block");
         recorder.stop();
-    }
-
-    /// The protocol's example frame at trial time `t`, without detections
-    /// or force samples.
-    fn frame(t: f64) -> std::sync::Arc<tandem_shared::protocol::StateFrame> {
-        let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
-        let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
-        std::sync::Arc::new(tandem_shared::protocol::StateFrame {
-            t,
-            detections: Vec::new(),
-            forces: Vec::new(),
-            ..*frame
-        })
     }
 
     #[test]
@@ -112,11 +149,11 @@ mod tests {
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();
         for k in 0..60 {
-            handle.record(Record::Frame(frame(f64::from(k) / 30.0)));
+            handle.record(Record::Frame(example_frame(f64::from(k) / 30.0)));
         }
         let why = heard.recv_timeout(Duration::from_secs(10)).expect("the clients are told");
         assert!(why.contains("cannot go on in the session's next part") && why.contains("998 suffixed names"), "{why}");
-        handle.record(Record::Frame(frame(2.0)));
+        handle.record(Record::Frame(example_frame(2.0)));
         recorder.stop();
         // The file it ended is complete: a session in one file.
         let info = inspect(&path).unwrap();
@@ -128,12 +165,12 @@ mod tests {
     /// messages (what a repair writes).
     fn index_written_and_gathered(
         path: &Path,
-    ) -> (tandem_shared::session::replay::SessionIndex, tandem_shared::session::replay::SessionIndex) {
+    ) -> (tandem_shared::session::index::SessionIndex, tandem_shared::session::index::SessionIndex) {
         let mut file = std::fs::File::open(path).unwrap();
         let size = file.metadata().unwrap().len();
         let summary = inspect::read_summary(&mut file, size).unwrap().unwrap();
         let written =
-            inspect::read_metadata(&mut file, &summary, tandem_shared::session::replay::INDEX_METADATA).unwrap();
+            inspect::read_metadata(&mut file, &summary, tandem_shared::session::index::INDEX_METADATA).unwrap();
         let written = serde_json::from_str(&written.metadata["index"]).unwrap();
         let mut flow = tandem_shared::session::replay::RecordedFlow::default();
         for m in FileMessages::open(path).unwrap() {
@@ -153,7 +190,7 @@ mod tests {
         let study = Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) };
         for k in 0..75 {
             let t = f64::from(k) / 30.0;
-            handle.record(Record::Frame(frame(t)));
+            handle.record(Record::Frame(example_frame(t)));
             if k == 10 {
                 handle.record(Record::Study(StudyMessage { study: study.clone(), changed_by: "op".into(), t }));
             }

@@ -10,43 +10,18 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde::Serialize;
-use tandem_shared::flow::calls::FlowInput;
-use tandem_shared::flow::itvt::Event;
-use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
-use tandem_shared::robot::streams::SafetyEvent;
-use tandem_shared::session::replay::SessionPart;
+use tandem_shared::session::index::SessionPart;
 use tandem_shared::session::topics::SessionConfig;
 
 use std::fs::File;
 
 use super::live::Views;
-use super::{OnCollision, SessionInfo, SessionWriter, Written, create_new, session_id};
+use super::{OnCollision, Record, SessionInfo, SessionWriter, Written, create_new, session_id};
 
 /// Messages waiting for the disk: about ten seconds of a live session.
 pub(super) const QUEUE: usize = 8192;
 /// A chunk is closed at least this often.
 pub(super) const FLUSH_EVERY: Duration = Duration::from_secs(1);
-
-/// What the recorder is given.
-#[derive(Debug, Clone)]
-pub enum Record {
-    Frame(Arc<StateFrame>),
-    Event(Event),
-    Thresholds(ThresholdsMessage),
-    /// The calls into the decision flow, in order (see `tandem_shared::session::replay`).
-    FlowInputs(Vec<FlowInput>),
-    /// A real robot's input stream went stale or came back.
-    Safety(SafetyEvent),
-    /// A command a client sent, and who sent it.
-    Action(Action),
-    /// The study the session belongs to, as an operator set it.
-    Study(StudyMessage),
-    /// A researcher's note.
-    Note(Note),
-}
-
-use tandem_shared::protocol::study::{Note, StudyMessage};
-pub use tandem_shared::session::replay::Action;
 
 /// The recording's state, for `/api/health`.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -153,17 +128,20 @@ impl Recorder {
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
         if let Err(e) = std::fs::create_dir_all(dir) {
-            return Ok(Recorder::stopped(&path, format!("cannot create the sessions folder {}: {e}", dir.display())));
+            let e = anyhow::Error::from(e).context(format!("cannot create the sessions folder {}", dir.display()));
+            return Ok(Recorder::stopped(&path, "cannot create the sessions folder for", &e));
         }
         match create_new(&path, OnCollision::Suffix) {
             Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config, part_s),
-            Err(e) => Ok(Recorder::stopped(&path, format!("cannot start recording: {e:#}"))),
+            Err(e) => Ok(Recorder::stopped(&path, "cannot start recording", &e)),
         }
     }
 
-    /// A recorder that records nothing, and says why (and logs it).
-    pub(super) fn stopped(path: &Path, why: String) -> Recorder {
-        tracing::error!("{why}; the robot keeps working, unrecorded");
+    /// A recorder that records nothing, and says why: to clients by the
+    /// session's id and the root cause, to the log with the path.
+    pub(super) fn stopped(path: &Path, what: &str, e: &anyhow::Error) -> Recorder {
+        tracing::error!("{what} {}: {e:#}; the robot keeps working, unrecorded", path.display());
+        let why = format!("{what} session {}: {}", session_id(path), e.root_cause());
         let (queue, _) = std::sync::mpsc::sync_channel(1);
         let status = RecorderStatus { stopped: Some(why), ..RecorderStatus::of(path) };
         Recorder {
@@ -188,7 +166,7 @@ impl Recorder {
             SessionWriter::new(file, path, started_ms * 1_000_000).and_then(|mut s| s.write_config(config).map(|()| s));
         let session = match session {
             Ok(session) => session,
-            Err(e) => return Ok(Recorder::stopped(path, format!("cannot start recording {}: {e:#}", path.display()))),
+            Err(e) => return Ok(Recorder::stopped(path, "cannot start recording", &e)),
         };
         let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
         let status = Arc::new(Mutex::new(RecorderStatus {
@@ -257,9 +235,15 @@ pub(super) fn run(
     on_stop: Arc<Mutex<Option<OnStop>>>,
 ) {
     let mut last_flush = Instant::now();
-    let fail = |why: String| {
-        let why = format!("recording stopped: {why}; the robot keeps working");
-        tracing::error!("{why}");
+    // What clients are told (the notice, `/api/health`) names the session
+    // by its id and says the root cause; the host's paths go to the log only.
+    let fail = |what: &str, session: &SessionWriter, e: &anyhow::Error| {
+        tracing::error!("recording stopped: {what} {}: {e:#}; the robot keeps working", session.path.display());
+        let why = format!(
+            "recording stopped: {what} session {}: {}; the robot keeps working",
+            session_id(&session.path),
+            e.root_cause()
+        );
         if let Ok(mut s) = status.lock() {
             s.stopped = Some(why.clone());
         }
@@ -280,7 +264,7 @@ pub(super) fn run(
         match inbox.recv_timeout(FLUSH_EVERY / 4) {
             Ok(record) => {
                 if let Err(e) = session.write(&record) {
-                    fail(format!("cannot write {}: {e:#}", session.path.display()));
+                    fail("cannot write", &session, &e);
                     return; // senders only ever try_send: they never block on us
                 }
                 if let Ok(mut s) = status.lock() {
@@ -311,7 +295,7 @@ pub(super) fn run(
                         }
                         Err(e) => {
                             drop(held);
-                            fail(format!("cannot go on in the session's next part: {e:#}"));
+                            fail("cannot go on after", &session, &e);
                             return;
                         }
                     }
@@ -323,7 +307,7 @@ pub(super) fn run(
         if last_flush.elapsed() >= FLUSH_EVERY {
             let flushing = Instant::now();
             if let Err(e) = session.flush() {
-                fail(format!("cannot flush {}: {e:#}", session.path.display()));
+                fail("cannot flush", &session, &e);
                 return;
             }
             let flush_ms = flushing.elapsed().as_secs_f64() * 1e3;
@@ -341,7 +325,7 @@ pub(super) fn run(
         }
     }
     if let Err(e) = session.finish() {
-        fail(format!("cannot finish {}: {e:#}", session.path.display()));
+        fail("cannot finish", &session, &e);
     }
 }
 
@@ -367,7 +351,7 @@ fn next_part(session: &mut SessionWriter) -> Result<SessionWriter> {
     tracing::info!(
         "{} ends after {:.0} s; the session goes on in {} (rolled over in {:.0} ms)",
         session.path.display(),
-        session.last_frame_s - session.from_s,
+        session.clock.part_span_s(),
         path.display(),
         rolling.elapsed().as_secs_f64() * 1e3
     );

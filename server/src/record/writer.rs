@@ -13,13 +13,14 @@ use serde::Serialize;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::{FlowInput, PackedCalls};
 use tandem_shared::flow::itvt::Flow;
-use tandem_shared::protocol::StateFrame;
 use tandem_shared::protocol::study::Study;
+use tandem_shared::protocol::{StateFrame, Trees, WorkcellLayout};
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::session::replay::{INDEX_METADATA, SessionIndex, SessionPart};
+use tandem_shared::session::index::{INDEX_METADATA, SessionIndex, SessionPart};
 use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint, Wrench};
 
 use super::Record;
+use super::clock::SessionClock;
 use super::live::{Account, Ledger, LiveView, SchemaRecord};
 use crate::foxglove_view::{self, Scene};
 use mcap::records::SchemaHeader;
@@ -37,19 +38,8 @@ pub struct SessionWriter {
     pub(super) channel: BTreeMap<&'static str, u16>,
     pub(super) sequence: u32,
     pub(super) messages: u64,
-    /// Session time at the start of the current trial (s), and the last
-    /// trial time seen (a smaller one means a new trial).
-    pub(super) trial_offset_s: f64,
-    pub(super) last_trial_t: f64,
-    /// The latest session time logged (s), and where the open chunk began:
-    /// a chunk is closed every [`CHUNK_S`] of session time, so a session
-    /// simulated at 100 times real time has the chunks of a real one.
-    pub(super) latest_s: f64,
-    pub(super) chunk_from_s: f64,
-    /// The session clock's zero, in Unix epoch ns: every log time is this
-    /// plus the session time, so tools that show wall-clock times (Foxglove)
-    /// show when it happened.
-    pub(super) origin_ns: u64,
+    /// Where each message goes on the session's one clock.
+    pub(super) clock: SessionClock,
     /// Written as metadata when the file closes.
     pub(super) index: SessionIndex,
     /// What has been written so far (the recorder publishes it at each
@@ -68,12 +58,6 @@ pub struct SessionWriter {
     /// The config as it stands (the thresholds change): what the next part
     /// of the session begins with.
     pub(super) config: Option<SessionConfig>,
-    /// Where this file begins on the session clock (s): 0, or a later
-    /// part's start. Nothing in it is logged before (a camera's capture
-    /// stamp from before the part began is logged at its start).
-    pub(super) from_s: f64,
-    /// The session time of the last frame written (s): a part ends there.
-    pub(super) last_frame_s: f64,
 }
 
 /// What a session holds so far: messages per topic and their log times.
@@ -96,6 +80,10 @@ impl SessionWriter {
     /// A session written into `file` (made by [`super::create_new`]), which
     /// is at `path`, whose session clock starts at `started_unix_ns`.
     pub fn new(file: File, path: &Path, started_unix_ns: u64) -> Result<SessionWriter> {
+        SessionWriter::with_clock(file, path, SessionClock::new(started_unix_ns))
+    }
+
+    fn with_clock(file: File, path: &Path, clock: SessionClock) -> Result<SessionWriter> {
         let sync = file.try_clone().with_context(|| format!("cannot sync {}", path.display()))?;
         let writer = write_options().create(BufWriter::new(file))?;
         let mut session = SessionWriter {
@@ -105,11 +93,7 @@ impl SessionWriter {
             channel: BTreeMap::new(),
             sequence: 0,
             messages: 0,
-            trial_offset_s: 0.0,
-            latest_s: 0.0,
-            chunk_from_s: 0.0,
-            last_trial_t: 0.0,
-            origin_ns: started_unix_ns,
+            clock,
             index: SessionIndex::default(),
             written: Written::default(),
             schemas: Vec::new(),
@@ -118,8 +102,6 @@ impl SessionWriter {
             scene: Scene::default(),
             flow_pending: Vec::new(),
             config: None,
-            from_s: 0.0,
-            last_frame_s: 0.0,
         };
         for c in topics::channels() {
             session.register(c.topic, c.schema_name, c.schema_encoding, c.schema, c.message_encoding)?;
@@ -217,7 +199,7 @@ impl SessionWriter {
             }
             self.mcap(|w| w.flush())?;
         }
-        self.chunk_from_s = self.latest_s;
+        self.clock.chunk_closed();
         Ok(())
     }
 
@@ -241,19 +223,19 @@ impl SessionWriter {
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
         self.scene = Scene::new(&config.workcell);
         self.config = Some(config.clone());
-        self.put(topics::CONFIG, self.from_s, config)
+        self.put(topics::CONFIG, self.clock.from_s(), config)
     }
 
     /// The log time of the file's start (Unix epoch ns).
     pub fn log_time_of_start(&self) -> u64 {
-        self.log_time(self.from_s)
+        self.clock.log_time(self.clock.from_s())
     }
 
     /// Whether this file holds `part_s` of session time or more: the
     /// recorder then ends it after the frame just written, and goes on in
     /// the next part ([`SessionWriter::next_part`]).
     pub fn part_is_full(&self, part_s: f64) -> bool {
-        self.last_frame_s - self.from_s >= part_s
+        self.clock.part_span_s() >= part_s
     }
 
     /// Where the next part of this session goes: beside this file, named
@@ -271,7 +253,7 @@ impl SessionWriter {
             session: session_id(&self.path),
             number: 1,
             previous: None,
-            origin_unix_ns: self.origin_ns,
+            origin_unix_ns: self.clock.origin_ns(),
             from_s: 0.0,
             trial_starts: Vec::new(),
         })
@@ -281,17 +263,14 @@ impl SessionWriter {
     /// index naming its part) and begins the session's next part in `file`
     /// (at `path`): the same session clock and trial, the trial starts so
     /// far, the config with the thresholds of now, and the calls into the
-    /// flow going on where they were (`tandem_shared::session::replay::SessionPart`).
+    /// flow going on where they were (`tandem_shared::session::index::SessionPart`).
     pub fn next_part(&mut self, file: File, path: &Path) -> Result<SessionWriter> {
         let config = self.config.clone().context("the session has no config to begin its next part with")?;
         let this = self.part();
         self.index.part = Some(this.clone());
         self.finish()?;
-        let from_s = self.last_frame_s;
-        let mut next = SessionWriter::new(file, path, self.origin_ns)?;
-        next.trial_offset_s = self.trial_offset_s;
-        next.last_trial_t = self.last_trial_t;
-        (next.latest_s, next.chunk_from_s, next.from_s, next.last_frame_s) = (from_s, from_s, from_s, from_s);
+        let mut next = SessionWriter::with_clock(file, path, self.clock.next_part())?;
+        let from_s = next.clock.from_s();
         next.index.trial_starts = self.index.trial_starts.clone();
         // A study set before the part began holds for the parts after.
         next.index.study = self.index.study.clone();
@@ -306,26 +285,6 @@ impl SessionWriter {
         Ok(next)
     }
 
-    /// Session time (s) of a message stamped `t` that is no sample of the
-    /// trial (a threshold change, a command): at its own time or the latest
-    /// trial time, whichever is later, and never the start of a trial. A
-    /// threshold change is stamped with the control thread's time when it
-    /// took effect, before the flow calls of that moment are handed on:
-    /// taken as a trial time, their earlier times read as a new trial, and
-    /// the session clock leapt ahead by the trial so far.
-    fn session_time_of_change(&self, t: f64) -> f64 {
-        self.trial_offset_s + t.max(self.last_trial_t)
-    }
-
-    /// Session time (s) of a trial time `t`, noticing new trials.
-    pub(super) fn session_time(&mut self, t: f64) -> f64 {
-        if t + 1e-9 < self.last_trial_t {
-            self.trial_offset_s += self.last_trial_t;
-        }
-        self.last_trial_t = t;
-        self.trial_offset_s + t
-    }
-
     pub(super) fn put(&mut self, topic: &'static str, session_s: f64, message: &impl Serialize) -> Result<()> {
         let data = serde_json::to_vec(message)?;
         self.put_bytes(topic, session_s, &data)
@@ -338,23 +297,18 @@ impl SessionWriter {
         session_s: f64,
         message: impl FnOnce(u64) -> M,
     ) -> Result<()> {
-        let data = foxglove_view::encode(&message(self.log_time(session_s)));
+        let data = foxglove_view::encode(&message(self.clock.log_time(session_s)));
         self.put_bytes(topic, session_s, &data)
     }
 
-    /// The log time (Unix epoch ns) of session time `session_s`.
-    fn log_time(&self, session_s: f64) -> u64 {
-        self.origin_ns + (session_s.max(0.0) * 1e9).round() as u64
-    }
-
     fn put_bytes(&mut self, topic: &'static str, session_s: f64, data: &[u8]) -> Result<()> {
-        let session_s = session_s.max(self.from_s);
+        let session_s = self.clock.in_part(session_s);
         let channel_id = self.channel[topic];
-        let log_time = self.log_time(session_s);
+        let log_time = self.clock.log_time(session_s);
         self.sequence = self.sequence.wrapping_add(1);
         let header =
             mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
-        if session_s >= self.chunk_from_s + CHUNK_S {
+        if self.clock.chunk_due(session_s) {
             self.close_chunk()?;
         }
         if topic == topics::FLOW_INPUTS {
@@ -364,7 +318,7 @@ impl SessionWriter {
         }
         self.messages += 1;
         self.written.note(topic, log_time);
-        self.latest_s = self.latest_s.max(session_s);
+        self.clock.logged(session_s);
         Ok(())
     }
 
@@ -372,7 +326,7 @@ impl SessionWriter {
         match record {
             Record::Frame(frame) => self.write_frame(frame),
             Record::Event(event) => {
-                let s = self.session_time(event.t);
+                let s = self.clock.trial(event.t);
                 self.index.note_event(event);
                 self.put(topics::EVENTS, s, event)?;
                 self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::event_log(event, ns))
@@ -381,29 +335,29 @@ impl SessionWriter {
                 if let Some(config) = &mut self.config {
                     config.thresholds = change.thresholds;
                 }
-                let s = self.session_time_of_change(change.t);
+                let s = self.clock.change(change.t);
                 self.put(topics::THRESHOLDS, s, change)
             }
             Record::FlowInputs(inputs) => self.write_flow_inputs(inputs),
             Record::Safety(event) => {
-                let s = self.session_time(event.t);
+                let s = self.clock.trial(event.t);
                 self.put(topics::SAFETY, s, event)?;
                 self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::safety_log(event, ns))
             }
             Record::Action(action) => {
-                let s = self.session_time_of_change(action.t);
+                let s = self.clock.change(action.t);
                 self.index.note_action(s, action);
                 self.put(topics::ACTIONS, s, action)
             }
             Record::Study(set) => {
-                let s = self.session_time_of_change(set.t);
+                let s = self.clock.change(set.t);
                 self.index.study = Some(set.study.clone()).filter(|s| !s.is_empty());
                 self.put(topics::STUDY, s, set)
             }
             Record::Note(note) => {
                 // At the moment it is about, which may be a little before
                 // the newest message (never in an earlier trial).
-                let s = (self.trial_offset_s + note.t.min(self.last_trial_t)).max(self.from_s);
+                let s = self.clock.note(note.t);
                 self.index.add_note(s, note);
                 self.put(topics::NOTES, s, note)?;
                 self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::note_log(note, ns))
@@ -415,10 +369,10 @@ impl SessionWriter {
     /// noticed here, before anything else of that trial arrives.
     pub(super) fn write_flow_inputs(&mut self, inputs: &[FlowInput]) -> Result<()> {
         let Some(first) = inputs.first() else { return Ok(()) };
-        let s = self.session_time(first.t());
-        let trial_start_s = self.trial_offset_s;
+        let s = self.clock.trial(first.t());
+        let trial_start_s = self.clock.trial_start_s();
         for input in &inputs[1..] {
-            self.session_time(input.t());
+            self.clock.trial(input.t());
         }
         let batch = PackedCalls::pack(trial_start_s, inputs);
         self.index.note_batch(&batch);
@@ -428,7 +382,7 @@ impl SessionWriter {
     /// A frame is both inputs and outputs: each goes to its own channel,
     /// and the whole frame to `/tandem/state` for replay.
     pub(super) fn write_frame(&mut self, f: &StateFrame) -> Result<()> {
-        let offset = self.session_time(f.t) - f.t;
+        let offset = self.clock.trial(f.t) - f.t;
         let s = f.t + offset;
         for d in &f.detections {
             self.put(topics::DETECTIONS, d.stamp + offset, d)?;
@@ -445,7 +399,7 @@ impl SessionWriter {
         self.put(topics::ROBOT_STATUS, s, &RobotStatus { t: f.t, estopped: f.estopped })?;
         self.put(topics::INTENTIONS, s, &f.snapshot())?;
         let mut scene = std::mem::take(&mut self.scene);
-        let regions = scene.regions(f, self.log_time(s));
+        let regions = scene.regions(f, self.clock.log_time(s));
         self.put_foxglove(foxglove_view::SCENE, s, |ns| scene.update(f, ns))?;
         if let Some(regions) = regions {
             self.put_foxglove(foxglove_view::REGIONS, s, |_| regions)?;
@@ -455,18 +409,19 @@ impl SessionWriter {
         let mut frame = f.clone();
         frame.dropped = 0;
         frame.seq = 0;
-        self.last_frame_s = s;
+        self.clock.frame(s);
         self.put(topics::STATE, s, &frame)
     }
 }
 
 /// What a session records first about `cell`: this Tandem's version, the
-/// decision flow, the workcell and what clients draw of it
-/// ([`crate::serve::describe`]), and the thresholds at the start. Where it
+/// decision flow, the workcell and what clients draw of it (its layout and
+/// trees, in the robot base frame), and the thresholds at the start. Where it
 /// ran is the caller's to say; by default: not simulated, no ROS 2, no
 /// seed, not imported.
 pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<SessionConfig> {
-    let (layout, trees) = crate::serve::describe(cell)?;
+    let base = cell.in_base_frame();
+    let (layout, trees) = (WorkcellLayout::of(&base), Trees::of(&base.region)?);
     Ok(SessionConfig {
         part: None,
         version: env!("CARGO_PKG_VERSION").into(),
@@ -508,14 +463,8 @@ pub(super) fn index_metadata(index: &SessionIndex) -> Result<mcap::records::Meta
     Ok(mcap::records::Metadata { name: INDEX_METADATA.into(), metadata })
 }
 
-/// A chunk holds at most this much session time (s): a live session's
-/// recorder closes one every wall-clock second anyway (and syncs it), and
-/// a faster simulation gets the same layout, so that its seeks read what a
-/// real session's do.
-pub const CHUNK_S: f64 = 1.0;
-
 /// How sessions are written: chunks of at most mcap's default 768 KiB of
-/// records and a second of session ([`CHUNK_S`], about 180 KiB), so that a
+/// records and a second of session ([`CHUNK_S`](super::clock::CHUNK_S), about 180 KiB), so that a
 /// seek unpacks well under a megabyte, compressed with zstd at
 /// [`ZSTD_LEVEL`] on the recorder's own thread: no compression workers,
 /// which would compete with the control thread for this machine's cores.
@@ -543,7 +492,6 @@ pub const ZSTD_LEVEL: u32 = 6;
 #[cfg(test)]
 mod tests {
     use std::collections::BTreeSet;
-    use std::sync::Arc;
 
     use tandem_shared::flow::calls::packed;
     use tandem_shared::flow::itvt::ItvtConfig;
@@ -552,13 +500,7 @@ mod tests {
 
     use super::*;
 
-    /// The protocol's example frame at trial time `t`.
-    fn frame(t: f64) -> Arc<StateFrame> {
-        let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
-        let Ok(tandem_shared::protocol::ServerMessage::State(frame)) = message else { panic!("{message:?}") };
-        // Its detections and force samples carry their own times: none here.
-        Arc::new(StateFrame { t, detections: Vec::new(), forces: Vec::new(), ..*frame })
-    }
+    use super::super::example_frame as frame;
 
     #[test]
     fn a_threshold_change_before_its_moments_flow_calls_starts_no_trial() {
@@ -574,10 +516,14 @@ mod tests {
         session.write(&Record::Thresholds(change)).unwrap();
         session.write(&Record::FlowInputs(vec![FlowInput::Force { t: 8.04, force_n: 0.5 }])).unwrap();
         session.write(&Record::Frame(frame(8.066))).unwrap();
-        assert_eq!((session.trial_offset_s, session.last_frame_s), (0.0, 8.066), "one trial, on its own clock");
+        assert_eq!(
+            (session.clock.trial_start_s(), session.clock.part_span_s()),
+            (0.0, 8.066),
+            "one trial, on its own clock"
+        );
         // A trial's time that goes back is a new trial.
         session.write(&Record::FlowInputs(vec![FlowInput::Force { t: 0.002, force_n: 0.5 }])).unwrap();
-        assert_eq!(session.trial_offset_s, 8.066);
+        assert_eq!(session.clock.trial_start_s(), 8.066);
         session.finish().unwrap();
     }
 

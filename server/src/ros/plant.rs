@@ -22,7 +22,7 @@ use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::{Event, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame};
 use tandem_shared::robot::real_cell::{CommandInterface, RealCell};
-use tandem_shared::robot::streams::{Input, SafetyEvent, Stream};
+use tandem_shared::robot::streams::{HoldCause, Input, SafetyEvent};
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::{Flow, Thresholds};
 
@@ -74,9 +74,9 @@ impl RosPlant {
 
     fn take_inputs(&mut self) {
         if let Some(failure) = self.bridge.failure()
-            && !self.cell.holding().any(|(stream, _)| stream == Stream::RosNode)
+            && !self.cell.holding().any(|(stream, _)| stream == HoldCause::RosNode)
         {
-            self.cell.fault(Stream::RosNode, failure.reason.clone());
+            self.cell.fault(HoldCause::RosNode, failure.reason.clone());
         }
         while let Some(received) = self.bridge.pop() {
             if let Input::Wrench { arrival, force, .. } = received.input {

@@ -160,6 +160,6 @@ pub async fn no_ui() -> Response {
     let page = "<!doctype html><title>Tandem</title><h1>The operator UI is not built</h1>\
                 <p>The server runs: the API is at <code>/api/health</code> and <code>/ws</code>. \
                 Build the Leptos UI into <code>static/pkg/</code> with <code>scripts/build-web.sh</code> \
-                (the README's setup does it), then reload.</p>";
+                (`bash scripts/run.sh` does it), then reload.</p>";
     (StatusCode::SERVICE_UNAVAILABLE, Html(page)).into_response()
 }

@@ -251,7 +251,7 @@ pub struct StateFrame {
     pub estopped: bool,
     /// On a real robot, the input streams that are stale now (and hold it).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub stale: Vec<crate::robot::streams::Stream>,
+    pub stale: Vec<crate::robot::streams::HoldCause>,
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
@@ -275,7 +275,7 @@ pub struct PlantFrame {
     pub velocities: Joints,
     pub forces: Vec<ForceSample>,
     pub estopped: bool,
-    pub stale: Vec<crate::robot::streams::Stream>,
+    pub stale: Vec<crate::robot::streams::HoldCause>,
     pub truth: Option<Truth>,
 }
 

@@ -14,12 +14,14 @@
 //! | [`workcell`] | the workcell file (TOML): regions, robot, cameras, fusion |
 //! | [`core`] | one cell's loop: fusion, the 30 Hz tick, the flow, the task queue, the controller |
 //! | [`streams`] | what the real cell hears: streams, freshness limits, checked inputs, safety events |
+//! | [`hold`] | where a position hold holds the arm, for the cell and the ROS node's watchdog |
 //! | [`real_cell`] | the real workcell: the core behind input freshness and holds |
 
 pub mod camera;
 pub mod controller;
 pub mod core;
 pub mod fusion;
+pub mod hold;
 pub mod real_cell;
 pub mod safety;
 pub mod streams;

@@ -45,15 +45,9 @@
 //!   limit. What goes to the arm is a joint position target, the commanded
 //!   velocity integrated over each period, so that an arm whose commands
 //!   stop holds its last target instead of moving on at its last velocity
-//!   (ros2_controllers' ForwardCommandController has no timeout). A hold
-//!   keeps the last target ([`hold_anchor`]), so the arm stops where it was
-//!   already going and never turns back to a measurement that lags it. The
-//!   target stays at that anchor while held (re-anchored each period, it
-//!   would chase the arm's delayed position) unless the arm comes to rest
-//!   elsewhere or is moved far ([`hold_target`]); while the robot itself
-//!   stops the arm (a protective stop, its program or mode), the target
-//!   follows the braked arm; while the joint states are stale, it keeps its
-//!   place (never back to a stale measurement). A resume starts from the
+//!   (ros2_controllers' ForwardCommandController has no timeout). Where a
+//!   hold holds the arm, and why it keeps its anchor: [`crate::robot::hold`].
+//!   A resume starts from the
 //!   measured position (from where the arm is, never from where it was).
 //!   The target never leads the measured position by more than the limit
 //!   allows in two periods ([`TARGET_LEAD_PERIODS`]), and stays inside the
@@ -65,6 +59,8 @@
 //!
 //! [`World`]: crate::sim::world::World
 
+use std::sync::Arc;
+
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -74,85 +70,12 @@ use crate::flow::itvt::{ConfigError, Event, Itvt, ItvtConfig};
 use crate::flow::thresholds::{FieldError, Thresholds};
 use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
 use crate::robot::fusion::Detection;
+use crate::robot::hold::{Rest, hold_anchor, hold_target};
 use crate::robot::streams::{
-    CONTROLLER_CHECK_STALE_S, Input, ROBOT_MODE_RUNNING, SAFETY_MODES_THAT_MOVE, SafetyEvent, Stream, robot_mode_name,
-    safety_mode_name,
+    CONTROLLER_CHECK_STALE_S, HoldCause, HoldReason, Input, ROBOT_MODE_RUNNING, SAFETY_MODES_THAT_MOVE, SafetyEvent,
 };
 use crate::robot::ur5e::{JOINT_LIMITS_RAD, Joints};
 use crate::robot::workcell::{Workcell, WorkcellError};
-
-/// While held, an arm further than this from the hold's target (any joint)
-/// has been moved by something else, at rest or not: the target moves to it
-/// at once, rather than pull it back at speed (rad; about 5 cm at the tool).
-/// A hold's own motion never takes the arm this far: its last target leads
-/// the arm by two periods, and what the arm covers at the UR5e's 180°/s in
-/// a servo round trip stays under this up to 30 ms.
-pub const HOLD_DISPLACED_RAD: f64 = 0.1;
-
-/// Measured joints that stay within this of the first of them (any joint,
-/// rad; about 0.5 mm at the tool, far above a UR's encoder noise)...
-pub const REST_RAD: f64 = 1e-3;
-
-/// ...for this long (s) are an arm at rest.
-pub const REST_S: f64 = 0.1;
-
-/// Whether the measured arm is at rest: its joint states of the last
-/// [`REST_S`] stayed within [`REST_RAD`] of each other. Fed with each
-/// measurement and its arrival time, so that a stream that stops is not
-/// taken for an arm that stopped.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Rest {
-    /// The first measurement within [`REST_RAD`] of all that followed it:
-    /// when it arrived, and where.
-    since: Option<(f64, Joints)>,
-    /// When the newest measurement arrived (s).
-    newest_t: f64,
-}
-
-impl Rest {
-    /// Takes a joint state `q` that arrived at `t` (s).
-    pub fn measured(&mut self, t: f64, q: &Joints) {
-        self.newest_t = t;
-        if !self.since.is_some_and(|(_, first)| (q - first).amax() <= REST_RAD) {
-            self.since = Some((t, *q));
-        }
-    }
-
-    /// Whether the measurements of the last [`REST_S`] all kept still.
-    pub fn at_rest(&self) -> bool {
-        self.since.is_some_and(|(since, _)| self.newest_t - since >= REST_S)
-    }
-}
-
-/// Where a position hold that begins now holds the arm: the last target
-/// sent, where the arm was already going, at most two periods ahead of it;
-/// with no target yet, the measured position `q`. A hold never sends a
-/// moving arm back to its measured position, which lags the arm by the
-/// servo's latency: turning back is a longer motion than stopping, and a
-/// change of direction. The one rule for the cell's holds and the ROS
-/// node's.
-pub fn hold_anchor(last_target: Option<Joints>, q: &Joints) -> Joints {
-    last_target.unwrap_or(*q)
-}
-
-/// The target of a position hold while it lasts, given its `anchor` and
-/// the newest measured position `q`: the anchor, so that the hold never
-/// chases the arm's own delayed position, unless the arm has come to rest
-/// elsewhere ([`Rest`]: the anchor then moves to where it stands, which
-/// moves nothing) or something else has moved it beyond
-/// [`HOLD_DISPLACED_RAD`] (someone pushing it: the hold follows rather than
-/// pull it back at speed).
-///
-/// Re-anchored on any measurement further than a few millimetres instead,
-/// a hold chases the arm for as long as the latency lasts: the arm, still
-/// moving when the hold begins, is that far from the anchor for a moment
-/// whenever the servo's round trip times its speed exceeds it (3 ms at the
-/// UR5e's 180°/s per 10 mrad); the target jumps to where the arm was, the
-/// arm turns, and so on back and forth.
-pub fn hold_target(anchor: Joints, q: &Joints, rest: &Rest) -> Joints {
-    let away = (q - anchor).amax();
-    if away > HOLD_DISPLACED_RAD || (away > REST_RAD && rest.at_rest()) { *q } else { anchor }
-}
 
 /// How far the position target may lead the measured position, in control
 /// periods at the velocity limit in force.
@@ -194,8 +117,21 @@ pub enum JointCommand {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("cannot resume: {reason}")]
 pub struct ResumeError {
-    pub stream: Stream,
+    pub stream: HoldCause,
     pub reason: String,
+}
+
+/// Whether the cell checks the command controller, and what the last
+/// check found.
+#[derive(Debug, Clone, PartialEq)]
+enum ControllerCheck {
+    /// Nothing is commanded, so nothing is checked.
+    Off,
+    /// Checked from now on; no answer yet.
+    Awaited,
+    /// The last answer: when it arrived, and what was wrong (`None`: the
+    /// controller is active and hears Tandem).
+    Answered { at: f64, problem: Option<Arc<str>> },
 }
 
 /// Why a real cell could not be built (or its flow restarted).
@@ -210,7 +146,7 @@ pub enum RealCellError {
 /// The real workcell's decision and control core.
 /// The freshness streams that the robot sends (the fourth, the wrist, comes
 /// from the cameras through the core).
-const ROBOT_STREAMS: [Stream; 3] = [Stream::JointStates, Stream::Wrench, Stream::SpeedScaling];
+const ROBOT_STREAMS: [HoldCause; 3] = [HoldCause::JointStates, HoldCause::Wrench, HoldCause::SpeedScaling];
 
 #[derive(Debug, Clone)]
 pub struct RealCell {
@@ -228,11 +164,9 @@ pub struct RealCell {
     program_running: Option<bool>,
     robot_mode: Option<i8>,
     safety_mode: Option<u8>,
-    /// The last controller check: when, and what was wrong; `None` when
-    /// the cell does not check (nothing is commanded).
-    controller_check: Option<(Option<f64>, Option<String>)>,
-    /// What holds the robot now, per cause (`Stream::CELL` order).
-    causes: [Option<String>; 10],
+    controller_check: ControllerCheck,
+    /// What holds the robot now, per cause ([`HoldCause::index`]).
+    causes: [Option<HoldReason>; HoldCause::COUNT],
     /// The first step reports every cause that holds.
     started: bool,
     held: bool,
@@ -267,7 +201,7 @@ impl RealCell {
             program_running: None,
             robot_mode: None,
             safety_mode: None,
-            controller_check: None,
+            controller_check: ControllerCheck::Off,
             causes: Default::default(),
             started: false,
             held: true,
@@ -279,8 +213,8 @@ impl RealCell {
         };
         // Every cause starts as it is without data: the first step reports
         // those that still hold, and those that data cleared before it.
-        for (i, stream) in Stream::CELL.into_iter().enumerate() {
-            real.causes[i] = real.problem(stream).0;
+        for cause in HoldCause::ALL {
+            real.causes[cause.index()] = real.problem(cause);
         }
         Ok(real)
     }
@@ -292,7 +226,7 @@ impl RealCell {
             return;
         }
         let arrival = input.arrival();
-        let fresh = |cell: &mut Self, stream: Stream| {
+        let fresh = |cell: &mut Self, stream: HoldCause| {
             let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("one of the robot's streams");
             cell.last_arrival[i] = Some(arrival);
         };
@@ -301,16 +235,16 @@ impl RealCell {
                 self.q = Some(q);
                 self.qd = qd;
                 self.rest.measured(arrival, &q);
-                fresh(self, Stream::JointStates);
+                fresh(self, HoldCause::JointStates);
             }
             Input::Wrench { force, in_base_frame, .. } => {
                 self.force = if in_base_frame { force } else { self.flange_to_base(force) };
-                fresh(self, Stream::Wrench);
+                fresh(self, HoldCause::Wrench);
                 self.observe_force();
             }
             Input::SpeedScaling { fraction, .. } => {
                 self.speed_scaling = fraction.clamp(0.0, 1.0);
-                fresh(self, Stream::SpeedScaling);
+                fresh(self, HoldCause::SpeedScaling);
             }
             Input::Wrist { detection, .. } => {
                 self.detections.push(detection);
@@ -320,8 +254,8 @@ impl RealCell {
             Input::RobotMode { mode, .. } => self.robot_mode = Some(mode),
             Input::SafetyMode { mode, .. } => self.safety_mode = Some(mode),
             Input::Controller { problem, .. } => {
-                if self.controller_check.is_some() {
-                    self.controller_check = Some((Some(arrival), problem));
+                if self.controller_check != ControllerCheck::Off {
+                    self.controller_check = ControllerCheck::Answered { at: arrival, problem: problem.map(Arc::from) };
                 }
             }
         }
@@ -330,7 +264,9 @@ impl RealCell {
     /// From now on the robot moves only while a controller check younger
     /// than [`CONTROLLER_CHECK_STALE_S`] found nothing wrong.
     pub fn check_controller(&mut self) {
-        self.controller_check.get_or_insert((None, None));
+        if self.controller_check == ControllerCheck::Off {
+            self.controller_check = ControllerCheck::Awaited;
+        }
     }
 
     /// One control period at session time `t` (s, not earlier than the last
@@ -369,10 +305,7 @@ impl RealCell {
     }
 
     /// Holds the robot (the operator's e-stop, or a cause): zero velocity,
-    /// and the position target by [`hold_anchor`]: the arm stops where it
-    /// was already going. While the joint states are stale, the target
-    /// stays where it was too (at most two periods ahead of the last
-    /// measurement): never back to a stale measurement.
+    /// and the position target by [`hold_anchor`] ([`crate::robot::hold`]).
     pub fn hold(&mut self) {
         if !self.held && self.joints_fresh() {
             self.target = self.q.map(|q| hold_anchor(self.target, &q));
@@ -384,19 +317,19 @@ impl RealCell {
     /// Whether the robot's own state stops the arm (its safety mode, its
     /// mode, its program).
     fn robot_stopped(&self) -> bool {
-        [Stream::SafetyMode, Stream::RobotMode, Stream::RobotProgram].iter().any(|s| self.causes[s.index()].is_some())
+        HoldCause::ROBOT_STATE.iter().any(|cause| self.causes[cause.index()].is_some())
     }
 
     fn joints_fresh(&self) -> bool {
-        self.causes[Stream::JointStates.index()].is_none()
+        self.causes[HoldCause::JointStates.index()].is_none()
     }
 
     /// Releases the hold, if nothing holds the robot; the refusal names the
     /// first cause.
     pub fn resume(&mut self) -> Result<(), ResumeError> {
         self.check_causes();
-        if let Some((i, reason)) = self.causes.iter().enumerate().find_map(|(i, c)| c.as_ref().map(|r| (i, r))) {
-            return Err(ResumeError { stream: Stream::CELL[i], reason: reason.clone() });
+        if let Some((cause, reason)) = self.holding().next() {
+            return Err(ResumeError { stream: cause, reason: reason.to_string() });
         }
         self.held = false;
         self.target = self.q;
@@ -405,7 +338,7 @@ impl RealCell {
 
     /// A fault of Tandem's own (the control loop, the ROS node): holds the
     /// robot for good; resume is refused from now on.
-    pub fn fault(&mut self, stream: Stream, reason: String) {
+    pub fn fault(&mut self, stream: HoldCause, reason: String) {
         let i = stream.index();
         if self.causes[i].is_none() {
             self.safety.push(SafetyEvent {
@@ -416,7 +349,7 @@ impl RealCell {
                 detail: Some(reason.clone()),
             });
         }
-        self.causes[i] = Some(reason);
+        self.causes[i] = Some(HoldReason::Fault(reason.into()));
         self.hold();
     }
 
@@ -425,13 +358,13 @@ impl RealCell {
     }
 
     /// Freshness streams that are stale now.
-    pub fn stale_streams(&self) -> impl Iterator<Item = Stream> + '_ {
-        Stream::FRESHNESS.into_iter().filter(|s| self.causes[s.index()].is_some())
+    pub fn stale_streams(&self) -> impl Iterator<Item = HoldCause> + '_ {
+        HoldCause::FRESHNESS.into_iter().filter(|s| self.causes[s.index()].is_some())
     }
 
     /// Every cause that holds the robot now, with its reason.
-    pub fn holding(&self) -> impl Iterator<Item = (Stream, &str)> + '_ {
-        Stream::CELL.into_iter().zip(&self.causes).filter_map(|(s, c)| c.as_deref().map(|r| (s, r)))
+    pub fn holding(&self) -> impl Iterator<Item = (HoldCause, &HoldReason)> + '_ {
+        HoldCause::ALL.into_iter().zip(&self.causes).filter_map(|(cause, reason)| reason.as_ref().map(|r| (cause, r)))
     }
 
     /// Replaces the flow's thresholds from the next tracking step.
@@ -519,77 +452,86 @@ impl RealCell {
     }
 
     /// Each cause's state now; a cause that starts to hold holds the robot
-    /// and raises a [`SafetyEvent`], as does one that clears.
+    /// and raises a [`SafetyEvent`], as does one that clears. Text is made
+    /// only for a change that is reported.
     fn check_causes(&mut self) {
-        for (i, stream) in Stream::CELL.into_iter().enumerate() {
-            let (problem, silent_s) = self.problem(stream);
+        for cause in HoldCause::ALL {
+            let problem = self.problem(cause);
+            let i = cause.index();
             let was = self.causes[i].is_some();
             let now = problem.is_some();
             let report = now != was || (!self.started && now);
-            let detail = if stream.limit_s().is_some() { None } else { problem.clone() };
-            self.causes[i] = problem;
             if report {
-                self.safety.push(SafetyEvent { t: self.t, stream, fresh: !now, silent_s, detail });
-                if now {
-                    self.hold();
-                }
+                let silent_s = self.silent_s(cause);
+                let detail = if cause.limit_s().is_some() { None } else { problem.as_ref().map(ToString::to_string) };
+                self.safety.push(SafetyEvent { t: self.t, stream: cause, fresh: !now, silent_s, detail });
+            }
+            self.causes[i] = problem;
+            if report && now {
+                self.hold();
             }
         }
         self.started = true;
     }
 
     /// When a freshness stream last arrived.
-    fn last_arrival(&self, stream: Stream) -> Option<f64> {
-        if stream == Stream::Wrist {
+    fn last_arrival(&self, stream: HoldCause) -> Option<f64> {
+        if stream == HoldCause::Wrist {
             return self.core.newest_detection();
         }
         let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("a freshness stream");
         self.last_arrival[i]
     }
 
-    /// What is wrong with one cause now (and how long a stream is silent).
-    fn problem(&self, stream: Stream) -> (Option<String>, Option<f64>) {
-        let name = stream.as_str();
-        if let Some(limit) = stream.limit_s() {
-            let silent_s = self.last_arrival(stream).map(|at| self.t - at);
-            let problem = match silent_s {
-                None => Some(format!("no {name} yet")),
-                Some(s) if s > limit => {
-                    Some(format!("{name} is stale (silent {:.0} ms, limit {:.0} ms)", s * 1e3, limit * 1e3))
-                }
-                Some(_) => None,
-            };
-            return (problem, silent_s);
-        }
-        let problem = match stream {
-            Stream::RobotProgram => match self.program_running {
-                None => Some("the robot program's state is not known yet (robot_program_running)".to_owned()),
-                Some(false) => Some("the robot program (External Control) is not running".to_owned()),
+    /// How long a freshness stream has been silent (s); `None` for one
+    /// never heard, and for the other causes.
+    fn silent_s(&self, cause: HoldCause) -> Option<f64> {
+        cause.limit_s().and(self.last_arrival(cause)).map(|at| self.t - at)
+    }
+
+    /// What holds the robot for one cause now, if anything.
+    fn problem(&self, cause: HoldCause) -> Option<HoldReason> {
+        match cause {
+            HoldCause::RobotProgram => match self.program_running {
+                None => Some(HoldReason::ProgramStateUnknown),
+                Some(false) => Some(HoldReason::ProgramNotRunning),
                 Some(true) => None,
             },
-            Stream::RobotMode => match self.robot_mode {
-                None => Some("the robot mode is not known yet".to_owned()),
+            HoldCause::RobotMode => match self.robot_mode {
+                None => Some(HoldReason::RobotModeUnknown),
                 Some(ROBOT_MODE_RUNNING) => None,
-                Some(mode) => Some(format!("the robot mode is {} ({mode}), not RUNNING", robot_mode_name(mode))),
+                Some(mode) => Some(HoldReason::RobotMode(mode)),
             },
-            Stream::SafetyMode => match self.safety_mode {
-                None => Some("the safety mode is not known yet".to_owned()),
+            HoldCause::SafetyMode => match self.safety_mode {
+                None => Some(HoldReason::SafetyModeUnknown),
                 Some(mode) if SAFETY_MODES_THAT_MOVE.contains(&mode) => None,
-                Some(mode) => Some(format!("the safety mode is {} ({mode})", safety_mode_name(mode))),
+                Some(mode) => Some(HoldReason::SafetyMode(mode)),
             },
-            Stream::Controller => match &self.controller_check {
-                None => None,
-                Some((None, _)) => Some("the command controller has not been checked yet".to_owned()),
-                Some((Some(at), _)) if self.t - at > CONTROLLER_CHECK_STALE_S => Some(format!(
-                    "the controller manager has not answered for {:.1} s (limit {CONTROLLER_CHECK_STALE_S} s)",
-                    self.t - at
-                )),
-                Some((_, problem)) => problem.clone(),
+            HoldCause::Controller => match &self.controller_check {
+                ControllerCheck::Off => None,
+                ControllerCheck::Awaited => Some(HoldReason::ControllerUnchecked),
+                ControllerCheck::Answered { at, .. } if self.t - at > CONTROLLER_CHECK_STALE_S => {
+                    Some(HoldReason::ControllerSilent { silent_s: self.t - at })
+                }
+                ControllerCheck::Answered { problem, .. } => problem.clone().map(HoldReason::Controller),
             },
-            // Faults stay as `fault` set them.
-            _ => self.causes[stream.index()].clone(),
-        };
-        (problem, None)
+            // Tandem's own faults stay as `fault` set them.
+            HoldCause::ControlLoop | HoldCause::RosNode | HoldCause::Shutdown => self.causes[cause.index()].clone(),
+            HoldCause::JointStates | HoldCause::Wrench | HoldCause::Wrist | HoldCause::SpeedScaling => {
+                self.staleness(cause)
+            }
+        }
+    }
+
+    /// Whether a freshness stream holds the robot: never heard, or silent
+    /// beyond its limit.
+    fn staleness(&self, cause: HoldCause) -> Option<HoldReason> {
+        let limit_s = cause.limit_s()?;
+        match self.silent_s(cause) {
+            None => Some(HoldReason::NeverHeard(cause)),
+            Some(silent_s) if silent_s > limit_s => Some(HoldReason::Stale { cause, silent_s, limit_s }),
+            Some(_) => None,
+        }
     }
 
     /// The 30 Hz tick: the fused wrist → a tracking step. A step the flow
@@ -621,18 +563,10 @@ impl RealCell {
         // replay old commands on resume; only its output is withheld.
         let command = self.core.control(self.t, &robot, mode);
         if self.held {
-            // The hold's target stays where the hold began: re-anchored
-            // each period, it would follow the arm's own delayed position,
-            // and a servo with latency chases that for ever. Only an arm
-            // moved away from it that has come to rest there gets a new
-            // anchor ([`hold_target`]).
+            // The rule of `crate::robot::hold`: the anchor, the braked arm
+            // while the robot stops it, and nothing new from stale joints.
             self.velocity = Joints::zeros();
             if self.joints_fresh() {
-                // While the robot itself has stopped the arm (a protective
-                // stop, the program or the robot not running), it ignores
-                // the commands and brakes: the target follows the measured
-                // position, so that the arm is where the target is when the
-                // stop ends. Otherwise the hold keeps its anchor.
                 self.target = Some(match self.target {
                     Some(anchor) if !self.robot_stopped() => hold_target(anchor, &q, &self.rest),
                     _ => q,
@@ -657,6 +591,7 @@ impl RealCell {
 mod tests {
     use super::*;
     use crate::robot::camera::{CameraPoint, to_detection};
+    use crate::robot::hold::REST_RAD;
     use crate::robot::streams::JOINT_STATES_STALE_S;
 
     /// The pose the simulator starts from: a reachable, non-singular one.
@@ -713,10 +648,19 @@ mod tests {
         assert_eq!(*cell.velocity_command(), Joints::zeros());
         assert_eq!(cell.command(), Some(JointCommand::Velocity(Joints::zeros())));
         let events = cell.take_safety_events();
-        assert_eq!(events.iter().map(|e| e.stream).collect::<Vec<_>>(), &Stream::CELL[2..9]);
+        let waited_for = [
+            HoldCause::JointStates,
+            HoldCause::Wrench,
+            HoldCause::Wrist,
+            HoldCause::SpeedScaling,
+            HoldCause::RobotProgram,
+            HoldCause::RobotMode,
+            HoldCause::SafetyMode,
+        ];
+        assert_eq!(events.iter().map(|e| e.stream).collect::<Vec<_>>(), waited_for);
         assert!(events.iter().all(|e| !e.fresh && e.silent_s.is_none()));
         assert!(events[4..].iter().all(|e| e.detail.is_some()), "the driver's state says what it waits for");
-        assert_eq!(cell.resume().unwrap_err().stream, Stream::JointStates);
+        assert_eq!(cell.resume().unwrap_err().stream, HoldCause::JointStates);
         assert_eq!(cell_with(CommandInterface::Position).command(), None, "no position to hold to yet");
     }
 
@@ -743,10 +687,10 @@ mod tests {
             t += CONTROL_PERIOD_S;
         };
         assert!(held_at - last_joints > JOINT_STATES_STALE_S && held_at - last_joints < JOINT_STATES_STALE_S + 0.005);
-        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [Stream::JointStates]);
+        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [HoldCause::JointStates]);
         assert_eq!(*cell.velocity_command(), Joints::zeros());
         let event = cell.take_safety_events().pop().unwrap();
-        assert_eq!((event.stream, event.fresh), (Stream::JointStates, false));
+        assert_eq!((event.stream, event.fresh), (HoldCause::JointStates, false));
         assert!(event.describe().contains("no joint_states for 10"), "{}", event.describe());
         assert!(cell.resume().unwrap_err().to_string().contains("joint_states is stale"));
     }
@@ -821,20 +765,20 @@ mod tests {
         assert!(cell.held(), "held in the period the protective stop arrived");
         assert_eq!(*cell.velocity_command(), Joints::zeros());
         let event = cell.take_safety_events().pop().unwrap();
-        assert_eq!((event.stream, event.fresh), (Stream::SafetyMode, false));
+        assert_eq!((event.stream, event.fresh), (HoldCause::SafetyMode, false));
         assert!(event.describe().contains("PROTECTIVE_STOP"), "{}", event.describe());
         let refused = cell.resume().unwrap_err();
-        assert_eq!(refused.stream, Stream::SafetyMode);
+        assert_eq!(refused.stream, HoldCause::SafetyMode);
         cell.push(Input::SafetyMode { arrival: 0.7, mode: 1 });
         assert!(!run_held(&mut cell, 0.7, 1.0), "cleared, but held until an operator resumes");
-        assert!(cell.take_safety_events().iter().any(|e| e.stream == Stream::SafetyMode && e.fresh));
+        assert!(cell.take_safety_events().iter().any(|e| e.stream == HoldCause::SafetyMode && e.fresh));
         cell.resume().unwrap();
 
         // The program stops, and starts again: likewise.
         cell.push(Input::ProgramRunning { arrival: 1.0, running: false });
         cell.step(1.0);
         assert!(cell.held());
-        assert_eq!(cell.resume().unwrap_err().stream, Stream::RobotProgram);
+        assert_eq!(cell.resume().unwrap_err().stream, HoldCause::RobotProgram);
         cell.push(Input::ProgramRunning { arrival: 1.1, running: true });
         assert!(!run_held(&mut cell, 1.1, 1.3));
         cell.push(Input::RobotMode { arrival: 1.3, mode: 3 });
@@ -861,7 +805,7 @@ mod tests {
             t += CONTROL_PERIOD_S;
         }
         let refused = cell.resume().unwrap_err();
-        assert_eq!(refused.stream, Stream::SpeedScaling);
+        assert_eq!(refused.stream, HoldCause::SpeedScaling);
         assert!(refused.to_string().contains("no speed_scaling yet"), "{refused}");
     }
 
@@ -897,7 +841,7 @@ mod tests {
             assert!(t < 1.0, "never held");
         }
         assert!(t - 0.3 > JOINT_STATES_STALE_S);
-        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [Stream::JointStates]);
+        assert_eq!(cell.stale_streams().collect::<Vec<_>>(), [HoldCause::JointStates]);
         assert!(cell.measured_velocities().iter().all(|v| v.is_finite()), "the NaNs never reached the cell");
     }
 
@@ -1088,19 +1032,19 @@ mod tests {
         let mut cell = cell();
         run(&mut cell, 0.0, 0.3);
         cell.resume().unwrap();
-        cell.fault(Stream::RosNode, "the ROS 2 node's thread stopped".into());
+        cell.fault(HoldCause::RosNode, "the ROS 2 node's thread stopped".into());
         assert!(cell.held());
         let event = cell.take_safety_events().pop().unwrap();
-        assert_eq!((event.stream, event.fresh), (Stream::RosNode, false));
+        assert_eq!((event.stream, event.fresh), (HoldCause::RosNode, false));
         run(&mut cell, 0.3, 0.6);
         let refused = cell.resume().unwrap_err();
-        assert_eq!(refused.stream, Stream::RosNode);
+        assert_eq!(refused.stream, HoldCause::RosNode);
         assert!(refused.reason.contains("thread stopped"));
     }
 
     #[test]
     fn each_stream_name_is_its_serde_tag() {
-        for stream in Stream::ALL {
+        for stream in HoldCause::ALL {
             assert_eq!(serde_json::to_value(stream).unwrap(), stream.as_str());
         }
         for interface in [CommandInterface::Position, CommandInterface::Velocity] {

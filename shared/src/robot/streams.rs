@@ -4,6 +4,8 @@
 //! have is dropped), and the [`SafetyEvent`] each change of a cause raises.
 //! [`RealCell`](crate::robot::real_cell::RealCell) acts on them.
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -36,12 +38,35 @@ pub const MAX_MEASURED_SPEED_RAD_S: f64 = 1.25 * MAX_JOINT_SPEED_RAD_S;
 /// A wrist further than this from the robot's base is no wrist (m).
 pub const MAX_WRIST_DISTANCE_M: f64 = 5.0;
 
-/// What a safety message is about: an input stream whose freshness the
-/// robot's motion depends on, the robot's own state, or Tandem's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr, schemars::JsonSchema)]
+/// What holds the robot, and so what a safety message is about: an input
+/// stream whose freshness the robot's motion depends on, the robot's own
+/// state, or Tandem's. Every variant is a cause the cell keeps a state for,
+/// so [`HoldCause::index`] is total: arrays of causes are indexed by it,
+/// in the order resume checks them (declaration order, [`HoldCause::ALL`]).
+/// The wire name of the type stays `Stream` (the JSON Schemas of recorded
+/// sessions).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
-pub enum Stream {
+#[schemars(rename = "Stream")]
+pub enum HoldCause {
+    /// Tandem's control loop (a panic in a control step).
+    ControlLoop,
+    /// Tandem's ROS 2 node (its thread failed).
+    RosNode,
+    /// Tandem is stopping (SIGTERM, Ctrl-C).
+    Shutdown,
     JointStates,
     Wrench,
     Wrist,
@@ -54,49 +79,36 @@ pub enum Stream {
     SafetyMode,
     /// The command controller's check (`list_controllers`, its subscriber).
     Controller,
-    /// Tandem's control loop (a panic in a control step).
-    ControlLoop,
-    /// Tandem's ROS 2 node (its thread failed).
-    RosNode,
-    /// Tandem is stopping (SIGTERM, Ctrl-C).
-    Shutdown,
 }
 
-impl Stream {
-    /// The streams that go stale when silent, in the order resume checks them.
-    pub const FRESHNESS: [Stream; 4] = [Stream::JointStates, Stream::Wrench, Stream::Wrist, Stream::SpeedScaling];
-    /// Every cause a [`RealCell`] holds for, in the order resume checks them.
-    pub const CELL: [Stream; 10] = [
-        Stream::ControlLoop,
-        Stream::RosNode,
-        Stream::JointStates,
-        Stream::Wrench,
-        Stream::Wrist,
-        Stream::SpeedScaling,
-        Stream::RobotProgram,
-        Stream::RobotMode,
-        Stream::SafetyMode,
-        Stream::Controller,
-    ];
-    /// Every variant: the cell's causes, and the stop signal.
-    pub const ALL: [Stream; 11] = {
-        let mut all = [Stream::Shutdown; 11];
+impl HoldCause {
+    /// How many causes there are: the length of an array indexed by them.
+    pub const COUNT: usize = <HoldCause as strum::VariantArray>::VARIANTS.len();
+    /// Every cause, in the order resume checks them.
+    pub const ALL: [HoldCause; HoldCause::COUNT] = {
+        let mut all = [HoldCause::ControlLoop; HoldCause::COUNT];
         let mut i = 0;
-        while i < Stream::CELL.len() {
-            all[i] = Stream::CELL[i];
+        while i < HoldCause::COUNT {
+            all[i] = <HoldCause as strum::VariantArray>::VARIANTS[i];
             i += 1;
         }
         all
     };
+    /// The streams that go stale when silent, in the order resume checks them.
+    pub const FRESHNESS: [HoldCause; 4] =
+        [HoldCause::JointStates, HoldCause::Wrench, HoldCause::Wrist, HoldCause::SpeedScaling];
+    /// The robot's own state: while one of these holds, the robot itself
+    /// stops the arm (it brakes and ignores commands).
+    pub const ROBOT_STATE: [HoldCause; 3] = [HoldCause::RobotProgram, HoldCause::RobotMode, HoldCause::SafetyMode];
 
     /// How long the stream may stay silent (s); `None` for the driver's
     /// state (published on change) and Tandem's own causes.
     pub fn limit_s(self) -> Option<f64> {
         match self {
-            Stream::JointStates => Some(JOINT_STATES_STALE_S),
-            Stream::Wrench => Some(WRENCH_STALE_S),
-            Stream::Wrist => Some(WRIST_STALE_S),
-            Stream::SpeedScaling => Some(SPEED_SCALING_STALE_S),
+            HoldCause::JointStates => Some(JOINT_STATES_STALE_S),
+            HoldCause::Wrench => Some(WRENCH_STALE_S),
+            HoldCause::Wrist => Some(WRIST_STALE_S),
+            HoldCause::SpeedScaling => Some(SPEED_SCALING_STALE_S),
             _ => None,
         }
     }
@@ -106,8 +118,72 @@ impl Stream {
         self.into()
     }
 
-    pub(crate) fn index(self) -> usize {
-        Stream::CELL.iter().position(|s| *s == self).expect("a stream the cell holds for")
+    /// The cause's place in [`HoldCause::ALL`]: defined for every cause.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// What holds the robot for one cause, as a value: the cell checks every
+/// cause every period, and a value allocates nothing. [`std::fmt::Display`]
+/// says it for people, only when a message or a refusal needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum HoldReason {
+    /// A stream never heard since the start.
+    NeverHeard(HoldCause),
+    /// A stream silent for longer than its limit.
+    Stale {
+        cause: HoldCause,
+        silent_s: f64,
+        limit_s: f64,
+    },
+    ProgramStateUnknown,
+    ProgramNotRunning,
+    RobotModeUnknown,
+    /// A robot mode other than RUNNING.
+    RobotMode(i8),
+    SafetyModeUnknown,
+    /// A safety mode the robot may not move in.
+    SafetyMode(u8),
+    ControllerUnchecked,
+    /// The controller manager has not answered for `silent_s`.
+    ControllerSilent {
+        silent_s: f64,
+    },
+    /// What the last controller check found wrong.
+    Controller(Arc<str>),
+    /// A fault of Tandem's own; it never clears.
+    Fault(Arc<str>),
+}
+
+impl std::fmt::Display for HoldReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            HoldReason::NeverHeard(cause) => write!(f, "no {} yet", cause.as_str()),
+            HoldReason::Stale { cause, silent_s, limit_s } => write!(
+                f,
+                "{} is stale (silent {:.0} ms, limit {:.0} ms)",
+                cause.as_str(),
+                silent_s * 1e3,
+                limit_s * 1e3
+            ),
+            HoldReason::ProgramStateUnknown => {
+                f.write_str("the robot program's state is not known yet (robot_program_running)")
+            }
+            HoldReason::ProgramNotRunning => f.write_str("the robot program (External Control) is not running"),
+            HoldReason::RobotModeUnknown => f.write_str("the robot mode is not known yet"),
+            HoldReason::RobotMode(mode) => {
+                write!(f, "the robot mode is {} ({mode}), not RUNNING", robot_mode_name(*mode))
+            }
+            HoldReason::SafetyModeUnknown => f.write_str("the safety mode is not known yet"),
+            HoldReason::SafetyMode(mode) => write!(f, "the safety mode is {} ({mode})", safety_mode_name(*mode)),
+            HoldReason::ControllerUnchecked => f.write_str("the command controller has not been checked yet"),
+            HoldReason::ControllerSilent { silent_s } => write!(
+                f,
+                "the controller manager has not answered for {silent_s:.1} s (limit {CONTROLLER_CHECK_STALE_S} s)"
+            ),
+            HoldReason::Controller(problem) | HoldReason::Fault(problem) => f.write_str(problem),
+        }
     }
 }
 
@@ -161,7 +237,7 @@ pub const SAFETY_MODES_THAT_MOVE: [u8; 2] = [1, 2];
 pub struct SafetyEvent {
     /// Session time (s).
     pub t: f64,
-    pub stream: Stream,
+    pub stream: HoldCause,
     /// `false`: this holds the robot now. `true`: it has cleared (the hold
     /// stays until the operator resumes).
     pub fresh: bool,
@@ -234,17 +310,17 @@ impl Input {
         }
     }
 
-    /// The stream the input belongs to.
-    pub fn stream(&self) -> Stream {
+    /// The cause the input informs.
+    pub fn cause(&self) -> HoldCause {
         match self {
-            Input::Joints { .. } => Stream::JointStates,
-            Input::Wrench { .. } => Stream::Wrench,
-            Input::SpeedScaling { .. } => Stream::SpeedScaling,
-            Input::Wrist { .. } => Stream::Wrist,
-            Input::ProgramRunning { .. } => Stream::RobotProgram,
-            Input::RobotMode { .. } => Stream::RobotMode,
-            Input::SafetyMode { .. } => Stream::SafetyMode,
-            Input::Controller { .. } => Stream::Controller,
+            Input::Joints { .. } => HoldCause::JointStates,
+            Input::Wrench { .. } => HoldCause::Wrench,
+            Input::SpeedScaling { .. } => HoldCause::SpeedScaling,
+            Input::Wrist { .. } => HoldCause::Wrist,
+            Input::ProgramRunning { .. } => HoldCause::RobotProgram,
+            Input::RobotMode { .. } => HoldCause::RobotMode,
+            Input::SafetyMode { .. } => HoldCause::SafetyMode,
+            Input::Controller { .. } => HoldCause::Controller,
         }
     }
 

@@ -503,3 +503,75 @@ mod tests {
         assert_eq!(err.to_string(), "camera 'side': rate_hz = 0 is out of range: expected a rate in (0, 1000] Hz");
     }
 }
+
+/// The cameras of the default workcell, placed by the camera's conventions
+/// ([`crate::robot::camera`]).
+#[cfg(test)]
+mod camera_tests {
+    use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
+
+    use super::{BasePose, Workcell, default_cameras};
+    use crate::robot::camera::{CameraConfig, CameraError};
+
+    fn xyzw(q: UnitQuaternion<f64>) -> [f64; 4] {
+        [q.i, q.j, q.k, q.w]
+    }
+
+    /// The detector places its points by the same poses: its tests and this
+    /// one read the same file.
+    #[test]
+    fn the_look_at_convention_is_the_one_the_detector_shares() {
+        let fixture: serde_json::Value =
+            serde_json::from_str(include_str!("../../../tests/fixtures/camera_poses.json")).unwrap();
+        for camera in default_cameras() {
+            let pinned = &fixture[&camera.name];
+            let [x, y, z, w]: [f64; 4] = serde_json::from_value(pinned["orientation"].clone()).unwrap();
+            let position: [f64; 3] = serde_json::from_value(pinned["position"].clone()).unwrap();
+            let pose = camera.pose();
+            let expected = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+            assert!(pose.rotation.angle_to(&expected) < 1e-9, "{}: {:?}", camera.name, xyzw(pose.rotation));
+            assert!((pose.translation.vector - Vector3::from(position)).norm() < 1e-12, "{}", camera.name);
+        }
+    }
+
+    #[test]
+    fn an_orientation_gives_the_roll_that_look_at_cannot() {
+        let top = default_cameras()[0].clone();
+        let level = top.pose().rotation;
+        let rolled = level * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians());
+        let camera = CameraConfig { orientation: Some(xyzw(rolled)), ..top };
+        camera.validate().unwrap();
+        let pose = camera.pose();
+        assert!(pose.rotation.angle_to(&rolled) < 1e-12);
+        // The same optical axis, the image's x turned 30°.
+        assert!((pose.rotation * Vector3::z()).angle(&(level * Vector3::z())) < 1e-12);
+        assert!(((pose.rotation * Vector3::x()).angle(&(level * Vector3::x())).to_degrees() - 30.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_orientation_off_look_at_or_not_a_unit_quaternion_is_refused() {
+        let top = default_cameras()[0].clone();
+        let tilted = top.pose().rotation * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians());
+        let camera = CameraConfig { orientation: Some(xyzw(tilted)), ..top.clone() };
+        assert_eq!(
+            camera.validate().unwrap_err().to_string(),
+            "look_at is 5.0° off the optical axis of orientation (at most 1°): fix one, or leave orientation out"
+        );
+        let camera = CameraConfig { orientation: Some([0.0, 0.0, 0.0, 2.0]), ..top };
+        assert!(matches!(camera.validate(), Err(CameraError::Field(f)) if f.field == "orientation" && f.value == 2.0));
+    }
+
+    #[test]
+    fn the_base_frame_turns_a_given_orientation_with_the_points() {
+        let mut cell = Workcell::default();
+        cell.robot.base = BasePose { position: Point3::new(1.0, 0.2, 0.0), yaw_deg: 90.0 };
+        let side = &mut cell.camera[1];
+        side.orientation = Some(xyzw(side.pose().rotation * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3)));
+        let expected = cell.robot.base.isometry().inverse() * cell.camera[1].pose();
+        let moved = &cell.in_base_frame().camera[1];
+        moved.validate().unwrap();
+        let got = moved.pose();
+        assert!((got.translation.vector - expected.translation.vector).norm() < 1e-12);
+        assert!(got.rotation.angle_to(&expected.rotation) < 1e-12);
+    }
+}

@@ -5,9 +5,11 @@
 //! | module | what it is |
 //! |---|---|
 //! | [`file`] | reading session files that may be damaged or hostile: bounded, never a panic |
+//! | [`index`] | a session's index: decisions, trial starts, actions, notes, study, its part |
 //! | [`topics`] | the session file's channel names, one place for the recorder and the readers |
 //! | [`replay`] | what-if replay: recorded flow inputs re-run with other thresholds |
 
 pub mod file;
+pub mod index;
 pub mod replay;
 pub mod topics;

@@ -28,7 +28,7 @@ use crate::protocol::study::{Note, StudyMessage};
 use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
 use crate::robot::streams::SafetyEvent;
 use crate::robot::workcell::Workcell;
-use crate::session::replay::{Action, SessionPart};
+use crate::session::index::{Action, SessionPart};
 
 /// The session's configuration: workcell, layout, trees, thresholds.
 pub const CONFIG: &str = "/tandem/config";

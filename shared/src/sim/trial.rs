@@ -1,6 +1,7 @@
 //! One simulated trial of the four-pair assembly, and its metrics (the
 //! paper's Table I, plus frame-wise intention accuracy). The simulation
-//! itself is [`crate::sim::world::World`]; a trial steps it to the end.
+//! itself is [`crate::sim::world::World`], and [`crate::sim::world::run_trial`]
+//! steps it to the end: this file holds the data.
 //!
 //! Data flow, every 2 ms (500 Hz), with tracking every 1/30 s:
 //!
@@ -18,10 +19,9 @@ use nalgebra::Point3;
 use serde::Serialize;
 
 use crate::flow::itvt::{ConfigError, Event, Mode, Tree};
-use crate::flow::thresholds::{FieldError, Thresholds};
+use crate::flow::thresholds::FieldError;
 use crate::robot::controller::System;
-use crate::robot::workcell::{Workcell, WorkcellError};
-use crate::sim::world::World;
+use crate::robot::workcell::WorkcellError;
 
 /// Which trial to run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,41 +130,4 @@ pub enum SimError {
     Flow(#[from] ConfigError),
     #[error("the robot's home {0} cannot be reached with the tool pointing down")]
     HomeUnreachable(Point3<f64>),
-}
-
-/// Runs one trial on `cell` (workcell frame) with `thresholds`, to the end.
-pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Trial, SimError> {
-    let mut world = World::new(cell, thresholds, spec)?;
-    while !world.done() {
-        world.step();
-    }
-    Ok(world.into_trial())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn trial(system: System, seed: u64, record: bool) -> Trial {
-        run_trial(&Workcell::default(), &Thresholds::default(), &TrialSpec { system, seed, index: 0, record }).unwrap()
-    }
-
-    #[test]
-    fn the_same_seed_gives_the_same_trial() {
-        let a = trial(System::HitItvt, 11, true);
-        let b = trial(System::HitItvt, 11, true);
-        assert_eq!(a, b);
-        assert_eq!(a.trace, b.trace);
-        let c = trial(System::HitItvt, 12, false);
-        assert_ne!(a.metrics, c.metrics, "another seed, another trial");
-    }
-
-    #[test]
-    fn a_recorded_trial_keeps_a_30_hz_trace() {
-        let t = trial(System::HitItvt, 3, true);
-        let frames = t.trace.len() as f64;
-        let expected = t.metrics.completion_s * 30.0;
-        assert!((frames - expected).abs() < 2.0, "{frames} frames for {} s", t.metrics.completion_s);
-        assert!(trial(System::HitItvt, 3, false).trace.is_empty());
-    }
 }

@@ -549,6 +549,15 @@ impl World {
     }
 }
 
+/// Runs one trial on `cell` (workcell frame) with `thresholds`, to the end.
+pub fn run_trial(cell: &Workcell, thresholds: &Thresholds, spec: &TrialSpec) -> Result<Trial, SimError> {
+    let mut world = World::new(cell, thresholds, spec)?;
+    while !world.done() {
+        world.step();
+    }
+    Ok(world.into_trial())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -633,5 +642,33 @@ mod tests {
         assert!(world.itvt().is_some());
         assert!(!world.human_activity().is_empty());
         assert!(events <= world.clone().into_trial().events.len());
+    }
+}
+
+#[cfg(test)]
+mod trial_tests {
+    use super::*;
+
+    fn trial(system: System, seed: u64, record: bool) -> Trial {
+        run_trial(&Workcell::default(), &Thresholds::default(), &TrialSpec { system, seed, index: 0, record }).unwrap()
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_trial() {
+        let a = trial(System::HitItvt, 11, true);
+        let b = trial(System::HitItvt, 11, true);
+        assert_eq!(a, b);
+        assert_eq!(a.trace, b.trace);
+        let c = trial(System::HitItvt, 12, false);
+        assert_ne!(a.metrics, c.metrics, "another seed, another trial");
+    }
+
+    #[test]
+    fn a_recorded_trial_keeps_a_30_hz_trace() {
+        let t = trial(System::HitItvt, 3, true);
+        let frames = t.trace.len() as f64;
+        let expected = t.metrics.completion_s * 30.0;
+        assert!((frames - expected).abs() < 2.0, "{frames} frames for {} s", t.metrics.completion_s);
+        assert!(trial(System::HitItvt, 3, false).trace.is_empty());
     }
 }

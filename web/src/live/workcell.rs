@@ -188,3 +188,38 @@ fn Markers(link: Link, projection: Projection) -> impl IntoView {
         </Show>
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_top_view_puts_x_right_and_y_up_to_scale() {
+        let top = Projection::TOP;
+        assert_eq!(top.view_box(), "0 0 520 560");
+        // The corner at the low end of x and the high end of y is the origin.
+        assert_eq!(top.point(&Point3::new(-0.3, 0.7, 5.0)), (0.0, 0.0));
+        let (x, y) = top.point(&Point3::new(0.2, -0.2, 0.0));
+        assert!((x - 200.0).abs() < 1e-9 && (y - 360.0).abs() < 1e-9, "({x}, {y})");
+        assert_eq!(
+            top.polyline([Point3::new(-0.3, 0.7, 0.0), Point3::new(0.2, -0.2, 0.0)].iter()),
+            "0.0,0.0 200.0,360.0"
+        );
+    }
+
+    #[test]
+    fn the_side_view_draws_height_up_and_a_region_as_its_box() {
+        let side = Projection::SIDE;
+        let (_, floor) = side.point(&Point3::new(0.0, 0.0, 0.0));
+        let (_, higher) = side.point(&Point3::new(0.0, 0.0, 0.5));
+        assert!(higher < floor, "z is up: SVG y grows downwards");
+        let region =
+            Region { half_size: Some(Vector3::new(0.06, 0.06, 0.02)), ..Region::new("0", Point3::new(0.5, 0.0, 0.1)) };
+        let (x, y, w, h) = side.rect(&region);
+        assert!((x - 0.74 * PX_PER_M).abs() < 1e-9 && (y - 0.88 * PX_PER_M).abs() < 1e-9, "({x}, {y})");
+        assert!((w - 0.12 * PX_PER_M).abs() < 1e-9 && (h - 0.04 * PX_PER_M).abs() < 1e-9, "{w} x {h}");
+        let point = Region { half_size: None, ..region };
+        let (_, _, w, h) = Projection::TOP.rect(&point);
+        assert_eq!((w, h), (2.0 * POINT_REGION_HALF_M * PX_PER_M, 2.0 * POINT_REGION_HALF_M * PX_PER_M));
+    }
+}

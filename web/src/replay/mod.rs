@@ -28,18 +28,20 @@ use leptos::prelude::*;
 use serde::Deserialize;
 use tandem_shared::protocol::study::Study;
 use tandem_shared::protocol::{ClientMessage, Role};
-use tandem_shared::session::replay::SessionPart;
+use tandem_shared::session::index::SessionPart;
 
 use crate::link::Link;
 use crate::live::{EventLog, ForcePlot, IntentionPanel, Ribbons, WorkcellView};
 use crate::recording::{Source, fetch_text};
 use crate::study::{StudyDraft, StudyFields};
 
-use player::{REFRESH, Replay, TICK};
+use state::{REFRESH, Replay, TICK};
 use timeline::{Controls, Timeline};
 use what_if::{DecisionList, WhatIfPanel};
 
+mod calls;
 mod player;
+mod state;
 mod timeline;
 mod what_if;
 

@@ -7,22 +7,10 @@ use std::collections::BTreeMap;
 use leptos::prelude::*;
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::ThresholdRange;
-use tandem_shared::session::replay::{Decision, Difference, ModeSpan};
 
-use super::player::{Replay, ns_of};
+use super::state::{Replay, ns_of};
 use crate::link::as_map;
 use crate::thresholds::range_text;
-
-/// The result of a what-if run over the whole session.
-#[derive(Clone, PartialEq)]
-pub(super) struct WhatIfRun {
-    pub(super) trials: usize,
-    /// Where the session re-run ends on the session clock (ns).
-    pub(super) end_ns: u64,
-    pub(super) modes: Vec<ModeSpan>,
-    pub(super) decisions: Vec<Decision>,
-    pub(super) differences: Vec<Difference>,
-}
 
 #[component]
 pub(super) fn DecisionList(replay: Replay) -> impl IntoView {

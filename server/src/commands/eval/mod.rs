@@ -25,7 +25,8 @@ use serde::Serialize;
 use tandem_shared::Thresholds;
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::sim::trial::{Trial, TrialMetrics, TrialSpec, run_trial};
+use tandem_shared::sim::trial::{Trial, TrialMetrics, TrialSpec};
+use tandem_shared::sim::world::run_trial;
 
 use self::stats::{Difference, Spread, Stat};
 use crate::config::{load_thresholds, load_workcell};

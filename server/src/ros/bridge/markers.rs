@@ -3,16 +3,15 @@
 use nalgebra::Vector3;
 use tandem_shared::protocol::StateFrame;
 
-use super::node::ros_now;
 use crate::foxglove_view::{posterior, region_rgba};
 use crate::ros::BASE_FRAME;
-use crate::ros::msgs::{ColorRgba, Header, Marker, MarkerArray, Pose, Xyz};
+use crate::ros::msgs::{ColorRgba, Header, Marker, MarkerArray, Pose, Time, Xyz};
 
 /// RViz's view of a frame: each region shaded by its posterior (grey at 0,
 /// bluish green at 1, as in Foxglove's scene: `foxglove_view::region_rgba`), and the fused wrist as a red sphere (deleted while there is
-/// none), in the base frame.
-pub fn markers(frame: &StateFrame, regions: &[tandem_shared::Region]) -> MarkerArray {
-    let header = Header { stamp: ros_now(), frame_id: BASE_FRAME.into() };
+/// none), in the base frame, stamped `stamp`.
+pub fn markers(frame: &StateFrame, regions: &[tandem_shared::Region], stamp: Time) -> MarkerArray {
+    let header = Header { stamp, frame_id: BASE_FRAME.into() };
     let mut markers: Vec<Marker> = regions
         .iter()
         .enumerate()

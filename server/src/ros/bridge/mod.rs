@@ -55,8 +55,9 @@ use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::dds::rustdds::mio1::{Poll, Token, Waker};
 use ros2_client::{Context, NodeName, NodeOptions};
 use tandem_shared::protocol::StateFrame;
-use tandem_shared::robot::real_cell::{CommandInterface, JointCommand, Rest};
-use tandem_shared::robot::streams::{Input, Stream};
+use tandem_shared::robot::hold::Rest;
+use tandem_shared::robot::real_cell::{CommandInterface, JointCommand};
+use tandem_shared::robot::streams::{HoldCause, Input};
 use tandem_shared::robot::workcell::Workcell;
 
 use crate::live::{Failure, LoopTiming};
@@ -147,12 +148,12 @@ pub struct BridgeStats {
 const REJECTED: [&str; 5] = ["joint_states", "wrench", "speed_scaling", "wrist", "driver_state"];
 
 impl BridgeStats {
-    fn reject(&self, stream: Stream) -> u64 {
+    fn reject(&self, stream: HoldCause) -> u64 {
         let i = match stream {
-            Stream::JointStates => 0,
-            Stream::Wrench => 1,
-            Stream::SpeedScaling => 2,
-            Stream::Wrist => 3,
+            HoldCause::JointStates => 0,
+            HoldCause::Wrench => 1,
+            HoldCause::SpeedScaling => 2,
+            HoldCause::Wrist => 3,
             _ => 4,
         };
         self.rejected[i].fetch_add(1, Ordering::Relaxed)

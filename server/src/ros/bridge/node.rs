@@ -17,8 +17,9 @@ use ros2_client::{Context, Node, RmwRequestId, Subscription};
 use serde::de::DeserializeOwned;
 use tandem_shared::protocol::{ServerMessage, StateFrame};
 use tandem_shared::robot::camera::CameraConfig;
-use tandem_shared::robot::real_cell::{CommandInterface, JointCommand, Rest, hold_anchor, hold_target};
-use tandem_shared::robot::streams::{Input, Stream};
+use tandem_shared::robot::hold::{Rest, hold_anchor, hold_target};
+use tandem_shared::robot::real_cell::{CommandInterface, JointCommand};
+use tandem_shared::robot::streams::{HoldCause, Input};
 use tandem_shared::robot::ur5e::Joints;
 
 use super::endpoints::Endpoints;
@@ -166,7 +167,7 @@ impl NodeThread {
     /// Checks an input and hands it to the control thread.
     pub(super) fn deliver(&self, input: Input, wrench_stamp_ns: Option<i64>) {
         if let Err(e) = input.check() {
-            self.reject(input.stream(), e);
+            self.reject(input.cause(), e);
             return;
         }
         if self.inputs.force_push(Received { input, wrench_stamp_ns }).is_some() {
@@ -174,7 +175,7 @@ impl NodeThread {
         }
     }
 
-    pub(super) fn reject(&self, stream: Stream, error: impl std::fmt::Display) {
+    pub(super) fn reject(&self, stream: HoldCause, error: impl std::fmt::Display) {
         // One in a thousand is logged: a misconfigured peer at 500 Hz must
         // not flood the log.
         if self.stats.reject(stream).is_multiple_of(1000) {
@@ -184,7 +185,7 @@ impl NodeThread {
 
     /// Everything that arrived, decoded, onto the inputs queue.
     pub(super) fn take_inputs(&mut self) {
-        while let Some(m) = take(&self.endpoints.joint_states, self, Stream::JointStates) {
+        while let Some(m) = take(&self.endpoints.joint_states, self, HoldCause::JointStates) {
             self.stats.joint_states.fetch_add(1, Ordering::Relaxed);
             match ur_order(&m) {
                 Ok((q, qd)) => {
@@ -196,10 +197,10 @@ impl NodeThread {
                     }
                     self.deliver(input, None)
                 }
-                Err(e) => self.reject(Stream::JointStates, e),
+                Err(e) => self.reject(HoldCause::JointStates, e),
             }
         }
-        while let Some(m) = take(&self.endpoints.wrench, self, Stream::Wrench) {
+        while let Some(m) = take(&self.endpoints.wrench, self, HoldCause::Wrench) {
             self.stats.wrenches.fetch_add(1, Ordering::Relaxed);
             let f = m.wrench.force;
             let force = Vector3::new(f.x, f.y, f.z);
@@ -210,29 +211,29 @@ impl NodeThread {
             let input = Input::Wrench { arrival: self.now(), force, in_base_frame };
             self.deliver(input, Some(stamp_ns(&m.header.stamp)));
         }
-        while let Some(m) = take(&self.endpoints.speed_scaling, self, Stream::SpeedScaling) {
+        while let Some(m) = take(&self.endpoints.speed_scaling, self, HoldCause::SpeedScaling) {
             self.stats.speed_scalings.fetch_add(1, Ordering::Relaxed);
             // The UR driver publishes percent.
             self.deliver(Input::SpeedScaling { arrival: self.now(), fraction: m.data / 100.0 }, None);
         }
-        while let Some(m) = take(&self.endpoints.program_running, self, Stream::RobotProgram) {
+        while let Some(m) = take(&self.endpoints.program_running, self, HoldCause::RobotProgram) {
             self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
             self.deliver(Input::ProgramRunning { arrival: self.now(), running: m.data }, None);
         }
-        while let Some(m) = take(&self.endpoints.robot_mode, self, Stream::RobotMode) {
+        while let Some(m) = take(&self.endpoints.robot_mode, self, HoldCause::RobotMode) {
             self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
             self.deliver(Input::RobotMode { arrival: self.now(), mode: m.mode }, None);
         }
-        while let Some(m) = take(&self.endpoints.safety_mode, self, Stream::SafetyMode) {
+        while let Some(m) = take(&self.endpoints.safety_mode, self, HoldCause::SafetyMode) {
             self.stats.driver_states.fetch_add(1, Ordering::Relaxed);
             self.deliver(Input::SafetyMode { arrival: self.now(), mode: m.mode }, None);
         }
         for camera in 0..self.endpoints.wrists.len() {
-            while let Some(m) = take(&self.endpoints.wrists[camera], self, Stream::Wrist) {
+            while let Some(m) = take(&self.endpoints.wrists[camera], self, HoldCause::Wrist) {
                 self.stats.wrist_points.fetch_add(1, Ordering::Relaxed);
                 match self.detection(camera, &m) {
                     Ok(input) => self.deliver(input, None),
-                    Err(e) => self.reject(Stream::Wrist, e),
+                    Err(e) => self.reject(HoldCause::Wrist, e),
                 }
             }
         }
@@ -282,14 +283,11 @@ impl NodeThread {
         }
     }
 
-    /// The arm stops, by the cell's rules: at the last position target sent,
-    /// where it was already going ([`hold_anchor`]); or zero velocities. Nothing before
-    /// the first joint state (position): there is no position to hold to,
-    /// and the controller keeps its own. The position is the hold's anchor,
-    /// repeated while it lasts (a new measurement each time would chase the
-    /// arm's own delayed position), renewed only when the arm has come to
-    /// rest elsewhere or been moved far ([`hold_target`]). Returns whether
-    /// it published one.
+    /// The arm stops, by the cell's rule (`tandem_shared::robot::hold`):
+    /// the hold's anchor, repeated while it lasts; or zero velocities.
+    /// Nothing before the first joint state (position): there is no
+    /// position to hold to, and the controller keeps its own. Returns
+    /// whether it published one.
     pub(super) fn publish_hold(&mut self) -> bool {
         self.last_hold_at = Instant::now();
         let hold = match (self.interface, self.last_q) {
@@ -346,7 +344,7 @@ impl NodeThread {
                 }
                 Ok(None) => break,
                 Err(e) => {
-                    self.reject(Stream::Controller, format!("{e:?}"));
+                    self.reject(HoldCause::Controller, format!("{e:?}"));
                     break;
                 }
             }
@@ -449,7 +447,7 @@ impl NodeThread {
             Ok(Err(e)) => self.failed("the intentions", e),
             Err(e) => self.failed("the intentions", e),
         }
-        match self.endpoints.markers.publish(markers(frame, &self.regions)) {
+        match self.endpoints.markers.publish(markers(frame, &self.regions, ros_now())) {
             Ok(()) => drop(self.stats.markers.fetch_add(1, Ordering::Relaxed)),
             Err(e) => self.failed("the markers", e),
         }
@@ -460,7 +458,7 @@ impl NodeThread {
 pub(super) fn take<T: DeserializeOwned + 'static>(
     subscription: &Subscription<T>,
     node: &NodeThread,
-    stream: Stream,
+    stream: HoldCause,
 ) -> Option<T> {
     loop {
         match subscription.take() {

@@ -2,6 +2,7 @@
 //! client (tokio-tungstenite) and plain HTTP, all on loopback.
 
 mod hostile;
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::time::{Duration, Instant};
@@ -385,7 +386,7 @@ async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_
     let seen = tempfile::NamedTempFile::new().unwrap();
     // Blocking is fine: the stalled client is meant not to be polled.
     let node = std::process::Command::new("node")
-        .arg(repo.join("tests/foxglove_client.js"))
+        .arg(repo.join("tests/peers/foxglove_client.js"))
         .arg(format!("ws://{address}"))
         .arg("4")
         .env("NODE_PATH", &node_modules)
@@ -394,7 +395,7 @@ async fn foxglove_s_own_client_gets_the_scene_and_posteriors_live_and_a_stalled_
         .expect("node (scripts/setup.sh)");
     assert!(node.status.success(), "{}", String::from_utf8_lossy(&node.stderr));
     let python = std::process::Command::new(repo.join("target/venv/bin/python"))
-        .arg(repo.join("tests/read_live.py"))
+        .arg(repo.join("tests/peers/read_live.py"))
         .arg(seen.path())
         .arg(&node_modules)
         .output()

@@ -1,5 +1,5 @@
 """Generates the C, type-support and Python sources of the interface packages
-under tests/ros_types (types the test peer needs that PyPI does not carry),
+under tests/peers/ros_types (types the test peer needs that PyPI does not carry),
 with the rosidl generators that are on PyPI.
 
 Usage: python generate.py <package dir> <output dir>

@@ -1,7 +1,7 @@
 // Foxglove's own client library (npm `@foxglove/ws-protocol`, its
 // FoxgloveClient, over npm `ws`) on `tandem serve --foxglove`: subscribes to
 // every channel the server advertises, listens for SECONDS, and prints one
-// JSON line per thing it saw, for tests/read_live.py to decode and check:
+// JSON line per thing it saw, for tests/peers/read_live.py to decode and check:
 //   {"op": "serverInfo", ...}           the server's own message
 //   {"op": "advertise", "channels": []} as advertised (schemas included)
 //   {"op": "message", "topic", "log_time_ns", "received_ms", "data": base64}

@@ -5,6 +5,7 @@
 //! Needs chromium and chromium-driver (scripts/setup.sh installs them) and
 //! the UI bundle (scripts/build-web.sh).
 
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::time::{Duration, Instant};

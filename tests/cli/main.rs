@@ -2,13 +2,10 @@
 //! user runs it. One test binary for the four areas (one link instead of
 //! four); each area is a module of its own.
 
+#[path = "../support/mod.rs"]
 mod support;
 
-#[path = "cli_eval.rs"]
 mod eval;
-#[path = "golden.rs"]
 mod golden;
-#[path = "cli_itvt.rs"]
 mod itvt;
-#[path = "cli_track.rs"]
 mod track;

@@ -3,6 +3,7 @@
 //! SIGKILL mid-run is repaired, and the sessions API serves ranges and
 //! refuses observers.
 
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::path::{Path, PathBuf};
@@ -38,7 +39,7 @@ fn python_reader(script: &str, path: &Path) -> Value {
 
 fn python_reader_with(script: &str, path: &Path, args: &[&Path]) -> Value {
     let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests").join(script))
+        .arg(repo().join("tests/peers").join(script))
         .arg(path)
         .args(args)
         .output()
@@ -47,7 +48,7 @@ fn python_reader_with(script: &str, path: &Path, args: &[&Path]) -> Value {
     serde_json::from_slice(&python.stdout).unwrap()
 }
 
-/// What the independent reader (`tests/read_session.py`, Python's `mcap`)
+/// What the independent reader (`tests/peers/read_session.py`, Python's `mcap`)
 /// finds in `file`, the Foxglove channels checked against Foxglove's own
 /// JSON Schemas (npm `@foxglove/schemas`, target/npm: scripts/setup.sh).
 fn independent_reader(file: &Path) -> Value {
@@ -153,7 +154,7 @@ async fn a_recorded_session_reads_back_in_an_independent_reader() {
 }
 
 /// Foxglove's scene of `file` as an independent reader draws it
-/// (`tests/render_scene.py`, from the protobuf on `/foxglove/scene` and
+/// (`tests/peers/render_scene.py`, from the protobuf on `/foxglove/scene` and
 /// `/foxglove/regions` alone), held against Tandem's own channels at that
 /// moment, and screenshot by Chromium into
 /// `target/screenshots/foxglove-scene.png`.
@@ -427,11 +428,11 @@ async fn an_unchanged_replay_reproduces_the_recorded_decisions_and_a_changed_one
     assert!(out.stderr.contains("kappa"), "{}", out.stderr);
 }
 
-/// A rosbag2 file from an independent writer (`tests/write_rosbag.py`).
+/// A rosbag2 file from an independent writer (`tests/peers/write_rosbag.py`).
 fn write_rosbag(bag: &Path, options: &[&str]) {
     let target = tandem_shared::flow::cell::default_regions().into_iter().find(|r| r.name == "1").unwrap().center;
     let python = Command::new(repo().join("target/venv/bin/python"))
-        .arg(repo().join("tests/write_rosbag.py"))
+        .arg(repo().join("tests/peers/write_rosbag.py"))
         .arg(bag)
         .args([target.x, target.y, target.z].map(|v| v.to_string()))
         .args(options)
@@ -475,7 +476,7 @@ fn a_rosbag2_recording_imports_as_a_session_that_replays() {
     assert!(out.stderr.contains("none of the topics"), "{}", out.stderr);
 }
 
-/// A rosbag2 bag as the independent reader (`tests/read_rosbag.py`, the
+/// A rosbag2 bag as the independent reader (`tests/peers/read_rosbag.py`, the
 /// `rosbags` package) sees it.
 fn read_rosbag(bag: &Path) -> Value {
     python_reader("read_rosbag.py", bag)

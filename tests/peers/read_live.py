@@ -1,6 +1,6 @@
 """What Foxglove's own client saw of `tandem serve --foxglove`
-(tests/foxglove_client.js's JSON lines, in FILE), decoded and checked as
-tests/read_session.py checks a recording: protobuf channels with the
+(tests/peers/foxglove_client.js's JSON lines, in FILE), decoded and checked as
+tests/peers/read_session.py checks a recording: protobuf channels with the
 descriptors they were advertised with, against the schema of the same name
 in npm `@foxglove/schemas` (its node_modules folder is the second argument);
 JSON channels against the JSON Schema they were advertised with.

@@ -15,7 +15,7 @@ ros2_controllers' ForwardCommandController):
   default) Python Cyclone DDS serves them under rmw_cyclonedds_cpp's
   mapping, and with `--services fastdds` this node serves them from rclpy
   on Fast DDS (the "enhanced" mapping), with the types scripts/ros-types.sh
-  builds from tests/ros_types (on PYTHONPATH and LD_LIBRARY_PATH);
+  builds from tests/peers/ros_types (on PYTHONPATH and LD_LIBRARY_PATH);
 - only the active controller moves the arm. `forward_velocity_controller`
   applies its last velocity until another arrives, forever;
   `forward_position_controller` servos to its last target (at most the

@@ -1,7 +1,7 @@
-//! `tandem serve --ros` against a real ROS 2 peer: `tests/ros_peer.py`, a
+//! `tandem serve --ros` against a real ROS 2 peer: `tests/peers/ros_peer.py`, a
 //! fake UR5e driver and two fake cameras on rclpy (ROS 2 Jazzy from PyPI,
 //! Fast DDS), with the controller manager and the robot's modes on Python
-//! Cyclone DDS (`tests/ros_driver.py`), installed by `scripts/setup.sh` into
+//! Cyclone DDS (`tests/peers/ros_driver.py`), installed by `scripts/setup.sh` into
 //! `target/ros-venv`.
 //!
 //! The fail-safe tests each make one thing die or go wrong while the arm
@@ -16,6 +16,7 @@
 //! re-runs itself inside a private network namespace (`unshare -n`), so that
 //! no DDS packet can leave the machine.
 
+#[path = "../support/mod.rs"]
 mod support;
 
 use std::time::{Duration, Instant};

@@ -23,7 +23,7 @@ use tandem_shared::session::file::{
     FOOTER_TAIL, chunk_messages, chunks_in_window, messages_in, summary_from, summary_start,
 };
 
-use super::{OnCollision, inspect, repair};
+use crate::record::{OnCollision, inspect, repair};
 use crate::ros::Topics;
 use crate::ros::msgs::{Header, JointState, PointStamped, Time, Wrench, WrenchStamped, Xyz, to_cdr};
 
@@ -216,7 +216,7 @@ fn target(bytes: Vec<u8>) -> Target {
     Target { bytes, lengths, summary_start }
 }
 
-pub(super) fn import(bag: &Path, out: &Path) -> anyhow::Result<super::super::import::Imported> {
+pub(super) fn import(bag: &Path, out: &Path) -> anyhow::Result<crate::import::Imported> {
     let (cell, topics) = (Workcell::default(), Topics::default());
     crate::import::import(bag, out, OnCollision::Refuse, &cell, &topics, Thresholds::default(), 60.0)
 }
