@@ -8,7 +8,7 @@ but not on a 640 x 480 canvas around it (padded or scaled, it finds no
 one): the tests keep the photograph's own size.
 
 Run as a script it writes the moving sequence that the end-to-end test
-(tests/ros.rs) replays: `python sequences.py DIR`.
+(tests/ros/) replays: `python sequences.py DIR`.
 """
 
 from __future__ import annotations

@@ -16,18 +16,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-type Module = Vec<String>;
+mod source_tree;
+use source_tree::rust_files;
 
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            rust_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "rs") {
-            out.push(path);
-        }
-    }
-}
+type Module = Vec<String>;
 
 /// A file's module path below its crate's root (`record/mod.rs` → `record`).
 fn module_of(root: &Path, file: &Path) -> Module {
@@ -221,8 +213,7 @@ impl Crate {
             let line = line.trim_start();
             line.starts_with("pub")
                 && kinds.iter().any(|k| {
-                    line.match_indices(&format!("{k}{name}"))
-                        .any(|(i, m)| !line[i + m.len()..].starts_with(is_ident))
+                    line.match_indices(&format!("{k}{name}")).any(|(i, m)| !line[i + m.len()..].starts_with(is_ident))
                 })
         })
     }

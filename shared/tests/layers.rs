@@ -7,6 +7,9 @@
 
 use std::path::{Path, PathBuf};
 
+mod source_tree;
+use source_tree::rust_files;
+
 /// Bottom up. A file may use its own layer and those before it.
 const LAYERS: [&str; 6] = ["hit", "flow", "robot", "sim", "protocol", "session"];
 /// Helpers that use no layer, and that every layer may use.
@@ -14,17 +17,6 @@ const HELPERS: [&str; 4] = ["field_error", "format", "ordered_map", "xyz"];
 
 fn src() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("src")
-}
-
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            rust_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "rs") {
-            out.push(path);
-        }
-    }
 }
 
 /// The layer (or helper) a file belongs to: its folder, or its name at the top.

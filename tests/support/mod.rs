@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Held for reading by the tests that measure how late the control loop
-/// runs under an attack (`tests/hostile.rs`), and for writing by a test
+/// runs under an attack (`tests/serve/hostile.rs`), and for writing by a test
 /// that loads the CPU outside any server for seconds (Node and Python
 /// decoding and checking thousands of messages), so that the two never
 /// share this machine's two cores: the lateness measured is the attack's.

@@ -97,7 +97,7 @@ impl SessionClock {
     }
 
     /// Where this file begins on the session clock (s).
-    pub(super) fn from_s(&self) -> f64 {
+    pub(super) fn start_s(&self) -> f64 {
         self.from_s
     }
 
@@ -164,7 +164,7 @@ mod tests {
         clock.trial(3.0);
         clock.frame(3.0);
         let next = clock.next_part();
-        assert_eq!((next.from_s(), next.part_span_s(), next.origin_ns()), (3.0, 0.0, 7));
+        assert_eq!((next.start_s(), next.part_span_s(), next.origin_ns()), (3.0, 0.0, 7));
         assert_eq!(next.in_part(2.0), 3.0, "nothing before the part's start");
         assert_eq!(next.note(1.0), 3.0);
         assert!(!next.chunk_due(3.0) && next.chunk_due(3.0 + CHUNK_S));

@@ -223,12 +223,12 @@ impl SessionWriter {
         self.mcap(|w| w.write_metadata(&mcap::records::Metadata { name: "session".into(), metadata }))?;
         self.scene = Scene::new(&config.workcell);
         self.config = Some(config.clone());
-        self.put(topics::CONFIG, self.clock.from_s(), config)
+        self.put(topics::CONFIG, self.clock.start_s(), config)
     }
 
     /// The log time of the file's start (Unix epoch ns).
     pub fn log_time_of_start(&self) -> u64 {
-        self.clock.log_time(self.clock.from_s())
+        self.clock.log_time(self.clock.start_s())
     }
 
     /// Whether this file holds `part_s` of session time or more: the
@@ -270,7 +270,7 @@ impl SessionWriter {
         self.index.part = Some(this.clone());
         self.finish()?;
         let mut next = SessionWriter::with_clock(file, path, self.clock.next_part())?;
-        let from_s = next.clock.from_s();
+        let from_s = next.clock.start_s();
         next.index.trial_starts = self.index.trial_starts.clone();
         // A study set before the part began holds for the parts after.
         next.index.study = self.index.study.clone();

@@ -8,7 +8,7 @@
 //! Read-only: the server advertises no capability (no client publishing,
 //! no parameters, no services), so a Foxglove client can watch but never
 //! command. Off unless asked for, and the address is the caller's (the
-//! README's is loopback); beyond loopback it says, at start, that anyone
+//! docs' is loopback); beyond loopback it says, at start, that anyone
 //! who reaches the port sees the cell.
 //!
 //! Data flow: the cell's frame wake-ups and its broadcast of events and

@@ -144,10 +144,6 @@ pub enum RealCellError {
 }
 
 /// The real workcell's decision and control core.
-/// The freshness streams that the robot sends (the fourth, the wrist, comes
-/// from the cameras through the core).
-const ROBOT_STREAMS: [HoldCause; 3] = [HoldCause::JointStates, HoldCause::Wrench, HoldCause::SpeedScaling];
-
 #[derive(Debug, Clone)]
 pub struct RealCell {
     core: CellCore,
@@ -157,10 +153,10 @@ pub struct RealCell {
     qd: Joints,
     force: Vector3<f64>,
     speed_scaling: f64,
-    /// The last arrival of each of the robot's own streams
-    /// ([`ROBOT_STREAMS`] order); the wrist's is the core's
+    /// The last arrival of each of the robot's own streams, by
+    /// [`HoldCause::index`]; the wrist's is the core's
     /// [`CellCore::newest_detection`], one clock for its gate and its hold.
-    last_arrival: [Option<f64>; 3],
+    last_arrival: [Option<f64>; HoldCause::COUNT],
     program_running: Option<bool>,
     robot_mode: Option<i8>,
     safety_mode: Option<u8>,
@@ -197,7 +193,7 @@ impl RealCell {
             qd: Joints::zeros(),
             force: Vector3::zeros(),
             speed_scaling: 1.0,
-            last_arrival: [None; 3],
+            last_arrival: [None; HoldCause::COUNT],
             program_running: None,
             robot_mode: None,
             safety_mode: None,
@@ -226,10 +222,7 @@ impl RealCell {
             return;
         }
         let arrival = input.arrival();
-        let fresh = |cell: &mut Self, stream: HoldCause| {
-            let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("one of the robot's streams");
-            cell.last_arrival[i] = Some(arrival);
-        };
+        let fresh = |cell: &mut Self, stream: HoldCause| cell.last_arrival[stream.index()] = Some(arrival);
         match input {
             Input::Joints { q, qd, .. } => {
                 self.q = Some(q);
@@ -474,19 +467,19 @@ impl RealCell {
         self.started = true;
     }
 
-    /// When a freshness stream last arrived.
+    /// When a stream last arrived (`None` for a cause that is no stream).
     fn last_arrival(&self, stream: HoldCause) -> Option<f64> {
-        if stream == HoldCause::Wrist {
-            return self.core.newest_detection();
+        match stream {
+            HoldCause::Wrist => self.core.newest_detection(),
+            _ => self.last_arrival[stream.index()],
         }
-        let i = ROBOT_STREAMS.iter().position(|s| *s == stream).expect("a freshness stream");
-        self.last_arrival[i]
     }
 
     /// How long a freshness stream has been silent (s); `None` for one
     /// never heard, and for the other causes.
     fn silent_s(&self, cause: HoldCause) -> Option<f64> {
-        cause.limit_s().and(self.last_arrival(cause)).map(|at| self.t - at)
+        cause.limit_s()?;
+        self.last_arrival(cause).map(|at| self.t - at)
     }
 
     /// What holds the robot for one cause now, if anything.
@@ -1040,6 +1033,48 @@ mod tests {
         let refused = cell.resume().unwrap_err();
         assert_eq!(refused.stream, HoldCause::RosNode);
         assert!(refused.reason.contains("thread stopped"));
+    }
+
+    #[test]
+    fn every_hold_cause_is_an_index_and_each_fault_holds_for_good() {
+        for (i, cause) in HoldCause::ALL.into_iter().enumerate() {
+            assert_eq!(cause.index(), i, "{cause:?}");
+        }
+        // Every one of Tandem's own causes, the stop signal included (its
+        // index once panicked), holds and refuses a resume.
+        for cause in [HoldCause::ControlLoop, HoldCause::RosNode, HoldCause::Shutdown] {
+            let mut cell = cell();
+            run(&mut cell, 0.0, 0.3);
+            cell.resume().unwrap();
+            cell.fault(cause, format!("{} failed", cause.as_str()));
+            assert!(cell.held());
+            run(&mut cell, 0.3, 0.4);
+            let refused = cell.resume().unwrap_err();
+            assert_eq!((refused.stream, refused.reason), (cause, format!("{} failed", cause.as_str())));
+        }
+    }
+
+    #[test]
+    fn the_controller_check_is_off_awaited_or_answered() {
+        let mut cell = cell();
+        run(&mut cell, 0.0, 0.3);
+        assert!(cell.holding().next().is_none(), "off: nothing is commanded, nothing checked");
+        cell.check_controller();
+        run(&mut cell, 0.3, 0.32);
+        let refused = cell.resume().unwrap_err();
+        assert_eq!(refused.stream, HoldCause::Controller);
+        assert_eq!(refused.reason, "the command controller has not been checked yet");
+        let problem = "forward_position_controller is inactive";
+        cell.push(Input::Controller { arrival: 0.32, problem: Some(problem.into()) });
+        run(&mut cell, 0.32, 0.34);
+        assert_eq!(cell.resume().unwrap_err().reason, problem, "the check's own words");
+        cell.push(Input::Controller { arrival: 0.34, problem: None });
+        run(&mut cell, 0.34, 0.36);
+        cell.resume().unwrap();
+        run(&mut cell, 0.36, 0.36 + CONTROLLER_CHECK_STALE_S + 0.1);
+        assert!(cell.held(), "an answer older than the limit holds");
+        let refused = cell.resume().unwrap_err();
+        assert!(refused.reason.starts_with("the controller manager has not answered for 1.1 s"), "{}", refused.reason);
     }
 
     #[test]
