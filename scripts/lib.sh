@@ -66,13 +66,15 @@ die() { printf 'error: %s\n' "$*" >&2; exit 1; }
 TANDEM_CACHE="${XDG_CACHE_HOME:-$HOME/.cache}/tandem"
 
 # The test build's tools: Debian's mold, which links the large test
-# binaries in a fraction of ld's time, and sccache (a wheel on PyPI), a
-# compiler cache outside the clone (`$TANDEM_CACHE/sccache`), so that a
-# fresh clone on the same machine does not compile unchanged dependencies
-# again. Both only make the build faster: an empty cache builds the same.
+# binaries in a fraction of ld's time, and with TANDEM_SCCACHE=1 sccache (a
+# wheel on PyPI), a compiler cache outside the clone
+# (`$TANDEM_CACHE/sccache`). sccache is off by default: measured on these
+# 2 cores, an empty cache made the test build 31 % slower (619 s against
+# 472 s), a third of the crates cannot be cached (proc macros, binaries),
+# and a clone in another folder missed every Rust crate of a warm cache.
 ensure_build_tools() {
     command -v mold >/dev/null 2>&1 || apt_install mold
-    if ! [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
+    if [ -n "${TANDEM_SCCACHE:-}" ] && ! [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
         log "sccache, the compiler cache ($TANDEM_CACHE/sccache-venv)"
         mkdir -p "$TANDEM_CACHE"
         python3 -m venv "$TANDEM_CACHE/sccache-venv"
@@ -83,9 +85,10 @@ ensure_build_tools() {
 # The test command's build, one per feature set: each build runs clippy as
 # it compiles (clippy-driver as the workspace's compiler, warnings denied),
 # so no separate `cargo clippy` pass checks the dependencies again. Native
-# code links with mold; every crate goes through sccache (set
-# TANDEM_NO_SCCACHE=1 to build without it). No incremental caches: a CI
-# build compiles once, and they would only fill the disk.
+# code links with mold; with TANDEM_SCCACHE=1 every crate goes through
+# sccache, its paths relative to the clone (SCCACHE_BASEDIRS). No
+# incremental caches: a CI build compiles once, and they would only fill
+# the disk.
 use_test_build() {
     export CARGO_INCREMENTAL=0
     export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C link-arg=-fuse-ld=mold -D warnings"
@@ -95,9 +98,10 @@ use_test_build() {
     clippy="$(dirname "$(rustup which cargo 2>/dev/null || command -v cargo)")/clippy-driver"
     [ -x "$clippy" ] || die "clippy-driver not found beside cargo: rustup component add clippy"
     export RUSTC_WORKSPACE_WRAPPER="$clippy"
-    if [ -z "${TANDEM_NO_SCCACHE:-}" ] && [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
+    if [ -n "${TANDEM_SCCACHE:-}" ] && [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
         export RUSTC_WRAPPER="$TANDEM_CACHE/sccache-venv/bin/sccache"
         export SCCACHE_DIR="$TANDEM_CACHE/sccache"
+        export SCCACHE_BASEDIRS="$PWD"
         export SCCACHE_CACHE_SIZE="${SCCACHE_CACHE_SIZE:-20G}"
         "$RUSTC_WRAPPER" --start-server >/dev/null 2>&1 || true
     fi

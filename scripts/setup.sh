@@ -2,11 +2,13 @@
 # Installs what Tandem needs on a fresh Debian 12 machine with Rust
 # (rustup). Idempotent: run it as often as you like.
 #
-#   bash scripts/setup.sh --dashboard   the toolchain and the wasm32 target:
-#                                       what `scripts/run.sh` needs (it calls this)
+#   bash scripts/setup.sh --dashboard   the toolchain, the wasm32 target and the UI
+#                                       build's tools (wasm-opt, brotli): what
+#                                       `scripts/run.sh` needs (it calls this)
 #   bash scripts/setup.sh --tests       the test rig too (`scripts/test.sh` calls this):
 #                                       Chromium, the Python and npm packages the tests
-#                                       check against, the ROS 2 peer, mold, sccache
+#                                       check against, the ROS 2 peer, mold (and
+#                                       sccache with TANDEM_SCCACHE=1)
 #   bash scripts/setup.sh --detector    the camera detector, in target/detector-venv
 #   bash scripts/setup.sh               all of these, then the UI bundle
 set -euo pipefail
@@ -21,6 +23,9 @@ esac
 
 need_rust
 ensure_wasm_target
+if [ "$what" != --detector ]; then
+    ensure_web_tools >/dev/null
+fi
 if [ "$what" = --tests ] || [ "$what" = all ]; then
     ensure_build_tools
     ensure_browser

@@ -10,10 +10,26 @@ cd "$(dirname "$0")/.."
 source scripts/lib.sh
 timing_start
 
-step "setup: toolchains and the test rig" bash scripts/setup.sh --tests
+step "setup: the toolchains and the UI build's tools" bash scripts/setup.sh --dashboard
 need_rust
 ensure_wasm_target
 use_test_build
+
+# The test rig (apt, pip, npm: downloads and unpacking, mostly) installs in
+# the background while the UI bundle compiles; the native builds wait for
+# it (they link with its mold).
+mkdir -p target
+setup_started=$(now_ms)
+bash scripts/setup.sh --tests > target/setup-tests.log 2>&1 &
+setup_pid=$!
+test_rig_ready() {
+    local status=0
+    wait "$setup_pid" || status=$?
+    cat target/setup-tests.log >&2
+    note_time "  (the test rig's setup took, beside the UI build)" \
+        "$(awk -v ms=$(($(now_ms) - setup_started)) 'BEGIN { printf "%.1f", ms / 1000 }')"
+    return "$status"
+}
 
 # The tests inject faults (a panicking control step, a failed ROS node) into
 # a test build of the server: `fault-injection`, never in a build that
@@ -23,6 +39,7 @@ TEST_FEATURES=(--features tandem-server/fault-injection)
 step "cargo fmt --check" cargo fmt --all --check
 # Every build below is also clippy's pass over what it compiles (use_test_build).
 step "build + clippy: the UI bundle (wasm32, profile web)" bash scripts/build-web.sh
+step "setup: the test rig, waited for after the UI build" test_rig_ready
 step "build + clippy: workspace with fault-injection, all targets" \
     cargo test --workspace --exclude tandem-web --all-targets --no-run --locked "${TEST_FEATURES[@]}"
 # The ROS 2 Humble build: its controller_manager_msgs and Marker layouts

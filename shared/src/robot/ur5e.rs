@@ -76,18 +76,12 @@ impl Kinematics {
     }
 }
 
-/// The UR5e, mounted at `base` in the workcell.
-#[derive(Debug, Clone, PartialEq)]
+/// The UR5e, mounted at `base` in the workcell; by default at the
+/// identity (`Isometry3::default()`: the workcell frame *is* the base frame).
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Ur5e {
-    /// Pose of the robot base in the workcell frame (identity: the workcell
-    /// frame *is* the base frame).
+    /// Pose of the robot base in the workcell frame.
     pub base: Isometry3<f64>,
-}
-
-impl Default for Ur5e {
-    fn default() -> Self {
-        Ur5e { base: Isometry3::identity() }
-    }
 }
 
 /// One DH link transform.
