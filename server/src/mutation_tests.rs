@@ -39,7 +39,9 @@ fn mutated_sessions_and_bags_give_errors_never_panics_within_a_memory_cap() {
         return run_cases();
     }
     let exe = std::env::current_exe().unwrap();
-    let name = "record::mutation_tests::mutated_sessions_and_bags_give_errors_never_panics_within_a_memory_cap";
+    // This test's own path, so that the child runs it alone.
+    let name = concat!(module_path!(), "::mutated_sessions_and_bags_give_errors_never_panics_within_a_memory_cap");
+    let name = name.split_once("::").map_or(name, |(_crate, path)| path);
     let out = std::process::Command::new("sh")
         .arg("-c")
         .arg(format!("ulimit -v {MEMORY_CAP_KIB} && exec \"$0\" \"$@\""))

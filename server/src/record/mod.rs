@@ -152,7 +152,15 @@ mod tests {
             handle.record(Record::Frame(example_frame(f64::from(k) / 30.0)));
         }
         let why = heard.recv_timeout(Duration::from_secs(10)).expect("the clients are told");
-        assert!(why.contains("cannot go on in the session's next part") && why.contains("998 suffixed names"), "{why}");
+        assert!(
+            why.contains("cannot go on in the next part of session session-1") && why.contains("998 suffixed names"),
+            "{why}"
+        );
+        let folder = dir.path().display().to_string();
+        assert!(
+            !why.contains(&folder) && why.contains("session-1-part2.mcap"),
+            "no host path, the file by its name: {why}"
+        );
         handle.record(Record::Frame(example_frame(2.0)));
         recorder.stop();
         // The file it ended is complete: a session in one file.

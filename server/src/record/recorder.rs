@@ -128,7 +128,7 @@ impl Recorder {
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
         if let Err(e) = std::fs::create_dir_all(dir) {
-            let e = anyhow::Error::from(e).context(format!("cannot create the sessions folder {}", dir.display()));
+            let e = anyhow::Error::from(e).context("cannot create the sessions folder");
             return Ok(Recorder::stopped(&path, "cannot create the sessions folder for", &e));
         }
         match create_new(&path, OnCollision::Suffix) {
@@ -141,7 +141,7 @@ impl Recorder {
     /// session's id and the root cause, to the log with the path.
     pub(super) fn stopped(path: &Path, what: &str, e: &anyhow::Error) -> Recorder {
         tracing::error!("{what} {}: {e:#}; the robot keeps working, unrecorded", path.display());
-        let why = format!("{what} session {}: {}", session_id(path), e.root_cause());
+        let why = format!("{what} session {}: {}", session_id(path), for_clients(e, path));
         let (queue, _) = std::sync::mpsc::sync_channel(1);
         let status = RecorderStatus { stopped: Some(why), ..RecorderStatus::of(path) };
         Recorder {
@@ -235,14 +235,14 @@ pub(super) fn run(
     on_stop: Arc<Mutex<Option<OnStop>>>,
 ) {
     let mut last_flush = Instant::now();
-    // What clients are told (the notice, `/api/health`) names the session
-    // by its id and says the root cause; the host's paths go to the log only.
+    // Clients are told the session's id and the error without the host's
+    // folders ([`for_clients`]); the log has the full paths.
     let fail = |what: &str, session: &SessionWriter, e: &anyhow::Error| {
         tracing::error!("recording stopped: {what} {}: {e:#}; the robot keeps working", session.path.display());
         let why = format!(
             "recording stopped: {what} session {}: {}; the robot keeps working",
             session_id(&session.path),
-            e.root_cause()
+            for_clients(e, &session.path)
         );
         if let Ok(mut s) = status.lock() {
             s.stopped = Some(why.clone());
@@ -295,7 +295,7 @@ pub(super) fn run(
                         }
                         Err(e) => {
                             drop(held);
-                            fail("cannot go on after", &session, &e);
+                            fail("cannot go on in the next part of", &session, &e);
                             return;
                         }
                     }
@@ -326,6 +326,17 @@ pub(super) fn run(
     }
     if let Err(e) = session.finish() {
         fail("cannot finish", &session, &e);
+    }
+}
+
+/// What clients (every notice, `/api/health`) are told of a recording's
+/// error: the whole chain, with the host's folders taken out of it, so that
+/// a file is named by its name alone and the full paths go to the log only.
+fn for_clients(e: &anyhow::Error, session: &Path) -> String {
+    let text = format!("{e:#}");
+    match session.parent().map(|dir| dir.display().to_string()).filter(|dir| !dir.is_empty()) {
+        Some(dir) => text.replace(&format!("{}/", dir.trim_end_matches('/')), ""),
+        None => text,
     }
 }
 
