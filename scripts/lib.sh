@@ -92,7 +92,6 @@ ensure_build_tools() {
 use_test_build() {
     export CARGO_INCREMENTAL=0
     export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C link-arg=-fuse-ld=mold -D warnings"
-    export CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUSTFLAGS="-D warnings"
     export CARGO_TARGET_WASM32_WASIP1_RUSTFLAGS="-D warnings"
     local clippy
     clippy="$(dirname "$(rustup which cargo 2>/dev/null || command -v cargo)")/clippy-driver"

@@ -37,9 +37,12 @@ test_rig_ready() {
 TEST_FEATURES=(--features tandem-server/fault-injection)
 
 step "cargo fmt --check" cargo fmt --all --check
-# Every build below is also clippy's pass over what it compiles (use_test_build).
-step "build + clippy: the UI bundle (wasm32, profile web)" bash scripts/build-web.sh
+# The UI bundle is built as it ships: clippy-driver builds it differently
+# (the browser tests of parts failed on a bundle it built), so the UI
+# crate's clippy pass is its native build below.
+step "build: the UI bundle (wasm32, profile web)" env -u RUSTC_WORKSPACE_WRAPPER bash scripts/build-web.sh
 step "setup: the test rig, waited for after the UI build" test_rig_ready
+# Every build below is also clippy's pass over what it compiles (use_test_build).
 step "build + clippy: workspace with fault-injection, all targets" \
     cargo test --workspace --exclude tandem-web --all-targets --no-run --locked "${TEST_FEATURES[@]}"
 # The ROS 2 Humble build: its controller_manager_msgs and Marker layouts

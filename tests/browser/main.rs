@@ -593,9 +593,7 @@ async fn an_open_whose_part_ends_while_it_reads_opens_again_by_itself() {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     browser.execute("window.__release()", vec![]).await.unwrap();
-    // The reopen reads the ended part whole; beside another browser test
-    // on two cores it took longer than the usual 20 s once.
-    wait_for_script(&browser, "return window.__tandem && window.__tandem.replay_open_ms", 60).await;
+    figure(&browser, "replay_open_ms").await;
     let statuses = browser.execute("return window.__file_statuses", vec![]).await.unwrap();
     assert!(statuses.as_array().unwrap().contains(&Value::from(412)), "the pinned read was refused: {statuses}");
     let info = text_of(&browser, "replay-info").await;
