@@ -45,17 +45,19 @@ timed_cargo_test() {
     local out status=0
     out=$(mktemp)
     cargo test "$@" 2>&1 | tee "$out" || status=${PIPESTATUS[0]}
+    # A binary's last result is its own (a test that runs children, as
+    # the ROS tests do, prints theirs first).
     awk '
+        function flush() { if (target != "") printf "  test %s\t%s\n", target, s; target = "" }
         /^ *Running / {
+            flush()
             bin = $NF; gsub(/[()]/, "", bin); sub(/.*\//, "", bin); sub(/-[0-9a-f]+$/, "", bin)
             source = ($2 == "unittests") ? $3 : $2
             target = bin " (" source ")"; next
         }
-        /^ *Doc-tests / { target = $2 " (doc-tests)"; next }
-        /^test result:/ && target != "" {
-            for (i = 1; i <= NF; i++) if ($i == "in") { s = $(i + 1); sub(/s$/, "", s) }
-            printf "  test %s\t%s\n", target, s; target = ""
-        }' "$out" >> "${TIMINGS_FILE:-/dev/null}"
+        /^ *Doc-tests / { flush(); target = $2 " (doc-tests)"; next }
+        /^test result:/ && target != "" { for (i = 1; i <= NF; i++) if ($i == "in") { s = $(i + 1); sub(/s$/, "", s) } }
+        END { flush() }' "$out" >> "${TIMINGS_FILE:-/dev/null}"
     rm -f "$out"
     return "$status"
 }
