@@ -19,6 +19,13 @@ case "$WASM_TOOLCHAIN" in
     rustup) wasm=target/wasm32-unknown-unknown/web/tandem_web.wasm ;;
     debian) wasm=target/wasm-debian/wasm32-unknown-unknown/web/tandem_web.wasm ;;
 esac
+# The rest (wasm-bindgen, wasm-opt, brotli: about a minute) runs only when
+# cargo's output changed since the bundle in static/pkg was made from it.
+stamp=$(sha256sum "$wasm" | cut -c1-16)
+if [ "$(cat static/pkg/.built-from 2>/dev/null)" = "$stamp" ]; then
+    log "UI bundle unchanged (static/pkg)"
+    exit 0
+fi
 rm -rf static/pkg
 "$bindgen" --target web --no-typescript --out-dir static/pkg "$wasm"
 bundle=static/pkg/tandem_web_bg.wasm
@@ -35,3 +42,4 @@ for file in static/pkg/*.wasm static/pkg/*.js; do
 done
 log "UI bundle: $(numfmt --to=iec "$before") from wasm-bindgen, $(numfmt --to=iec "$(stat -c %s "$bundle")") after wasm-opt," \
     "$(numfmt --to=iec "$(stat -c %s "$bundle.br")") with brotli, $(numfmt --to=iec "$(stat -c %s "$bundle.gz")") with gzip (static/pkg)"
+echo "$stamp" > static/pkg/.built-from
