@@ -209,7 +209,7 @@ impl RealCell {
         };
         // Every cause starts as it is without data: the first step reports
         // those that still hold, and those that data cleared before it.
-        for cause in HoldCause::ALL {
+        for &cause in HoldCause::ALL {
             real.causes[cause.index()] = real.problem(cause);
         }
         Ok(real)
@@ -357,7 +357,11 @@ impl RealCell {
 
     /// Every cause that holds the robot now, with its reason.
     pub fn holding(&self) -> impl Iterator<Item = (HoldCause, &HoldReason)> + '_ {
-        HoldCause::ALL.into_iter().zip(&self.causes).filter_map(|(cause, reason)| reason.as_ref().map(|r| (cause, r)))
+        HoldCause::ALL
+            .iter()
+            .copied()
+            .zip(&self.causes)
+            .filter_map(|(cause, reason)| reason.as_ref().map(|r| (cause, r)))
     }
 
     /// Replaces the flow's thresholds from the next tracking step.
@@ -448,7 +452,7 @@ impl RealCell {
     /// and raises a [`SafetyEvent`], as does one that clears. Text is made
     /// only for a change that is reported.
     fn check_causes(&mut self) {
-        for cause in HoldCause::ALL {
+        for &cause in HoldCause::ALL {
             let problem = self.problem(cause);
             let i = cause.index();
             let was = self.causes[i].is_some();
@@ -1037,7 +1041,7 @@ mod tests {
 
     #[test]
     fn every_hold_cause_is_an_index_and_each_fault_holds_for_good() {
-        for (i, cause) in HoldCause::ALL.into_iter().enumerate() {
+        for (i, &cause) in HoldCause::ALL.iter().enumerate() {
             assert_eq!(cause.index(), i, "{cause:?}");
         }
         // Every one of Tandem's own causes, the stop signal included (its
@@ -1079,7 +1083,7 @@ mod tests {
 
     #[test]
     fn each_stream_name_is_its_serde_tag() {
-        for stream in HoldCause::ALL {
+        for &stream in HoldCause::ALL {
             assert_eq!(serde_json::to_value(stream).unwrap(), stream.as_str());
         }
         for interface in [CommandInterface::Position, CommandInterface::Velocity] {

@@ -82,18 +82,11 @@ pub enum HoldCause {
 }
 
 impl HoldCause {
+    /// Every cause, in the order resume checks them (strum's list of the
+    /// variants, in declaration order).
+    pub const ALL: &'static [HoldCause] = <HoldCause as strum::VariantArray>::VARIANTS;
     /// How many causes there are: the length of an array indexed by them.
-    pub const COUNT: usize = <HoldCause as strum::VariantArray>::VARIANTS.len();
-    /// Every cause, in the order resume checks them.
-    pub const ALL: [HoldCause; HoldCause::COUNT] = {
-        let mut all = [HoldCause::ControlLoop; HoldCause::COUNT];
-        let mut i = 0;
-        while i < HoldCause::COUNT {
-            all[i] = <HoldCause as strum::VariantArray>::VARIANTS[i];
-            i += 1;
-        }
-        all
-    };
+    pub const COUNT: usize = HoldCause::ALL.len();
     /// The streams that go stale when silent, in the order resume checks them.
     pub const FRESHNESS: [HoldCause; 4] =
         [HoldCause::JointStates, HoldCause::Wrench, HoldCause::Wrist, HoldCause::SpeedScaling];
