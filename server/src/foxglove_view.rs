@@ -259,6 +259,11 @@ pub fn note_log(note: &tandem_shared::protocol::study::Note, log_time_ns: u64) -
     log(Level::Info, "tandem.note", note.describe(), log_time_ns)
 }
 
+/// A trial's start, end or failure mark as a log line (`tandem.trial`).
+pub fn trial_log(mark: &tandem_shared::protocol::trial::TrialMark, log_time_ns: u64) -> Log {
+    log(Level::Info, "tandem.trial", mark.describe(), log_time_ns)
+}
+
 fn log(level: Level, name: &str, message: String, log_time_ns: u64) -> Log {
     Log {
         timestamp: Some(timestamp(log_time_ns)),

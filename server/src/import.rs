@@ -42,6 +42,7 @@ use nalgebra::Point3;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::{Flow, ItvtConfig};
 use tandem_shared::protocol::{DetectionReport, ForceSample, PlantFrame, StateFrame};
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::core::{CellCore, WristGate};
 use tandem_shared::robot::fusion::Detection;
 use tandem_shared::robot::ur5e::Joints;
@@ -436,6 +437,8 @@ impl Run {
             estopped: false,
             stale: Vec::new(),
             truth: None,
+            // The import's flow is the paper's (`session_config`).
+            system: System::HitItvt,
         };
         let frame = StateFrame { seq: self.seq, ..StateFrame::assemble(self.core.flow(), plant) };
         session.write(&Record::Frame(Arc::new(frame)))

@@ -55,6 +55,9 @@ enum Command {
     /// Recorded sessions: list, show, repair, import a rosbag2 bag, export one.
     #[cfg(not(target_arch = "wasm32"))]
     Sessions(commands::sessions::SessionsArgs),
+    /// A study: its plan (new, show).
+    #[cfg(not(target_arch = "wasm32"))]
+    Study(commands::study::StudyArgs),
     /// Re-run a recorded session's decisions, with other thresholds if given; prints events and differences as JSON lines.
     #[cfg(not(target_arch = "wasm32"))]
     Replay(commands::replay::ReplayArgs),
@@ -72,6 +75,8 @@ fn main() -> ExitCode {
         Command::Sessions(args) => commands::sessions::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Replay(args) => commands::replay::run(args, &mut out),
+        #[cfg(not(target_arch = "wasm32"))]
+        Command::Study(args) => commands::study::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
             let _flush_at_exit = init_logging();

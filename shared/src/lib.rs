@@ -19,6 +19,7 @@
 //! | [`sim`] | the simulated human, cameras and world, a trial and its metrics, the tree lab |
 //! | [`protocol`] | the websocket messages between `tandem serve` and its clients |
 //! | [`session`] | recorded sessions (the live system's inputs and protocol frames): their channels and schemas, what-if replay |
+//! | [`study`] | a study's plan: participants, their orders of the systems (Williams designs), blocks and trials |
 //!
 //! Beside them, four helpers that use nothing of the crate: [`format`](mod@format)
 //! (numbers as `tandem track` prints them), [`ordered_map`] and [`xyz`]
@@ -33,6 +34,7 @@ pub mod protocol;
 pub mod robot;
 pub mod session;
 pub mod sim;
+pub mod study;
 pub mod xyz;
 
 pub use flow::cell::Region;

@@ -42,7 +42,7 @@ static COUNTING: Counting = Counting;
 fn a_held_cells_periods_allocate_nothing() {
     let workcell = Workcell::default();
     let config = ItvtConfig::new(workcell.in_base_frame().region);
-    let mut cell = RealCell::new(&workcell, config, CommandInterface::Position).unwrap();
+    let mut cell = RealCell::new(&workcell, Some(config), CommandInterface::Position).unwrap();
     cell.check_controller();
     // The first step reports every cause that holds (text, once).
     cell.step(0.0);

@@ -11,7 +11,7 @@ mod source_tree;
 use source_tree::rust_files;
 
 /// Bottom up. A file may use its own layer and those before it.
-const LAYERS: [&str; 6] = ["hit", "flow", "robot", "sim", "protocol", "session"];
+const LAYERS: [&str; 7] = ["hit", "flow", "robot", "sim", "protocol", "session", "study"];
 /// Helpers that use no layer, and that every layer may use.
 const HELPERS: [&str; 4] = ["field_error", "format", "ordered_map", "xyz"];
 

@@ -11,7 +11,9 @@ use nalgebra::Point3;
 use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
 use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
 use tandem_shared::protocol::study::{Note, Study, StudyMessage};
+use tandem_shared::protocol::trial::{Mark, Outcome, TrialMark};
 use tandem_shared::protocol::*;
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::workcell::Workcell;
 
 fn golden(name: &str, message: &impl serde::Serialize) {
@@ -39,6 +41,7 @@ fn hello() {
         threshold_ranges: ThresholdRange::all(),
         state_rate_hz: 30.0,
         study: None,
+        system: System::HitItvt,
     }));
     golden("hello.json", &message);
 }
@@ -82,7 +85,9 @@ fn state() {
         estopped: false,
         stale: Vec::new(),
         dropped: 0,
-        truth: Some(Truth { task: "1".into(), cooperation: false, activity: "aligning 1".into() }),
+        truth: Some(Truth { task: "1".into(), cooperation: false, activity: "aligning 1".into(), finished: false }),
+        system: System::HitItvt,
+        trial_open: true,
     }));
     golden("state.json", &message);
 }
@@ -144,6 +149,14 @@ fn event_thresholds_and_replies() {
         "note.json",
         &ServerMessage::Note(Note { t: 41.2, text: "part dropped".into(), by: "operator@127.0.0.1:50122".into() }),
     );
+    golden(
+        "trial.json",
+        &ServerMessage::Trial(TrialMark {
+            t: 96.3,
+            mark: Mark::End { outcome: Outcome::Invalid, reason: Some("the participant dropped the sensor".into()) },
+            by: "operator@127.0.0.1:50122".into(),
+        }),
+    );
     let error =
         parse_client_message(r#"{"type":"set_thresholds","id":8,"thresholds":{"coop_enter":1.5}}"#).unwrap_err();
     golden("reply_error.json", &ServerMessage::Reply(Reply::error(Some(8), error)));
@@ -168,6 +181,10 @@ fn client_commands() {
             study: Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) },
         },
         ClientMessage::Note { id: Some(9), text: "participant paused".into(), t: Some(41.2) },
+        ClientMessage::SetSystem { id: Some(10), system: System::HitIt },
+        ClientMessage::TrialStart { id: Some(11) },
+        ClientMessage::MarkFailure { id: Some(12), part: Some("2".into()) },
+        ClientMessage::TrialEnd { id: Some(13), outcome: Outcome::Completed, reason: None },
     ];
     // Every example parses back to itself through the real parser.
     for command in &commands {

@@ -1,7 +1,8 @@
 """An independent reader of Tandem's session files (the `mcap` package from
 PyPI): prints, as JSON, the message count per topic, each channel's message
-and schema encodings, the threshold changes, the actions, notes and study
-in the session's `tandem.index` metadata, its other metadata records by
+and schema encodings, the threshold changes, the trial marks, the config's
+system and the systems of the state frames in order (each change once),
+the actions, notes, trials and study in the session's `tandem.index` metadata, its other metadata records by
 name (`session`, `study`), the first and last log times and the config
 message's (ns), the compressions its chunks name (from its summary), and
 each message checked against its channel's JSON Schema (`jsonschema`, the
@@ -119,7 +120,8 @@ class Checker:
 
 
 def main(path, node_modules=None):
-    counts, encodings, thresholds = {}, {}, []
+    counts, encodings, thresholds, trials, systems = {}, {}, [], [], []
+    config = None
     log_times = {"first": None, "last": None, "config": None}
     checker, decoders, flow_calls = Checker(), {}, {}
     theirs = foxglove_schemas(node_modules) if node_modules else None
@@ -152,6 +154,12 @@ def main(path, node_modules=None):
                 log_times["config"] = t
             if channel.topic == "/tandem/thresholds":
                 thresholds.append(body)
+            if channel.topic == "/tandem/trials":
+                trials.append(body)
+            if channel.topic == "/tandem/config":
+                config = body
+            if channel.topic == "/tandem/state" and (not systems or systems[-1] != body.get("system")):
+                systems.append(body.get("system"))
             if channel.topic == "/tandem/wrench":
                 wrench_samples += len(body["samples"]) if "samples" in body else 1
         f.seek(0)
@@ -170,6 +178,10 @@ def main(path, node_modules=None):
         "index_actions": actions,
         "index_notes": notes,
         "index_study": index[0].get("study") if index else None,
+        "index_trials": index[0].get("trials", []) if index else None,
+        "trials": trials,
+        "config_system": config.get("system") if config else None,
+        "frame_systems": systems,
         "metadata": other_metadata,
         "log_times": log_times,
         "chunk_compressions": compressions,

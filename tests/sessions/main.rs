@@ -825,6 +825,93 @@ async fn a_session_that_rolls_over_is_parts_each_complete_and_a_later_one_replay
     assert!(out.stderr.contains("its flow goes on from part") && out.stderr.contains(&previous), "{}", out.stderr);
 }
 
+/// The system and the trials, over the websocket as the UI sends them:
+/// each refusal says why and records nothing; what is done is told to
+/// every client, recorded, and read back by an independent reader.
+#[tokio::test]
+async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().to_str().unwrap().to_owned();
+    let mut server = Server::start_with(&["--sessions", &dir, "--system", "hit-it"]);
+    let mut observer = server.connect().await;
+    let hello = observer.next_of("hello").await;
+    assert_eq!(hello["system"], "hit-it", "{}", hello["system"]);
+    let task =
+        hello["workcell"]["regions"].as_array().unwrap().iter().find(|r| r["kind"] != "prep").unwrap()["name"].clone();
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    let refused = |reply: &Value, code: &str, words: &str| {
+        assert_eq!(reply["ok"], false, "{reply}");
+        assert_eq!(reply["error"]["code"], code, "{reply}");
+        assert!(reply["error"]["message"].as_str().unwrap().contains(words), "{reply}");
+    };
+    let reply = operator.command(json!({"type": "set_system", "id": 2, "system": "cooperation"})).await;
+    refused(&reply, "unavailable", "held");
+    let reply = operator.command(json!({"type": "set_system", "id": 3, "system": "hit-itv"})).await;
+    assert_eq!(
+        (reply["error"]["code"].clone(), reply["error"]["field"].clone()),
+        (json!("bad_field"), json!("system")),
+        "{reply}"
+    );
+    refused(
+        &operator.command(json!({"type": "trial_end", "id": 4, "outcome": "completed"})).await,
+        "unavailable",
+        "no trial is open",
+    );
+    refused(&operator.command(json!({"type": "mark_failure", "id": 5})).await, "unavailable", "no trial is open");
+    assert_eq!(operator.command(json!({"type": "estop", "id": 6})).await["ok"], true);
+    assert_eq!(operator.command(json!({"type": "set_system", "id": 7, "system": "cooperation"})).await["ok"], true);
+    loop {
+        let frame = observer.next_of("state").await;
+        if frame["system"] == "cooperation" {
+            assert_eq!(frame["posteriors"], json!({}), "the Cooperation baseline tracks nothing");
+            break;
+        }
+    }
+    assert_eq!(operator.command(json!({"type": "trial_start", "id": 8})).await["ok"], true);
+    let start = observer.next_of("trial").await;
+    assert_eq!(start["mark"], "start", "{start}");
+    assert!(start["by"].as_str().unwrap().starts_with("operator@127.0.0.1:"), "{start}");
+    refused(
+        &operator.command(json!({"type": "set_system", "id": 9, "system": "hit-itvt"})).await,
+        "unavailable",
+        "trial",
+    );
+    refused(&operator.command(json!({"type": "trial_start", "id": 10})).await, "unavailable", "open");
+    refused(&operator.command(json!({"type": "reset_trial", "id": 11})).await, "unavailable", "invalid");
+    let reply = operator.command(json!({"type": "mark_failure", "id": 12, "part": "nowhere"})).await;
+    assert_eq!(
+        (reply["error"]["field"].clone(), reply["error"]["code"].clone()),
+        (json!("part"), json!("bad_field")),
+        "{reply}"
+    );
+    assert_eq!(operator.command(json!({"type": "mark_failure", "id": 13, "part": task})).await["ok"], true);
+    assert_eq!(observer.next_of("trial").await["part"], task);
+    let reply = operator.command(json!({"type": "trial_end", "id": 14, "outcome": "invalid"})).await;
+    assert_eq!(reply["error"]["field"], "reason", "an invalid trial says why: {reply}");
+    let end = json!({"type": "trial_end", "id": 15, "outcome": "invalid", "reason": "the sensor fell off"});
+    assert_eq!(operator.command(end).await["ok"], true);
+    let ended = observer.next_of("trial").await;
+    assert_eq!((ended["outcome"].clone(), ended["reason"].clone()), (json!("invalid"), json!("the sensor fell off")));
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    drop(server);
+
+    let theirs = independent_reader(&session_file(scratch.path()));
+    assert_eq!(theirs["invalid"], json!({}), "every message fits its schema: {}", theirs["invalid"]);
+    let marks: Vec<&str> = theirs["trials"].as_array().unwrap().iter().map(|m| m["mark"].as_str().unwrap()).collect();
+    assert_eq!(marks, ["start", "failure", "end"], "only what was done: {}", theirs["trials"]);
+    let indexed: Vec<&str> =
+        theirs["index_trials"].as_array().unwrap().iter().map(|m| m["mark"]["mark"].as_str().unwrap()).collect();
+    assert_eq!(indexed, marks);
+    assert_eq!(theirs["config_system"], "hit-it");
+    assert_eq!(theirs["frame_systems"], json!(["hit-it", "cooperation"]));
+    let switch = theirs["index_actions"].as_array().unwrap().iter().find(|a| a["action"]["command"] == "set_system");
+    assert_eq!(switch.expect("the switch is in the audit")["action"]["detail"], "cooperation");
+}
+
 /// A study set and notes made while recording, told to every client,
 /// recorded in the file, listed after a restart, and corrected after the
 /// fact in a sidecar that leaves the recording untouched.

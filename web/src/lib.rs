@@ -13,6 +13,7 @@
 //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
 //! | [`study`] | participant, condition and trial of the session; notes (key N) |
+//! | [`trial`] | the system in force, trials' start and end, failure marks (key F) |
 //! | [`lab`] | the tree lab's page (its computation: `tandem_shared::sim::lab`) |
 //! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
@@ -29,6 +30,7 @@ pub mod recording;
 pub mod replay;
 pub mod study;
 pub mod thresholds;
+pub mod trial;
 
 use leptos::prelude::*;
 use tandem_shared::protocol::ClientMessage;

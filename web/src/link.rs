@@ -255,6 +255,7 @@ impl Link {
                 message: event.describe(),
             })),
             ServerMessage::Note(note) => push_capped(self.notes, (note.t, note.describe())),
+            ServerMessage::Trial(mark) => push_capped(self.actions, (mark.t, mark.describe())),
             ServerMessage::Study(message) => self.hello.update(|h| {
                 if let Some(h) = h {
                     h.study = Some(message);

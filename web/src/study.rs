@@ -20,7 +20,7 @@ pub const NOTE_KEY: &str = "n";
 
 /// Whether a key event comes from a place that takes text: the note key
 /// must not fire while someone types a token or a threshold.
-fn in_text_field(e: &web_sys::KeyboardEvent) -> bool {
+pub(crate) fn in_text_field(e: &web_sys::KeyboardEvent) -> bool {
     e.target().and_then(|t| t.dyn_into::<web_sys::Element>().ok()).is_some_and(|el| {
         matches!(el.tag_name().as_str(), "INPUT" | "TEXTAREA" | "SELECT")
             || el.closest("[contenteditable]").ok().flatten().is_some()

@@ -7,4 +7,6 @@ pub mod itvt;
 pub mod replay;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod sessions;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod study;
 pub mod track;

@@ -8,6 +8,7 @@ use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, TryRecvError};
 use std::time::{Duration, Instant};
 
+use tandem_shared::protocol::trial::{Mark, TrialMark};
 use tandem_shared::protocol::{ErrorCode, ProtocolError, SPEED_RANGE, StateFrame, ThresholdsMessage};
 use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
 use tandem_shared::robot::streams::{HoldCause, SafetyEvent};
@@ -37,6 +38,8 @@ pub(super) struct ControlLoop {
     pub(super) held_for_signal: bool,
     /// An operator's e-stop holds the robot (since the last resume).
     pub(super) estopped: bool,
+    /// A trial is open (`tandem_shared::protocol::trial`).
+    pub(super) trial_open: bool,
     #[cfg(feature = "fault-injection")]
     pub(super) panic_next_step: bool,
 }
@@ -89,16 +92,13 @@ impl ControlLoop {
                 self.on_panic(&*panic);
                 continue;
             }
-            if self.plant.trial_over() {
-                // The human has finished: the next trial starts.
-                self.flush_flow_inputs();
-                match self.plant.start_trial(self.trial + 1) {
-                    Ok(()) => {
-                        self.trial += 1;
-                        self.next_frame_t = 0.0;
-                    }
-                    Err(e) => rtlog::log(Level::Error, format!("cannot start trial {}: {e}", self.trial + 1)),
-                }
+            // The human has finished: the next trial starts, unless an
+            // open trial waits for its end.
+            if self.plant.trial_over()
+                && !self.trial_open
+                && let Err(e) = self.next_trial()
+            {
+                rtlog::log(Level::Error, format!("cannot start trial {}: {e}", self.trial + 1));
             }
             if !self.paused {
                 deadline += Duration::from_secs_f64(CONTROL_PERIOD_S / self.speed);
@@ -230,6 +230,10 @@ impl ControlLoop {
                 self.estopped = false;
             }
             Command::ResetTrial => {
+                if self.trial_open {
+                    // A trial redone is a deviation: it ends, with its reason, and a new one starts.
+                    return Err(unavailable("a trial is open: end it (as invalid, with why) before a reset"));
+                }
                 self.flush_flow_inputs();
                 self.plant
                     .start_trial(self.trial)
@@ -237,6 +241,41 @@ impl ControlLoop {
                 if self.plant.simulated() {
                     self.next_frame_t = 0.0;
                 }
+            }
+            Command::SetSystem(system) => {
+                if self.trial_open {
+                    return Err(unavailable("set_system waits for the open trial's end (trial_end)"));
+                }
+                if !self.plant.held() {
+                    return Err(unavailable("set_system needs the robot held: e-stop it first"));
+                }
+                self.flush_flow_inputs();
+                self.plant.set_system(system)?;
+                self.outlets.system.store(Arc::new(system));
+                if self.plant.simulated() {
+                    self.next_frame_t = 0.0;
+                }
+            }
+            Command::TrialStart { by } => {
+                if self.trial_open {
+                    return Err(unavailable("a trial is open: end it first (trial_end)"));
+                }
+                self.next_trial().map_err(|e| unavailable(&e.to_string()))?;
+                self.trial_open = true;
+                self.emit_mark(Mark::Start, by);
+            }
+            Command::TrialEnd { mark, by } => {
+                if !self.trial_open {
+                    return Err(unavailable("no trial is open: trial_end needs a trial_start first"));
+                }
+                self.trial_open = false;
+                self.emit_mark(mark, by);
+            }
+            Command::MarkFailure { part, by } => {
+                if !self.trial_open {
+                    return Err(unavailable("no trial is open: a failure is marked in a trial"));
+                }
+                self.emit_mark(Mark::Failure { part }, by);
             }
             Command::Pause => self.paused = true,
             Command::Play => {
@@ -265,6 +304,23 @@ impl ControlLoop {
         Ok(Applied::Done)
     }
 
+    /// The plant's next trial, from its start.
+    fn next_trial(&mut self) -> anyhow::Result<()> {
+        self.flush_flow_inputs();
+        self.plant.start_trial(self.trial + 1)?;
+        self.trial += 1;
+        if self.plant.simulated() {
+            self.next_frame_t = 0.0;
+        }
+        Ok(())
+    }
+
+    /// Records and announces a trial mark at the plant's time.
+    fn emit_mark(&self, mark: Mark, by: String) {
+        let mark = TrialMark { t: self.plant.t(), mark, by };
+        self.outlets.emit(Outgoing::Published(Published::Trial(mark)));
+    }
+
     /// An operator's e-stop has been carried out: whether it changed
     /// anything (the first since the last resume).
     fn operator_stop(&mut self) -> Applied {
@@ -284,9 +340,18 @@ impl ControlLoop {
     pub(super) fn publish_frame(&mut self) {
         self.flush_flow_inputs();
         self.seq += 1;
-        let frame = Arc::new(StateFrame { seq: self.seq, created_us: unix_now_us(), ..self.plant.frame() });
+        let frame = Arc::new(StateFrame {
+            seq: self.seq,
+            created_us: unix_now_us(),
+            trial_open: self.trial_open,
+            ..self.plant.frame()
+        });
         self.plant.published(&frame);
         self.outlets.latest.store(Some(frame.clone()));
         self.outlets.emit(Outgoing::Frame(frame));
     }
+}
+
+fn unavailable(message: &str) -> ProtocolError {
+    ProtocolError::new(ErrorCode::Unavailable, message)
 }

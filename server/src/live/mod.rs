@@ -38,6 +38,7 @@ use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::flow::thresholds::ThresholdsPatch;
+use tandem_shared::protocol::trial::{Mark, TrialMark};
 use tandem_shared::protocol::{ErrorCode, ProtocolError, StateFrame, ThresholdsMessage};
 use tandem_shared::robot::controller::System;
 use tandem_shared::robot::streams::SafetyEvent;
@@ -85,23 +86,52 @@ pub enum Command {
     Step(u32),
     /// Run at this multiple of real time.
     Speed(f64),
+    /// Switch the system: only while held, with no trial open.
+    SetSystem(System),
+    /// Open a trial (`tandem_shared::protocol::trial`).
+    TrialStart {
+        by: String,
+    },
+    /// End the open trial (a checked [`Mark::End`]).
+    TrialEnd {
+        mark: Mark,
+        by: String,
+    },
+    /// Mark a part left unassembled in the open trial (a region of the cell, checked by the caller).
+    MarkFailure {
+        part: Option<String>,
+        by: String,
+    },
     /// Test builds: a fault, to check that it holds the arm.
     #[cfg(feature = "fault-injection")]
     InjectFault(Fault),
 }
 
 impl Command {
+    /// What an action set, where its type alone does not say.
+    pub fn detail(&self) -> Option<String> {
+        match self {
+            Command::SetSystem(system) => Some(system.as_str().to_owned()),
+            _ => None,
+        }
+    }
+
     /// The protocol's command type when this is one whose sender is
     /// recorded and announced (who did what): `estop`, `resume`,
-    /// `reset_trial`, `sim_control`. Threshold changes carry their sender
-    /// in the change itself.
+    /// `reset_trial`, `sim_control`, `set_system`. Threshold changes and
+    /// trial marks carry their sender in what they record.
     pub fn action(&self) -> Option<&'static str> {
         match self {
             Command::Estop => Some("estop"),
             Command::Resume => Some("resume"),
             Command::ResetTrial => Some("reset_trial"),
             Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) => Some("sim_control"),
-            Command::SetThresholds { .. } => None,
+            Command::SetSystem(_) => Some("set_system"),
+            // These carry their sender in what they record.
+            Command::SetThresholds { .. }
+            | Command::TrialStart { .. }
+            | Command::TrialEnd { .. }
+            | Command::MarkFailure { .. } => None,
             #[cfg(feature = "fault-injection")]
             Command::InjectFault(_) => None,
         }
@@ -132,6 +162,8 @@ pub enum Published {
     Study(tandem_shared::protocol::study::StudyMessage),
     /// From outside the loop (the web tasks, which record it): a note.
     Note(tandem_shared::protocol::study::Note),
+    /// A trial's start, end or failure mark (recorded from the outbox).
+    Trial(TrialMark),
 }
 
 /// What a command did, as the control thread saw it.
@@ -186,6 +218,7 @@ impl Live {
             finished: AtomicBool::new(false),
             latest: ArcSwapOption::empty(),
             thresholds: ArcSwap::from_pointee(plant.thresholds()),
+            system: ArcSwap::from_pointee(plant.system()),
             published: broadcast::channel(PUBLISHED_CAPACITY).0,
             frames: broadcast::channel(4).0,
             timing: LoopTiming::new(),
@@ -209,6 +242,7 @@ impl Live {
             last_frame_at: Instant::now(),
             held_for_signal: false,
             estopped: false,
+            trial_open: false,
             #[cfg(feature = "fault-injection")]
             panic_next_step: false,
         };
@@ -302,6 +336,11 @@ impl Live {
     /// The thresholds in force.
     pub fn thresholds(&self) -> Thresholds {
         **self.outlets.thresholds.load()
+    }
+
+    /// The system in force.
+    pub fn system(&self) -> System {
+        **self.outlets.system.load()
     }
 
     /// The newest state frame.
@@ -442,6 +481,81 @@ mod tests {
         let bad = ThresholdsPatch { release_force_n: Some(50.0), ..Default::default() };
         let error = live.command(Command::SetThresholds { patch: bad, by: "test".into() }).unwrap_err();
         assert_eq!(error.field.as_deref(), Some("release_force_n"));
+        live.stop();
+    }
+
+    /// The next trial mark published, skipping everything else.
+    fn next_mark(published: &mut broadcast::Receiver<Published>) -> TrialMark {
+        loop {
+            if let Published::Trial(mark) = published.blocking_recv().unwrap() {
+                return mark;
+            }
+        }
+    }
+
+    #[test]
+    fn the_system_changes_only_while_held_with_no_trial_open() {
+        let live = live(10.0);
+        wait_for(&live, "a first frame", |f| f.system == System::HitItvt);
+        let running = live.command(Command::SetSystem(System::Cooperation)).unwrap_err();
+        assert!(running.message.contains("held"), "{running}");
+        assert_eq!(live.system(), System::HitItvt, "nothing changed");
+        live.command(Command::Estop).unwrap();
+        live.command(Command::TrialStart { by: "test".into() }).unwrap();
+        let open = live.command(Command::SetSystem(System::Cooperation)).unwrap_err();
+        assert!(open.message.contains("trial"), "{open}");
+        let end = Mark::End { outcome: tandem_shared::protocol::trial::Outcome::Completed, reason: None };
+        live.command(Command::TrialEnd { mark: end, by: "test".into() }).unwrap();
+        live.command(Command::SetSystem(System::Cooperation)).unwrap();
+        assert_eq!(live.system(), System::Cooperation);
+        let frame = wait_for(&live, "a frame of the new system", |f| f.system == System::Cooperation);
+        assert!(frame.posteriors.is_empty(), "the Cooperation baseline tracks nothing");
+        assert!(frame.estopped, "still held: a switch releases nothing");
+        live.command(Command::SetSystem(System::HitIt)).unwrap();
+        let frame = wait_for(&live, "HIT-IT's frames", |f| f.system == System::HitIt && !f.posteriors.is_empty());
+        assert_eq!(frame.tree, tandem_shared::Tree::It);
+        live.stop();
+    }
+
+    #[test]
+    fn a_trial_opens_and_ends_once_and_its_marks_are_published_in_order() {
+        let live = live(10.0);
+        let mut published = live.subscribe();
+        wait_for(&live, "a first frame", |_| true);
+        let end = |outcome, reason: Option<&str>| Mark::end(outcome, reason).unwrap();
+        use tandem_shared::protocol::trial::Outcome;
+        let e = live.command(Command::TrialEnd { mark: end(Outcome::Completed, None), by: "a".into() }).unwrap_err();
+        assert!(e.message.contains("no trial is open"), "{e}");
+        let e = live.command(Command::MarkFailure { part: None, by: "a".into() }).unwrap_err();
+        assert!(e.message.contains("no trial is open"), "{e}");
+        live.command(Command::TrialStart { by: "a".into() }).unwrap();
+        let start = next_mark(&mut published);
+        assert_eq!((start.mark.clone(), start.t), (Mark::Start, 0.0), "a simulated trial starts at 0");
+        wait_for(&live, "an open trial's frames", |f| f.trial_open);
+        assert!(live.command(Command::TrialStart { by: "a".into() }).is_err(), "one trial at a time");
+        assert!(live.command(Command::ResetTrial).is_err(), "a redo is a deviation, never silent");
+        live.command(Command::MarkFailure { part: Some("2".into()), by: "b".into() }).unwrap();
+        let failure = next_mark(&mut published);
+        assert_eq!((failure.mark, failure.by.as_str()), (Mark::Failure { part: Some("2".into()) }, "b"));
+        live.command(Command::TrialEnd { mark: end(Outcome::Invalid, Some("sensor off")), by: "a".into() }).unwrap();
+        let ended = next_mark(&mut published);
+        assert_eq!(ended.mark, end(Outcome::Invalid, Some("sensor off")));
+        assert!(ended.t >= failure.t);
+        wait_for(&live, "frames without a trial", |f| !f.trial_open);
+        live.stop();
+    }
+
+    #[test]
+    fn an_open_trial_waits_for_its_end_when_the_simulated_human_is_done() {
+        let live = live(100.0);
+        wait_for(&live, "a first frame", |_| true);
+        live.command(Command::TrialStart { by: "a".into() }).unwrap();
+        let done = wait_for(&live, "the human to finish", |f| f.truth.as_ref().is_some_and(|t| t.finished));
+        let later = wait_for(&live, "time to pass", |f| f.t > done.t + 3.0);
+        assert!(later.trial_open && later.truth.as_ref().unwrap().finished, "no new simulated trial began");
+        let end = Mark::end(tandem_shared::protocol::trial::Outcome::Completed, None).unwrap();
+        live.command(Command::TrialEnd { mark: end, by: "a".into() }).unwrap();
+        wait_for(&live, "the next simulated trial", |f| f.truth.as_ref().is_some_and(|t| !t.finished) && f.t < 1.0);
         live.stop();
     }
 

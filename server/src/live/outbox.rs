@@ -11,6 +11,7 @@ use crossbeam_queue::ArrayQueue;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::protocol::{ProtocolError, StateFrame};
+use tandem_shared::robot::controller::System;
 use tokio::sync::{broadcast, oneshot};
 
 use super::{Applied, Failure, LoopTiming, Published};
@@ -44,6 +45,8 @@ pub(super) struct Outlets {
     pub(super) finished: AtomicBool,
     pub(super) latest: ArcSwapOption<StateFrame>,
     pub(super) thresholds: ArcSwap<Thresholds>,
+    /// The system in force, stored by the loop when it changes.
+    pub(super) system: ArcSwap<System>,
     pub(super) published: broadcast::Sender<Published>,
     /// The sequence number of each new frame: a wake-up for readers, who
     /// then load the newest frame. A reader that lags just skips frames.
@@ -107,6 +110,7 @@ impl Outlets {
                             Published::Event(e) => Some(Record::Event(e.clone())),
                             Published::Thresholds(t) => Some(Record::Thresholds(t.clone())),
                             Published::Safety(e) => Some(Record::Safety(e.clone())),
+                            Published::Trial(m) => Some(Record::Trial(m.clone())),
                             Published::Notice(_) | Published::Study(_) | Published::Note(_) => None,
                         };
                         if let (Some(recorder), Some(record)) = (&recorder, record) {

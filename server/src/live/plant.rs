@@ -8,6 +8,7 @@ use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{ProtocolError, StateFrame};
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::streams::SafetyEvent;
 
 /// What the control loop steps: the simulated workcell ([`SimPlant`](super::SimPlant)), or
@@ -30,6 +31,14 @@ pub trait Plant: Send {
     fn start_trial(&mut self, index: u64) -> anyhow::Result<()>;
     /// Holds the robot, or releases it (which a plant may refuse).
     fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError>;
+    /// Whether the robot is held now (an e-stop, or any cause a real cell holds for).
+    fn held(&self) -> bool;
+    /// The system in force.
+    fn system(&self) -> System;
+    /// Switches the system, from a new start of the current trial (its flow
+    /// and controller afresh; in simulation, the world). The loop allows it
+    /// only while held.
+    fn set_system(&mut self, system: System) -> Result<(), ProtocolError>;
     fn thresholds(&self) -> Thresholds;
     /// Replaces the thresholds from the next tracking step, in this trial
     /// and the next ones.

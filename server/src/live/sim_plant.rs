@@ -5,7 +5,8 @@ use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::cell::names;
 use tandem_shared::flow::itvt::Event;
-use tandem_shared::protocol::{DetectionReport, ForceSample, PlantFrame, ProtocolError, StateFrame, Truth};
+use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame, Truth};
+use tandem_shared::robot::controller::System;
 use tandem_shared::sim::human::Intent;
 use tandem_shared::sim::trial::TrialSpec;
 use tandem_shared::sim::world::World;
@@ -16,6 +17,8 @@ use super::{LiveConfig, Plant};
 pub struct SimPlant {
     config: LiveConfig,
     world: World,
+    /// The world's trial index.
+    trial: u64,
     /// Force samples since the last frame.
     forces: Vec<ForceSample>,
 }
@@ -23,7 +26,7 @@ pub struct SimPlant {
 impl SimPlant {
     pub fn new(config: LiveConfig) -> anyhow::Result<Self> {
         let world = new_world(&config, 0)?;
-        Ok(SimPlant { config, world, forces: Vec::new() })
+        Ok(SimPlant { config, world, trial: 0, forces: Vec::new() })
     }
 }
 
@@ -59,6 +62,24 @@ impl Plant for SimPlant {
         let estopped = self.world.estopped();
         self.world = new_world(&self.config, index)?;
         self.world.set_estop(estopped);
+        self.trial = index;
+        Ok(())
+    }
+
+    fn held(&self) -> bool {
+        self.world.estopped()
+    }
+
+    fn system(&self) -> System {
+        self.config.system
+    }
+
+    fn set_system(&mut self, system: System) -> Result<(), ProtocolError> {
+        let config = LiveConfig { system, ..self.config.clone() };
+        let mut world =
+            new_world(&config, self.trial).map_err(|e| ProtocolError::new(ErrorCode::Internal, e.to_string()))?;
+        world.set_estop(self.world.estopped());
+        (self.config, self.world) = (config, world);
         Ok(())
     }
 
@@ -96,6 +117,7 @@ impl Plant for SimPlant {
             },
             cooperation: s.human.intent == Intent::Help,
             activity: world.human_activity(),
+            finished: world.done(),
         });
         let plant = PlantFrame {
             t: state.map_or(0.0, |s| s.t),
@@ -108,6 +130,7 @@ impl Plant for SimPlant {
             estopped: world.estopped(),
             stale: Vec::new(),
             truth,
+            system: self.config.system,
         };
         StateFrame::assemble(world.itvt(), plant)
     }

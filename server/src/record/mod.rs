@@ -40,6 +40,7 @@ use std::sync::Arc;
 use tandem_shared::flow::calls::FlowInput;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::study::{Note, StudyMessage};
+use tandem_shared::protocol::trial::TrialMark;
 use tandem_shared::protocol::{StateFrame, ThresholdsMessage};
 use tandem_shared::robot::streams::SafetyEvent;
 pub use tandem_shared::session::index::Action;
@@ -60,6 +61,8 @@ pub enum Record {
     Study(StudyMessage),
     /// A researcher's note.
     Note(Note),
+    /// A trial's start, end or failure mark.
+    Trial(TrialMark),
 }
 
 /// The protocol's example frame at trial time `t`, without detections or

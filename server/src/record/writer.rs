@@ -12,9 +12,10 @@ use prost::Message as _;
 use serde::Serialize;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::{FlowInput, PackedCalls};
-use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::study::Study;
+use tandem_shared::protocol::trial::Mark;
 use tandem_shared::protocol::{StateFrame, Trees, WorkcellLayout};
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::index::{INDEX_METADATA, SessionIndex, SessionPart};
 use tandem_shared::session::topics::{self, JointStates, RobotStatus, SessionConfig, TimedPoint, Wrench};
@@ -354,6 +355,16 @@ impl SessionWriter {
                 self.index.study = Some(set.study.clone()).filter(|s| !s.is_empty());
                 self.put(topics::STUDY, s, set)
             }
+            Record::Trial(mark) => {
+                // A start is the trial's (in simulation its clock starts again).
+                let s = match mark.mark {
+                    Mark::Start => self.clock.trial(mark.t),
+                    _ => self.clock.change(mark.t),
+                };
+                self.index.add_mark(s, mark);
+                self.put(topics::TRIALS, s, mark)?;
+                self.put_foxglove(foxglove_view::LOG, s, |ns| foxglove_view::trial_log(mark, ns))
+            }
             Record::Note(note) => {
                 // At the moment it is about, which may be a little before
                 // the newest message (never in an earlier trial).
@@ -382,6 +393,10 @@ impl SessionWriter {
     /// A frame is both inputs and outputs: each goes to its own channel,
     /// and the whole frame to `/tandem/state` for replay.
     pub(super) fn write_frame(&mut self, f: &StateFrame) -> Result<()> {
+        if let Some(config) = &mut self.config {
+            // A later part's configuration starts with the system in force.
+            config.system = f.system;
+        }
         let offset = self.clock.trial(f.t) - f.t;
         let s = f.t + offset;
         for d in &f.detections {
@@ -427,7 +442,7 @@ pub fn session_config(cell: &Workcell, thresholds: Thresholds) -> Result<Session
         version: env!("CARGO_PKG_VERSION").into(),
         simulated: false,
         ros: None,
-        system: Flow::HitItvt.as_str().into(),
+        system: System::default(),
         seed: None,
         imported_from: None,
         workcell: cell.clone(),

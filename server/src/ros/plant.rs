@@ -18,13 +18,15 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
-use tandem_shared::flow::itvt::{Event, ItvtConfig};
+use tandem_shared::flow::cell::Region;
+use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame};
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::{CommandInterface, RealCell};
 use tandem_shared::robot::streams::{HoldCause, Input, SafetyEvent};
 use tandem_shared::robot::workcell::Workcell;
-use tandem_shared::{Flow, Thresholds};
 
 use super::bridge::{Bridge, Outgoing};
 use crate::live::Plant;
@@ -33,6 +35,11 @@ use crate::rtlog::{self, Level};
 /// A UR5e and its cameras over ROS 2.
 pub struct RosPlant {
     cell: RealCell,
+    system: System,
+    /// The thresholds in force, kept here for a system without a flow.
+    thresholds: Thresholds,
+    /// The cell's regions (base frame), for another system's flow.
+    regions: Vec<Region>,
     bridge: Bridge,
     start: Instant,
     /// False with `--no-control`: nothing is published on the command topic.
@@ -50,19 +57,22 @@ impl RosPlant {
     pub fn new(
         workcell: &Workcell,
         thresholds: Thresholds,
+        system: System,
         bridge: Bridge,
         start: Instant,
         control: Option<CommandInterface>,
     ) -> anyhow::Result<Self> {
         let regions = workcell.in_base_frame().region;
-        let config = ItvtConfig { thresholds, flow: Flow::HitItvt, ..ItvtConfig::new(regions) };
         let interface = control.unwrap_or_default();
-        let mut cell = RealCell::new(workcell, config, interface)?;
+        let mut cell = RealCell::new(workcell, system.flow_config(regions.clone(), thresholds), interface)?;
         if control.is_some() {
             cell.check_controller();
         }
         Ok(RosPlant {
             cell,
+            system,
+            thresholds,
+            regions,
             bridge,
             start,
             control: control.is_some(),
@@ -138,12 +148,29 @@ impl Plant for RosPlant {
         Ok(())
     }
 
+    fn held(&self) -> bool {
+        self.cell.held()
+    }
+
+    fn system(&self) -> System {
+        self.system
+    }
+
+    fn set_system(&mut self, system: System) -> Result<(), ProtocolError> {
+        let config = system.flow_config(self.regions.clone(), self.thresholds);
+        self.cell.switch_flow(config).map_err(|e| ProtocolError::new(ErrorCode::Internal, e.to_string()))?;
+        self.system = system;
+        Ok(())
+    }
+
     fn thresholds(&self) -> Thresholds {
-        *self.cell.itvt().thresholds()
+        self.thresholds
     }
 
     fn set_thresholds(&mut self, thresholds: Thresholds) -> Result<(), ProtocolError> {
-        Ok(self.cell.set_thresholds(thresholds)?)
+        self.cell.set_thresholds(thresholds)?;
+        self.thresholds = thresholds;
+        Ok(())
     }
 
     fn take_flow_inputs(&mut self) -> Vec<FlowInput> {
@@ -175,8 +202,9 @@ impl Plant for RosPlant {
             estopped: cell.held(),
             stale: cell.stale_streams().collect(),
             truth: None,
+            system: self.system,
         };
-        StateFrame::assemble(Some(cell.itvt()), plant)
+        StateFrame::assemble(cell.itvt(), plant)
     }
 
     fn published(&mut self, frame: &Arc<StateFrame>) {

@@ -3,6 +3,8 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+use tandem_shared::robot::controller::System;
+
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
     /// Run on the simulated workcell (the default).
@@ -34,6 +36,10 @@ pub struct ServeArgs {
     /// Seed of the simulated workcell.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The study's system to start with: coexistence, cooperation, hit-it or
+    /// hit-itvt (the paper's). An operator switches it with `set_system`.
+    #[arg(long, default_value = "hit-itvt", value_parser = parse_system)]
+    pub system: System,
     /// Where sessions are recorded, one MCAP file per run (and per part).
     #[arg(long, value_name = "DIR", default_value = "sessions")]
     pub sessions: PathBuf,
@@ -112,6 +118,14 @@ fn part_seconds(text: &str) -> Result<f64, String> {
         Ok(s) if s == 0.0 || (s.is_finite() && (1.0..=604_800.0).contains(&s)) => Ok(s),
         _ => Err(format!("{text} is not 0 (one file) or a time in [1, 604800] s")),
     }
+}
+
+/// A system by its name, for the command line.
+pub fn parse_system(name: &str) -> Result<System, String> {
+    name.parse().map_err(|_| {
+        let names: Vec<&str> = System::ALL.iter().map(|s| s.as_str()).collect();
+        format!("expected one of {}", names.join(", "))
+    })
 }
 
 #[cfg(test)]

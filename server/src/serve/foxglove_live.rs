@@ -223,6 +223,10 @@ impl Follower {
                         self.channels.log.log_with_time(&foxglove_view::event_log(&event, ns), ns);
                     }
                     Ok(Published::Safety(safety)) => self.safety(&safety),
+                    Ok(Published::Trial(mark)) => {
+                        let ns = now_ns();
+                        self.channels.log.log_with_time(&foxglove_view::trial_log(&mark, ns), ns);
+                    }
                     Ok(Published::Thresholds(_) | Published::Notice(_) | Published::Study(_) | Published::Note(_)) => {}
                     Err(RecvError::Lagged(n)) => tracing::warn!(lost = n, "the Foxglove server fell behind the cell's events"),
                     Err(RecvError::Closed) => return,

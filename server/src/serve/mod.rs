@@ -28,7 +28,7 @@ use std::sync::Arc;
 use tandem_shared::protocol::{Notice, NoticeLevel, Role, ThresholdRange, Trees, WorkcellLayout};
 use tandem_shared::robot::workcell::Workcell;
 
-pub use args::ServeArgs;
+pub use args::{ServeArgs, parse_system};
 pub use start::run;
 pub use token::OperatorToken;
 
@@ -78,11 +78,11 @@ impl AppState {
 
     /// A command took effect: recorded in the session (`/tandem/actions`)
     /// and told to every client, with who sent it.
-    pub fn note_action(&self, command: &'static str, role: Role, peer: SocketAddr) {
+    pub fn note_action(&self, command: &'static str, detail: Option<String>, role: Role, peer: SocketAddr) {
         let by = format!("{}@{peer}", role.as_str());
-        tracing::info!(command, %by, "command");
+        tracing::info!(command, ?detail, %by, "command");
         let t = self.live.latest().map_or(0.0, |f| f.t);
-        let action = crate::record::Action { t, command: command.into(), by };
+        let action = crate::record::Action { t, command: command.into(), detail, by };
         let message = action.describe();
         self.recorder.handle().record(crate::record::Record::Action(action));
         let notify = self.live.notifier();

@@ -9,7 +9,6 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use tandem_shared::protocol::{Notice, NoticeLevel, ThresholdRange};
-use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::topics::SessionConfig;
@@ -58,6 +57,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
             })
         }),
         seed: Some(args.seed),
+        system: args.system,
         ..crate::record::session_config(&cell, thresholds)?
     };
     let (layout, trees) = (config.layout.clone(), config.trees.clone());
@@ -125,7 +125,7 @@ fn start_plant(
     ros: Option<&RosConfig>,
 ) -> Result<StartedPlant> {
     let Some(ros) = ros else {
-        let config = LiveConfig { cell: cell.clone(), thresholds, system: System::HitItvt, seed: args.seed };
+        let config = LiveConfig { cell: cell.clone(), thresholds, system: args.system, seed: args.seed };
         return Ok((Box::new(SimPlant::new(config)?), None));
     };
     let start = std::time::Instant::now();
@@ -142,7 +142,7 @@ fn start_plant(
     let interface = control.as_ref().map(|c| c.interface);
     let bridge = Bridge::start(ros, cell, start, control)?;
     let stats = bridge.stats();
-    Ok((Box::new(RosPlant::new(cell, thresholds, bridge, start, interface)?), Some(stats)))
+    Ok((Box::new(RosPlant::new(cell, thresholds, args.system, bridge, start, interface)?), Some(stats)))
 }
 
 async fn serve(

@@ -25,6 +25,21 @@ use crate::live::Published;
 use crate::record::{Record, SessionInfo, StudyEdit, append_edit, read_sidecar, sidecar_path};
 
 impl AppState {
+    /// A failure mark's part, checked: a task region of the cell, or none.
+    pub fn task_part(&self, part: Option<String>) -> Result<Option<String>, ProtocolError> {
+        let Some(part) = part.map(|p| p.trim().to_owned()) else { return Ok(None) };
+        let tasks: Vec<&str> = self.layout.regions.iter().filter(|r| r.is_task()).map(|r| r.name.as_str()).collect();
+        if tasks.contains(&part.as_str()) {
+            return Ok(Some(part));
+        }
+        Err(ProtocolError {
+            code: ErrorCode::BadField,
+            field: Some("part".into()),
+            allowed: Some(tasks.join(", ")),
+            message: format!("part \"{part}\" is no task region of the cell: expected one of {}", tasks.join(", ")),
+        })
+    }
+
     /// The study of the session being recorded, once set.
     pub fn study(&self) -> Option<StudyMessage> {
         self.study.lock().unwrap_or_else(|e| e.into_inner()).clone()

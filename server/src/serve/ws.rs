@@ -21,6 +21,8 @@ use tandem_shared::protocol::{
 };
 use tokio::sync::{broadcast, mpsc, watch};
 
+use tandem_shared::protocol::trial::Mark;
+
 use super::AppState;
 use crate::live::{Applied, Command, Published};
 
@@ -60,6 +62,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         threshold_ranges: state.threshold_ranges.clone(),
         state_rate_hz: FULL_RATE_HZ,
         study: state.study(),
+        system: state.live.system(),
     }));
     let mut writer = tokio::spawn(write_loop(
         sink,
@@ -154,6 +157,16 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
         ClientMessage::SetThresholds { thresholds, .. } => {
             Command::SetThresholds { patch: thresholds, by: format!("operator@{peer}") }
         }
+        ClientMessage::SetSystem { system, .. } => Command::SetSystem(system),
+        ClientMessage::TrialStart { .. } => Command::TrialStart { by: format!("operator@{peer}") },
+        ClientMessage::TrialEnd { outcome, reason, .. } => match Mark::end(outcome, reason.as_deref()) {
+            Ok(mark) => Command::TrialEnd { mark, by: format!("operator@{peer}") },
+            Err(e) => return Reply::error(id, e),
+        },
+        ClientMessage::MarkFailure { part, .. } => match state.task_part(part) {
+            Ok(part) => Command::MarkFailure { part, by: format!("operator@{peer}") },
+            Err(e) => return Reply::error(id, e),
+        },
         ClientMessage::Estop { .. } => Command::Estop,
         ClientMessage::Resume { .. } => Command::Resume,
         ClientMessage::ResetTrial { .. } => Command::ResetTrial,
@@ -164,14 +177,14 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
             SimAction::Speed => Command::Speed(factor.unwrap_or(1.0)),
         },
     };
-    let action = live.action();
+    let (action, detail) = (live.action(), live.detail());
     match state.live.command_async(live).await {
         Ok(applied) => {
             // Every e-stop reaches the control loop (none is ever refused),
             // but only one that changed something is announced: a flood of
             // them from observers must not become a flood of notices.
             if let (Applied::Done, Some(command)) = (applied, action) {
-                state.note_action(command, *role, peer);
+                state.note_action(command, detail, *role, peer);
             }
             Reply::ok(id)
         }
@@ -256,6 +269,7 @@ async fn write_loop(
                     Ok(Published::Safety(e)) => ServerMessage::Safety(e),
                     Ok(Published::Study(s)) => ServerMessage::Study(s),
                     Ok(Published::Note(n)) => ServerMessage::Note(n),
+                    Ok(Published::Trial(m)) => ServerMessage::Trial(m),
                     // Events, notices and safety messages are never dropped
                     // for a slow client: it is closed instead, and on
                     // reconnecting gets the state afresh.

@@ -19,13 +19,16 @@ use crate::flow::itvt::{Event, Itvt, Mode, Snapshot, Timers, Tree};
 use crate::flow::thresholds::{FieldError, Range, Thresholds, ThresholdsPatch};
 use crate::hit::tree::NodeSpec;
 use crate::robot::camera::CameraConfig;
+use crate::robot::controller::System;
 use crate::robot::fusion::Detection;
 use crate::robot::ur5e::Joints;
 use crate::robot::workcell::Workcell;
 
 pub mod study;
+pub mod trial;
 
 use study::{Note, Study, StudyMessage};
+use trial::{Mark, Outcome, TrialMark};
 
 /// Bumped on any incompatible change to the messages.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -89,6 +92,8 @@ pub enum ServerMessage {
     Study(StudyMessage),
     /// A researcher's note about a moment of the session.
     Note(Note),
+    /// A trial's start, end or failure mark.
+    Trial(TrialMark),
 }
 
 /// How much a notice matters.
@@ -133,6 +138,9 @@ pub struct Hello {
     /// The study the session being recorded belongs to, once it is set.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub study: Option<StudyMessage>,
+    /// The system in force (state frames say when it changes).
+    #[serde(default)]
+    pub system: System,
 }
 
 /// The valid range of one threshold (the cross-field bounds
@@ -255,6 +263,13 @@ pub struct StateFrame {
     /// In simulation, what the simulated human truly intends.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<Truth>,
+    /// The system in force (sessions before the field: HIT-ITVT).
+    #[serde(default)]
+    pub system: System,
+    /// Whether a trial is open (between `trial_start` and `trial_end`:
+    /// [`trial`]). The loop's to set, like `seq`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub trial_open: bool,
 }
 
 /// What a plant knows of a frame beside its flow: the one input of
@@ -277,6 +292,7 @@ pub struct PlantFrame {
     pub estopped: bool,
     pub stale: Vec<crate::robot::streams::HoldCause>,
     pub truth: Option<Truth>,
+    pub system: System,
 }
 
 impl StateFrame {
@@ -308,6 +324,8 @@ impl StateFrame {
             estopped: plant.estopped,
             stale: plant.stale,
             truth: plant.truth,
+            system: plant.system,
+            trial_open: false,
         }
     }
 
@@ -365,6 +383,10 @@ pub struct Truth {
     pub cooperation: bool,
     /// What the human is doing, in words.
     pub activity: String,
+    /// The simulated human has finished the trial's work (or run out of
+    /// time): while a trial is open it then stands still until the trial's end.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub finished: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -477,6 +499,33 @@ pub enum ClientMessage {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         t: Option<f64>,
     },
+    /// Switch to another of the study's systems: only while the robot is
+    /// held and no trial is open (the refusal says which is not so).
+    SetSystem {
+        #[serde(default)]
+        id: Option<u64>,
+        system: System,
+    },
+    /// Open a trial ([`trial`]: the flow starts afresh).
+    TrialStart {
+        #[serde(default)]
+        id: Option<u64>,
+    },
+    /// End the open trial: `completed`, or `invalid` with its reason.
+    TrialEnd {
+        #[serde(default)]
+        id: Option<u64>,
+        outcome: Outcome,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reason: Option<String>,
+    },
+    /// Mark a part left unassembled in the open trial (its region, if known).
+    MarkFailure {
+        #[serde(default)]
+        id: Option<u64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        part: Option<String>,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -506,7 +555,11 @@ impl ClientMessage {
             | ClientMessage::SimControl { id, .. }
             | ClientMessage::Subscribe { id, .. }
             | ClientMessage::SetStudy { id, .. }
-            | ClientMessage::Note { id, .. } => *id,
+            | ClientMessage::Note { id, .. }
+            | ClientMessage::SetSystem { id, .. }
+            | ClientMessage::TrialStart { id }
+            | ClientMessage::TrialEnd { id, .. }
+            | ClientMessage::MarkFailure { id, .. } => *id,
         }
     }
 
@@ -522,6 +575,10 @@ impl ClientMessage {
             ClientMessage::Subscribe { .. } => "subscribe",
             ClientMessage::SetStudy { .. } => "set_study",
             ClientMessage::Note { .. } => "note",
+            ClientMessage::SetSystem { .. } => "set_system",
+            ClientMessage::TrialStart { .. } => "trial_start",
+            ClientMessage::TrialEnd { .. } => "trial_end",
+            ClientMessage::MarkFailure { .. } => "mark_failure",
         }
     }
 
@@ -553,6 +610,12 @@ impl ClientMessage {
             },
             ClientMessage::Subscribe { state_rate_hz, .. } => range("state_rate_hz", *state_rate_hz, STATE_RATE_RANGE),
             ClientMessage::SetStudy { study, .. } => study.checked().map(drop),
+            ClientMessage::TrialEnd { outcome, reason, .. } => Mark::end(*outcome, reason.as_deref()).map(drop),
+            ClientMessage::MarkFailure { part: Some(part), .. }
+                if part.trim().is_empty() || part.chars().count() > study::MAX_FIELD_CHARS =>
+            {
+                Err(bad_field("part", "must name a part (a task region), or be left out"))
+            }
             ClientMessage::Note { text, t, .. } => {
                 Note::checked_text(text)?;
                 match t {
@@ -678,13 +741,36 @@ pub fn parse_client_message(text: &str) -> Result<ClientMessage, ProtocolError> 
             message: format!("unknown message type \"{kind}\"; expected one of {}", CLIENT_MESSAGE_TYPES.join(", ")),
         });
     }
-    let message: ClientMessage = serde_json::from_value(value).map_err(|e| {
+    let message: ClientMessage = serde_json::from_value(value.clone()).map_err(|e| {
         let text = e.to_string();
-        let field = text.split('`').nth(1).map(str::to_owned);
+        let field = faulty_field(&value, &text);
         ProtocolError { code: ErrorCode::BadField, field, allowed: None, message: format!("{kind}: {text}") }
     })?;
     message.validate()?;
     Ok(message)
+}
+
+/// The field a serde error is about. serde names a field that is missing or
+/// unknown (in backticks), but not the place of a bad value (an internally
+/// tagged enum loses the path), so a bad string value (an unknown variant,
+/// a string where a number belongs) is found by its value: the first field
+/// that holds it, as a dotted path (`thresholds.align_enter`).
+fn faulty_field(message: &Value, text: &str) -> Option<String> {
+    let named = text.split('`').nth(1);
+    let bad_string = if text.starts_with("unknown variant") {
+        named
+    } else {
+        text.strip_prefix("invalid type: string \"").and_then(|rest| rest.split('"').next())
+    };
+    let Some(bad) = bad_string else { return named.map(str::to_owned) };
+    fn find(value: &Value, bad: &str, path: &str) -> Option<String> {
+        let object = value.as_object()?;
+        object.iter().find_map(|(key, v)| {
+            let here = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+            if v.as_str() == Some(bad) && key != "type" { Some(here) } else { find(v, bad, &here) }
+        })
+    }
+    find(message, bad, "").or_else(|| named.map(str::to_owned))
 }
 
 pub(crate) fn bad_field(field: &str, problem: &str) -> ProtocolError {
@@ -719,6 +805,10 @@ mod tests {
             ClientMessage::Subscribe { id: None, state_rate_hz: 5.0 },
             ClientMessage::SetStudy { id: None, session: None, study: Study::default() },
             ClientMessage::Note { id: None, text: "n".into(), t: None },
+            ClientMessage::SetSystem { id: None, system: System::HitIt },
+            ClientMessage::TrialStart { id: None },
+            ClientMessage::TrialEnd { id: None, outcome: Outcome::Completed, reason: None },
+            ClientMessage::MarkFailure { id: None, part: None },
         ];
         let tags: Vec<String> =
             samples.iter().map(|m| serde_json::to_value(m).unwrap()["type"].as_str().unwrap().to_owned()).collect();
@@ -775,7 +865,15 @@ mod tests {
         let e = error_of(r#"{"type":"auth"}"#);
         assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("token")), "{e}");
         let e = error_of(r#"{"type":"set_thresholds","thresholds":{"align_enter":"high"}}"#);
-        assert_eq!(e.code, ErrorCode::BadField, "{e}");
+        assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("thresholds.align_enter")), "{e}");
+        let e = error_of(r#"{"type":"set_system","system":"hit-itv"}"#);
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::BadField, Some("system")),
+            "the field, not the value: {e}"
+        );
+        let e = error_of(r#"{"type":"trial_end","outcome":"done"}"#);
+        assert_eq!(e.field.as_deref(), Some("outcome"), "{e}");
         let e = error_of(r#"{"type":"set_thresholds","thresholds":{"align_entr":0.5}}"#);
         assert_eq!((e.code, e.field.as_deref()), (ErrorCode::BadField, Some("align_entr")), "{e}");
         assert_eq!(error_of(&"x".repeat(MAX_CLIENT_MESSAGE_BYTES + 1)).code, ErrorCode::TooLarge);

@@ -20,16 +20,22 @@ use std::collections::VecDeque;
 use nalgebra::{Point3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::flow::itvt::{Event, EventKind, Flow, Mode};
+use crate::flow::cell::Region;
+use crate::flow::itvt::{Event, EventKind, Flow, ItvtConfig, Mode};
+use crate::flow::thresholds::Thresholds;
 use crate::robot::safety::VelocityLimit;
 use crate::robot::ur5e::{Joints, Kinematics, Ur5e, tool_down, twist_towards};
 use crate::robot::workcell::RobotConfig;
 
-/// The four systems of the paper's study (Sec. VI-A).
+/// The four systems of the paper's study (Sec. VI-A). Every cell runs
+/// one, the simulated and the real alike, and `tandem serve` switches
+/// between them (`set_system`); the default is the paper's, HIT-ITVT, which
+/// is also what sessions recorded before the system was named ran.
 #[derive(
     Debug,
     Clone,
     Copy,
+    Default,
     PartialEq,
     Eq,
     Hash,
@@ -39,6 +45,7 @@ use crate::robot::workcell::RobotConfig;
     Ord,
     strum::IntoStaticStr,
     strum::EnumString,
+    schemars::JsonSchema,
 )]
 #[serde(rename_all = "kebab-case")]
 #[strum(serialize_all = "kebab-case")]
@@ -50,6 +57,7 @@ pub enum System {
     /// HIT with the IT tree alone.
     HitIt,
     /// HIT with IT and VT trees: the paper's system.
+    #[default]
     HitItvt,
 }
 
@@ -69,6 +77,23 @@ impl System {
     /// The serde tag.
     pub fn as_str(self) -> &'static str {
         self.into()
+    }
+
+    /// The name people read, as the paper writes it.
+    pub fn label(self) -> &'static str {
+        match self {
+            System::Coexistence => "Coexistence",
+            System::Cooperation => "Cooperation",
+            System::HitIt => "HIT-IT",
+            System::HitItvt => "HIT-ITVT",
+        }
+    }
+
+    /// The decision flow's configuration for this system over `regions`
+    /// (base frame), with `thresholds`; `None` for the Cooperation
+    /// baseline, which tracks nothing. Every cell builds its flow here.
+    pub fn flow_config(self, regions: Vec<Region>, thresholds: Thresholds) -> Option<ItvtConfig> {
+        self.flow().map(|flow| ItvtConfig { thresholds, flow, ..ItvtConfig::new(regions) })
     }
 }
 
@@ -373,6 +398,11 @@ mod tests {
     #[test]
     fn every_system_names_its_flow() {
         assert_eq!(System::Cooperation.flow(), None);
+        assert_eq!(System::Cooperation.flow_config(Vec::new(), Thresholds::default()), None);
+        let thresholds = Thresholds { align_dwell_s: 2.5, ..Thresholds::default() };
+        let config = System::HitIt.flow_config(Vec::new(), thresholds).unwrap();
+        assert_eq!((config.flow, config.thresholds), (Flow::HitIt, thresholds));
+        assert_eq!(System::default(), System::HitItvt, "what sessions before the field ran");
         assert_eq!(System::HitItvt.flow(), Some(Flow::HitItvt));
         assert_eq!(serde_json::to_string(&System::HitIt).unwrap(), r#""hit-it""#);
     }

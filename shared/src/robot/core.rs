@@ -167,6 +167,20 @@ impl CellCore {
         Ok(())
     }
 
+    /// Another system's flow (`None`: the Cooperation baseline's, none),
+    /// from a new trial: as [`CellCore::restart`], with `config` from now
+    /// on. The log starts again with it.
+    pub fn switch_flow(&mut self, config: Option<ItvtConfig>) -> Result<(), ConfigError> {
+        let flow = config.clone().map(Itvt::new).transpose()?;
+        self.config = config;
+        self.flow = flow;
+        self.controller = new_controller(&self.robot, &self.regions);
+        if let (Some(calls), Some(config)) = (&mut self.calls, &self.config) {
+            calls.push(FlowInput::Start { config: config.clone() });
+        }
+        Ok(())
+    }
+
     /// Replaces the flow's thresholds from the next tracking step, at `t`.
     pub fn set_thresholds(&mut self, t: f64, thresholds: Thresholds) -> Result<(), FieldError> {
         match &mut self.flow {

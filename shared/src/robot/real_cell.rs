@@ -180,10 +180,16 @@ impl RealCell {
     /// A cell at time 0, held, with no data yet, that commands through
     /// `interface`. Call [`RealCell::check_controller`] when it commands a
     /// controller.
-    pub fn new(cell: &Workcell, config: ItvtConfig, interface: CommandInterface) -> Result<Self, RealCellError> {
+    /// `config` is the flow's (`None` for the Cooperation baseline:
+    /// [`System::flow_config`](crate::robot::controller::System::flow_config)).
+    pub fn new(
+        cell: &Workcell,
+        config: Option<ItvtConfig>,
+        interface: CommandInterface,
+    ) -> Result<Self, RealCellError> {
         cell.validate()?;
         let cell = cell.in_base_frame();
-        let mut core = CellCore::new(&cell, Some(config), WristGate::NewestDetection)?;
+        let mut core = CellCore::new(&cell, config, WristGate::NewestDetection)?;
         core.log_calls();
         let mut real = RealCell {
             core,
@@ -375,8 +381,15 @@ impl RealCell {
         Ok(self.core.restart()?)
     }
 
-    pub fn itvt(&self) -> &Itvt {
-        self.core.flow().expect("a real cell has a flow")
+    /// Another system's flow, from a new trial (the hold and the sensors'
+    /// state stay): [`CellCore::switch_flow`].
+    pub fn switch_flow(&mut self, config: Option<ItvtConfig>) -> Result<(), RealCellError> {
+        Ok(self.core.switch_flow(config)?)
+    }
+
+    /// The decision flow (none for the Cooperation baseline).
+    pub fn itvt(&self) -> Option<&Itvt> {
+        self.core.flow()
     }
 
     pub fn regions(&self) -> &[Region] {
@@ -587,7 +600,9 @@ impl RealCell {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::flow::itvt::{Flow, Mode, Tree};
     use crate::robot::camera::{CameraPoint, to_detection};
+    use crate::robot::controller::System;
     use crate::robot::hold::REST_RAD;
     use crate::robot::streams::JOINT_STATES_STALE_S;
 
@@ -596,7 +611,7 @@ mod tests {
 
     fn cell_with(interface: CommandInterface) -> RealCell {
         let workcell = Workcell::default();
-        RealCell::new(&workcell, ItvtConfig::new(workcell.in_base_frame().region), interface).unwrap()
+        RealCell::new(&workcell, Some(ItvtConfig::new(workcell.in_base_frame().region)), interface).unwrap()
     }
 
     fn cell() -> RealCell {
@@ -635,6 +650,32 @@ mod tests {
             cell.step(t);
             t += CONTROL_PERIOD_S;
         }
+    }
+
+    /// A switch of system keeps the hold and the sensors, and the cell
+    /// steps on without a flow (the Cooperation baseline) as with one.
+    #[test]
+    fn a_switch_of_system_keeps_the_hold_and_runs_without_a_flow() {
+        let mut cell = cell_with(CommandInterface::Position);
+        run(&mut cell, 0.0, 0.5);
+        let regions = cell.regions().to_vec();
+        cell.switch_flow(System::Cooperation.flow_config(regions.clone(), Thresholds::default())).unwrap();
+        assert!(cell.itvt().is_none() && cell.held(), "no flow, and still held");
+        run(&mut cell, 0.5, 1.0);
+        assert!(cell.stale_streams().next().is_none(), "the sensors' freshness went on");
+        let held_at = *cell.joints().unwrap();
+        assert_eq!(cell.command(), Some(JointCommand::Position(held_at)), "held where it is");
+        cell.resume().unwrap();
+        run(&mut cell, 1.0, 1.5);
+        assert_eq!(cell.core.mode(), Mode::Guidance, "the Cooperation baseline guides");
+        cell.hold();
+        cell.switch_flow(System::HitIt.flow_config(regions, Thresholds::default())).unwrap();
+        assert_eq!(cell.itvt().map(|f| f.tree()), Some(Tree::It));
+        let calls = cell.take_flow_inputs();
+        assert!(
+            matches!(calls.last(), Some(FlowInput::Start { config }) if config.flow == Flow::HitIt),
+            "the log starts again"
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::flow::calls::{Call, PackedCalls};
 use crate::flow::itvt::{Event, Mode, Tree};
 use crate::protocol::study::{LoggedNote, Note, Study};
+use crate::protocol::trial::{LoggedMark, TrialMark};
 
 /// A decision with the session time it was made at.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -47,6 +48,10 @@ pub struct SessionIndex {
     /// The researchers' notes, in session-time order (older sessions have none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<LoggedNote>,
+    /// The trials' starts, ends and failure marks, in session-time order
+    /// (older sessions have none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trials: Vec<LoggedMark>,
     /// The study the session belongs to, as last set while recording;
     /// a sidecar `<id>.study.json` written after the fact overrides it
     /// (`tandem serve`'s `PUT /api/sessions/{id}/study`).
@@ -128,8 +133,12 @@ impl SessionPart {
 pub struct Action {
     /// Sample time of the newest frame when it took effect (s, the trial's clock).
     pub t: f64,
-    /// The protocol's command type: `estop`, `resume`, `reset_trial`, `sim_control`.
+    /// The protocol's command type: `estop`, `resume`, `reset_trial`,
+    /// `sim_control`, `set_system`.
     pub command: String,
+    /// What it set, where the type alone does not say (`set_system`: the system).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
     /// `operator@127.0.0.1:50123`, `observer@...`.
     pub by: String,
 }
@@ -137,7 +146,10 @@ pub struct Action {
 impl Action {
     /// As the event log shows it: `estop by observer@127.0.0.1:50123`.
     pub fn describe(&self) -> String {
-        format!("{} by {}", self.command, self.by)
+        match &self.detail {
+            Some(detail) => format!("{} {detail} by {}", self.command, self.by),
+            None => format!("{} by {}", self.command, self.by),
+        }
     }
 }
 
@@ -159,6 +171,11 @@ impl SessionIndex {
     /// Notes a recorded note at session time `session_s`.
     pub fn add_note(&mut self, session_s: f64, note: &Note) {
         self.notes.push(LoggedNote { session_s, note: note.clone() });
+    }
+
+    /// Notes a recorded trial mark at session time `session_s`.
+    pub fn add_mark(&mut self, session_s: f64, mark: &TrialMark) {
+        self.trials.push(LoggedMark { session_s, mark: mark.clone() });
     }
 
     /// Notes a recorded action at session time `session_s`.

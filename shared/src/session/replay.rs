@@ -35,6 +35,7 @@ use crate::flow::itvt::{ConfigError, Event, EventKind, Flow, Itvt, ItvtConfig, M
 use crate::flow::thresholds::{FieldError, Thresholds, ThresholdsPatch};
 use crate::hit::tracker::{Observation, TrackError};
 use crate::protocol::study::{LoggedNote, Note, Study, StudyMessage};
+use crate::protocol::trial::{LoggedMark, TrialMark};
 use crate::session::index::{Action, Decision, Logged, ModeSpan, SessionIndex, SessionPart};
 use crate::session::topics;
 
@@ -188,6 +189,7 @@ pub struct RecordedFlow {
     events: Vec<(u64, Event)>,
     actions: Vec<(u64, Action)>,
     notes: Vec<(u64, Note)>,
+    marks: Vec<(u64, TrialMark)>,
     /// The latest study set, by log time.
     study: Option<(u64, Study)>,
     /// The earliest log time seen: the session clock's zero
@@ -219,6 +221,7 @@ impl RecordedFlow {
             topics::EVENTS => self.events.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::ACTIONS => self.actions.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::NOTES => self.notes.push((log_time_ns, serde_json::from_slice(data)?)),
+            topics::TRIALS => self.marks.push((log_time_ns, serde_json::from_slice(data)?)),
             topics::STUDY => {
                 let set: StudyMessage = serde_json::from_slice(data)?;
                 if self.study.as_ref().is_none_or(|(at, _)| *at <= log_time_ns) {
@@ -300,11 +303,13 @@ impl RecordedFlow {
     pub fn index(&self) -> SessionIndex {
         let actions = self.at_session_times(&self.actions).map(|(session_s, action)| Logged { session_s, action });
         let notes = self.at_session_times(&self.notes).map(|(session_s, note)| LoggedNote { session_s, note });
+        let marks = self.at_session_times(&self.marks).map(|(session_s, mark)| LoggedMark { session_s, mark });
         SessionIndex {
             trial_starts: self.trial_starts(),
             decisions: self.decisions(),
             actions: actions.collect(),
             notes: notes.collect(),
+            trials: marks.collect(),
             study: self.study.as_ref().map(|(_, s)| s.clone()).filter(|s| !s.is_empty()),
             part: self.part.clone(),
         }

@@ -25,7 +25,9 @@ use crate::flow::calls::packed;
 use crate::flow::itvt::{Event, Snapshot};
 use crate::flow::thresholds::Thresholds;
 use crate::protocol::study::{Note, StudyMessage};
+use crate::protocol::trial::TrialMark;
 use crate::protocol::{DetectionReport, ForceSample, StateFrame, ThresholdsMessage, Trees, WorkcellLayout};
+use crate::robot::controller::System;
 use crate::robot::streams::SafetyEvent;
 use crate::robot::workcell::Workcell;
 use crate::session::index::{Action, SessionPart};
@@ -65,6 +67,9 @@ pub const ACTIONS: &str = "/tandem/actions";
 /// Which participant, condition and trial the session belongs to, each
 /// time an operator sets it ([`crate::protocol::study::StudyMessage`]).
 pub const STUDY: &str = "/tandem/study";
+/// Each trial's start, end (with its outcome) and failure marks
+/// ([`crate::protocol::trial::TrialMark`]).
+pub const TRIALS: &str = "/tandem/trials";
 /// The researchers' timestamped notes ([`crate::protocol::study::Note`]),
 /// logged at the moment each is about.
 pub const NOTES: &str = "/tandem/notes";
@@ -87,8 +92,9 @@ pub struct SessionConfig {
     /// commanded the arm; `null` in simulation.
     #[serde(default)]
     pub ros: Option<serde_json::Value>,
-    /// The decision flow: `hit-itvt`.
-    pub system: String,
+    /// The system at the start of this file (state frames say when it
+    /// changes: [`StateFrame::system`]).
+    pub system: System,
     /// The simulated workcell's seed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
@@ -214,6 +220,7 @@ pub fn channels() -> Vec<Channel> {
         channel::<Action>(ACTIONS, "tandem.Action"),
         channel::<StudyMessage>(STUDY, "tandem.Study"),
         channel::<Note>(NOTES, "tandem.Note"),
+        channel::<TrialMark>(TRIALS, "tandem.Trial"),
         channel::<ThresholdsMessage>(THRESHOLDS, "tandem.Thresholds"),
         channel::<DetectionReport>(DETECTIONS, "tandem.Detection"),
         channel::<TimedPoint>(WRIST, "tandem.Wrist"),
@@ -241,7 +248,7 @@ mod tests {
         topics.sort();
         topics.dedup();
         assert_eq!(topics.len(), channels.len(), "one channel per topic");
-        assert_eq!(topics.len(), 16);
+        assert_eq!(topics.len(), 17);
         for c in channels.iter().filter(|c| c.topic != FLOW_INPUTS) {
             let schema = json_schema(c);
             assert_eq!(schema["title"], c.schema_name, "{}", c.topic);

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::{Region, names};
-use crate::flow::itvt::{Event, EventKind, Itvt, ItvtConfig, Mode, Tree};
+use crate::flow::itvt::{Event, EventKind, Itvt, Mode, Tree};
 use crate::flow::thresholds::Thresholds;
 use crate::robot::camera::{CameraPoint, to_detection};
 use crate::robot::controller::System;
@@ -159,11 +159,7 @@ impl World {
         };
         let human = Human::new(cell.human, regions.clone(), ChaCha8Rng::from_rng(&mut human_rng));
 
-        let config = spec.system.flow().map(|flow| ItvtConfig {
-            thresholds: *thresholds,
-            flow,
-            ..ItvtConfig::new(regions.clone())
-        });
+        let config = spec.system.flow_config(regions.clone(), *thresholds);
         let core = CellCore::new(&cell, config, WristGate::Fusion)?;
         let seed_q = Joints::new(std::f64::consts::PI, -1.4, 1.6, -1.77, -1.57, 0.0);
         let q = core
@@ -289,6 +285,14 @@ impl World {
     pub fn step(&mut self) -> &[Event] {
         self.tick_events.clear();
         if self.done() {
+            // A finished world stands still while its time goes on (a live
+            // trial waits for its end): the robot holds, nothing is sensed.
+            let t = self.t();
+            if let Some(state) = &mut self.state {
+                state.t = t;
+            }
+            self.qd = Joints::zeros();
+            self.tick += 1;
             return &self.tick_events;
         }
         let t = self.t();

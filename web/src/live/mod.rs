@@ -23,6 +23,7 @@ pub use workcell::WorkcellView;
 use crate::link::Link;
 use crate::study::StudyPanel;
 use crate::thresholds::ThresholdPanel;
+use crate::trial::TrialPanel;
 
 #[component]
 pub fn LivePage(link: Link) -> impl IntoView {
@@ -53,6 +54,7 @@ pub fn LivePage(link: Link) -> impl IntoView {
                 <ThresholdPanel link=link />
                 <SimControls link=link />
                 <StudyPanel link=link />
+                <TrialPanel link=link />
             </section>
         </div>
     }

@@ -74,6 +74,7 @@ impl Replay {
             threshold_ranges: ThresholdRange::all(),
             state_rate_hz: 30.0,
             study: None,
+            system: config.system,
         }));
         self.opened.set(Some(Opened {
             name,
@@ -85,6 +86,7 @@ impl Replay {
             decisions: recording.index.decisions.clone(),
             actions: recording.index.actions.clone(),
             notes: recording.index.notes.clone(),
+            trials: recording.index.trials.clone(),
             recorded_thresholds: config.thresholds,
             part: recording.index.part.clone(),
         }));
@@ -149,6 +151,7 @@ impl Replay {
                     o.decisions = recording.index.decisions.clone();
                     o.actions = recording.index.actions.clone();
                     o.notes = recording.index.notes.clone();
+                    o.trials = recording.index.trials.clone();
                     o.part = recording.index.part.clone();
                 }
             });

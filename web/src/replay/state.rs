@@ -71,6 +71,8 @@ pub(super) struct Opened {
     pub(super) actions: Vec<tandem_shared::session::index::Logged>,
     /// The researchers' notes, from the session's index.
     pub(super) notes: Vec<tandem_shared::protocol::study::LoggedNote>,
+    /// The trials' marks, from the session's index.
+    pub(super) trials: Vec<tandem_shared::protocol::trial::LoggedMark>,
     pub(super) recorded_thresholds: Thresholds,
     /// Which part of its session this file is, if the session rolled over.
     pub(super) part: Option<SessionPart>,
@@ -91,6 +93,9 @@ pub(super) struct RecordedConfig {
     pub(super) thresholds: Thresholds,
     #[serde(default)]
     pub(super) simulated: bool,
+    /// The system at the file's start (frames carry each change).
+    #[serde(default)]
+    pub(super) system: tandem_shared::robot::controller::System,
 }
 
 /// The result of a what-if run over the whole session.

@@ -3,6 +3,7 @@
 
 use leptos::prelude::*;
 use tandem_shared::flow::itvt::Mode;
+use tandem_shared::protocol::trial::{Outcome, marked_trials};
 use tandem_shared::session::replay::recorded_modes;
 
 use super::state::{Replay, SPEEDS, ns_of};
@@ -173,6 +174,42 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
             })
             .collect_view()
     };
+    // The trials: a bar each along the bottom from its start to its end (to
+    // the recording's end while open), invalid ones dashed, and a cross at
+    // each failure; a click opens the trial at its start.
+    let trial_marks = move || {
+        let (trials, end_s) = replay
+            .opened
+            .with(|o| o.as_ref().map_or((Vec::new(), 0.0), |o| (marked_trials(&o.trials), o.end_ns as f64 / 1e9)));
+        trials
+            .into_iter()
+            .map(|trial| {
+                let (x0, x1) = (x_of_s(trial.start_s), x_of_s(trial.end_s.unwrap_or(end_s)));
+                let class = match trial.outcome {
+                    Some(Outcome::Invalid) => "trial-bar trial-invalid",
+                    Some(Outcome::Completed) => "trial-bar",
+                    None => "trial-bar trial-open",
+                };
+                let ns = ns_of(trial.start_s);
+                let title = match (&trial.outcome, &trial.reason) {
+                    (Some(o), Some(r)) => format!("trial at {:.2} s: {} ({r})", trial.start_s, o.as_str()),
+                    (Some(o), None) => format!("trial at {:.2} s: {}", trial.start_s, o.as_str()),
+                    (None, _) => format!("trial at {:.2} s: open", trial.start_s),
+                };
+                let crosses: String =
+                    trial.failures.iter().map(|(s, _)| format!("M{0:.1},52 l6,6 m0,-6 l-6,6", x_of_s(*s) - 3.0)).collect();
+                let jump = move |ev: leptos::ev::MouseEvent| {
+                    ev.stop_propagation();
+                    replay.seek(ns);
+                };
+                view! {
+                    <rect x=x0 y="54" width=(x1 - x0).max(1.0) height="5" class=class data-testid="trial-bar" on:click=jump>
+                        <title>{title}</title></rect>
+                    <path d=crosses class="failure-mark" data-testid="failure-mark" />
+                }
+            })
+            .collect_view()
+    };
     let cursor = move || x_of_s(replay.cursor_ns.get() as f64 / 1e9);
     // The svg itself: a click may land on a bar inside it.
     let svg = NodeRef::<leptos::svg::Svg>::new();
@@ -195,9 +232,10 @@ pub(super) fn Timeline(replay: Replay) -> impl IntoView {
             {recorded}
             {rerun}
             {note_marks}
+            {trial_marks}
             <line x1=cursor x2=cursor y1="0" y2="60" class="cursor" />
         </svg>
-        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · ⚑ a note · click or drag to seek"</p>
+        <p class="legend">"top: recorded modes and decisions · below: the what-if re-run · ▼ a difference · ⚑ a note · bottom: trials (dashed: invalid) and ✕ failures · click or drag to seek"</p>
         <ul class="notes" data-testid="notes">{note_list}</ul>
     }
 }

@@ -1,0 +1,11 @@
+//! The study: the top layer, what a lab runs with Tandem (paper Sec. V-A):
+//! participants, each working with every system of the study for a block of
+//! trials, in an order that counterbalances the systems.
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`design`] | the orders: balanced Latin squares (Williams designs), the paper's, a fixed one |
+//! | [`plan`] | the plan a study folder holds (`study.toml`): each participant's sequence and blocks, and its checks |
+
+pub mod design;
+pub mod plan;

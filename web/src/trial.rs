@@ -1,0 +1,134 @@
+//! The system in force and the trials, on the live page: the system
+//! (`set_system`, offered only while the robot is held and no trial is
+//! open, as the server requires), a trial's start and end (`trial_start`,
+//! `trial_end` completed or invalid with its reason) and failure marks
+//! (`mark_failure`, the button or [`FAILURE_KEY`]). The server checks every
+//! one and records it (`tandem_shared::protocol::trial`); this panel only
+//! sends, and shows what the frames say.
+
+use leptos::prelude::*;
+use tandem_shared::protocol::trial::Outcome;
+use tandem_shared::protocol::{ClientMessage, Role};
+use tandem_shared::robot::controller::System;
+
+use crate::link::Link;
+use crate::study::in_text_field;
+
+/// The key that marks a part left unassembled (`KeyboardEvent.key`).
+pub const FAILURE_KEY: &str = "f";
+
+/// What the operator may do now, from the newest frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrialControls {
+    pub set_system: bool,
+    pub start: bool,
+    pub end: bool,
+}
+
+impl TrialControls {
+    /// As the server decides it: a system changes only while held with no
+    /// trial open; a trial starts with none open and ends while one is.
+    pub fn of(operator: bool, held: bool, trial_open: bool) -> Self {
+        TrialControls {
+            set_system: operator && held && !trial_open,
+            start: operator && !trial_open,
+            end: operator && trial_open,
+        }
+    }
+}
+
+#[component]
+pub fn TrialPanel(link: Link) -> impl IntoView {
+    let operator = move || link.role.get() == Role::Operator;
+    let system = move || {
+        link.frame.with(|f| f.as_ref().map(|f| f.system)).or_else(|| link.hello.with(|h| h.as_ref().map(|h| h.system)))
+    };
+    let controls = Memo::new(move |_| {
+        let (held, open) = link.frame.with(|f| f.as_ref().map_or((false, false), |f| (f.estopped, f.trial_open)));
+        TrialControls::of(operator(), held, open)
+    });
+    let choice = RwSignal::new(System::default());
+    Effect::new(move |_| {
+        if let Some(s) = system() {
+            choice.set(s);
+        }
+    });
+    let on_choice = move |e: leptos::ev::Event| {
+        if let Ok(s) = event_target_value(&e).parse::<System>() {
+            choice.set(s);
+        }
+    };
+    let reason = RwSignal::new(String::new());
+    let end = move |outcome: Outcome| {
+        move |_| {
+            let text = reason.get_untracked();
+            let reason_sent = (!text.trim().is_empty()).then_some(text);
+            if link.send(|id| ClientMessage::TrialEnd { id, outcome, reason: reason_sent }) {
+                reason.set(String::new());
+            }
+        }
+    };
+    let mark_failure = move || {
+        link.send(|id| ClientMessage::MarkFailure { id, part: None });
+    };
+    let key = window_event_listener(leptos::ev::keydown, move |e| {
+        let plain = !(e.ctrl_key() || e.meta_key() || e.alt_key() || e.repeat());
+        if plain && e.key().eq_ignore_ascii_case(FAILURE_KEY) && !in_text_field(&e) && controls.get_untracked().end {
+            e.prevent_default();
+            mark_failure();
+        }
+    });
+    on_cleanup(move || key.remove());
+    let trial_state = move || {
+        if link.frame.with(|f| f.as_ref().is_some_and(|f| f.trial_open)) { "trial open" } else { "no trial open" }
+    };
+    view! {
+        <div class="trial" data-testid="trial">
+            <h3>"System and trial"</h3>
+            <p class="in-force">
+                "system: "<strong data-testid="system">{move || system().map_or("–", System::label)}</strong>
+                " · "<span data-testid="trial-state">{trial_state}</span>
+            </p>
+            <div class="system-row">
+                <select data-testid="system-choice" aria-label="system" disabled=move || !controls.get().set_system
+                    on:change=on_choice>
+                    {System::ALL.iter().map(|s| {
+                        let s = *s;
+                        view! { <option value=s.as_str() selected=move || choice.get() == s>{s.label()}</option> }
+                    }).collect_view()}
+                </select>
+                <button data-testid="set-system" disabled=move || !controls.get().set_system
+                    title="only while the robot is held and no trial is open"
+                    on:click=move |_| { let system = choice.get_untracked(); link.send(|id| ClientMessage::SetSystem { id, system }); }>
+                    "set system"</button>
+            </div>
+            <div class="trial-row">
+                <button data-testid="trial-start" disabled=move || !controls.get().start
+                    on:click=move |_| { link.send(|id| ClientMessage::TrialStart { id }); }>"start trial"</button>
+                <button data-testid="trial-completed" disabled=move || !controls.get().end on:click=end(Outcome::Completed)>"end: completed"</button>
+                <input data-testid="trial-reason" aria-label="reason" placeholder="why it is invalid" disabled=move || !controls.get().end
+                    prop:value=move || reason.get() on:input=move |e| reason.set(event_target_value(&e)) />
+                <button data-testid="trial-invalid" disabled=move || !controls.get().end || reason.get().trim().is_empty()
+                    on:click=end(Outcome::Invalid)>"end: invalid"</button>
+                <button data-testid="mark-failure" aria-keyshortcuts="F" disabled=move || !controls.get().end
+                    on:click=move |_| mark_failure()>"failure "<kbd>"F"</kbd></button>
+            </div>
+        </div>
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_controls_follow_the_servers_rules() {
+        let held_no_trial = TrialControls::of(true, true, false);
+        assert_eq!(held_no_trial, TrialControls { set_system: true, start: true, end: false });
+        let running = TrialControls::of(true, false, false);
+        assert!(!running.set_system && running.start, "a system changes only while held");
+        let open = TrialControls::of(true, true, true);
+        assert_eq!(open, TrialControls { set_system: false, start: false, end: true });
+        assert_eq!(TrialControls::of(false, true, true), TrialControls { set_system: false, start: false, end: false });
+    }
+}
