@@ -44,7 +44,8 @@ timing_table() {
 timed_cargo_test() {
     local out status=0
     out=$(mktemp)
-    cargo test "$@" 2>&1 | tee "$out" || status=${PIPESTATUS[0]}
+    # Every binary runs even after one fails, so that the table shows them all.
+    cargo test --no-fail-fast "$@" 2>&1 | tee "$out" || status=${PIPESTATUS[0]}
     # A binary's last result is its own (a test that runs children, as
     # the ROS tests do, prints theirs first).
     awk '

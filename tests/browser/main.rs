@@ -135,6 +135,53 @@ async fn the_operator_signs_in_and_moves_a_threshold() {
     browser.close().await.unwrap();
 }
 
+/// The system and the trial panel: the operator switches the system while
+/// held, opens a trial, marks a failure with the key, and ends the trial as
+/// invalid with its reason; the page offers each only when the server
+/// would take it.
+#[tokio::test]
+async fn the_operator_sets_the_system_and_runs_a_trial_from_the_page() {
+    let server = Server::start();
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    let text_is = |id: &str, text: &str| {
+        format!("return document.querySelector(\"[data-testid='{id}']\")?.textContent === {text:?}")
+    };
+    let disabled = |id: &str| format!("return document.querySelector(\"[data-testid='{id}']\").disabled");
+    wait_for_script(&browser, &text_is("system", "HIT-ITVT"), 10).await;
+    browser.find(Locator::Css(&by_test_id("token"))).await.unwrap().send_keys(&server.token).await.unwrap();
+    browser.find(Locator::Css(&by_test_id("sign-in"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, &text_is("role", "operator"), 10).await;
+    assert_eq!(browser.execute(&disabled("set-system"), vec![]).await.unwrap(), true, "not while the robot runs");
+    browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, &format!("return !{}", disabled("set-system").trim_start_matches("return ")), 10).await;
+    let choose = "const s = document.querySelector(\"[data-testid='system-choice']\"); \
+                  s.value = 'cooperation'; s.dispatchEvent(new Event('change'));";
+    browser.execute(choose, vec![]).await.unwrap();
+    browser.find(Locator::Css(&by_test_id("set-system"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, &text_is("system", "Cooperation"), 10).await;
+    browser.find(Locator::Css(&by_test_id("trial-start"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, &text_is("trial-state", "trial open"), 10).await;
+    assert_eq!(browser.execute(&disabled("set-system"), vec![]).await.unwrap(), true, "not while a trial is open");
+    browser.find(Locator::Css("body")).await.unwrap().send_keys("f").await.unwrap();
+    let logged = |words: &str| {
+        format!(
+            "return [...document.querySelectorAll(\"[data-testid='event-log'] .action\")].some(a => a.textContent.startsWith({words:?}))"
+        )
+    };
+    wait_for_script(&browser, &logged("failure: a part left unassembled by operator@"), 10).await;
+    assert_eq!(
+        browser.execute(&disabled("trial-invalid"), vec![]).await.unwrap(),
+        true,
+        "an invalid trial needs a reason"
+    );
+    browser.find(Locator::Css(&by_test_id("trial-reason"))).await.unwrap().send_keys("sensor fell off").await.unwrap();
+    browser.find(Locator::Css(&by_test_id("trial-invalid"))).await.unwrap().click().await.unwrap();
+    wait_for_script(&browser, &text_is("trial-state", "no trial open"), 10).await;
+    wait_for_script(&browser, &logged("trial ended: invalid (sensor fell off) by operator@"), 10).await;
+    browser.close().await.unwrap();
+}
+
 #[tokio::test]
 async fn an_observer_cannot_change_thresholds() {
     let server = Server::start();

@@ -1,6 +1,6 @@
 //! The offline tools, end to end: the real `tandem` binary on files, as a
-//! user runs it. One test binary for the four areas (one link instead of
-//! four); each area is a module of its own.
+//! user runs it. One test binary for the five areas (one link instead of
+//! five); each area is a module of its own.
 
 #[path = "../support/mod.rs"]
 mod support;
@@ -8,4 +8,5 @@ mod support;
 mod eval;
 mod golden;
 mod itvt;
+mod study;
 mod track;

@@ -459,6 +459,51 @@ fn protective_and_program_stops_hold_and_their_end_waits_for_the_operator() {
     });
 }
 
+/// On a real cell the system switches only while the arm is held, and the
+/// switch (a new flow and controller) releases nothing: the arm stays at
+/// its hold until the operator resumes it, on the new system.
+#[test]
+fn a_real_cell_switches_its_system_only_while_held_and_stays_held_through_it() {
+    in_private_network(&this_test("a_real_cell_switches_its_system_only_while_held_and_stays_held_through_it"), || {
+        let runtime = tokio::runtime::Runtime::new().unwrap();
+        let scratch = support::Scratch::new();
+        let (server, mut peer) = cell(&scratch, &["--system", "hit-it"], &[], 30.0);
+        let (held_from, resumed_at) = runtime.block_on(async {
+            let (mut operator, _) = operator_resumes(&server).await;
+            moving(&mut peer, &mut operator).await;
+            let reply = operator.command(json!({"type": "set_system", "id": 3, "system": "cooperation"})).await;
+            assert!(reply["error"]["message"].as_str().unwrap().contains("held"), "refused while moving: {reply}");
+            let held_from = wall_now();
+            assert_eq!(operator.command(json!({"type": "estop", "id": 4})).await["ok"], true);
+            let reply = operator.command(json!({"type": "set_system", "id": 5, "system": "cooperation"})).await;
+            assert_eq!(reply["ok"], true, "{reply}");
+            loop {
+                let frame = operator.next_of("state").await;
+                if frame["system"] == "cooperation" {
+                    assert_eq!(frame["estopped"], true, "still held after the switch: {frame}");
+                    break;
+                }
+            }
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let resumed_at = wall_now();
+            assert_eq!(operator.command(json!({"type": "resume", "id": 6})).await["ok"], true);
+            let frame = operator.next_of("state").await;
+            assert_eq!((frame["system"].clone(), frame["estopped"].clone()), (json!("cooperation"), json!(false)));
+            (held_from, resumed_at)
+        });
+        peer.say("quit");
+        let report = peer.report();
+        // The switch came after the hold: from then on nothing moved.
+        let hold = hold_after(&report, held_from, 0.2).expect("a hold command after the e-stop");
+        assert!(hold < resumed_at - 0.5, "held before the switch: {hold} vs {resumed_at}");
+        assert!(
+            !moved_between(&report, hold + 0.05, resumed_at),
+            "the arm moved before the resume: {}",
+            report["motion"]
+        );
+    });
+}
+
 #[test]
 fn without_speed_scaling_resume_is_refused() {
     in_private_network(&this_test("without_speed_scaling_resume_is_refused"), || {

@@ -40,16 +40,18 @@ impl TrialControls {
 #[component]
 pub fn TrialPanel(link: Link) -> impl IntoView {
     let operator = move || link.role.get() == Role::Operator;
-    let system = move || {
+    // A memo: it changes when the system does, not with every frame, so
+    // that the choice the operator is making is not reset 30 times a second.
+    let system = Memo::new(move |_| {
         link.frame.with(|f| f.as_ref().map(|f| f.system)).or_else(|| link.hello.with(|h| h.as_ref().map(|h| h.system)))
-    };
+    });
     let controls = Memo::new(move |_| {
         let (held, open) = link.frame.with(|f| f.as_ref().map_or((false, false), |f| (f.estopped, f.trial_open)));
         TrialControls::of(operator(), held, open)
     });
     let choice = RwSignal::new(System::default());
     Effect::new(move |_| {
-        if let Some(s) = system() {
+        if let Some(s) = system.get() {
             choice.set(s);
         }
     });
@@ -86,7 +88,7 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
         <div class="trial" data-testid="trial">
             <h3>"System and trial"</h3>
             <p class="in-force">
-                "system: "<strong data-testid="system">{move || system().map_or("–", System::label)}</strong>
+                "system: "<strong data-testid="system">{move || system.get().map_or("–", System::label)}</strong>
                 " · "<span data-testid="trial-state">{trial_state}</span>
             </p>
             <div class="system-row">
