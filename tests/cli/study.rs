@@ -21,7 +21,7 @@ fn a_study_plan_is_written_once_and_a_damaged_one_names_its_field() {
     assert_eq!(shown.code, 0, "{}", shown.stderr);
     let plan: serde_json::Value = serde_json::from_str(&shown.stdout).unwrap();
     let sequences: Vec<u64> =
-        plan["participants"].as_array().unwrap().iter().map(|p| p["sequence"].as_u64().unwrap()).collect();
+        plan["participant"].as_array().unwrap().iter().map(|p| p["sequence"].as_u64().unwrap()).collect();
     assert_eq!(sequences, [1, 2, 3, 4], "the participants take the sequences in turn");
     std::fs::write(&path, written.replacen("system = \"hit-it\"", "system = \"hit-itv\"", 1)).unwrap();
     assert_fails_clearly(&tandem(&[&"study", &"show", &dir]), "study.toml:", &[".system: ", "hit-itv"]);
