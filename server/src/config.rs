@@ -22,14 +22,18 @@ fn read(path: &Path) -> Result<String> {
 /// Parses a TOML file; an error is one line, `file:line:column: message`.
 fn parse_toml<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = read(path)?;
-    toml::from_str(&text).map_err(|e| {
-        let at = e.span().map_or(String::new(), |span| {
-            let before = &text[..span.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-            format!(":{line}:{column}")
-        });
-        anyhow!("{}{at}: {}", path.display(), e.message().trim_end())
+    toml::from_str(&text)
+        .map_err(|e| anyhow!("{}{}: {}", path.display(), toml_place(&text, &e), e.message().trim_end()))
+}
+
+/// Where in `text` a TOML error is, as `:line:column` (empty when the
+/// parser gives no place).
+pub fn toml_place(text: &str, error: &toml::de::Error) -> String {
+    error.span().map_or(String::new(), |span| {
+        let before = &text[..span.start.min(text.len())];
+        let line = before.matches('\n').count() + 1;
+        let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+        format!(":{line}:{column}")
     })
 }
 

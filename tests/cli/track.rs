@@ -126,27 +126,22 @@ fn bad_trees_fail_naming_the_node() {
 #[test]
 fn bad_params_and_missing_files_fail_clearly() {
     let dir = Scratch::new();
+    let track = |params: &std::path::Path| {
+        tandem(&[
+            &"track",
+            &"--tree",
+            &example("it_tree.json"),
+            &"--input",
+            &example("trial.csv"),
+            &"--params",
+            &params,
+        ])
+    };
     let params = dir.file("params.toml", "goal_var_m2 = -1\n");
-    let out = tandem(&[
-        &"track",
-        &"--tree",
-        &example("it_tree.json"),
-        &"--input",
-        &example("trial.csv"),
-        &"--params",
-        &params,
-    ]);
+    let out = track(&params);
     assert_fails_clearly(&out, "params.toml", &["goal_var_m2 = -1", "> 0"]);
     let params = dir.file("typo.toml", "goal_var = 0.1\n");
-    let out = tandem(&[
-        &"track",
-        &"--tree",
-        &example("it_tree.json"),
-        &"--input",
-        &example("trial.csv"),
-        &"--params",
-        &params,
-    ]);
+    let out = track(&params);
     assert_fails_clearly(&out, "typo.toml:1:1", &["unknown field `goal_var`", "goal_var_m2"]);
     let out = tandem(&[&"track", &"--tree", &"/nonexistent/tree.json", &"--input", &example("trial.csv")]);
     assert_fails_clearly(&out, "/nonexistent/tree.json", &["cannot read"]);

@@ -151,13 +151,11 @@ def main(path, node_modules=None):
             log_times["first"] = t if log_times["first"] is None else min(log_times["first"], t)
             log_times["last"] = t if log_times["last"] is None else max(log_times["last"], t)
             if channel.topic == "/tandem/config":
-                log_times["config"] = t
+                log_times["config"], config = t, body
             if channel.topic == "/tandem/thresholds":
                 thresholds.append(body)
             if channel.topic == "/tandem/trials":
                 trials.append(body)
-            if channel.topic == "/tandem/config":
-                config = body
             if channel.topic == "/tandem/state" and (not systems or systems[-1] != body.get("system")):
                 systems.append(body.get("system"))
             if channel.topic == "/tandem/wrench":

@@ -124,12 +124,7 @@ pub fn parse_plan(text: &str) -> Result<Plan> {
     let deserializer = toml::Deserializer::new(text);
     let plan: Plan = serde_path_to_error::deserialize(deserializer).map_err(|e| {
         let inner = e.inner();
-        let at = inner.span().map_or(String::new(), |span| {
-            let before = &text[..span.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-            format!(":{line}:{column}")
-        });
+        let at = crate::config::toml_place(text, inner);
         let field = e.path().to_string();
         let message = inner.message().trim_end().replace('\n', " ");
         if field == "." { anyhow!("{at}: {message}") } else { anyhow!("{at}: {field}: {message}") }

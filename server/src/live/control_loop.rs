@@ -96,7 +96,7 @@ impl ControlLoop {
             // open trial waits for its end.
             if self.plant.trial_over()
                 && !self.trial_open
-                && let Err(e) = self.next_trial()
+                && let Err(e) = self.start_trial(self.trial + 1)
             {
                 rtlog::log(Level::Error, format!("cannot start trial {}: {e}", self.trial + 1));
             }
@@ -234,13 +234,7 @@ impl ControlLoop {
                     // A trial redone is a deviation: it ends, with its reason, and a new one starts.
                     return Err(unavailable("a trial is open: end it (as invalid, with why) before a reset"));
                 }
-                self.flush_flow_inputs();
-                self.plant
-                    .start_trial(self.trial)
-                    .map_err(|e| ProtocolError::new(ErrorCode::Unavailable, e.to_string()))?;
-                if self.plant.simulated() {
-                    self.next_frame_t = 0.0;
-                }
+                self.start_trial(self.trial).map_err(|e| unavailable(&e.to_string()))?;
             }
             Command::SetSystem(system) => {
                 if self.trial_open {
@@ -260,7 +254,7 @@ impl ControlLoop {
                 if self.trial_open {
                     return Err(unavailable("a trial is open: end it first (trial_end)"));
                 }
-                self.next_trial().map_err(|e| unavailable(&e.to_string()))?;
+                self.start_trial(self.trial + 1).map_err(|e| unavailable(&e.to_string()))?;
                 self.trial_open = true;
                 self.emit_mark(Mark::Start, by);
             }
@@ -304,11 +298,12 @@ impl ControlLoop {
         Ok(Applied::Done)
     }
 
-    /// The plant's next trial, from its start.
-    fn next_trial(&mut self) -> anyhow::Result<()> {
+    /// The plant's trial `index`, from its start (the current one again
+    /// for a reset); the flow's calls so far are recorded first.
+    fn start_trial(&mut self, index: u64) -> anyhow::Result<()> {
         self.flush_flow_inputs();
-        self.plant.start_trial(self.trial + 1)?;
-        self.trial += 1;
+        self.plant.start_trial(index)?;
+        self.trial = index;
         if self.plant.simulated() {
             self.next_frame_t = 0.0;
         }

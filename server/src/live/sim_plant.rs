@@ -75,12 +75,11 @@ impl Plant for SimPlant {
     }
 
     fn set_system(&mut self, system: System) -> Result<(), ProtocolError> {
-        let config = LiveConfig { system, ..self.config.clone() };
-        let mut world =
-            new_world(&config, self.trial).map_err(|e| ProtocolError::new(ErrorCode::Internal, e.to_string()))?;
-        world.set_estop(self.world.estopped());
-        (self.config, self.world) = (config, world);
-        Ok(())
+        let before = std::mem::replace(&mut self.config.system, system);
+        self.start_trial(self.trial).map_err(|e| {
+            self.config.system = before;
+            ProtocolError::new(ErrorCode::Internal, e.to_string())
+        })
     }
 
     fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError> {

@@ -20,7 +20,6 @@ use std::time::Instant;
 
 use tandem_shared::Thresholds;
 use tandem_shared::flow::calls::FlowInput;
-use tandem_shared::flow::cell::Region;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame};
 use tandem_shared::robot::controller::System;
@@ -38,8 +37,6 @@ pub struct RosPlant {
     system: System,
     /// The thresholds in force, kept here for a system without a flow.
     thresholds: Thresholds,
-    /// The cell's regions (base frame), for another system's flow.
-    regions: Vec<Region>,
     bridge: Bridge,
     start: Instant,
     /// False with `--no-control`: nothing is published on the command topic.
@@ -72,7 +69,6 @@ impl RosPlant {
             cell,
             system,
             thresholds,
-            regions,
             bridge,
             start,
             control: control.is_some(),
@@ -157,7 +153,7 @@ impl Plant for RosPlant {
     }
 
     fn set_system(&mut self, system: System) -> Result<(), ProtocolError> {
-        let config = system.flow_config(self.regions.clone(), self.thresholds);
+        let config = system.flow_config(self.cell.regions().to_vec(), self.thresholds);
         self.cell.switch_flow(config).map_err(|e| ProtocolError::new(ErrorCode::Internal, e.to_string()))?;
         self.system = system;
         Ok(())

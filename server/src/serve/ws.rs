@@ -125,6 +125,8 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
     if command.needs_operator() && *role != Role::Operator {
         return Reply::error(id, ProtocolError::forbidden(command.kind()));
     }
+    // Who sent a command that needs the operator role, for what it records.
+    let by = || format!("operator@{peer}");
     let live = match command {
         ClientMessage::Auth { token, .. } => {
             if state.token.matches(&token) {
@@ -142,29 +144,26 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
         }
         // Bookkeeping, beside the control loop: it never reaches the robot.
         ClientMessage::SetStudy { session, study, .. } => {
-            let by = format!("operator@{peer}");
-            return match state.set_study(session, study, by).await {
+            return match state.set_study(session, study, by()).await {
                 Ok(()) => Reply::ok(id),
                 Err(e) => Reply::error(id, e.error),
             };
         }
         ClientMessage::Note { text, t, .. } => {
-            return match state.add_note(&text, t, format!("operator@{peer}")) {
+            return match state.add_note(&text, t, by()) {
                 Ok(_) => Reply::ok(id),
                 Err(e) => Reply::error(id, e),
             };
         }
-        ClientMessage::SetThresholds { thresholds, .. } => {
-            Command::SetThresholds { patch: thresholds, by: format!("operator@{peer}") }
-        }
+        ClientMessage::SetThresholds { thresholds, .. } => Command::SetThresholds { patch: thresholds, by: by() },
         ClientMessage::SetSystem { system, .. } => Command::SetSystem(system),
-        ClientMessage::TrialStart { .. } => Command::TrialStart { by: format!("operator@{peer}") },
+        ClientMessage::TrialStart { .. } => Command::TrialStart { by: by() },
         ClientMessage::TrialEnd { outcome, reason, .. } => match Mark::end(outcome, reason.as_deref()) {
-            Ok(mark) => Command::TrialEnd { mark, by: format!("operator@{peer}") },
+            Ok(mark) => Command::TrialEnd { mark, by: by() },
             Err(e) => return Reply::error(id, e),
         },
         ClientMessage::MarkFailure { part, .. } => match state.task_part(part) {
-            Ok(part) => Command::MarkFailure { part, by: format!("operator@{peer}") },
+            Ok(part) => Command::MarkFailure { part, by: by() },
             Err(e) => return Reply::error(id, e),
         },
         ClientMessage::Estop { .. } => Command::Estop,

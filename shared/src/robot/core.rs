@@ -159,12 +159,7 @@ impl CellCore {
     /// A new trial: the flow and the controller start over, and the log
     /// says so. Fusion keeps its track: the sensors did not restart.
     pub fn restart(&mut self) -> Result<(), ConfigError> {
-        self.flow = self.config.clone().map(Itvt::new).transpose()?;
-        self.controller = new_controller(&self.robot, &self.regions);
-        if let (Some(calls), Some(config)) = (&mut self.calls, &self.config) {
-            calls.push(FlowInput::Start { config: config.clone() });
-        }
-        Ok(())
+        self.switch_flow(self.config.clone())
     }
 
     /// Another system's flow (`None`: the Cooperation baseline's, none),
