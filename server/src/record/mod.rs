@@ -172,6 +172,37 @@ mod tests {
         assert!((info.counts["/tandem/state"] as f64 - 31.0).abs() <= 1.0, "to the frame at 1 s: {:?}", info.counts);
     }
 
+    /// The file being recorded has a view from its first moment, the first
+    /// part and every later one: a reader is never served a part's raw,
+    /// unflushed bytes, and the view it gets holds the config.
+    #[test]
+    fn every_part_has_a_view_from_its_first_moment() {
+        let dir = tempfile::tempdir().unwrap();
+        let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
+        let config = session_config(&Workcell::default(), Default::default()).unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let opened = recorder.status();
+        let view = opened.views.latest().expect("a view before any frame");
+        assert!(view.size() > 0, "with the config in it");
+        let handle = recorder.handle();
+        let mut seen = vec![path.clone()];
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        let mut k = 0;
+        while seen.len() < 3 {
+            assert!(std::time::Instant::now() < deadline, "no two roll-overs: {seen:?}");
+            handle.record(Record::Frame(example_frame(f64::from(k) / 30.0)));
+            k += 1;
+            let status = recorder.status();
+            let Some(file) = status.file.clone() else { continue };
+            assert!(status.views.latest().is_some(), "{} has no view", file.display());
+            if seen.last() != Some(&file) {
+                seen.push(file);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        recorder.stop();
+    }
+
     /// The index of `path` as written, and as gathered again from its
     /// messages (what a repair writes).
     fn index_written_and_gathered(

@@ -164,13 +164,14 @@ impl Recorder {
     ) -> Result<Recorder> {
         let session =
             SessionWriter::new(file, path, started_ms * 1_000_000).and_then(|mut s| s.write_config(config).map(|()| s));
-        let session = match session {
+        let mut session = match session {
             Ok(session) => session,
             Err(e) => return Ok(Recorder::stopped(path, "cannot start recording", &e)),
         };
         let (queue, inbox) = std::sync::mpsc::sync_channel(QUEUE);
         let status = Arc::new(Mutex::new(RecorderStatus {
             started_ms,
+            views: first_views(&mut session),
             durable: session.written.clone(),
             ..RecorderStatus::of(path)
         }));
@@ -281,9 +282,11 @@ pub(super) fn run(
                     match next_part(&mut session) {
                         Ok(next) => {
                             session = next;
+                            let views = first_views(&mut session);
                             if let Ok(s) = held.as_deref_mut() {
                                 *s = RecorderStatus {
                                     started_ms: session.log_time_of_start() / 1_000_000,
+                                    views,
                                     durable: session.written.clone(),
                                     part: session.index.part.clone(),
                                     messages: s.messages,
@@ -345,6 +348,19 @@ fn for_clients(e: &anyhow::Error, session: &Path) -> String {
 /// summary, about a megabyte, and syncs it, while the queue holds ten
 /// seconds of messages). A part that cannot be created stops the
 /// recording, the finished file whole.
+/// A file's first view, made as it starts (its config flushed): the file
+/// being recorded always has a view, so that no reader is ever served its
+/// raw, unflushed bytes (a page that follows a session into its next part
+/// opens that part at once, within the second before its first flush).
+fn first_views(session: &mut SessionWriter) -> Views {
+    let mut views = Views::default();
+    match session.flush().and_then(|()| session.live_view()) {
+        Ok(view) => views.push(Arc::new(view)),
+        Err(e) => tracing::warn!("no live view of {} yet: {e:#}", session.path.display()),
+    }
+    views
+}
+
 fn next_part(session: &mut SessionWriter) -> Result<SessionWriter> {
     let rolling = Instant::now();
     let (file, path) = match create_new(&session.next_part_path(), OnCollision::Suffix) {
