@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Sets up the test rig, then runs every check and every test of the
 # workspace: formatting, clippy (natively and for the wasm32 UI), the unit,
-# property, end-to-end and browser tests, the UI's unit tests, the camera
-# detector's tests and the native-versus-wasm determinism check. It ends
+# property, end-to-end and browser tests (the UI's pure logic, tandem-view,
+# among them), the camera detector's tests and the native-versus-wasm
+# determinism check. It ends
 # with a timing table of every step and every test binary (printed even
 # when a step fails). docs/development.md says what each step is for.
 set -euo pipefail
@@ -37,10 +38,10 @@ test_rig_ready() {
 TEST_FEATURES=(--features tandem-server/fault-injection)
 
 step "cargo fmt --check" cargo fmt --all --check
-# The UI bundle is built as it ships: clippy-driver builds it differently
-# (the browser tests of parts failed on a bundle it built), so the UI
-# crate's clippy pass is its native build below.
-step "build: the UI bundle (wasm32, profile web)" env -u RUSTC_WORKSPACE_WRAPPER bash scripts/build-web.sh
+# The UI bundle is built by rustc as it ships, and is also clippy's pass
+# over the UI crate (scripts/lint-then-rustc.sh says why and how).
+step "build + clippy: the UI bundle (wasm32, profile web)" \
+    env RUSTC_WORKSPACE_WRAPPER="$PWD/scripts/lint-then-rustc.sh" bash scripts/build-web.sh
 step "setup: the test rig, waited for after the UI build" test_rig_ready
 # Every build below is also clippy's pass over what it compiles (use_test_build).
 step "build + clippy: workspace with fault-injection, all targets" \
@@ -50,13 +51,16 @@ step "build + clippy: workspace with fault-injection, all targets" \
 # also the build without fault-injection, so clippy sees that code too.
 step "build + clippy: ROS 2 Humble, without fault-injection" \
     cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --no-run --locked
-step "build + clippy: the UI's pure logic, natively" cargo test -p tandem-web --lib --no-run --locked
+# Debian's wasm toolchain has no clippy: the UI crate is linted natively.
+if [ "$WASM_TOOLCHAIN" != rustup ]; then
+    step "build + clippy: the UI crate natively (Debian's wasm32 rustc has no clippy)" \
+        cargo build -p tandem-web --lib --locked
+fi
 
-step "tests: workspace (unit, property, end-to-end, browser)" \
+step "tests: workspace (unit, property, end-to-end, browser, the UI's logic)" \
     timed_cargo_test --workspace --exclude tandem-web --locked "${TEST_FEATURES[@]}"
 step "tests: the ROS 2 Humble message layouts" \
     cargo test -p tandem-server --no-default-features --features ros-humble --bin tandem --locked ros::msgs
-step "tests: the UI's pure logic" timed_cargo_test -p tandem-web --lib --locked
 
 detector_tests="ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST target/detector-venv/bin/python -m pytest -q -p no:cacheprovider detector/tests"
 if unshare -n sh -c 'ip link set lo up' 2>/dev/null; then

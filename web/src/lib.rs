@@ -9,8 +9,7 @@
 //! | module | what it is |
 //! |---|---|
 //! | [`link`] | the websocket: reconnection, signals, commands |
-//! | [`history`] | the last 30 s of frames (trails, ribbons, force) |
-//! | [`live`] | the live page's views |
+//! //! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
 //! | [`study`] | participant, condition and trial of the session; notes (key N) |
 //! | [`trial`] | the system in force, trials' start and end, failure marks (key F) |
@@ -19,8 +18,12 @@
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
 //! | [`palette`] | one colour per intention, colour-blind safe |
 //! | [`perf`] | figures the browser tests read off `window.__tandem` |
+//!
+//! What the pages draw and send is computed in `tandem-view` (`web/view/`):
+//! the frames' history, the projections, the timeline's geometry, threshold
+//! patches, study fields and the trial controls, without Leptos, so that
+//! their tests run natively.
 
-pub mod history;
 pub mod lab;
 pub mod link;
 pub mod live;

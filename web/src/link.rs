@@ -18,11 +18,12 @@ use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{
     ClientMessage, Hello, Notice, NoticeLevel, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
 };
+use tandem_view::history::History;
+use tandem_view::thresholds::as_map;
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::Closure;
 use web_sys::{MessageEvent, WebSocket};
 
-use crate::history::History;
 use crate::perf;
 
 /// The first retry waits this long; each failure doubles it up to the cap.
@@ -97,11 +98,6 @@ impl ThresholdChange {
             .collect();
         ThresholdChange { t: message.t, by: message.changed_by.clone(), fields }
     }
-}
-
-/// Thresholds as field → value, the shape the ranges name them in.
-pub fn as_map(t: &Thresholds) -> std::collections::BTreeMap<String, f64> {
-    t.fields().into_iter().map(|(field, value)| (field.to_owned(), value)).collect()
 }
 
 /// Appends to a log, keeping its newest [`EVENT_LOG`].

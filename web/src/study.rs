@@ -11,6 +11,7 @@
 use leptos::prelude::*;
 use tandem_shared::protocol::study::Study;
 use tandem_shared::protocol::{ClientMessage, Role};
+use tandem_view::study::StudyText;
 use wasm_bindgen::JsCast;
 
 use crate::link::Link;
@@ -27,7 +28,7 @@ pub(crate) fn in_text_field(e: &web_sys::KeyboardEvent) -> bool {
     })
 }
 
-/// A study being edited, a signal per field (the trial as typed).
+/// A study being edited, a signal per field of its [`StudyText`].
 #[derive(Clone, Copy)]
 pub struct StudyDraft {
     participant: RwSignal<String>,
@@ -47,18 +48,20 @@ impl StudyDraft {
     }
 
     pub fn fill(self, study: &Study) {
-        self.participant.set(study.participant.clone());
-        self.condition.set(study.condition.clone());
-        self.trial.set(study.trial.map(|t| t.to_string()).unwrap_or_default());
+        let text = StudyText::of(study);
+        self.participant.set(text.participant);
+        self.condition.set(text.condition);
+        self.trial.set(text.trial);
     }
 
-    /// The study as typed (a trial that is not a number is left out).
+    /// The study as typed ([`StudyText::study`]).
     pub fn study(self) -> Study {
-        Study {
+        StudyText {
             participant: self.participant.get_untracked(),
             condition: self.condition.get_untracked(),
-            trial: self.trial.get_untracked().trim().parse::<u32>().ok(),
+            trial: self.trial.get_untracked(),
         }
+        .study()
     }
 }
 
@@ -155,31 +158,5 @@ pub fn StudyPanel(link: Link) -> impl IntoView {
                 <button data-testid="add-note" disabled=move || !operator() on:click=move |_| send_note()>"add note"</button>
             </div>
         </div>
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_draft_gives_back_the_study_it_was_filled_with() {
-        let study = Study { participant: "P03".into(), condition: "hit-it".into(), trial: Some(4) };
-        let draft = StudyDraft::new(&study);
-        assert_eq!(draft.study(), study);
-        let other = Study { participant: "P04".into(), condition: String::new(), trial: None };
-        draft.fill(&other);
-        assert_eq!(draft.study(), other, "an empty trial field is no trial");
-    }
-
-    #[test]
-    fn a_trial_is_read_as_typed_and_left_out_when_it_is_no_number() {
-        let draft = StudyDraft::new(&Study::default());
-        draft.trial.set(" 12 ".into());
-        assert_eq!(draft.study().trial, Some(12), "spaces around it are fine");
-        for typed in ["twelve", "-1", "1.5", ""] {
-            draft.trial.set(typed.into());
-            assert_eq!(draft.study().trial, None, "{typed:?}");
-        }
     }
 }

@@ -6,26 +6,10 @@
 use std::collections::BTreeMap;
 
 use leptos::prelude::*;
-use tandem_shared::flow::thresholds::ThresholdsPatch;
 use tandem_shared::protocol::{ClientMessage, Role, ThresholdRange};
+use tandem_view::thresholds::{as_map, patch, range_text};
 
-use crate::link::{Link, as_map};
-
-/// The fields of `draft` that differ from `current`, as a patch.
-pub fn patch(draft: &BTreeMap<String, f64>, current: &BTreeMap<String, f64>) -> Option<ThresholdsPatch> {
-    let mut patch = ThresholdsPatch::default();
-    for (field, value) in draft.iter().filter(|(k, v)| current.get(*k) != Some(v)) {
-        if !patch.set(field, *value) {
-            return None;
-        }
-    }
-    (!patch.is_empty()).then_some(patch)
-}
-
-pub fn range_text(r: &ThresholdRange) -> String {
-    let open = if r.min_inclusive { "[" } else { "(" };
-    format!("{open}{}, {}] {}", r.min, r.max, r.unit)
-}
+use crate::link::Link;
 
 #[component]
 pub fn ThresholdPanel(link: Link) -> impl IntoView {
@@ -144,25 +128,4 @@ fn ChangeLog(link: Link) -> impl IntoView {
         })
     };
     view! { <ul class="changes" data-testid="threshold-changes">{entries}</ul> }
-}
-
-#[cfg(test)]
-mod tests {
-    use tandem_shared::Thresholds;
-
-    use super::*;
-
-    #[test]
-    fn a_patch_holds_only_the_fields_that_changed() {
-        let current = as_map(&Thresholds::default());
-        assert_eq!(patch(&current, &current), None, "nothing changed");
-        let mut draft = current.clone();
-        draft.insert("align_enter".into(), 0.7);
-        let changed = patch(&draft, &current).unwrap();
-        let mut expected = ThresholdsPatch::default();
-        assert!(expected.set("align_enter", 0.7));
-        assert_eq!(changed, expected);
-        draft.insert("no_such_threshold".into(), 1.0);
-        assert_eq!(patch(&draft, &current), None, "an unknown field is no patch");
-    }
 }

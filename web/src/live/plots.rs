@@ -3,9 +3,9 @@
 //! the tool with its contact and release thresholds.
 
 use leptos::prelude::*;
+use tandem_view::history::{Beliefs, WINDOW_S, leaf_names};
 
 use super::fixed;
-use crate::history::{Beliefs, WINDOW_S, leaf_names};
 use crate::link::Link;
 use crate::palette::colour;
 

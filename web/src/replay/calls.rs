@@ -9,12 +9,11 @@ use tandem_shared::flow::calls::{CallLog, packed};
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::session::replay::{RerunOutcome, WhatIf, rerun_session};
 use tandem_shared::session::topics;
+use tandem_view::thresholds::{as_map, patch};
 
 use super::state::{Replay, WhatIfRun, pause_ms};
-use crate::link::as_map;
 use crate::perf;
 use crate::recording::{Recording, Source};
-use crate::thresholds::patch;
 
 impl Replay {
     /// Re-runs the whole session with the given thresholds (and flow and

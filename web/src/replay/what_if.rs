@@ -7,10 +7,9 @@ use std::collections::BTreeMap;
 use leptos::prelude::*;
 use tandem_shared::flow::itvt::Flow;
 use tandem_shared::protocol::ThresholdRange;
+use tandem_view::thresholds::{as_map, range_text};
 
 use super::state::{Replay, ns_of};
-use crate::link::as_map;
-use crate::thresholds::range_text;
 
 #[component]
 pub(super) fn DecisionList(replay: Replay) -> impl IntoView {

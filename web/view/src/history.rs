@@ -124,7 +124,7 @@ mod tests {
     /// The protocol's example frame (IT tree, region 1 most likely, the
     /// truth "1") at sample time `t`.
     fn frame(t: f64) -> StateFrame {
-        let message = serde_json::from_str(include_str!("../../docs/protocol/state.json"));
+        let message = serde_json::from_str(include_str!("../../../docs/protocol/state.json"));
         let Ok(ServerMessage::State(frame)) = message else { panic!("{message:?}") };
         let forces = frame.forces.iter().map(|f| ForceSample { t: t + f.t - frame.t, ..*f }).collect();
         StateFrame { t, forces, ..*frame }
