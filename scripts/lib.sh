@@ -195,13 +195,22 @@ ensure_browser() {
 # reader, `mcap-ros2-support` to write rosbag2 files, `mcap-protobuf-support`
 # to decode the Foxglove channels, `rosbags` to read the exported rosbag2
 # bags as rosbag2 does, `jsonschema` to check every recorded message against
-# its channel's schema), at target/venv.
+# its channel's schema, `scipy` as the paired tests' oracle), at target/venv.
 ensure_python_env() {
     if ! [ -x target/venv/bin/python ] \
-        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema" 2>/dev/null; then
-        log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support and rosbags (target/venv)"
+        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema, scipy" 2>/dev/null; then
+        log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support, rosbags and scipy (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema
+        target/venv/bin/pip install --quiet mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema scipy
+    fi
+}
+
+# R with lme4 and lmerTest, from Debian: the mixed model's oracle
+# (tandem-stats' oracle tests, tests/peers/lmm_oracle.R).
+ensure_stats_oracles() {
+    if ! command -v Rscript >/dev/null 2>&1 \
+        || ! Rscript -e 'suppressPackageStartupMessages(library(lmerTest))' >/dev/null 2>&1; then
+        apt_install r-base-core r-cran-lme4 r-cran-lmertest
     fi
 }
 

@@ -7,7 +7,8 @@
 #                                       `scripts/run.sh` needs (it calls this)
 #   bash scripts/setup.sh --tests       the test rig too (`scripts/test.sh` calls this):
 #                                       Chromium, the Python and npm packages the tests
-#                                       check against, the ROS 2 peer, mold (and
+#                                       check against, R with lme4 and lmerTest (the
+#                                       statistics' oracle), the ROS 2 peer, mold (and
 #                                       sccache with TANDEM_SCCACHE=1)
 #   bash scripts/setup.sh --detector    the camera detector, in target/detector-venv
 #   bash scripts/setup.sh               all of these, then the UI bundle
@@ -30,6 +31,7 @@ if [ "$what" = --tests ] || [ "$what" = all ]; then
     ensure_build_tools
     ensure_browser
     ensure_python_env
+    ensure_stats_oracles
     ensure_node_packages
     ensure_ros_env
 fi

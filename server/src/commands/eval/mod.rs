@@ -27,13 +27,12 @@ use tandem_shared::robot::controller::System;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::trial::{Trial, TrialMetrics, TrialSpec};
 use tandem_shared::sim::world::run_trial;
+use tandem_stats::descriptive::{Difference, Spread, Stat};
 
-use self::stats::{Difference, Spread, Stat};
 use crate::config::{load_thresholds, load_workcell};
 use crate::plots;
 
 mod paper;
-mod stats;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SystemChoice {

@@ -11,9 +11,9 @@ use std::io::Write;
 
 use anyhow::Result;
 use tandem_shared::robot::controller::System;
+use tandem_stats::descriptive::Stat;
 
 use super::Report;
-use super::stats::Stat;
 
 /// One cell as the paper prints it: a mean, with its "±" if it has one.
 #[derive(Debug, Clone, Copy, PartialEq)]

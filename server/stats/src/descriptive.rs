@@ -1,4 +1,5 @@
-//! The statistics `tandem eval` reports: a metric's mean, standard
+//! The descriptive statistics of Tandem's tables (`tandem eval`'s and the
+//! study report's): a metric's mean, standard
 //! deviation and standard error over trials; the paired difference of two
 //! systems run on the same trials; the difference of two independent
 //! subsets (Welch); and the quartiles of a per-trial distribution.
