@@ -24,10 +24,11 @@
 //!   alone (a seek reads one chunk).
 //!
 //! Both take each chunk whole and unpack it here ([`decompress`], pure Rust,
-//! so the browser reads the zstd chunks the server writes): mcap 0.24's
-//! streaming decompression loops for ever on a compressed chunk whose sizes
-//! lie (a chunk that claims more uncompressed bytes than its compressed ones
-//! hold), and its codecs are C libraries that do not build for the browser.
+//! so the browser reads the zstd chunks the server writes): mcap's own
+//! streaming decompression (0.24, when this was written) looped for ever on
+//! a compressed chunk whose sizes lie (a chunk that claims more uncompressed
+//! bytes than its compressed ones hold), and its codecs are C libraries
+//! that do not build for the browser.
 
 use std::collections::HashMap;
 use std::sync::Arc;
