@@ -3,9 +3,9 @@
 # workspace: formatting, clippy (natively and for the wasm32 UI), the unit,
 # property, end-to-end and browser tests (the UI's pure logic, tandem-view,
 # among them), the camera detector's tests and the native-versus-wasm
-# determinism check. It ends
-# with a timing table of every step and every test binary (printed even
-# when a step fails). docs/development.md says what each step is for.
+# determinism check. It ends with a timing table of every step and every
+# test binary (printed even when a step fails). docs/development.md says
+# what each step is for.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/lib.sh

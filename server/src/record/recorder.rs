@@ -343,11 +343,6 @@ fn for_clients(e: &anyhow::Error, session: &Path) -> String {
     }
 }
 
-/// Ends `session`'s file and goes on in its next part, a new file beside
-/// it (on the recorder's thread: finishing an hour's file writes its
-/// summary, about a megabyte, and syncs it, while the queue holds ten
-/// seconds of messages). A part that cannot be created stops the
-/// recording, the finished file whole.
 /// A file's first view, made as it starts (its config flushed): the file
 /// being recorded always has a view, so that no reader is ever served its
 /// raw, unflushed bytes (a page that follows a session into its next part
@@ -361,6 +356,11 @@ fn first_views(session: &mut SessionWriter) -> Views {
     views
 }
 
+/// Ends `session`'s file and goes on in its next part, a new file beside
+/// it (on the recorder's thread: finishing an hour's file writes its
+/// summary, about a megabyte, and syncs it, while the queue holds ten
+/// seconds of messages). A part that cannot be created stops the
+/// recording, the finished file whole.
 fn next_part(session: &mut SessionWriter) -> Result<SessionWriter> {
     let rolling = Instant::now();
     let (file, path) = match create_new(&session.next_part_path(), OnCollision::Suffix) {

@@ -277,6 +277,7 @@ pub fn fit_random_intercept(data: &LmmData) -> Result<LmmFit, StatsError> {
 /// search between its neighbours.
 fn minimise_theta(sums: &Sums) -> Result<f64, StatsError> {
     let criterion = |theta: f64| profile(sums, theta).map(|p| p.criterion);
+    // grid[0] = 0, the boundary.
     let mut grid = vec![0.0];
     grid.extend((-24..=16).map(|k| 10f64.powf(k as f64 / 4.0)));
     let values = grid.iter().map(|&t| criterion(t)).collect::<Result<Vec<_>, _>>()?;
@@ -303,29 +304,46 @@ fn minimise_theta(sums: &Sums) -> Result<f64, StatsError> {
     }
     let inside = (lo + hi) / 2.0;
     // The boundary wins when it is at least as good (a singular fit).
-    Ok(if criterion(0.0)? <= criterion(inside)? { 0.0 } else { inside })
+    Ok(if values[0] <= criterion(inside)? { 0.0 } else { inside })
+}
+
+/// The derivatives in θ that the Hessian needs, of r² (first and second)
+/// and of log|V| + log|X'V⁻¹X| (second), at a profile's θ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ThetaDerivatives {
+    r2_1: f64,
+    r2_2: f64,
+    log_det_2: f64,
+}
+
+impl Profile {
+    fn theta_derivatives(&self) -> ThetaDerivatives {
+        let [_, m1, m2] = &self.at.m;
+        let [_, b1, b2] = &self.at.b;
+        let [_, q1, q2] = self.at.q;
+        let mi = &self.m_inverse;
+        let beta = &self.beta;
+        // r² = q − b'M⁻¹b, differentiated twice in θ.
+        let beta1 = mi * (b1 - m1 * beta);
+        let r2_1 = q1 - 2.0 * b1.dot(beta) + beta.dot(&(m1 * beta));
+        let f2 = 2.0 * b2.dot(beta) + 2.0 * b1.dot(&beta1) - 2.0 * beta1.dot(&(m1 * beta)) - beta.dot(&(m2 * beta));
+        // log|M| twice in θ.
+        let mi_m1 = mi * m1;
+        let log_det_m_2 = (mi * m2).trace() - (&mi_m1 * &mi_m1).trace();
+        ThetaDerivatives { r2_1, r2_2: q2 - f2, log_det_2: self.at.log_det_v[2] + log_det_m_2 }
+    }
 }
 
 type CovarianceParts = (DMatrix<f64>, [DMatrix<f64>; 2], nalgebra::Matrix2<f64>);
 
 /// C, ∂C/∂θ, ∂C/∂σ and 2H⁻¹ at the optimum (the module doc's formulas).
 fn satterthwaite_parts(fit: &Profile, sigma: f64, dof: f64) -> Result<CovarianceParts, StatsError> {
-    let [m, m1, m2] = &fit.at.m;
-    let [_, b1, b2] = &fit.at.b;
-    let [_, q1, q2] = fit.at.q;
+    let [m, m1, _] = &fit.at.m;
     let mi = &fit.m_inverse;
-    let beta = &fit.beta;
-    // r² = q − b'M⁻¹b, differentiated twice in θ.
-    let beta1 = mi * (b1 - m1 * beta);
-    let r2_1 = q1 - 2.0 * b1.dot(beta) + beta.dot(&(m1 * beta));
-    let f2 = 2.0 * b2.dot(beta) + 2.0 * b1.dot(&beta1) - 2.0 * beta1.dot(&(m1 * beta)) - beta.dot(&(m2 * beta));
-    let r2_2 = q2 - f2;
-    // log|M| twice in θ.
-    let mi_m1 = mi * m1;
-    let log_det_m_2 = (mi * m2).trace() - (&mi_m1 * &mi_m1).trace();
+    let d = fit.theta_derivatives();
     let s2 = sigma * sigma;
-    let d_theta_theta = fit.at.log_det_v[2] + log_det_m_2 + r2_2 / s2;
-    let d_theta_sigma = -2.0 * r2_1 / (s2 * sigma);
+    let d_theta_theta = d.log_det_2 + d.r2_2 / s2;
+    let d_theta_sigma = -2.0 * d.r2_1 / (s2 * sigma);
     let d_sigma_sigma = 6.0 * fit.r2 / (s2 * s2) - 2.0 * dof / s2;
     let hessian = nalgebra::Matrix2::new(d_theta_theta, d_theta_sigma, d_theta_sigma, d_sigma_sigma);
     let varpar_covariance = hessian.try_inverse().ok_or(StatsError::RankDeficient { columns: m.ncols() })? * 2.0;
@@ -367,27 +385,16 @@ mod tests {
             let p = profile(&sums, t).unwrap();
             p.at.log_det_v[0] + p.at.m[0].determinant().ln()
         };
-        let fit = profile(&sums, theta).unwrap();
-        // First derivative of r² (the Satterthwaite parts use it).
-        let mi = &fit.m_inverse;
-        let [_, m1, m2] = &fit.at.m;
-        let [_, b1, b2] = &fit.at.b;
-        let beta = &fit.beta;
-        let r2_1 = fit.at.q[1] - 2.0 * b1.dot(beta) + beta.dot(&(m1 * beta));
+        let d = profile(&sums, theta).unwrap().theta_derivatives();
         let numeric_1 = (r2(theta + h) - r2(theta - h)) / (2.0 * h);
-        assert!((r2_1 - numeric_1).abs() < 1e-6 * (1.0 + r2_1.abs()), "{r2_1} vs {numeric_1}");
-        let beta1 = mi * (b1 - m1 * beta);
-        let f2 = 2.0 * b2.dot(beta) + 2.0 * b1.dot(&beta1) - 2.0 * beta1.dot(&(m1 * beta)) - beta.dot(&(m2 * beta));
-        let r2_2 = fit.at.q[2] - f2;
+        assert!((d.r2_1 - numeric_1).abs() < 1e-6 * (1.0 + d.r2_1.abs()), "{} vs {numeric_1}", d.r2_1);
         // Second differences take a wider step: r² = q − b'β cancels, and
         // its rounding over h² would swamp the comparison.
         let h2 = 1e-3;
         let numeric_2 = (r2(theta + h2) - 2.0 * r2(theta) + r2(theta - h2)) / (h2 * h2);
-        assert!((r2_2 - numeric_2).abs() < 1e-4 * (1.0 + r2_2.abs()), "{r2_2} vs {numeric_2}");
-        let mi_m1 = mi * m1;
-        let log_det_2 = fit.at.log_det_v[2] + (mi * m2).trace() - (&mi_m1 * &mi_m1).trace();
+        assert!((d.r2_2 - numeric_2).abs() < 1e-4 * (1.0 + d.r2_2.abs()), "{} vs {numeric_2}", d.r2_2);
         let numeric = (log_det(theta + h2) - 2.0 * log_det(theta) + log_det(theta - h2)) / (h2 * h2);
-        assert!((log_det_2 - numeric).abs() < 1e-4 * (1.0 + log_det_2.abs()), "{log_det_2} vs {numeric}");
+        assert!((d.log_det_2 - numeric).abs() < 1e-4 * (1.0 + d.log_det_2.abs()), "{} vs {numeric}", d.log_det_2);
     }
 
     #[test]
