@@ -81,21 +81,25 @@ ensure_build_tools() {
         log "sccache, the compiler cache ($TANDEM_CACHE/sccache-venv)"
         mkdir -p "$TANDEM_CACHE"
         python3 -m venv "$TANDEM_CACHE/sccache-venv"
-        "$TANDEM_CACHE/sccache-venv/bin/pip" install --quiet sccache
+        "$TANDEM_CACHE/sccache-venv/bin/pip" install --quiet --no-compile sccache
     fi
 }
 
 # The test command's build, one per feature set: each build runs clippy as
 # it compiles (clippy-driver as the workspace's compiler, warnings denied),
 # so no separate `cargo clippy` pass checks the dependencies again. Native
-# code links with mold; with TANDEM_SCCACHE=1 every crate goes through
+# code links with mold. Neither is a rustflag (warnings are denied through
+# CLIPPY_ARGS, for the workspace's crates; mold comes in by the linker
+# setting): native rustflags apply to the native build's proc macros and
+# not to the wasm32-wasip1 build's, which could then not reuse them
+# (docs/development.md). With TANDEM_SCCACHE=1 every crate goes through
 # sccache, its paths relative to the clone (SCCACHE_BASEDIRS). No
 # incremental caches: a CI build compiles once, and they would only fill
 # the disk.
 use_test_build() {
     export CARGO_INCREMENTAL=0
-    export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C link-arg=-fuse-ld=mold -D warnings"
-    export CARGO_TARGET_WASM32_WASIP1_RUSTFLAGS="-D warnings"
+    export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER="$PWD/scripts/cc-mold.sh"
+    export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
     local clippy
     clippy="$(dirname "$(rustup which cargo 2>/dev/null || command -v cargo)")/clippy-driver"
     [ -x "$clippy" ] || die "clippy-driver not found beside cargo: rustup component add clippy"
@@ -191,6 +195,11 @@ ensure_browser() {
     fi
 }
 
+# The test rig's pip installs compile no bytecode (`--no-compile`): the rig
+# installs beside the UI build, and byte-compiling every module of scipy,
+# MediaPipe and the ROS wheels took 42 of its 116 CPU-seconds. Python
+# compiles the modules a test imports when it first imports them.
+#
 # A Python virtual environment with the test peers' packages (the `mcap`
 # reader, `mcap-ros2-support` to write rosbag2 files, `mcap-protobuf-support`
 # to decode the Foxglove channels, `rosbags` to read the exported rosbag2
@@ -201,7 +210,7 @@ ensure_python_env() {
         || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema, scipy" 2>/dev/null; then
         log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support, rosbags and scipy (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema scipy
+        target/venv/bin/pip install --quiet --no-compile mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema scipy
     fi
 }
 
@@ -267,7 +276,7 @@ ensure_ros_env() {
         # the same packages under Fast DDS (ensure_ros_types).
         log "python venv with ROS 2 Jazzy's rclpy and messages, and Cyclone DDS (target/ros-venv)"
         python3 -m venv target/ros-venv
-        target/ros-venv/bin/pip install --quiet ros-jazzy-rclpy ros-jazzy-rmw-fastrtps-cpp \
+        target/ros-venv/bin/pip install --quiet --no-compile ros-jazzy-rclpy ros-jazzy-rmw-fastrtps-cpp \
             ros-jazzy-std-msgs ros-jazzy-sensor-msgs ros-jazzy-geometry-msgs ros-jazzy-visualization-msgs \
             cyclonedds catkin_pkg
     fi
@@ -287,7 +296,7 @@ ensure_detector_env() {
         || ! target/detector-venv/bin/python -c "import mediapipe, pyrealsense2, rclpy, geometry_msgs.msg, skimage, pytest" 2>/dev/null; then
         log "python venv with the camera detector: MediaPipe, pyrealsense2, rclpy (target/detector-venv)"
         python3 -m venv target/detector-venv
-        target/detector-venv/bin/pip install --quiet -e 'detector[test]'
+        target/detector-venv/bin/pip install --quiet --no-compile -e 'detector[test]'
         echo "$stamp" > target/detector-venv/stamp
     fi
 }

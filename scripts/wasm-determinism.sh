@@ -30,12 +30,32 @@ if [ -z "$native" ]; then
     cargo build -q --locked -p tandem-server --bin tandem
     native=target/debug/tandem
 fi
-log "cargo build (wasm32-wasip1)"
-cargo build -q --locked -p tandem-server --bin tandem --target wasm32-wasip1
-wasm=target/wasm32-wasip1/debug/tandem.wasm
-ex="$PWD/examples"
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
+# tandem-host-features lets this build reuse the native build's proc macros
+# (its Cargo.toml says how); the log names any it compiled again.
+log "cargo build (wasm32-wasip1)"
+build_status=0
+cargo build -q --locked -p tandem-server --bin tandem -p tandem-host-features --target wasm32-wasip1 \
+    --message-format=json-diagnostic-rendered-ansi > "$out/build.json" || build_status=$?
+python3 - "$out/build.json" <<'PY'
+import json, sys
+again = set()
+for line in open(sys.argv[1]):
+    message = json.loads(line)
+    if message.get("reason") == "compiler-message":
+        print(message["message"]["rendered"], end="", file=sys.stderr)
+    elif message.get("reason") == "compiler-artifact" and not message["fresh"]:
+        kind = message["target"]["kind"]
+        if "/wasm32-wasip1/" not in message["filenames"][0] and kind != ["custom-build"]:
+            again.add(message["target"]["name"])
+if again:
+    print("==> host crates compiled again for wasm32-wasip1 (features differ from the native build's; "
+          "scripts/host-features/Cargo.toml): " + ", ".join(sorted(again)), file=sys.stderr)
+PY
+[ "$build_status" = 0 ] || die "the wasm32-wasip1 build failed"
+wasm=target/wasm32-wasip1/debug/tandem.wasm
+ex="$PWD/examples"
 
 compare() {
     local name=$1; shift

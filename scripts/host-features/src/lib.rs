@@ -1,0 +1,2 @@
+//! Build-only: see this crate's `Cargo.toml` for why it exists. It exports
+//! no macro.
