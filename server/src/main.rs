@@ -5,6 +5,8 @@
 //! file, line or field and what was expected, and the exit code is 1
 //! (2 for a command line that does not parse). Nothing panics on bad input.
 
+#[cfg(not(target_arch = "wasm32"))]
+mod accounts;
 mod commands;
 mod config;
 #[cfg(not(target_arch = "wasm32"))]
@@ -58,6 +60,9 @@ enum Command {
     /// A study: its plan (new, show).
     #[cfg(not(target_arch = "wasm32"))]
     Study(commands::study::StudyArgs),
+    /// The users file: add a user with a new token, or remove one.
+    #[cfg(not(target_arch = "wasm32"))]
+    Users(commands::users::UsersArgs),
     /// Re-run a recorded session's decisions, with other thresholds if given; prints events and differences as JSON lines.
     #[cfg(not(target_arch = "wasm32"))]
     Replay(commands::replay::ReplayArgs),
@@ -77,6 +82,8 @@ fn main() -> ExitCode {
         Command::Replay(args) => commands::replay::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Study(args) => commands::study::run(args, &mut out),
+        #[cfg(not(target_arch = "wasm32"))]
+        Command::Users(args) => commands::users::run(args, &mut out),
         #[cfg(not(target_arch = "wasm32"))]
         Command::Serve(args) => {
             let _flush_at_exit = init_logging();

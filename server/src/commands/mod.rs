@@ -10,3 +10,5 @@ pub mod sessions;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod study;
 pub mod track;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod users;
