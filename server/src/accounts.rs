@@ -20,12 +20,11 @@
 //!   in the file: the audit names people by it. A sign-in gives the name
 //!   and the token, so one hash is checked, whoever signs in; an unknown
 //!   name checks a dummy hash of the same costs, and takes as long.
-//! - The file is written whole to a temporary file beside it, readable by
-//!   its owner only (0600), then renamed over it: a reader sees the old
-//!   file or the new, never half of one. A file that does not parse is
+//! - The file is written whole and renamed over the old one, readable by
+//!   its owner only (`record::replace_whole`): a reader sees the old file
+//!   or the new, never half of one. A file that does not parse is
 //!   an error naming the line and the field, and is left as it is.
 
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -188,23 +187,7 @@ impl Users {
     /// Writes the file whole, atomically, readable by its owner only.
     pub fn save(&self, path: &Path) -> Result<()> {
         let text = format!("{HEADER}{}", toml::to_string(self).context("cannot write the users as TOML")?);
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().ok_or_else(|| anyhow!("{} names no file", path.display()))?;
-        let temporary = dir.join(format!(".{}.new", name.to_string_lossy()));
-        let written = (|| -> std::io::Result<()> {
-            let mut options = std::fs::OpenOptions::new();
-            options.write(true).create(true).truncate(true);
-            #[cfg(unix)]
-            std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
-            let mut file = options.open(&temporary)?;
-            file.write_all(text.as_bytes())?;
-            file.sync_all()?;
-            std::fs::rename(&temporary, path)
-        })();
-        written.map_err(|e| {
-            let _ = std::fs::remove_file(&temporary);
-            anyhow!("cannot write {}: {e}", path.display())
-        })
+        crate::record::replace_whole(path, text.as_bytes(), true)
     }
 }
 

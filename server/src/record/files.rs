@@ -76,6 +76,32 @@ pub fn write_into_place<T>(out: &Path, write: impl FnOnce(File) -> Result<T>) ->
     Ok(value)
 }
 
+/// Replaces `path` with `bytes` (creating it if need be): written to a
+/// temporary file beside it, synced, then renamed over it, so that a reader
+/// sees the old file or the new, never half of one. With `owner_only` the
+/// file is readable by its owner alone (0600).
+pub fn replace_whole(path: &Path, bytes: &[u8], owner_only: bool) -> Result<()> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let temporary = path.with_file_name(format!(".{name}.{}.partial", std::process::id()));
+    // A stale one of this process id is a dead process's: its mode must not carry over.
+    let _ = std::fs::remove_file(&temporary);
+    let written = (|| -> std::io::Result<()> {
+        let mut options = OpenOptions::new();
+        options.write(true).create_new(true);
+        if owner_only {
+            std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+        }
+        let mut file = options.open(&temporary)?;
+        std::io::Write::write_all(&mut file, bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&temporary, path)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temporary);
+    }
+    written.with_context(|| format!("cannot write {}", path.display()))
+}
+
 /// A regular file, not followed through a symlink.
 pub fn is_plain_file(path: &Path) -> bool {
     path.symlink_metadata().is_ok_and(|m| m.file_type().is_file())

@@ -7,14 +7,13 @@
 //! An edit is written to a temporary file, synced, and renamed over the
 //! sidecar: a reader sees the old history or the new one, never half.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tandem_shared::protocol::study::Study;
 
-use super::{OnCollision, create_new};
+use super::replace_whole;
 
 /// One correction of a session's study.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -60,20 +59,7 @@ pub fn read_sidecar(session: &Path) -> Result<Option<StudySidecar>> {
 pub fn append_edit(session: &Path, edit: StudyEdit) -> Result<StudySidecar> {
     let mut sidecar = read_sidecar(session)?.unwrap_or_default();
     sidecar.edits.push(edit);
-    let path = sidecar_path(session);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let temporary = path.with_file_name(format!(".{name}.{}.partial", std::process::id()));
-    let (mut file, temporary) = create_new(&temporary, OnCollision::Suffix)?;
-    let written = (|| -> Result<()> {
-        file.write_all(&serde_json::to_vec_pretty(&sidecar)?)?;
-        file.sync_all()?;
-        std::fs::rename(&temporary, &path)?;
-        Ok(())
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&temporary);
-    }
-    written.with_context(|| format!("cannot write {}", path.display()))?;
+    replace_whole(&sidecar_path(session), &serde_json::to_vec_pretty(&sidecar)?, false)?;
     Ok(sidecar)
 }
 
