@@ -57,7 +57,7 @@ enum Command {
     /// Recorded sessions: list, show, repair, import a rosbag2 bag, export one.
     #[cfg(not(target_arch = "wasm32"))]
     Sessions(commands::sessions::SessionsArgs),
-    /// A study: its plan (new, show).
+    /// A study: its plan (new, show) and where it stands (status).
     #[cfg(not(target_arch = "wasm32"))]
     Study(commands::study::StudyArgs),
     /// The users file: add a user with a new token, or remove one.

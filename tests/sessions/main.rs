@@ -869,6 +869,8 @@ async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
             break;
         }
     }
+    let participant = json!({"type": "set_study", "id": 20, "study": {"participant": "P01"}});
+    assert_eq!(operator.command(participant).await["ok"], true);
     assert_eq!(operator.command(json!({"type": "trial_start", "id": 8})).await["ok"], true);
     let start = observer.next_of("trial").await;
     assert_eq!(start["mark"], "start", "{start}");
@@ -910,6 +912,46 @@ async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
     assert_eq!(theirs["frame_systems"], json!(["hit-it", "cooperation"]));
     let switch = theirs["index_actions"].as_array().unwrap().iter().find(|a| a["action"]["command"] == "set_system");
     assert_eq!(switch.expect("the switch is in the audit")["action"]["detail"], "cooperation");
+
+    // Where a study of these sessions stands: P01's one trial (invalid, so
+    // it counts as done) was under Cooperation, which the switch set.
+    let plan = |dir: &Path, systems: &str| {
+        let out = tandem(&[
+            &"study",
+            &"new",
+            &dir,
+            &"--participants",
+            &"2",
+            &"--trials",
+            &"1",
+            &"--systems",
+            &systems,
+            &"--order",
+            &"fixed",
+            &"--id",
+            &"dry-run",
+        ]);
+        assert_eq!(out.code, 0, "{}", out.stderr);
+    };
+    plan(scratch.path(), "cooperation,hit-it");
+    let status = tandem(&[&"study", &"status", &scratch.path()]);
+    assert_eq!(status.code, 0, "{}", status.stderr);
+    assert!(status.stdout.starts_with("study dry-run: 1 of 4 trials ended\n"), "{}", status.stdout);
+    assert!(status.stdout.contains("next: P01 · 2nd of 2 systems: HIT-IT · trial 1 of 1\n"), "{}", status.stdout);
+    assert!(!status.stdout.contains("deviation") && !status.stdout.contains("skipped"), "{}", status.stdout);
+    // The same session against a plan that had HIT-IT first: out of order.
+    let other = support::Scratch::new();
+    std::fs::copy(session_file(scratch.path()), other.path().join("session.mcap")).unwrap();
+    plan(other.path(), "hit-it,cooperation");
+    let status = tandem(&[&"study", &"status", &other.path()]);
+    assert_eq!(status.code, 0, "{}", status.stderr);
+    for line in [
+        "next: P01 · 1st of 2 systems: HIT-IT · trial 1 of 1\n",
+        "deviation: P01 did Cooperation out of order: the plan had HIT-IT next (session session, trial at ",
+        "skipped: 1 trials of P01's HIT-IT block, when it moved on\n",
+    ] {
+        assert!(status.stdout.contains(line), "{line}: {}", status.stdout);
+    }
 }
 
 /// A study set and notes made while recording, told to every client,

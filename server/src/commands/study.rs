@@ -1,14 +1,21 @@
 //! `tandem study`: a study's folder. `new` writes its plan (`study.toml`,
-//! `tandem_shared::study::plan`); every other command reads it through
+//! `tandem_shared::study::plan`); `status` walks it with the trials the
+//! folder's sessions recorded. Every command reads the plan through
 //! [`load_plan`], whose errors are one line naming the file, the line and
 //! the field.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use std::collections::BTreeMap;
+
 use anyhow::{Context, Result, anyhow, bail};
+use tandem_shared::protocol::trial::{LoggedMark, marked_trials};
 use tandem_shared::robot::controller::System;
 use tandem_shared::study::plan::{NewPlan, Order, Plan};
+use tandem_shared::study::progress::{EndedTrial, Progress};
+
+use crate::record::{self, IndexedSession};
 
 /// The plan's file name in a study folder.
 pub const PLAN_FILE: &str = "study.toml";
@@ -44,6 +51,9 @@ pub enum StudyCommand {
     },
     /// Check a study's plan and print it (JSON).
     Show { dir: PathBuf },
+    /// Where the study stands: its plan against the trials that the
+    /// folder's sessions recorded (the next step, and every deviation).
+    Status { dir: PathBuf },
 }
 
 fn order(name: &str) -> Result<Order, String> {
@@ -82,8 +92,95 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
             serde_json::to_writer_pretty(&mut *out, &plan)?;
             writeln!(out)?;
         }
+        StudyCommand::Status { dir } => status(dir, out)?,
     }
     Ok(())
+}
+
+/// A trial that ended, and where it was recorded.
+struct RecordedTrial {
+    ended: EndedTrial,
+    session: String,
+    start_s: f64,
+    /// Unix ms of its end: the order the plan is walked in.
+    end_unix_ms: f64,
+}
+
+/// Prints where the study in `dir` stands (`tandem_shared::study::progress`
+/// has the conventions). A session's trials are its marks, all its parts'
+/// in order (a trial may end in a later part than it began); a trial's
+/// system is the one its session began with, changed by every `set_system`
+/// before the trial's start (none is taken while a trial is open); its
+/// participant is the session's study, as corrected in its sidecar. A file
+/// without a summary is left out, and said so: it needs `tandem sessions
+/// repair`.
+fn status(dir: &Path, out: &mut impl Write) -> Result<()> {
+    let plan = load_plan(dir)?;
+    let trials = recorded_trials(dir, out)?;
+    let ended: Vec<EndedTrial> = trials.iter().map(|t| t.ended.clone()).collect();
+    let progress = Progress::of(&plan, &ended);
+    writeln!(out, "study {}: {} of {} trials ended", plan.study, progress.done(), plan.trial_count())?;
+    match progress.next.and_then(|step| step.describe(&plan)) {
+        Some(next) => writeln!(out, "next: {next}")?,
+        None => writeln!(out, "next: none, every planned trial has ended")?,
+    }
+    for deviation in &progress.deviations {
+        let trial = &trials[deviation.trial];
+        let what = deviation.departure.describe(&plan, &trial.ended);
+        writeln!(out, "deviation: {what} (session {}, trial at {:.1} s)", trial.session, trial.start_s)?;
+    }
+    for skipped in &progress.skipped {
+        let participant = &plan.participants[skipped.participant];
+        let system = participant.blocks[skipped.block].system.label();
+        writeln!(out, "skipped: {} trials of {}'s {system} block, when it moved on", skipped.trials, participant.id)?;
+    }
+    Ok(())
+}
+
+/// Every ended trial of the sessions in `dir`, in the order they ended.
+fn recorded_trials(dir: &Path, out: &mut impl Write) -> Result<Vec<RecordedTrial>> {
+    let mut sessions: BTreeMap<String, Vec<IndexedSession>> = BTreeMap::new();
+    for path in record::session_files(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let Some(indexed) = record::read_indexed(&path)? else {
+            writeln!(out, "left out: {} has no summary (`tandem sessions repair` makes it whole)", path.display())?;
+            continue;
+        };
+        let session = indexed.index.part.as_ref().map_or_else(|| indexed.info.id.clone(), |p| p.session.clone());
+        let study = record::read_sidecar(&path)?.and_then(|s| s.current().cloned());
+        let mut indexed = indexed;
+        if study.is_some() {
+            indexed.info.study = study;
+        }
+        sessions.entry(session).or_default().push(indexed);
+    }
+    let mut trials = Vec::new();
+    for (session, mut parts) in sessions {
+        parts.sort_by_key(|p| p.index.part.as_ref().map_or(0, |part| part.number));
+        let first = &parts[0];
+        let started_unix_ms = first.info.started_unix_ms.unwrap_or(0) as f64;
+        // The last part's study is the session's newest word.
+        let participant =
+            parts.last().and_then(|p| p.info.study.as_ref()).map_or(String::new(), |s| s.participant.clone());
+        let marks: Vec<LoggedMark> = parts.iter().flat_map(|p| p.index.trials.iter().cloned()).collect();
+        let switches: Vec<(f64, System)> = parts
+            .iter()
+            .flat_map(|p| &p.index.actions)
+            .filter(|a| a.action.command == "set_system")
+            .filter_map(|a| Some((a.session_s, a.action.detail.as_deref()?.parse().ok()?)))
+            .collect();
+        for trial in marked_trials(&marks) {
+            let (Some(end_s), Some(outcome)) = (trial.end_s, trial.outcome) else { continue };
+            let system = switches.iter().rev().find(|(at, _)| *at <= trial.start_s).map_or(first.system, |s| s.1);
+            trials.push(RecordedTrial {
+                ended: EndedTrial { participant: participant.clone(), system, outcome },
+                session: session.clone(),
+                start_s: trial.start_s,
+                end_unix_ms: started_unix_ms + end_s * 1000.0,
+            });
+        }
+    }
+    trials.sort_by(|a, b| a.end_unix_ms.total_cmp(&b.end_unix_ms));
+    Ok(trials)
 }
 
 /// Writes `dir/study.toml` (the folder is made; an existing plan is never

@@ -120,6 +120,36 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
     Ok(info)
 }
 
+/// What a complete session file says about its trials: its index (every
+/// trial mark, every action) and the system it began with (its first
+/// `/tandem/config`). `None` for a file without a summary (still being
+/// recorded, or cut short: `tandem sessions repair` makes it whole).
+pub struct IndexedSession {
+    pub info: SessionInfo,
+    pub index: SessionIndex,
+    pub system: tandem_shared::robot::controller::System,
+}
+
+/// Reads [`IndexedSession`] from `path`.
+pub fn read_indexed(path: &Path) -> Result<Option<IndexedSession>> {
+    let info = inspect(path)?;
+    if !info.complete {
+        return Ok(None);
+    }
+    let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let size = file.metadata()?.len();
+    let summary = read_summary(&mut file, size)?.ok_or_else(|| anyhow!("{} lost its summary", path.display()))?;
+    let index = read_metadata(&mut file, &summary, INDEX_METADATA)
+        .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok())
+        .ok_or_else(|| anyhow!("{} has no readable tandem.index", path.display()))?;
+    let config = FileMessages::open(path)?
+        .find(|m| m.channel.topic == topics::CONFIG)
+        .ok_or_else(|| anyhow!("{} has no {}", path.display(), topics::CONFIG))?;
+    let config: topics::SessionConfig = serde_json::from_slice(&config.data)
+        .with_context(|| format!("{}: its {} does not parse", path.display(), topics::CONFIG))?;
+    Ok(Some(IndexedSession { info, index, system: config.system }))
+}
+
 /// The files of `path`'s session from its first part through `path` (a
 /// session in one file: `path` alone), each part's `previous` found beside
 /// it; a part whose earlier parts are missing is an error that names the
