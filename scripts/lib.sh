@@ -104,6 +104,17 @@ use_test_build() {
     clippy="$(dirname "$(rustup which cargo 2>/dev/null || command -v cargo)")/clippy-driver"
     [ -x "$clippy" ] || die "clippy-driver not found beside cargo: rustup component add clippy"
     export RUSTC_WORKSPACE_WRAPPER="$clippy"
+    # CLIPPY_ARGS is how `cargo clippy -- -D warnings` hands clippy-driver
+    # its flags: were a clippy to stop reading it, every build would let
+    # warnings through unseen. A planted warning must fail.
+    local probe
+    probe=$(mktemp -d)
+    printf 'fn main() { let unused = 1; }\n' > "$probe/probe.rs"
+    if "$clippy" rustc --edition 2021 --crate-type bin --emit=metadata --out-dir "$probe" "$probe/probe.rs" 2>/dev/null; then
+        rm -rf "$probe"
+        die "clippy-driver let a warning through with CLIPPY_ARGS=$CLIPPY_ARGS: warnings are no longer denied"
+    fi
+    rm -rf "$probe"
     if [ -n "${TANDEM_SCCACHE:-}" ] && [ -x "$TANDEM_CACHE/sccache-venv/bin/sccache" ]; then
         export RUSTC_WRAPPER="$TANDEM_CACHE/sccache-venv/bin/sccache"
         export SCCACHE_DIR="$TANDEM_CACHE/sccache"
