@@ -129,13 +129,7 @@ impl Users {
     /// The users in `text`, checked; an error starts with `:line:column: `
     /// when the parser gives a place, else `: `.
     pub fn parse(text: &str) -> Result<Users> {
-        let deserializer = toml::Deserializer::new(text);
-        let users: Users = serde_path_to_error::deserialize(deserializer).map_err(|e| {
-            let inner = e.inner();
-            let at = crate::config::toml_place(text, inner);
-            let message = inner.message().trim_end().replace('\n', " ");
-            anyhow!("{at}: {}: {message}", e.path())
-        })?;
+        let users: Users = crate::config::parse_toml_fields(text)?;
         for (i, user) in users.users.iter().enumerate() {
             if !name_ok(&user.name) {
                 bail!(": user[{i}].name: must be 1 to 64 letters, digits, '.', '-', '_' or '@'");

@@ -26,6 +26,21 @@ fn parse_toml<T: DeserializeOwned>(path: &Path) -> Result<T> {
         .map_err(|e| anyhow!("{}{}: {}", path.display(), toml_place(&text, &e), e.message().trim_end()))
 }
 
+/// Parses TOML `text` naming the field that failed by its path: an error
+/// is one line, `:line:column: field: message` (`:line:column` when the
+/// parser gives a place, the field unless the error is the whole file's),
+/// for the caller to put the file's name in front of.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn parse_toml_fields<T: DeserializeOwned>(text: &str) -> Result<T> {
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let inner = e.inner();
+        let at = toml_place(text, inner);
+        let field = e.path().to_string();
+        let message = inner.message().trim_end().replace('\n', " ");
+        if field == "." { anyhow!("{at}: {message}") } else { anyhow!("{at}: {field}: {message}") }
+    })
+}
+
 /// Where in `text` a TOML error is, as `:line:column` (empty when the
 /// parser gives no place).
 pub fn toml_place(text: &str, error: &toml::de::Error) -> String {

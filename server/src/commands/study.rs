@@ -4,10 +4,9 @@
 //! [`load_plan`], whose errors are one line naming the file, the line and
 //! the field.
 
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-
-use std::collections::BTreeMap;
 
 use anyhow::{Context, Result, anyhow, bail};
 use tandem_shared::protocol::trial::{LoggedMark, marked_trials};
@@ -141,13 +140,12 @@ fn status(dir: &Path, out: &mut impl Write) -> Result<()> {
 fn recorded_trials(dir: &Path, out: &mut impl Write) -> Result<Vec<RecordedTrial>> {
     let mut sessions: BTreeMap<String, Vec<IndexedSession>> = BTreeMap::new();
     for path in record::session_files(dir).with_context(|| format!("cannot list {}", dir.display()))? {
-        let Some(indexed) = record::read_indexed(&path)? else {
+        let Some(mut indexed) = record::read_indexed(&path)? else {
             writeln!(out, "left out: {} has no summary (`tandem sessions repair` makes it whole)", path.display())?;
             continue;
         };
         let session = indexed.index.part.as_ref().map_or_else(|| indexed.info.id.clone(), |p| p.session.clone());
         let study = record::read_sidecar(&path)?.and_then(|s| s.current().cloned());
-        let mut indexed = indexed;
         if study.is_some() {
             indexed.info.study = study;
         }
@@ -218,14 +216,7 @@ pub fn load_plan(dir: &Path) -> Result<Plan> {
 /// The plan in `text`, checked; an error starts with `:line:column: ` when
 /// the parser gives a place, else `: `.
 pub fn parse_plan(text: &str) -> Result<Plan> {
-    let deserializer = toml::Deserializer::new(text);
-    let plan: Plan = serde_path_to_error::deserialize(deserializer).map_err(|e| {
-        let inner = e.inner();
-        let at = crate::config::toml_place(text, inner);
-        let field = e.path().to_string();
-        let message = inner.message().trim_end().replace('\n', " ");
-        if field == "." { anyhow!("{at}: {message}") } else { anyhow!("{at}: {field}: {message}") }
-    })?;
+    let plan: Plan = crate::config::parse_toml_fields(text)?;
     if let Err(e) = plan.check() {
         bail!(": {e}");
     }

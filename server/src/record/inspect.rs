@@ -67,6 +67,12 @@ pub struct SessionInfo {
 /// recording, or killed), or whose summary points outside the file, is
 /// streamed message by message up to where it ends.
 pub fn inspect(path: &Path) -> Result<SessionInfo> {
+    inspect_with_index(path).map(|(info, _)| info)
+}
+
+/// [`inspect`], and the file's index when it has a summary and the index
+/// reads.
+fn inspect_with_index(path: &Path) -> Result<(SessionInfo, Option<SessionIndex>)> {
     let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let size_bytes = file.metadata()?.len();
     let id = super::session_id(path);
@@ -82,6 +88,7 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
         study: None,
     };
     let summary = read_summary(&mut file, size_bytes).ok().flatten();
+    let mut read_index = None;
     let (mut first, mut last) = (u64::MAX, 0u64);
     match summary.as_ref().and_then(|s| s.stats.as_ref().map(|stats| (s, stats))) {
         Some((summary, stats)) => {
@@ -97,7 +104,9 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
             let index = read_metadata(&mut file, summary, INDEX_METADATA)
                 .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok());
             info.indexed_decisions = index.as_ref().map(|index| index.decisions.len());
-            (info.part, info.study) = index.map_or((None, None), |index| (index.part, index.study));
+            info.part = index.as_ref().and_then(|index| index.part.clone());
+            info.study = index.as_ref().and_then(|index| index.study.clone());
+            read_index = index;
         }
         None => {
             for message in FileMessages::open(path)? {
@@ -117,7 +126,7 @@ pub fn inspect(path: &Path) -> Result<SessionInfo> {
         }
     }
     info.duration_s = if last >= first { (last - first) as f64 / 1e9 } else { 0.0 };
-    Ok(info)
+    Ok((info, read_index))
 }
 
 /// What a complete session file says about its trials: its index (every
@@ -132,16 +141,11 @@ pub struct IndexedSession {
 
 /// Reads [`IndexedSession`] from `path`.
 pub fn read_indexed(path: &Path) -> Result<Option<IndexedSession>> {
-    let info = inspect(path)?;
+    let (info, index) = inspect_with_index(path)?;
     if !info.complete {
         return Ok(None);
     }
-    let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let size = file.metadata()?.len();
-    let summary = read_summary(&mut file, size)?.ok_or_else(|| anyhow!("{} lost its summary", path.display()))?;
-    let index = read_metadata(&mut file, &summary, INDEX_METADATA)
-        .and_then(|m| serde_json::from_str::<SessionIndex>(m.metadata.get("index")?).ok())
-        .ok_or_else(|| anyhow!("{} has no readable tandem.index", path.display()))?;
+    let index = index.ok_or_else(|| anyhow!("{} has no readable tandem.index", path.display()))?;
     let config = FileMessages::open(path)?
         .find(|m| m.channel.topic == topics::CONFIG)
         .ok_or_else(|| anyhow!("{} has no {}", path.display(), topics::CONFIG))?;
