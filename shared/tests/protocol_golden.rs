@@ -10,7 +10,7 @@ use nalgebra::Point3;
 
 use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
 use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
-use tandem_shared::protocol::study::{Note, Study, StudyMessage};
+use tandem_shared::protocol::study::{Note, Study, StudyMessage, StudyProgress, StudyStep};
 use tandem_shared::protocol::trial::{Mark, Outcome, TrialMark};
 use tandem_shared::protocol::*;
 use tandem_shared::robot::controller::System;
@@ -42,6 +42,7 @@ fn hello() {
         state_rate_hz: 30.0,
         study: None,
         system: System::HitItvt,
+        study_progress: None,
     }));
     golden("hello.json", &message);
 }
@@ -157,6 +158,25 @@ fn event_thresholds_and_replies() {
             by: "operator@127.0.0.1:50122".into(),
         }),
     );
+    let next = StudyStep {
+        participant: "P03".into(),
+        period: 2,
+        periods: 4,
+        system: System::HitIt,
+        trial: 4,
+        trials: 6,
+        label: "P03 · 2nd of 4 systems: HIT-IT · trial 4 of 6".into(),
+    };
+    golden(
+        "study_progress.json",
+        &ServerMessage::StudyProgress(StudyProgress {
+            study: "replication".into(),
+            ended: 15,
+            planned: 240,
+            next: Some(next),
+            deviations: vec!["P02's Coexistence block already had its trials: done again".into()],
+        }),
+    );
     let error =
         parse_client_message(r#"{"type":"set_thresholds","id":8,"thresholds":{"coop_enter":1.5}}"#).unwrap_err();
     golden("reply_error.json", &ServerMessage::Reply(Reply::error(Some(8), error)));
@@ -185,6 +205,7 @@ fn client_commands() {
         ClientMessage::TrialStart { id: Some(11) },
         ClientMessage::MarkFailure { id: Some(12), part: Some("2".into()) },
         ClientMessage::TrialEnd { id: Some(13), outcome: Outcome::Completed, reason: None },
+        ClientMessage::StudyNext { id: Some(14) },
     ];
     // Every example parses back to itself through the real parser.
     for command in &commands {

@@ -182,6 +182,53 @@ async fn the_operator_sets_the_system_and_runs_a_trial_from_the_page() {
     browser.close().await.unwrap();
 }
 
+/// `tandem serve --study`: the page shows where the plan stands and its
+/// one control begins the next planned trial, with the plan's system; the
+/// line moves on when the trial ends.
+#[tokio::test]
+async fn the_study_page_line_shows_the_plan_and_its_control_starts_the_next_trial() {
+    let study = tempfile::tempdir().unwrap();
+    let dir = study.path().to_str().unwrap();
+    let new = tandem(&[
+        &"study",
+        &"new",
+        &dir,
+        &"--participants",
+        &"2",
+        &"--trials",
+        &"1",
+        &"--systems",
+        &"cooperation,hit-it",
+        &"--order",
+        &"fixed",
+        &"--id",
+        &"pilot",
+    ]);
+    assert_eq!(new.code, 0, "{}", new.stderr);
+    let server = Server::start_with(&["--study", dir]);
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    wait_for_text(&browser, "study-step", "next: P01 · 1st of 2 systems: Cooperation · trial 1 of 1").await;
+    wait_for_text(&browser, "study-ended", "0 of 4 trials ended").await;
+    wait_for_text(&browser, "system", "Cooperation").await;
+    let disabled = "return document.querySelector(\"[data-testid='study-next']\").disabled";
+    assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "an observer takes no step");
+    sign_in(&browser, &server).await;
+    browser.find(Locator::Css(&by_test_id("study-next"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "study-step", "now: P01 · 1st of 2 systems: Cooperation · trial 1 of 1").await;
+    wait_for_text(&browser, "trial-state", "trial open").await;
+    assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "not while a trial is open");
+    browser.find(Locator::Css(&by_test_id("trial-completed"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "study-ended", "1 of 4 trials ended").await;
+    wait_for_text(&browser, "study-step", "next: P01 · 2nd of 2 systems: HIT-IT · trial 1 of 1").await;
+    // The next trial needs HIT-IT: the server sets it, once the robot is held.
+    browser.find(Locator::Css(&by_test_id("estop"))).await.unwrap().click().await.unwrap();
+    browser.find(Locator::Css(&by_test_id("study-next"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "system", "HIT-IT").await;
+    wait_for_text(&browser, "study-step", "now: P01 · 2nd of 2 systems: HIT-IT").await;
+    browser.close().await.unwrap();
+}
+
 #[tokio::test]
 async fn an_observer_cannot_change_thresholds() {
     let server = Server::start();

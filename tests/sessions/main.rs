@@ -954,6 +954,141 @@ async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
     }
 }
 
+/// A study run through its plan by `tandem serve --study`, as the UI
+/// drives it: the plan sets each trial's system and study, every client
+/// sees where it stands, a refusal says why, a restart reads the trials
+/// back from the recordings, and `tandem study status` reads the same
+/// trials (two participants in one session among them).
+#[tokio::test]
+async fn a_study_runs_through_its_plan_and_its_recordings_say_the_same() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().to_str().unwrap().to_owned();
+    let new = |order: &str| {
+        tandem(&[
+            &"study",
+            &"new",
+            &dir,
+            &"--participants",
+            &"2",
+            &"--trials",
+            &"1",
+            &"--systems",
+            &"cooperation,hit-it",
+            &"--order",
+            &order,
+            &"--id",
+            &"dry-run",
+        ])
+    };
+    assert_eq!(new("balanced-latin").code, 0);
+    // A damaged plan stops the server before it starts, naming the field.
+    let plan_file = scratch.path().join("study.toml");
+    let plan = std::fs::read_to_string(&plan_file).unwrap();
+    std::fs::write(&plan_file, plan.replacen("system = \"hit-it\"", "system = \"hit-itv\"", 1)).unwrap();
+    let refused = tandem(&[&"serve", &"--bind", &"127.0.0.1:0", &"--study", &dir]);
+    assert_eq!(refused.code, 1, "{}", refused.stderr);
+    assert!(refused.stderr.contains("study.toml:") && refused.stderr.contains("].system: "), "{}", refused.stderr);
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "nothing recorded");
+    std::fs::write(&plan_file, &plan).unwrap();
+
+    let mut server = Server::start_with(&["--study", &dir]);
+    let mut observer = server.connect().await;
+    let hello = observer.next_of("hello").await;
+    assert_eq!(hello["system"], "cooperation", "the plan's first system: {}", hello["system"]);
+    let progress = &hello["study_progress"];
+    assert_eq!((progress["ended"].clone(), progress["planned"].clone()), (json!(0), json!(4)), "{progress}");
+    assert_eq!(progress["next"]["label"], "P01 · 1st of 2 systems: Cooperation · trial 1 of 1");
+    let reply = observer.command(json!({"type": "study_next", "id": 1})).await;
+    assert_eq!(reply["error"]["code"], "forbidden", "{reply}");
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    let refused = |reply: &Value, words: &str| {
+        assert_eq!(
+            (reply["ok"].clone(), reply["error"]["code"].clone()),
+            (json!(false), json!("unavailable")),
+            "{reply}"
+        );
+        assert!(reply["error"]["message"].as_str().unwrap().contains(words), "{words}: {reply}");
+    };
+    // P01's first trial: the system is already the plan's.
+    assert_eq!(operator.command(json!({"type": "study_next", "id": 2})).await["ok"], true);
+    let study = observer.next_of("study").await;
+    assert_eq!(study["study"], json!({"participant": "P01", "condition": "cooperation", "trial": 1}), "{study}");
+    assert_eq!(observer.next_of("trial").await["mark"], "start");
+    let now = observer.next_of("study_progress").await;
+    assert_eq!((now["ended"].clone(), now["next"]["participant"].clone()), (json!(0), json!("P01")), "{now}");
+    refused(&operator.command(json!({"type": "study_next", "id": 3})).await, "a trial is open");
+    let end = json!({"type": "trial_end", "id": 4, "outcome": "completed"});
+    assert_eq!(operator.command(end).await["ok"], true);
+    let after = observer.next_of("study_progress").await;
+    assert_eq!(after["ended"], 1, "{after}");
+    assert_eq!(after["next"]["label"], "P01 · 2nd of 2 systems: HIT-IT · trial 1 of 1");
+    // The next trial needs another system: only with the robot held.
+    let reply = operator.command(json!({"type": "study_next", "id": 5})).await;
+    refused(&reply, "the plan's next trial is P01 · 2nd of 2 systems: HIT-IT");
+    refused(&reply, "held");
+    assert_eq!(operator.command(json!({"type": "estop", "id": 6})).await["ok"], true);
+    assert_eq!(operator.command(json!({"type": "study_next", "id": 7})).await["ok"], true);
+    assert_eq!(observer.next_of("study").await["study"]["condition"], "hit-it");
+    assert_eq!(observer.next_of("study_progress").await["ended"], 1, "the start's");
+    let end = json!({"type": "trial_end", "id": 8, "outcome": "invalid", "reason": "the sensor fell off"});
+    assert_eq!(operator.command(end).await["ok"], true);
+    let after = observer.next_of("study_progress").await;
+    assert_eq!(
+        (after["ended"].clone(), after["next"]["label"].clone()),
+        (json!(2), json!("P02 · 1st of 2 systems: HIT-IT · trial 1 of 1"))
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    drop(server);
+
+    // A restart reads the two trials back, and starts with the plan's next system.
+    let mut server = Server::start_with(&["--study", &dir]);
+    let mut observer = server.connect().await;
+    let hello = observer.next_of("hello").await;
+    assert_eq!((hello["system"].clone(), hello["study_progress"]["ended"].clone()), (json!("hit-it"), json!(2)));
+    assert_eq!(hello["study_progress"]["next"]["participant"], "P02");
+    // The operator's replies skip what comes between them: the observer
+    // reads the progress.
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    assert_eq!(operator.command(json!({"type": "study_next", "id": 2})).await["ok"], true);
+    let end = json!({"type": "trial_end", "id": 3, "outcome": "completed"});
+    assert_eq!(operator.command(end).await["ok"], true);
+    // P01 again under HIT-IT, by hand: a repeat, which the plan says is one.
+    let again = json!({"type": "set_study", "id": 4, "study": {"participant": "P01", "condition": "hit-it"}});
+    assert_eq!(operator.command(again).await["ok"], true);
+    assert_eq!(operator.command(json!({"type": "trial_start", "id": 5})).await["ok"], true);
+    assert_eq!(operator.command(json!({"type": "trial_end", "id": 6, "outcome": "completed"})).await["ok"], true);
+    let after = loop {
+        let progress = observer.next_of("study_progress").await;
+        if progress["deviations"] != json!([]) {
+            break progress;
+        }
+    };
+    assert_eq!(after["ended"], 3, "a repeat fills nothing: {after}");
+    assert_eq!(after["deviations"], json!(["P01's HIT-IT block already had its trials: done again"]));
+    assert_eq!(after["next"]["label"], "P02 · 2nd of 2 systems: Cooperation · trial 1 of 1");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    drop(server);
+
+    let status = tandem(&[&"study", &"status", &dir]);
+    assert_eq!(status.code, 0, "{}", status.stderr);
+    for line in [
+        "study dry-run: 3 of 4 trials ended\n",
+        "next: P02 · 2nd of 2 systems: Cooperation · trial 1 of 1\n",
+        "deviation: P01's HIT-IT block already had its trials: done again (session ",
+    ] {
+        assert!(status.stdout.contains(line), "{line}: {}", status.stdout);
+    }
+    assert!(!status.stdout.contains("left out"), "{}", status.stdout);
+}
+
 /// A study set and notes made while recording, told to every client,
 /// recorded in the file, listed after a restart, and corrected after the
 /// fact in a sidecar that leaves the recording untouched.

@@ -37,7 +37,8 @@ impl Server {
     /// Likewise, with the server's stderr going to `stderr`.
     pub fn start_with_stderr(args: &[&str], stderr: Stdio) -> Server {
         let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        let (sessions_dir, sessions) = match args.iter().position(|a| *a == "--sessions") {
+        // A study's folder is its sessions' folder.
+        let (sessions_dir, sessions) = match args.iter().position(|a| *a == "--sessions" || *a == "--study") {
             Some(i) => (None, std::path::PathBuf::from(args[i + 1])),
             None => {
                 let dir = tempfile::tempdir().unwrap();
@@ -218,6 +219,9 @@ impl Drop for Server {
     }
 }
 
+/// The longest [`Client::next_of`] waits.
+pub const NEXT_OF_LIMIT: Duration = Duration::from_secs(120);
+
 pub struct Client {
     pub socket: tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>,
 }
@@ -236,13 +240,17 @@ impl Client {
         }
     }
 
-    /// The next message of `kind`, skipping others.
+    /// The next message of `kind`, skipping others; one that never comes
+    /// fails the test within [`NEXT_OF_LIMIT`] (state frames would keep
+    /// [`Client::next`] from ever timing out).
     pub async fn next_of(&mut self, kind: &str) -> Value {
+        let deadline = tokio::time::Instant::now() + NEXT_OF_LIMIT;
         loop {
             let m = self.next().await;
             if m["type"] == kind {
                 return m;
             }
+            assert!(tokio::time::Instant::now() < deadline, "no {kind} message within {NEXT_OF_LIMIT:?}");
         }
     }
 

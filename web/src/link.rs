@@ -257,6 +257,11 @@ impl Link {
                     h.study = Some(message);
                 }
             }),
+            ServerMessage::StudyProgress(progress) => self.hello.update(|h| {
+                if let Some(h) = h {
+                    h.study_progress = Some(progress);
+                }
+            }),
             ServerMessage::Reply(reply) => {
                 if reply.ok && reply.id.is_some() && reply.id == self.pending_auth.get_value() {
                     self.role.set(Role::Operator);

@@ -2,7 +2,8 @@
 //! (`set_system`, offered only while the robot is held and no trial is
 //! open, as the server requires), a trial's start and end (`trial_start`,
 //! `trial_end` completed or invalid with its reason) and failure marks
-//! (`mark_failure`, the button or [`FAILURE_KEY`]). The server checks every
+//! (`mark_failure`, the button or [`FAILURE_KEY`]); with `tandem serve
+//! --study`, where the plan stands and its next step (`study_next`). The server checks every
 //! one and records it (`tandem_shared::protocol::trial`); this panel only
 //! sends, and shows what the frames say.
 
@@ -26,9 +27,12 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
     let system = Memo::new(move |_| {
         link.frame.with(|f| f.as_ref().map(|f| f.system)).or_else(|| link.hello.with(|h| h.as_ref().map(|h| h.system)))
     });
+    // With `tandem serve --study`: where the plan stands, as the server says.
+    let progress = Memo::new(move |_| link.hello.with(|h| h.as_ref().and_then(|h| h.study_progress.clone())));
     let controls = Memo::new(move |_| {
         let (held, open) = link.frame.with(|f| f.as_ref().map_or((false, false), |f| (f.estopped, f.trial_open)));
-        TrialControls::of(operator(), held, open)
+        let planned_left = progress.with(|p| p.as_ref().is_some_and(|p| p.next.is_some()));
+        TrialControls::of(operator(), held, open, planned_left)
     });
     let choice = RwSignal::new(System::default());
     Effect::new(move |_| {
@@ -72,6 +76,27 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
                 "system: "<strong data-testid="system">{move || system.get().map_or("–", System::label)}</strong>
                 " · "<span data-testid="trial-state">{trial_state}</span>
             </p>
+            {move || progress.get().map(|p| {
+                let open = link.frame.with(|f| f.as_ref().is_some_and(|f| f.trial_open));
+                let step = match (&p.next, open) {
+                    (Some(next), true) => format!("now: {}", next.label),
+                    (Some(next), false) => format!("next: {}", next.label),
+                    (None, _) => "every planned trial has ended".to_owned(),
+                };
+                let deviations = p.deviations.len();
+                view! {
+                    <div class="study-progress" data-testid="study-progress">
+                        <p>"study "<strong>{p.study.clone()}</strong>" · "
+                            <span data-testid="study-ended">{format!("{} of {} trials ended", p.ended, p.planned)}</span>
+                            {(deviations > 0).then(|| format!(" · {deviations} deviations"))}</p>
+                        <p data-testid="study-step">{step}</p>
+                        <button data-testid="study-next" disabled=move || !controls.get().study_next
+                            title="sets the plan's system (the robot held), the study fields, and starts the trial"
+                            on:click=move |_| { link.send(|id| ClientMessage::StudyNext { id }); }>
+                            "start the next planned trial"</button>
+                    </div>
+                }
+            })}
             <div class="system-row">
                 <select data-testid="system-choice" aria-label="system" disabled=move || !controls.get().set_system
                     on:change=on_choice>

@@ -250,13 +250,13 @@ impl ControlLoop {
                     self.next_frame_t = 0.0;
                 }
             }
-            Command::TrialStart { by } => {
+            Command::TrialStart { by, study } => {
                 if self.trial_open {
                     return Err(unavailable("a trial is open: end it first (trial_end)"));
                 }
                 self.start_trial(self.trial + 1).map_err(|e| unavailable(&e.to_string()))?;
                 self.trial_open = true;
-                self.emit_mark(Mark::Start, by);
+                self.emit_mark(Mark::Start { system: Some(self.plant.system()), study }, by);
             }
             Command::TrialEnd { mark, by } => {
                 if !self.trial_open {

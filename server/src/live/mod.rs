@@ -88,9 +88,11 @@ pub enum Command {
     Speed(f64),
     /// Switch the system: only while held, with no trial open.
     SetSystem(System),
-    /// Open a trial (`tandem_shared::protocol::trial`).
+    /// Open a trial (`tandem_shared::protocol::trial`); its start records
+    /// the study in force (the web tasks keep it) and the system.
     TrialStart {
         by: String,
+        study: Option<tandem_shared::protocol::study::Study>,
     },
     /// End the open trial (a checked [`Mark::End`]).
     TrialEnd {
@@ -164,6 +166,9 @@ pub enum Published {
     Note(tandem_shared::protocol::study::Note),
     /// A trial's start, end or failure mark (recorded from the outbox).
     Trial(TrialMark),
+    /// From outside the loop (`tandem serve --study`): where the plan
+    /// stands; derived from what is recorded, so never recorded itself.
+    StudyProgress(tandem_shared::protocol::study::StudyProgress),
 }
 
 /// What a command did, as the control thread saw it.
@@ -501,7 +506,7 @@ mod tests {
         assert!(running.message.contains("held"), "{running}");
         assert_eq!(live.system(), System::HitItvt, "nothing changed");
         live.command(Command::Estop).unwrap();
-        live.command(Command::TrialStart { by: "test".into() }).unwrap();
+        live.command(Command::TrialStart { by: "test".into(), study: None }).unwrap();
         let open = live.command(Command::SetSystem(System::Cooperation)).unwrap_err();
         assert!(open.message.contains("trial"), "{open}");
         let end = Mark::End { outcome: tandem_shared::protocol::trial::Outcome::Completed, reason: None };
@@ -528,11 +533,15 @@ mod tests {
         assert!(e.message.contains("no trial is open"), "{e}");
         let e = live.command(Command::MarkFailure { part: None, by: "a".into() }).unwrap_err();
         assert!(e.message.contains("no trial is open"), "{e}");
-        live.command(Command::TrialStart { by: "a".into() }).unwrap();
+        live.command(Command::TrialStart { by: "a".into(), study: None }).unwrap();
         let start = next_mark(&mut published);
-        assert_eq!((start.mark.clone(), start.t), (Mark::Start, 0.0), "a simulated trial starts at 0");
+        assert_eq!(
+            (start.mark.clone(), start.t),
+            (Mark::Start { system: Some(System::HitItvt), study: None }, 0.0),
+            "a simulated trial starts at 0"
+        );
         wait_for(&live, "an open trial's frames", |f| f.trial_open);
-        assert!(live.command(Command::TrialStart { by: "a".into() }).is_err(), "one trial at a time");
+        assert!(live.command(Command::TrialStart { by: "a".into(), study: None }).is_err(), "one trial at a time");
         assert!(live.command(Command::ResetTrial).is_err(), "a redo is a deviation, never silent");
         live.command(Command::MarkFailure { part: Some("2".into()), by: "b".into() }).unwrap();
         let failure = next_mark(&mut published);
@@ -549,7 +558,7 @@ mod tests {
     fn an_open_trial_waits_for_its_end_when_the_simulated_human_is_done() {
         let live = live(100.0);
         wait_for(&live, "a first frame", |_| true);
-        live.command(Command::TrialStart { by: "a".into() }).unwrap();
+        live.command(Command::TrialStart { by: "a".into(), study: None }).unwrap();
         let done = wait_for(&live, "the human to finish", |f| f.truth.as_ref().is_some_and(|t| t.finished));
         let later = wait_for(&live, "time to pass", |f| f.t > done.t + 3.0);
         assert!(later.trial_open && later.truth.as_ref().unwrap().finished, "no new simulated trial began");

@@ -111,7 +111,10 @@ impl Outlets {
                             Published::Thresholds(t) => Some(Record::Thresholds(t.clone())),
                             Published::Safety(e) => Some(Record::Safety(e.clone())),
                             Published::Trial(m) => Some(Record::Trial(m.clone())),
-                            Published::Notice(_) | Published::Study(_) | Published::Note(_) => None,
+                            Published::Notice(_)
+                            | Published::Study(_)
+                            | Published::Note(_)
+                            | Published::StudyProgress(_) => None,
                         };
                         if let (Some(recorder), Some(record)) = (&recorder, record) {
                             recorder.record(record);

@@ -358,7 +358,7 @@ impl SessionWriter {
             Record::Trial(mark) => {
                 // A start is the trial's (in simulation its clock starts again).
                 let s = match mark.mark {
-                    Mark::Start => self.clock.trial(mark.t),
+                    Mark::Start { .. } => self.clock.trial(mark.t),
                     _ => self.clock.change(mark.t),
                 };
                 self.index.add_mark(s, mark);

@@ -40,6 +40,11 @@ pub struct ServeArgs {
     /// hit-itvt (the paper's). An operator switches it with `set_system`.
     #[arg(long, default_value = "hit-itvt", value_parser = parse_system)]
     pub system: System,
+    /// Run the study whose plan is DIR/study.toml (`tandem study new`):
+    /// record into DIR, start with the system the plan has next, show
+    /// where it stands, and offer its next step (`study_next`).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["sessions", "system"])]
+    pub study: Option<PathBuf>,
     /// Where sessions are recorded, one MCAP file per run (and per part).
     #[arg(long, value_name = "DIR", default_value = "sessions")]
     pub sessions: PathBuf,
@@ -103,6 +108,13 @@ pub struct ServeArgs {
     /// Folder of the operator UI: `./static`, else the source tree's.
     #[arg(long, value_name = "DIR")]
     pub static_dir: Option<PathBuf>,
+}
+
+impl ServeArgs {
+    /// The folder sessions are recorded in: the study's, with `--study`.
+    pub fn sessions_dir(&self) -> &std::path::Path {
+        self.study.as_deref().unwrap_or(&self.sessions)
+    }
 }
 
 fn positive_seconds(text: &str) -> Result<f64, String> {

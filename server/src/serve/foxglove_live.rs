@@ -227,7 +227,13 @@ impl Follower {
                         let ns = now_ns();
                         self.channels.log.log_with_time(&foxglove_view::trial_log(&mark, ns), ns);
                     }
-                    Ok(Published::Thresholds(_) | Published::Notice(_) | Published::Study(_) | Published::Note(_)) => {}
+                    Ok(
+                        Published::Thresholds(_)
+                        | Published::Notice(_)
+                        | Published::Study(_)
+                        | Published::Note(_)
+                        | Published::StudyProgress(_),
+                    ) => {}
                     Err(RecvError::Lagged(n)) => tracing::warn!(lost = n, "the Foxglove server fell behind the cell's events"),
                     Err(RecvError::Closed) => return,
                 },

@@ -17,6 +17,7 @@ mod sessions;
 mod sign_in;
 mod start;
 mod study;
+mod study_run;
 mod tls;
 mod token;
 mod ws;
@@ -69,6 +70,8 @@ pub struct AppState {
     pub foxglove: std::sync::Mutex<Option<foxglove_live::FoxgloveLive>>,
     /// The study of the session being recorded, once set ([`study`]).
     pub study: std::sync::Mutex<Option<tandem_shared::protocol::study::StudyMessage>>,
+    /// With `--study DIR`: the plan and where it stands ([`study_run`]).
+    pub study_run: Option<study_run::StudyRun>,
 }
 
 impl AppState {

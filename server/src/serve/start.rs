@@ -9,12 +9,14 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use tandem_shared::protocol::{Notice, NoticeLevel, ThresholdRange};
+use tandem_shared::robot::controller::System;
 use tandem_shared::robot::real_cell::CommandInterface;
 use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::session::topics::SessionConfig;
 
 use super::args::ServeArgs;
 use super::router::router;
+use super::study_run::{self, StudyRun};
 use super::token::operator_token;
 use super::{AppState, UI_BUNDLE, foxglove_live, guard, listen, sessions, tls, ws};
 use crate::config::{load_ros_config, load_thresholds, load_workcell};
@@ -45,6 +47,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         (Some(cert), Some(key)) => Some(tls::acceptor(cert, key)?),
         _ => None,
     };
+    let study_run = args.study.as_deref().map(StudyRun::open).transpose()?;
+    // The plan says which system comes next; without one, the command line.
+    let system = study_run.as_ref().and_then(StudyRun::next_system).unwrap_or(args.system);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let ros = if args.ros { Some(load_ros_config(args.config.as_deref())?) } else { None };
     let config = SessionConfig {
@@ -57,7 +62,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
             })
         }),
         seed: Some(args.seed),
-        system: args.system,
+        system,
         ..crate::record::session_config(&cell, thresholds)?
     };
     let (layout, trees) = (config.layout.clone(), config.trees.clone());
@@ -65,8 +70,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     let mut foxglove =
         args.foxglove.map(|a| runtime.block_on(foxglove_live::FoxgloveLive::bind(a, &cell))).transpose()?;
     let part_s = (args.session_part_s > 0.0).then_some(args.session_part_s);
-    let recorder = Recorder::start(&args.sessions, &config, part_s)?;
-    let (plant, ros_stats) = start_plant(args, &cell, thresholds, ros.as_ref())?;
+    let recorder = Recorder::start(args.sessions_dir(), &config, part_s)?;
+    let (plant, ros_stats) = start_plant(args, &cell, thresholds, system, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
     let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
     // The server's own stop listens first: a signal that came before its
@@ -92,7 +97,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     let state = Arc::new(AppState {
         live,
         recorder,
-        sessions: args.sessions.clone(),
+        sessions: args.sessions_dir().to_owned(),
         inspected: Default::default(),
         direct_ranges: Arc::new(tokio::sync::Semaphore::new(sessions::DIRECT_IN_FLIGHT)),
         token,
@@ -109,7 +114,9 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         ros: ros_stats,
         foxglove: std::sync::Mutex::new(foxglove),
         study: Default::default(),
+        study_run,
     });
+    runtime.spawn(study_run::follow(state.clone(), state.live.subscribe()));
     runtime.block_on(serve(state, args, tls, stop))
 }
 
@@ -122,10 +129,11 @@ fn start_plant(
     args: &ServeArgs,
     cell: &Workcell,
     thresholds: tandem_shared::Thresholds,
+    system: System,
     ros: Option<&RosConfig>,
 ) -> Result<StartedPlant> {
     let Some(ros) = ros else {
-        let config = LiveConfig { cell: cell.clone(), thresholds, system: args.system, seed: args.seed };
+        let config = LiveConfig { cell: cell.clone(), thresholds, system, seed: args.seed };
         return Ok((Box::new(SimPlant::new(config)?), None));
     };
     let start = std::time::Instant::now();
@@ -142,7 +150,7 @@ fn start_plant(
     let interface = control.as_ref().map(|c| c.interface);
     let bridge = Bridge::start(ros, cell, start, control)?;
     let stats = bridge.stats();
-    Ok((Box::new(RosPlant::new(cell, thresholds, args.system, bridge, start, interface)?), Some(stats)))
+    Ok((Box::new(RosPlant::new(cell, thresholds, system, bridge, start, interface)?), Some(stats)))
 }
 
 async fn serve(

@@ -63,6 +63,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state_rate_hz: FULL_RATE_HZ,
         study: state.study(),
         system: state.live.system(),
+        study_progress: state.study_run.as_ref().map(|run| run.progress()),
     }));
     let mut writer = tokio::spawn(write_loop(
         sink,
@@ -149,6 +150,12 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
                 Err(e) => Reply::error(id, e.error),
             };
         }
+        ClientMessage::StudyNext { .. } => {
+            return match state.study_next(by(), *role, peer).await {
+                Ok(()) => Reply::ok(id),
+                Err(e) => Reply::error(id, e),
+            };
+        }
         ClientMessage::Note { text, t, .. } => {
             return match state.add_note(&text, t, by()) {
                 Ok(_) => Reply::ok(id),
@@ -157,7 +164,9 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
         }
         ClientMessage::SetThresholds { thresholds, .. } => Command::SetThresholds { patch: thresholds, by: by() },
         ClientMessage::SetSystem { system, .. } => Command::SetSystem(system),
-        ClientMessage::TrialStart { .. } => Command::TrialStart { by: by() },
+        ClientMessage::TrialStart { .. } => {
+            Command::TrialStart { by: by(), study: state.study().map(|m| m.study).filter(|s| !s.is_empty()) }
+        }
         ClientMessage::TrialEnd { outcome, reason, .. } => match Mark::end(outcome, reason.as_deref()) {
             Ok(mark) => Command::TrialEnd { mark, by: by() },
             Err(e) => return Reply::error(id, e),
@@ -269,6 +278,7 @@ async fn write_loop(
                     Ok(Published::Study(s)) => ServerMessage::Study(s),
                     Ok(Published::Note(n)) => ServerMessage::Note(n),
                     Ok(Published::Trial(m)) => ServerMessage::Trial(m),
+                    Ok(Published::StudyProgress(p)) => ServerMessage::StudyProgress(p),
                     // Events, notices and safety messages are never dropped
                     // for a slow client: it is closed instead, and on
                     // reconnecting gets the state afresh.

@@ -27,7 +27,7 @@ use crate::robot::workcell::Workcell;
 pub mod study;
 pub mod trial;
 
-use study::{Note, Study, StudyMessage};
+use study::{Note, Study, StudyMessage, StudyProgress};
 use trial::{Mark, Outcome, TrialMark};
 
 /// Bumped on any incompatible change to the messages.
@@ -94,6 +94,8 @@ pub enum ServerMessage {
     Note(Note),
     /// A trial's start, end or failure mark.
     Trial(TrialMark),
+    /// With `tandem serve --study`: where the plan stands, when it changes.
+    StudyProgress(StudyProgress),
 }
 
 /// How much a notice matters.
@@ -141,6 +143,9 @@ pub struct Hello {
     /// The system in force (state frames say when it changes).
     #[serde(default)]
     pub system: System,
+    /// With `tandem serve --study`: where the plan stands.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study_progress: Option<StudyProgress>,
 }
 
 /// The valid range of one threshold (the cross-field bounds
@@ -526,6 +531,15 @@ pub enum ClientMessage {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         part: Option<String>,
     },
+    /// With `tandem serve --study`: begin the plan's next trial. The server
+    /// sets its system (only while the robot is held, as `set_system`), its
+    /// study (participant, the system as condition, the trial within its
+    /// block) and starts it (`trial_start`); a refusal says which step
+    /// failed, and the steps before it stand.
+    StudyNext {
+        #[serde(default)]
+        id: Option<u64>,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -559,7 +573,8 @@ impl ClientMessage {
             | ClientMessage::SetSystem { id, .. }
             | ClientMessage::TrialStart { id }
             | ClientMessage::TrialEnd { id, .. }
-            | ClientMessage::MarkFailure { id, .. } => *id,
+            | ClientMessage::MarkFailure { id, .. }
+            | ClientMessage::StudyNext { id } => *id,
         }
     }
 
@@ -579,6 +594,7 @@ impl ClientMessage {
             ClientMessage::TrialStart { .. } => "trial_start",
             ClientMessage::TrialEnd { .. } => "trial_end",
             ClientMessage::MarkFailure { .. } => "mark_failure",
+            ClientMessage::StudyNext { .. } => "study_next",
         }
     }
 
@@ -809,6 +825,7 @@ mod tests {
             ClientMessage::TrialStart { id: None },
             ClientMessage::TrialEnd { id: None, outcome: Outcome::Completed, reason: None },
             ClientMessage::MarkFailure { id: None, part: None },
+            ClientMessage::StudyNext { id: None },
         ];
         let tags: Vec<String> =
             samples.iter().map(|m| serde_json::to_value(m).unwrap()["type"].as_str().unwrap().to_owned()).collect();

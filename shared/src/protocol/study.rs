@@ -17,6 +17,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{ErrorCode, ProtocolError, bad_field};
+use crate::robot::controller::System;
 
 /// The longest participant or condition (characters).
 pub const MAX_FIELD_CHARS: usize = 120;
@@ -118,6 +119,41 @@ impl Note {
     pub fn describe(&self) -> String {
         format!("note: {} ({})", self.text, self.by)
     }
+}
+
+/// `study_progress`: where the plan of `tandem serve --study` stands. In
+/// `hello`, and again whenever a trial ends (or starts); plain data, made
+/// by `tandem_shared::study::progress`, so that the UI shows what the
+/// server decided.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct StudyProgress {
+    /// The plan's study id.
+    pub study: String,
+    /// Trials ended (completed or invalid) in the plan's blocks.
+    pub ended: u32,
+    /// Trials the plan has.
+    pub planned: u32,
+    /// The planned trial that has not ended yet: the open one while a
+    /// trial is open, else the next to start (`study_next` starts it).
+    /// None once every planned trial has ended.
+    pub next: Option<StudyStep>,
+    /// Every departure from the plan so far, as a report lists it.
+    pub deviations: Vec<String>,
+}
+
+/// A planned trial, as the UI shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct StudyStep {
+    pub participant: String,
+    /// The block's place in the participant's order, from 1, of `periods`.
+    pub period: u32,
+    pub periods: u32,
+    pub system: System,
+    /// The trial within its block, from 1, of `trials`.
+    pub trial: u32,
+    pub trials: u32,
+    /// `P03 · 2nd of 4 systems: HIT-IT · trial 4 of 6`.
+    pub label: String,
 }
 
 /// A note at its session time (s).

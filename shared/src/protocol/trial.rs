@@ -17,13 +17,18 @@
 //! - A failure mark is a part left unassembled, in the open trial only. It
 //!   names the part (a task region of the cell), or none when it comes from
 //!   the key, which does not know which.
+//! - A start records the system and the study (participant, condition,
+//!   trial) in force: the trial is theirs, so that a reader never has to
+//!   line up changes and starts by time (a start and the change before it
+//!   may share a timestamp).
 //! - Every mark's `t` is the sample time of the newest frame (s, the
 //!   trial's clock), like an action's; its session time is its log time.
 
 use serde::{Deserialize, Serialize};
 
-use super::study::MAX_NOTE_CHARS;
+use super::study::{MAX_NOTE_CHARS, Study};
 use super::{ProtocolError, bad_field};
+use crate::robot::controller::System;
 
 /// How a trial ended.
 #[derive(
@@ -58,7 +63,15 @@ impl Outcome {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "mark", rename_all = "snake_case")]
 pub enum Mark {
-    Start,
+    /// What the trial runs with, as the server knew it at the start (left
+    /// out in recordings made before 0.2): a trial belongs to this system
+    /// and this study's participant, whatever changes later.
+    Start {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        system: Option<System>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        study: Option<Study>,
+    },
     End {
         outcome: Outcome,
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -104,7 +117,7 @@ impl TrialMark {
     /// As the event log shows it: `trial ended: invalid (dropped a part) by operator@…`.
     pub fn describe(&self) -> String {
         let what = match &self.mark {
-            Mark::Start => "trial started".to_owned(),
+            Mark::Start { .. } => "trial started".to_owned(),
             Mark::End { outcome, reason: Some(r) } => format!("trial ended: {} ({r})", outcome.as_str()),
             Mark::End { outcome, reason: None } => format!("trial ended: {}", outcome.as_str()),
             Mark::Failure { part: Some(p) } => format!("failure: {p} left unassembled"),
@@ -125,6 +138,9 @@ pub struct LoggedMark {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MarkedTrial {
     pub start_s: f64,
+    /// What its start recorded it runs with (none in older recordings).
+    pub system: Option<System>,
+    pub study: Option<Study>,
     /// `None` while open (or when the recording ends first).
     pub end_s: Option<f64>,
     pub outcome: Option<Outcome>,
@@ -142,8 +158,10 @@ pub fn marked_trials(marks: &[LoggedMark]) -> Vec<MarkedTrial> {
     for logged in marks {
         let open = trials.last_mut().filter(|t| t.end_s.is_none());
         match (&logged.mark.mark, open) {
-            (Mark::Start, _) => trials.push(MarkedTrial {
+            (Mark::Start { system, study }, _) => trials.push(MarkedTrial {
                 start_s: logged.session_s,
+                system: *system,
+                study: study.clone(),
                 end_s: None,
                 outcome: None,
                 reason: None,
@@ -190,11 +208,11 @@ mod tests {
         let end = Mark::end(Outcome::Invalid, Some("dropped")).unwrap();
         let marks = [
             at(1.0, Mark::Failure { part: None }),
-            at(2.0, Mark::Start),
+            at(2.0, Mark::Start { system: None, study: None }),
             at(3.0, Mark::Failure { part: Some("1".into()) }),
             at(4.0, end),
             at(4.5, Mark::End { outcome: Outcome::Completed, reason: None }),
-            at(5.0, Mark::Start),
+            at(5.0, Mark::Start { system: Some(System::HitIt), study: None }),
         ];
         let trials = marked_trials(&marks);
         assert_eq!(trials.len(), 2);
@@ -202,6 +220,7 @@ mod tests {
         assert_eq!(trials[0].failures, [(3.0, Some("1".to_owned()))]);
         assert_eq!(trials[0].reason.as_deref(), Some("dropped"));
         assert_eq!((trials[1].start_s, trials[1].end_s), (5.0, None), "still open at the end");
+        assert_eq!((trials[0].system, trials[1].system), (None, Some(System::HitIt)), "as its start says");
     }
 
     #[test]
@@ -211,6 +230,14 @@ mod tests {
         assert_eq!(json, serde_json::json!({"t": 3.5, "mark": "failure", "part": "B", "by": "operator@x"}));
         assert_eq!(serde_json::from_value::<TrialMark>(json).unwrap(), mark);
         assert_eq!(mark.describe(), "failure: B left unassembled by operator@x");
+        let study = Study { participant: "P03".into(), condition: "hit-it".into(), trial: Some(2) };
+        let start = Mark::Start { system: Some(System::HitIt), study: Some(study) };
+        let json = serde_json::to_value(TrialMark { t: 0.0, mark: start, by: "o".into() }).unwrap();
+        let expected = serde_json::json!({"t": 0.0, "mark": "start", "system": "hit-it",
+            "study": {"participant": "P03", "condition": "hit-it", "trial": 2}, "by": "o"});
+        assert_eq!(json, expected);
+        let older: TrialMark = serde_json::from_str(r#"{"t": 0.0, "mark": "start", "by": "o"}"#).unwrap();
+        assert_eq!(older.mark, Mark::Start { system: None, study: None }, "a recording from before 0.2");
         for outcome in <Outcome as strum::VariantArray>::VARIANTS {
             assert_eq!(serde_json::to_value(outcome).unwrap(), outcome.as_str());
         }

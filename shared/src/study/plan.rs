@@ -14,6 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::design::{self, Design};
+use crate::protocol::study::StudyStep;
 use crate::robot::controller::System;
 
 /// The most participants a plan takes.
@@ -242,6 +243,21 @@ impl Step {
             self.trial + 1,
             block.trials
         ))
+    }
+
+    /// As the protocol carries it (`study_progress`).
+    pub fn wire(&self, plan: &Plan) -> Option<StudyStep> {
+        let participant = plan.participants.get(self.participant)?;
+        let block = participant.blocks.get(self.block)?;
+        Some(StudyStep {
+            participant: participant.id.clone(),
+            period: block.period,
+            periods: participant.blocks.len() as u32,
+            system: block.system,
+            trial: self.trial + 1,
+            trials: block.trials,
+            label: self.describe(plan)?,
+        })
     }
 
     /// The step after this one in the plan, if any.

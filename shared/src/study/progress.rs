@@ -22,6 +22,7 @@
 //!   not have for them) is a deviation and fills nothing.
 
 use super::plan::{Plan, Step};
+use crate::protocol::study::StudyProgress;
 use crate::protocol::trial::Outcome;
 use crate::robot::controller::System;
 
@@ -133,6 +134,18 @@ impl Progress {
     pub fn done(&self) -> u32 {
         self.ended.iter().flatten().sum()
     }
+
+    /// As the protocol carries it (`study_progress`); `trials` are the
+    /// ones this progress was made of.
+    pub fn message(&self, plan: &Plan, trials: &[EndedTrial]) -> StudyProgress {
+        StudyProgress {
+            study: plan.study.clone(),
+            ended: self.done(),
+            planned: plan.trial_count(),
+            next: self.next.and_then(|step| step.wire(plan)),
+            deviations: self.deviations.iter().map(|d| d.departure.describe(plan, &trials[d.trial])).collect(),
+        }
+    }
 }
 
 impl Departure {
@@ -223,6 +236,14 @@ mod tests {
             Departure::Repeated.describe(&plan, &trials[2]),
             "P01's Coexistence block already had its trials: done again"
         );
+        let message = progress.message(&plan, &trials);
+        assert_eq!((message.study.as_str(), message.ended, message.planned), ("s", 2, 24));
+        let next = message.next.unwrap();
+        let second = plan.participants[0].blocks[1];
+        assert_eq!((next.participant.as_str(), next.period, next.periods), ("P01", 2, 4));
+        assert_eq!((next.system, next.trial, next.trials), (second.system, 1, 2));
+        assert_eq!(next.label, format!("P01 · 2nd of 4 systems: {} · trial 1 of 2", second.system.label()));
+        assert_eq!(message.deviations, ["P01's Coexistence block already had its trials: done again"]);
     }
 
     #[test]

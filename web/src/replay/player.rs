@@ -75,6 +75,7 @@ impl Replay {
             state_rate_hz: 30.0,
             study: None,
             system: config.system,
+            study_progress: None,
         }));
         self.opened.set(Some(Opened {
             name,
