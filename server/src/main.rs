@@ -29,6 +29,7 @@ mod ros;
 mod rtlog;
 #[cfg(not(target_arch = "wasm32"))]
 mod serve;
+#[cfg(not(target_arch = "wasm32"))]
 mod study;
 
 use std::io::{BufWriter, Write};

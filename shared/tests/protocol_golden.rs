@@ -86,7 +86,13 @@ fn state() {
         estopped: false,
         stale: Vec::new(),
         dropped: 0,
-        truth: Some(Truth { task: "1".into(), cooperation: false, activity: "aligning 1".into(), finished: false }),
+        truth: Some(Truth {
+            task: "1".into(),
+            cooperation: false,
+            activity: "aligning 1".into(),
+            finished: false,
+            unassembled: vec!["1".into(), "3".into()],
+        }),
         system: System::HitItvt,
         trial_open: true,
     }));

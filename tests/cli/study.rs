@@ -39,3 +39,58 @@ fn a_study_plan_is_written_once_and_a_damaged_one_names_its_field() {
     assert_eq!(bad_order.code, 2, "a command line that does not parse: {}", bad_order.stderr);
     assert!(bad_order.stderr.contains("balanced-latin"), "{}", bad_order.stderr);
 }
+
+/// `tandem study simulate` runs a plan through `tandem serve --study`
+/// driven as the UI drives it: every planned trial ends, with the plan's
+/// system and participant (no deviation), every end recorded (the status
+/// reads them from the recordings), the same seed gives the same trials and
+/// another seed others, and a plan with nothing left runs nothing.
+#[test]
+fn a_simulated_study_runs_its_whole_plan_through_the_server_the_same_for_the_same_seed() {
+    let scratch = support::Scratch::new();
+    let run = |name: &str, seed: &str| {
+        let dir = scratch.path().join(name);
+        let new = tandem(&[
+            &"study",
+            &"new",
+            &dir,
+            &"--participants",
+            &"2",
+            &"--trials",
+            &"2",
+            &"--systems",
+            &"coexistence,hit-itvt",
+            &"--id",
+            &"dry-run",
+        ]);
+        assert_eq!(new.code, 0, "{}", new.stderr);
+        let out = tandem(&[&"study", &"simulate", &dir, &"--seed", &seed]);
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let trials: Vec<String> = out.stdout.lines().filter(|l| l.starts_with('P')).map(str::to_owned).collect();
+        (dir, trials, out.stdout)
+    };
+    let (dir, first, out) = run("a", "5");
+    assert_eq!(first.len(), 8, "{out}");
+    assert!(first[0].starts_with("P01 · 1st of 2 systems: Coexistence · trial 1 of 2: "), "{out}");
+    assert!(first[4].starts_with("P02 · 1st of 2 systems: HIT-ITVT · trial 1 of 2: "), "{out}");
+    assert!(out.contains("study dry-run: 8 trials simulated in "), "{out}");
+    let status = tandem(&[&"study", &"status", &dir]);
+    assert_eq!(status.code, 0, "{}", status.stderr);
+    assert_eq!(status.stdout, "study dry-run: 8 of 8 trials ended\nnext: none, every planned trial has ended\n");
+    let (_, again, _) = run("b", "5");
+    assert_eq!(again, first, "the same seed, the same trials");
+    let (_, other, _) = run("c", "6");
+    assert_ne!(other, first, "another seed, other people");
+    // Two participants are two people: the same system's first trial differs.
+    let time = |line: &str| line.rsplit(": ").next().unwrap().to_owned();
+    let p01_itvt = first.iter().find(|l| l.starts_with("P01 · 2nd of 2 systems: HIT-ITVT · trial 1")).unwrap();
+    assert_ne!(time(p01_itvt), time(&first[4]), "{first:?}");
+    let nothing_left = tandem(&[&"study", &"simulate", &dir, &"--seed", &"5"]);
+    assert_eq!(nothing_left.code, 0, "{}", nothing_left.stderr);
+    assert!(nothing_left.stdout.starts_with("study dry-run: 0 trials simulated"), "{}", nothing_left.stdout);
+    assert_fails_clearly(
+        &tandem(&[&"study", &"simulate", &scratch.path().join("none")]),
+        "study.toml",
+        &["cannot read"],
+    );
+}

@@ -8,6 +8,8 @@ pub mod replay;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod sessions;
 #[cfg(not(target_arch = "wasm32"))]
+pub mod simulate;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod study;
 pub mod track;
 #[cfg(not(target_arch = "wasm32"))]

@@ -48,6 +48,17 @@ pub enum StudyCommand {
     /// Where the study stands: its plan against the trials that the
     /// folder's sessions recorded (the next step, and every deviation).
     Status { dir: PathBuf },
+    /// Run the plan's remaining trials on the simulated workcell, through
+    /// `tandem serve --study DIR` driven as the UI drives it, each
+    /// participant a simulated person of their own, as fast as the machine
+    /// allows: a dry run of the protocol and the analysis.
+    Simulate {
+        dir: PathBuf,
+        /// The simulated study's seed: each participant's person and trials
+        /// derive from it and their id.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 fn order(name: &str) -> Result<Order, String> {
@@ -87,6 +98,7 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
             writeln!(out)?;
         }
         StudyCommand::Status { dir } => status(dir, out)?,
+        StudyCommand::Simulate { dir, seed } => super::simulate::run(dir, *seed, out)?,
     }
     Ok(())
 }

@@ -2,6 +2,12 @@
 //! commands, steps the plant under `catch_unwind` (a panic holds the robot
 //! for good and says why), publishes frames at 30 Hz of session time, and
 //! holds at once when a stop signal comes.
+//!
+//! A simulated cell keeps no real time: when its records come faster than
+//! the recorder writes them (a simulation stepped at full speed, or run at
+//! a high multiple of real time), it waits for the recorder, so that a
+//! simulated study's recordings lose nothing. A real robot's periods never
+//! wait: its records are dropped and counted instead.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -15,7 +21,7 @@ use tandem_shared::robot::streams::{HoldCause, SafetyEvent};
 
 #[cfg(feature = "fault-injection")]
 use super::Fault;
-use super::outbox::{Outgoing, Outlets};
+use super::outbox::{OUTBOX_CAPACITY, Outgoing, Outlets};
 use super::realtime::{WAKE_LEAD, WAKE_TAIL, WakeLatency, wait_until};
 use super::{Applied, Command, Failure, Plant, Published, Request, unix_now_us};
 use crate::rtlog::{self, Level};
@@ -29,6 +35,9 @@ pub(super) struct ControlLoop {
     pub(super) speed: f64,
     pub(super) paused: bool,
     pub(super) pending_steps: u32,
+    /// Stepping the paused simulation until a frame shows its human
+    /// finished (`sim_control finish`).
+    pub(super) finishing: bool,
     pub(super) seq: u64,
     pub(super) next_frame_t: f64,
     pub(super) wake: WakeLatency,
@@ -42,6 +51,8 @@ pub(super) struct ControlLoop {
     pub(super) trial_open: bool,
     #[cfg(feature = "fault-injection")]
     pub(super) panic_next_step: bool,
+    /// The recorder, which a simulated cell waits for.
+    pub(super) recorder: Option<crate::record::RecorderHandle>,
 }
 
 /// The most simulated time the loop catches up on after a stall.
@@ -85,6 +96,7 @@ impl ControlLoop {
                 continue;
             }
             self.pending_steps = self.pending_steps.saturating_sub(1);
+            self.wait_for_the_recorder();
             // A panic in a step must hold the robot, not kill the thread
             // and leave the arm on its last command.
             let stepped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.step()));
@@ -115,6 +127,22 @@ impl ControlLoop {
                     deadline = now;
                 }
             }
+        }
+    }
+
+    /// A simulated cell waits (up to a second at a time, serving commands)
+    /// while the relay's queue or the recorder's is over half full.
+    fn wait_for_the_recorder(&mut self) {
+        if !self.plant.simulated() {
+            return;
+        }
+        let busy = |l: &ControlLoop| {
+            l.outlets.outbox.len() > OUTBOX_CAPACITY / 2 || l.recorder.as_ref().is_some_and(|r| r.busy())
+        };
+        let limit = Instant::now() + Duration::from_secs(1);
+        while busy(self) && Instant::now() < limit && !self.outlets.stop.load(Ordering::SeqCst) {
+            self.serve_requests();
+            std::thread::sleep(Duration::from_micros(500));
         }
     }
 
@@ -184,6 +212,10 @@ impl ControlLoop {
             self.next_frame_t = (self.next_frame_t + TRACKING_PERIOD_S).max(self.plant.t() - TRACKING_PERIOD_S);
             self.publish_frame();
             self.last_frame_at = Instant::now();
+            if self.finishing && self.plant.trial_over() {
+                self.finishing = false;
+                self.pending_steps = 0;
+            }
         }
         let until_frame = Duration::from_secs_f64(((self.next_frame_t - self.plant.t()) / self.speed).max(0.0));
         self.wake.hold(until_frame <= WAKE_LEAD || self.last_frame_at.elapsed() <= WAKE_TAIL);
@@ -209,7 +241,8 @@ impl ControlLoop {
                 _ => Err(ProtocolError::new(ErrorCode::Unavailable, format!("{fault}: restart Tandem"))),
             };
         }
-        let sim_only = matches!(command, Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_));
+        let sim_only =
+            matches!(command, Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) | Command::Finish);
         if sim_only && !self.plant.simulated() {
             return Err(ProtocolError::new(ErrorCode::Unavailable, "sim_control needs the simulated workcell"));
         }
@@ -254,7 +287,14 @@ impl ControlLoop {
                 if self.trial_open {
                     return Err(unavailable("a trial is open: end it first (trial_end)"));
                 }
-                self.start_trial(self.trial + 1).map_err(|e| unavailable(&e.to_string()))?;
+                // A study's participant is a person of their own in
+                // simulation, and their trial j is the simulator's trial
+                // j - 1 under every system (`tandem_shared::sim::participant`).
+                let participant = study.as_ref().filter(|s| !s.participant.is_empty());
+                self.plant.set_participant(participant.map(|s| s.participant.as_str()));
+                let index =
+                    participant.and_then(|s| s.trial).map_or(self.trial + 1, |t| u64::from(t.saturating_sub(1)));
+                self.start_trial(index).map_err(|e| unavailable(&e.to_string()))?;
                 self.trial_open = true;
                 self.emit_mark(Mark::Start { system: Some(self.plant.system()), study }, by);
             }
@@ -271,10 +311,25 @@ impl ControlLoop {
                 }
                 self.emit_mark(Mark::Failure { part }, by);
             }
-            Command::Pause => self.paused = true,
+            Command::Pause => {
+                self.paused = true;
+                self.pending_steps = 0;
+                self.finishing = false;
+            }
             Command::Play => {
                 self.paused = false;
                 self.pending_steps = 0;
+                self.finishing = false;
+            }
+            Command::Finish => {
+                if !self.trial_open {
+                    return Err(unavailable("finish runs an open trial to its end: start one (trial_start)"));
+                }
+                // Paused, stepping as fast as the machine allows, until the
+                // first frame that shows the human finished (`step`).
+                self.paused = true;
+                self.pending_steps = u32::MAX;
+                self.finishing = true;
             }
             Command::Step(periods) => {
                 if !self.paused {

@@ -84,6 +84,9 @@ pub enum Command {
     Play,
     /// Advance this many control periods while paused.
     Step(u32),
+    /// Step the simulation, paused, as fast as the machine allows, until a
+    /// frame shows its human finished the open trial.
+    Finish,
     /// Run at this multiple of real time.
     Speed(f64),
     /// Switch the system: only while held, with no trial open.
@@ -127,7 +130,9 @@ impl Command {
             Command::Estop => Some("estop"),
             Command::Resume => Some("resume"),
             Command::ResetTrial => Some("reset_trial"),
-            Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) => Some("sim_control"),
+            Command::Pause | Command::Play | Command::Step(_) | Command::Speed(_) | Command::Finish => {
+                Some("sim_control")
+            }
             Command::SetSystem(_) => Some("set_system"),
             // These carry their sender in what they record.
             Command::SetThresholds { .. }
@@ -241,6 +246,7 @@ impl Live {
             speed: 1.0,
             paused: false,
             pending_steps: 0,
+            finishing: false,
             seq: 0,
             next_frame_t: 0.0,
             wake,
@@ -250,6 +256,7 @@ impl Live {
             trial_open: false,
             #[cfg(feature = "fault-injection")]
             panic_next_step: false,
+            recorder: recorder.clone(),
         };
         let relay = runtime.spawn(outlets.clone().relay(bell, recorder));
         let thread = std::thread::Builder::new().name("tandem-control".into()).spawn(move || {

@@ -29,6 +29,10 @@ pub trait Plant: Send {
     /// Starts trial `index`, from the start (a reset, or the next trial).
     /// The hold (e-stop) stays as it was.
     fn start_trial(&mut self, index: u64) -> anyhow::Result<()>;
+    /// The study's participant of the trials from the next start on, if
+    /// one is set: the simulated cell's human becomes that person
+    /// (`tandem_shared::sim::participant`); a real cell has its person.
+    fn set_participant(&mut self, _participant: Option<&str>) {}
     /// Holds the robot, or releases it (which a plant may refuse).
     fn set_estop(&mut self, estopped: bool) -> Result<(), ProtocolError>;
     /// Whether the robot is held now (an e-stop, or any cause a real cell holds for).

@@ -7,7 +7,9 @@ use tandem_shared::flow::cell::names;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame, Truth};
 use tandem_shared::robot::controller::System;
-use tandem_shared::sim::human::Intent;
+use tandem_shared::robot::workcell::Workcell;
+use tandem_shared::sim::human::{Intent, PartState};
+use tandem_shared::sim::participant::SimParticipant;
 use tandem_shared::sim::trial::TrialSpec;
 use tandem_shared::sim::world::World;
 
@@ -16,6 +18,8 @@ use super::{LiveConfig, Plant};
 /// The simulated workcell: a [`World`] per trial.
 pub struct SimPlant {
     config: LiveConfig,
+    /// The study's participant, once a trial names one.
+    participant: Option<SimParticipant>,
     world: World,
     /// The world's trial index.
     trial: u64,
@@ -25,14 +29,27 @@ pub struct SimPlant {
 
 impl SimPlant {
     pub fn new(config: LiveConfig) -> anyhow::Result<Self> {
-        let world = new_world(&config, 0)?;
-        Ok(SimPlant { config, world, trial: 0, forces: Vec::new() })
+        let world = new_world(&config, None, 0)?;
+        Ok(SimPlant { config, participant: None, world, trial: 0, forces: Vec::new() })
     }
 }
 
-pub(super) fn new_world(config: &LiveConfig, trial: u64) -> anyhow::Result<World> {
-    let spec = TrialSpec { system: config.system, seed: config.seed, index: trial, record: false };
-    let mut world = World::new(&config.cell, &config.thresholds, &spec)?;
+/// Trial `trial` of the configured seed and human, or of `participant`'s.
+pub(super) fn new_world(
+    config: &LiveConfig,
+    participant: Option<&SimParticipant>,
+    trial: u64,
+) -> anyhow::Result<World> {
+    let seed = participant.map_or(config.seed, |p| p.seed);
+    let spec = TrialSpec { system: config.system, seed, index: trial, record: false };
+    let world = match participant {
+        Some(p) => {
+            let cell = Workcell { human: p.human(&config.cell.human), ..config.cell.clone() };
+            World::new(&cell, &config.thresholds, &spec)
+        }
+        None => World::new(&config.cell, &config.thresholds, &spec),
+    };
+    let mut world = world?;
     world.log_flow_inputs();
     Ok(world)
 }
@@ -60,10 +77,14 @@ impl Plant for SimPlant {
 
     fn start_trial(&mut self, index: u64) -> anyhow::Result<()> {
         let estopped = self.world.estopped();
-        self.world = new_world(&self.config, index)?;
+        self.world = new_world(&self.config, self.participant.as_ref(), index)?;
         self.world.set_estop(estopped);
         self.trial = index;
         Ok(())
+    }
+
+    fn set_participant(&mut self, participant: Option<&str>) {
+        self.participant = participant.map(|id| SimParticipant::of(self.config.seed, id));
     }
 
     fn held(&self) -> bool {
@@ -117,6 +138,12 @@ impl Plant for SimPlant {
             cooperation: s.human.intent == Intent::Help,
             activity: world.human_activity(),
             finished: world.done(),
+            unassembled: labels
+                .iter()
+                .zip(world.parts())
+                .filter(|(r, p)| r.is_task() && **p != PartState::Assembled)
+                .map(|(r, _)| r.name.clone())
+                .collect(),
         });
         let plant = PlantFrame {
             t: state.map_or(0.0, |s| s.t),

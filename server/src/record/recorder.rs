@@ -3,7 +3,7 @@
 //! and closes a chunk at least every second.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -92,15 +92,26 @@ impl RecorderStatus {
 pub struct RecorderHandle {
     pub(super) queue: SyncSender<Record>,
     pub(super) lost: Arc<AtomicU64>,
+    /// Records queued and not yet written (0 once the recorder has ended).
+    pub(super) backlog: Arc<AtomicUsize>,
 }
 
 impl RecorderHandle {
     /// Never blocks: a full queue, or a recording that has stopped, loses
     /// the message (and counts it).
     pub fn record(&self, record: Record) {
+        // Counted first: the recorder may take it before this returns.
+        self.backlog.fetch_add(1, Ordering::Relaxed);
         if self.queue.try_send(record).is_err() {
+            self.backlog.fetch_sub(1, Ordering::Relaxed);
             self.lost.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Whether the queue is over half full: a simulated cell, which keeps
+    /// no real time, waits for it (`live::control_loop`).
+    pub fn busy(&self) -> bool {
+        self.backlog.load(Ordering::Relaxed) > QUEUE / 2
     }
 }
 
@@ -145,7 +156,7 @@ impl Recorder {
         let (queue, _) = std::sync::mpsc::sync_channel(1);
         let status = RecorderStatus { stopped: Some(why), ..RecorderStatus::of(path) };
         Recorder {
-            handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) },
+            handle: RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)), backlog: Default::default() },
             status: Arc::new(Mutex::new(status)),
             on_stop: Arc::new(Mutex::new(None)),
             closing: Arc::new(AtomicBool::new(true)),
@@ -176,13 +187,16 @@ impl Recorder {
             ..RecorderStatus::of(path)
         }));
         let closing = Arc::new(AtomicBool::new(false));
-        let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)) };
+        let handle = RecorderHandle { queue, lost: Arc::new(AtomicU64::new(0)), backlog: Default::default() };
+        let thread_backlog = handle.backlog.clone();
         let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
         let (thread_status, thread_closing) = (status.clone(), closing.clone());
         let thread_on_stop = on_stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("tandem-recorder".into())
-            .spawn(move || run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop))?;
+        let thread = std::thread::Builder::new().name("tandem-recorder".into()).spawn(move || {
+            run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop, &thread_backlog);
+            // Nothing more is written: nobody waits for it.
+            thread_backlog.store(0, Ordering::Relaxed);
+        })?;
         Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
     }
 
@@ -234,6 +248,7 @@ pub(super) fn run(
     status: Arc<Mutex<RecorderStatus>>,
     closing: Arc<AtomicBool>,
     on_stop: Arc<Mutex<Option<OnStop>>>,
+    backlog: &AtomicUsize,
 ) {
     let mut last_flush = Instant::now();
     // Clients are told the session's id and the error without the host's
@@ -264,6 +279,7 @@ pub(super) fn run(
         }
         match inbox.recv_timeout(FLUSH_EVERY / 4) {
             Ok(record) => {
+                backlog.fetch_sub(1, Ordering::Relaxed);
                 if let Err(e) = session.write(&record) {
                     fail("cannot write", &session, &e);
                     return; // senders only ever try_send: they never block on us

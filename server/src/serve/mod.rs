@@ -31,7 +31,7 @@ use tandem_shared::robot::workcell::Workcell;
 
 pub use args::{ServeArgs, parse_system};
 pub use start::run;
-pub use token::OperatorToken;
+pub use token::{OperatorToken, generate_token};
 
 use crate::live::Live;
 use crate::record::Recorder;

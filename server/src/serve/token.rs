@@ -36,7 +36,8 @@ pub(super) fn operator_token(args: &ServeArgs) -> Result<OperatorToken> {
     }
 }
 
-fn generate_token() -> Result<String> {
+/// A new random token: 16 bytes from the OS, as hex.
+pub fn generate_token() -> Result<String> {
     let mut bytes = [0u8; 16];
     getrandom::fill(&mut bytes).map_err(|e| anyhow!("cannot draw a random operator token: {e}"))?;
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())

@@ -183,6 +183,7 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
             SimAction::Play => Command::Play,
             SimAction::Step => Command::Step(periods.unwrap_or(1)),
             SimAction::Speed => Command::Speed(factor.unwrap_or(1.0)),
+            SimAction::Finish => Command::Finish,
         },
     };
     let (action, detail) = (live.action(), live.detail());

@@ -392,6 +392,11 @@ pub struct Truth {
     /// time): while a trial is open it then stands still until the trial's end.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub finished: bool,
+    /// The task regions whose parts are not assembled (yet): once
+    /// `finished`, the parts left unassembled, which a simulated study's
+    /// driver marks as failures (`mark_failure`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unassembled: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -551,6 +556,10 @@ pub enum SimAction {
     Step,
     /// Run at `factor` times real time.
     Speed,
+    /// Run the open trial to its end as fast as the machine allows, then
+    /// pause: step, paused, until the first frame that shows the simulated
+    /// human finished (`truth.finished`). For a simulated study's driver.
+    Finish,
 }
 
 /// Ranges of the commands' own numbers.
@@ -619,10 +628,10 @@ impl ClientMessage {
                     Err(ProtocolError::out_of_range("periods", *p as f64, format!("1..={MAX_STEP_PERIODS}")))
                 }
                 (SimAction::Speed, None, Some(f)) => range("factor", *f, SPEED_RANGE),
-                (SimAction::Pause | SimAction::Play, None, None) => Ok(()),
+                (SimAction::Pause | SimAction::Play | SimAction::Finish, None, None) => Ok(()),
                 (SimAction::Step, _, _) => Err(bad_field("periods", "is required with step (and factor is not)")),
                 (SimAction::Speed, _, _) => Err(bad_field("factor", "is required with speed (and periods is not)")),
-                _ => Err(bad_field("action", "pause and play take neither periods nor factor")),
+                _ => Err(bad_field("action", "pause, play and finish take neither periods nor factor")),
             },
             ClientMessage::Subscribe { state_rate_hz, .. } => range("state_rate_hz", *state_rate_hz, STATE_RATE_RANGE),
             ClientMessage::SetStudy { study, .. } => study.checked().map(drop),

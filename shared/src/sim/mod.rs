@@ -16,5 +16,6 @@ pub mod camera;
 pub mod human;
 pub mod lab;
 pub mod noise;
+pub mod participant;
 pub mod trial;
 pub mod world;
