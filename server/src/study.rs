@@ -15,7 +15,8 @@
 //!   before the trial's start (none is taken while a trial is open).
 //! - A file without a summary is left out, and named: it needs `tandem
 //!   sessions repair` (or is the session being recorded).
-//! - Trials are walked in the order they ended (Unix time).
+//! - Trials are walked in the order they ended (Unix time); a session's
+//!   in their marks' order.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -91,8 +92,13 @@ pub fn recorded_trials(dir: &Path) -> Result<RecordedTrials> {
             .filter(|a| a.action.command == SET_SYSTEM)
             .filter_map(|a| Some((a.session_s, a.action.detail.as_deref()?.parse().ok()?)))
             .collect();
+        // A session's trials come one after another, in their marks' order
+        // (an older recording's clock could put a trial's end after the
+        // next one's).
+        let mut last_end_ms = f64::MIN;
         for trial in marked_trials(&marks) {
             let (Some(end_s), Some(outcome)) = (trial.end_s, trial.outcome) else { continue };
+            last_end_ms = last_end_ms.max(started_unix_ms + end_s * 1000.0);
             let switched = || switches.iter().rev().find(|(at, _)| *at <= trial.start_s).map_or(first.system, |s| s.1);
             let system = trial.system.unwrap_or_else(switched);
             let study = corrected.get(&session).map(|(_, s)| s).or(trial.study.as_ref()).unwrap_or(&recorded_with);
@@ -101,7 +107,7 @@ pub fn recorded_trials(dir: &Path) -> Result<RecordedTrials> {
                 ended: EndedTrial { participant, system, outcome },
                 session: session.clone(),
                 start_s: trial.start_s,
-                end_unix_ms: started_unix_ms + end_s * 1000.0,
+                end_unix_ms: last_end_ms,
             });
         }
     }

@@ -75,7 +75,9 @@ impl SessionClock {
     /// Session time (s) of a trial time `t`, noticing a new trial.
     pub(super) fn trial(&mut self, t: f64) -> f64 {
         if t + 1e-9 < self.last_trial_t {
-            self.trial_start_s += self.last_trial_t;
+            // After everything logged so far: a change stamped after the
+            // trial's last sample (its end mark) stays before the next.
+            self.trial_start_s = (self.trial_start_s + self.last_trial_t).max(self.latest_s);
         }
         self.last_trial_t = t;
         self.trial_start_s + t
@@ -156,6 +158,19 @@ mod tests {
         assert_eq!(clock.trial(0.25), 2.25, "a smaller trial time starts the next trial");
         assert_eq!(clock.trial_start_s(), 2.0);
         assert_eq!(clock.log_time(2.25), 1_000_000_000 + 2_250_000_000);
+    }
+
+    #[test]
+    fn a_trial_starts_after_the_end_mark_stamped_after_the_last_sample() {
+        let mut clock = SessionClock::new(0);
+        let sample = clock.trial(0.004);
+        clock.logged(sample);
+        // The end mark comes 6 ms after the last sample (no frame between).
+        let end = clock.change(0.010);
+        clock.logged(end);
+        assert_eq!(end, 0.010);
+        let start = clock.trial(0.0);
+        assert!(start >= end, "the next trial starts at {start}, after the end at {end}");
     }
 
     #[test]
