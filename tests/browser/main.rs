@@ -14,7 +14,7 @@ use fantoccini::{Client, Locator};
 use serde_json::Value;
 use support::browser::{Driver, by_test_id, text_of, wait_for_script};
 use support::server::Server;
-use support::{example, tandem};
+use support::{NewStudy, example, new_study, tandem};
 
 async fn open(server: &Server, driver: &Driver, page: &str) -> Client {
     let browser = driver.browser().await;
@@ -189,22 +189,8 @@ async fn the_operator_sets_the_system_and_runs_a_trial_from_the_page() {
 async fn the_study_page_line_shows_the_plan_and_its_control_starts_the_next_trial() {
     let study = tempfile::tempdir().unwrap();
     let dir = study.path().to_str().unwrap();
-    let new = tandem(&[
-        &"study",
-        &"new",
-        &dir,
-        &"--participants",
-        &"2",
-        &"--trials",
-        &"1",
-        &"--systems",
-        &"cooperation,hit-it",
-        &"--order",
-        &"fixed",
-        &"--id",
-        &"pilot",
-    ]);
-    assert_eq!(new.code, 0, "{}", new.stderr);
+    let plan = NewStudy { id: "pilot", participants: 2, trials: 1, systems: "cooperation,hit-it", order: "fixed" };
+    new_study(study.path(), plan);
     let server = Server::start_with(&["--study", dir]);
     let driver = Driver::start();
     let browser = open(&server, &driver, "").await;

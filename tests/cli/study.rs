@@ -1,6 +1,6 @@
 //! `tandem study`: a study's plan.
 
-use crate::support::{self, assert_fails_clearly, tandem};
+use crate::support::{self, NewStudy, assert_fails_clearly, tandem};
 
 /// `tandem study new` writes a plan once; `show` reads it back; a plan
 /// damaged by hand is one line naming the file, the line and the field.
@@ -50,20 +50,14 @@ fn a_simulated_study_runs_its_whole_plan_through_the_server_the_same_for_the_sam
     let scratch = support::Scratch::new();
     let run = |name: &str, seed: &str| {
         let dir = scratch.path().join(name);
-        let new = tandem(&[
-            &"study",
-            &"new",
-            &dir,
-            &"--participants",
-            &"2",
-            &"--trials",
-            &"2",
-            &"--systems",
-            &"coexistence,hit-itvt",
-            &"--id",
-            &"dry-run",
-        ]);
-        assert_eq!(new.code, 0, "{}", new.stderr);
+        let plan = NewStudy {
+            id: "dry-run",
+            participants: 2,
+            trials: 2,
+            systems: "coexistence,hit-itvt",
+            order: "balanced-latin",
+        };
+        support::new_study(&dir, plan);
         let out = tandem(&[&"study", &"simulate", &dir, &"--seed", &seed]);
         assert_eq!(out.code, 0, "{}", out.stderr);
         let trials: Vec<String> = out.stdout.lines().filter(|l| l.starts_with('P')).map(str::to_owned).collect();

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 use support::server::Server;
-use support::{repo, tandem};
+use support::{NewStudy, repo, tandem};
 
 /// The one `.mcap` file in `dir`.
 fn session_file(dir: &Path) -> PathBuf {
@@ -916,22 +916,7 @@ async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
     // Where a study of these sessions stands: P01's one trial (invalid, so
     // it counts as done) was under Cooperation, which the switch set.
     let plan = |dir: &Path, systems: &str| {
-        let out = tandem(&[
-            &"study",
-            &"new",
-            &dir,
-            &"--participants",
-            &"2",
-            &"--trials",
-            &"1",
-            &"--systems",
-            &systems,
-            &"--order",
-            &"fixed",
-            &"--id",
-            &"dry-run",
-        ]);
-        assert_eq!(out.code, 0, "{}", out.stderr);
+        support::new_study(dir, NewStudy { id: "dry-run", participants: 2, trials: 1, systems, order: "fixed" });
     };
     plan(scratch.path(), "cooperation,hit-it");
     let status = tandem(&[&"study", &"status", &scratch.path()]);
@@ -963,24 +948,9 @@ async fn the_system_and_the_trials_are_refused_with_reasons_or_recorded() {
 async fn a_study_runs_through_its_plan_and_its_recordings_say_the_same() {
     let scratch = support::Scratch::new();
     let dir = scratch.path().to_str().unwrap().to_owned();
-    let new = |order: &str| {
-        tandem(&[
-            &"study",
-            &"new",
-            &dir,
-            &"--participants",
-            &"2",
-            &"--trials",
-            &"1",
-            &"--systems",
-            &"cooperation,hit-it",
-            &"--order",
-            &order,
-            &"--id",
-            &"dry-run",
-        ])
-    };
-    assert_eq!(new("balanced-latin").code, 0);
+    let plan =
+        NewStudy { id: "dry-run", participants: 2, trials: 1, systems: "cooperation,hit-it", order: "balanced-latin" };
+    support::new_study(scratch.path(), plan);
     // A damaged plan stops the server before it starts, naming the field.
     let plan_file = scratch.path().join("study.toml");
     let plan = std::fs::read_to_string(&plan_file).unwrap();

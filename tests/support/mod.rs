@@ -45,6 +45,37 @@ pub fn tandem(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
     }
 }
 
+/// What `tandem study new` is asked for, in the tests.
+pub struct NewStudy<'a> {
+    pub id: &'a str,
+    pub participants: u32,
+    pub trials: u32,
+    /// Comma-separated, as on the command line.
+    pub systems: &'a str,
+    pub order: &'a str,
+}
+
+/// `tandem study new dir`, which must succeed.
+pub fn new_study(dir: &Path, study: NewStudy) {
+    let (participants, trials) = (study.participants.to_string(), study.trials.to_string());
+    let out = tandem(&[
+        &"study",
+        &"new",
+        &dir,
+        &"--id",
+        &study.id,
+        &"--participants",
+        &participants,
+        &"--trials",
+        &trials,
+        &"--systems",
+        &study.systems,
+        &"--order",
+        &study.order,
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+}
+
 /// A scratch directory that is removed at the end of the test.
 pub struct Scratch(tempfile::TempDir);
 
