@@ -576,6 +576,45 @@ mod tests {
     }
 
     #[test]
+    fn finish_runs_the_open_trial_to_its_first_finished_frame_then_holds_time() {
+        let live = live(1.0);
+        wait_for(&live, "a first frame", |_| true);
+        let refused = live.command(Command::Finish).unwrap_err();
+        assert!(refused.message.contains("open trial"), "{refused}");
+        live.command(Command::TrialStart { by: "a".into(), study: None }).unwrap();
+        live.command(Command::Finish).unwrap();
+        // At real-time speed a trial takes minutes: within the wait's 20 s,
+        // only if finish runs as fast as the machine allows.
+        let done = wait_for(&live, "the human to finish", |f| f.truth.as_ref().is_some_and(|t| t.finished));
+        assert!(done.t > 20.0 && done.trial_open, "a whole trial ran: {}", done.t);
+        std::thread::sleep(Duration::from_millis(200));
+        let after = live.latest().unwrap();
+        assert_eq!((after.seq, after.t), (done.seq, done.t), "paused at the first finished frame");
+        live.stop();
+    }
+
+    #[test]
+    fn a_study_participant_is_a_person_of_their_own_on_the_simulated_cell() {
+        let finished_at = |participant: &str| {
+            let live = live(1.0);
+            wait_for(&live, "a first frame", |_| true);
+            let study = tandem_shared::protocol::study::Study {
+                participant: participant.into(),
+                condition: "hit-itvt".into(),
+                trial: Some(1),
+            };
+            live.command(Command::TrialStart { by: "a".into(), study: Some(study) }).unwrap();
+            live.command(Command::Finish).unwrap();
+            let t = wait_for(&live, "the human to finish", |f| f.truth.as_ref().is_some_and(|t| t.finished)).t;
+            live.stop();
+            t
+        };
+        let p01 = finished_at("P01");
+        assert_eq!(finished_at("P01"), p01, "the same person, the same trial");
+        assert_ne!(finished_at("P02"), p01, "another person");
+    }
+
+    #[test]
     fn pause_holds_time_and_step_advances_exactly() {
         let live = live(1.0);
         wait_for(&live, "a first frame", |_| true);

@@ -115,6 +115,15 @@ impl RecorderHandle {
     }
 }
 
+/// The backlog, zeroed when the recorder's thread ends, however it ends.
+struct Ended(Arc<AtomicUsize>);
+
+impl Drop for Ended {
+    fn drop(&mut self) {
+        self.0.store(0, Ordering::Relaxed);
+    }
+}
+
 /// Called once, from the recorder's thread, with the reason recording stopped.
 pub(super) type OnStop = Box<dyn Fn(String) + Send>;
 
@@ -193,9 +202,10 @@ impl Recorder {
         let (thread_status, thread_closing) = (status.clone(), closing.clone());
         let thread_on_stop = on_stop.clone();
         let thread = std::thread::Builder::new().name("tandem-recorder".into()).spawn(move || {
-            run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop, &thread_backlog);
-            // Nothing more is written: nobody waits for it.
-            thread_backlog.store(0, Ordering::Relaxed);
+            // However the thread ends (a panic too), nothing more is
+            // written: nobody may wait for it.
+            let backlog = Ended(thread_backlog);
+            run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop, &backlog.0);
         })?;
         Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
     }
