@@ -37,6 +37,9 @@ fn a_study_plan_is_written_once_and_a_damaged_one_names_its_field() {
         &"random",
     ]);
     assert_eq!(bad_order.code, 2, "a command line that does not parse: {}", bad_order.stderr);
+    let unnamed =
+        tandem(&[&"study", &"new", &scratch.path().join(".tmp x"), &"--participants", &"2", &"--trials", &"1"]);
+    assert_fails_clearly(&unnamed, "the folder's name \".tmp x\" is no study id", &["give one with --id"]);
     assert!(bad_order.stderr.contains("balanced-latin"), "{}", bad_order.stderr);
 }
 

@@ -79,7 +79,12 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
                 trials: *trials,
                 order: *order,
             };
-            let plan = Plan::new(&new).map_err(|e| anyhow!("{e}"))?;
+            let plan = Plan::new(&new).map_err(|e| match id {
+                None if e.field == "study" => {
+                    anyhow!("the folder's name {:?} is no study id ({}): give one with --id", new.study, e.problem)
+                }
+                _ => anyhow!("{e}"),
+            })?;
             let path = write_plan(dir, &plan)?;
             writeln!(
                 out,
