@@ -265,16 +265,18 @@ impl ControlLoop {
             Command::ResetTrial => {
                 if self.trial_open {
                     // A trial redone is a deviation: it ends, with its reason, and a new one starts.
-                    return Err(unavailable("a trial is open: end it (as invalid, with why) before a reset"));
+                    return Err(ProtocolError::unavailable(
+                        "a trial is open: end it (as invalid, with why) before a reset",
+                    ));
                 }
-                self.start_trial(self.trial).map_err(|e| unavailable(&e.to_string()))?;
+                self.start_trial(self.trial).map_err(|e| ProtocolError::unavailable(e.to_string()))?;
             }
             Command::SetSystem(system) => {
                 if self.trial_open {
-                    return Err(unavailable("set_system waits for the open trial's end (trial_end)"));
+                    return Err(ProtocolError::unavailable("set_system waits for the open trial's end (trial_end)"));
                 }
                 if !self.plant.held() {
-                    return Err(unavailable("set_system needs the robot held: e-stop it first"));
+                    return Err(ProtocolError::unavailable("set_system needs the robot held: e-stop it first"));
                 }
                 self.flush_flow_inputs();
                 self.plant.set_system(system)?;
@@ -285,7 +287,7 @@ impl ControlLoop {
             }
             Command::TrialStart { by, study } => {
                 if self.trial_open {
-                    return Err(unavailable("a trial is open: end it first (trial_end)"));
+                    return Err(ProtocolError::unavailable("a trial is open: end it first (trial_end)"));
                 }
                 // A study's participant is a person of their own in
                 // simulation, and their trial j is the simulator's trial
@@ -294,20 +296,20 @@ impl ControlLoop {
                 self.plant.set_participant(participant.map(|s| s.participant.as_str()));
                 let index =
                     participant.and_then(|s| s.trial).map_or(self.trial + 1, |t| u64::from(t.saturating_sub(1)));
-                self.start_trial(index).map_err(|e| unavailable(&e.to_string()))?;
+                self.start_trial(index).map_err(|e| ProtocolError::unavailable(e.to_string()))?;
                 self.trial_open = true;
                 self.emit_mark(Mark::Start { system: Some(self.plant.system()), study }, by);
             }
             Command::TrialEnd { mark, by } => {
                 if !self.trial_open {
-                    return Err(unavailable("no trial is open: trial_end needs a trial_start first"));
+                    return Err(ProtocolError::unavailable("no trial is open: trial_end needs a trial_start first"));
                 }
                 self.trial_open = false;
                 self.emit_mark(mark, by);
             }
             Command::MarkFailure { part, by } => {
                 if !self.trial_open {
-                    return Err(unavailable("no trial is open: a failure is marked in a trial"));
+                    return Err(ProtocolError::unavailable("no trial is open: a failure is marked in a trial"));
                 }
                 self.emit_mark(Mark::Failure { part }, by);
             }
@@ -323,7 +325,9 @@ impl ControlLoop {
             }
             Command::Finish => {
                 if !self.trial_open {
-                    return Err(unavailable("finish runs an open trial to its end: start one (trial_start)"));
+                    return Err(ProtocolError::unavailable(
+                        "finish runs an open trial to its end: start one (trial_start)",
+                    ));
                 }
                 // Paused, stepping as fast as the machine allows, until the
                 // first frame that shows the human finished (`step`).
@@ -400,8 +404,4 @@ impl ControlLoop {
         self.outlets.latest.store(Some(frame.clone()));
         self.outlets.emit(Outgoing::Frame(frame));
     }
-}
-
-fn unavailable(message: &str) -> ProtocolError {
-    ProtocolError::new(ErrorCode::Unavailable, message)
 }

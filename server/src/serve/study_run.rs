@@ -25,7 +25,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::Result;
 use tandem_shared::protocol::study::{Study, StudyProgress};
 use tandem_shared::protocol::trial::Mark;
-use tandem_shared::protocol::{ErrorCode, ProtocolError, Role};
+use tandem_shared::protocol::{ProtocolError, Role};
 use tandem_shared::robot::controller::System;
 use tandem_shared::study::plan::Plan;
 use tandem_shared::study::progress::{EndedTrial, Progress};
@@ -138,22 +138,20 @@ pub async fn follow(state: Arc<AppState>, mut published: broadcast::Receiver<Pub
     }
 }
 
-fn unavailable(message: &str) -> ProtocolError {
-    ProtocolError::new(ErrorCode::Unavailable, message)
-}
-
 impl AppState {
     /// `study_next`: the plan's next trial, begun (the module doc has the
     /// steps). `by` is the sender as trial marks and studies record it.
     pub async fn study_next(&self, by: String, role: Role, peer: SocketAddr) -> Result<(), ProtocolError> {
-        let run = self
-            .study_run
-            .as_ref()
-            .ok_or_else(|| unavailable("study_next needs a study: start tandem serve with --study DIR"))?;
+        let run = self.study_run.as_ref().ok_or_else(|| {
+            ProtocolError::unavailable("study_next needs a study: start tandem serve with --study DIR")
+        })?;
         if run.trial_open() {
-            return Err(unavailable("a trial is open: end it first (trial_end)"));
+            return Err(ProtocolError::unavailable("a trial is open: end it first (trial_end)"));
         }
-        let step = run.progress().next.ok_or_else(|| unavailable("every planned trial of the study has ended"))?;
+        let step = run
+            .progress()
+            .next
+            .ok_or_else(|| ProtocolError::unavailable("every planned trial of the study has ended"))?;
         if self.live.system() != step.system {
             let command = Command::SetSystem(step.system);
             let detail = command.detail();

@@ -708,6 +708,11 @@ impl ProtocolError {
         ProtocolError { code, field: None, allowed: None, message: message.into() }
     }
 
+    /// A command that cannot be carried out now, and why.
+    pub fn unavailable(message: impl Into<String>) -> Self {
+        ProtocolError::new(ErrorCode::Unavailable, message)
+    }
+
     pub fn out_of_range(field: &str, value: f64, allowed: String) -> Self {
         ProtocolError {
             code: ErrorCode::OutOfRange,
