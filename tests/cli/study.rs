@@ -1,5 +1,12 @@
 //! `tandem study`: a study's plan.
 
+use tandem_shared::Thresholds;
+use tandem_shared::robot::controller::System;
+use tandem_shared::robot::workcell::Workcell;
+use tandem_shared::sim::participant::SimParticipant;
+use tandem_shared::sim::trial::TrialSpec;
+use tandem_shared::sim::world::run_trial;
+
 use crate::support::{self, NewStudy, assert_fails_clearly, tandem};
 
 /// `tandem study new` writes a plan once; `show` reads it back; a plan
@@ -90,4 +97,69 @@ fn a_simulated_study_runs_its_whole_plan_through_the_server_the_same_for_the_sam
         "study.toml",
         &["cannot read"],
     );
+}
+
+/// Table I from the recordings of a simulated study, against `tandem
+/// eval`'s own figures for the same trials (the same participant's seed and
+/// person, the trial's index within its block), within the tolerances
+/// `tandem_shared::session::metrics` documents; and the report's tables.
+#[test]
+fn a_simulated_studys_recorded_metrics_agree_with_the_simulators_own() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().join("agree");
+    let systems = "coexistence,cooperation,hit-it,hit-itvt";
+    support::new_study(&dir, NewStudy { id: "agree", participants: 2, trials: 1, systems, order: "balanced-latin" });
+    let seed = 3_u64;
+    let out = tandem(&[&"study", &"simulate", &dir, &"--seed", &seed.to_string()]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let report = tandem(&[&"study", &"report", &dir, &"--format", &"json"]);
+    assert_eq!(report.code, 0, "{}", report.stderr);
+    let report: serde_json::Value = serde_json::from_str(&report.stdout).unwrap();
+    let rows = report["trials"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    let cell = Workcell::default();
+    let mut abnormal = 0;
+    for row in rows {
+        let participant = SimParticipant::of(seed, row["participant"].as_str().unwrap());
+        let system: System = serde_json::from_value(row["system"].clone()).unwrap();
+        let index = row["trial_in_system"].as_u64().unwrap() - 1;
+        let spec = TrialSpec { system, seed: participant.seed, index, record: false };
+        let eval = run_trial(&participant.cell(&cell), &Thresholds::default(), &spec).unwrap().metrics;
+        let m = &row["metrics"];
+        let f = |name: &str| m[name].as_f64().unwrap();
+        let trial = format!("{} {system:?}: {m} against {eval:?}", row["participant"]);
+        let late = f("completion_s") - eval.completion_s;
+        assert!((0.0..=0.036).contains(&late), "completion {late} s late; {trial}");
+        let within = |recorded: f64, eval: f64, relative: f64| (recorded - eval).abs() <= relative * eval.abs() + 1e-9;
+        assert!(within(f("robot_path_m"), eval.robot_path_m, 0.005), "robot path; {trial}");
+        assert!(f("robot_path_m") > 1.0, "the robot moved; {trial}");
+        assert!(within(f("human_path_m"), eval.human_path_m, 0.0), "human path; {trial}");
+        assert!(within(f("human_force_n"), eval.human_force_n, 0.01), "human force; {trial}");
+        assert!(within(f("human_energy_j"), eval.human_energy_j, 0.01), "human energy; {trial}");
+        assert_eq!(m["failures"].as_u64(), Some(u64::from(eval.failures)), "{trial}");
+        let count = |name: &str| m[name].as_u64().map(|v| v as u32);
+        assert_eq!(count("failure_recoveries"), eval.failure_recoveries, "{trial}");
+        assert_eq!(count("abnormal"), eval.abnormal, "{trial}");
+        assert_eq!(count("abnormal_detected"), eval.abnormal_detected, "{trial}");
+        assert_eq!(m["truth"], true, "a simulated recording carries the truth; {trial}");
+        abnormal += eval.abnormal.unwrap_or(0);
+        if system == System::Cooperation {
+            assert!(eval.human_force_n > 1.0, "the hand guides every push; {trial}");
+        }
+    }
+    assert!(abnormal > 0, "the counts were tested on trials with abnormal events");
+    // The tables: every valid trial, per system.
+    let table_i = report["table_i"].as_array().unwrap();
+    assert_eq!(table_i.len(), 4);
+    for column in table_i {
+        assert_eq!(column["n"], 2, "{column}");
+        let system = &column["system"];
+        let mine: Vec<f64> = rows
+            .iter()
+            .filter(|r| &r["system"] == system)
+            .map(|r| r["metrics"]["completion_s"].as_f64().unwrap())
+            .collect();
+        let mean = column["metrics"]["completion_s"]["mean"].as_f64().unwrap();
+        assert!((mean - (mine[0] + mine[1]) / 2.0).abs() < 1e-9, "{column}");
+    }
 }

@@ -6,18 +6,22 @@
 #
 # The optimiser's tolerances are tightened far below lme4's defaults, so
 # that the oracle's θ is the optimum to better than the 1e-6 compared.
-# Prints `name value` lines, values with 17 significant digits.
+# Prints `name value` lines, values with 17 significant digits. Given
+# several CSVs (R starts once: loading lmerTest takes seconds), each file's
+# lines follow a `file NAME` line; a model that cannot be fitted prints
+# `error MESSAGE` instead.
 suppressPackageStartupMessages(library(lmerTest))
 args <- commandArgs(trailingOnly = TRUE)
-data <- read.csv(args[1], colClasses = c("character", "character", "numeric"))
-data$system <- factor(data$system, levels = unique(data$system))
 control <- lmerControl(
     optimizer = "nloptwrap",
     optCtrl = list(xtol_abs = 1e-14, ftol_abs = 1e-16, xtol_rel = 0, ftol_rel = 0, maxeval = 100000),
     check.conv.singular = "ignore"
 )
-model <- lmer(y ~ system + (1 | participant), data = data, REML = TRUE, control = control)
 out <- function(name, value) cat(name, sprintf("%.17g", value), "\n")
+oracle <- function(file) {
+data <- read.csv(file, colClasses = c("character", "character", "numeric"))
+data$system <- factor(data$system, levels = unique(data$system))
+model <- lmer(y ~ system + (1 | participant), data = data, REML = TRUE, control = control)
 out("theta", getME(model, "theta")[[1]])
 out("sigma", sigma(model))
 out("reml_criterion", REMLcrit(model))
@@ -39,3 +43,8 @@ out("contrast_se", contrast$"Std. Error")
 out("contrast_df", contrast$df)
 out("contrast_t", contrast$"t value")
 out("contrast_p", contrast$"Pr(>|t|)")
+}
+for (file in args) {
+    if (length(args) > 1) cat("file", file, "\n")
+    tryCatch(oracle(file), error = function(e) cat("error", gsub("\n", " ", conditionMessage(e)), "\n"))
+}

@@ -1164,3 +1164,63 @@ async fn the_study_and_notes_are_told_recorded_listed_after_a_restart_and_correc
     assert_eq!(status, 204);
     assert!(!file.exists() && !file.with_extension("study.json").exists());
 }
+
+/// `tandem study report` on a study run partly live (one trial, ended
+/// invalid) and the rest simulated, through `tandem serve --study`: an
+/// independent reader (`tests/peers/study_report_check.py`: Python's
+/// `mcap`, its own kinematics) recomputes every trial's figures from the
+/// recordings and finds the report's CSV (read by pandas) and Table I the
+/// same, the invalid trial listed and out of every figure, and every paired
+/// t, Wilcoxon and mixed model the same as scipy's and lmerTest's.
+#[tokio::test]
+async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the_oracles() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().join("report");
+    let systems = "cooperation,hit-it,hit-itvt";
+    support::new_study(&dir, NewStudy { id: "report", participants: 3, trials: 2, systems, order: "balanced-latin" });
+    let mut server = Server::start_with(&["--study", dir.to_str().unwrap()]);
+    let mut operator = server.connect().await;
+    operator.next_of("hello").await;
+    operator.command(json!({"type": "auth", "id": 1, "token": server.token})).await;
+    assert_eq!(operator.command(json!({"type": "study_next", "id": 2})).await["ok"], true);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let reason = "the participant was called away";
+    let end = json!({"type": "trial_end", "id": 3, "outcome": "invalid", "reason": reason});
+    assert_eq!(operator.command(end).await["ok"], true);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.signal("INT");
+    server.wait_for_exit(Duration::from_secs(15));
+    drop(server);
+    let simulated = tandem(&[&"study", &"simulate", &dir, &"--seed", &"4"]);
+    assert_eq!(simulated.code, 0, "{}", simulated.stderr);
+
+    let csv_dir = scratch.path().join("tables");
+    let csv = tandem(&[&"study", &"report", &dir, &"--format", &"csv", &"--out", &csv_dir]);
+    assert_eq!(csv.code, 0, "{}", csv.stderr);
+    for file in ["trials.csv", "participants.csv", "datapackage.json"] {
+        assert!(csv.stdout.contains(file), "{file}: {}", csv.stdout);
+    }
+    let package: Value =
+        serde_json::from_str(&std::fs::read_to_string(csv_dir.join("datapackage.json")).unwrap()).unwrap();
+    let fields = &package["resources"][0]["schema"]["fields"];
+    let header = std::fs::read_to_string(csv_dir.join("trials.csv")).unwrap().lines().next().unwrap().to_owned();
+    let names: Vec<&str> = fields.as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
+    assert_eq!(names.join(","), header, "the dictionary describes every column, in order");
+    assert_eq!(package["resources"][0]["schema"]["missingValues"], json!(["NA"]));
+    let json_report = tandem(&[&"study", &"report", &dir, &"--format", &"json"]);
+    assert_eq!(json_report.code, 0, "{}", json_report.stderr);
+    let report_path = scratch.path().join("report.json");
+    std::fs::write(&report_path, &json_report.stdout).unwrap();
+    let markdown = tandem(&[&"study", &"report", &dir]);
+    assert_eq!(markdown.code, 0, "{}", markdown.stderr);
+    let excluded = "- P01 · Cooperation · the participant's trial 1 (session ";
+    assert!(markdown.stdout.contains(excluded), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains(reason), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains("18 trials recorded, 17 valid, 1 excluded."), "{}", markdown.stdout);
+
+    let oracle = repo().join("tests/peers/lmm_oracle.R");
+    let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle]);
+    assert_eq!(check["failures"], json!([]), "{check}");
+    assert_eq!((check["trials"].clone(), check["valid"].clone()), (json!(18), json!(17)), "{check}");
+    assert!(check["checked"].as_u64().unwrap() > 300, "{check}");
+}

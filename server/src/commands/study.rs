@@ -12,7 +12,7 @@ use tandem_shared::robot::controller::System;
 use tandem_shared::study::plan::{NewPlan, Order, Plan};
 use tandem_shared::study::progress::{EndedTrial, Progress};
 
-use crate::study::{RecordedTrials, load_plan, recorded_trials, write_plan};
+use crate::study::{Measure, RecordedTrials, load_plan, recorded_trials, write_plan};
 
 #[derive(Debug, clap::Args)]
 pub struct StudyArgs {
@@ -52,6 +52,18 @@ pub enum StudyCommand {
     /// `tandem serve --study DIR` driven as the UI drives it, each
     /// participant a simulated person of their own, as fast as the machine
     /// allows: a dry run of the protocol and the analysis.
+    /// The study's tables and statistics from its recordings: Table I and
+    /// II per system, the exclusions, and the paired comparisons (paired t,
+    /// Wilcoxon, a mixed model). md and json print; csv writes the tables
+    /// and their data dictionary (datapackage.json) into --out.
+    Report {
+        dir: PathBuf,
+        #[arg(long, value_enum, default_value = "md")]
+        format: ReportFormat,
+        /// Where csv writes its files (default: DIR/report).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     Simulate {
         dir: PathBuf,
         /// The simulated study's seed: each participant's person and trials
@@ -59,6 +71,14 @@ pub enum StudyCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+}
+
+/// What `tandem study report` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReportFormat {
+    Md,
+    Json,
+    Csv,
 }
 
 fn order(name: &str) -> Result<Order, String> {
@@ -103,6 +123,22 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
             writeln!(out)?;
         }
         StudyCommand::Status { dir } => status(dir, out)?,
+        StudyCommand::Report { dir, format, out: folder } => {
+            let report = crate::study::report::report(dir)?;
+            match format {
+                ReportFormat::Md => crate::study::report::write_markdown(&report, out)?,
+                ReportFormat::Json => {
+                    serde_json::to_writer_pretty(&mut *out, &report)?;
+                    writeln!(out)?;
+                }
+                ReportFormat::Csv => {
+                    let folder = folder.clone().unwrap_or_else(|| dir.join("report"));
+                    for file in crate::study::export::write_csv_package(&report, &folder)? {
+                        writeln!(out, "{}", file.display())?;
+                    }
+                }
+            }
+        }
         StudyCommand::Simulate { dir, seed } => super::simulate::run(dir, *seed, out)?,
     }
     Ok(())
@@ -113,7 +149,7 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
 /// is walked).
 fn status(dir: &Path, out: &mut impl Write) -> Result<()> {
     let plan = load_plan(dir)?;
-    let RecordedTrials { trials, left_out } = recorded_trials(dir)?;
+    let RecordedTrials { trials, left_out } = recorded_trials(dir, Measure::Marks)?;
     for path in left_out {
         writeln!(out, "left out: {} has no summary (`tandem sessions repair` makes it whole)", path.display())?;
     }

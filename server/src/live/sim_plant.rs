@@ -7,7 +7,6 @@ use tandem_shared::flow::cell::names;
 use tandem_shared::flow::itvt::Event;
 use tandem_shared::protocol::{DetectionReport, ErrorCode, ForceSample, PlantFrame, ProtocolError, StateFrame, Truth};
 use tandem_shared::robot::controller::System;
-use tandem_shared::robot::workcell::Workcell;
 use tandem_shared::sim::human::{Intent, PartState};
 use tandem_shared::sim::participant::SimParticipant;
 use tandem_shared::sim::trial::TrialSpec;
@@ -43,10 +42,7 @@ pub(super) fn new_world(
     let seed = participant.map_or(config.seed, |p| p.seed);
     let spec = TrialSpec { system: config.system, seed, index: trial, record: false };
     let world = match participant {
-        Some(p) => {
-            let cell = Workcell { human: p.human(&config.cell.human), ..config.cell.clone() };
-            World::new(&cell, &config.thresholds, &spec)
-        }
+        Some(p) => World::new(&p.cell(&config.cell), &config.thresholds, &spec),
         None => World::new(&config.cell, &config.thresholds, &spec),
     };
     let mut world = world?;

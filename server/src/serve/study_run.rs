@@ -53,7 +53,7 @@ impl StudyRun {
     /// without a summary is left out, with a warning.
     pub fn open(dir: &Path) -> Result<StudyRun> {
         let plan = crate::study::load_plan(dir)?;
-        let recorded = crate::study::recorded_trials(dir)?;
+        let recorded = crate::study::recorded_trials(dir, crate::study::Measure::Marks)?;
         for path in &recorded.left_out {
             tracing::warn!(
                 "{} has no summary: its trials are not counted (`tandem sessions repair` makes it whole)",

@@ -26,7 +26,8 @@
 //! statrs' special functions on the platform's `exp` and `ln`, which need
 //! not give the same last bit natively and in wasm, and the shared crate
 //! promises the same bits. It is the engine of the study report
-//! (`tandem study report`, still to come); nothing calls it yet.
+//! (`tandem study report`, `server/src/study/report.rs`) and of `tandem
+//! eval`'s tables.
 
 pub mod descriptive;
 pub mod lmm;
@@ -63,6 +64,8 @@ pub enum StatsError {
     TooFew { test: &'static str, what: &'static str, needed: usize, got: usize },
     #[error("{test}: every difference is the same ({value}), so the test has no variance")]
     NoVariance { test: &'static str, value: f64 },
+    #[error("{test}: every value is the same ({value}), so there is no variance to model")]
+    Constant { test: &'static str, value: f64 },
     #[error("{test}: a value is not finite ({value})")]
     NotFinite { test: &'static str, value: f64 },
     #[error("the mixed model's fixed effects are not estimable: the design has rank below its {columns} columns")]

@@ -251,6 +251,11 @@ fn profile(sums: &Sums, theta: f64) -> Result<Profile, StatsError> {
 
 /// Fits the model by REML.
 pub fn fit_random_intercept(data: &LmmData) -> Result<LmmFit, StatsError> {
+    if let Some(&value) = data.y.first()
+        && data.y.iter().all(|&y| y == value)
+    {
+        return Err(StatsError::Constant { test: "the mixed model", value });
+    }
     let sums = Sums::new(data)?;
     let theta = minimise_theta(&sums)?;
     let fit = profile(&sums, theta)?;
@@ -423,5 +428,16 @@ mod tests {
         let columns = vec!["a".to_owned(), "b".to_owned()];
         let refused = fit_random_intercept(&LmmData { y: &y, x: &x, columns: &columns, groups: &groups });
         assert_eq!(refused.unwrap_err(), StatsError::RankDeficient { columns: 2 });
+    }
+
+    #[test]
+    fn a_constant_response_is_refused() {
+        // lme4 cannot fit it either: the residual variance is 0.
+        let (y, x, columns, groups) = example();
+        let constant = vec![0.0; y.len()];
+        let refused = fit_random_intercept(&LmmData { y: &constant, x: &x, columns: &columns, groups: &groups });
+        let e = refused.unwrap_err();
+        assert_eq!(e, StatsError::Constant { test: "the mixed model", value: 0.0 });
+        assert_eq!(e.to_string(), "the mixed model: every value is the same (0), so there is no variance to model");
     }
 }

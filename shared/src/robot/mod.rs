@@ -15,6 +15,7 @@
 //! | [`core`] | one cell's loop: fusion, the 30 Hz tick, the flow, the task queue, the controller |
 //! | [`streams`] | what the real cell hears: streams, freshness limits, checked inputs, safety events |
 //! | [`hold`] | where a position hold holds the arm, for the cell and the ROS node's watchdog |
+//! | [`measure`] | what Table I measures, defined once: path length, the human's force and work |
 //! | [`real_cell`] | the real workcell: the core behind input freshness and holds |
 
 pub mod camera;
@@ -22,6 +23,7 @@ pub mod controller;
 pub mod core;
 pub mod fusion;
 pub mod hold;
+pub mod measure;
 pub mod real_cell;
 pub mod safety;
 pub mod streams;

@@ -32,7 +32,7 @@
 //! less one, so that a participant's j-th trial under each system shares
 //! its human streams, as `tandem eval`'s paired trials do.
 
-use crate::robot::workcell::HumanParams;
+use crate::robot::workcell::{HumanParams, Workcell};
 
 /// The range pace is drawn from (a factor of normal pace).
 pub const PACE: [f64; 2] = [0.8, 1.2];
@@ -61,6 +61,12 @@ impl SimParticipant {
         let seed = split_mix(study_seed ^ id_hash.rotate_left(17));
         let unit = |n: u64| (split_mix(seed ^ n) >> 11) as f64 / (1u64 << 53) as f64;
         SimParticipant { seed, pace: PACE[0] + (PACE[1] - PACE[0]) * unit(1), reaction_at: unit(2) }
+    }
+
+    /// `base` with its human as this person: the workcell this
+    /// participant's trials run in.
+    pub fn cell(&self, base: &Workcell) -> Workcell {
+        Workcell { human: self.human(&base.human), ..base.clone() }
     }
 
     /// The workcell's human as this person.

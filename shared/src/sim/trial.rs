@@ -39,11 +39,17 @@ pub struct TrialMetrics {
     /// When every part was assembled or given up (s); `max_trial_s` if not.
     pub completion_s: f64,
     pub finished: bool,
+    /// Table I's paths, force and energy, as `crate::robot::measure`
+    /// defines them: what a recording of the trial measures.
     pub robot_path_m: f64,
+    /// The fused wrist's path (m).
     pub human_path_m: f64,
-    /// Mean force of the hand on the robot over the trial (N).
+    /// The true wrist's path (m): what the cameras' noise adds to the
+    /// fused one is the difference.
+    pub true_human_path_m: f64,
+    /// Mean sensed force while the hand is on the tool, over the trial (N).
     pub human_force_n: f64,
-    /// Work of the hand on the robot, `∫ |F · v| dt` (J).
+    /// Its work, `∫ |F| |v| dt` (J).
     pub human_energy_j: f64,
     /// Parts not assembled at the end (the paper's "Failures #").
     pub failures: u32,

@@ -25,6 +25,7 @@ use crate::flow::thresholds::Thresholds;
 use crate::robot::camera::{CameraPoint, to_detection};
 use crate::robot::controller::System;
 use crate::robot::core::{CONTROL_PERIOD_S, CellCore, RobotState, WristGate};
+use crate::robot::measure::{Effort, PathLength, hand_on_tool};
 use crate::robot::ur5e::{Joints, Kinematics, tool_down};
 use crate::robot::workcell::{PushConfig, Workcell};
 use crate::sim::camera::SimCamera;
@@ -61,10 +62,11 @@ impl Tally {
 /// What the metrics accumulate along the way.
 #[derive(Debug, Clone, Default)]
 struct Score {
-    robot_path_m: f64,
-    human_path_m: f64,
-    force_integral: f64,
-    human_energy_j: f64,
+    robot_path: PathLength,
+    /// The fused wrist's path, at the tracking steps that fused one.
+    human_path: PathLength,
+    true_human_path: PathLength,
+    effort: Effort,
     pushes: u32,
     successful_pushes: u32,
     /// Releases after guidance the human asked for (failure recoveries),
@@ -125,7 +127,6 @@ pub struct World {
     parts: Vec<PartState>,
     tick: u64,
     previous_tool: Option<Point3<f64>>,
-    previous_wrist: Option<Point3<f64>>,
     /// The part the tool is pressing, so that one press counts once.
     pressing: Option<usize>,
     /// The guidance under way was asked for (the hand grabbed to be helped).
@@ -184,7 +185,6 @@ impl World {
             parts,
             tick: 0,
             previous_tool: None,
-            previous_wrist: None,
             pressing: None,
             guided: false,
             recovery_push_pending: false,
@@ -313,7 +313,7 @@ impl World {
         self.dispatch_events(&tool, &sample);
         let mode = self.serve_queue(t);
         self.control(t, &kinematics, sensed, mode);
-        self.account(&tool, &tool_velocity, &sample);
+        self.account(&tool, &tool_velocity, &sample, &sensed);
         self.state = Some(WorldState { t, human: sample, tool, sensed_force: sensed, mode });
         self.tick += 1;
         if let Some(done) = self.human.done_at() {
@@ -368,6 +368,7 @@ impl World {
         }
         let estimate = self.core.track(t, Some(*tool)).expect("fused samples are finite and in time order");
         if let Some(estimate) = estimate {
+            self.score.human_path.add(estimate.position);
             self.score.fusion_error_sum += (estimate.position - sample.wrist).norm();
             self.score.fusion_frames += 1;
         }
@@ -498,17 +499,23 @@ impl World {
         self.q += self.qd * CONTROL_PERIOD_S;
     }
 
-    fn account(&mut self, tool: &Point3<f64>, tool_velocity: &Vector3<f64>, sample: &HumanSample) {
-        if let Some(p) = self.previous_tool {
-            self.score.robot_path_m += (tool - p).norm();
+    /// Table I's paths and effort, as `crate::robot::measure` defines them:
+    /// what a recording measures (the sensed force while the hand is on
+    /// the tool), so that `tandem eval` and a recorded trial agree.
+    fn account(
+        &mut self,
+        tool: &Point3<f64>,
+        tool_velocity: &Vector3<f64>,
+        sample: &HumanSample,
+        sensed: &Vector3<f64>,
+    ) {
+        self.score.robot_path.add(*tool);
+        self.score.true_human_path.add(sample.wrist);
+        if hand_on_tool(self.spec.system, self.core.mode()) {
+            let force_n = sensed.norm();
+            self.score.effort.add(force_n, force_n * tool_velocity.norm(), CONTROL_PERIOD_S);
         }
-        if let Some(p) = self.previous_wrist {
-            self.score.human_path_m += (sample.wrist - p).norm();
-        }
-        self.score.force_integral += sample.hand_force.norm() * CONTROL_PERIOD_S;
-        self.score.human_energy_j += sample.hand_force.dot(tool_velocity).abs() * CONTROL_PERIOD_S;
         self.previous_tool = Some(*tool);
-        self.previous_wrist = Some(sample.wrist);
     }
 
     /// Ends the trial: its metrics, events and (if recorded) trace.
@@ -527,10 +534,11 @@ impl World {
         let metrics = TrialMetrics {
             completion_s,
             finished: self.completion_s.is_some(),
-            robot_path_m: s.robot_path_m,
-            human_path_m: s.human_path_m,
-            human_force_n: s.force_integral / completion_s.max(CONTROL_PERIOD_S),
-            human_energy_j: s.human_energy_j,
+            robot_path_m: s.robot_path.length_m(),
+            human_path_m: s.human_path.length_m(),
+            true_human_path_m: s.true_human_path.length_m(),
+            human_force_n: s.effort.mean_force_n(completion_s, CONTROL_PERIOD_S),
+            human_energy_j: s.effort.energy_j(),
             failures: task_regions.filter(|(_, p)| **p != PartState::Assembled).count() as u32,
             abandoned: self.parts.iter().filter(|p| **p == PartState::Abandoned).count() as u32,
             failure_recoveries: hit.then_some(s.recoveries),

@@ -87,10 +87,11 @@ pub struct EvalArgs {
 }
 
 /// The metrics of Table I and more, in print order: (name, label).
-const METRICS: [(&str, &str); 18] = [
+const METRICS: [(&str, &str); 19] = [
     ("completion_s", "completion time (s)"),
     ("robot_path_m", "robot path (m)"),
-    ("human_path_m", "human path (m)"),
+    ("human_path_m", "human path (m, fused wrist)"),
+    ("true_human_path_m", "  the true wrist's (m)"),
     ("human_force_n", "human force (N)"),
     ("human_energy_j", "human energy (J)"),
     ("failures", "failures # (not assembled)"),
@@ -132,6 +133,7 @@ fn metric(m: &TrialMetrics, name: &str) -> Option<f64> {
         "completion_s" => Some(m.completion_s),
         "robot_path_m" => Some(m.robot_path_m),
         "human_path_m" => Some(m.human_path_m),
+        "true_human_path_m" => Some(m.true_human_path_m),
         "human_force_n" => Some(m.human_force_n),
         "human_energy_j" => Some(m.human_energy_j),
         "failures" => Some(m.failures as f64),

@@ -24,12 +24,16 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 use tandem_shared::protocol::study::Study;
-use tandem_shared::protocol::trial::{LoggedMark, marked_trials};
+use tandem_shared::protocol::trial::{LoggedMark, MarkedTrial, marked_trials};
 use tandem_shared::robot::controller::System;
+use tandem_shared::session::metrics::{RecordedMetrics, SessionMeter};
 use tandem_shared::study::plan::Plan;
 use tandem_shared::study::progress::EndedTrial;
 
 use crate::record::{self, IndexedSession};
+
+pub mod export;
+pub mod report;
 
 /// The plan's file name in a study folder.
 pub const PLAN_FILE: &str = "study.toml";
@@ -42,12 +46,32 @@ const SET_SYSTEM: &str = "set_system";
 #[derive(Debug, Clone)]
 pub struct RecordedTrial {
     pub ended: EndedTrial,
+    /// An invalid trial's reason.
+    pub reason: Option<String>,
+    /// Its number within its system's block, as its study fields say.
+    pub number: Option<u32>,
     /// Its session's id.
     pub session: String,
-    /// Its start on the session's clock (s).
+    /// Its session's files, part by part.
+    pub files: Vec<PathBuf>,
+    /// Its start and end on the session's clock (s).
     pub start_s: f64,
+    pub end_s: f64,
+    /// Unix ms of the session clock's zero.
+    pub session_unix_ms: f64,
     /// Unix ms of its end: the order the plan is walked in.
     pub end_unix_ms: f64,
+    /// Table I's figures from its recording, when they were asked for
+    /// ([`Measure::Metrics`]).
+    pub metrics: Option<RecordedMetrics>,
+}
+
+/// Whether [`recorded_trials`] reads the recordings' streams for each
+/// trial's metrics (every message of every file), or only the indexes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Measure {
+    Marks,
+    Metrics,
 }
 
 /// The trials the folder's sessions recorded, in the order they ended.
@@ -59,8 +83,8 @@ pub struct RecordedTrials {
 }
 
 /// Every ended trial of the sessions in `dir`, by the conventions above.
-pub fn recorded_trials(dir: &Path) -> Result<RecordedTrials> {
-    let mut sessions: BTreeMap<String, Vec<IndexedSession>> = BTreeMap::new();
+pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
+    let mut sessions: BTreeMap<String, Vec<(PathBuf, IndexedSession)>> = BTreeMap::new();
     // Sidecar corrections per session, by part number: the last part's wins.
     let mut corrected: BTreeMap<String, (u32, Study)> = BTreeMap::new();
     let mut left_out = Vec::new();
@@ -76,11 +100,13 @@ pub fn recorded_trials(dir: &Path) -> Result<RecordedTrials> {
         {
             corrected.insert(session.clone(), (number, study));
         }
-        sessions.entry(session).or_default().push(indexed);
+        sessions.entry(session).or_default().push((path, indexed));
     }
     let mut trials = Vec::new();
     for (session, mut parts) in sessions {
-        parts.sort_by_key(|p| p.index.part.as_ref().map_or(0, |part| part.number));
+        parts.sort_by_key(|(_, p)| p.index.part.as_ref().map_or(0, |part| part.number));
+        let files: Vec<PathBuf> = parts.iter().map(|(path, _)| path.clone()).collect();
+        let parts: Vec<IndexedSession> = parts.into_iter().map(|(_, p)| p).collect();
         let first = &parts[0];
         let started_unix_ms = first.info.started_unix_ms.unwrap_or(0) as f64;
         let marks: Vec<LoggedMark> = parts.iter().flat_map(|p| p.index.trials.iter().cloned()).collect();
@@ -95,24 +121,54 @@ pub fn recorded_trials(dir: &Path) -> Result<RecordedTrials> {
         // A session's trials come one after another, in their marks' order
         // (an older recording's clock could put a trial's end after the
         // next one's).
+        let system_of = |trial: &MarkedTrial| {
+            let switched = || switches.iter().rev().find(|(at, _)| *at <= trial.start_s).map_or(first.system, |s| s.1);
+            trial.system.unwrap_or_else(switched)
+        };
+        let marked = marked_trials(&marks);
+        let measured: Vec<(MarkedTrial, Option<RecordedMetrics>)> = match measure {
+            Measure::Marks => marked.into_iter().map(|t| (t, None)).collect(),
+            Measure::Metrics => meter(&files, marked)?.finish_with(|t| Some(system_of(t))),
+        };
         let mut last_end_ms = f64::MIN;
-        for trial in marked_trials(&marks) {
+        for (trial, metrics) in measured {
             let (Some(end_s), Some(outcome)) = (trial.end_s, trial.outcome) else { continue };
             last_end_ms = last_end_ms.max(started_unix_ms + end_s * 1000.0);
-            let switched = || switches.iter().rev().find(|(at, _)| *at <= trial.start_s).map_or(first.system, |s| s.1);
-            let system = trial.system.unwrap_or_else(switched);
             let study = corrected.get(&session).map(|(_, s)| s).or(trial.study.as_ref()).unwrap_or(&recorded_with);
             let participant = study.participant.clone();
             trials.push(RecordedTrial {
-                ended: EndedTrial { participant, system, outcome },
+                ended: EndedTrial { participant, system: system_of(&trial), outcome },
+                reason: trial.reason.clone(),
+                number: study.trial,
                 session: session.clone(),
+                files: files.clone(),
                 start_s: trial.start_s,
+                end_s,
+                session_unix_ms: started_unix_ms,
                 end_unix_ms: last_end_ms,
+                metrics,
             });
         }
     }
     trials.sort_by(|a, b| a.end_unix_ms.total_cmp(&b.end_unix_ms));
     Ok(RecordedTrials { trials, left_out })
+}
+
+/// A meter of `trials` fed every message of a session's `files`.
+fn meter(files: &[PathBuf], trials: Vec<MarkedTrial>) -> Result<SessionMeter> {
+    let mut meter = SessionMeter::new(trials);
+    for path in files {
+        let mut messages = record::FileMessages::open(path)?;
+        for message in messages.by_ref() {
+            meter
+                .add(&message.channel.topic, message.log_time, &message.data)
+                .with_context(|| format!("{}: a {} message does not read", path.display(), message.channel.topic))?;
+        }
+        if let Some(damage) = messages.damage {
+            bail!("{}: {damage}", path.display());
+        }
+    }
+    Ok(meter)
 }
 
 /// Writes `dir/study.toml` (the folder is made; an existing plan is never

@@ -1,0 +1,215 @@
+//! The report's tables for R and pandas: long format, one row per trial
+//! (`trials`) and per participant (`participants`), as CSV with an
+//! explicit `NA` for a missing value, with a Frictionless Data Package
+//! (`datapackage.json`) that describes every field: its type, its unit and
+//! what it means.
+//!
+//! Each table's columns are declared once ([`Column`]): the CSV writer and
+//! the data package are both read from that list, so that the dictionary
+//! cannot drift from the data.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde_json::json;
+
+use super::report::{METRICS, ParticipantRow, Report, TrialRow};
+
+/// The missing value, in every table.
+pub const NA: &str = "NA";
+
+/// A field's Frictionless type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldType {
+    Text,
+    Integer,
+    Number,
+    Boolean,
+    Datetime,
+}
+
+impl FieldType {
+    fn as_str(self) -> &'static str {
+        match self {
+            FieldType::Text => "string",
+            FieldType::Integer => "integer",
+            FieldType::Number => "number",
+            FieldType::Boolean => "boolean",
+            FieldType::Datetime => "datetime",
+        }
+    }
+}
+
+/// A column's value in a row (`None`: missing).
+pub type Cell<R> = Box<dyn Fn(&R) -> Option<String>>;
+
+/// One column of a table: its name (with its unit), type, description,
+/// and its value in a row (`None`: missing).
+pub struct Column<R> {
+    pub name: String,
+    pub kind: FieldType,
+    pub description: String,
+    pub value: Cell<R>,
+}
+
+fn column<R>(
+    name: &str,
+    kind: FieldType,
+    description: &str,
+    value: impl Fn(&R) -> Option<String> + 'static,
+) -> Column<R> {
+    Column { name: name.to_owned(), kind, description: description.to_owned(), value: Box::new(value) }
+}
+
+/// The `trials` table's columns.
+pub fn trial_columns() -> Vec<Column<TrialRow>> {
+    use FieldType::{Boolean, Datetime, Integer, Number, Text};
+    let mut columns = vec![
+        column("study", Text, "The study's id.", |r: &TrialRow| Some(r.study.clone())),
+        column("participant", Text, "The participant's code.", |r: &TrialRow| Some(r.participant.clone())),
+        column("system", Text, "The system in force: coexistence, cooperation, hit-it or hit-itvt.", |r: &TrialRow| {
+            Some(r.system.as_str().to_owned())
+        }),
+        column("sequence", Integer, "The participant's sequence of systems in the plan, from 1.", |r: &TrialRow| {
+            r.sequence.map(|v| v.to_string())
+        }),
+        column(
+            "period",
+            Integer,
+            "The block's period: the system's place in the participant's order, from 1.",
+            |r: &TrialRow| r.period.map(|v| v.to_string()),
+        ),
+        column(
+            "trial_in_system",
+            Integer,
+            "The trial's number within the participant's block of its system.",
+            |r: &TrialRow| Some(r.trial_in_system.to_string()),
+        ),
+        column("trial_in_study", Integer, "The trial's number within the participant's trials.", |r: &TrialRow| {
+            Some(r.trial_in_study.to_string())
+        }),
+        column("session", Text, "The id of the session that recorded it.", |r: &TrialRow| Some(r.session.clone())),
+        column(
+            "file_sha256",
+            Text,
+            "The SHA-256 of the session's files, part by part, space-separated.",
+            |r: &TrialRow| Some(r.file_sha256.join(" ")),
+        ),
+        column("start_utc", Datetime, "The trial's start mark (ISO 8601, UTC).", |r: &TrialRow| {
+            Some(r.start_utc.clone())
+        }),
+        column("end_utc", Datetime, "The trial's end mark (ISO 8601, UTC).", |r: &TrialRow| Some(r.end_utc.clone())),
+        column(
+            "valid",
+            Boolean,
+            "Whether the trial counts: false if marked invalid, or if its participant is not in the plan.",
+            |r: &TrialRow| Some(r.valid.to_string()),
+        ),
+        column("invalid_reason", Text, "Why the trial does not count.", |r: &TrialRow| r.invalid_reason.clone()),
+    ];
+    for metric in METRICS {
+        let of = metric.of;
+        let kind = if metric.column.ends_with("_count") { Integer } else { Number };
+        columns
+            .push(column(metric.column, kind, metric.label, move |r: &TrialRow| of(&r.metrics).map(|v| v.to_string())));
+    }
+    columns.extend([
+        column("abnormal_detected_count", Integer, "abnormal_detected events # (HIT-ITVT)", |r: &TrialRow| {
+            r.metrics.abnormal_detected.map(|v| v.to_string())
+        }),
+        column(
+            "counts_from_truth",
+            Boolean,
+            "Whether the recovery and abnormal counts knew what the human wanted (simulation).",
+            |r: &TrialRow| Some(r.metrics.truth.to_string()),
+        ),
+        column(
+            "table_ii",
+            Boolean,
+            "In Table II's subset: a HIT system's valid trial with an abnormal event.",
+            |r: &TrialRow| Some(r.table_ii.to_string()),
+        ),
+        column("tandem_version", Text, "The Tandem version that made the report.", |_: &TrialRow| {
+            Some(env!("CARGO_PKG_VERSION").to_owned())
+        }),
+    ]);
+    columns
+}
+
+/// The `participants` table's columns.
+pub fn participant_columns() -> Vec<Column<ParticipantRow>> {
+    use FieldType::{Integer, Text};
+    vec![
+        column("participant", Text, "The participant's code.", |r: &ParticipantRow| Some(r.participant.clone())),
+        column(
+            "sequence",
+            Integer,
+            "The participant's sequence of systems in the plan, from 1.",
+            |r: &ParticipantRow| r.sequence.map(|v| v.to_string()),
+        ),
+        column(
+            "order",
+            Text,
+            "The participant's systems in the plan's order, space-separated.",
+            |r: &ParticipantRow| Some(r.order.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" ")),
+        ),
+        column("valid_trials", Integer, "Trials that count.", |r: &ParticipantRow| Some(r.valid_trials.to_string())),
+        column("invalid_trials", Integer, "Trials excluded.", |r: &ParticipantRow| Some(r.invalid_trials.to_string())),
+    ]
+}
+
+/// Writes `rows` as CSV to `path`.
+fn write_csv<R>(path: &Path, columns: &[Column<R>], rows: &[R]) -> Result<()> {
+    let mut writer = csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    writer.write_record(columns.iter().map(|c| c.name.as_str()))?;
+    for row in rows {
+        writer.write_record(columns.iter().map(|c| (c.value)(row).unwrap_or_else(|| NA.to_owned())))?;
+    }
+    writer.flush().with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// A resource of the data package.
+fn resource<R>(name: &str, path: &str, columns: &[Column<R>]) -> serde_json::Value {
+    let fields: Vec<serde_json::Value> = columns
+        .iter()
+        .map(|c| json!({"name": c.name, "type": c.kind.as_str(), "description": c.description}))
+        .collect();
+    json!({
+        "name": name,
+        "path": path,
+        "profile": "tabular-data-resource",
+        "format": "csv",
+        "mediatype": "text/csv",
+        "encoding": "utf-8",
+        "schema": {"fields": fields, "missingValues": [NA]},
+    })
+}
+
+/// Writes the tables and `datapackage.json` into `dir`; returns the files.
+pub fn write_csv_package(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot make {}", dir.display()))?;
+    let (trials, participants) = (trial_columns(), participant_columns());
+    let files = [dir.join("trials.csv"), dir.join("participants.csv"), dir.join("datapackage.json")];
+    write_csv(&files[0], &trials, &report.trials)?;
+    write_csv(&files[1], &participants, &report.participants)?;
+    let name: String = report
+        .study
+        .to_lowercase()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || "._-".contains(c) { c } else { '-' })
+        .collect();
+    let package = json!({
+        "profile": "tabular-data-package",
+        "name": name,
+        "title": format!("Tandem study {}", report.study),
+        "created_by": format!("tandem {}", report.tandem_version),
+        "resources": [
+            resource("trials", "trials.csv", &trials),
+            resource("participants", "participants.csv", &participants),
+        ],
+    });
+    let text = serde_json::to_string_pretty(&package)? + "\n";
+    std::fs::write(&files[2], text).with_context(|| format!("cannot write {}", files[2].display()))?;
+    Ok(files.to_vec())
+}

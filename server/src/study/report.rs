@@ -1,0 +1,525 @@
+//! `tandem study report`: a study's tables and their statistics, from its
+//! folder's recordings (paper Sec. V-A to V-C).
+//!
+//! - **Trials.** Every trial the folder's sessions recorded
+//!   ([`super::recorded_trials`]), with Table I's figures from its
+//!   recording (`tandem_shared::session::metrics`).
+//! - **Exclusions.** A trial ended `invalid` is out of every figure, and
+//!   listed with its reason; so is a trial of a participant the plan does
+//!   not name.
+//! - **Table I**: per system, each metric's mean ± SD and n over the valid
+//!   trials. **Table II**: the same for the HIT systems over their valid
+//!   trials with at least one abnormal event.
+//! - **Paired comparisons**, each pair of the plan's systems, per metric:
+//!   - each participant's mean over their valid trials under each system,
+//!     a paired t-test and a Wilcoxon signed-rank test of `a − b` over the
+//!     participants with both (`tandem_stats` pins the variants);
+//!   - a linear mixed model of the trials, `metric ~ system + (1 |
+//!     participant)`, REML, with treatment coding on the plan's first
+//!     system; each pair is the contrast `β_a − β_b` with Satterthwaite's
+//!     degrees of freedom. A singular fit says so.
+//!
+//! Table III (the questionnaires) is not in the report yet.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::Result;
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+use tandem_shared::protocol::trial::Outcome;
+use tandem_shared::robot::controller::System;
+use tandem_shared::session::metrics::RecordedMetrics;
+use tandem_shared::study::plan::Plan;
+use tandem_stats::descriptive::Stat;
+use tandem_stats::lmm::{LmmData, fit_random_intercept};
+use tandem_stats::{Pair, paired_t, wilcoxon};
+
+use super::{Measure, RecordedTrial, load_plan, recorded_trials};
+
+/// One metric of Table I: its column (with its unit), its label, and how a
+/// trial's figures give it (`None`: not defined for the trial's system).
+pub struct Metric {
+    pub column: &'static str,
+    pub label: &'static str,
+    pub of: fn(&RecordedMetrics) -> Option<f64>,
+}
+
+/// Table I's metrics, in print order.
+pub const METRICS: [Metric; 8] = [
+    Metric { column: "completion_s", label: "completion time (s)", of: |m| Some(m.completion_s) },
+    Metric { column: "robot_path_m", label: "robot path (m)", of: |m| Some(m.robot_path_m) },
+    Metric { column: "human_path_m", label: "human path (m)", of: |m| Some(m.human_path_m) },
+    Metric { column: "human_force_n", label: "human force (N)", of: |m| Some(m.human_force_n) },
+    Metric { column: "human_energy_j", label: "human energy (J)", of: |m| Some(m.human_energy_j) },
+    Metric { column: "failures_count", label: "failures #", of: |m| Some(f64::from(m.failures)) },
+    Metric {
+        column: "failure_recoveries_count",
+        label: "failure recoveries #",
+        of: |m| m.failure_recoveries.map(f64::from),
+    },
+    Metric { column: "abnormal_count", label: "abnormal #", of: |m| m.abnormal.map(f64::from) },
+];
+
+/// One trial, with the study's metadata (the `trials` table's row).
+#[derive(Debug, Clone, Serialize)]
+pub struct TrialRow {
+    pub study: String,
+    pub participant: String,
+    pub system: System,
+    /// The participant's sequence and the block's period, from the plan.
+    pub sequence: Option<u32>,
+    pub period: Option<u32>,
+    /// Its number within the participant's block of its system, and within
+    /// the participant's trials, from 1.
+    pub trial_in_system: u32,
+    pub trial_in_study: u32,
+    pub session: String,
+    /// The SHA-256 of each of the session's files, part by part.
+    pub file_sha256: Vec<String>,
+    /// ISO 8601, UTC.
+    pub start_utc: String,
+    pub end_utc: String,
+    pub valid: bool,
+    pub invalid_reason: Option<String>,
+    pub metrics: RecordedMetrics,
+    /// In Table II's subset: a HIT system's valid trial with an abnormal event.
+    pub table_ii: bool,
+}
+
+/// An excluded trial.
+#[derive(Debug, Clone, Serialize)]
+pub struct Exclusion {
+    pub participant: String,
+    pub system: System,
+    pub session: String,
+    pub trial_in_study: u32,
+    pub reason: String,
+}
+
+/// One participant (the `participants` table's row).
+#[derive(Debug, Clone, Serialize)]
+pub struct ParticipantRow {
+    pub participant: String,
+    pub sequence: Option<u32>,
+    /// The systems in the plan's order for them.
+    pub order: Vec<System>,
+    pub valid_trials: u32,
+    pub invalid_trials: u32,
+}
+
+/// A table's column for one system: each metric's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct SystemColumn {
+    pub system: System,
+    /// Valid trials in the table.
+    pub n: usize,
+    /// By metric column; a metric the system does not define is absent.
+    pub metrics: BTreeMap<&'static str, Stat>,
+}
+
+/// A test that ran, or why it could not.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum Tested<T> {
+    Ran(T),
+    Not { not_computed: String },
+}
+
+impl<T, E: std::fmt::Display> From<Result<T, E>> for Tested<T> {
+    fn from(result: Result<T, E>) -> Self {
+        match result {
+            Ok(t) => Tested::Ran(t),
+            Err(e) => Tested::Not { not_computed: e.to_string() },
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TTest {
+    pub n: usize,
+    pub mean_difference: f64,
+    pub t: f64,
+    pub df: f64,
+    pub p: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct SignedRank {
+    pub n: usize,
+    pub zeros: usize,
+    pub statistic: f64,
+    pub p: f64,
+    pub method: tandem_stats::WilcoxonMethod,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MixedContrast {
+    pub estimate: f64,
+    pub se: f64,
+    pub df: f64,
+    pub t: f64,
+    pub p: f64,
+    /// The model's random-intercept variance came out at zero.
+    pub singular: bool,
+}
+
+/// One pair of systems on one metric: `a − b`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    pub metric: &'static str,
+    pub a: System,
+    pub b: System,
+    /// Participants with valid trials under both.
+    pub participants: usize,
+    pub paired_t: Tested<TTest>,
+    pub wilcoxon: Tested<SignedRank>,
+    pub mixed_model: Tested<MixedContrast>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub study: String,
+    pub tandem_version: &'static str,
+    pub systems: Vec<System>,
+    pub trials: Vec<TrialRow>,
+    pub participants: Vec<ParticipantRow>,
+    pub exclusions: Vec<Exclusion>,
+    pub table_i: Vec<SystemColumn>,
+    pub table_ii: Vec<SystemColumn>,
+    pub comparisons: Vec<Comparison>,
+    /// Files the report could not read: they have no summary.
+    pub left_out: Vec<String>,
+}
+
+/// The report of the study in `dir`.
+pub fn report(dir: &Path) -> Result<Report> {
+    let plan = load_plan(dir)?;
+    let recorded = recorded_trials(dir, Measure::Metrics)?;
+    let trials = rows(&plan, &recorded.trials)?;
+    Ok(Report::of(&plan, trials, recorded.left_out.iter().map(|p| p.display().to_string()).collect()))
+}
+
+fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
+    let mut digests: BTreeMap<&Path, String> = BTreeMap::new();
+    let mut in_study: BTreeMap<&str, u32> = BTreeMap::new();
+    let mut in_system: BTreeMap<(&str, System), u32> = BTreeMap::new();
+    let mut rows = Vec::new();
+    for trial in recorded {
+        let Some(metrics) = trial.metrics.clone() else { continue };
+        let participant = trial.ended.participant.as_str();
+        let system = trial.ended.system;
+        let planned = plan.participants.iter().find(|p| p.id == participant);
+        let block = planned.and_then(|p| p.blocks.iter().find(|b| b.system == system));
+        let ordinal = in_study.entry(participant).or_default();
+        *ordinal += 1;
+        let within = in_system.entry((participant, system)).or_default();
+        *within += 1;
+        let mut file_sha256 = Vec::new();
+        for file in &trial.files {
+            if !digests.contains_key(file.as_path()) {
+                digests.insert(file, sha256_of(file)?);
+            }
+            file_sha256.push(digests[file.as_path()].clone());
+        }
+        let invalid_reason = match (planned, trial.ended.outcome) {
+            (None, _) => Some(format!("participant {participant:?} is not in the plan")),
+            (Some(_), Outcome::Invalid) => Some(trial.reason.clone().unwrap_or_else(|| "marked invalid".into())),
+            (Some(_), Outcome::Completed) => None,
+        };
+        let valid = invalid_reason.is_none();
+        let hit = matches!(system, System::HitIt | System::HitItvt);
+        rows.push(TrialRow {
+            study: plan.study.clone(),
+            participant: participant.to_owned(),
+            system,
+            sequence: planned.map(|p| p.sequence),
+            period: block.map(|b| b.period),
+            trial_in_system: trial.number.unwrap_or(*within),
+            trial_in_study: *ordinal,
+            session: trial.session.clone(),
+            file_sha256,
+            start_utc: utc(trial.session_unix_ms + trial.start_s * 1000.0),
+            end_utc: utc(trial.session_unix_ms + trial.end_s * 1000.0),
+            valid,
+            invalid_reason,
+            table_ii: valid && hit && metrics.abnormal.is_some_and(|a| a > 0),
+            metrics,
+        });
+    }
+    Ok(rows)
+}
+
+fn sha256_of(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    let mut hasher = sha2::Sha256::new();
+    let mut buffer = vec![0; 1 << 16];
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buffer[..n]);
+    }
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Unix ms as ISO 8601 UTC, to the millisecond.
+fn utc(unix_ms: f64) -> String {
+    let nanos = (unix_ms * 1e6).round() as i128;
+    let format =
+        time::macros::format_description!("[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:3]Z");
+    time::OffsetDateTime::from_unix_timestamp_nanos(nanos)
+        .ok()
+        .and_then(|t| t.format(&format).ok())
+        .unwrap_or_else(|| "NA".into())
+}
+
+impl Report {
+    fn of(plan: &Plan, trials: Vec<TrialRow>, left_out: Vec<String>) -> Report {
+        let exclusions = trials
+            .iter()
+            .filter_map(|t| {
+                Some(Exclusion {
+                    participant: t.participant.clone(),
+                    system: t.system,
+                    session: t.session.clone(),
+                    trial_in_study: t.trial_in_study,
+                    reason: t.invalid_reason.clone()?,
+                })
+            })
+            .collect();
+        let valid: Vec<&TrialRow> = trials.iter().filter(|t| t.valid).collect();
+        let column = |system: System, subset: &dyn Fn(&TrialRow) -> bool| {
+            let of: Vec<&TrialRow> = valid.iter().copied().filter(|t| t.system == system && subset(t)).collect();
+            SystemColumn {
+                system,
+                n: of.len(),
+                metrics: METRICS
+                    .iter()
+                    .filter_map(|m| {
+                        let values: Vec<f64> = of.iter().filter_map(|t| (m.of)(&t.metrics)).collect();
+                        Stat::of(&values).map(|s| (m.column, s))
+                    })
+                    .collect(),
+            }
+        };
+        let table_i = plan.systems.iter().map(|&s| column(s, &|_| true)).collect();
+        let table_ii = plan
+            .systems
+            .iter()
+            .filter(|s| matches!(s, System::HitIt | System::HitItvt))
+            .map(|&s| column(s, &|t| t.table_ii))
+            .collect();
+        let participants = plan
+            .participants
+            .iter()
+            .map(|p| {
+                let count = |valid: bool| trials.iter().filter(|t| t.participant == p.id && t.valid == valid).count();
+                ParticipantRow {
+                    participant: p.id.clone(),
+                    sequence: Some(p.sequence),
+                    order: p.blocks.iter().map(|b| b.system).collect(),
+                    valid_trials: count(true) as u32,
+                    invalid_trials: count(false) as u32,
+                }
+            })
+            .collect();
+        let comparisons = METRICS.iter().flat_map(|m| compare(m, &plan.systems, &valid)).collect();
+        Report {
+            study: plan.study.clone(),
+            tandem_version: env!("CARGO_PKG_VERSION"),
+            systems: plan.systems.clone(),
+            trials,
+            participants,
+            exclusions,
+            table_i,
+            table_ii,
+            comparisons,
+            left_out,
+        }
+    }
+}
+
+/// Every pair of `systems` on `metric`, over the valid trials.
+fn compare(metric: &Metric, systems: &[System], valid: &[&TrialRow]) -> Vec<Comparison> {
+    let observed: Vec<(&TrialRow, f64)> =
+        valid.iter().filter_map(|t| (metric.of)(&t.metrics).map(|v| (*t, v))).collect();
+    let present: Vec<System> =
+        systems.iter().copied().filter(|s| observed.iter().any(|(t, _)| t.system == *s)).collect();
+    let model = MixedModel::fit(&observed, &present);
+    let mut comparisons = Vec::new();
+    for (i, &a) in present.iter().enumerate() {
+        for &b in &present[i + 1..] {
+            let pairs = participant_means(&observed, a, b);
+            comparisons.push(Comparison {
+                metric: metric.column,
+                a,
+                b,
+                participants: pairs.len(),
+                paired_t: paired_t(&pairs)
+                    .map(|t| TTest { n: t.n, mean_difference: t.mean_difference, t: t.t, df: t.df, p: t.p })
+                    .into(),
+                wilcoxon: wilcoxon(&pairs)
+                    .map(|w| SignedRank { n: w.n, zeros: w.zeros, statistic: w.statistic, p: w.p, method: w.method })
+                    .into(),
+                mixed_model: model.as_ref().map(|m| m.contrast(a, b)).map_err(String::clone).into(),
+            });
+        }
+    }
+    comparisons
+}
+
+/// Each participant's mean under `a` and under `b`, for those with both,
+/// in participant order.
+fn participant_means(observed: &[(&TrialRow, f64)], a: System, b: System) -> Vec<Pair> {
+    let mut sums: BTreeMap<&str, [(f64, u32); 2]> = BTreeMap::new();
+    for (trial, value) in observed {
+        let side = if trial.system == a {
+            0
+        } else if trial.system == b {
+            1
+        } else {
+            continue;
+        };
+        let entry = &mut sums.entry(trial.participant.as_str()).or_default()[side];
+        entry.0 += value;
+        entry.1 += 1;
+    }
+    sums.values()
+        .filter(|[a, b]| a.1 > 0 && b.1 > 0)
+        .map(|[a, b]| Pair { a: a.0 / f64::from(a.1), b: b.0 / f64::from(b.1) })
+        .collect()
+}
+
+/// `metric ~ system + (1 | participant)`, treatment-coded on the first
+/// system present.
+struct MixedModel {
+    fit: tandem_stats::lmm::LmmFit,
+    systems: Vec<System>,
+}
+
+impl MixedModel {
+    fn fit(observed: &[(&TrialRow, f64)], systems: &[System]) -> Result<MixedModel, String> {
+        if systems.len() < 2 {
+            return Err("fewer than two systems have this metric".into());
+        }
+        let p = systems.len();
+        let y: Vec<f64> = observed.iter().map(|(_, v)| *v).collect();
+        let x = DMatrix::from_fn(observed.len(), p, |row, column| {
+            let system = observed[row].0.system;
+            f64::from(u8::from(column == 0 || systems[column] == system))
+        });
+        let mut columns = vec!["(Intercept)".to_owned()];
+        columns.extend(systems[1..].iter().map(|s| format!("system{}", s.as_str())));
+        let mut ids: BTreeMap<&str, usize> = BTreeMap::new();
+        let groups: Vec<usize> = observed
+            .iter()
+            .map(|(t, _)| {
+                let next = ids.len();
+                *ids.entry(t.participant.as_str()).or_insert(next)
+            })
+            .collect();
+        let fit = fit_random_intercept(&LmmData { y: &y, x: &x, columns: &columns, groups: &groups })
+            .map_err(|e| e.to_string())?;
+        Ok(MixedModel { fit, systems: systems.to_vec() })
+    }
+
+    /// `β_a − β_b`, the reference's β being 0.
+    fn contrast(&self, a: System, b: System) -> MixedContrast {
+        let mut l = DVector::zeros(self.systems.len());
+        for (system, sign) in [(a, 1.0), (b, -1.0)] {
+            let j = self.systems.iter().position(|s| *s == system).expect("a system of the model");
+            if j > 0 {
+                l[j] += sign;
+            }
+        }
+        let c = self.fit.contrast(&l);
+        MixedContrast { estimate: c.estimate, se: c.se, df: c.df, t: c.t, p: c.p, singular: self.fit.singular }
+    }
+}
+
+/// Prints the report as Markdown.
+pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<()> {
+    let valid = report.trials.iter().filter(|t| t.valid).count();
+    writeln!(out, "# Study {}: report (tandem {})\n", report.study, report.tandem_version)?;
+    writeln!(out, "{} trials recorded, {valid} valid, {} excluded.\n", report.trials.len(), report.exclusions.len())?;
+    for file in &report.left_out {
+        writeln!(out, "Left out: {file} has no summary (`tandem sessions repair` makes it whole).\n")?;
+    }
+    writeln!(out, "## Table I: each system's valid trials, mean ± SD\n")?;
+    write_table(out, &report.table_i)?;
+    writeln!(out, "\n## Table II: the HIT systems' valid trials with an abnormal event, mean ± SD\n")?;
+    write_table(out, &report.table_ii)?;
+    writeln!(out, "\n## Exclusions\n")?;
+    if report.exclusions.is_empty() {
+        writeln!(out, "None.")?;
+    }
+    for e in &report.exclusions {
+        writeln!(
+            out,
+            "- {} · {} · the participant's trial {} (session {}): {}",
+            e.participant,
+            e.system.label(),
+            e.trial_in_study,
+            e.session,
+            e.reason
+        )?;
+    }
+    writeln!(out, "\n## Paired comparisons, a − b\n")?;
+    writeln!(
+        out,
+        "Per-participant means: paired t-test and Wilcoxon signed-rank test. Mixed model: \
+         metric ~ system + (1 | participant), REML, Satterthwaite df.\n"
+    )?;
+    writeln!(out, "| metric | a − b | participants | paired t | Wilcoxon | mixed model |")?;
+    writeln!(out, "|---|---|---|---|---|---|")?;
+    for c in &report.comparisons {
+        let label = METRICS.iter().find(|m| m.column == c.metric).map_or(c.metric, |m| m.label);
+        let t = match &c.paired_t {
+            Tested::Ran(t) => format!("{:+.3}, t({}) = {:.3}, p = {:.4}", t.mean_difference, t.df, t.t, t.p),
+            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
+        };
+        let w = match &c.wilcoxon {
+            Tested::Ran(w) => format!("W = {}, p = {:.4} ({:?})", w.statistic, w.p, w.method).to_lowercase(),
+            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
+        };
+        let m = match &c.mixed_model {
+            Tested::Ran(m) => format!(
+                "{:+.3} ± {:.3}, t({:.2}) = {:.3}, p = {:.4}{}",
+                m.estimate,
+                m.se,
+                m.df,
+                m.t,
+                m.p,
+                if m.singular { ", singular fit" } else { "" }
+            ),
+            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
+        };
+        writeln!(out, "| {label} | {} − {} | {} | {t} | {w} | {m} |", c.a.label(), c.b.label(), c.participants)?;
+    }
+    Ok(())
+}
+
+fn write_table(out: &mut impl std::io::Write, columns: &[SystemColumn]) -> Result<()> {
+    write!(out, "| metric |")?;
+    for c in columns {
+        write!(out, " {} (n = {}) |", c.system.label(), c.n)?;
+    }
+    writeln!(out)?;
+    writeln!(out, "|---|{}", "---|".repeat(columns.len()))?;
+    for metric in &METRICS {
+        write!(out, "| {} |", metric.label)?;
+        for c in columns {
+            match c.metrics.get(metric.column) {
+                Some(s) => write!(out, " {:.2} ± {:.2} |", s.mean, s.sd)?,
+                None => write!(out, " N/A |")?,
+            }
+        }
+        writeln!(out)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,371 @@
+//! Table I's per-trial metrics from a recording: what a lab computes from
+//! its sessions, live or simulated, and the browser from the same files.
+//! The definitions are [`crate::robot::measure`]'s, which the simulator's
+//! own figures (`tandem eval`) use too; this module says which recorded
+//! stream feeds each.
+//!
+//! A trial is the span from its start mark to its end mark
+//! ([`crate::protocol::trial::marked_trials`]); a message belongs to the
+//! trial open when it was written (files are read in the order written,
+//! and the recorder writes in the control loop's order). Not by log time:
+//! a trial's end, the next one's start and its first frame share one
+//! time. Per trial:
+//! - **completion time**: end mark less start mark (s).
+//! - **robot path**: the tool point, by the UR5e's kinematics with the
+//!   recorded workcell's tool offset, of each `/tandem/joint_states`
+//!   sample (one a frame, 30 Hz).
+//! - **human path**: the fused wrist, `/tandem/wrist` (only while its track
+//!   is fresh; a gap is bridged).
+//! - **human force and energy**: each `/tandem/wrench` sample (500 Hz)
+//!   while the hand is on the tool
+//!   ([`crate::robot::measure::hand_on_tool`], the mode from the flow's
+//!   events), for its sample period; the tool's speed is the robot path's
+//!   between the joint samples around it (a sample at a joint sample's
+//!   time takes the interval that ends there). A sample's session time is
+//!   its message's plus its own time less the message's first sample's,
+//!   `s + (t − t₀)`.
+//! - **failures**: the trial's failure marks.
+//! - **failure recoveries and abnormal events**: from the flow's events.
+//!   A recovery is a guidance (a contact and its release) the human asked
+//!   for; an abnormal event is an approach that did not end in guidance
+//!   the human asked for: an `abnormal_detected` while the human did not
+//!   ask, a contact while the human did not ask, or an approach still under
+//!   way at the end towards a hand that did not ask. Whether the human
+//!   asked is the simulated human's truth in the state frames. A real
+//!   recording holds no truth: every guidance there counts as a recovery
+//!   and only the `abnormal_detected` events as abnormal (the flow cannot
+//!   tell an unwanted contact from a wanted one; the paper's counts were
+//!   kept by hand), and [`RecordedMetrics::truth`] says so.
+//!
+//! **Against `tandem eval`**, for a simulated trial recorded through
+//! `tandem serve` (the same participant's seed and person and the same
+//! index, so the same world; `tests/cli/study.rs` checks every figure), the
+//! figures differ only by what the recording sees of the 500 Hz world, and
+//! these are the tolerances, measured on 8 trials of the four systems:
+//! - completion: the end mark comes with the first frame after the work is
+//!   done, and a frame comes every 16 or 17 control periods: 0 to 0.036 s
+//!   late (measured 0.004 to 0.034 s);
+//! - robot path: chords between 30 Hz joint samples against 500 Hz steps,
+//!   within 0.5 % (measured up to 0.07 % shorter);
+//! - human path: the same fused wrists, to 1e-9 m (measured: equal);
+//! - force and energy: the same sensed force, at each sample's own period,
+//!   with the tool's speed from 30 Hz chords against its 500 Hz velocity,
+//!   within 1 % (measured up to 0.1 % and 0.7 %);
+//! - failures, recoveries and abnormal events: equal (the truth a frame
+//!   carries could, in principle, come a frame after its event).
+
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+use crate::flow::itvt::{Event, EventKind, Mode};
+use crate::protocol::ForceSample;
+use crate::protocol::trial::{Mark, MarkedTrial, TrialMark};
+use crate::robot::controller::System;
+use crate::robot::core::CONTROL_PERIOD_S;
+use crate::robot::measure::{Effort, PathLength, hand_on_tool};
+use crate::robot::ur5e::{Joints, Ur5e};
+use crate::session::index::SessionPart;
+use crate::session::replay::MessageError;
+use crate::session::topics::{self, JointStates, SessionConfig, TimedPoint, Wrench};
+
+/// One trial's Table I figures, from its recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RecordedMetrics {
+    pub completion_s: f64,
+    pub robot_path_m: f64,
+    pub human_path_m: f64,
+    pub human_force_n: f64,
+    pub human_energy_j: f64,
+    /// The trial's failure marks.
+    pub failures: u32,
+    /// HIT systems only.
+    pub failure_recoveries: Option<u32>,
+    /// HIT systems only.
+    pub abnormal: Option<u32>,
+    /// HIT-ITVT only: every `abnormal_detected`.
+    pub abnormal_detected: Option<u32>,
+    /// Whether the recovery and abnormal counts knew what the human wanted
+    /// (the simulated human's truth); see the module doc.
+    pub truth: bool,
+}
+
+/// A state frame's simulated truth, as far as the counts need it.
+#[derive(Debug, Deserialize)]
+struct FrameTruth {
+    #[serde(default)]
+    truth: Option<AskedTruth>,
+}
+
+#[derive(Debug, Deserialize)]
+struct AskedTruth {
+    cooperation: bool,
+}
+
+/// What one trial's span gathered.
+#[derive(Debug, Default)]
+struct Gathered {
+    /// (session s, tool point).
+    tool: Vec<(f64, Point3<f64>)>,
+    wrist: PathLength,
+    /// (session s, sample).
+    forces: Vec<(f64, ForceSample)>,
+    events: Vec<(f64, Event)>,
+    /// (session s, whether the human asks for help), simulated sessions only.
+    asking: Vec<(f64, bool)>,
+}
+
+/// Reads a session's messages (every part's, in the order written) into
+/// each marked trial's metrics.
+#[derive(Debug)]
+pub struct SessionMeter {
+    trials: Vec<MarkedTrial>,
+    gathered: Vec<Gathered>,
+    arm: Ur5e,
+    tcp_offset_m: Option<f64>,
+    origin_ns: Option<u64>,
+    simulated: bool,
+    /// The trial open now, and the starts read so far.
+    open: Option<usize>,
+    starts: usize,
+}
+
+impl SessionMeter {
+    /// A meter for `trials`, a session's marked trials in order.
+    pub fn new(trials: Vec<MarkedTrial>) -> Self {
+        let gathered = trials.iter().map(|_| Gathered::default()).collect();
+        SessionMeter {
+            trials,
+            gathered,
+            arm: Ur5e::default(),
+            tcp_offset_m: None,
+            origin_ns: None,
+            simulated: false,
+            open: None,
+            starts: 0,
+        }
+    }
+
+    /// Takes the next message written, at its MCAP log time. Each part's
+    /// config comes first in its file: it sets the session clock and the
+    /// kinematics. The marks open and close the trials as
+    /// [`crate::protocol::trial::marked_trials`] pairs them.
+    pub fn add(&mut self, topic: &str, log_time_ns: u64, data: &[u8]) -> Result<(), MessageError> {
+        if topic == topics::TRIALS {
+            let mark: TrialMark = serde_json::from_slice(data)?;
+            match mark.mark {
+                Mark::Start { .. } => {
+                    self.open = Some(self.starts);
+                    self.starts += 1;
+                }
+                Mark::End { .. } => self.open = None,
+                Mark::Failure { .. } => {}
+            }
+            return Ok(());
+        }
+        if topic == topics::CONFIG {
+            let config: SessionConfig = serde_json::from_slice(data)?;
+            if self.origin_ns.is_none() {
+                self.origin_ns = Some(SessionPart::of_config(data)?.map_or(log_time_ns, |p| p.origin_unix_ns));
+            }
+            self.tcp_offset_m = Some(config.workcell.robot.motion.tcp_offset_m);
+            self.simulated |= config.simulated;
+            return Ok(());
+        }
+        let Some(origin) = self.origin_ns else { return Ok(()) };
+        let s = topics::session_ns(log_time_ns, origin) as f64 / 1e9;
+        let Some(gathered) = self.open.and_then(|i| self.gathered.get_mut(i)) else { return Ok(()) };
+        match topic {
+            topics::JOINT_STATES => {
+                let joints: JointStates = serde_json::from_slice(data)?;
+                let q = Joints::from_row_slice(&joints.position);
+                let tool = self.arm.forward_tcp(&q, self.tcp_offset_m.unwrap_or_default()).tool_position();
+                gathered.tool.push((s, tool));
+            }
+            topics::WRIST => gathered.wrist.add(serde_json::from_slice::<TimedPoint>(data)?.position),
+            topics::WRENCH => {
+                let samples = Wrench::samples_of(data)?;
+                let first_t = samples.first().map_or(0.0, |f| f.t);
+                gathered.forces.extend(samples.into_iter().map(|f| (s + (f.t - first_t), f)));
+            }
+            topics::EVENTS => gathered.events.push((s, serde_json::from_slice(data)?)),
+            topics::STATE if self.simulated => {
+                let frame: FrameTruth = serde_json::from_slice(data)?;
+                if let Some(truth) = frame.truth {
+                    gathered.asking.push((s, truth.cooperation));
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Each marked trial with its metrics; `None` for a trial without an
+    /// end, or one that has no system (a recording before 0.2 whose caller
+    /// did not say, [`SessionMeter::finish_with`]).
+    pub fn finish(self) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
+        self.finish_with(|trial| trial.system)
+    }
+
+    /// Like [`SessionMeter::finish`], with each trial's system from
+    /// `system_of` (a caller that knows an older recording's system).
+    pub fn finish_with(
+        self,
+        system_of: impl Fn(&MarkedTrial) -> Option<System>,
+    ) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
+        let simulated = self.simulated;
+        self.trials
+            .into_iter()
+            .zip(self.gathered)
+            .map(|(trial, mut gathered)| {
+                let metrics = trial
+                    .end_s
+                    .zip(system_of(&trial))
+                    .map(|(end_s, system)| measure(&trial, end_s, system, simulated, &mut gathered));
+                (trial, metrics)
+            })
+            .collect()
+    }
+}
+
+/// The metrics of one trial from what its span gathered.
+fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: &mut Gathered) -> RecordedMetrics {
+    let by_time = |a: &f64, b: &f64| a.total_cmp(b);
+    g.tool.sort_by(|a, b| by_time(&a.0, &b.0));
+    g.forces.sort_by(|a, b| by_time(&a.0, &b.0));
+    g.events.sort_by(|a, b| by_time(&a.0, &b.0));
+    g.asking.sort_by(|a, b| by_time(&a.0, &b.0));
+    let completion_s = end_s - trial.start_s;
+    let mut robot_path = PathLength::default();
+    for (_, p) in &g.tool {
+        robot_path.add(*p);
+    }
+    // The mode at each force sample, from the events; the tool's speed
+    // from the joint samples around it.
+    let mut effort = Effort::default();
+    let mut mode = Mode::Coexistence;
+    let mut next_event = 0;
+    let mut previous_t: Option<f64> = None;
+    for (s, sample) in &g.forces {
+        while let Some((_, event)) = g.events.get(next_event).filter(|(at, _)| at <= s) {
+            mode = event.kind.mode_after().unwrap_or(mode);
+            next_event += 1;
+        }
+        let dt_s = previous_t.map_or(0.0, |p| sample.t - p);
+        previous_t = Some(sample.t);
+        if hand_on_tool(system, mode) {
+            let force_n = sample.force_n.abs();
+            effort.add(force_n, force_n * tool_speed(&g.tool, *s), dt_s);
+        }
+    }
+    let counts = Counts::of(&g.events, &g.asking, simulated);
+    let hit = matches!(system, System::HitIt | System::HitItvt);
+    RecordedMetrics {
+        completion_s,
+        robot_path_m: robot_path.length_m(),
+        human_path_m: g.wrist.length_m(),
+        human_force_n: effort.mean_force_n(completion_s, CONTROL_PERIOD_S),
+        human_energy_j: effort.energy_j(),
+        failures: trial.failures.len() as u32,
+        failure_recoveries: hit.then_some(counts.recoveries),
+        abnormal: hit.then_some(counts.abnormal),
+        abnormal_detected: (system == System::HitItvt).then_some(counts.abnormal_detected),
+        truth: counts.truth,
+    }
+}
+
+/// The tool's speed at session time `s` (m/s): the straight path between
+/// the joint samples on either side, over their interval.
+fn tool_speed(tool: &[(f64, Point3<f64>)], s: f64) -> f64 {
+    let after = tool.partition_point(|(t, _)| *t < s).min(tool.len().saturating_sub(1));
+    match (after.checked_sub(1).and_then(|i| tool.get(i)), tool.get(after)) {
+        (Some((t0, p0)), Some((t1, p1))) if t1 > t0 => (p1 - p0).norm() / (t1 - t0),
+        _ => 0.0,
+    }
+}
+
+/// A trial's recoveries and abnormal events (see the module doc).
+#[derive(Debug, Default, PartialEq)]
+struct Counts {
+    recoveries: u32,
+    abnormal: u32,
+    abnormal_detected: u32,
+    truth: bool,
+}
+
+impl Counts {
+    fn of(events: &[(f64, Event)], asking: &[(f64, bool)], simulated: bool) -> Counts {
+        let truth = simulated && !asking.is_empty();
+        // Whether the human asked at `s`: the first frame's truth at or after it.
+        let asked = |s: f64| {
+            let i = asking.partition_point(|(t, _)| *t < s).min(asking.len().saturating_sub(1));
+            asking.get(i).is_none_or(|(_, a)| *a)
+        };
+        let mut counts = Counts { truth, ..Counts::default() };
+        let mut guided = false;
+        let mut mode = Mode::Coexistence;
+        for (s, event) in events {
+            match &event.kind {
+                EventKind::AbnormalDetected => {
+                    counts.abnormal_detected += 1;
+                    counts.abnormal += u32::from(!truth || !asked(*s));
+                }
+                EventKind::Contact { .. } => {
+                    guided = !truth || asked(*s);
+                    counts.abnormal += u32::from(!guided);
+                }
+                EventKind::Release { .. } => counts.recoveries += u32::from(std::mem::take(&mut guided)),
+                _ => {}
+            }
+            mode = event.kind.mode_after().unwrap_or(mode);
+        }
+        let last = asking.last().is_some_and(|(_, a)| !a);
+        counts.abnormal += u32::from(truth && mode == Mode::Approach && last);
+        counts
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn event(t: f64, kind: EventKind) -> (f64, Event) {
+        (t, Event { t, kind })
+    }
+
+    #[test]
+    fn counts_follow_the_truth_when_recorded_and_the_events_when_not() {
+        let events = [
+            event(1.0, EventKind::CooperationDetected),
+            event(2.0, EventKind::Contact { force_n: 20.0 }),
+            event(4.0, EventKind::Release { region: Some("part_1".into()) }),
+            event(5.0, EventKind::CooperationDetected),
+            event(6.0, EventKind::AbnormalDetected),
+            event(7.0, EventKind::CooperationDetected),
+            event(8.0, EventKind::Contact { force_n: 20.0 }),
+            event(9.0, EventKind::Release { region: None }),
+            event(10.0, EventKind::CooperationDetected),
+        ];
+        // Asked for help from 1.5 s to 4.5 s, and not after.
+        let asking: Vec<(f64, bool)> =
+            (0..40).map(|i| (f64::from(i) * 0.3, (1.5..4.5).contains(&(f64::from(i) * 0.3)))).collect();
+        let with = Counts::of(&events, &asking, true);
+        assert_eq!(
+            with,
+            Counts { recoveries: 1, abnormal: 3, abnormal_detected: 1, truth: true },
+            "a detected false alarm, an unwanted contact, an approach left open"
+        );
+        let without = Counts::of(&events, &[], false);
+        assert_eq!(without, Counts { recoveries: 2, abnormal: 1, abnormal_detected: 1, truth: false });
+    }
+
+    #[test]
+    fn the_tool_speed_is_the_chord_around_a_sample() {
+        let tool = [(0.0, Point3::origin()), (1.0, Point3::new(2.0, 0.0, 0.0)), (2.0, Point3::new(2.0, 1.0, 0.0))];
+        assert_eq!(tool_speed(&tool, 0.5), 2.0);
+        assert_eq!(tool_speed(&tool, 1.0), 2.0, "a sample at a joint sample takes the interval ending there");
+        assert_eq!(tool_speed(&tool, 1.5), 1.0);
+        assert_eq!(tool_speed(&tool, 3.0), 1.0, "after the last: the last interval");
+        assert_eq!(tool_speed(&tool[..1], 0.5), 0.0);
+        assert_eq!(tool_speed(&[], 0.5), 0.0);
+    }
+}
