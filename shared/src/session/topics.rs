@@ -151,16 +151,12 @@ impl Wrench {
     /// The samples of a `/tandem/wrench` message: a [`Wrench`], or a
     /// session's from before it, one [`ForceSample`] a message.
     pub fn samples_of(data: &[u8]) -> Result<Vec<ForceSample>, serde_json::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Either {
-            Batch(Wrench),
-            One(ForceSample),
+        // The batch first, straight: an untagged enum would buffer every
+        // message whole before trying each form.
+        match serde_json::from_slice::<Wrench>(data) {
+            Ok(wrench) => Ok(wrench.samples),
+            Err(batch) => serde_json::from_slice::<ForceSample>(data).map(|one| vec![one]).map_err(|_| batch),
         }
-        Ok(match serde_json::from_slice(data)? {
-            Either::Batch(wrench) => wrench.samples,
-            Either::One(sample) => vec![sample],
-        })
     }
 }
 
