@@ -128,7 +128,7 @@ pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
         let marked = marked_trials(&marks);
         let measured: Vec<(MarkedTrial, Option<RecordedMetrics>)> = match measure {
             Measure::Marks => marked.into_iter().map(|t| (t, None)).collect(),
-            Measure::Metrics => meter(&files, marked)?.finish_with(|t| Some(system_of(t))),
+            Measure::Metrics => meter(&files, marked)?.finish(system_of),
         };
         let mut last_end_ms = f64::MIN;
         for (trial, metrics) in measured {

@@ -32,8 +32,8 @@ use tandem_shared::robot::controller::System;
 use tandem_shared::session::metrics::RecordedMetrics;
 use tandem_shared::study::plan::Plan;
 use tandem_stats::descriptive::Stat;
-use tandem_stats::lmm::{LmmData, fit_random_intercept};
-use tandem_stats::{Pair, paired_t, wilcoxon};
+use tandem_stats::lmm::{ContrastTest, LmmData, fit_random_intercept};
+use tandem_stats::{Pair, PairedT, Wilcoxon, paired_t, wilcoxon};
 
 use super::{Measure, RecordedTrial, load_plan, recorded_trials};
 
@@ -135,31 +135,11 @@ impl<T, E: std::fmt::Display> From<Result<T, E>> for Tested<T> {
     }
 }
 
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct TTest {
-    pub n: usize,
-    pub mean_difference: f64,
-    pub t: f64,
-    pub df: f64,
-    pub p: f64,
-}
-
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct SignedRank {
-    pub n: usize,
-    pub zeros: usize,
-    pub statistic: f64,
-    pub p: f64,
-    pub method: tandem_stats::WilcoxonMethod,
-}
-
+/// The mixed model's test of one pair, and whether its fit was singular.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct MixedContrast {
-    pub estimate: f64,
-    pub se: f64,
-    pub df: f64,
-    pub t: f64,
-    pub p: f64,
+    #[serde(flatten)]
+    pub test: ContrastTest,
     /// The model's random-intercept variance came out at zero.
     pub singular: bool,
 }
@@ -172,8 +152,8 @@ pub struct Comparison {
     pub b: System,
     /// Participants with valid trials under both.
     pub participants: usize,
-    pub paired_t: Tested<TTest>,
-    pub wilcoxon: Tested<SignedRank>,
+    pub paired_t: Tested<PairedT>,
+    pub wilcoxon: Tested<Wilcoxon>,
     pub mixed_model: Tested<MixedContrast>,
 }
 
@@ -229,7 +209,7 @@ fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
             (Some(_), Outcome::Completed) => None,
         };
         let valid = invalid_reason.is_none();
-        let hit = matches!(system, System::HitIt | System::HitItvt);
+        let hit = system.is_hit();
         rows.push(TrialRow {
             study: plan.study.clone(),
             participant: participant.to_owned(),
@@ -308,12 +288,7 @@ impl Report {
             }
         };
         let table_i = plan.systems.iter().map(|&s| column(s, &|_| true)).collect();
-        let table_ii = plan
-            .systems
-            .iter()
-            .filter(|s| matches!(s, System::HitIt | System::HitItvt))
-            .map(|&s| column(s, &|t| t.table_ii))
-            .collect();
+        let table_ii = plan.systems.iter().filter(|s| s.is_hit()).map(|&s| column(s, &|t| t.table_ii)).collect();
         let participants = plan
             .participants
             .iter()
@@ -360,12 +335,8 @@ fn compare(metric: &Metric, systems: &[System], valid: &[&TrialRow]) -> Vec<Comp
                 a,
                 b,
                 participants: pairs.len(),
-                paired_t: paired_t(&pairs)
-                    .map(|t| TTest { n: t.n, mean_difference: t.mean_difference, t: t.t, df: t.df, p: t.p })
-                    .into(),
-                wilcoxon: wilcoxon(&pairs)
-                    .map(|w| SignedRank { n: w.n, zeros: w.zeros, statistic: w.statistic, p: w.p, method: w.method })
-                    .into(),
+                paired_t: paired_t(&pairs).into(),
+                wilcoxon: wilcoxon(&pairs).into(),
                 mixed_model: model.as_ref().map(|m| m.contrast(a, b)).map_err(String::clone).into(),
             });
         }
@@ -437,8 +408,7 @@ impl MixedModel {
                 l[j] += sign;
             }
         }
-        let c = self.fit.contrast(&l);
-        MixedContrast { estimate: c.estimate, se: c.se, df: c.df, t: c.t, p: c.p, singular: self.fit.singular }
+        MixedContrast { test: self.fit.contrast(&l), singular: self.fit.singular }
     }
 }
 
@@ -490,11 +460,11 @@ pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<
         let m = match &c.mixed_model {
             Tested::Ran(m) => format!(
                 "{:+.3} ± {:.3}, t({:.2}) = {:.3}, p = {:.4}{}",
-                m.estimate,
-                m.se,
-                m.df,
-                m.t,
-                m.p,
+                m.test.estimate,
+                m.test.se,
+                m.test.df,
+                m.test.t,
+                m.test.p,
                 if m.singular { ", singular fit" } else { "" }
             ),
             Tested::Not { not_computed } => format!("not computed: {not_computed}"),

@@ -75,7 +75,7 @@ pub enum StatsError {
 }
 
 /// A paired t-test of `a − b`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct PairedT {
     pub n: usize,
     pub mean_difference: f64,
@@ -116,7 +116,7 @@ pub enum WilcoxonMethod {
 }
 
 /// A Wilcoxon signed-rank test of `a − b`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Wilcoxon {
     /// Non-zero differences, the ones ranked.
     pub n: usize,

@@ -73,7 +73,7 @@ pub struct LmmFit {
 }
 
 /// A test of one contrast `L'β` with Satterthwaite's degrees of freedom.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ContrastTest {
     pub estimate: f64,
     pub se: f64,

@@ -79,6 +79,12 @@ impl System {
         self.into()
     }
 
+    /// HIT-IT or HIT-ITVT: the systems that recover failures by hand
+    /// guidance, and so have recoveries and abnormal events to count.
+    pub fn is_hit(self) -> bool {
+        matches!(self, System::HitIt | System::HitItvt)
+    }
+
     /// The name people read, as the paper writes it.
     pub fn label(self) -> &'static str {
         match self {

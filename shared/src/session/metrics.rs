@@ -172,7 +172,7 @@ impl SessionMeter {
             return Ok(());
         }
         let Some(origin) = self.origin_ns else { return Ok(()) };
-        let s = topics::session_ns(log_time_ns, origin) as f64 / 1e9;
+        let s = topics::session_s(log_time_ns, origin);
         let Some(gathered) = self.open.and_then(|i| self.gathered.get_mut(i)) else { return Ok(()) };
         match topic {
             topics::JOINT_STATES => {
@@ -199,28 +199,17 @@ impl SessionMeter {
         Ok(())
     }
 
-    /// Each marked trial with its metrics; `None` for a trial without an
-    /// end, or one that has no system (a recording before 0.2 whose caller
-    /// did not say, [`SessionMeter::finish_with`]).
-    pub fn finish(self) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
-        self.finish_with(|trial| trial.system)
-    }
-
-    /// Like [`SessionMeter::finish`], with each trial's system from
-    /// `system_of` (a caller that knows an older recording's system).
-    pub fn finish_with(
-        self,
-        system_of: impl Fn(&MarkedTrial) -> Option<System>,
-    ) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
+    /// Each marked trial with its metrics (`None` for a trial without an
+    /// end), each measured as run with `system_of` it: its start's system,
+    /// or what the caller knows of an older recording's.
+    pub fn finish(self, system_of: impl Fn(&MarkedTrial) -> System) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
         let simulated = self.simulated;
         self.trials
             .into_iter()
             .zip(self.gathered)
             .map(|(trial, mut gathered)| {
-                let metrics = trial
-                    .end_s
-                    .zip(system_of(&trial))
-                    .map(|(end_s, system)| measure(&trial, end_s, system, simulated, &mut gathered));
+                let metrics =
+                    trial.end_s.map(|end_s| measure(&trial, end_s, system_of(&trial), simulated, &mut gathered));
                 (trial, metrics)
             })
             .collect()
@@ -258,7 +247,7 @@ fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: 
         }
     }
     let counts = Counts::of(&g.events, &g.asking, simulated);
-    let hit = matches!(system, System::HitIt | System::HitItvt);
+    let hit = system.is_hit();
     RecordedMetrics {
         completion_s,
         robot_path_m: robot_path.length_m(),

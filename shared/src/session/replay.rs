@@ -237,7 +237,7 @@ impl RecordedFlow {
     /// later part's config names.
     fn session_s(&self, log_time_ns: u64) -> f64 {
         let origin = self.part.as_ref().map(|p| p.origin_unix_ns).or(self.origin_ns).unwrap_or(0);
-        topics::session_ns(log_time_ns, origin) as f64 / 1e9
+        topics::session_s(log_time_ns, origin)
     }
 
     /// The place in its session of the (latest) part gathered, if it is a

@@ -81,6 +81,11 @@ pub fn session_ns(log_time_ns: u64, origin_ns: u64) -> u64 {
     log_time_ns.saturating_sub(origin_ns)
 }
 
+/// [`session_ns`] in seconds.
+pub fn session_s(log_time_ns: u64, origin_ns: u64) -> f64 {
+    session_ns(log_time_ns, origin_ns) as f64 / 1e9
+}
+
 /// `/tandem/config`: what the session ran with, its first message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SessionConfig {

@@ -529,7 +529,7 @@ impl World {
         let completion_s = self.completion_s.unwrap_or(self.max_trial_s);
         let task_regions = self.core.regions().iter().zip(&self.parts).filter(|(r, _)| r.is_task());
         let tracks = system.flow().is_some();
-        let hit = matches!(system, System::HitIt | System::HitItvt);
+        let hit = system.is_hit();
         let itvt = system == System::HitItvt;
         let metrics = TrialMetrics {
             completion_s,

@@ -242,7 +242,7 @@ fn report(args: &EvalArgs, thresholds: Thresholds, systems: &[System], trials: &
     let reports = systems
         .iter()
         .map(|&system| {
-            let hit = matches!(system, System::HitIt | System::HitItvt);
+            let hit = system.is_hit();
             let subset: Vec<&TrialMetrics> = abnormal(system).collect();
             SystemReport {
                 system,
