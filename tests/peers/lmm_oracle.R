@@ -5,7 +5,8 @@
 # contrast: the second system against the third.
 #
 # The optimiser's tolerances are tightened far below lme4's defaults, so
-# that the oracle's θ is the optimum to better than the 1e-6 compared.
+# that the oracle's θ is the optimum to better than the 1e-6 compared; a
+# fit whose criterion is no lower than at the bound is refitted there.
 # Prints `name value` lines, values with 17 significant digits. Given
 # several CSVs (R starts once: loading lmerTest takes seconds), each file's
 # lines follow a `file NAME` line; a model that cannot be fitted prints
@@ -22,6 +23,13 @@ oracle <- function(file) {
 data <- read.csv(file, colClasses = c("character", "character", "numeric"))
 data$system <- factor(data$system, levels = unique(data$system))
 model <- lmer(y ~ system + (1 | participant), data = data, REML = TRUE, control = control)
+# Near its bound the criterion can be flat to rounding, and nloptwrap then
+# stops short of it (NLOPT_ROUNDOFF_LIMITED). The bound is the optimum when
+# the criterion is no higher there: refit at θ = 0, without optimising.
+if (as.function(model)(0) <= REMLcrit(model)) {
+    model <- lmer(y ~ system + (1 | participant), data = data, REML = TRUE, start = list(theta = 0),
+                  control = lmerControl(optimizer = NULL, check.conv.singular = "ignore"))
+}
 out("theta", getME(model, "theta")[[1]])
 out("sigma", sigma(model))
 out("reml_criterion", REMLcrit(model))

@@ -9,10 +9,16 @@ report's CSV tables with pandas and its JSON, and checks:
   paired comparison against scipy (ttest_rel; wilcoxon with zeros dropped,
   no continuity correction, the method the report names) on the
   per-participant means, and its mixed model against R's lme4 and lmerTest
-  (tests/peers/lmm_oracle.R), each to 1e-6.
+  (tests/peers/lmm_oracle.R), each to 1e-6;
+- the questionnaires, from the plan's item bank and answers.jsonl read
+  here: every row of answers.csv (the newest entry, its score reversed
+  for a reverse-coded item, its edits), Table III's means and SEs over
+  participants, each construct's comparisons as above, and each
+  presurvey pair's Wilcoxon test.
 
 Usage: study_report_check.py STUDY_DIR CSV_DIR REPORT_JSON LMM_ORACLE_R.
-Prints JSON: {"trials": n, "checked": n, "failures": [...]}."""
+Prints JSON: {"trials": n, "checked": n, "answers": n, "answer_checks": n,
+"failures": [...]}."""
 
 import glob
 import json
@@ -21,6 +27,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import tomllib
 
 import numpy as np
 import pandas as pd
@@ -224,91 +231,176 @@ for column in report["table_i"]:
         close(f"Table I {system} {metric} sd", got and got["sd"], sd, 1e-9)
 
 
-def participant_means(metric, a, b):
+def participant_means(observed, a, b):
+    """Each participant's mean under a and under b, for those with both."""
     sums = {}
-    for t in valid:
-        v = t["metrics"][metric]
-        if v is None or t["system"] not in (a, b):
-            continue
-        sums.setdefault(t["participant"], {}).setdefault(t["system"], []).append(v)
+    for participant, system, v in observed:
+        if system in (a, b):
+            sums.setdefault(participant, {}).setdefault(system, []).append(v)
     pairs = [(np.mean(s[a]), np.mean(s[b])) for _, s in sorted(sums.items()) if a in s and b in s]
     return [p[0] for p in pairs], [p[1] for p in pairs]
 
 
 systems = report["systems"]
-lmm, files = {}, {}
 scratch = tempfile.mkdtemp()
-for metric in metrics:
-    rows = [t for t in valid if t["metrics"][metric] is not None]
-    present = [s for s in systems if any(t["system"] == s for t in rows)]
-    if len(present) != 3:
-        continue
-    name = os.path.join(scratch, metric + ".csv")
-    with open(name, "w") as data:
-        data.write("participant,system,y\n")
-        for s in present:
-            for t in rows:
-                if t["system"] == s:
-                    data.write(f"{t['participant']},{s},{t['metrics'][metric]!r}\n")
-    files[name] = (metric, present)
-run = subprocess.run(["Rscript", lmm_oracle, *files], capture_output=True, text=True)
-if run.returncode != 0:
-    failures.append(f"the R oracle failed: {run.stderr}")
-current = None
-for line in run.stdout.splitlines():
-    words = line.split(maxsplit=1)
-    if words and words[0] == "file":
-        metric, present = files[words[1].strip()]
-        current = lmm[metric] = (present, {})
-    elif words and words[0] == "error" and current is not None:
-        lmm[metric] = (current[0], None)
-    elif len(words) == 2 and current is not None and current[1] is not None:
-        current[1][words[0]] = float(words[1])
 
-for c in report["comparisons"]:
-    what = f"{c['metric']} {c['a']} - {c['b']}"
-    a, b = participant_means(c["metric"], c["a"], c["b"])
-    if c["participants"] != len(a):
-        failures.append(f"{what}: {c['participants']} participants, {len(a)} with both")
-    d = np.array(a) - np.array(b)
-    if "not_computed" in c["paired_t"]:
-        if len(d) >= 2 and np.std(d) > 0:
-            failures.append(f"{what}: t not computed ({c['paired_t']['not_computed']})")
-    else:
-        t = stats.ttest_rel(a, b)
-        close(f"{what} t", c["paired_t"]["t"], float(t.statistic), 1e-6)
-        close(f"{what} t df", c["paired_t"]["df"], float(t.df), 1e-6)
-        close(f"{what} t p", c["paired_t"]["p"], float(t.pvalue), 1e-6)
-    if "not_computed" in c["wilcoxon"]:
-        if np.count_nonzero(d) > 0:
-            failures.append(f"{what}: Wilcoxon not computed ({c['wilcoxon']['not_computed']})")
-    else:
-        method = {"exact": "exact", "normal": "asymptotic"}[c["wilcoxon"]["method"]]
-        w = stats.wilcoxon(a, b, zero_method="wilcox", correction=False, method=method)
-        close(f"{what} W", c["wilcoxon"]["statistic"], float(w.statistic), 1e-6)
-        close(f"{what} W p", c["wilcoxon"]["p"], float(w.pvalue), 1e-6)
-    present, oracle = lmm.get(c["metric"], (None, None))
-    if present is None:
-        continue
-    m = c["mixed_model"]
-    if oracle is None:
-        if "not_computed" not in m:
-            failures.append(f"{what}: R could not fit the model, the report did")
-        continue
-    if "not_computed" in m:
-        failures.append(f"{what}: the mixed model was not computed ({m['not_computed']})")
-        continue
-    i, j = present.index(c["a"]), present.index(c["b"])
-    if i == 0:
-        keys, sign = [f"coef{j}_{x}" for x in ("estimate", "se", "df", "t", "p")], -1.0
-    else:
-        keys, sign = [f"contrast_{x}" for x in ("estimate", "se", "df", "t", "p")], 1.0
-        if (i, j) != (1, 2):
-            failures.append(f"{what}: no oracle for this pair")
+
+def fit_oracles(measures):
+    """R's fits of every measure observed under three systems: {measure: (present, {name: value} or None)}."""
+    files, fits = {}, {}
+    for measure, observed in measures.items():
+        present = [s for s in systems if any(o[1] == s for o in observed)]
+        if len(present) != 3:
             continue
-    for name, key, s in zip(("estimate", "se", "df", "t", "p"), keys, (sign, 1, 1, sign, 1)):
-        close(f"{what} mixed {name}", m[name], s * oracle[key], 1e-6)
-    if bool(m["singular"]) != bool(oracle["singular"]):
-        failures.append(f"{what}: singular {m['singular']}, R's {oracle['singular']}")
+        name = os.path.join(scratch, f"{len(files)}.csv")
+        with open(name, "w") as data:
+            data.write("participant,system,y\n")
+            for s in present:
+                for participant, system, v in observed:
+                    if system == s:
+                        data.write(f"{participant},{s},{v!r}\n")
+        files[name] = (measure, present)
+    if not files:
+        return fits
+    run = subprocess.run(["Rscript", lmm_oracle, *files], capture_output=True, text=True)
+    if run.returncode != 0:
+        failures.append(f"the R oracle failed: {run.stderr}")
+    current = None
+    for line in run.stdout.splitlines():
+        words = line.split(maxsplit=1)
+        if words and words[0] == "file":
+            measure, present = files[words[1].strip()]
+            current = fits[measure] = (present, {})
+        elif words and words[0] == "error" and current is not None:
+            fits[measure] = (current[0], None)
+        elif len(words) == 2 and current is not None and current[1] is not None:
+            current[1][words[0]] = float(words[1])
+    return fits
 
-json.dump({"trials": len(ended), "valid": len(valid), "checked": checked, "failures": failures}, sys.stdout)
+
+def check_wilcoxon(what, tested, a, b):
+    d = np.array(a) - np.array(b)
+    if "not_computed" in tested:
+        if np.count_nonzero(d) > 0:
+            failures.append(f"{what}: Wilcoxon not computed ({tested['not_computed']})")
+        return
+    method = {"exact": "exact", "normal": "asymptotic"}[tested["method"]]
+    w = stats.wilcoxon(a, b, zero_method="wilcox", correction=False, method=method)
+    close(f"{what} W", tested["statistic"], float(w.statistic), 1e-6)
+    close(f"{what} W p", tested["p"], float(w.pvalue), 1e-6)
+
+
+def check_comparisons(comparisons, measures):
+    """Each comparison's paired t and Wilcoxon against scipy, its mixed model against lmerTest."""
+    lmm = fit_oracles(measures)
+    for c in comparisons:
+        what = f"{c['metric']} {c['a']} - {c['b']}"
+        a, b = participant_means(measures[c["metric"]], c["a"], c["b"])
+        if c["participants"] != len(a):
+            failures.append(f"{what}: {c['participants']} participants, {len(a)} with both")
+        d = np.array(a) - np.array(b)
+        if "not_computed" in c["paired_t"]:
+            if len(d) >= 2 and np.std(d) > 0:
+                failures.append(f"{what}: t not computed ({c['paired_t']['not_computed']})")
+        else:
+            t = stats.ttest_rel(a, b)
+            close(f"{what} t", c["paired_t"]["t"], float(t.statistic), 1e-6)
+            close(f"{what} t df", c["paired_t"]["df"], float(t.df), 1e-6)
+            close(f"{what} t p", c["paired_t"]["p"], float(t.pvalue), 1e-6)
+        check_wilcoxon(what, c["wilcoxon"], a, b)
+        present, oracle = lmm.get(c["metric"], (None, None))
+        if present is None:
+            continue
+        m = c["mixed_model"]
+        if oracle is None:
+            if "not_computed" not in m:
+                failures.append(f"{what}: R could not fit the model, the report did")
+            continue
+        if "not_computed" in m:
+            failures.append(f"{what}: the mixed model was not computed ({m['not_computed']})")
+            continue
+        i, j = present.index(c["a"]), present.index(c["b"])
+        if i == 0:
+            keys, sign = [f"coef{j}_{x}" for x in ("estimate", "se", "df", "t", "p")], -1.0
+        else:
+            keys, sign = [f"contrast_{x}" for x in ("estimate", "se", "df", "t", "p")], 1.0
+            if (i, j) != (1, 2):
+                failures.append(f"{what}: no oracle for this pair")
+                continue
+        for name, key, s in zip(("estimate", "se", "df", "t", "p"), keys, (sign, 1, 1, sign, 1)):
+            close(f"{what} mixed {name}", m[name], s * oracle[key], 1e-6)
+        if bool(m["singular"]) != bool(oracle["singular"]):
+            failures.append(f"{what}: singular {m['singular']}, R's {oracle['singular']}")
+
+
+check_comparisons(report["comparisons"], {
+    metric: [(t["participant"], t["system"], t["metrics"][metric]) for t in valid if t["metrics"][metric] is not None]
+    for metric in metrics})
+trial_checks = checked
+
+# The questionnaires: the plan's item bank (tomllib) and answers.jsonl,
+# read here; the newest entry of an item is its answer.
+with open(os.path.join(study_dir, "study.toml"), "rb") as f:
+    plan = tomllib.load(f)
+items = {(q["id"], i["id"]): (q, i) for q in plan.get("questionnaire", []) for i in q["item"]}
+newest, edits = {}, {}
+with open(os.path.join(study_dir, "answers.jsonl")) as f:
+    for line in f:
+        e = json.loads(line)
+        key = (e["participant"], e["questionnaire"], e.get("system"), e["item"])
+        edits[key] = edits.get(key, -1) + 1
+        newest[key] = e
+answers = pd.read_csv(os.path.join(csv_dir, "answers.csv"), na_values=["NA"], keep_default_na=False)
+if len(answers) != len(newest):
+    failures.append(f"{len(answers)} rows in answers.csv, {len(newest)} items answered")
+scored = {}
+for _, row in answers.iterrows():
+    system = None if pd.isna(row["system"]) else row["system"]
+    key = (row["participant"], row["questionnaire"], system, row["item"])
+    e = newest.get(key)
+    if e is None:
+        failures.append(f"answers.csv {key}: no such answer")
+        continue
+    q, item = items[(key[1], key[3])]
+    score = item["min"] + item["max"] - e["value"] if item.get("reverse", False) else e["value"]
+    close(f"{key} value", float(row["value"]), float(e["value"]), 0)
+    close(f"{key} score", float(row["score"]), float(score), 0)
+    close(f"{key} edits", float(row["edits"]), float(edits[key]), 0)
+    if (row["construct"], bool(row["reverse_coded"]), int(row["scale_min"]), int(row["scale_max"])) != \
+            (item["construct"], item.get("reverse", False), item["min"], item["max"]):
+        failures.append(f"{key}: item columns {row['construct']} {row['reverse_coded']}")
+    if row["entered_by"] != e["by"]:
+        failures.append(f"{key}: entered_by {row['entered_by']!r}, the file's {e['by']!r}")
+    construct_key = (key[1], item["construct"], key[0], system)
+    scored.setdefault(construct_key, []).append(score)
+scores = {k: float(np.mean(v)) for k, v in scored.items()}
+
+for table in report["table_iii"]:
+    qid = table["questionnaire"]
+    for column in table["columns"]:
+        for construct in table["constructs"]:
+            values = [v for (q, c, p, s), v in scores.items() if q == qid and c == construct and s == column["system"]]
+            got = column["constructs"].get(construct)
+            if not values:
+                if got is not None:
+                    failures.append(f"Table III {qid} {column['system']} {construct}: {got}, no answers")
+                continue
+            what = f"Table III {qid} {column['system']} {construct}"
+            close(f"{what} mean", got and got["mean"], float(np.mean(values)), 1e-9)
+            se = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else 0.0
+            close(f"{what} se", got and got["se"], se, 1e-9)
+    check_comparisons(table["comparisons"], {
+        construct: [(p, s, v) for (q, c, p, s), v in scores.items() if q == qid and c == construct]
+        for construct in table["constructs"]})
+for table in report["presurveys"]:
+    qid = table["questionnaire"]
+    for t in table["tests"]:
+        of = {c: {p: v for (q, cc, p, s), v in scores.items() if q == qid and cc == c} for c in (t["a"], t["b"])}
+        both = sorted(set(of[t["a"]]) & set(of[t["b"]]))
+        if t["participants"] != len(both):
+            failures.append(f"presurvey {t['a']} - {t['b']}: {t['participants']} participants, {len(both)}")
+        check_wilcoxon(f"presurvey {t['a']} - {t['b']}", t["wilcoxon"],
+                       [of[t["a"]][p] for p in both], [of[t["b"]][p] for p in both])
+
+json.dump({"trials": len(ended), "valid": len(valid), "checked": trial_checks, "answers": len(answers),
+           "answer_checks": checked - trial_checks, "failures": failures}, sys.stdout)

@@ -6,6 +6,8 @@
 #[path = "../support/mod.rs"]
 mod support;
 
+mod questionnaires;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -1178,6 +1180,9 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let dir = scratch.path().join("report");
     let systems = "cooperation,hit-it,hit-itvt";
     support::new_study(&dir, NewStudy { id: "report", participants: 3, trials: 2, systems, order: "balanced-latin" });
+    // A questionnaire added to the plan by hand, with a reverse-coded item.
+    let plan = std::fs::read_to_string(dir.join("study.toml")).unwrap() + questionnaires::EXTRA;
+    std::fs::write(dir.join("study.toml"), plan).unwrap();
     let mut server = Server::start_with(&["--study", dir.to_str().unwrap()]);
     let mut operator = server.connect().await;
     operator.next_of("hello").await;
@@ -1187,6 +1192,10 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let reason = "the participant was called away";
     let end = json!({"type": "trial_end", "id": 3, "outcome": "invalid", "reason": reason});
     assert_eq!(operator.command(end).await["ok"], true);
+    let participants = ["P01", "P02", "P03"];
+    let entries = questionnaires::answer_all(&server, &participants, &systems.split(',').collect::<Vec<_>>()).await;
+    let answers_file = std::fs::read_to_string(dir.join("answers.jsonl")).unwrap();
+    assert_eq!(answers_file.lines().count(), entries, "every answer and the correction, appended");
     tokio::time::sleep(Duration::from_millis(300)).await;
     server.signal("INT");
     server.wait_for_exit(Duration::from_secs(15));
@@ -1197,16 +1206,20 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let csv_dir = scratch.path().join("tables");
     let csv = tandem(&[&"study", &"report", &dir, &"--format", &"csv", &"--out", &csv_dir]);
     assert_eq!(csv.code, 0, "{}", csv.stderr);
-    for file in ["trials.csv", "participants.csv", "datapackage.json"] {
+    for file in ["trials.csv", "participants.csv", "answers.csv", "datapackage.json"] {
         assert!(csv.stdout.contains(file), "{file}: {}", csv.stdout);
     }
     let package: Value =
         serde_json::from_str(&std::fs::read_to_string(csv_dir.join("datapackage.json")).unwrap()).unwrap();
-    let fields = &package["resources"][0]["schema"]["fields"];
-    let header = std::fs::read_to_string(csv_dir.join("trials.csv")).unwrap().lines().next().unwrap().to_owned();
-    let names: Vec<&str> = fields.as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
-    assert_eq!(names.join(","), header, "the dictionary describes every column, in order");
     assert_eq!(package["resources"][0]["schema"]["missingValues"], json!(["NA"]));
+    for (i, table) in ["trials", "participants", "answers"].into_iter().enumerate() {
+        let resource = &package["resources"][i];
+        let header =
+            std::fs::read_to_string(csv_dir.join(format!("{table}.csv"))).unwrap().lines().next().unwrap().to_owned();
+        let fields = resource["schema"]["fields"].as_array().unwrap();
+        let names: Vec<&str> = fields.iter().map(|f| f["name"].as_str().unwrap()).collect();
+        assert_eq!((resource["name"].as_str(), names.join(",")), (Some(table), header), "{table}: every column");
+    }
     let json_report = tandem(&[&"study", &"report", &dir, &"--format", &"json"]);
     assert_eq!(json_report.code, 0, "{}", json_report.stderr);
     let report_path = scratch.path().join("report.json");
@@ -1217,10 +1230,23 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     assert!(markdown.stdout.contains(excluded), "{}", markdown.stdout);
     assert!(markdown.stdout.contains(reason), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("18 trials recorded, 17 valid, 1 excluded."), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains("## Table III: After working with this system (post)"), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains("## Presurvey (presurvey)"), "{}", markdown.stdout);
 
     let oracle = repo().join("tests/peers/lmm_oracle.R");
     let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle]);
     assert_eq!(check["failures"], json!([]), "{check}");
     assert_eq!((check["trials"].clone(), check["valid"].clone()), (json!(18), json!(17)), "{check}");
     assert!(check["checked"].as_u64().unwrap() > 300, "{check}");
+    assert_eq!(check["answers"], json!(entries - 1), "one row per item answered: {check}");
+    assert!(check["answer_checks"].as_u64().unwrap() > 200, "{check}");
+
+    // A damaged answers file: the report refuses it by its line, and the
+    // file is left as it was.
+    let damaged = answers_file + "{\"participant\": \"P01\", \"val\n";
+    std::fs::write(dir.join("answers.jsonl"), &damaged).unwrap();
+    let refused = tandem(&[&"study", &"report", &dir]);
+    let line = format!("answers.jsonl:{}: an answer does not read", entries + 1);
+    assert!(refused.code == 1 && refused.stderr.contains(&line), "{}", refused.stderr);
+    assert_eq!(std::fs::read_to_string(dir.join("answers.jsonl")).unwrap(), damaged);
 }

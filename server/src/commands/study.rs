@@ -11,6 +11,7 @@ use anyhow::{Result, anyhow};
 use tandem_shared::robot::controller::System;
 use tandem_shared::study::plan::{NewPlan, Order, Plan};
 use tandem_shared::study::progress::{EndedTrial, Progress};
+use tandem_shared::study::questionnaire::{self, Questionnaire};
 
 use crate::study::{Measure, RecordedTrials, load_plan, recorded_trials, write_plan};
 
@@ -42,16 +43,18 @@ pub enum StudyCommand {
         /// The study's id (default: the folder's name).
         #[arg(long)]
         id: Option<String>,
+        /// The questionnaires, comma-separated: presurvey (the paper's),
+        /// paper (its post-interaction survey, Table III), nasa-tlx (raw,
+        /// after each block too), or none. Each is written out in full, to
+        /// be edited.
+        #[arg(long, value_delimiter = ',', default_value = "presurvey,paper")]
+        questionnaires: Vec<String>,
     },
     /// Check a study's plan and print it (JSON).
     Show { dir: PathBuf },
     /// Where the study stands: its plan against the trials that the
     /// folder's sessions recorded (the next step, and every deviation).
     Status { dir: PathBuf },
-    /// Run the plan's remaining trials on the simulated workcell, through
-    /// `tandem serve --study DIR` driven as the UI drives it, each
-    /// participant a simulated person of their own, as fast as the machine
-    /// allows: a dry run of the protocol and the analysis.
     /// The study's tables and statistics from its recordings: Table I and
     /// II per system, the exclusions, and the paired comparisons (paired t,
     /// Wilcoxon, a mixed model). md and json print; csv writes the tables
@@ -64,6 +67,10 @@ pub enum StudyCommand {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+    /// Run the plan's remaining trials on the simulated workcell, through
+    /// `tandem serve --study DIR` driven as the UI drives it, each
+    /// participant a simulated person of their own, as fast as the machine
+    /// allows: a dry run of the protocol and the analysis.
     Simulate {
         dir: PathBuf,
         /// The simulated study's seed: each participant's person and trials
@@ -81,13 +88,28 @@ pub enum ReportFormat {
     Csv,
 }
 
+/// The named questionnaires (`none` alone: none).
+fn questionnaire_bank(names: &[String]) -> Result<Vec<Questionnaire>> {
+    if names == ["none"] {
+        return Ok(Vec::new());
+    }
+    names
+        .iter()
+        .map(|name| {
+            questionnaire::named(name).ok_or_else(|| {
+                anyhow!("--questionnaires: {name:?} is none of {}, or none", questionnaire::NAMED.join(", "))
+            })
+        })
+        .collect()
+}
+
 fn order(name: &str) -> Result<Order, String> {
     name.parse().map_err(|_| "expected balanced-latin, paper or fixed".to_owned())
 }
 
 pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
     match &args.command {
-        StudyCommand::New { dir, participants, systems, trials, order, id } => {
+        StudyCommand::New { dir, participants, systems, trials, order, id, questionnaires } => {
             let study = match id {
                 Some(id) => id.clone(),
                 None => dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
@@ -98,6 +120,7 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
                 systems: systems.clone(),
                 trials: *trials,
                 order: *order,
+                questionnaires: questionnaire_bank(questionnaires)?,
             };
             let plan = Plan::new(&new).map_err(|e| match id {
                 None if e.field == "study" => {

@@ -11,6 +11,7 @@ mod args;
 mod foxglove_live;
 mod guard;
 mod listen;
+mod questionnaire;
 mod rest;
 mod router;
 mod sessions;

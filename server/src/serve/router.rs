@@ -7,11 +7,11 @@ use std::sync::Arc;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
-use axum::routing::get;
+use axum::routing::{get, post};
 use tower_http::services::ServeDir;
 use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
 
-use super::{AppState, guard, rest, sessions, study, ws};
+use super::{AppState, guard, questionnaire, rest, sessions, study, ws};
 
 /// The largest request body read (a thresholds patch is under 1 KiB); the
 /// limit applies before any handler, so before the operator check.
@@ -38,6 +38,10 @@ pub(super) fn router(state: Arc<AppState>, static_dir: &std::path::Path) -> Rout
         .route("/api/sessions/{id}", get(sessions::show).delete(sessions::delete))
         .route("/api/sessions/{id}/file", get(sessions::file))
         .route("/api/sessions/{id}/study", axum::routing::put(study::put))
+        .route("/api/study/links", post(questionnaire::issue))
+        .route("/api/study/answers", post(questionnaire::correct))
+        .route("/api/q/{token}", get(questionnaire::show).post(questionnaire::submit))
+        .route("/q/{token}", get(questionnaire::page).post(questionnaire::page_submit))
         .route("/", get(rest::index))
         .route("/index.html", get(rest::index))
         // The bundle's files come precompressed (scripts/build-web.sh writes

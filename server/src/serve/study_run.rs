@@ -19,7 +19,7 @@
 //! where it left off.
 
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use anyhow::Result;
@@ -37,6 +37,10 @@ use crate::live::{Command, Published};
 /// A study's plan and the trials that ended in it.
 pub struct StudyRun {
     pub plan: Plan,
+    /// The study's folder.
+    pub dir: PathBuf,
+    /// The questionnaires' open links ([`super::questionnaire`]).
+    pub links: super::questionnaire::Links,
     log: Mutex<TrialLog>,
 }
 
@@ -61,7 +65,12 @@ impl StudyRun {
             );
         }
         let ended = recorded.trials.into_iter().map(|t| t.ended).collect();
-        Ok(StudyRun { plan, log: Mutex::new(TrialLog { ended, open: None }) })
+        Ok(StudyRun {
+            plan,
+            dir: dir.to_owned(),
+            links: Default::default(),
+            log: Mutex::new(TrialLog { ended, open: None }),
+        })
     }
 
     fn log(&self) -> std::sync::MutexGuard<'_, TrialLog> {

@@ -1,5 +1,6 @@
 //! The report's tables for R and pandas: long format, one row per trial
-//! (`trials`) and per participant (`participants`), as CSV with an
+//! (`trials`), per participant (`participants`) and per item answered
+//! (`answers`), as CSV with an
 //! explicit `NA` for a missing value, with a Frictionless Data Package
 //! (`datapackage.json`) that describes every field: its type, its unit and
 //! what it means.
@@ -13,7 +14,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use serde_json::json;
 
-use super::report::{METRICS, ParticipantRow, Report, TrialRow};
+use tandem_shared::study::questionnaire::When;
+
+use super::report::{AnswerRow, METRICS, ParticipantRow, Report, TrialRow};
 
 /// The missing value, in every table.
 pub const NA: &str = "NA";
@@ -158,6 +161,59 @@ pub fn participant_columns() -> Vec<Column<ParticipantRow>> {
     ]
 }
 
+/// The `answers` table's columns.
+pub fn answer_columns() -> Vec<Column<AnswerRow>> {
+    use FieldType::{Boolean, Datetime, Integer, Number, Text};
+    vec![
+        column("study", Text, "The study's id.", |r: &AnswerRow| Some(r.study.clone())),
+        column("participant", Text, "The participant's code.", |r: &AnswerRow| Some(r.participant.clone())),
+        column("sequence", Integer, "The participant's sequence of systems in the plan, from 1.", |r: &AnswerRow| {
+            r.sequence.map(|v| v.to_string())
+        }),
+        column("period", Integer, "The block's period (none for a presurvey).", |r: &AnswerRow| {
+            r.period.map(|v| v.to_string())
+        }),
+        column("questionnaire", Text, "The questionnaire's id in the plan.", |r: &AnswerRow| {
+            Some(r.questionnaire.clone())
+        }),
+        column("when", Text, "presurvey or after-block.", |r: &AnswerRow| {
+            Some(match r.when {
+                When::Presurvey => "presurvey".into(),
+                When::AfterBlock => "after-block".into(),
+            })
+        }),
+        column("system", Text, "The block's system (none for a presurvey).", |r: &AnswerRow| {
+            r.system.map(|s| s.as_str().to_owned())
+        }),
+        column("item", Text, "The item's id.", |r: &AnswerRow| Some(r.item.clone())),
+        column("construct", Text, "What the item measures.", |r: &AnswerRow| Some(r.construct.clone())),
+        column("value", Integer, "The answer as given, on the item's scale.", |r: &AnswerRow| {
+            Some(r.value.to_string())
+        }),
+        column(
+            "score",
+            Number,
+            "The answer scored: scale_min + scale_max − value for a reverse-coded item, else the value.",
+            |r: &AnswerRow| Some(r.score.to_string()),
+        ),
+        column("scale_min", Integer, "The scale's lowest value.", |r: &AnswerRow| Some(r.scale_min.to_string())),
+        column("scale_max", Integer, "The scale's highest value.", |r: &AnswerRow| Some(r.scale_max.to_string())),
+        column("reverse_coded", Boolean, "Whether the item is reverse-coded.", |r: &AnswerRow| {
+            Some(r.reverse_coded.to_string())
+        }),
+        column("entered_by", Text, "Who entered the answer's newest entry.", |r: &AnswerRow| {
+            Some(r.entered_by.clone())
+        }),
+        column("entered_utc", Datetime, "When (ISO 8601, UTC).", |r: &AnswerRow| Some(r.entered_utc.clone())),
+        column(
+            "edits",
+            Integer,
+            "Entries it replaced (corrections); every one is kept in answers.jsonl.",
+            |r: &AnswerRow| Some(r.edits.to_string()),
+        ),
+    ]
+}
+
 /// Writes `rows` as CSV to `path`.
 fn write_csv<R>(path: &Path, columns: &[Column<R>], rows: &[R]) -> Result<()> {
     let mut writer = csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
@@ -189,10 +245,12 @@ fn resource<R>(name: &str, path: &str, columns: &[Column<R>]) -> serde_json::Val
 /// Writes the tables and `datapackage.json` into `dir`; returns the files.
 pub fn write_csv_package(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot make {}", dir.display()))?;
-    let (trials, participants) = (trial_columns(), participant_columns());
-    let files = [dir.join("trials.csv"), dir.join("participants.csv"), dir.join("datapackage.json")];
+    let (trials, participants, answers) = (trial_columns(), participant_columns(), answer_columns());
+    let files =
+        [dir.join("trials.csv"), dir.join("participants.csv"), dir.join("answers.csv"), dir.join("datapackage.json")];
     write_csv(&files[0], &trials, &report.trials)?;
     write_csv(&files[1], &participants, &report.participants)?;
+    write_csv(&files[2], &answers, &report.answers)?;
     let name: String = report
         .study
         .to_lowercase()
@@ -207,9 +265,10 @@ pub fn write_csv_package(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
         "resources": [
             resource("trials", "trials.csv", &trials),
             resource("participants", "participants.csv", &participants),
+            resource("answers", "answers.csv", &answers),
         ],
     });
     let text = serde_json::to_string_pretty(&package)? + "\n";
-    std::fs::write(&files[2], text).with_context(|| format!("cannot write {}", files[2].display()))?;
+    std::fs::write(&files[3], text).with_context(|| format!("cannot write {}", files[3].display()))?;
     Ok(files.to_vec())
 }

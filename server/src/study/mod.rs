@@ -32,6 +32,7 @@ use tandem_shared::study::progress::EndedTrial;
 
 use crate::record::{self, IndexedSession};
 
+pub mod answers;
 pub mod export;
 pub mod report;
 
@@ -225,6 +226,7 @@ mod tests {
             systems: System::ALL.to_vec(),
             trials: 2,
             order: Order::BalancedLatin,
+            questionnaires: Vec::new(),
         };
         Plan::new(&new).unwrap()
     }

@@ -19,7 +19,15 @@
 //!     system; each pair is the contrast `β_a − β_b` with Satterthwaite's
 //!     degrees of freedom. A singular fit says so.
 //!
-//! Table III (the questionnaires) is not in the report yet.
+//! - **Table III**, per after-block questionnaire: each participant's
+//!   score on each construct after each block (the mean of its items,
+//!   reverse-coded ones reversed: `tandem_shared::study::questionnaire`),
+//!   mean ± SE over participants as the paper prints it; every pair of
+//!   systems tested on the scores as above (the mixed model has one score
+//!   per participant and system). An answer is its item's newest entry.
+//! - **Presurveys**: each construct's mean ± SE, and the Wilcoxon
+//!   signed-rank test (the same variant) of every pair of constructs
+//!   within participants, as the paper tests trust against willingness.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -31,10 +39,12 @@ use tandem_shared::protocol::trial::Outcome;
 use tandem_shared::robot::controller::System;
 use tandem_shared::session::metrics::RecordedMetrics;
 use tandem_shared::study::plan::Plan;
+use tandem_shared::study::questionnaire::{Answers, When};
 use tandem_stats::descriptive::Stat;
 use tandem_stats::lmm::{ContrastTest, LmmData, fit_random_intercept};
 use tandem_stats::{Pair, PairedT, Wilcoxon, paired_t, wilcoxon};
 
+use super::answers::load_answers;
 use super::{Measure, RecordedTrial, load_plan, recorded_trials};
 
 /// One metric of Table I: its column (with its unit), its label, and how a
@@ -147,7 +157,8 @@ pub struct MixedContrast {
 /// One pair of systems on one metric: `a − b`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Comparison {
-    pub metric: &'static str,
+    /// A metric's column, or a construct (Table III).
+    pub metric: String,
     pub a: System,
     pub b: System,
     /// Participants with valid trials under both.
@@ -169,16 +180,93 @@ pub struct Report {
     pub table_i: Vec<SystemColumn>,
     pub table_ii: Vec<SystemColumn>,
     pub comparisons: Vec<Comparison>,
+    /// Every item answered, its newest entry.
+    pub answers: Vec<AnswerRow>,
+    /// Table III: each after-block questionnaire's constructs.
+    pub table_iii: Vec<QuestionnaireTable>,
+    /// Each presurvey's constructs, and its paired tests.
+    pub presurveys: Vec<PresurveyTable>,
     /// Files the report could not read: they have no summary.
     pub left_out: Vec<String>,
+    /// Answers the plan no longer asks (it was edited since), with why.
+    pub answers_left_out: Vec<String>,
+}
+
+/// One item answered (the `answers` table's row): its newest entry.
+#[derive(Debug, Clone, Serialize)]
+pub struct AnswerRow {
+    pub study: String,
+    pub participant: String,
+    pub sequence: Option<u32>,
+    /// The block's period (none for a presurvey).
+    pub period: Option<u32>,
+    pub questionnaire: String,
+    pub when: When,
+    pub system: Option<System>,
+    pub item: String,
+    pub construct: String,
+    pub value: i32,
+    /// The value scored: reversed for a reverse-coded item.
+    pub score: f64,
+    pub scale_min: i32,
+    pub scale_max: i32,
+    pub reverse_coded: bool,
+    /// Who entered the newest entry, when (ISO 8601, UTC), and how many
+    /// entries it replaced.
+    pub entered_by: String,
+    pub entered_utc: String,
+    pub edits: u32,
+}
+
+/// A table's column of construct scores for one system.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConstructColumn {
+    pub system: System,
+    /// By construct, over the participants with a score.
+    pub constructs: BTreeMap<String, Stat>,
+}
+
+/// Table III for one after-block questionnaire: each construct's score
+/// (the mean of its items', reverse-coded ones reversed) per participant
+/// and system; mean ± SE over participants; every pair of systems tested.
+#[derive(Debug, Clone, Serialize)]
+pub struct QuestionnaireTable {
+    pub questionnaire: String,
+    pub title: String,
+    pub constructs: Vec<String>,
+    pub columns: Vec<ConstructColumn>,
+    pub comparisons: Vec<Comparison>,
+}
+
+/// A presurvey's constructs, mean ± SE over participants, and the
+/// Wilcoxon signed-rank test of every pair of them within participants
+/// (the paper compares trust with willingness and with expectations).
+#[derive(Debug, Clone, Serialize)]
+pub struct PresurveyTable {
+    pub questionnaire: String,
+    pub constructs: BTreeMap<String, Stat>,
+    pub order: Vec<String>,
+    pub tests: Vec<ConstructPair>,
+}
+
+/// Two constructs of a presurvey compared within participants: `a − b`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConstructPair {
+    pub a: String,
+    pub b: String,
+    pub participants: usize,
+    pub wilcoxon: Tested<Wilcoxon>,
 }
 
 /// The report of the study in `dir`.
 pub fn report(dir: &Path) -> Result<Report> {
     let plan = load_plan(dir)?;
+    let answers = load_answers(dir)?;
     let recorded = recorded_trials(dir, Measure::Metrics)?;
     let trials = rows(&plan, &recorded.trials)?;
-    Ok(Report::of(&plan, trials, recorded.left_out.iter().map(|p| p.display().to_string()).collect()))
+    let mut report = Report::of(&plan, trials, recorded.left_out.iter().map(|p| p.display().to_string()).collect());
+    report.add_questionnaires(&plan, &answers);
+    Ok(report)
 }
 
 fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
@@ -314,24 +402,169 @@ impl Report {
             table_i,
             table_ii,
             comparisons,
+            answers: Vec::new(),
+            table_iii: Vec::new(),
+            presurveys: Vec::new(),
             left_out,
+            answers_left_out: Vec::new(),
+        }
+    }
+
+    /// Table III, the presurveys and the answers' rows.
+    fn add_questionnaires(&mut self, plan: &Plan, answers: &Answers) {
+        for (key, current) in answers.current() {
+            let item = match plan.item_of(key) {
+                Ok(item) => item,
+                Err(why) => {
+                    self.answers_left_out
+                        .push(format!("{} {} {}: {why}", key.participant, key.questionnaire, key.item));
+                    continue;
+                }
+            };
+            let questionnaire = plan.questionnaire(&key.questionnaire).expect("item_of found it");
+            let planned = plan.participants.iter().find(|p| p.id == key.participant);
+            let block = planned.and_then(|p| p.blocks.iter().find(|b| Some(b.system) == key.system));
+            self.answers.push(AnswerRow {
+                study: plan.study.clone(),
+                participant: key.participant.clone(),
+                sequence: planned.map(|p| p.sequence),
+                period: block.map(|b| b.period),
+                questionnaire: key.questionnaire.clone(),
+                when: questionnaire.when,
+                system: key.system,
+                item: item.id.clone(),
+                construct: item.construct.clone(),
+                value: current.entry.value,
+                score: item.score(current.entry.value),
+                scale_min: item.min,
+                scale_max: item.max,
+                reverse_coded: item.reverse,
+                entered_by: current.entry.by.clone(),
+                entered_utc: utc(current.entry.unix_ms as f64),
+                edits: current.edits,
+            });
+        }
+        for questionnaire in &plan.questionnaires {
+            let scores = construct_scores(&self.answers, &questionnaire.id);
+            let constructs: Vec<String> = questionnaire.constructs().into_iter().map(str::to_owned).collect();
+            match questionnaire.when {
+                When::AfterBlock => {
+                    let columns = plan
+                        .systems
+                        .iter()
+                        .map(|&system| ConstructColumn {
+                            system,
+                            constructs: constructs
+                                .iter()
+                                .filter_map(|c| {
+                                    let values: Vec<f64> = scores
+                                        .iter()
+                                        .filter(|s| s.0 == *c && s.1.system == system)
+                                        .map(|s| s.1.value)
+                                        .collect();
+                                    Some((c.clone(), Stat::of(&values)?))
+                                })
+                                .collect(),
+                        })
+                        .collect();
+                    let comparisons = constructs
+                        .iter()
+                        .flat_map(|c| {
+                            let observed: Vec<Observation> = scores.iter().filter(|s| s.0 == *c).map(|s| s.1).collect();
+                            compare_observed(c, &plan.systems, &observed)
+                        })
+                        .collect();
+                    self.table_iii.push(QuestionnaireTable {
+                        questionnaire: questionnaire.id.clone(),
+                        title: questionnaire.title.clone(),
+                        constructs,
+                        columns,
+                        comparisons,
+                    });
+                }
+                When::Presurvey => {
+                    let of = |c: &str| -> BTreeMap<&str, f64> {
+                        scores.iter().filter(|s| s.0 == c).map(|s| (s.1.participant, s.1.value)).collect()
+                    };
+                    let mut tests = Vec::new();
+                    for (i, a) in constructs.iter().enumerate() {
+                        for b in &constructs[i + 1..] {
+                            let (of_a, of_b) = (of(a), of(b));
+                            let pairs: Vec<Pair> =
+                                of_a.iter().filter_map(|(p, &x)| Some(Pair { a: x, b: *of_b.get(p)? })).collect();
+                            tests.push(ConstructPair {
+                                a: a.clone(),
+                                b: b.clone(),
+                                participants: pairs.len(),
+                                wilcoxon: wilcoxon(&pairs).into(),
+                            });
+                        }
+                    }
+                    let stats = constructs
+                        .iter()
+                        .filter_map(|c| Some((c.clone(), Stat::of(&of(c).into_values().collect::<Vec<_>>())?)))
+                        .collect();
+                    self.presurveys.push(PresurveyTable {
+                        questionnaire: questionnaire.id.clone(),
+                        constructs: stats,
+                        order: constructs,
+                        tests,
+                    });
+                }
+            }
         }
     }
 }
 
-/// Every pair of `systems` on `metric`, over the valid trials.
+/// Each participant's score on each construct of `questionnaire`, per
+/// block: the mean of the construct's items' scores they answered. A
+/// presurvey's system is a placeholder (it has none).
+fn construct_scores<'a>(answers: &'a [AnswerRow], questionnaire: &str) -> Vec<(String, Observation<'a>)> {
+    let mut sums: BTreeMap<(&str, &str, Option<System>), (f64, u32)> = BTreeMap::new();
+    for a in answers.iter().filter(|a| a.questionnaire == questionnaire) {
+        let sum = sums.entry((a.construct.as_str(), a.participant.as_str(), a.system)).or_default();
+        sum.0 += a.score;
+        sum.1 += 1;
+    }
+    sums.into_iter()
+        .map(|((construct, participant, system), (sum, n))| {
+            let system = system.unwrap_or_default();
+            (construct.to_owned(), Observation { participant, system, value: sum / f64::from(n) })
+        })
+        .collect()
+}
+
+/// One value of a measure: a trial's metric, or a participant's score on
+/// a construct after a block.
+#[derive(Debug, Clone, Copy)]
+struct Observation<'a> {
+    participant: &'a str,
+    system: System,
+    value: f64,
+}
+
+/// Every pair of `systems` on `measure`, over the valid trials.
 fn compare(metric: &Metric, systems: &[System], valid: &[&TrialRow]) -> Vec<Comparison> {
-    let observed: Vec<(&TrialRow, f64)> =
-        valid.iter().filter_map(|t| (metric.of)(&t.metrics).map(|v| (*t, v))).collect();
-    let present: Vec<System> =
-        systems.iter().copied().filter(|s| observed.iter().any(|(t, _)| t.system == *s)).collect();
-    let model = MixedModel::fit(&observed, &present);
+    let observed: Vec<Observation> = valid
+        .iter()
+        .filter_map(|t| {
+            let value = (metric.of)(&t.metrics)?;
+            Some(Observation { participant: &t.participant, system: t.system, value })
+        })
+        .collect();
+    compare_observed(metric.column, systems, &observed)
+}
+
+/// Every pair of `systems` on `measure`'s observations.
+fn compare_observed(measure: &str, systems: &[System], observed: &[Observation]) -> Vec<Comparison> {
+    let present: Vec<System> = systems.iter().copied().filter(|s| observed.iter().any(|o| o.system == *s)).collect();
+    let model = MixedModel::fit(observed, &present);
     let mut comparisons = Vec::new();
     for (i, &a) in present.iter().enumerate() {
         for &b in &present[i + 1..] {
-            let pairs = participant_means(&observed, a, b);
+            let pairs = participant_means(observed, a, b);
             comparisons.push(Comparison {
-                metric: metric.column,
+                metric: measure.to_owned(),
                 a,
                 b,
                 participants: pairs.len(),
@@ -346,18 +579,18 @@ fn compare(metric: &Metric, systems: &[System], valid: &[&TrialRow]) -> Vec<Comp
 
 /// Each participant's mean under `a` and under `b`, for those with both,
 /// in participant order.
-fn participant_means(observed: &[(&TrialRow, f64)], a: System, b: System) -> Vec<Pair> {
+fn participant_means(observed: &[Observation], a: System, b: System) -> Vec<Pair> {
     let mut sums: BTreeMap<&str, [(f64, u32); 2]> = BTreeMap::new();
-    for (trial, value) in observed {
-        let side = if trial.system == a {
+    for o in observed {
+        let side = if o.system == a {
             0
-        } else if trial.system == b {
+        } else if o.system == b {
             1
         } else {
             continue;
         };
-        let entry = &mut sums.entry(trial.participant.as_str()).or_default()[side];
-        entry.0 += value;
+        let entry = &mut sums.entry(o.participant).or_default()[side];
+        entry.0 += o.value;
         entry.1 += 1;
     }
     sums.values()
@@ -366,7 +599,7 @@ fn participant_means(observed: &[(&TrialRow, f64)], a: System, b: System) -> Vec
         .collect()
 }
 
-/// `metric ~ system + (1 | participant)`, treatment-coded on the first
+/// `measure ~ system + (1 | participant)`, treatment-coded on the first
 /// system present.
 struct MixedModel {
     fit: tandem_stats::lmm::LmmFit,
@@ -374,24 +607,23 @@ struct MixedModel {
 }
 
 impl MixedModel {
-    fn fit(observed: &[(&TrialRow, f64)], systems: &[System]) -> Result<MixedModel, String> {
+    fn fit(observed: &[Observation], systems: &[System]) -> Result<MixedModel, String> {
         if systems.len() < 2 {
-            return Err("fewer than two systems have this metric".into());
+            return Err("fewer than two systems have this measure".into());
         }
         let p = systems.len();
-        let y: Vec<f64> = observed.iter().map(|(_, v)| *v).collect();
+        let y: Vec<f64> = observed.iter().map(|o| o.value).collect();
         let x = DMatrix::from_fn(observed.len(), p, |row, column| {
-            let system = observed[row].0.system;
-            f64::from(u8::from(column == 0 || systems[column] == system))
+            f64::from(u8::from(column == 0 || systems[column] == observed[row].system))
         });
         let mut columns = vec!["(Intercept)".to_owned()];
         columns.extend(systems[1..].iter().map(|s| format!("system{}", s.as_str())));
         let mut ids: BTreeMap<&str, usize> = BTreeMap::new();
         let groups: Vec<usize> = observed
             .iter()
-            .map(|(t, _)| {
+            .map(|o| {
                 let next = ids.len();
-                *ids.entry(t.participant.as_str()).or_insert(next)
+                *ids.entry(o.participant).or_insert(next)
             })
             .collect();
         let fit = fit_random_intercept(&LmmData { y: &y, x: &x, columns: &columns, groups: &groups })
@@ -445,16 +677,78 @@ pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<
         "Per-participant means: paired t-test and Wilcoxon signed-rank test. Mixed model: \
          metric ~ system + (1 | participant), REML, Satterthwaite df.\n"
     )?;
-    writeln!(out, "| metric | a − b | participants | paired t | Wilcoxon | mixed model |")?;
+    write_comparisons(out, &report.comparisons, &|metric| {
+        METRICS.iter().find(|m| m.column == metric).map_or(metric.to_owned(), |m| m.label.to_owned())
+    })?;
+    for table in &report.table_iii {
+        writeln!(
+            out,
+            "\n## Table III: {} ({}), each participant's score, mean ± SE\n",
+            table.title, table.questionnaire
+        )?;
+        write!(out, "| construct |")?;
+        for c in &table.columns {
+            write!(out, " {} |", c.system.label())?;
+        }
+        writeln!(out)?;
+        writeln!(out, "|---|{}", "---|".repeat(table.columns.len()))?;
+        for construct in &table.constructs {
+            write!(out, "| {construct} |")?;
+            for c in &table.columns {
+                match c.constructs.get(construct) {
+                    Some(s) => write!(out, " {:.2} ± {:.2} (n = {}) |", s.mean, s.se, s.n)?,
+                    None => write!(out, " N/A |")?,
+                }
+            }
+            writeln!(out)?;
+        }
+        writeln!(out, "\nPaired comparisons, a − b (as above, on the scores):\n")?;
+        write_comparisons(out, &table.comparisons, &|c| c.to_owned())?;
+    }
+    for table in &report.presurveys {
+        writeln!(out, "\n## Presurvey ({}), mean ± SE\n", table.questionnaire)?;
+        for construct in &table.order {
+            if let Some(s) = table.constructs.get(construct) {
+                writeln!(out, "- {construct}: {:.2} ± {:.2} (n = {})", s.mean, s.se, s.n)?;
+            }
+        }
+        writeln!(out, "\n| a − b | participants | Wilcoxon |")?;
+        writeln!(out, "|---|---|---|")?;
+        for t in &table.tests {
+            writeln!(out, "| {} − {} | {} | {} |", t.a, t.b, t.participants, wilcoxon_cell(&t.wilcoxon))?;
+        }
+    }
+    for why in &report.answers_left_out {
+        writeln!(out, "\nLeft out: the answer {why}")?;
+    }
+    Ok(())
+}
+
+fn wilcoxon_cell(w: &Tested<Wilcoxon>) -> String {
+    match w {
+        Tested::Ran(w) => format!(
+            "W = {}, p = {:.4} ({})",
+            w.statistic,
+            w.p,
+            match w.method {
+                tandem_stats::WilcoxonMethod::Exact => "exact",
+                tandem_stats::WilcoxonMethod::Normal => "normal",
+            }
+        ),
+        Tested::Not { not_computed } => format!("not computed: {not_computed}"),
+    }
+}
+
+fn write_comparisons(
+    out: &mut impl std::io::Write,
+    comparisons: &[Comparison],
+    label: &dyn Fn(&str) -> String,
+) -> Result<()> {
+    writeln!(out, "| measure | a − b | participants | paired t | Wilcoxon | mixed model |")?;
     writeln!(out, "|---|---|---|---|---|---|")?;
-    for c in &report.comparisons {
-        let label = METRICS.iter().find(|m| m.column == c.metric).map_or(c.metric, |m| m.label);
+    for c in comparisons {
         let t = match &c.paired_t {
             Tested::Ran(t) => format!("{:+.3}, t({}) = {:.3}, p = {:.4}", t.mean_difference, t.df, t.t, t.p),
-            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
-        };
-        let w = match &c.wilcoxon {
-            Tested::Ran(w) => format!("W = {}, p = {:.4} ({:?})", w.statistic, w.p, w.method).to_lowercase(),
             Tested::Not { not_computed } => format!("not computed: {not_computed}"),
         };
         let m = match &c.mixed_model {
@@ -469,7 +763,15 @@ pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<
             ),
             Tested::Not { not_computed } => format!("not computed: {not_computed}"),
         };
-        writeln!(out, "| {label} | {} − {} | {} | {t} | {w} | {m} |", c.a.label(), c.b.label(), c.participants)?;
+        writeln!(
+            out,
+            "| {} | {} − {} | {} | {t} | {} | {m} |",
+            label(&c.metric),
+            c.a.label(),
+            c.b.label(),
+            c.participants,
+            wilcoxon_cell(&c.wilcoxon)
+        )?;
     }
     Ok(())
 }

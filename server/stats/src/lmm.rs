@@ -20,6 +20,15 @@
 //! singular fit: the participants' intercepts do not vary beyond the
 //! residual noise, and [`LmmFit::singular`] says so.
 //!
+//! **The boundary.** A singular fit is reported at θ̂ = 0, the bound lme4
+//! reaches when its optimiser converges. Near the bound the criterion can
+//! be flat to rounding (Likert scores, whose integers tie, make it so): a
+//! search then stops anywhere below 1e-4, and there the derivatives below
+//! are 0/0. At θ̂ = 0, θ is held fixed, as a parameter on its bound is:
+//! `∂C/∂θ` is 0 there, and the degrees of freedom are σ's alone, `n − p`,
+//! which is what lmerTest's numerical derivatives give at and near the
+//! bound.
+//!
 //! **Satterthwaite** (lmerTest): for a contrast `L'β`, with
 //! `C(θ, σ) = σ²(X'V⁻¹X)⁻¹` and `A = 2H⁻¹` the asymptotic covariance of
 //! (θ, σ) from the Hessian `H` of the REML deviance
@@ -230,6 +239,7 @@ impl Sums {
 
 /// The profiled REML criterion at θ, and what it was made of.
 struct Profile {
+    theta: f64,
     criterion: f64,
     beta: DVector<f64>,
     r2: f64,
@@ -246,7 +256,7 @@ fn profile(sums: &Sums, theta: f64) -> Result<Profile, StatsError> {
     let dof = (sums.observations - sums.columns) as f64;
     let criterion = at.log_det_v[0] + log_det_m + dof * (1.0 + (2.0 * std::f64::consts::PI * r2 / dof).ln());
     let m_inverse = cholesky.inverse();
-    Ok(Profile { criterion, beta, r2, m_inverse, at })
+    Ok(Profile { theta, criterion, beta, r2, m_inverse, at })
 }
 
 /// Fits the model by REML.
@@ -308,8 +318,9 @@ fn minimise_theta(sums: &Sums) -> Result<f64, StatsError> {
         }
     }
     let inside = (lo + hi) / 2.0;
-    // The boundary wins when it is at least as good (a singular fit).
-    Ok(if values[0] <= criterion(inside)? { 0.0 } else { inside })
+    // The boundary wins when it is at least as good, or when the best
+    // inside point is a singular fit anyway (the module doc's convention).
+    Ok(if inside < SINGULAR_THETA || values[0] <= criterion(inside)? { 0.0 } else { inside })
 }
 
 /// The derivatives in θ that the Hessian needs, of r² (first and second)
@@ -350,8 +361,13 @@ fn satterthwaite_parts(fit: &Profile, sigma: f64, dof: f64) -> Result<Covariance
     let d_theta_theta = d.log_det_2 + d.r2_2 / s2;
     let d_theta_sigma = -2.0 * d.r2_1 / (s2 * sigma);
     let d_sigma_sigma = 6.0 * fit.r2 / (s2 * s2) - 2.0 * dof / s2;
-    let hessian = nalgebra::Matrix2::new(d_theta_theta, d_theta_sigma, d_theta_sigma, d_sigma_sigma);
-    let varpar_covariance = hessian.try_inverse().ok_or(StatsError::RankDeficient { columns: m.ncols() })? * 2.0;
+    let varpar_covariance = if fit.theta == 0.0 {
+        // On the boundary θ is held at 0 (the module doc).
+        nalgebra::Matrix2::new(0.0, 0.0, 0.0, 2.0 / d_sigma_sigma)
+    } else {
+        let hessian = nalgebra::Matrix2::new(d_theta_theta, d_theta_sigma, d_theta_sigma, d_sigma_sigma);
+        hessian.try_inverse().ok_or(StatsError::RankDeficient { columns: m.ncols() })? * 2.0
+    };
     let covariance = mi * s2;
     let d_theta = -(mi * m1 * mi) * s2;
     let d_sigma = mi * (2.0 * sigma);

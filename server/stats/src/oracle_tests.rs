@@ -53,10 +53,16 @@ fn study(seed: u64, participants: usize, trials: usize, participant_sd: f64, dro
     rows.into_iter().enumerate().filter(|(i, _)| !drop.contains(i)).map(|(_, r)| r).collect()
 }
 
+/// The systems `rows` are observed under: 0 to the highest.
+fn systems_of(rows: &[Row]) -> usize {
+    rows.iter().map(|r| r.system).max().map_or(0, |s| s + 1)
+}
+
 fn fit(rows: &[Row]) -> LmmFit {
-    let x = DMatrix::from_fn(rows.len(), 4, |i, j| if j == 0 || rows[i].system == j { 1.0 } else { 0.0 });
+    let p = systems_of(rows);
+    let x = DMatrix::from_fn(rows.len(), p, |i, j| if j == 0 || rows[i].system == j { 1.0 } else { 0.0 });
     let columns: Vec<String> =
-        ["(Intercept)".to_owned()].into_iter().chain(SYSTEMS[1..].iter().map(|s| format!("system{s}"))).collect();
+        ["(Intercept)".to_owned()].into_iter().chain(SYSTEMS[1..p].iter().map(|s| format!("system{s}"))).collect();
     let y: Vec<f64> = rows.iter().map(|r| r.y).collect();
     let groups: Vec<usize> = rows.iter().map(|r| r.participant).collect();
     fit_random_intercept(&LmmData { y: &y, x: &x, columns: &columns, groups: &groups }).unwrap()
@@ -120,7 +126,9 @@ fn compare_with_lmer(rows: &[Row]) -> LmmFit {
         close(&format!("{name} Satterthwaite df"), test.df, oracle[&format!("coef{j}_df")]);
         close_p(&format!("{name} p"), test.p, oracle[&format!("coef{j}_p")]);
     }
-    let contrast = ours.contrast(&DVector::from_vec(vec![0.0, 1.0, -1.0, 0.0]));
+    let mut l = DVector::zeros(systems_of(rows));
+    (l[1], l[2]) = (1.0, -1.0);
+    let contrast = ours.contrast(&l);
     close("contrast estimate", contrast.estimate, oracle["contrast_estimate"]);
     close("contrast SE", contrast.se, oracle["contrast_se"]);
     close("contrast df", contrast.df, oracle["contrast_df"]);
@@ -153,6 +161,22 @@ fn a_fit_with_no_participant_variance_is_singular_in_both() {
         .collect();
     let fit = compare_with_lmer(&rows);
     assert!(fit.singular, "θ = {}", fit.theta);
+}
+
+#[test]
+fn a_criterion_flat_to_rounding_at_its_bound_is_a_singular_fit_in_both() {
+    // Likert scores of 3 participants under 3 systems, one missing: the
+    // REML criterion rises as θ⁴ from 0, and lme4's optimiser stops short
+    // of the bound (at θ ≈ 1.6e-4), where the oracle refits.
+    let scores =
+        [(0, 0, 2.0), (1, 0, 1.0), (2, 0, 2.0), (0, 1, 2.0), (1, 1, 3.0), (2, 1, 4.0), (0, 2, 3.0), (1, 2, 1.0)];
+    let rows: Vec<Row> = scores.iter().map(|&(participant, system, y)| Row { participant, system, y }).collect();
+    let fit = compare_with_lmer(&rows);
+    assert!(fit.singular && fit.theta == 0.0, "θ = {}", fit.theta);
+    let n_minus_p = (rows.len() - 3) as f64;
+    for (name, test) in fit.coefficients() {
+        assert!((test.df - n_minus_p).abs() < 1e-9, "{name}: df {} on the bound", test.df);
+    }
 }
 
 /// scipy's figures for `pairs`, its Wilcoxon with `method`.

@@ -687,6 +687,8 @@ pub enum ErrorCode {
     /// REST, and `set_study` naming a session: the server failed (a disk, a
     /// blocking task); the message says how.
     Internal,
+    /// REST: a one-time link already used, or expired.
+    Gone,
 }
 
 /// An error, as sent in a reply and as returned by the parser.

@@ -14,6 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::design::{self, Design};
+use super::questionnaire::{AnswerKey, Item, Questionnaire, When};
 use crate::protocol::study::StudyStep;
 use crate::robot::controller::System;
 
@@ -57,6 +58,9 @@ pub struct Plan {
     pub trials_per_system: u32,
     #[serde(rename = "participant", default)]
     pub participants: Vec<Participant>,
+    /// The item bank ([`questionnaire`](super::questionnaire)).
+    #[serde(rename = "questionnaire", default, skip_serializing_if = "Vec::is_empty")]
+    pub questionnaires: Vec<Questionnaire>,
 }
 
 /// One participant's part of the plan.
@@ -102,6 +106,7 @@ pub struct NewPlan {
     pub systems: Vec<System>,
     pub trials: u32,
     pub order: Order,
+    pub questionnaires: Vec<Questionnaire>,
 }
 
 impl Plan {
@@ -147,6 +152,7 @@ impl Plan {
             systems: new.systems.clone(),
             trials_per_system: new.trials,
             participants,
+            questionnaires: new.questionnaires.clone(),
         };
         plan.check()?;
         Ok(plan)
@@ -211,7 +217,60 @@ impl Plan {
                 }
             }
         }
+        for (q, questionnaire) in self.questionnaires.iter().enumerate() {
+            let at = format!("questionnaire[{q}]");
+            questionnaire.check(&at).map_err(|(field, problem)| error(field, problem))?;
+            if self.questionnaires[..q].iter().any(|x| x.id == questionnaire.id) {
+                return Err(error(at + ".id", format!("{} is another questionnaire's id too", questionnaire.id)));
+            }
+        }
         Ok(())
+    }
+
+    /// The questionnaire of that id.
+    pub fn questionnaire(&self, id: &str) -> Option<&Questionnaire> {
+        self.questionnaires.iter().find(|q| q.id == id)
+    }
+
+    /// The questionnaire `id`, if the plan asks it of `participant` in
+    /// that block (a presurvey's: `None`); else what does not fit, as a
+    /// sentence.
+    pub fn questionnaire_for(
+        &self,
+        participant: &str,
+        id: &str,
+        system: Option<System>,
+    ) -> Result<&Questionnaire, String> {
+        let planned = self
+            .participants
+            .iter()
+            .find(|p| p.id == participant)
+            .ok_or_else(|| format!("participant {participant:?} is not in the plan"))?;
+        let questionnaire = self.questionnaire(id).ok_or_else(|| format!("the plan has no questionnaire {id:?}"))?;
+        match (questionnaire.when, system) {
+            (When::Presurvey, Some(_)) => Err(format!("{id} is a presurvey: it takes no system")),
+            (When::AfterBlock, None) => Err(format!("{id} is answered after a block: say which system")),
+            (When::AfterBlock, Some(system)) if !planned.blocks.iter().any(|b| b.system == system) => {
+                Err(format!("{participant} has no block of {} in the plan", system.as_str()))
+            }
+            _ => Ok(questionnaire),
+        }
+    }
+
+    /// The item an answer is for, if the plan asks it of that participant
+    /// in that block; else what does not fit, as a sentence.
+    pub fn item_of(&self, key: &AnswerKey) -> Result<&Item, String> {
+        let questionnaire = self.questionnaire_for(&key.participant, &key.questionnaire, key.system)?;
+        let item = questionnaire
+            .items
+            .iter()
+            .find(|i| i.id == key.item)
+            .ok_or_else(|| format!("{} has no item {:?}", questionnaire.id, key.item))?;
+        if !item.shown_under(key.system) {
+            let system = key.system.map_or("the presurvey", System::as_str);
+            return Err(format!("{}'s item {} is not asked under {system}", questionnaire.id, item.id));
+        }
+        Ok(item)
     }
 
     /// The trials the plan holds.
@@ -295,7 +354,14 @@ mod tests {
     use super::*;
 
     fn new(order: Order, participants: usize) -> NewPlan {
-        NewPlan { study: "replication".into(), participants, systems: System::ALL.to_vec(), trials: 6, order }
+        NewPlan {
+            study: "replication".into(),
+            participants,
+            systems: System::ALL.to_vec(),
+            trials: 6,
+            order,
+            questionnaires: vec![crate::study::questionnaire::paper_presurvey()],
+        }
     }
 
     #[test]

@@ -181,6 +181,7 @@ mod tests {
             systems: System::ALL.to_vec(),
             trials: 2,
             order: Order::BalancedLatin,
+            questionnaires: Vec::new(),
         })
         .unwrap()
     }
