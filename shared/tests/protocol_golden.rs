@@ -10,7 +10,9 @@ use nalgebra::Point3;
 
 use tandem_shared::flow::itvt::{Event, EventKind, Mode, Timers, Tree};
 use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
-use tandem_shared::protocol::study::{Note, Study, StudyMessage, StudyProgress, StudyStep};
+use tandem_shared::protocol::study::{
+    Note, QuestionnaireDue, QuestionnaireLink, Study, StudyMessage, StudyProgress, StudyStep,
+};
 use tandem_shared::protocol::trial::{Mark, Outcome, TrialMark};
 use tandem_shared::protocol::*;
 use tandem_shared::robot::controller::System;
@@ -181,6 +183,25 @@ fn event_thresholds_and_replies() {
             planned: 240,
             next: Some(next),
             deviations: vec!["P02's Coexistence block already had its trials: done again".into()],
+            questionnaires_due: vec![QuestionnaireDue {
+                participant: "P03".into(),
+                questionnaire: "post".into(),
+                system: Some(System::Coexistence),
+                label: "P03 · After working with this system · Coexistence".into(),
+            }],
+        }),
+    );
+    golden(
+        "reply_link.json",
+        &ServerMessage::Reply(Reply {
+            link: Some(QuestionnaireLink {
+                participant: "P03".into(),
+                questionnaire: "post".into(),
+                system: Some(System::Coexistence),
+                path: "/q/5c0ffee5c0ffee5c0ffee5c0ffee5c0f".into(),
+                expires_unix_ms: 1_798_200_000_000,
+            }),
+            ..Reply::ok(Some(15))
         }),
     );
     let error =
@@ -212,6 +233,12 @@ fn client_commands() {
         ClientMessage::MarkFailure { id: Some(12), part: Some("2".into()) },
         ClientMessage::TrialEnd { id: Some(13), outcome: Outcome::Completed, reason: None },
         ClientMessage::StudyNext { id: Some(14) },
+        ClientMessage::QuestionnaireLink {
+            id: Some(15),
+            participant: "P03".into(),
+            questionnaire: "post".into(),
+            system: Some(System::Coexistence),
+        },
     ];
     // Every example parses back to itself through the real parser.
     for command in &commands {

@@ -216,6 +216,57 @@ async fn the_study_page_line_shows_the_plan_and_its_control_starts_the_next_tria
 }
 
 #[tokio::test]
+async fn a_questionnaire_link_from_the_page_opens_once_without_a_token_and_a_made_up_one_is_refused() {
+    let study = tempfile::tempdir().unwrap();
+    let plan = NewStudy { id: "pilot", participants: 1, trials: 1, systems: "cooperation,hit-it", order: "fixed" };
+    new_study(study.path(), plan);
+    let server = Server::start_with(&["--study", study.path().to_str().unwrap()]);
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "").await;
+    wait_for_text(&browser, "questionnaire-due", "P01 · Before the study").await;
+    let disabled = "return document.querySelector(\"[data-testid='questionnaire-link']\").disabled";
+    assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "an observer makes no link");
+    sign_in(&browser, &server).await;
+    browser.find(Locator::Css(&by_test_id("questionnaire-link"))).await.unwrap().click().await.unwrap();
+    let href = "return document.querySelector(\"[data-testid='questionnaire-url']\")?.href";
+    let url = wait_for_script(&browser, href, 10).await.as_str().unwrap().to_owned();
+    assert!(url.starts_with(&format!("http://{}/q/", server.address)), "{url}");
+    screenshot(&browser, "questionnaire-due").await;
+
+    // The participant's tablet: no token, only the link.
+    let tablet = driver.browser().await;
+    tablet.goto(&url).await.unwrap();
+    for (item, value) in [("trust", 4), ("willingness", 2)] {
+        let radio = format!("input[name='{item}'][value='{value}']");
+        tablet.find(Locator::Css(&radio)).await.unwrap().click().await.unwrap();
+    }
+    screenshot(&tablet, "questionnaire").await;
+    tablet.find(Locator::Css("button[type='submit']")).await.unwrap().click().await.unwrap();
+    let message = "return document.querySelector('#message')?.textContent";
+    let said = wait_for_script(&tablet, message, 10).await;
+    assert!(said.as_str().unwrap().contains("2 answers recorded"), "{said}");
+    tablet.goto(&url).await.unwrap();
+    let said = wait_for_script(&tablet, message, 10).await;
+    assert!(said.as_str().unwrap().contains("has been used"), "a second use: {said}");
+    tablet.goto(&format!("http://{}/q/{}", server.address, "ab".repeat(16))).await.unwrap();
+    let said = wait_for_script(&tablet, message, 10).await;
+    assert!(said.as_str().unwrap().contains("no questionnaire link"), "a made-up link: {said}");
+    tablet.close().await.unwrap();
+
+    let answers = std::fs::read_to_string(study.path().join("answers.jsonl")).unwrap();
+    let entries: Vec<Value> = answers.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let given: Vec<(&str, i64, &str)> = entries
+        .iter()
+        .map(|e| (e["item"].as_str().unwrap(), e["value"].as_i64().unwrap(), e["by"].as_str().unwrap()))
+        .collect();
+    assert_eq!(given, [("trust", 4, "participant (link)"), ("willingness", 2, "participant (link)")]);
+    // Answered, it is no longer due.
+    let gone = "return document.querySelector(\"[data-testid='questionnaire-due']\") === null";
+    wait_for_script(&browser, gone, 10).await;
+    browser.close().await.unwrap();
+}
+
+#[tokio::test]
 async fn an_observer_cannot_change_thresholds() {
     let server = Server::start();
     let driver = Driver::start();

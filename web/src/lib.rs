@@ -29,6 +29,7 @@ pub mod link;
 pub mod live;
 pub mod palette;
 pub mod perf;
+pub mod questionnaire;
 pub mod recording;
 pub mod replay;
 pub mod study;

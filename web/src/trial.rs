@@ -3,7 +3,8 @@
 //! open, as the server requires), a trial's start and end (`trial_start`,
 //! `trial_end` completed or invalid with its reason) and failure marks
 //! (`mark_failure`, the button or [`FAILURE_KEY`]); with `tandem serve
-//! --study`, where the plan stands and its next step (`study_next`). The server checks every
+//! --study`, where the plan stands, its next step (`study_next`) and the
+//! questionnaires due ([`crate::questionnaire`]). The server checks every
 //! one and records it (`tandem_shared::protocol::trial`); this panel only
 //! sends, and shows what the frames say.
 
@@ -14,6 +15,7 @@ use tandem_shared::robot::controller::System;
 use tandem_view::trial::TrialControls;
 
 use crate::link::Link;
+use crate::questionnaire::QuestionnairesDue;
 use crate::study::in_text_field;
 
 /// The key that marks a part left unassembled (`KeyboardEvent.key`).
@@ -34,6 +36,8 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
         let planned_left = progress.with(|p| p.as_ref().is_some_and(|p| p.next.is_some()));
         TrialControls::of(operator(), held, open, planned_left)
     });
+    let due =
+        Signal::derive(move || progress.with(|p| p.as_ref().map(|p| p.questionnaires_due.clone()).unwrap_or_default()));
     let choice = RwSignal::new(System::default());
     Effect::new(move |_| {
         if let Some(s) = system.get() {
@@ -66,9 +70,11 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
         }
     });
     on_cleanup(move || key.remove());
-    let trial_state = move || {
-        if link.frame.with(|f| f.as_ref().is_some_and(|f| f.trial_open)) { "trial open" } else { "no trial open" }
-    };
+    // A memo, so that what depends on it is drawn again when a trial opens
+    // or ends, not with every frame (an element redrawn 30 times a second
+    // is one a click can miss).
+    let trial_open = Memo::new(move |_| link.frame.with(|f| f.as_ref().is_some_and(|f| f.trial_open)));
+    let trial_state = move || if trial_open.get() { "trial open" } else { "no trial open" };
     view! {
         <div class="trial" data-testid="trial">
             <h3>"System and trial"</h3>
@@ -77,7 +83,7 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
                 " · "<span data-testid="trial-state">{trial_state}</span>
             </p>
             {move || progress.get().map(|p| {
-                let open = link.frame.with(|f| f.as_ref().is_some_and(|f| f.trial_open));
+                let open = trial_open.get();
                 let step = match (&p.next, open) {
                     (Some(next), true) => format!("now: {}", next.label),
                     (Some(next), false) => format!("next: {}", next.label),
@@ -97,6 +103,7 @@ pub fn TrialPanel(link: Link) -> impl IntoView {
                     </div>
                 }
             })}
+            <QuestionnairesDue link=link due=due />
             <div class="system-row">
                 <select data-testid="system-choice" aria-label="system" disabled=move || !controls.get().set_system
                     on:change=on_choice>

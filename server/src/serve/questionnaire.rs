@@ -35,6 +35,7 @@ use axum::http::{StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
+use tandem_shared::protocol::study::QuestionnaireLink;
 use tandem_shared::protocol::{ErrorCode, ProtocolError, Role};
 use tandem_shared::robot::controller::System;
 use tandem_shared::study::questionnaire::{AnswerEntry, AnswerKey, Questionnaire};
@@ -43,7 +44,7 @@ use super::AppState;
 use super::api_error::{ApiError, Operator};
 use super::sessions::blocking;
 use super::study_run::StudyRun;
-use crate::study::answers::{append_answers, load_answers};
+use crate::study::answers::append_answers;
 
 /// How long a link stays open.
 pub const LINK_TTL: Duration = Duration::from_secs(2 * 3600);
@@ -51,7 +52,7 @@ pub const LINK_TTL: Duration = Duration::from_secs(2 * 3600);
 /// Who a link's answers are entered by.
 pub const BY_LINK: &str = "participant (link)";
 
-/// What a link opens.
+/// What a link opens (the body of `POST /api/study/links`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkFor {
@@ -60,16 +61,6 @@ pub struct LinkFor {
     /// The block's system; none for a presurvey.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub system: Option<System>,
-}
-
-/// The answer to `POST /api/study/links`.
-#[derive(Debug, Serialize)]
-pub struct LinkIssued {
-    #[serde(flatten)]
-    pub link: LinkFor,
-    /// The page's path on this server: `/q/<token>`.
-    pub path: String,
-    pub expires_unix_ms: u64,
 }
 
 struct Link {
@@ -128,36 +119,54 @@ fn now_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
+impl AppState {
+    /// A one-time link to a questionnaire (`POST /api/study/links`, the
+    /// websocket's `questionnaire_link`); recorded in the audit.
+    pub async fn questionnaire_link(
+        &self,
+        link: LinkFor,
+        role: Role,
+        peer: SocketAddr,
+    ) -> Result<QuestionnaireLink, ApiError> {
+        let run = run(self)?;
+        run.plan.questionnaire_for(&link.participant, &link.questionnaire, link.system).map_err(refused)?;
+        if run.answered(&link.participant, &link.questionnaire, link.system) {
+            return Err(refused(format!(
+                "{} has answered {}{} already: correct an answer with POST /api/study/answers",
+                link.participant,
+                link.questionnaire,
+                link.system.map_or(String::new(), |s| format!(" after {}", s.label()))
+            )));
+        }
+        let token = super::generate_token().map_err(|e| ApiError::internal(format!("{e:#}")))?;
+        let expires_unix_ms = now_ms() + LINK_TTL.as_millis() as u64;
+        run.links.lock().insert(digest(&token), Link { opens: link.clone(), expires_unix_ms, spent: false });
+        let detail = format!(
+            "{} for {}{}",
+            link.questionnaire,
+            link.participant,
+            link.system.map_or(String::new(), |s| format!(" after {}", s.as_str()))
+        );
+        self.note_action("questionnaire_link", Some(detail), role, peer);
+        Ok(QuestionnaireLink {
+            participant: link.participant,
+            questionnaire: link.questionnaire,
+            system: link.system,
+            path: format!("/q/{token}"),
+            expires_unix_ms,
+        })
+    }
+}
+
 /// `POST /api/study/links`: a one-time link to a questionnaire.
 pub async fn issue(
     State(state): State<Arc<AppState>>,
     _: Operator,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
     Json(link): Json<LinkFor>,
-) -> Result<(StatusCode, Json<LinkIssued>), ApiError> {
-    let run = run(&state)?;
-    run.plan.questionnaire_for(&link.participant, &link.questionnaire, link.system).map_err(refused)?;
-    let dir = run.dir.clone();
-    let answers = blocking("cannot read the study's answers", move || load_answers(&dir)).await?;
-    if answers.answered(&link.participant, &link.questionnaire, link.system) {
-        return Err(refused(format!(
-            "{} has answered {}{} already: correct an answer with POST /api/study/answers",
-            link.participant,
-            link.questionnaire,
-            link.system.map_or(String::new(), |s| format!(" after {}", s.label()))
-        )));
-    }
-    let token = super::generate_token().map_err(|e| ApiError::internal(format!("{e:#}")))?;
-    let expires_unix_ms = now_ms() + LINK_TTL.as_millis() as u64;
-    run.links.lock().insert(digest(&token), Link { opens: link.clone(), expires_unix_ms, spent: false });
-    let detail = format!(
-        "{} for {}{}",
-        link.questionnaire,
-        link.participant,
-        link.system.map_or(String::new(), |s| format!(" after {}", s.as_str()))
-    );
-    state.note_action("questionnaire_link", Some(detail), Role::Operator, peer);
-    Ok((StatusCode::CREATED, Json(LinkIssued { link, path: format!("/q/{token}"), expires_unix_ms })))
+) -> Result<(StatusCode, Json<QuestionnaireLink>), ApiError> {
+    let link = state.questionnaire_link(link, Role::Operator, peer).await?;
+    Ok((StatusCode::CREATED, Json(link)))
 }
 
 /// A questionnaire as a link opens it: its items under the block's system.
@@ -237,6 +246,9 @@ async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -
     append(run, entries.clone()).await?;
     if let Some(link) = run.links.lock().get_mut(&digest(token)) {
         link.spent = true;
+    }
+    if run.mark_answered(&link.participant, &link.questionnaire, link.system) {
+        state.live.announce(crate::live::Published::StudyProgress(run.progress()));
     }
     tracing::info!(questionnaire = %link.questionnaire, participant = %link.participant, answered = entries.len(), "questionnaire answered");
     Ok(entries.len())
@@ -336,7 +348,7 @@ fn document(title: &str, body: &str) -> String {
     format!(
         "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\">\
          <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
-         <meta name=\"referrer\" content=\"no-referrer\"><title>{}</title><style>{STYLE}</style></head>\
+         <meta name=\"referrer\" content=\"same-origin\"><title>{}</title><style>{STYLE}</style></head>\
          <body><main>{body}</main></body></html>",
         escape(title)
     )

@@ -18,6 +18,7 @@
 //! system set is recorded as one), and the next `study_next` takes up
 //! where it left off.
 
+use std::collections::BTreeSet;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -41,8 +42,12 @@ pub struct StudyRun {
     pub dir: PathBuf,
     /// The questionnaires' open links ([`super::questionnaire`]).
     pub links: super::questionnaire::Links,
+    /// The questionnaires answered: participant, questionnaire, block.
+    answered: Mutex<BTreeSet<Answered>>,
     log: Mutex<TrialLog>,
 }
+
+type Answered = (String, String, Option<System>);
 
 #[derive(Default)]
 struct TrialLog {
@@ -65,10 +70,17 @@ impl StudyRun {
             );
         }
         let ended = recorded.trials.into_iter().map(|t| t.ended).collect();
+        let answers = crate::study::answers::load_answers(dir)?;
+        let answered = answers
+            .entries
+            .iter()
+            .map(|e| (e.key.participant.clone(), e.key.questionnaire.clone(), e.key.system))
+            .collect();
         Ok(StudyRun {
             plan,
             dir: dir.to_owned(),
             links: Default::default(),
+            answered: Mutex::new(answered),
             log: Mutex::new(TrialLog { ended, open: None }),
         })
     }
@@ -80,7 +92,21 @@ impl StudyRun {
     /// Where the plan stands.
     pub fn progress(&self) -> StudyProgress {
         let log = self.log();
-        Progress::of(&self.plan, &log.ended).message(&self.plan, &log.ended)
+        let answered = self.answered.lock().unwrap_or_else(|e| e.into_inner());
+        let is_answered = |p: &str, q: &str, s: Option<System>| answered.contains(&(p.to_owned(), q.to_owned(), s));
+        Progress::of(&self.plan, &log.ended).message(&self.plan, &log.ended, &is_answered)
+    }
+
+    /// Whether that participant has answered that questionnaire (after that block).
+    pub fn answered(&self, participant: &str, questionnaire: &str, system: Option<System>) -> bool {
+        let answered = self.answered.lock().unwrap_or_else(|e| e.into_inner());
+        answered.contains(&(participant.to_owned(), questionnaire.to_owned(), system))
+    }
+
+    /// Notes a questionnaire answered; whether that is news.
+    pub fn mark_answered(&self, participant: &str, questionnaire: &str, system: Option<System>) -> bool {
+        let mut answered = self.answered.lock().unwrap_or_else(|e| e.into_inner());
+        answered.insert((participant.to_owned(), questionnaire.to_owned(), system))
     }
 
     /// The system of the plan's next trial (to start with).

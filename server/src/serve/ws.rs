@@ -156,6 +156,13 @@ async fn handle(text: &str, role: &mut Role, state: &AppState, rate: &watch::Sen
                 Err(e) => Reply::error(id, e),
             };
         }
+        ClientMessage::QuestionnaireLink { participant, questionnaire, system, .. } => {
+            let wanted = super::questionnaire::LinkFor { participant, questionnaire, system };
+            return match state.questionnaire_link(wanted, *role, peer).await {
+                Ok(link) => Reply { link: Some(link), ..Reply::ok(id) },
+                Err(e) => Reply::error(id, e.error),
+            };
+        }
         ClientMessage::Note { text, t, .. } => {
             return match state.add_note(&text, t, by()) {
                 Ok(_) => Reply::ok(id),

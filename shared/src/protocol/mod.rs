@@ -422,15 +422,18 @@ pub struct Reply {
     pub ok: bool,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<ProtocolError>,
+    /// `questionnaire_link`'s answer: the link, for the sender only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<study::QuestionnaireLink>,
 }
 
 impl Reply {
     pub fn ok(id: Option<u64>) -> Self {
-        Reply { id, ok: true, error: None }
+        Reply { id, ok: true, error: None, link: None }
     }
 
     pub fn error(id: Option<u64>, error: ProtocolError) -> Self {
-        Reply { id, ok: false, error: Some(error) }
+        Reply { id, ok: false, error: Some(error), link: None }
     }
 }
 
@@ -545,6 +548,17 @@ pub enum ClientMessage {
         #[serde(default)]
         id: Option<u64>,
     },
+    /// With `tandem serve --study`: a one-time link to a questionnaire of
+    /// the plan for one participant (and block: `system`, none for a
+    /// presurvey). The reply carries it, to the sender only.
+    QuestionnaireLink {
+        #[serde(default)]
+        id: Option<u64>,
+        participant: String,
+        questionnaire: String,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        system: Option<System>,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -583,7 +597,8 @@ impl ClientMessage {
             | ClientMessage::TrialStart { id }
             | ClientMessage::TrialEnd { id, .. }
             | ClientMessage::MarkFailure { id, .. }
-            | ClientMessage::StudyNext { id } => *id,
+            | ClientMessage::StudyNext { id }
+            | ClientMessage::QuestionnaireLink { id, .. } => *id,
         }
     }
 
@@ -604,6 +619,7 @@ impl ClientMessage {
             ClientMessage::TrialEnd { .. } => "trial_end",
             ClientMessage::MarkFailure { .. } => "mark_failure",
             ClientMessage::StudyNext { .. } => "study_next",
+            ClientMessage::QuestionnaireLink { .. } => "questionnaire_link",
         }
     }
 

@@ -139,6 +139,36 @@ pub struct StudyProgress {
     pub next: Option<StudyStep>,
     /// Every departure from the plan so far, as a report lists it.
     pub deviations: Vec<String>,
+    /// The questionnaires whose time has come that are not answered yet
+    /// (`tandem_shared::study::progress` pins when), in the plan's order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub questionnaires_due: Vec<QuestionnaireDue>,
+}
+
+/// A questionnaire to be answered: whose, which, after which block.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct QuestionnaireDue {
+    pub participant: String,
+    /// Its id in the plan.
+    pub questionnaire: String,
+    /// The block's system; none for a presurvey.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub system: Option<System>,
+    /// `P03 · After working with this system · HIT-IT`.
+    pub label: String,
+}
+
+/// A one-time questionnaire link, as the operator who asked for it gets it
+/// (`questionnaire_link`'s reply, `POST /api/study/links`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct QuestionnaireLink {
+    pub participant: String,
+    pub questionnaire: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub system: Option<System>,
+    /// The page's path on the server: `/q/<token>`.
+    pub path: String,
+    pub expires_unix_ms: u64,
 }
 
 /// A planned trial, as the UI shows it.

@@ -20,9 +20,14 @@
 //!   in the plan.
 //! - A trial that fits no block (a participant or a system the plan does
 //!   not have for them) is a deviation and fills nothing.
+//! - A questionnaire is due once its time has come and until it is
+//!   answered: a presurvey from when its participant is the next step's or
+//!   has a trial ended; an after-block one once its block has all its
+//!   planned trials ended (invalid ones count: they took place).
 
 use super::plan::{Plan, Step};
-use crate::protocol::study::StudyProgress;
+use super::questionnaire::When;
+use crate::protocol::study::{QuestionnaireDue, StudyProgress};
 use crate::protocol::trial::Outcome;
 use crate::robot::controller::System;
 
@@ -135,15 +140,56 @@ impl Progress {
         self.ended.iter().flatten().sum()
     }
 
+    /// The questionnaires due, in the plan's order (the module doc has
+    /// when); `answered` says whether a participant has answered a
+    /// questionnaire after a block (`None`: a presurvey).
+    pub fn due(&self, plan: &Plan, answered: &dyn Fn(&str, &str, Option<System>) -> bool) -> Vec<QuestionnaireDue> {
+        let mut due = Vec::new();
+        for (p, participant) in plan.participants.iter().enumerate() {
+            let started = self.ended[p].iter().any(|&n| n > 0) || self.next.is_some_and(|s| s.participant == p);
+            for questionnaire in &plan.questionnaires {
+                let systems: Vec<Option<System>> = match questionnaire.when {
+                    When::Presurvey if started => vec![None],
+                    When::Presurvey => vec![],
+                    When::AfterBlock => participant
+                        .blocks
+                        .iter()
+                        .zip(&self.ended[p])
+                        .filter(|(block, ended)| **ended >= block.trials)
+                        .map(|(block, _)| Some(block.system))
+                        .collect(),
+                };
+                for system in systems {
+                    if !answered(&participant.id, &questionnaire.id, system) {
+                        let after = system.map_or(String::new(), |s| format!(" · {}", s.label()));
+                        due.push(QuestionnaireDue {
+                            participant: participant.id.clone(),
+                            questionnaire: questionnaire.id.clone(),
+                            system,
+                            label: format!("{} · {}{after}", participant.id, questionnaire.title),
+                        });
+                    }
+                }
+            }
+        }
+        due
+    }
+
     /// As the protocol carries it (`study_progress`); `trials` are the
     /// ones this progress was made of.
-    pub fn message(&self, plan: &Plan, trials: &[EndedTrial]) -> StudyProgress {
+    pub fn message(
+        &self,
+        plan: &Plan,
+        trials: &[EndedTrial],
+        answered: &dyn Fn(&str, &str, Option<System>) -> bool,
+    ) -> StudyProgress {
         StudyProgress {
             study: plan.study.clone(),
             ended: self.done(),
             planned: plan.trial_count(),
             next: self.next.and_then(|step| step.wire(plan)),
             deviations: self.deviations.iter().map(|d| d.departure.describe(plan, &trials[d.trial])).collect(),
+            questionnaires_due: self.due(plan, answered),
         }
     }
 }
@@ -204,6 +250,27 @@ mod tests {
     }
 
     #[test]
+    fn a_questionnaire_is_due_once_its_time_has_come_and_until_it_is_answered() {
+        use crate::study::questionnaire::{paper_post, paper_presurvey};
+        let plan = Plan { questionnaires: vec![paper_presurvey(), paper_post()], ..plan() };
+        let labels = |n: u32, answered: &dyn Fn(&str, &str, Option<System>) -> bool| -> Vec<String> {
+            Progress::of(&plan, &by_the_plan(&plan, n)).due(&plan, answered).into_iter().map(|d| d.label).collect()
+        };
+        let none = |_: &str, _: &str, _: Option<System>| false;
+        assert_eq!(labels(0, &none), ["P01 · Before the study"], "the next participant's presurvey");
+        assert_eq!(labels(1, &none), ["P01 · Before the study"], "a block is due once all its trials ended");
+        let first = plan.participants[0].blocks[0].system;
+        let after_first = format!("P01 · After working with this system · {}", first.label());
+        assert_eq!(labels(2, &none), ["P01 · Before the study".to_owned(), after_first.clone()]);
+        let presurvey_answered = |_: &str, q: &str, _: Option<System>| q == "presurvey";
+        assert_eq!(labels(2, &presurvey_answered), [after_first]);
+        // P01 done (8 trials), P02 next: P01's four blocks and P02's presurvey.
+        let due = labels(8, &presurvey_answered);
+        assert_eq!(due.len(), 4, "{due:?}");
+        assert_eq!(labels(8, &none).last().unwrap(), "P02 · Before the study");
+    }
+
+    #[test]
     fn following_the_plan_walks_its_steps_and_ends_with_none() {
         let plan = plan();
         for n in 0..plan.trial_count() {
@@ -237,7 +304,7 @@ mod tests {
             Departure::Repeated.describe(&plan, &trials[2]),
             "P01's Coexistence block already had its trials: done again"
         );
-        let message = progress.message(&plan, &trials);
+        let message = progress.message(&plan, &trials, &|_, _, _| false);
         assert_eq!((message.study.as_str(), message.ended, message.planned), ("s", 2, 24));
         let next = message.next.unwrap();
         let second = plan.participants[0].blocks[1];
