@@ -223,10 +223,11 @@ async fn a_questionnaire_link_from_the_page_opens_once_without_a_token_and_a_mad
     let server = Server::start_with(&["--study", study.path().to_str().unwrap()]);
     let driver = Driver::start();
     let browser = open(&server, &driver, "").await;
-    wait_for_text(&browser, "questionnaire-due", "P01 · Before the study").await;
-    let disabled = "return document.querySelector(\"[data-testid='questionnaire-link']\").disabled";
-    assert_eq!(browser.execute(disabled, vec![]).await.unwrap(), true, "an observer makes no link");
+    wait_for_text(&browser, "study-step", "next: P01").await;
+    let due = "return document.querySelector(\"[data-testid='questionnaire-due']\") === null";
+    assert_eq!(browser.execute(due, vec![]).await.unwrap(), true, "an observer is not told who owes answers");
     sign_in(&browser, &server).await;
+    wait_for_text(&browser, "questionnaire-due", "P01 · Before the study").await;
     browser.find(Locator::Css(&by_test_id("questionnaire-link"))).await.unwrap().click().await.unwrap();
     let href = "return document.querySelector(\"[data-testid='questionnaire-url']\")?.href";
     let url = wait_for_script(&browser, href, 10).await.as_str().unwrap().to_owned();

@@ -99,6 +99,66 @@ fn a_simulated_study_runs_its_whole_plan_through_the_server_the_same_for_the_sam
     );
 }
 
+/// `--repeat`: each repeat a study folder of its own with the next seed,
+/// the counts of significant comparisons equal to those of the repeats'
+/// own reports, the study's own folder untouched, and no repeat's folder
+/// overwritten.
+#[test]
+fn a_repeated_simulated_study_counts_the_significant_comparisons_of_its_repeats_reports() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().join("power");
+    let plan = NewStudy { id: "power", participants: 3, trials: 1, systems: "coexistence,hit-itvt", order: "fixed" };
+    support::new_study(&dir, plan);
+    let repeat = |seed: &str| tandem(&[&"study", &"simulate", &dir, &"--repeat", &"2", &"--seed", &seed, &"--keep"]);
+    let out = repeat("5");
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(out.stdout.contains("repeat 1 of 2 (seed 5): 6 trials in "), "{}", out.stdout);
+    assert!(out.stdout.contains("repeat 2 of 2 (seed 6): 6 trials in "), "{}", out.stdout);
+    let reports: Vec<serde_json::Value> = ["seed-5", "seed-6"]
+        .iter()
+        .map(|seed| {
+            let report = tandem(&[&"study", &"report", &dir.join("repeats").join(seed), &"--format", &"json"]);
+            assert_eq!(report.code, 0, "{}", report.stderr);
+            serde_json::from_str(&report.stdout).unwrap()
+        })
+        .collect();
+    let rows: Vec<Vec<String>> = out
+        .stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("|---"))
+        .skip(1)
+        .map(|l| l.trim_matches('|').split(" | ").map(|c| c.trim().to_owned()).collect())
+        .collect();
+    let comparisons = reports[0]["comparisons"].as_array().unwrap();
+    assert_eq!(rows.len(), comparisons.len(), "{}", out.stdout);
+    for (row, c) in rows.iter().zip(comparisons) {
+        for (cell, test) in row[2..].iter().zip(["paired_t", "wilcoxon", "mixed_model"]) {
+            let mut significant = 0;
+            let mut not_computed = 0;
+            for report in &reports {
+                let same = report["comparisons"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|x| (&x["metric"], &x["a"], &x["b"]) == (&c["metric"], &c["a"], &c["b"]));
+                match same.unwrap()[test]["p"].as_f64() {
+                    Some(p) if p < 0.05 => significant += 1,
+                    Some(_) => {}
+                    None => not_computed += 1,
+                }
+            }
+            let mut expected = format!("{significant} of 2");
+            if not_computed > 0 {
+                expected += &format!(" ({not_computed} not computed)");
+            }
+            assert_eq!(cell, &expected, "{} {test}: {}", c["metric"], out.stdout);
+        }
+    }
+    let status = tandem(&[&"study", &"status", &dir]);
+    assert!(status.stdout.starts_with("study power: 0 of 6 trials ended"), "the study's own folder: {}", status.stdout);
+    assert_fails_clearly(&repeat("6"), "seed-6", &["never overwritten"]);
+}
+
 /// Table I from the recordings of a simulated study, against `tandem
 /// eval`'s own figures for the same trials (the same participant's seed and
 /// person, the trial's index within its block), within the tolerances

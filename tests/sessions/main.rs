@@ -1232,6 +1232,18 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     assert!(markdown.stdout.contains("18 trials recorded, 17 valid, 1 excluded."), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("## Table III: After working with this system (post)"), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("## Presurvey (presurvey)"), "{}", markdown.stdout);
+    assert!(!markdown.stdout.contains("paper (n = "), "the paper's figures only with --paper");
+    let beside = tandem(&[&"study", &"report", &dir, &"--paper"]);
+    assert_eq!(beside.code, 0, "{}", beside.stderr);
+    for cell in [
+        "| Cooperation (n = 5) | paper (n = 60) | HIT-IT (n = 6) | paper (n = 59) |",
+        "| 64.47 ± 11.73 |",
+        " paper (n = 21) |",
+        "| Cooperation | paper (n = 10) |",
+        "| 3.90 ± 0.30 |",
+    ] {
+        assert!(beside.stdout.contains(cell), "{cell}: {}", beside.stdout);
+    }
 
     let oracle = repo().join("tests/peers/lmm_oracle.R");
     let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle]);

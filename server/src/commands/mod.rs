@@ -4,6 +4,8 @@
 pub mod eval;
 pub mod itvt;
 #[cfg(not(target_arch = "wasm32"))]
+pub mod power;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod replay;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod sessions;

@@ -13,6 +13,7 @@ use tandem_shared::study::plan::{NewPlan, Order, Plan};
 use tandem_shared::study::progress::{EndedTrial, Progress};
 use tandem_shared::study::questionnaire::{self, Questionnaire};
 
+use crate::study::report::Beside;
 use crate::study::{Measure, RecordedTrials, load_plan, recorded_trials, write_plan};
 
 #[derive(Debug, clap::Args)]
@@ -66,6 +67,10 @@ pub enum StudyCommand {
         /// Where csv writes its files (default: DIR/report).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
+        /// md: show the paper's figures beside each table's (Tables I to
+        /// III, as `tandem eval --table` does).
+        #[arg(long)]
+        paper: bool,
     },
     /// Run the plan's remaining trials on the simulated workcell, through
     /// `tandem serve --study DIR` driven as the UI drives it, each
@@ -77,6 +82,17 @@ pub enum StudyCommand {
         /// derive from it and their id.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Run the plan R times instead, with seeds S, S+1, …, each in a
+        /// folder of its own (DIR/repeats/seed-S), and print how often each
+        /// paired comparison of the report came out significant.
+        #[arg(long, value_name = "R", value_parser = clap::value_parser!(u32).range(1..=1000))]
+        repeat: Option<u32>,
+        /// The significance level the repeats count against.
+        #[arg(long, default_value_t = 0.05, requires = "repeat")]
+        alpha: f64,
+        /// Keep each repeat's folder (its sessions) after its report.
+        #[arg(long, requires = "repeat")]
+        keep: bool,
     },
 }
 
@@ -146,10 +162,13 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
             writeln!(out)?;
         }
         StudyCommand::Status { dir } => status(dir, out)?,
-        StudyCommand::Report { dir, format, out: folder } => {
+        StudyCommand::Report { dir, format, out: folder, paper } => {
             let report = crate::study::report::report(dir)?;
             match format {
-                ReportFormat::Md => crate::study::report::write_markdown(&report, out)?,
+                ReportFormat::Md => {
+                    let beside = if *paper { Beside::Paper } else { Beside::Nothing };
+                    crate::study::report::write_markdown(&report, beside, out)?;
+                }
                 ReportFormat::Json => {
                     serde_json::to_writer_pretty(&mut *out, &report)?;
                     writeln!(out)?;
@@ -162,7 +181,11 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
                 }
             }
         }
-        StudyCommand::Simulate { dir, seed } => super::simulate::run(dir, *seed, out)?,
+        StudyCommand::Simulate { dir, seed, repeat: None, .. } => super::simulate::run(dir, *seed, out)?,
+        StudyCommand::Simulate { dir, seed, repeat: Some(repeats), alpha, keep } => {
+            let repeats = super::power::Repeats { dir, seed: *seed, repeats: *repeats, alpha: *alpha, keep: *keep };
+            super::power::run(&repeats, out)?;
+        }
     }
     Ok(())
 }

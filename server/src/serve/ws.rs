@@ -52,6 +52,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
     let (sink, mut stream) = socket.split();
     let (replies, reply_queue) = mpsc::channel(REPLY_QUEUE);
     let (rate, rate_watch) = watch::channel(FULL_RATE_HZ);
+    let (role_now, role_watch) = watch::channel(Role::Observer);
     let hello = ServerMessage::Hello(Box::new(Hello {
         protocol: PROTOCOL_VERSION,
         role: Role::Observer,
@@ -63,7 +64,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state_rate_hz: FULL_RATE_HZ,
         study: state.study(),
         system: state.live.system(),
-        study_progress: state.study_run.as_ref().map(|run| run.progress()),
+        study_progress: state.study_run.as_ref().map(|run| run.progress().for_role(Role::Observer)),
     }));
     let mut writer = tokio::spawn(write_loop(
         sink,
@@ -72,7 +73,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state.live.subscribe(),
         state.live.subscribe_frames(),
         reply_queue,
-        rate_watch,
+        Watched { rate: rate_watch, role: role_watch },
     ));
     let mut role = Role::Observer;
     // A client that sends nothing, not even the pongs to the writer's pings,
@@ -98,7 +99,11 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
             }
         };
         let reply = match message {
-            Message::Text(text) => handle(text.as_str(), &mut role, &state, &rate, peer).await,
+            Message::Text(text) => {
+                let reply = handle(text.as_str(), &mut role, &state, &rate, peer).await;
+                role_now.send_if_modified(|r| std::mem::replace(r, role) != role);
+                reply
+            }
             Message::Binary(_) => {
                 Reply::error(None, ProtocolError::new(ErrorCode::BadJson, "messages are JSON text frames, not binary"))
             }
@@ -253,6 +258,13 @@ async fn send(sink: &mut Sink, message: &ServerMessage) -> bool {
     }
 }
 
+/// What a client's writer follows of its reader: the frame rate it asked
+/// for, and its role (what it may be told: `StudyProgress::for_role`).
+struct Watched {
+    rate: watch::Receiver<f64>,
+    role: watch::Receiver<Role>,
+}
+
 async fn write_loop(
     mut sink: Sink,
     hello: ServerMessage,
@@ -260,7 +272,7 @@ async fn write_loop(
     mut published: broadcast::Receiver<Published>,
     mut frames: broadcast::Receiver<u64>,
     mut replies: mpsc::Receiver<Reply>,
-    mut rate: watch::Receiver<f64>,
+    Watched { mut rate, mut role }: Watched,
 ) {
     if !send(&mut sink, &hello).await {
         return;
@@ -277,6 +289,12 @@ async fn write_loop(
             Some(reply) = replies.recv() => {
                 if !send(&mut sink, &ServerMessage::Reply(reply)).await { return; }
             }
+            // Signed in: what the study's progress holds for operators.
+            Ok(()) = role.changed() => {
+                let Some(run) = state.study_run.as_ref() else { continue };
+                let progress = run.progress().for_role(*role.borrow_and_update());
+                if !send(&mut sink, &ServerMessage::StudyProgress(progress)).await { return; }
+            }
             message = published.recv() => {
                 let message = match message {
                     Ok(Published::Event(event)) => ServerMessage::Event(EventMessage { event }),
@@ -286,7 +304,7 @@ async fn write_loop(
                     Ok(Published::Study(s)) => ServerMessage::Study(s),
                     Ok(Published::Note(n)) => ServerMessage::Note(n),
                     Ok(Published::Trial(m)) => ServerMessage::Trial(m),
-                    Ok(Published::StudyProgress(p)) => ServerMessage::StudyProgress(p),
+                    Ok(Published::StudyProgress(p)) => ServerMessage::StudyProgress(p.for_role(*role.borrow())),
                     // Events, notices and safety messages are never dropped
                     // for a slow client: it is closed instead, and on
                     // reconnecting gets the state afresh.

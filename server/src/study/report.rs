@@ -38,6 +38,7 @@ use serde::Serialize;
 use tandem_shared::protocol::trial::Outcome;
 use tandem_shared::robot::controller::System;
 use tandem_shared::session::metrics::RecordedMetrics;
+use tandem_shared::study::paper;
 use tandem_shared::study::plan::Plan;
 use tandem_shared::study::questionnaire::{Answers, When};
 use tandem_stats::descriptive::Stat;
@@ -53,22 +54,60 @@ pub struct Metric {
     pub column: &'static str,
     pub label: &'static str,
     pub of: fn(&RecordedMetrics) -> Option<f64>,
+    /// The paper's metric, for `--paper`.
+    pub paper: paper::Metric,
 }
 
 /// Table I's metrics, in print order.
 pub const METRICS: [Metric; 8] = [
-    Metric { column: "completion_s", label: "completion time (s)", of: |m| Some(m.completion_s) },
-    Metric { column: "robot_path_m", label: "robot path (m)", of: |m| Some(m.robot_path_m) },
-    Metric { column: "human_path_m", label: "human path (m)", of: |m| Some(m.human_path_m) },
-    Metric { column: "human_force_n", label: "human force (N)", of: |m| Some(m.human_force_n) },
-    Metric { column: "human_energy_j", label: "human energy (J)", of: |m| Some(m.human_energy_j) },
-    Metric { column: "failures_count", label: "failures #", of: |m| Some(f64::from(m.failures)) },
+    Metric {
+        column: "completion_s",
+        label: "completion time (s)",
+        of: |m| Some(m.completion_s),
+        paper: paper::Metric::Completion,
+    },
+    Metric {
+        column: "robot_path_m",
+        label: "robot path (m)",
+        of: |m| Some(m.robot_path_m),
+        paper: paper::Metric::RobotPath,
+    },
+    Metric {
+        column: "human_path_m",
+        label: "human path (m)",
+        of: |m| Some(m.human_path_m),
+        paper: paper::Metric::HumanPath,
+    },
+    Metric {
+        column: "human_force_n",
+        label: "human force (N)",
+        of: |m| Some(m.human_force_n),
+        paper: paper::Metric::HumanForce,
+    },
+    Metric {
+        column: "human_energy_j",
+        label: "human energy (J)",
+        of: |m| Some(m.human_energy_j),
+        paper: paper::Metric::HumanEnergy,
+    },
+    Metric {
+        column: "failures_count",
+        label: "failures #",
+        of: |m| Some(f64::from(m.failures)),
+        paper: paper::Metric::Failures,
+    },
     Metric {
         column: "failure_recoveries_count",
         label: "failure recoveries #",
         of: |m| m.failure_recoveries.map(f64::from),
+        paper: paper::Metric::Recoveries,
     },
-    Metric { column: "abnormal_count", label: "abnormal #", of: |m| m.abnormal.map(f64::from) },
+    Metric {
+        column: "abnormal_count",
+        label: "abnormal #",
+        of: |m| m.abnormal.map(f64::from),
+        paper: paper::Metric::Abnormal,
+    },
 ];
 
 /// One trial, with the study's metadata (the `trials` table's row).
@@ -644,8 +683,16 @@ impl MixedModel {
     }
 }
 
+/// Whether the Markdown shows the paper's figures beside the study's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Beside {
+    Nothing,
+    /// `--paper`: Tables I to III's cells from `tandem_shared::study::paper`.
+    Paper,
+}
+
 /// Prints the report as Markdown.
-pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<()> {
+pub fn write_markdown(report: &Report, beside: Beside, out: &mut impl std::io::Write) -> Result<()> {
     let valid = report.trials.iter().filter(|t| t.valid).count();
     writeln!(out, "# Study {}: report (tandem {})\n", report.study, report.tandem_version)?;
     writeln!(out, "{} trials recorded, {valid} valid, {} excluded.\n", report.trials.len(), report.exclusions.len())?;
@@ -653,9 +700,11 @@ pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<
         writeln!(out, "Left out: {file} has no summary (`tandem sessions repair` makes it whole).\n")?;
     }
     writeln!(out, "## Table I: each system's valid trials, mean ± SD\n")?;
-    write_table(out, &report.table_i)?;
+    let table_i = |s: System, m: paper::Metric| (beside == Beside::Paper).then(|| paper::table_i(s, m));
+    write_table(out, &report.table_i, &paper::table_i_n, &table_i)?;
     writeln!(out, "\n## Table II: the HIT systems' valid trials with an abnormal event, mean ± SD\n")?;
-    write_table(out, &report.table_ii)?;
+    let table_ii = |s: System, m: paper::Metric| (beside == Beside::Paper).then(|| paper::table_ii(s, m));
+    write_table(out, &report.table_ii, &paper::table_ii_n, &table_ii)?;
     writeln!(out, "\n## Exclusions\n")?;
     if report.exclusions.is_empty() {
         writeln!(out, "None.")?;
@@ -686,18 +735,28 @@ pub fn write_markdown(report: &Report, out: &mut impl std::io::Write) -> Result<
             "\n## Table III: {} ({}), each participant's score, mean ± SE\n",
             table.title, table.questionnaire
         )?;
+        // The paper's Table III beside the post survey whose constructs are its.
+        let with_paper =
+            beside == Beside::Paper && table.constructs.iter().any(|c| paper::TABLE_III.contains(&c.as_str()));
         write!(out, "| construct |")?;
         for c in &table.columns {
             write!(out, " {} |", c.system.label())?;
+            if with_paper {
+                write!(out, " paper (n = 10) |")?;
+            }
         }
         writeln!(out)?;
-        writeln!(out, "|---|{}", "---|".repeat(table.columns.len()))?;
+        let cells = table.columns.len() * if with_paper { 2 } else { 1 };
+        writeln!(out, "|---|{}", "---|".repeat(cells))?;
         for construct in &table.constructs {
             write!(out, "| {construct} |")?;
             for c in &table.columns {
                 match c.constructs.get(construct) {
                     Some(s) => write!(out, " {:.2} ± {:.2} (n = {}) |", s.mean, s.se, s.n)?,
                     None => write!(out, " N/A |")?,
+                }
+                if with_paper {
+                    write!(out, " {} |", printed(paper::table_iii(c.system, construct)))?;
                 }
             }
             writeln!(out)?;
@@ -776,19 +835,45 @@ fn write_comparisons(
     Ok(())
 }
 
-fn write_table(out: &mut impl std::io::Write, columns: &[SystemColumn]) -> Result<()> {
+/// The paper's cell: `Some` with `--paper` (its figure, or N/A).
+type PaperCell<'a, K> = &'a dyn Fn(System, K) -> Option<Option<paper::Printed>>;
+
+fn printed(p: Option<paper::Printed>) -> String {
+    match p {
+        Some(paper::Printed { mean, pm: Some(pm) }) => format!("{mean:.2} ± {pm:.2}"),
+        Some(paper::Printed { mean, pm: None }) => format!("{mean:.2}"),
+        None => "N/A".into(),
+    }
+}
+
+/// A table of metrics by system; with the paper's cells, a paper column
+/// after each system's (headed with the paper's n where it gives one).
+fn write_table(
+    out: &mut impl std::io::Write,
+    columns: &[SystemColumn],
+    paper_n: &dyn Fn(System) -> Option<usize>,
+    paper: PaperCell<'_, paper::Metric>,
+) -> Result<()> {
+    let with_paper = paper(System::default(), paper::Metric::Completion).is_some();
     write!(out, "| metric |")?;
     for c in columns {
         write!(out, " {} (n = {}) |", c.system.label(), c.n)?;
+        if with_paper {
+            write!(out, " paper{} |", paper_n(c.system).map_or(String::new(), |n| format!(" (n = {n})")))?;
+        }
     }
     writeln!(out)?;
-    writeln!(out, "|---|{}", "---|".repeat(columns.len()))?;
+    let cells = columns.len() * if with_paper { 2 } else { 1 };
+    writeln!(out, "|---|{}", "---|".repeat(cells))?;
     for metric in &METRICS {
         write!(out, "| {} |", metric.label)?;
         for c in columns {
             match c.metrics.get(metric.column) {
                 Some(s) => write!(out, " {:.2} ± {:.2} |", s.mean, s.sd)?,
                 None => write!(out, " N/A |")?,
+            }
+            if let Some(cell) = paper(c.system, metric.paper) {
+                write!(out, " {} |", printed(cell))?;
             }
         }
         writeln!(out)?;

@@ -140,9 +140,22 @@ pub struct StudyProgress {
     /// Every departure from the plan so far, as a report lists it.
     pub deviations: Vec<String>,
     /// The questionnaires whose time has come that are not answered yet
-    /// (`tandem_shared::study::progress` pins when), in the plan's order.
+    /// (`tandem_shared::study::progress` pins when), in the plan's order;
+    /// to operators only ([`StudyProgress::for_role`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub questionnaires_due: Vec<QuestionnaireDue>,
+}
+
+impl StudyProgress {
+    /// What a client of `role` is told: the questionnaires due go to
+    /// operators only (they make the links, and the list names who still
+    /// owes which answers).
+    pub fn for_role(mut self, role: super::Role) -> Self {
+        if role != super::Role::Operator {
+            self.questionnaires_due.clear();
+        }
+        self
+    }
 }
 
 /// A questionnaire to be answered: whose, which, after which block.

@@ -1,6 +1,5 @@
-//! The paper's Tables I and II (Sec. VI-D), as printed, and `tandem eval
-//! --table`, which prints the simulation's figures beside them in the
-//! paper's layout.
+//! `tandem eval --table`: the simulation's Tables I and II beside the
+//! paper's (`tandem_shared::study::paper`), in the paper's layout.
 //!
 //! The paper's "±" are printed as they are; for the times, paths, forces
 //! and energies they are standard deviations (see `stats.rs`), so the
@@ -11,101 +10,33 @@ use std::io::Write;
 
 use anyhow::Result;
 use tandem_shared::robot::controller::System;
+use tandem_shared::study::paper::{self, Metric, Printed};
 use tandem_stats::descriptive::Stat;
 
 use super::Report;
 
-/// One cell as the paper prints it: a mean, with its "±" if it has one.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Printed(pub f64, pub Option<f64>);
-
-/// A column of a table: its heading and the metric it reports.
+/// A column of a table: its heading, the metric it reports, and the
+/// paper's.
 struct Column {
     heading: &'static str,
     metric: &'static str,
+    paper: Metric,
 }
 
 const TABLE_I: [Column; 8] = [
-    Column { heading: "Completion (s)", metric: "completion_s" },
-    Column { heading: "R. Path (m)", metric: "robot_path_m" },
-    Column { heading: "H. Path (m)", metric: "human_path_m" },
-    Column { heading: "H. Force (N)", metric: "human_force_n" },
-    Column { heading: "H. Energy (J)", metric: "human_energy_j" },
-    Column { heading: "Failures #", metric: "failures" },
-    Column { heading: "Recovery #", metric: "failure_recoveries" },
-    Column { heading: "Abnormal #", metric: "abnormal" },
+    Column { heading: "Completion (s)", metric: "completion_s", paper: Metric::Completion },
+    Column { heading: "R. Path (m)", metric: "robot_path_m", paper: Metric::RobotPath },
+    Column { heading: "H. Path (m)", metric: "human_path_m", paper: Metric::HumanPath },
+    Column { heading: "H. Force (N)", metric: "human_force_n", paper: Metric::HumanForce },
+    Column { heading: "H. Energy (J)", metric: "human_energy_j", paper: Metric::HumanEnergy },
+    Column { heading: "Failures #", metric: "failures", paper: Metric::Failures },
+    Column { heading: "Recovery #", metric: "failure_recoveries", paper: Metric::Recoveries },
+    Column { heading: "Abnormal #", metric: "abnormal", paper: Metric::Abnormal },
 ];
-
-const NA: Option<Printed> = None;
-
-/// Table I, one row per system in the order of `System::ALL`.
-fn table_i(system: System) -> [Option<Printed>; 8] {
-    let p = |m, pm| Some(Printed(m, Some(pm)));
-    let bare = |m| Some(Printed(m, None));
-    match system {
-        System::Coexistence => [p(103.08, 8.50), p(2.96, 0.22), p(6.72, 1.86), NA, NA, bare(1.84), NA, NA],
-        System::Cooperation => {
-            [p(64.47, 11.73), p(1.79, 0.19), p(8.90, 3.23), p(9.42, 1.44), p(31.83, 7.53), bare(0.0), NA, NA]
-        }
-        System::HitIt => [
-            p(171.12, 45.41),
-            p(5.54, 1.82),
-            p(12.50, 4.88),
-            p(1.33, 0.69),
-            p(13.39, 10.10),
-            bare(0.0),
-            p(1.61, 0.12),
-            p(0.58, 0.11),
-        ],
-        System::HitItvt => [
-            p(167.14, 33.52),
-            p(5.15, 1.13),
-            p(12.55, 4.36),
-            p(1.03, 0.59),
-            p(8.88, 7.21),
-            bare(0.0),
-            p(1.74, 0.13),
-            p(0.86, 0.12),
-        ],
-    }
-}
 
 /// Table II's columns: Table I's but the failures (none in its trials).
 fn table_ii_columns() -> Vec<&'static Column> {
-    TABLE_I.iter().filter(|c| c.metric != "failures").collect()
-}
-
-/// Table II: the trials with at least one abnormal event (21 of HIT-IT's,
-/// 33 of HIT-ITVT's).
-fn table_ii(system: System) -> Option<(usize, [Printed; 7])> {
-    let p = |m, pm| Printed(m, Some(pm));
-    match system {
-        System::HitIt => Some((
-            21,
-            [
-                p(202.28, 38.63),
-                p(6.71, 1.41),
-                p(15.05, 4.86),
-                p(1.72, 0.65),
-                p(20.49, 9.54),
-                p(1.62, 0.20),
-                p(1.62, 0.13),
-            ],
-        )),
-        System::HitItvt => Some((
-            33,
-            [
-                p(178.17, 29.15),
-                p(5.57, 0.98),
-                p(13.68, 3.94),
-                p(1.02, 0.57),
-                p(9.25, 7.43),
-                p(1.76, 0.16),
-                p(1.48, 0.11),
-            ],
-        )),
-        _ => None,
-    }
+    TABLE_I.iter().filter(|c| c.paper != Metric::Failures).collect()
 }
 
 const WIDTH: usize = 16;
@@ -119,7 +50,7 @@ fn simulated(stat: Option<&Stat>) -> Option<String> {
 }
 
 fn printed(p: Option<Printed>) -> Option<String> {
-    p.map(|Printed(mean, pm)| match pm {
+    p.map(|Printed { mean, pm }| match pm {
         Some(pm) => format!("{mean:.2} ± {pm:.2}"),
         None => format!("{mean:.2}"),
     })
@@ -140,16 +71,18 @@ pub fn print_tables(report: &Report, out: &mut impl Write) -> Result<()> {
     writeln!(out, "Table I (n = {} simulated trials per system; mean ± SD)", report.trials_per_system)?;
     header(out, &TABLE_I)?;
     for system in &report.systems {
-        rows(out, system.system, &TABLE_I, &system.summary, &table_i(system.system), None)?;
+        let paper: Vec<Option<Printed>> = TABLE_I.iter().map(|c| paper::table_i(system.system, c.paper)).collect();
+        rows(out, system.system, &TABLE_I, &system.summary, &paper, None)?;
     }
     writeln!(out)?;
     writeln!(out, "Table II (trials with at least one abnormal event; mean ± SD)")?;
     header(out, table_ii_columns())?;
     for system in &report.systems {
-        let (Some((paper_n, paper)), Some(subset)) = (table_ii(system.system), &system.abnormal_trials) else {
+        let (Some(paper_n), Some(subset)) = (paper::table_ii_n(system.system), &system.abnormal_trials) else {
             continue;
         };
-        let paper: Vec<Option<Printed>> = paper.iter().map(|p| Some(*p)).collect();
+        let paper: Vec<Option<Printed>> =
+            table_ii_columns().iter().map(|c| paper::table_ii(system.system, c.paper)).collect();
         rows(out, system.system, table_ii_columns(), &subset.summary, &paper, Some((subset.n, paper_n)))?;
     }
     Ok(())
