@@ -73,6 +73,8 @@ pub struct AppState {
     pub study: std::sync::Mutex<Option<tandem_shared::protocol::study::StudyMessage>>,
     /// With `--study DIR`: the plan and where it stands ([`study_run`]).
     pub study_run: Option<study_run::StudyRun>,
+    /// The questionnaires' open links ([`questionnaire`]; only with `--study`).
+    pub links: questionnaire::Links,
 }
 
 impl AppState {

@@ -140,7 +140,7 @@ impl AppState {
         }
         let token = super::generate_token().map_err(|e| ApiError::internal(format!("{e:#}")))?;
         let expires_unix_ms = now_ms() + LINK_TTL.as_millis() as u64;
-        run.links.lock().insert(digest(&token), Link { opens: link.clone(), expires_unix_ms, spent: false });
+        self.links.lock().insert(digest(&token), Link { opens: link.clone(), expires_unix_ms, spent: false });
         let detail = format!(
             "{} for {}{}",
             link.questionnaire,
@@ -190,7 +190,7 @@ fn opened(run: &StudyRun, link: LinkFor) -> Result<(Opened, &Questionnaire), Api
 /// `GET /api/q/{token}`: what the link opens.
 pub async fn show(State(state): State<Arc<AppState>>, Path(token): Path<String>) -> Result<Json<Opened>, ApiError> {
     let run = run(&state)?;
-    let link = run.links.open(&token, now_ms())?;
+    let link = state.links.open(&token, now_ms())?;
     Ok(Json(opened(run, link)?.0))
 }
 
@@ -221,7 +221,7 @@ pub async fn submit(
 /// Checks and appends a link's answers, and spends it.
 async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -> Result<usize, ApiError> {
     let run = run(state)?;
-    let link = run.links.open(token, now_ms())?;
+    let link = state.links.open(token, now_ms())?;
     let (opened, _) = opened(run, link.clone())?;
     if answers.is_empty() {
         return Err(refused("no item is answered"));
@@ -240,11 +240,11 @@ async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -
         };
         entries.push(AnswerEntry { key, value, by: BY_LINK.into(), unix_ms, correction: None });
     }
-    let _writing = run.links.writing.lock().await;
+    let _writing = state.links.writing.lock().await;
     // Spent by another submission while this one was checked?
-    run.links.open(token, now_ms())?;
+    state.links.open(token, now_ms())?;
     append(run, entries.clone()).await?;
-    if let Some(link) = run.links.lock().get_mut(&digest(token)) {
+    if let Some(link) = state.links.lock().get_mut(&digest(token)) {
         link.spent = true;
     }
     if run.mark_answered(&link.participant, &link.questionnaire, link.system) {
@@ -303,7 +303,7 @@ pub async fn correct(
         unix_ms: now_ms(),
         correction: Some(correction.reason),
     };
-    let _writing = run.links.writing.lock().await;
+    let _writing = state.links.writing.lock().await;
     append(run, vec![entry]).await?;
     state.note_action("correct_answer", Some(detail), Role::Operator, peer);
     Ok(Json(Submitted { ok: true, answered: 1 }))
@@ -312,7 +312,7 @@ pub async fn correct(
 /// `GET /q/{token}`: the questionnaire's page.
 pub async fn page(State(state): State<Arc<AppState>>, Path(token): Path<String>) -> Response {
     let opened = run(&state).and_then(|run| {
-        let link = run.links.open(&token, now_ms())?;
+        let link = state.links.open(&token, now_ms())?;
         Ok(opened(run, link)?.0)
     });
     match opened {

@@ -115,6 +115,7 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         foxglove: std::sync::Mutex::new(foxglove),
         study: Default::default(),
         study_run,
+        links: Default::default(),
     });
     runtime.spawn(study_run::follow(state.clone(), state.live.subscribe()));
     runtime.block_on(serve(state, args, tls, stop))

@@ -40,8 +40,6 @@ pub struct StudyRun {
     pub plan: Plan,
     /// The study's folder.
     pub dir: PathBuf,
-    /// The questionnaires' open links ([`super::questionnaire`]).
-    pub links: super::questionnaire::Links,
     /// The questionnaires answered: participant, questionnaire, block.
     answered: Mutex<BTreeSet<Answered>>,
     log: Mutex<TrialLog>,
@@ -79,7 +77,6 @@ impl StudyRun {
         Ok(StudyRun {
             plan,
             dir: dir.to_owned(),
-            links: Default::default(),
             answered: Mutex::new(answered),
             log: Mutex::new(TrialLog { ended, open: None }),
         })

@@ -858,6 +858,12 @@ mod tests {
             ClientMessage::TrialEnd { id: None, outcome: Outcome::Completed, reason: None },
             ClientMessage::MarkFailure { id: None, part: None },
             ClientMessage::StudyNext { id: None },
+            ClientMessage::QuestionnaireLink {
+                id: None,
+                participant: "P01".into(),
+                questionnaire: "post".into(),
+                system: None,
+            },
         ];
         let tags: Vec<String> =
             samples.iter().map(|m| serde_json::to_value(m).unwrap()["type"].as_str().unwrap().to_owned()).collect();
