@@ -215,14 +215,15 @@ ensure_browser() {
 # reader, `mcap-ros2-support` to write rosbag2 files, `mcap-protobuf-support`
 # to decode the Foxglove channels, `rosbags` to read the exported rosbag2
 # bags as rosbag2 does, `jsonschema` to check every recorded message against
-# its channel's schema, `scipy` as the paired tests' oracle, `pandas` to
-# read the study report's tables as a lab would), at target/venv.
+# its channel's schema, `scipy` as the paired tests' oracle, `pandas` and
+# `pyarrow` to read the study report's CSV and Parquet tables as a lab
+# would), at target/venv.
 ensure_python_env() {
     if ! [ -x target/venv/bin/python ] \
-        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema, scipy, pandas" 2>/dev/null; then
-        log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support, rosbags, scipy and pandas (target/venv)"
+        || ! target/venv/bin/python -c "import mcap, mcap_ros2.writer, mcap_protobuf.decoder, rosbags.rosbag2, jsonschema, scipy, pandas, pyarrow" 2>/dev/null; then
+        log "python venv with mcap, mcap-ros2-support, mcap-protobuf-support, rosbags, scipy, pandas and pyarrow (target/venv)"
         python3 -m venv target/venv
-        target/venv/bin/pip install --quiet --no-compile mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema scipy pandas
+        target/venv/bin/pip install --quiet --no-compile mcap mcap-ros2-support mcap-protobuf-support rosbags jsonschema scipy pandas pyarrow
     fi
 }
 

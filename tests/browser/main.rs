@@ -686,9 +686,9 @@ async fn following_a_session_that_rolls_over_goes_on_into_its_next_part() {
     let follow = browser.find(Locator::Css(&by_test_id("follow-live"))).await.unwrap();
     assert_eq!(follow.prop("checked").await.unwrap().as_deref(), Some("true"), "still following");
     let first = wait_until(&browser, |t| t > 8.0, "the cursor goes on past the first part").await;
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    let later = replay_time(&browser).await;
-    assert!(later > first + 1.0 && later < 16.5, "following part 2: {first:.2} s, then {later:.2} s");
+    // It keeps following: a second on, within part 2 (however loaded the machine).
+    let later = wait_until(&browser, |t| t > first + 1.0, "the cursor follows part 2").await;
+    assert!(later < 16.5, "following part 2: {first:.2} s, then {later:.2} s");
     browser.close().await.unwrap();
 }
 

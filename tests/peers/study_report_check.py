@@ -16,7 +16,10 @@ report's CSV tables with pandas and its JSON, and checks:
   participants, each construct's comparisons as above, and each
   presurvey pair's Wilcoxon test.
 
-Usage: study_report_check.py STUDY_DIR CSV_DIR REPORT_JSON LMM_ORACLE_R.
+- the Parquet tables (pyarrow, through pandas): every cell equal to the
+  CSV's, a missing value a null, a datetime the same instant.
+
+Usage: study_report_check.py STUDY_DIR CSV_DIR REPORT_JSON LMM_ORACLE_R PARQUET_DIR.
 Prints JSON: {"trials": n, "checked": n, "answers": n, "answer_checks": n,
 "failures": [...]}."""
 
@@ -34,7 +37,7 @@ import pandas as pd
 from mcap.reader import make_reader
 from scipy import stats
 
-study_dir, csv_dir, report_json, lmm_oracle = sys.argv[1:5]
+study_dir, csv_dir, report_json, lmm_oracle, parquet_dir = sys.argv[1:6]
 failures = []
 checked = 0
 
@@ -402,5 +405,30 @@ for table in report["presurveys"]:
         check_wilcoxon(f"presurvey {t['a']} - {t['b']}", t["wilcoxon"],
                        [of[t["a"]][p] for p in both], [of[t["b"]][p] for p in both])
 
+answer_checks = checked - trial_checks
+
+# The Parquet tables: the same cells as the CSV's.
+with open(os.path.join(csv_dir, "datapackage.json")) as f:
+    package = json.load(f)
+parquet_tables = 0
+for resource in package["resources"]:
+    name = resource["name"]
+    from_csv = pd.read_csv(os.path.join(csv_dir, f"{name}.csv"), na_values=["NA"], keep_default_na=False)
+    from_parquet = pd.read_parquet(os.path.join(parquet_dir, f"{name}.parquet"))
+    if list(from_parquet.columns) != list(from_csv.columns) or len(from_parquet) != len(from_csv):
+        failures.append(f"{name}.parquet: columns or rows differ from {name}.csv")
+        continue
+    for field in resource["schema"]["fields"]:
+        column = field["name"]
+        a, b = from_csv[column], from_parquet[column]
+        if field["type"] == "datetime":
+            a = pd.to_datetime(a, utc=True)
+        for i, (x, y) in enumerate(zip(a, b)):
+            if pd.isna(x) and pd.isna(y):
+                continue
+            if pd.isna(x) or pd.isna(y) or x != y:
+                failures.append(f"{name} row {i} {column}: CSV {x!r}, Parquet {y!r}")
+    parquet_tables += 1
+
 json.dump({"trials": len(ended), "valid": len(valid), "checked": trial_checks, "answers": len(answers),
-           "answer_checks": checked - trial_checks, "failures": failures}, sys.stdout)
+           "answer_checks": answer_checks, "parquet_tables": parquet_tables, "failures": failures}, sys.stdout)

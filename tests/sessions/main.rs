@@ -1220,6 +1220,12 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
         let names: Vec<&str> = fields.iter().map(|f| f["name"].as_str().unwrap()).collect();
         assert_eq!((resource["name"].as_str(), names.join(",")), (Some(table), header), "{table}: every column");
     }
+    let parquet_dir = scratch.path().join("parquet");
+    let parquet = tandem(&[&"study", &"report", &dir, &"--format", &"parquet", &"--out", &parquet_dir]);
+    assert_eq!(parquet.code, 0, "{}", parquet.stderr);
+    for file in ["trials.parquet", "participants.parquet", "answers.parquet", "datapackage.json"] {
+        assert!(parquet.stdout.contains(file), "{file}: {}", parquet.stdout);
+    }
     let json_report = tandem(&[&"study", &"report", &dir, &"--format", &"json"]);
     assert_eq!(json_report.code, 0, "{}", json_report.stderr);
     let report_path = scratch.path().join("report.json");
@@ -1246,12 +1252,13 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     }
 
     let oracle = repo().join("tests/peers/lmm_oracle.R");
-    let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle]);
+    let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle, &parquet_dir]);
     assert_eq!(check["failures"], json!([]), "{check}");
     assert_eq!((check["trials"].clone(), check["valid"].clone()), (json!(18), json!(17)), "{check}");
     assert!(check["checked"].as_u64().unwrap() > 300, "{check}");
     assert_eq!(check["answers"], json!(entries - 1), "one row per item answered: {check}");
     assert!(check["answer_checks"].as_u64().unwrap() > 200, "{check}");
+    assert_eq!(check["parquet_tables"], json!(3), "{check}");
 
     // A damaged answers file: the report refuses it by its line, and the
     // file is left as it was.

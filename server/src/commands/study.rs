@@ -13,6 +13,7 @@ use tandem_shared::study::plan::{NewPlan, Order, Plan};
 use tandem_shared::study::progress::{EndedTrial, Progress};
 use tandem_shared::study::questionnaire::{self, Questionnaire};
 
+use crate::study::export::TableFormat;
 use crate::study::report::Beside;
 use crate::study::{Measure, RecordedTrials, load_plan, recorded_trials, write_plan};
 
@@ -58,7 +59,7 @@ pub enum StudyCommand {
     Status { dir: PathBuf },
     /// The study's tables and statistics from its recordings: Table I and
     /// II per system, the exclusions, and the paired comparisons (paired t,
-    /// Wilcoxon, a mixed model). md and json print; csv writes the tables
+    /// Wilcoxon, a mixed model). md and json print; csv and parquet write the tables
     /// and their data dictionary (datapackage.json) into --out.
     Report {
         dir: PathBuf,
@@ -102,6 +103,7 @@ pub enum ReportFormat {
     Md,
     Json,
     Csv,
+    Parquet,
 }
 
 /// The named questionnaires (`none` alone: none).
@@ -173,9 +175,10 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
                     serde_json::to_writer_pretty(&mut *out, &report)?;
                     writeln!(out)?;
                 }
-                ReportFormat::Csv => {
+                ReportFormat::Csv | ReportFormat::Parquet => {
                     let folder = folder.clone().unwrap_or_else(|| dir.join("report"));
-                    for file in crate::study::export::write_csv_package(&report, &folder)? {
+                    let tables = if *format == ReportFormat::Csv { TableFormat::Csv } else { TableFormat::Parquet };
+                    for file in crate::study::export::write_package(&report, tables, &folder)? {
                         writeln!(out, "{}", file.display())?;
                     }
                 }

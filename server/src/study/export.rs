@@ -1,13 +1,13 @@
 //! The report's tables for R and pandas: long format, one row per trial
 //! (`trials`), per participant (`participants`) and per item answered
-//! (`answers`), as CSV with an
-//! explicit `NA` for a missing value, with a Frictionless Data Package
+//! (`answers`), as CSV with an explicit `NA` for a missing value, or as
+//! Parquet with nulls, with a Frictionless Data Package
 //! (`datapackage.json`) that describes every field: its type, its unit and
 //! what it means.
 //!
-//! Each table's columns are declared once ([`Column`]): the CSV writer and
-//! the data package are both read from that list, so that the dictionary
-//! cannot drift from the data.
+//! Each table's columns are declared once ([`Column`]): the CSV and
+//! Parquet writers and the data package are all read from that list, so
+//! that the dictionary cannot drift from the data.
 
 use std::path::{Path, PathBuf};
 
@@ -225,32 +225,144 @@ fn write_csv<R>(path: &Path, columns: &[Column<R>], rows: &[R]) -> Result<()> {
     Ok(())
 }
 
+/// Writes `rows` as Parquet to `path`: one row group, every column
+/// optional (a missing value is a null), text as UTF-8, integers as INT64,
+/// numbers as DOUBLE, booleans as BOOLEAN, datetimes as INT64 timestamps
+/// in ms, UTC; Snappy pages. Each value is the CSV's cell read back, so
+/// the two files cannot differ (Rust prints a float's shortest exact form).
+fn write_parquet<R>(path: &Path, columns: &[Column<R>], rows: &[R]) -> Result<()> {
+    use parquet::basic::{Compression, LogicalType, Repetition, TimeUnit, Type as Physical};
+    use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
+    use parquet::file::properties::WriterProperties;
+    use parquet::file::writer::SerializedFileWriter;
+    use parquet::schema::types::Type;
+    use std::sync::Arc;
+
+    let fields = columns
+        .iter()
+        .map(|c| {
+            let (physical, logical) = match c.kind {
+                FieldType::Text => (Physical::BYTE_ARRAY, Some(LogicalType::String)),
+                FieldType::Integer => (Physical::INT64, None),
+                FieldType::Number => (Physical::DOUBLE, None),
+                FieldType::Boolean => (Physical::BOOLEAN, None),
+                FieldType::Datetime => (Physical::INT64, Some(LogicalType::timestamp(true, TimeUnit::MILLIS))),
+            };
+            Type::primitive_type_builder(&c.name, physical)
+                .with_logical_type(logical)
+                .with_repetition(Repetition::OPTIONAL)
+                .build()
+                .map(Arc::new)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let schema = Arc::new(Type::group_type_builder("schema").with_fields(fields).build()?);
+    let properties = Arc::new(WriterProperties::builder().set_compression(Compression::SNAPPY).build());
+    let file = std::fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut writer = SerializedFileWriter::new(file, schema, properties)?;
+    let mut group = writer.next_row_group()?;
+    for c in columns {
+        let cells: Vec<Option<String>> = rows.iter().map(|r| (c.value)(r)).collect();
+        let levels: Vec<i16> = cells.iter().map(|v| i16::from(v.is_some())).collect();
+        let present = cells.iter().flatten();
+        let bad = |v: &str| anyhow::anyhow!("{}: {v:?} is no {}", c.name, c.kind.as_str());
+        let mut column = group.next_column()?.context("a column for every field")?;
+        match c.kind {
+            FieldType::Text => {
+                let values: Vec<ByteArray> = present.map(|v| ByteArray::from(v.as_str())).collect();
+                column.typed::<ByteArrayType>().write_batch(&values, Some(&levels), None)?;
+            }
+            FieldType::Integer => {
+                let values = present.map(|v| v.parse().map_err(|_| bad(v))).collect::<Result<Vec<i64>>>()?;
+                column.typed::<Int64Type>().write_batch(&values, Some(&levels), None)?;
+            }
+            FieldType::Number => {
+                let values = present.map(|v| v.parse().map_err(|_| bad(v))).collect::<Result<Vec<f64>>>()?;
+                column.typed::<DoubleType>().write_batch(&values, Some(&levels), None)?;
+            }
+            FieldType::Boolean => {
+                let values = present.map(|v| v.parse().map_err(|_| bad(v))).collect::<Result<Vec<bool>>>()?;
+                column.typed::<BoolType>().write_batch(&values, Some(&levels), None)?;
+            }
+            FieldType::Datetime => {
+                let iso = time::format_description::well_known::Iso8601::DEFAULT;
+                let values = present
+                    .map(|v| {
+                        let t = time::OffsetDateTime::parse(v, &iso).map_err(|_| bad(v))?;
+                        Ok((t.unix_timestamp_nanos() / 1_000_000) as i64)
+                    })
+                    .collect::<Result<Vec<i64>>>()?;
+                column.typed::<Int64Type>().write_batch(&values, Some(&levels), None)?;
+            }
+        }
+        column.close()?;
+    }
+    group.close()?;
+    writer.close()?;
+    Ok(())
+}
+
+/// Which files the tables go to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TableFormat {
+    Csv,
+    Parquet,
+}
+
+impl TableFormat {
+    fn extension(self) -> &'static str {
+        match self {
+            TableFormat::Csv => "csv",
+            TableFormat::Parquet => "parquet",
+        }
+    }
+}
+
 /// A resource of the data package.
-fn resource<R>(name: &str, path: &str, columns: &[Column<R>]) -> serde_json::Value {
+fn resource<R>(name: &str, format: TableFormat, columns: &[Column<R>]) -> serde_json::Value {
     let fields: Vec<serde_json::Value> = columns
         .iter()
         .map(|c| json!({"name": c.name, "type": c.kind.as_str(), "description": c.description}))
         .collect();
-    json!({
-        "name": name,
-        "path": path,
-        "profile": "tabular-data-resource",
-        "format": "csv",
-        "mediatype": "text/csv",
-        "encoding": "utf-8",
-        "schema": {"fields": fields, "missingValues": [NA]},
-    })
+    let path = format!("{name}.{}", format.extension());
+    match format {
+        TableFormat::Csv => json!({
+            "name": name,
+            "path": path,
+            "profile": "tabular-data-resource",
+            "format": "csv",
+            "mediatype": "text/csv",
+            "encoding": "utf-8",
+            "schema": {"fields": fields, "missingValues": [NA]},
+        }),
+        TableFormat::Parquet => json!({
+            "name": name,
+            "path": path,
+            "profile": "tabular-data-resource",
+            "format": "parquet",
+            "mediatype": "application/vnd.apache.parquet",
+            "schema": {"fields": fields},
+        }),
+    }
 }
 
 /// Writes the tables and `datapackage.json` into `dir`; returns the files.
-pub fn write_csv_package(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+pub fn write_package(report: &Report, format: TableFormat, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot make {}", dir.display()))?;
     let (trials, participants, answers) = (trial_columns(), participant_columns(), answer_columns());
-    let files =
-        [dir.join("trials.csv"), dir.join("participants.csv"), dir.join("answers.csv"), dir.join("datapackage.json")];
-    write_csv(&files[0], &trials, &report.trials)?;
-    write_csv(&files[1], &participants, &report.participants)?;
-    write_csv(&files[2], &answers, &report.answers)?;
+    let file = |name: &str| dir.join(format!("{name}.{}", format.extension()));
+    let files = [file("trials"), file("participants"), file("answers"), dir.join("datapackage.json")];
+    match format {
+        TableFormat::Csv => {
+            write_csv(&files[0], &trials, &report.trials)?;
+            write_csv(&files[1], &participants, &report.participants)?;
+            write_csv(&files[2], &answers, &report.answers)?;
+        }
+        TableFormat::Parquet => {
+            write_parquet(&files[0], &trials, &report.trials)?;
+            write_parquet(&files[1], &participants, &report.participants)?;
+            write_parquet(&files[2], &answers, &report.answers)?;
+        }
+    }
     let name: String = report
         .study
         .to_lowercase()
@@ -263,9 +375,9 @@ pub fn write_csv_package(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
         "title": format!("Tandem study {}", report.study),
         "created_by": format!("tandem {}", report.tandem_version),
         "resources": [
-            resource("trials", "trials.csv", &trials),
-            resource("participants", "participants.csv", &participants),
-            resource("answers", "answers.csv", &answers),
+            resource("trials", format, &trials),
+            resource("participants", format, &participants),
+            resource("answers", format, &answers),
         ],
     });
     let text = serde_json::to_string_pretty(&package)? + "\n";
