@@ -1193,7 +1193,21 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let end = json!({"type": "trial_end", "id": 3, "outcome": "invalid", "reason": reason});
     assert_eq!(operator.command(end).await["ok"], true);
     let participants = ["P01", "P02", "P03"];
+    let mut observer = server.connect().await;
+    observer.next_of("hello").await;
     let entries = questionnaires::answer_all(&server, &participants, &systems.split(',').collect::<Vec<_>>()).await;
+    // The links' and the correction's notices reach observers without the participant.
+    let mut told = Vec::new();
+    let until = std::time::Instant::now() + Duration::from_secs(1);
+    while std::time::Instant::now() < until {
+        let message = observer.next().await;
+        if message["type"] == "notice" && message["code"] == "action" {
+            told.push(message["message"].as_str().unwrap().to_owned());
+        }
+    }
+    assert!(told.iter().any(|m| m.contains("questionnaire_link post after hit-it")), "{told:?}");
+    assert!(told.iter().any(|m| m.contains("correct_answer post trust after hit-it")), "{told:?}");
+    assert!(!told.iter().any(|m| participants.iter().any(|p| m.contains(p))), "{told:?}");
     let answers_file = std::fs::read_to_string(dir.join("answers.jsonl")).unwrap();
     assert_eq!(answers_file.lines().count(), entries, "every answer and the correction, appended");
     tokio::time::sleep(Duration::from_millis(300)).await;

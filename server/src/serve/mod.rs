@@ -85,11 +85,29 @@ impl AppState {
     /// A command took effect: recorded in the session (`/tandem/actions`)
     /// and told to every client, with who sent it.
     pub fn note_action(&self, command: &'static str, detail: Option<String>, role: Role, peer: SocketAddr) {
+        self.audit(command, detail.clone(), detail, role, peer);
+    }
+
+    /// As [`AppState::note_action`], for an action about a participant:
+    /// the recording keeps `detail`, which names them, and every client is
+    /// told only `told` (observers may not read who took part).
+    pub fn note_participant_action(
+        &self,
+        command: &'static str,
+        detail: String,
+        told: String,
+        role: Role,
+        peer: SocketAddr,
+    ) {
+        self.audit(command, Some(detail), Some(told), role, peer);
+    }
+
+    fn audit(&self, command: &'static str, detail: Option<String>, told: Option<String>, role: Role, peer: SocketAddr) {
         let by = format!("{}@{peer}", role.as_str());
         tracing::info!(command, ?detail, %by, "command");
         let t = self.live.latest().map_or(0.0, |f| f.t);
         let action = crate::record::Action { t, command: command.into(), detail, by };
-        let message = action.describe();
+        let message = crate::record::Action { detail: told, ..action.clone() }.describe();
         self.recorder.handle().record(crate::record::Record::Action(action));
         let notify = self.live.notifier();
         notify(Notice { level: NoticeLevel::Info, code: Notice::ACTION.into(), message });

@@ -15,6 +15,9 @@
 //! - **A questionnaire already answered** for that participant and block
 //!   gets no new link: an answer is changed by a correction, with its
 //!   reason (`POST /api/study/answers`), so that every edit is kept.
+//! - **The audit** (`/tandem/actions`) names the participant a link or a
+//!   correction is for; the notice every client gets does not (observers
+//!   may not read who took part).
 //! - **Refusals:** an unknown link is 404, a spent or expired one 410, an
 //!   answer off its item's scale or for an item the questionnaire does not
 //!   show 400, a damaged answers file 500 naming its line; nothing is
@@ -141,13 +144,10 @@ impl AppState {
         let token = super::generate_token().map_err(|e| ApiError::internal(format!("{e:#}")))?;
         let expires_unix_ms = now_ms() + LINK_TTL.as_millis() as u64;
         self.links.lock().insert(digest(&token), Link { opens: link.clone(), expires_unix_ms, spent: false });
-        let detail = format!(
-            "{} for {}{}",
-            link.questionnaire,
-            link.participant,
-            link.system.map_or(String::new(), |s| format!(" after {}", s.as_str()))
-        );
-        self.note_action("questionnaire_link", Some(detail), role, peer);
+        let after = link.system.map_or(String::new(), |s| format!(" after {}", s.as_str()));
+        let detail = format!("{} for {}{after}", link.questionnaire, link.participant);
+        let told = format!("{}{after}", link.questionnaire);
+        self.note_participant_action("questionnaire_link", detail, told, role, peer);
         Ok(QuestionnaireLink {
             participant: link.participant,
             questionnaire: link.questionnaire,
@@ -287,12 +287,13 @@ pub async fn correct(
         return Err(refused("a correction needs its reason"));
     }
     let by = format!("{}@{peer}", Role::Operator.as_str());
+    let after = correction.key.system.map_or(String::new(), |s| format!(" after {}", s.as_str()));
+    let told = format!("{} {}{after}", correction.key.questionnaire, correction.key.item);
     let detail = format!(
-        "{} {} of {}{} to {}: {}",
+        "{} {} of {}{after} to {}: {}",
         correction.key.questionnaire,
         correction.key.item,
         correction.key.participant,
-        correction.key.system.map_or(String::new(), |s| format!(" after {}", s.as_str())),
         correction.value,
         correction.reason
     );
@@ -305,7 +306,7 @@ pub async fn correct(
     };
     let _writing = state.links.writing.lock().await;
     append(run, vec![entry]).await?;
-    state.note_action("correct_answer", Some(detail), Role::Operator, peer);
+    state.note_participant_action("correct_answer", detail, told, Role::Operator, peer);
     Ok(Json(Submitted { ok: true, answered: 1 }))
 }
 
