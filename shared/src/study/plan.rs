@@ -1,15 +1,18 @@
 //! The plan of a study, as its folder holds it (`study.toml`, written by
 //! `tandem study new` and editable by hand): the systems, the trials per
 //! system, and each participant's sequence with its blocks (period,
-//! system, trials), so that an analysis can model the period.
+//! system, trials), so that an analysis can model the period; and its
+//! questionnaires' item bank (`super::questionnaire`).
 //!
 //! Checks ([`Plan::check`]), each failure one line that names the field
 //! by its path, indices from 0 as a parser reports them
 //! (`participant[2].block[1].period: …`): a study id of letters, digits,
 //! `-` and `_`; at least one system, none twice; participant ids unique,
 //! one line each; a participant's periods 1, 2, … in order, each block's
-//! system one of the study's and none twice, at least one trial each. An
-//! unknown system name is refused by the parser, which names its field too.
+//! system one of the study's and none twice, at least one trial each;
+//! questionnaire ids unique, each questionnaire's own checks
+//! (`Questionnaire::check`). An unknown system name is refused by the
+//! parser, which names its field too.
 
 use serde::{Deserialize, Serialize};
 
