@@ -41,7 +41,7 @@ use sha2::Digest;
 use tandem_shared::protocol::study::QuestionnaireLink;
 use tandem_shared::protocol::{ErrorCode, ProtocolError, Role};
 use tandem_shared::robot::controller::System;
-use tandem_shared::study::questionnaire::{AnswerEntry, AnswerKey, Questionnaire};
+use tandem_shared::study::questionnaire::{AnswerEntry, AnswerKey};
 
 use super::AppState;
 use super::api_error::{ApiError, Operator};
@@ -119,7 +119,7 @@ fn run(state: &AppState) -> Result<&StudyRun, ApiError> {
 }
 
 fn now_ms() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+    crate::live::unix_now_us() / 1_000
 }
 
 impl AppState {
@@ -178,20 +178,20 @@ pub struct Opened {
     pub items: Vec<tandem_shared::study::questionnaire::Item>,
 }
 
-fn opened(run: &StudyRun, link: LinkFor) -> Result<(Opened, &Questionnaire), ApiError> {
+fn opened(run: &StudyRun, link: LinkFor) -> Result<Opened, ApiError> {
     let questionnaire = run
         .plan
         .questionnaire_for(&link.participant, &link.questionnaire, link.system)
         .map_err(|e| ApiError::internal(format!("the link no longer fits the plan: {e}")))?;
     let items = questionnaire.items_under(link.system).cloned().collect();
-    Ok((Opened { link, title: questionnaire.title.clone(), items }, questionnaire))
+    Ok(Opened { link, title: questionnaire.title.clone(), items })
 }
 
 /// `GET /api/q/{token}`: what the link opens.
 pub async fn show(State(state): State<Arc<AppState>>, Path(token): Path<String>) -> Result<Json<Opened>, ApiError> {
     let run = run(&state)?;
     let link = state.links.open(&token, now_ms())?;
-    Ok(Json(opened(run, link)?.0))
+    Ok(Json(opened(run, link)?))
 }
 
 /// A submission: each answered item's value.
@@ -222,7 +222,7 @@ pub async fn submit(
 async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -> Result<usize, ApiError> {
     let run = run(state)?;
     let link = state.links.open(token, now_ms())?;
-    let (opened, _) = opened(run, link.clone())?;
+    let opened = opened(run, link.clone())?;
     if answers.is_empty() {
         return Err(refused("no item is answered"));
     }
@@ -314,7 +314,7 @@ pub async fn correct(
 pub async fn page(State(state): State<Arc<AppState>>, Path(token): Path<String>) -> Response {
     let opened = run(&state).and_then(|run| {
         let link = state.links.open(&token, now_ms())?;
-        Ok(opened(run, link)?.0)
+        opened(run, link)
     });
     match opened {
         Ok(opened) => ([(header::CACHE_CONTROL, "no-store")], Html(form_page(&opened, &token))).into_response(),

@@ -118,5 +118,5 @@ pub async fn put(
 }
 
 fn unix_ms() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+    crate::live::unix_now_us() / 1_000
 }
