@@ -13,6 +13,9 @@ use tandem_shared::flow::thresholds::{Thresholds, ThresholdsPatch};
 use tandem_shared::protocol::study::{
     Note, QuestionnaireDue, QuestionnaireLink, Study, StudyMessage, StudyProgress, StudyStep,
 };
+use tandem_shared::protocol::tables::{
+    ParticipantLine, ReportRow, ReportTable, StripPlot, StripPoint, StudyTables, TrialLink,
+};
 use tandem_shared::protocol::trial::{Mark, Outcome, TrialMark};
 use tandem_shared::protocol::*;
 use tandem_shared::robot::controller::System;
@@ -190,6 +193,46 @@ fn event_thresholds_and_replies() {
                 label: "P03 · After working with this system · Coexistence".into(),
             }],
         }),
+    );
+    let trial = TrialLink { file: "session-1798200000000-part3".into(), start_s: 412.733 };
+    golden(
+        "study_tables.json",
+        &ServerMessage::StudyTables(Box::new(StudyTables {
+            study: "replication".into(),
+            trials: 15,
+            valid: 14,
+            error: None,
+            tables: vec![ReportTable {
+                title: "Table I: each system's valid trials, mean ± SD".into(),
+                note: None,
+                columns: vec!["metric".into(), "Coexistence (n = 6)".into(), "HIT-IT (n = 5)".into()],
+                rows: vec![ReportRow {
+                    cells: vec!["completion time (s)".into(), "171.12 ± 45.41".into(), "132.80 ± 20.17".into()],
+                    trial: None,
+                }],
+            }],
+            plots: vec![StripPlot {
+                metric: "completion_s".into(),
+                label: "completion time (s)".into(),
+                systems: vec![System::Coexistence, System::HitIt],
+                points: vec![StripPoint {
+                    participant: "P03".into(),
+                    system: System::HitIt,
+                    value: 128.4,
+                    trial: trial.clone(),
+                }],
+                participants: vec![ParticipantLine { participant: "P03".into(), means: vec![None, Some(128.4)] }],
+            }],
+            trial_list: ReportTable {
+                title: "Trials".into(),
+                note: None,
+                columns: vec!["participant".into(), "system".into(), "completion (s)".into()],
+                rows: vec![ReportRow {
+                    cells: vec!["P03".into(), "HIT-IT".into(), "128.40".into()],
+                    trial: Some(trial),
+                }],
+            },
+        })),
     );
     golden(
         "reply_link.json",

@@ -215,6 +215,51 @@ async fn the_study_page_line_shows_the_plan_and_its_control_starts_the_next_tria
     browser.close().await.unwrap();
 }
 
+/// The Study page: the plan's progress, the report's tables (to operators
+/// only) made again when a trial ends, and a point of a strip plot that
+/// opens its trial's replay at its start.
+#[tokio::test]
+async fn the_study_page_fills_its_tables_when_a_trial_ends_and_a_point_opens_its_replay() {
+    let study = tempfile::tempdir().unwrap();
+    let plan = NewStudy { id: "pilot", participants: 2, trials: 1, systems: "cooperation,hit-it", order: "fixed" };
+    new_study(study.path(), plan);
+    let server = Server::start_with(&["--study", study.path().to_str().unwrap()]);
+    let driver = Driver::start();
+    let browser = open(&server, &driver, "#/study").await;
+    wait_for_text(&browser, "study-ended", "0 of 4 trials ended").await;
+    wait_for_text(&browser, "study-sign-in", "sign in as an operator").await;
+    let tables = "return document.querySelectorAll(\"[data-testid='study-table']\").length";
+    assert_eq!(browser.execute(tables, vec![]).await.unwrap(), 0, "an observer sees no tables");
+    sign_in(&browser, &server).await;
+    wait_for_text(&browser, "study-counts", "0 trials recorded, 0 valid").await;
+
+    browser.find(Locator::Css(&by_test_id("study-next"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "trial-state", "trial open").await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    browser.find(Locator::Css(&by_test_id("trial-completed"))).await.unwrap().click().await.unwrap();
+    wait_for_text(&browser, "study-counts", "1 trials recorded, 1 valid").await;
+    wait_for_text(&browser, "study-ended", "1 of 4 trials ended").await;
+    let head = "return document.querySelector(\"[data-title^='Table I:'] th:nth-child(2)\").textContent";
+    assert_eq!(browser.execute(head, vec![]).await.unwrap(), "Cooperation (n = 1)");
+    let update_ms = figure(&browser, "study_tables_after_trial_end_ms").await;
+    eprintln!("the Study page's tables {update_ms:.0} ms after the trial's end mark");
+    screenshot(&browser, "study-page").await;
+
+    let points = "return [...document.querySelectorAll(\"[data-metric='completion_s'] [data-testid='strip-point']\")]
+                  .map(p => [p.dataset.file, Number(p.dataset.start)])";
+    let points = browser.execute(points, vec![]).await.unwrap();
+    let [point] = points.as_array().unwrap().as_slice() else { panic!("one valid trial, one point: {points}") };
+    let (file, start_s) = (point[0].as_str().unwrap().to_owned(), point[1].as_f64().unwrap());
+    assert!(study.path().join(format!("{file}.mcap")).is_file(), "{file} is a session file of the study");
+    let click = "document.querySelector(\"[data-metric='completion_s'] [data-testid='strip-point']\")
+                 .dispatchEvent(new MouseEvent('click', {bubbles: true}))";
+    browser.execute(click, vec![]).await.unwrap();
+    let hash = wait_for_script(&browser, "return location.hash.startsWith('#/replay/') && location.hash", 10).await;
+    assert_eq!(hash, format!("#/replay/{file}@{start_s:.3}"));
+    wait_for_text(&browser, "replay-time", &format!("session {start_s:.2} s")).await;
+    browser.close().await.unwrap();
+}
+
 #[tokio::test]
 async fn a_questionnaire_link_from_the_page_opens_once_without_a_token_and_a_made_up_one_is_refused() {
     let study = tempfile::tempdir().unwrap();

@@ -137,42 +137,61 @@ def measure(trial, tcp_offset):
     }
 
 
-# Every trial of every session, in the order written.
-trials = []
-for file in sorted(glob.glob(os.path.join(study_dir, "*.mcap"))):
-    with open(file, "rb") as f:
-        origin, tcp_offset, open_trial = None, None, None
+# Every trial of every session, in the order written. A session goes on
+# in parts (`tandem serve --study` starts one after each trial's end): a
+# part's config names its session, its number and the session clock's
+# zero, and a trial may end in a later part than it began.
+def config_of(path):
+    with open(path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            topic, data = channel.topic, json.loads(message.data) if channel.message_encoding == "json" else None
-            if origin is None:
-                origin = message.log_time
-            s = (message.log_time - origin) / 1e9
-            if topic == "/tandem/config":
-                tcp_offset = data["workcell"]["robot"]["motion"]["tcp_offset_m"]
-            elif topic == "/tandem/trials":
-                if data["mark"] == "start":
-                    open_trial = {"start_s": s, "system": data["system"], "participant": data["study"]["participant"],
-                                  "joints": [], "wrist": [], "forces": [], "events": [], "asking": [],
-                                  "failures": 0, "origin": origin, "tcp": tcp_offset}
-                    trials.append(open_trial)
-                elif data["mark"] == "failure" and open_trial:
-                    open_trial["failures"] += 1
-                elif data["mark"] == "end" and open_trial:
-                    open_trial.update(end_s=s, outcome=data["outcome"], reason=data.get("reason"))
-                    open_trial = None
-            elif open_trial is None:
-                continue
-            elif topic == "/tandem/joint_states":
-                open_trial["joints"].append((s, data["position"]))
-            elif topic == "/tandem/wrist":
-                open_trial["wrist"].append(data["position"])
-            elif topic == "/tandem/wrench":
-                first = data["samples"][0]["t"]
-                open_trial["forces"].extend((s + (x["t"] - first), x["t"], x["force_n"]) for x in data["samples"])
-            elif topic == "/tandem/events":
-                open_trial["events"].append((s, data["event"]))
-            elif topic == "/tandem/state" and data.get("truth"):
-                open_trial["asking"].append((s, data["truth"]["cooperation"]))
+            if channel.topic == "/tandem/config":
+                return json.loads(message.data), message.log_time
+    raise ValueError(f"{path} has no config")
+
+
+sessions = {}
+for file in sorted(glob.glob(os.path.join(study_dir, "*.mcap"))):
+    config, log_time = config_of(file)
+    part = config.get("part") or {}
+    session = part.get("session", os.path.basename(file)[: -len(".mcap")])
+    sessions.setdefault(session, []).append((part.get("number", 1), part.get("origin_unix_ns", log_time), file))
+
+trials = []
+for session, parts in sorted(sessions.items()):
+    parts.sort()
+    origin, tcp_offset, open_trial = parts[0][1], None, None
+    for _, _, file in parts:
+        with open(file, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+                topic, data = channel.topic, json.loads(message.data) if channel.message_encoding == "json" else None
+                s = (message.log_time - origin) / 1e9
+                if topic == "/tandem/config":
+                    tcp_offset = data["workcell"]["robot"]["motion"]["tcp_offset_m"]
+                elif topic == "/tandem/trials":
+                    if data["mark"] == "start":
+                        open_trial = {"start_s": s, "system": data["system"],
+                                      "participant": data["study"]["participant"],
+                                      "joints": [], "wrist": [], "forces": [], "events": [], "asking": [],
+                                      "failures": 0, "origin": origin, "tcp": tcp_offset}
+                        trials.append(open_trial)
+                    elif data["mark"] == "failure" and open_trial:
+                        open_trial["failures"] += 1
+                    elif data["mark"] == "end" and open_trial:
+                        open_trial.update(end_s=s, outcome=data["outcome"], reason=data.get("reason"))
+                        open_trial = None
+                elif open_trial is None:
+                    continue
+                elif topic == "/tandem/joint_states":
+                    open_trial["joints"].append((s, data["position"]))
+                elif topic == "/tandem/wrist":
+                    open_trial["wrist"].append(data["position"])
+                elif topic == "/tandem/wrench":
+                    first = data["samples"][0]["t"]
+                    open_trial["forces"].extend((s + (x["t"] - first), x["t"], x["force_n"]) for x in data["samples"])
+                elif topic == "/tandem/events":
+                    open_trial["events"].append((s, data["event"]))
+                elif topic == "/tandem/state" and data.get("truth"):
+                    open_trial["asking"].append((s, data["truth"]["cooperation"]))
 ended = sorted((t for t in trials if "end_s" in t), key=lambda t: t["origin"] / 1e9 + t["end_s"])
 for t in ended:
     t["metrics"] = measure(t, t["tcp"])

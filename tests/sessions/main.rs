@@ -1192,19 +1192,46 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let reason = "the participant was called away";
     let end = json!({"type": "trial_end", "id": 3, "outcome": "invalid", "reason": reason});
     assert_eq!(operator.command(end).await["ok"], true);
+    // The Study page's tables, to the operator: made again once the
+    // trial's part of the session is a finished file.
+    let tables = loop {
+        let tables = operator.next_of("study_tables").await;
+        if tables["trials"] == 1 {
+            break tables;
+        }
+    };
+    assert_eq!(tables["valid"], 0, "{tables}");
+    let exclusions = tables["tables"].as_array().unwrap().iter().find(|t| t["title"] == "Exclusions").unwrap();
+    let cells: Vec<&str> =
+        exclusions["rows"][0]["cells"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
+    let live_exclusion = format!("| {} |", cells.join(" | "));
+    assert!(live_exclusion.starts_with("| P01 | Cooperation | 1 | session-"), "{live_exclusion}");
+    assert!(live_exclusion.ends_with(&format!("| {reason} |")), "{live_exclusion}");
+    let trial = &tables["trial_list"]["rows"][0]["trial"];
+    assert!(dir.join(format!("{}.mcap", trial["file"].as_str().unwrap())).is_file(), "{trial}");
     let participants = ["P01", "P02", "P03"];
     let mut observer = server.connect().await;
     observer.next_of("hello").await;
     let entries = questionnaires::answer_all(&server, &participants, &systems.split(',').collect::<Vec<_>>()).await;
-    // The links' and the correction's notices reach observers without the participant.
+    // The links' and the correction's notices reach observers without the
+    // participant, and the tables do not reach them at all.
     let mut told = Vec::new();
     let until = std::time::Instant::now() + Duration::from_secs(1);
     while std::time::Instant::now() < until {
         let message = observer.next().await;
+        assert_ne!(message["type"], "study_tables", "an observer is sent no tables");
         if message["type"] == "notice" && message["code"] == "action" {
             told.push(message["message"].as_str().unwrap().to_owned());
         }
     }
+    // The answers are in the operator's tables: Table III has scores.
+    let scored =
+        |tables: &Value| {
+            tables["tables"].as_array().unwrap().iter().any(|t| {
+                t["title"].as_str().unwrap().starts_with("Table III") && t["rows"].to_string().contains("(n = 3)")
+            })
+        };
+    while !scored(&operator.next_of("study_tables").await) {}
     assert!(told.iter().any(|m| m.contains("questionnaire_link post after hit-it")), "{told:?}");
     assert!(told.iter().any(|m| m.contains("correct_answer post trust after hit-it")), "{told:?}");
     assert!(!told.iter().any(|m| participants.iter().any(|p| m.contains(p))), "{told:?}");
@@ -1246,8 +1273,7 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     std::fs::write(&report_path, &json_report.stdout).unwrap();
     let markdown = tandem(&[&"study", &"report", &dir]);
     assert_eq!(markdown.code, 0, "{}", markdown.stderr);
-    let excluded = "- P01 · Cooperation · the participant's trial 1 (session ";
-    assert!(markdown.stdout.contains(excluded), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains(&live_exclusion), "the live tables' row: {}", markdown.stdout);
     assert!(markdown.stdout.contains(reason), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("18 trials recorded, 17 valid, 1 excluded."), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("## Table III: After working with this system (post)"), "{}", markdown.stdout);

@@ -1,18 +1,21 @@
 //! Tandem's operator UI, a Leptos client-side app compiled to WebAssembly
 //! and served by `tandem serve` from `static/`.
 //!
-//! Three pages: the live view (`#/`) and the tree lab (`#/lab`) on one
-//! websocket [`link::Link`], and the replay of recorded sessions
-//! (`#/replay`), which drives the same views from a file. The lab runs the shared tracker crate in the browser,
-//! so what it computes is what the server computes.
+//! Four pages: the live view (`#/`), the tree lab (`#/lab`) and the Study
+//! page (`#/study`) on one websocket [`link::Link`], and the replay of
+//! recorded sessions (`#/replay`), which drives the same views from a
+//! file. The lab runs the shared tracker crate in the browser, so what it
+//! computes is what the server computes.
 //!
 //! | module | what it is |
 //! |---|---|
 //! | [`link`] | the websocket: reconnection, signals, commands |
-//! //! | [`live`] | the live page's views |
+//! | [`live`] | the live page's views |
 //! | [`thresholds`] | the threshold panel and operator sign-in |
 //! | [`study`] | participant, condition and trial of the session; notes (key N) |
 //! | [`trial`] | the system in force, trials' start and end, failure marks (key F) |
+//! | [`questionnaire`] | the questionnaires due, and their one-time links |
+//! | [`study_page`] | the Study page: the plan's progress, the report's tables and plots |
 //! | [`lab`] | the tree lab's page (its computation: `tandem_shared::sim::lab`) |
 //! | [`recording`] | a session's .mcap read by byte ranges (server or local file) |
 //! | [`replay`] | the replay page: playback, seeking, what-if re-runs |
@@ -33,6 +36,7 @@ pub mod questionnaire;
 pub mod recording;
 pub mod replay;
 pub mod study;
+pub mod study_page;
 pub mod thresholds;
 pub mod trial;
 
@@ -48,6 +52,7 @@ const ESTOP_KEY: &str = "Escape";
 enum Page {
     Live,
     Lab,
+    Study,
     Replay,
 }
 
@@ -55,6 +60,8 @@ fn page_from_hash() -> Page {
     let hash = window().location().hash().unwrap_or_default();
     if hash.starts_with("#/lab") {
         Page::Lab
+    } else if hash.starts_with("#/study") {
+        Page::Study
     } else if hash.starts_with("#/replay") {
         Page::Replay
     } else {
@@ -86,6 +93,7 @@ fn App() -> impl IntoView {
             <nav>
                 <a href="#/" class:current=move || page.get() == Page::Live>"live"</a>
                 <a href="#/lab" class:current=move || page.get() == Page::Lab>"tree lab"</a>
+                <a href="#/study" data-testid="nav-study" class:current=move || page.get() == Page::Study>"study"</a>
                 <a href="#/replay" class:current=move || page.get() == Page::Replay>"replay"</a>
             </nav>
             <StatusBar link=link />
@@ -98,6 +106,7 @@ fn App() -> impl IntoView {
             {move || match page.get() {
                 Page::Live => view! { <live::LivePage link=link /> }.into_any(),
                 Page::Lab => view! { <lab::LabPage link=link /> }.into_any(),
+                Page::Study => view! { <study_page::StudyPage link=link /> }.into_any(),
                 Page::Replay => view! { <replay::ReplayPage link=link /> }.into_any(),
             }}
         </main>

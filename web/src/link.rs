@@ -15,6 +15,7 @@ use std::time::Duration;
 use leptos::prelude::*;
 use tandem_shared::Thresholds;
 use tandem_shared::flow::itvt::Event;
+use tandem_shared::protocol::tables::StudyTables;
 use tandem_shared::protocol::{
     ClientMessage, Hello, Notice, NoticeLevel, Reply, Role, ServerMessage, StateFrame, ThresholdsMessage,
 };
@@ -63,6 +64,11 @@ pub struct Link {
     /// Every threshold change seen on this connection, newest last.
     pub threshold_changes: RwSignal<Vec<ThresholdChange>>,
     pub role: RwSignal<Role>,
+    /// With `tandem serve --study`, once signed in: the study's tables.
+    pub study_tables: RwSignal<Option<StudyTables>>,
+    /// When the last trial end mark came (`performance.now()` ms): the
+    /// Study page measures its update from it.
+    pub trial_ended_ms: RwSignal<Option<f64>>,
     pub last_reply: RwSignal<Option<Reply>>,
     /// The server's latest notice (the recording stopped, say).
     pub notice: RwSignal<Option<Notice>>,
@@ -144,6 +150,8 @@ impl Link {
             notes: RwSignal::new(Vec::new()),
             threshold_changes: RwSignal::new(Vec::new()),
             role: RwSignal::new(Role::Observer),
+            study_tables: RwSignal::new(None),
+            trial_ended_ms: RwSignal::new(None),
             last_reply: RwSignal::new(None),
             notice: RwSignal::new(None),
             frame_rate: RwSignal::new(0.0),
@@ -222,6 +230,7 @@ impl Link {
         match message {
             ServerMessage::Hello(hello) => {
                 self.role.set(hello.role);
+                self.study_tables.set(None);
                 self.threshold_changes.set(Vec::new());
                 self.hello.set(Some(*hello));
             }
@@ -251,7 +260,13 @@ impl Link {
                 message: event.describe(),
             })),
             ServerMessage::Note(note) => push_capped(self.notes, (note.t, note.describe())),
-            ServerMessage::Trial(mark) => push_capped(self.actions, (mark.t, mark.describe())),
+            ServerMessage::Trial(mark) => {
+                if matches!(mark.mark, tandem_shared::protocol::trial::Mark::End { .. }) {
+                    self.trial_ended_ms.set(Some(received_ms));
+                }
+                push_capped(self.actions, (mark.t, mark.describe()));
+            }
+            ServerMessage::StudyTables(tables) => self.study_tables.set(Some(*tables)),
             ServerMessage::Study(message) => self.hello.update(|h| {
                 if let Some(h) = h {
                     h.study = Some(message);

@@ -95,7 +95,7 @@ fn threshold_row(
 }
 
 #[component]
-fn SignIn(link: Link) -> impl IntoView {
+pub fn SignIn(link: Link) -> impl IntoView {
     let token = RwSignal::new(String::new());
     let operator = move || link.role.get() == Role::Operator;
     view! {

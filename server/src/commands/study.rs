@@ -14,7 +14,7 @@ use tandem_shared::study::progress::{EndedTrial, Progress};
 use tandem_shared::study::questionnaire::{self, Questionnaire};
 
 use crate::study::export::TableFormat;
-use crate::study::report::Beside;
+use crate::study::tables::Beside;
 use crate::study::{Measure, RecordedTrials, load_plan, recorded_trials, write_plan};
 
 #[derive(Debug, clap::Args)]
@@ -169,7 +169,7 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
             match format {
                 ReportFormat::Md => {
                     let beside = if *paper { Beside::Paper } else { Beside::Nothing };
-                    crate::study::report::write_markdown(&report, beside, out)?;
+                    crate::study::tables::write_markdown(&report, beside, out)?;
                 }
                 ReportFormat::Json => {
                     serde_json::to_writer_pretty(&mut *out, &report)?;

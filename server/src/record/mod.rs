@@ -107,7 +107,7 @@ mod tests {
             Path::new("/dev/full"),
             0,
             &session_config(&Workcell::default(), Default::default()).unwrap(),
-            None,
+            Parts::default(),
         )
         .unwrap();
         let (told, heard) = std::sync::mpsc::channel();
@@ -147,7 +147,14 @@ mod tests {
         }
         let (file, path) = create_new(&first, OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let recorder = Recorder::start_into(
+            file,
+            &path,
+            1_800_000_000_000,
+            &config,
+            Parts { every_s: Some(1.0), after_trial: false },
+        )
+        .unwrap();
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();
@@ -172,6 +179,47 @@ mod tests {
         assert!((info.counts["/tandem/state"] as f64 - 31.0).abs() <= 1.0, "to the frame at 1 s: {:?}", info.counts);
     }
 
+    /// With `Parts::after_trial` (`serve --study`), a trial's end finishes
+    /// the part at the next frame: the trial is then in a whole file, its
+    /// end mark in it, and the count of finished parts moves on.
+    #[test]
+    fn a_trial_end_finishes_the_part_at_the_next_frame() {
+        use tandem_shared::protocol::trial::{Mark, Outcome, TrialMark};
+        let dir = tempfile::tempdir().unwrap();
+        let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
+        let config = session_config(&Workcell::default(), Default::default()).unwrap();
+        let parts = Parts { every_s: None, after_trial: true };
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, parts).unwrap();
+        let mut finished = recorder.parts_finished();
+        let handle = recorder.handle();
+        let mark = |t: f64, mark: Mark| Record::Trial(TrialMark { t, mark, by: "operator@test".into() });
+        handle.record(mark(0.0, Mark::Start { system: None, study: None }));
+        for k in 0..30 {
+            handle.record(Record::Frame(example_frame(f64::from(k) / 30.0)));
+        }
+        handle.record(mark(1.0, Mark::End { outcome: Outcome::Completed, reason: None }));
+        assert_eq!(*finished.borrow_and_update(), 0, "nothing finished before the next frame");
+        handle.record(Record::Frame(example_frame(1.0)));
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while *finished.borrow() == 0 {
+            assert!(std::time::Instant::now() < deadline, "the part was not finished");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let info = inspect(&path).unwrap();
+        assert!(info.complete, "the first part is a whole file: {info:?}");
+        assert_eq!(info.counts["/tandem/trials"], 2, "its start and end marks: {:?}", info.counts);
+        assert_eq!(info.counts["/tandem/state"], 31, "to the frame after the end: {:?}", info.counts);
+        let next = recorder.status().file.unwrap();
+        assert_ne!(next, path, "the session went on in its next part");
+        // Frames without a trial's end roll nothing over.
+        for k in 31..120 {
+            handle.record(Record::Frame(example_frame(f64::from(k) / 30.0)));
+        }
+        recorder.stop();
+        assert_eq!(*finished.borrow(), 1);
+        assert_eq!(crate::record::session_files(dir.path()).unwrap().len(), 2);
+    }
+
     /// The file being recorded has a view from its first moment, the first
     /// part and every later one: a reader is never served a part's raw,
     /// unflushed bytes, and the view it gets holds the config.
@@ -180,7 +228,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let recorder = Recorder::start_into(
+            file,
+            &path,
+            1_800_000_000_000,
+            &config,
+            Parts { every_s: Some(1.0), after_trial: false },
+        )
+        .unwrap();
         let opened = recorder.status();
         let view = opened.views.latest().expect("a view before any frame");
         assert!(view.size() > 0, "with the config in it");
@@ -227,7 +282,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, Some(1.0)).unwrap();
+        let recorder = Recorder::start_into(
+            file,
+            &path,
+            1_800_000_000_000,
+            &config,
+            Parts { every_s: Some(1.0), after_trial: false },
+        )
+        .unwrap();
         let handle = recorder.handle();
         let study = Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) };
         for k in 0..75 {

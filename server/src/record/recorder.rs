@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde::Serialize;
+use tandem_shared::protocol::trial::Mark;
 use tandem_shared::session::index::SessionPart;
 use tandem_shared::session::topics::SessionConfig;
 
@@ -134,17 +135,29 @@ pub struct Recorder {
     pub(super) on_stop: Arc<Mutex<Option<OnStop>>>,
     pub(super) closing: Arc<AtomicBool>,
     pub(super) thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+    /// How many of the session's parts are finished files.
+    pub(super) finished: tokio::sync::watch::Receiver<u64>,
 }
 
 /// How long a session file runs by default before the session goes on in
 /// the next (s): an hour, about 200 MB.
 pub const PART_S: f64 = 3600.0;
 
+/// When a session goes on in its next part, at the first frame after the
+/// cause: every `every_s` of session time, and after each trial's end.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Parts {
+    pub every_s: Option<f64>,
+    /// `serve --study`: each ended trial is then in finished files, with
+    /// their summaries, which the study's tables read while the session
+    /// goes on (`crate::serve::study_tables`).
+    pub after_trial: bool,
+}
+
 impl Recorder {
     /// Starts recording into a new file in `dir`, beginning with `config`;
-    /// every `part_s` of session time (if any) the session goes on in a new
-    /// file, its next part.
-    pub fn start(dir: &Path, config: &SessionConfig, part_s: Option<f64>) -> Result<Recorder> {
+    /// the session goes on in a new file, its next part, as `parts` says.
+    pub fn start(dir: &Path, config: &SessionConfig, parts: Parts) -> Result<Recorder> {
         let started_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_millis();
         let path = dir.join(format!("session-{started_ms}.mcap"));
         if let Err(e) = std::fs::create_dir_all(dir) {
@@ -152,7 +165,7 @@ impl Recorder {
             return Ok(Recorder::stopped(&path, "cannot create the sessions folder for", &e));
         }
         match create_new(&path, OnCollision::Suffix) {
-            Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config, part_s),
+            Ok((file, path)) => Recorder::start_into(file, &path, started_ms as u64, config, parts),
             Err(e) => Ok(Recorder::stopped(&path, "cannot start recording", &e)),
         }
     }
@@ -170,6 +183,7 @@ impl Recorder {
             on_stop: Arc::new(Mutex::new(None)),
             closing: Arc::new(AtomicBool::new(true)),
             thread: Mutex::new(None),
+            finished: tokio::sync::watch::channel(0).1,
         }
     }
 
@@ -180,7 +194,7 @@ impl Recorder {
         path: &Path,
         started_ms: u64,
         config: &SessionConfig,
-        part_s: Option<f64>,
+        parts: Parts,
     ) -> Result<Recorder> {
         let session =
             SessionWriter::new(file, path, started_ms * 1_000_000).and_then(|mut s| s.write_config(config).map(|()| s));
@@ -201,13 +215,20 @@ impl Recorder {
         let on_stop: Arc<Mutex<Option<OnStop>>> = Arc::new(Mutex::new(None));
         let (thread_status, thread_closing) = (status.clone(), closing.clone());
         let thread_on_stop = on_stop.clone();
+        let (finished_tx, finished) = tokio::sync::watch::channel(0);
         let thread = std::thread::Builder::new().name("tandem-recorder".into()).spawn(move || {
             // However the thread ends (a panic too), nothing more is
             // written: nobody may wait for it.
             let backlog = Ended(thread_backlog);
-            run(session, part_s, inbox, thread_status, thread_closing, thread_on_stop, &backlog.0);
+            let thread = Thread {
+                status: thread_status,
+                closing: thread_closing,
+                on_stop: thread_on_stop,
+                finished: finished_tx,
+            };
+            run(session, parts, inbox, &thread, &backlog.0);
         })?;
-        Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)) })
+        Ok(Recorder { handle, status, on_stop, closing, thread: Mutex::new(Some(thread)), finished })
     }
 
     /// What to do if recording stops early (tell the clients, say). A
@@ -222,6 +243,12 @@ impl Recorder {
                 }
             }
         }
+    }
+
+    /// How many of the session's parts are finished files, changed as
+    /// each one is (a finished part has its summary: readers may open it).
+    pub fn parts_finished(&self) -> tokio::sync::watch::Receiver<u64> {
+        self.finished.clone()
     }
 
     pub fn handle(&self) -> RecorderHandle {
@@ -251,16 +278,25 @@ impl Drop for Recorder {
     }
 }
 
-pub(super) fn run(
-    mut session: SessionWriter,
-    part_s: Option<f64>,
-    inbox: Receiver<Record>,
+/// What the recorder's thread shares with its [`Recorder`].
+pub(super) struct Thread {
     status: Arc<Mutex<RecorderStatus>>,
     closing: Arc<AtomicBool>,
     on_stop: Arc<Mutex<Option<OnStop>>>,
+    finished: tokio::sync::watch::Sender<u64>,
+}
+
+pub(super) fn run(
+    mut session: SessionWriter,
+    parts: Parts,
+    inbox: Receiver<Record>,
+    thread: &Thread,
     backlog: &AtomicUsize,
 ) {
+    let Thread { status, closing, on_stop, finished } = thread;
     let mut last_flush = Instant::now();
+    // A trial ended since the part began (`Parts::after_trial`).
+    let mut trial_ended = false;
     // Clients are told the session's id and the error without the host's
     // folders ([`for_clients`]); the log has the full paths.
     let fail = |what: &str, session: &SessionWriter, e: &anyhow::Error| {
@@ -297,8 +333,10 @@ pub(super) fn run(
                 if let Ok(mut s) = status.lock() {
                     s.messages = session.messages;
                 }
-                if let (Record::Frame(_), Some(part_s)) = (&record, part_s)
-                    && session.part_is_full(part_s)
+                trial_ended |=
+                    parts.after_trial && matches!(&record, Record::Trial(t) if matches!(t.mark, Mark::End { .. }));
+                if matches!(record, Record::Frame(_))
+                    && (trial_ended || parts.every_s.is_some_and(|s| session.part_is_full(s)))
                 {
                     // The status is held while the files change hands, so
                     // that a listing never sees the one half-finished or the
@@ -308,6 +346,8 @@ pub(super) fn run(
                     match next_part(&mut session) {
                         Ok(next) => {
                             session = next;
+                            trial_ended = false;
+                            finished.send_modify(|n| *n += 1);
                             let views = first_views(&mut session);
                             if let Ok(s) = held.as_deref_mut() {
                                 *s = RecorderStatus {

@@ -19,6 +19,7 @@ mod sign_in;
 mod start;
 mod study;
 mod study_run;
+mod study_tables;
 mod tls;
 mod token;
 mod ws;
@@ -75,6 +76,8 @@ pub struct AppState {
     pub study_run: Option<study_run::StudyRun>,
     /// The questionnaires' open links ([`questionnaire`]; only with `--study`).
     pub links: questionnaire::Links,
+    /// With `--study DIR`: the Study page's tables ([`study_tables`]).
+    pub tables: study_tables::TablesFeed,
 }
 
 impl AppState {

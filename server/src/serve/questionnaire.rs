@@ -243,7 +243,7 @@ async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -
     let _writing = state.links.writing.lock().await;
     // Spent by another submission while this one was checked?
     state.links.open(token, now_ms())?;
-    append(run, entries.clone()).await?;
+    append(state, run, entries.clone()).await?;
     if let Some(link) = state.links.lock().get_mut(&digest(token)) {
         link.spent = true;
     }
@@ -256,12 +256,14 @@ async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -
 
 /// Appends `entries` to the study's answers: a refusal of the plan's is a
 /// 400, a file that cannot be read or written a 500.
-async fn append(run: &StudyRun, entries: Vec<AnswerEntry>) -> Result<(), ApiError> {
+async fn append(state: &AppState, run: &StudyRun, entries: Vec<AnswerEntry>) -> Result<(), ApiError> {
     let (dir, plan) = (run.dir.clone(), run.plan.clone());
     for entry in &entries {
         crate::study::answers::check_entry(&plan, entry).map_err(refused)?;
     }
-    blocking("cannot record the answers", move || append_answers(&dir, &plan, &entries)).await
+    blocking("cannot record the answers", move || append_answers(&dir, &plan, &entries)).await?;
+    state.tables.answers_written();
+    Ok(())
 }
 
 /// A correction: the answer's new value, and why.
@@ -305,7 +307,7 @@ pub async fn correct(
         correction: Some(correction.reason),
     };
     let _writing = state.links.writing.lock().await;
-    append(run, vec![entry]).await?;
+    append(&state, run, vec![entry]).await?;
     state.note_participant_action("correct_answer", detail, told, Role::Operator, peer);
     Ok(Json(Submitted { ok: true, answered: 1 }))
 }

@@ -17,11 +17,12 @@ use tandem_shared::session::topics::SessionConfig;
 use super::args::ServeArgs;
 use super::router::router;
 use super::study_run::{self, StudyRun};
+use super::study_tables;
 use super::token::operator_token;
 use super::{AppState, UI_BUNDLE, foxglove_live, guard, listen, sessions, tls, ws};
 use crate::config::{load_ros_config, load_thresholds, load_workcell};
 use crate::live::{Live, LiveConfig, Plant, SimPlant, WakeLatency};
-use crate::record::Recorder;
+use crate::record::{Parts, Recorder};
 use crate::ros::RosConfig;
 use crate::ros::bridge::{Bridge, BridgeStats, ControlOptions};
 use crate::ros::plant::RosPlant;
@@ -69,8 +70,11 @@ pub fn run(args: &ServeArgs) -> Result<()> {
     // Its port is taken before anything starts (a recording, the plant).
     let mut foxglove =
         args.foxglove.map(|a| runtime.block_on(foxglove_live::FoxgloveLive::bind(a, &cell))).transpose()?;
-    let part_s = (args.session_part_s > 0.0).then_some(args.session_part_s);
-    let recorder = Recorder::start(args.sessions_dir(), &config, part_s)?;
+    let parts = Parts {
+        every_s: (args.session_part_s > 0.0).then_some(args.session_part_s),
+        after_trial: args.study.is_some(),
+    };
+    let recorder = Recorder::start(args.sessions_dir(), &config, parts)?;
     let (plant, ros_stats) = start_plant(args, &cell, thresholds, system, ros.as_ref())?;
     let wake = if args.allow_deep_idle { WakeLatency::none() } else { WakeLatency::open() };
     let live = Live::start(plant, runtime.handle(), Some(recorder.handle()), wake)?;
@@ -116,8 +120,10 @@ pub fn run(args: &ServeArgs) -> Result<()> {
         study: Default::default(),
         study_run,
         links: Default::default(),
+        tables: Default::default(),
     });
     runtime.spawn(study_run::follow(state.clone(), state.live.subscribe()));
+    runtime.spawn(study_tables::follow(state.clone(), state.recorder.parts_finished()));
     runtime.block_on(serve(state, args, tls, stop))
 }
 

@@ -21,6 +21,7 @@ use tandem_shared::protocol::{
 };
 use tokio::sync::{broadcast, mpsc, watch};
 
+use tandem_shared::protocol::tables::StudyTables;
 use tandem_shared::protocol::trial::Mark;
 
 use super::AppState;
@@ -73,7 +74,7 @@ async fn session(socket: WebSocket, state: Arc<AppState>, peer: SocketAddr) {
         state.live.subscribe(),
         state.live.subscribe_frames(),
         reply_queue,
-        Watched { rate: rate_watch, role: role_watch },
+        Watched { rate: rate_watch, role: role_watch, tables: state.tables.subscribe() },
     ));
     let mut role = Role::Observer;
     // A client that sends nothing, not even the pongs to the writer's pings,
@@ -258,11 +259,19 @@ async fn send(sink: &mut Sink, message: &ServerMessage) -> bool {
     }
 }
 
-/// What a client's writer follows of its reader: the frame rate it asked
-/// for, and its role (what it may be told: `StudyProgress::for_role`).
+/// What a client's writer follows: the frame rate it asked for, its role
+/// (what it may be told: `StudyProgress::for_role`, and the study's tables
+/// to operators only), and the study's newest tables.
 struct Watched {
     rate: watch::Receiver<f64>,
     role: watch::Receiver<Role>,
+    tables: watch::Receiver<Option<Arc<StudyTables>>>,
+}
+
+/// The study's tables for a client of `role`: operators only.
+fn tables_for(role: Role, tables: Option<Arc<StudyTables>>) -> Option<ServerMessage> {
+    let tables = tables.filter(|_| role == Role::Operator)?;
+    Some(ServerMessage::StudyTables(Box::new((*tables).clone())))
 }
 
 async fn write_loop(
@@ -272,7 +281,7 @@ async fn write_loop(
     mut published: broadcast::Receiver<Published>,
     mut frames: broadcast::Receiver<u64>,
     mut replies: mpsc::Receiver<Reply>,
-    Watched { mut rate, mut role }: Watched,
+    Watched { mut rate, mut role, mut tables }: Watched,
 ) {
     if !send(&mut sink, &hello).await {
         return;
@@ -289,11 +298,19 @@ async fn write_loop(
             Some(reply) = replies.recv() => {
                 if !send(&mut sink, &ServerMessage::Reply(reply)).await { return; }
             }
-            // Signed in: what the study's progress holds for operators.
+            // Signed in: what the study's progress and tables hold for operators.
             Ok(()) = role.changed() => {
                 let Some(run) = state.study_run.as_ref() else { continue };
-                let progress = run.progress().for_role(*role.borrow_and_update());
-                if !send(&mut sink, &ServerMessage::StudyProgress(progress)).await { return; }
+                let now = *role.borrow_and_update();
+                if !send(&mut sink, &ServerMessage::StudyProgress(run.progress().for_role(now))).await { return; }
+                let newest = tables.borrow_and_update().clone();
+                if let Some(message) = tables_for(now, newest)
+                    && !send(&mut sink, &message).await { return; }
+            }
+            Ok(()) = tables.changed() => {
+                let (now, newest) = (*role.borrow(), tables.borrow_and_update().clone());
+                if let Some(message) = tables_for(now, newest)
+                    && !send(&mut sink, &message).await { return; }
             }
             message = published.recv() => {
                 let message = match message {

@@ -35,6 +35,7 @@ use crate::record::{self, IndexedSession};
 pub mod answers;
 pub mod export;
 pub mod report;
+pub mod tables;
 
 /// The plan's file name in a study folder.
 pub const PLAN_FILE: &str = "study.toml";
@@ -55,6 +56,9 @@ pub struct RecordedTrial {
     pub session: String,
     /// Its session's files, part by part.
     pub files: Vec<PathBuf>,
+    /// The id of the file its start is in: the last part that began at or
+    /// before it (`SessionPart::from_s`).
+    pub start_file: String,
     /// Its start and end on the session's clock (s).
     pub start_s: f64,
     pub end_s: f64,
@@ -83,8 +87,97 @@ pub struct RecordedTrials {
     pub left_out: Vec<PathBuf>,
 }
 
+/// What reading a study folder's recordings costs, kept to be paid once:
+/// each session's meter over the files it has read, and each file's
+/// SHA-256. A file is known by its path, length and modification time: a
+/// finished file is never written again, and a repair (of a file without
+/// a summary, which no reader takes) makes a new one. A session whose
+/// known files are no longer the first of its files is read again whole.
+#[derive(Debug, Default)]
+pub struct ReadCache {
+    meters: BTreeMap<String, Metered>,
+    digests: BTreeMap<FileStamp, String>,
+}
+
+#[derive(Debug)]
+struct Metered {
+    files: Vec<FileStamp>,
+    meter: SessionMeter,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+struct FileStamp {
+    path: PathBuf,
+    len: u64,
+    modified: Option<std::time::SystemTime>,
+}
+
+impl FileStamp {
+    fn of(path: &Path) -> Result<FileStamp> {
+        let meta = std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Ok(FileStamp { path: path.to_owned(), len: meta.len(), modified: meta.modified().ok() })
+    }
+}
+
+impl ReadCache {
+    /// `session`'s meter, fed every message of `files` (its parts, in
+    /// order) and knowing `trials`, its marked trials.
+    fn meter(&mut self, session: &str, files: &[PathBuf], trials: Vec<MarkedTrial>) -> Result<&SessionMeter> {
+        let stamps = files.iter().map(|f| FileStamp::of(f)).collect::<Result<Vec<_>>>()?;
+        let metered = self
+            .meters
+            .entry(session.to_owned())
+            .or_insert_with(|| Metered { files: Vec::new(), meter: SessionMeter::new(Vec::new()) });
+        if !stamps.starts_with(&metered.files) {
+            *metered = Metered { files: Vec::new(), meter: SessionMeter::new(Vec::new()) };
+        }
+        metered.meter.know(trials);
+        for stamp in &stamps[metered.files.len()..] {
+            if let Err(e) = feed(&mut metered.meter, &stamp.path) {
+                // Half a file read: the session is read again next time.
+                self.meters.remove(session);
+                return Err(e);
+            }
+            metered.files.push(stamp.clone());
+        }
+        Ok(&self.meters[session].meter)
+    }
+
+    /// The file's SHA-256, in hex.
+    pub fn sha256(&mut self, path: &Path) -> Result<String> {
+        let stamp = FileStamp::of(path)?;
+        if let Some(digest) = self.digests.get(&stamp) {
+            return Ok(digest.clone());
+        }
+        let digest = sha256_of(path)?;
+        self.digests.insert(stamp, digest.clone());
+        Ok(digest)
+    }
+}
+
+fn sha256_of(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+    let mut hasher = sha2::Sha256::new();
+    let mut buffer = vec![0; 1 << 16];
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buffer[..n]);
+    }
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// Every ended trial of the sessions in `dir`, by the conventions above.
 pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
+    recorded_trials_with(dir, measure, &mut ReadCache::default())
+}
+
+/// [`recorded_trials`], reading through `cache`.
+pub fn recorded_trials_with(dir: &Path, measure: Measure, cache: &mut ReadCache) -> Result<RecordedTrials> {
     let mut sessions: BTreeMap<String, Vec<(PathBuf, IndexedSession)>> = BTreeMap::new();
     // Sidecar corrections per session, by part number: the last part's wins.
     let mut corrected: BTreeMap<String, (u32, Study)> = BTreeMap::new();
@@ -129,7 +222,7 @@ pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
         let marked = marked_trials(&marks);
         let measured: Vec<(MarkedTrial, Option<RecordedMetrics>)> = match measure {
             Measure::Marks => marked.into_iter().map(|t| (t, None)).collect(),
-            Measure::Metrics => meter(&files, marked)?.finish(system_of),
+            Measure::Metrics => cache.meter(&session, &files, marked)?.metrics(system_of),
         };
         let mut last_end_ms = f64::MIN;
         for (trial, metrics) in measured {
@@ -137,12 +230,18 @@ pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
             last_end_ms = last_end_ms.max(started_unix_ms + end_s * 1000.0);
             let study = corrected.get(&session).map(|(_, s)| s).or(trial.study.as_ref()).unwrap_or(&recorded_with);
             let participant = study.participant.clone();
+            let start_file = parts
+                .iter()
+                .rev()
+                .find(|p| p.index.part.as_ref().is_none_or(|part| part.from_s <= trial.start_s))
+                .map_or_else(|| first.info.id.clone(), |p| p.info.id.clone());
             trials.push(RecordedTrial {
                 ended: EndedTrial { participant, system: system_of(&trial), outcome },
                 reason: trial.reason.clone(),
                 number: study.trial,
                 session: session.clone(),
                 files: files.clone(),
+                start_file,
                 start_s: trial.start_s,
                 end_s,
                 session_unix_ms: started_unix_ms,
@@ -155,21 +254,18 @@ pub fn recorded_trials(dir: &Path, measure: Measure) -> Result<RecordedTrials> {
     Ok(RecordedTrials { trials, left_out })
 }
 
-/// A meter of `trials` fed every message of a session's `files`.
-fn meter(files: &[PathBuf], trials: Vec<MarkedTrial>) -> Result<SessionMeter> {
-    let mut meter = SessionMeter::new(trials);
-    for path in files {
-        let mut messages = record::FileMessages::open(path)?;
-        for message in messages.by_ref() {
-            meter
-                .add(&message.channel.topic, message.log_time, &message.data)
-                .with_context(|| format!("{}: a {} message does not read", path.display(), message.channel.topic))?;
-        }
-        if let Some(damage) = messages.damage {
-            bail!("{}: {damage}", path.display());
-        }
+/// Feeds `meter` every message of the file at `path`.
+fn feed(meter: &mut SessionMeter, path: &Path) -> Result<()> {
+    let mut messages = record::FileMessages::open(path)?;
+    for message in messages.by_ref() {
+        meter
+            .add(&message.channel.topic, message.log_time, &message.data)
+            .with_context(|| format!("{}: a {} message does not read", path.display(), message.channel.topic))?;
     }
-    Ok(meter)
+    if let Some(damage) = messages.damage {
+        bail!("{}: {damage}", path.display());
+    }
+    Ok(())
 }
 
 /// Writes `dir/study.toml` (the folder is made; an existing plan is never

@@ -35,6 +35,7 @@ use std::path::Path;
 use anyhow::Result;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
+use tandem_shared::protocol::tables::TrialLink;
 use tandem_shared::protocol::trial::Outcome;
 use tandem_shared::robot::controller::System;
 use tandem_shared::session::metrics::RecordedMetrics;
@@ -46,7 +47,7 @@ use tandem_stats::lmm::{ContrastTest, LmmData, fit_random_intercept};
 use tandem_stats::{Pair, PairedT, Wilcoxon, paired_t, wilcoxon};
 
 use super::answers::load_answers;
-use super::{Measure, RecordedTrial, load_plan, recorded_trials};
+use super::{Measure, ReadCache, RecordedTrial, load_plan, recorded_trials_with};
 
 /// One metric of Table I: its column (with its unit), its label, and how a
 /// trial's figures give it (`None`: not defined for the trial's system).
@@ -134,6 +135,8 @@ pub struct TrialRow {
     pub metrics: RecordedMetrics,
     /// In Table II's subset: a HIT system's valid trial with an abnormal event.
     pub table_ii: bool,
+    /// Where its replay opens.
+    pub replay: TrialLink,
 }
 
 /// An excluded trial.
@@ -299,17 +302,22 @@ pub struct ConstructPair {
 
 /// The report of the study in `dir`.
 pub fn report(dir: &Path) -> Result<Report> {
+    report_with(dir, &mut ReadCache::default())
+}
+
+/// [`report`], reading the recordings through `cache` (the live study's
+/// tables keep one: `crate::serve::study_tables`).
+pub fn report_with(dir: &Path, cache: &mut ReadCache) -> Result<Report> {
     let plan = load_plan(dir)?;
     let answers = load_answers(dir)?;
-    let recorded = recorded_trials(dir, Measure::Metrics)?;
-    let trials = rows(&plan, &recorded.trials)?;
+    let recorded = recorded_trials_with(dir, Measure::Metrics, cache)?;
+    let trials = rows(&plan, &recorded.trials, cache)?;
     let mut report = Report::of(&plan, trials, recorded.left_out.iter().map(|p| p.display().to_string()).collect());
     report.add_questionnaires(&plan, &answers);
     Ok(report)
 }
 
-fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
-    let mut digests: BTreeMap<&Path, String> = BTreeMap::new();
+fn rows(plan: &Plan, recorded: &[RecordedTrial], cache: &mut ReadCache) -> Result<Vec<TrialRow>> {
     let mut in_study: BTreeMap<&str, u32> = BTreeMap::new();
     let mut in_system: BTreeMap<(&str, System), u32> = BTreeMap::new();
     let mut rows = Vec::new();
@@ -323,13 +331,7 @@ fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
         *ordinal += 1;
         let within = in_system.entry((participant, system)).or_default();
         *within += 1;
-        let mut file_sha256 = Vec::new();
-        for file in &trial.files {
-            if !digests.contains_key(file.as_path()) {
-                digests.insert(file, sha256_of(file)?);
-            }
-            file_sha256.push(digests[file.as_path()].clone());
-        }
+        let file_sha256 = trial.files.iter().map(|file| cache.sha256(file)).collect::<Result<Vec<_>>>()?;
         let invalid_reason = match (planned, trial.ended.outcome) {
             (None, _) => Some(format!("participant {participant:?} is not in the plan")),
             (Some(_), Outcome::Invalid) => Some(trial.reason.clone().unwrap_or_else(|| "marked invalid".into())),
@@ -353,25 +355,10 @@ fn rows(plan: &Plan, recorded: &[RecordedTrial]) -> Result<Vec<TrialRow>> {
             invalid_reason,
             table_ii: valid && hit && metrics.abnormal.is_some_and(|a| a > 0),
             metrics,
+            replay: TrialLink { file: trial.start_file.clone(), start_s: trial.start_s },
         });
     }
     Ok(rows)
-}
-
-fn sha256_of(path: &Path) -> Result<String> {
-    use sha2::Digest;
-    use std::io::Read;
-    let mut file = std::fs::File::open(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-    let mut hasher = sha2::Sha256::new();
-    let mut buffer = vec![0; 1 << 16];
-    loop {
-        let n = file.read(&mut buffer)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buffer[..n]);
-    }
-    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 /// Unix ms as ISO 8601 UTC, to the millisecond.
@@ -681,202 +668,4 @@ impl MixedModel {
         }
         MixedContrast { test: self.fit.contrast(&l), singular: self.fit.singular }
     }
-}
-
-/// Whether the Markdown shows the paper's figures beside the study's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Beside {
-    Nothing,
-    /// `--paper`: Tables I to III's cells from `tandem_shared::study::paper`.
-    Paper,
-}
-
-/// Prints the report as Markdown.
-pub fn write_markdown(report: &Report, beside: Beside, out: &mut impl std::io::Write) -> Result<()> {
-    let valid = report.trials.iter().filter(|t| t.valid).count();
-    writeln!(out, "# Study {}: report (tandem {})\n", report.study, report.tandem_version)?;
-    writeln!(out, "{} trials recorded, {valid} valid, {} excluded.\n", report.trials.len(), report.exclusions.len())?;
-    for file in &report.left_out {
-        writeln!(out, "Left out: {file} has no summary (`tandem sessions repair` makes it whole).\n")?;
-    }
-    writeln!(out, "## Table I: each system's valid trials, mean ± SD\n")?;
-    let table_i = |s: System, m: paper::Metric| (beside == Beside::Paper).then(|| paper::table_i(s, m));
-    write_table(out, &report.table_i, &paper::table_i_n, &table_i)?;
-    writeln!(out, "\n## Table II: the HIT systems' valid trials with an abnormal event, mean ± SD\n")?;
-    let table_ii = |s: System, m: paper::Metric| (beside == Beside::Paper).then(|| paper::table_ii(s, m));
-    write_table(out, &report.table_ii, &paper::table_ii_n, &table_ii)?;
-    writeln!(out, "\n## Exclusions\n")?;
-    if report.exclusions.is_empty() {
-        writeln!(out, "None.")?;
-    }
-    for e in &report.exclusions {
-        writeln!(
-            out,
-            "- {} · {} · the participant's trial {} (session {}): {}",
-            e.participant,
-            e.system.label(),
-            e.trial_in_study,
-            e.session,
-            e.reason
-        )?;
-    }
-    writeln!(out, "\n## Paired comparisons, a − b\n")?;
-    writeln!(
-        out,
-        "Per-participant means: paired t-test and Wilcoxon signed-rank test. Mixed model: \
-         metric ~ system + (1 | participant), REML, Satterthwaite df.\n"
-    )?;
-    write_comparisons(out, &report.comparisons, &|metric| {
-        METRICS.iter().find(|m| m.column == metric).map_or(metric.to_owned(), |m| m.label.to_owned())
-    })?;
-    for table in &report.table_iii {
-        writeln!(
-            out,
-            "\n## Table III: {} ({}), each participant's score, mean ± SE\n",
-            table.title, table.questionnaire
-        )?;
-        // The paper's Table III beside the post survey whose constructs are its.
-        let with_paper =
-            beside == Beside::Paper && table.constructs.iter().any(|c| paper::TABLE_III.contains(&c.as_str()));
-        write!(out, "| construct |")?;
-        for c in &table.columns {
-            write!(out, " {} |", c.system.label())?;
-            if with_paper {
-                write!(out, " paper (n = 10) |")?;
-            }
-        }
-        writeln!(out)?;
-        let cells = table.columns.len() * if with_paper { 2 } else { 1 };
-        writeln!(out, "|---|{}", "---|".repeat(cells))?;
-        for construct in &table.constructs {
-            write!(out, "| {construct} |")?;
-            for c in &table.columns {
-                match c.constructs.get(construct) {
-                    Some(s) => write!(out, " {:.2} ± {:.2} (n = {}) |", s.mean, s.se, s.n)?,
-                    None => write!(out, " N/A |")?,
-                }
-                if with_paper {
-                    write!(out, " {} |", printed(paper::table_iii(c.system, construct)))?;
-                }
-            }
-            writeln!(out)?;
-        }
-        writeln!(out, "\nPaired comparisons, a − b (as above, on the scores):\n")?;
-        write_comparisons(out, &table.comparisons, &|c| c.to_owned())?;
-    }
-    for table in &report.presurveys {
-        writeln!(out, "\n## Presurvey ({}), mean ± SE\n", table.questionnaire)?;
-        for construct in &table.order {
-            if let Some(s) = table.constructs.get(construct) {
-                writeln!(out, "- {construct}: {:.2} ± {:.2} (n = {})", s.mean, s.se, s.n)?;
-            }
-        }
-        writeln!(out, "\n| a − b | participants | Wilcoxon |")?;
-        writeln!(out, "|---|---|---|")?;
-        for t in &table.tests {
-            writeln!(out, "| {} − {} | {} | {} |", t.a, t.b, t.participants, wilcoxon_cell(&t.wilcoxon))?;
-        }
-    }
-    for why in &report.answers_left_out {
-        writeln!(out, "\nLeft out: the answer {why}")?;
-    }
-    Ok(())
-}
-
-fn wilcoxon_cell(w: &Tested<Wilcoxon>) -> String {
-    match w {
-        Tested::Ran(w) => format!(
-            "W = {}, p = {:.4} ({})",
-            w.statistic,
-            w.p,
-            match w.method {
-                tandem_stats::WilcoxonMethod::Exact => "exact",
-                tandem_stats::WilcoxonMethod::Normal => "normal",
-            }
-        ),
-        Tested::Not { not_computed } => format!("not computed: {not_computed}"),
-    }
-}
-
-fn write_comparisons(
-    out: &mut impl std::io::Write,
-    comparisons: &[Comparison],
-    label: &dyn Fn(&str) -> String,
-) -> Result<()> {
-    writeln!(out, "| measure | a − b | participants | paired t | Wilcoxon | mixed model |")?;
-    writeln!(out, "|---|---|---|---|---|---|")?;
-    for c in comparisons {
-        let t = match &c.paired_t {
-            Tested::Ran(t) => format!("{:+.3}, t({}) = {:.3}, p = {:.4}", t.mean_difference, t.df, t.t, t.p),
-            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
-        };
-        let m = match &c.mixed_model {
-            Tested::Ran(m) => format!(
-                "{:+.3} ± {:.3}, t({:.2}) = {:.3}, p = {:.4}{}",
-                m.test.estimate,
-                m.test.se,
-                m.test.df,
-                m.test.t,
-                m.test.p,
-                if m.singular { ", singular fit" } else { "" }
-            ),
-            Tested::Not { not_computed } => format!("not computed: {not_computed}"),
-        };
-        writeln!(
-            out,
-            "| {} | {} − {} | {} | {t} | {} | {m} |",
-            label(&c.metric),
-            c.a.label(),
-            c.b.label(),
-            c.participants,
-            wilcoxon_cell(&c.wilcoxon)
-        )?;
-    }
-    Ok(())
-}
-
-/// The paper's cell: `Some` with `--paper` (its figure, or N/A).
-type PaperCell<'a, K> = &'a dyn Fn(System, K) -> Option<Option<paper::Printed>>;
-
-fn printed(p: Option<paper::Printed>) -> String {
-    match p {
-        Some(paper::Printed { mean, pm: Some(pm) }) => format!("{mean:.2} ± {pm:.2}"),
-        Some(paper::Printed { mean, pm: None }) => format!("{mean:.2}"),
-        None => "N/A".into(),
-    }
-}
-
-/// A table of metrics by system; with the paper's cells, a paper column
-/// after each system's (headed with the paper's n where it gives one).
-fn write_table(
-    out: &mut impl std::io::Write,
-    columns: &[SystemColumn],
-    paper_n: &dyn Fn(System) -> Option<usize>,
-    paper: PaperCell<'_, paper::Metric>,
-) -> Result<()> {
-    let with_paper = paper(System::default(), paper::Metric::Completion).is_some();
-    write!(out, "| metric |")?;
-    for c in columns {
-        write!(out, " {} (n = {}) |", c.system.label(), c.n)?;
-        if with_paper {
-            write!(out, " paper{} |", paper_n(c.system).map_or(String::new(), |n| format!(" (n = {n})")))?;
-        }
-    }
-    writeln!(out)?;
-    let cells = columns.len() * if with_paper { 2 } else { 1 };
-    writeln!(out, "|---|{}", "---|".repeat(cells))?;
-    for metric in &METRICS {
-        write!(out, "| {} |", metric.label)?;
-        for c in columns {
-            match c.metrics.get(metric.column) {
-                Some(s) => write!(out, " {:.2} ± {:.2} |", s.mean, s.sd)?,
-                None => write!(out, " N/A |")?,
-            }
-            if let Some(cell) = paper(c.system, metric.paper) {
-                write!(out, " {} |", printed(cell))?;
-            }
-        }
-        writeln!(out)?;
-    }
-    Ok(())
 }

@@ -25,6 +25,7 @@ use crate::robot::ur5e::Joints;
 use crate::robot::workcell::Workcell;
 
 pub mod study;
+pub mod tables;
 pub mod trial;
 
 use study::{Note, Study, StudyMessage, StudyProgress};
@@ -96,6 +97,9 @@ pub enum ServerMessage {
     Trial(TrialMark),
     /// With `tandem serve --study`: where the plan stands, when it changes.
     StudyProgress(StudyProgress),
+    /// With `tandem serve --study`, to operators: the study's tables, when
+    /// they change ([`tables`]).
+    StudyTables(Box<tables::StudyTables>),
 }
 
 /// How much a notice matters.

@@ -102,7 +102,7 @@ struct AskedTruth {
 }
 
 /// What one trial's span gathered.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone)]
 struct Gathered {
     /// (session s, tool point).
     tool: Vec<(f64, Point3<f64>)>,
@@ -114,12 +114,25 @@ struct Gathered {
     asking: Vec<(f64, bool)>,
 }
 
+/// A trial's span being read, or its metrics once its end mark was.
+#[derive(Debug, Clone)]
+enum Metering {
+    Gathering(Gathered),
+    Measured(RecordedMetrics),
+}
+
 /// Reads a session's messages (every part's, in the order written) into
 /// each marked trial's metrics.
-#[derive(Debug)]
+///
+/// A trial whose start recorded its system is measured at its end mark,
+/// and what its span gathered is dropped then: a meter holds one open
+/// trial's samples, however long the session. It can be fed a session's
+/// parts as they are finished ([`SessionMeter::know`], then the new part's
+/// messages), so that a live study's tables read each part once.
+#[derive(Debug, Clone)]
 pub struct SessionMeter {
     trials: Vec<MarkedTrial>,
-    gathered: Vec<Gathered>,
+    metering: Vec<Metering>,
     arm: Ur5e,
     tcp_offset_m: Option<f64>,
     origin_ns: Option<u64>,
@@ -132,17 +145,26 @@ pub struct SessionMeter {
 impl SessionMeter {
     /// A meter for `trials`, a session's marked trials in order.
     pub fn new(trials: Vec<MarkedTrial>) -> Self {
-        let gathered = trials.iter().map(|_| Gathered::default()).collect();
-        SessionMeter {
-            trials,
-            gathered,
+        let mut meter = SessionMeter {
+            trials: Vec::new(),
+            metering: Vec::new(),
             arm: Ur5e::default(),
             tcp_offset_m: None,
             origin_ns: None,
             simulated: false,
             open: None,
             starts: 0,
-        }
+        };
+        meter.know(trials);
+        meter
+    }
+
+    /// The session's marked trials, as its files read so far and the one
+    /// about to be fed say: those the meter knew, each perhaps ended since,
+    /// and any begun since.
+    pub fn know(&mut self, trials: Vec<MarkedTrial>) {
+        self.metering.resize_with(trials.len().max(self.metering.len()), || Metering::Gathering(Gathered::default()));
+        self.trials = trials;
     }
 
     /// Takes the next message written, at its MCAP log time. Each part's
@@ -157,7 +179,11 @@ impl SessionMeter {
                     self.open = Some(self.starts);
                     self.starts += 1;
                 }
-                Mark::End { .. } => self.open = None,
+                Mark::End { .. } => {
+                    if let Some(i) = self.open.take() {
+                        self.measure_at_end(i);
+                    }
+                }
                 Mark::Failure { .. } => {}
             }
             return Ok(());
@@ -173,7 +199,9 @@ impl SessionMeter {
         }
         let Some(origin) = self.origin_ns else { return Ok(()) };
         let s = topics::session_s(log_time_ns, origin);
-        let Some(gathered) = self.open.and_then(|i| self.gathered.get_mut(i)) else { return Ok(()) };
+        let Some(Metering::Gathering(gathered)) = self.open.and_then(|i| self.metering.get_mut(i)) else {
+            return Ok(());
+        };
         match topic {
             topics::JOINT_STATES => {
                 let joints: JointStates = serde_json::from_slice(data)?;
@@ -199,18 +227,31 @@ impl SessionMeter {
         Ok(())
     }
 
+    /// Measures trial `i` at its end mark, if its start recorded its system.
+    fn measure_at_end(&mut self, i: usize) {
+        let (Some(trial), Some(slot)) = (self.trials.get(i), self.metering.get_mut(i)) else { return };
+        let (Some(end_s), Some(system), Metering::Gathering(gathered)) = (trial.end_s, trial.system, &mut *slot) else {
+            return;
+        };
+        let metrics = measure(trial, end_s, system, self.simulated, gathered);
+        *slot = Metering::Measured(metrics);
+    }
+
     /// Each marked trial with its metrics (`None` for a trial without an
     /// end), each measured as run with `system_of` it: its start's system,
     /// or what the caller knows of an older recording's.
-    pub fn finish(self, system_of: impl Fn(&MarkedTrial) -> System) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
-        let simulated = self.simulated;
+    pub fn metrics(&self, system_of: impl Fn(&MarkedTrial) -> System) -> Vec<(MarkedTrial, Option<RecordedMetrics>)> {
         self.trials
-            .into_iter()
-            .zip(self.gathered)
-            .map(|(trial, mut gathered)| {
-                let metrics =
-                    trial.end_s.map(|end_s| measure(&trial, end_s, system_of(&trial), simulated, &mut gathered));
-                (trial, metrics)
+            .iter()
+            .zip(&self.metering)
+            .map(|(trial, metering)| {
+                let metrics = match metering {
+                    Metering::Measured(metrics) => Some(metrics.clone()),
+                    Metering::Gathering(gathered) => trial
+                        .end_s
+                        .map(|end_s| measure(trial, end_s, system_of(trial), self.simulated, &mut gathered.clone())),
+                };
+                (trial.clone(), metrics)
             })
             .collect()
     }

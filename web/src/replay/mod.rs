@@ -45,10 +45,9 @@ mod state;
 mod timeline;
 mod what_if;
 
-/// The id in `#/replay/{id}`, if any.
-fn id_from_hash() -> Option<String> {
-    let hash = window().location().hash().unwrap_or_default();
-    hash.strip_prefix("#/replay/").filter(|id| !id.is_empty()).map(str::to_owned)
+/// The id and the moment in `#/replay/{id}[@{s}]`, if any (`tandem_view::route`).
+fn id_from_hash() -> Option<(String, Option<f64>)> {
+    tandem_view::route::parse_replay_hash(&window().location().hash().unwrap_or_default())
 }
 
 /// A session file as `/api/sessions` lists it.
@@ -90,8 +89,9 @@ fn by_session(list: Vec<ListedSession>) -> Vec<(String, Vec<ListedSession>)> {
 pub fn ReplayPage(link: Link) -> impl IntoView {
     let server = link;
     let replay = Replay::new();
-    if let Some(id) = id_from_hash() {
-        replay.open(Source::Server { id: id.clone() }, id);
+    if let Some((id, at)) = id_from_hash() {
+        let then = at.map_or(player::Then::Stay, |s| player::Then::Seek(state::ns_of(s)));
+        replay.open_then(Source::Server { id: id.clone() }, id, then);
     }
     let handle = set_interval_with_handle(move || replay.tick(), TICK).ok();
     // A live session's newer view: about one chunk (a second) each time.

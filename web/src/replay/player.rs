@@ -26,13 +26,23 @@ fn state_frames(messages: Vec<crate::recording::Message>) -> Vec<(u64, StateFram
     messages.into_iter().filter_map(|m| serde_json::from_slice(&m.data).ok().map(|f| (m.log_time, f))).collect()
 }
 
+/// What a replay does once its session is open.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Then {
+    Stay,
+    /// Follow its live end.
+    Follow,
+    /// Put the cursor at this session ns (a link to a trial's start).
+    Seek(u64),
+}
+
 impl Replay {
     pub(super) fn open(self, source: Source, name: String) {
-        self.open_and_follow(source, name, false);
+        self.open_then(source, name, Then::Stay);
     }
 
-    /// Opens a session, and (`follow`) follows its live end once open.
-    fn open_and_follow(self, source: Source, name: String, follow: bool) {
+    /// Opens a session, then does `then`.
+    pub(super) fn open_then(self, source: Source, name: String, then: Then) {
         let started = perf::now_ms();
         self.playing.set(false);
         self.following.set(false);
@@ -47,8 +57,10 @@ impl Replay {
                     perf::record("replay_open_ms", perf::now_ms() - started);
                     // performance.now() counts from the page's navigation.
                     perf::record("replay_first_frame_since_load_ms", perf::now_ms());
-                    if follow {
-                        self.follow(true);
+                    match then {
+                        Then::Stay => {}
+                        Then::Follow => self.follow(true),
+                        Then::Seek(ns) => self.seek(ns),
                     }
                 }
                 Err(e) => self.error.set(Some(e)),
@@ -180,7 +192,7 @@ impl Replay {
         let listed: Vec<super::ListedSession> = serde_json::from_str(&listed).map_err(|e| e.to_string())?;
         let next = listed.into_iter().find(|s| s.part.as_ref().and_then(|p| p.previous.as_ref()) == Some(id));
         if let Some(next) = next {
-            self.open_and_follow(Source::Server { id: next.id.clone() }, next.id, true);
+            self.open_then(Source::Server { id: next.id.clone() }, next.id, Then::Follow);
         }
         Ok(())
     }

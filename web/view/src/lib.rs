@@ -15,9 +15,13 @@
 //! | [`thresholds`] | a threshold draft as a patch, a range as text |
 //! | [`study`] | the study fields as typed, read back as a `Study` |
 //! | [`trial`] | which trial controls the server's rules allow now |
+//! | [`strip`] | the Study page's strip plots, laid out |
+//! | [`route`] | the replay's route to a moment, `#/replay/{file}@{s}` |
 
 pub mod history;
 pub mod projection;
+pub mod route;
+pub mod strip;
 pub mod study;
 pub mod thresholds;
 pub mod timeline;
