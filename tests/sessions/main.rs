@@ -1178,8 +1178,10 @@ async fn the_study_and_notes_are_told_recorded_listed_after_a_restart_and_correc
 async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the_oracles() {
     let scratch = support::Scratch::new();
     let dir = scratch.path().join("report");
-    let systems = "cooperation,hit-it,hit-itvt";
-    support::new_study(&dir, NewStudy { id: "report", participants: 3, trials: 2, systems, order: "balanced-latin" });
+    // The study: 4 participants, the 4 systems, 2 trials each, a
+    // balanced Latin square.
+    let systems = "coexistence,cooperation,hit-it,hit-itvt";
+    support::new_study(&dir, NewStudy { id: "report", participants: 4, trials: 2, systems, order: "balanced-latin" });
     // A questionnaire added to the plan by hand, with a reverse-coded item.
     let plan = std::fs::read_to_string(dir.join("study.toml")).unwrap() + questionnaires::EXTRA;
     std::fs::write(dir.join("study.toml"), plan).unwrap();
@@ -1205,11 +1207,11 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let cells: Vec<&str> =
         exclusions["rows"][0]["cells"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
     let live_exclusion = format!("| {} |", cells.join(" | "));
-    assert!(live_exclusion.starts_with("| P01 | Cooperation | 1 | session-"), "{live_exclusion}");
+    assert!(live_exclusion.starts_with("| P01 | Coexistence | 1 | session-"), "{live_exclusion}");
     assert!(live_exclusion.ends_with(&format!("| {reason} |")), "{live_exclusion}");
     let trial = &tables["trial_list"]["rows"][0]["trial"];
     assert!(dir.join(format!("{}.mcap", trial["file"].as_str().unwrap())).is_file(), "{trial}");
-    let participants = ["P01", "P02", "P03"];
+    let participants = ["P01", "P02", "P03", "P04"];
     let mut observer = server.connect().await;
     observer.next_of("hello").await;
     let entries = questionnaires::answer_all(&server, &participants, &systems.split(',').collect::<Vec<_>>()).await;
@@ -1228,7 +1230,7 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let scored =
         |tables: &Value| {
             tables["tables"].as_array().unwrap().iter().any(|t| {
-                t["title"].as_str().unwrap().starts_with("Table III") && t["rows"].to_string().contains("(n = 3)")
+                t["title"].as_str().unwrap().starts_with("Table III") && t["rows"].to_string().contains("(n = 4)")
             })
         };
     while !scored(&operator.next_of("study_tables").await) {}
@@ -1275,14 +1277,14 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     assert_eq!(markdown.code, 0, "{}", markdown.stderr);
     assert!(markdown.stdout.contains(&live_exclusion), "the live tables' row: {}", markdown.stdout);
     assert!(markdown.stdout.contains(reason), "{}", markdown.stdout);
-    assert!(markdown.stdout.contains("18 trials recorded, 17 valid, 1 excluded."), "{}", markdown.stdout);
+    assert!(markdown.stdout.contains("32 trials recorded, 31 valid, 1 excluded."), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("## Table III: After working with this system (post)"), "{}", markdown.stdout);
     assert!(markdown.stdout.contains("## Presurvey (presurvey)"), "{}", markdown.stdout);
     assert!(!markdown.stdout.contains("paper (n = "), "the paper's figures only with --paper");
     let beside = tandem(&[&"study", &"report", &dir, &"--paper"]);
     assert_eq!(beside.code, 0, "{}", beside.stderr);
     for cell in [
-        "| Cooperation (n = 5) | paper (n = 60) | HIT-IT (n = 6) | paper (n = 59) |",
+        "| Coexistence (n = 7) | paper (n = 60) | Cooperation (n = 8) | paper (n = 60) |",
         "| 64.47 ± 11.73 |",
         " paper (n = 21) |",
         "| Cooperation | paper (n = 10) |",
@@ -1294,7 +1296,7 @@ async fn a_studys_report_equals_its_recordings_recomputed_and_its_statistics_the
     let oracle = repo().join("tests/peers/lmm_oracle.R");
     let check = python_reader_with("study_report_check.py", &dir, &[&csv_dir, &report_path, &oracle, &parquet_dir]);
     assert_eq!(check["failures"], json!([]), "{check}");
-    assert_eq!((check["trials"].clone(), check["valid"].clone()), (json!(18), json!(17)), "{check}");
+    assert_eq!((check["trials"].clone(), check["valid"].clone()), (json!(32), json!(31)), "{check}");
     assert!(check["checked"].as_u64().unwrap() > 300, "{check}");
     assert_eq!(check["answers"], json!(entries - 1), "one row per item answered: {check}");
     assert!(check["answer_checks"].as_u64().unwrap() > 200, "{check}");

@@ -65,6 +65,8 @@ pub struct Repeats<'a> {
     pub repeats: u32,
     pub alpha: f64,
     pub keep: bool,
+    /// Each trial held open this long (s of simulated time), if asked.
+    pub trial_s: Option<f64>,
 }
 
 /// Runs the repeats, prints a line per repeat and the counts as Markdown.
@@ -80,7 +82,7 @@ pub fn run(repeats: &Repeats, out: &mut impl Write) -> Result<Vec<Power>> {
         let seed = repeats.seed + u64::from(r);
         let folder = repeat_folder(repeats.dir, seed, &plan_text)?;
         let started = std::time::Instant::now();
-        super::simulate::run(&folder, seed, &mut std::io::sink())?;
+        super::simulate::run(&folder, seed, repeats.trial_s, &mut std::io::sink())?;
         let report = crate::study::report::report(&folder)?;
         add(&mut powers, &report, repeats.alpha);
         writeln!(

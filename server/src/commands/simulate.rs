@@ -17,7 +17,10 @@
 //!    `truth.unassembled`), and end the trial as completed.
 //!
 //! So a trial ends at the first state frame (30 Hz) after the human
-//! finished, the same in every run of the same seed.
+//! finished, the same in every run of the same seed. With `--trial-s S`
+//! a trial that finished sooner is stepped on, paused, until the first
+//! frame at or after S s of its time, and then ended: recordings of a
+//! study's real size, for a dry run of its disk and its report.
 //! Each participant is a simulated person of their own
 //! (`tandem_shared::sim::participant`), set by the server from the study
 //! fields that `study_next` sets. At the end the server is stopped with
@@ -34,6 +37,7 @@ use tandem_shared::protocol::study::StudyProgress;
 use tandem_shared::protocol::trial::Outcome;
 use tandem_shared::protocol::{ClientMessage, Reply, ServerMessage, SimAction, StateFrame};
 use tandem_shared::robot::controller::System;
+use tandem_shared::robot::core::{CONTROL_PERIOD_S, TRACKING_PERIOD_S};
 use tokio_tungstenite::tungstenite::Message;
 
 /// The longest wait for any one answer of the server.
@@ -43,14 +47,14 @@ const ANSWER_LIMIT: Duration = Duration::from_secs(30);
 const TRIAL_LIMIT: Duration = Duration::from_secs(600);
 
 /// Runs the plan in `dir`; prints one line per trial and a summary.
-pub fn run(dir: &Path, seed: u64, out: &mut impl Write) -> Result<()> {
+pub fn run(dir: &Path, seed: u64, trial_s: Option<f64>, out: &mut impl Write) -> Result<()> {
     let plan = crate::study::load_plan(dir)?;
     let started = Instant::now();
     let server = StudyServer::start(dir, seed)?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let driven = runtime.block_on(async {
         let mut driver = Driver::connect(&server.ws_url).await?;
-        driver.run_plan(&server.token, out).await
+        driver.run_plan(&server.token, trial_s, out).await
     });
     let stopped = server.stop();
     let trials = driven?;
@@ -203,7 +207,7 @@ impl Driver {
     }
 
     /// Every planned trial, in the plan's order: how many ran.
-    async fn run_plan(&mut self, token: &str, out: &mut impl Write) -> Result<u32> {
+    async fn run_plan(&mut self, token: &str, trial_s: Option<f64>, out: &mut impl Write) -> Result<u32> {
         let token = token.to_owned();
         self.must("auth", |id| ClientMessage::Auth { id, token }).await?;
         let mut trials = 0;
@@ -222,6 +226,10 @@ impl Driver {
             for part in unassembled {
                 self.must("mark_failure", |id| ClientMessage::MarkFailure { id, part: Some(part) }).await?;
             }
+            let done = match trial_s {
+                Some(s) if done.t < s => self.until_trial_time(s, &next.label).await?,
+                _ => done,
+            };
             let before = self.progress_count;
             let end = |id| ClientMessage::TrialEnd { id, outcome: Outcome::Completed, reason: None };
             self.must("trial_end", end).await?;
@@ -232,6 +240,28 @@ impl Driver {
             writeln!(out, "{}: {:.1} s", next.label, done.t)?;
         }
         Ok(trials)
+    }
+
+    /// Steps the paused simulation on to the first frame at or after
+    /// `trial_s` of the open trial's time.
+    async fn until_trial_time(&mut self, trial_s: f64, label: &str) -> Result<StateFrame> {
+        let deadline = Instant::now() + TRIAL_LIMIT;
+        let from = self.frame.as_ref().map_or(0.0, |f| f.t);
+        // A frame period more: frames come at 30 Hz, the steps at 500 Hz.
+        let periods = ((trial_s - from + TRACKING_PERIOD_S) / CONTROL_PERIOD_S).ceil().max(1.0) as u32;
+        self.sim(SimAction::Step, Some(periods)).await?;
+        loop {
+            if let Some(frame) = &self.frame
+                && frame.trial_open
+                && frame.t + 1e-9 >= trial_s
+            {
+                return Ok(frame.clone());
+            }
+            if Instant::now() > deadline {
+                bail!("{label}: the simulation had not reached {trial_s} s after {TRIAL_LIMIT:?}");
+            }
+            self.next().await?;
+        }
     }
 
     /// Runs the open trial to its end (`sim_control finish`); the frame

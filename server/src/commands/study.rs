@@ -94,7 +94,18 @@ pub enum StudyCommand {
         /// Keep each repeat's folder (its sessions) after its report.
         #[arg(long, requires = "repeat")]
         keep: bool,
+        /// Hold each trial open until this much of its simulated time has
+        /// passed, the human idle once done (the paper's trials took about
+        /// 3 minutes): a dry run of a study's recordings and report at its
+        /// real size. The trials' figures then count the idle time too.
+        #[arg(long, value_name = "S", value_parser = trial_s)]
+        trial_s: Option<f64>,
     },
+}
+
+fn trial_s(text: &str) -> Result<f64, String> {
+    let s: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if (1.0..=900.0).contains(&s) { Ok(s) } else { Err(format!("{s} is outside 1..=900 s")) }
 }
 
 /// What `tandem study report` writes.
@@ -184,9 +195,18 @@ pub fn run(args: &StudyArgs, out: &mut impl Write) -> Result<()> {
                 }
             }
         }
-        StudyCommand::Simulate { dir, seed, repeat: None, .. } => super::simulate::run(dir, *seed, out)?,
-        StudyCommand::Simulate { dir, seed, repeat: Some(repeats), alpha, keep } => {
-            let repeats = super::power::Repeats { dir, seed: *seed, repeats: *repeats, alpha: *alpha, keep: *keep };
+        StudyCommand::Simulate { dir, seed, repeat: None, trial_s, .. } => {
+            super::simulate::run(dir, *seed, *trial_s, out)?
+        }
+        StudyCommand::Simulate { dir, seed, repeat: Some(repeats), alpha, keep, trial_s } => {
+            let repeats = super::power::Repeats {
+                dir,
+                seed: *seed,
+                repeats: *repeats,
+                alpha: *alpha,
+                keep: *keep,
+                trial_s: *trial_s,
+            };
             super::power::run(&repeats, out)?;
         }
     }

@@ -322,10 +322,21 @@ impl FileMessages {
 /// zstd through the C library, whose single-shot decoder writes into at
 /// most `size` bytes (more is an error); anything else through the shared
 /// decoders. Measured on a session's chunks: 1.3 GB/s against ruzstd's
-/// 0.2 GB/s, which made `tandem replay` of an hour 3 s slower.
+/// 0.2 GB/s, which made `tandem replay` of an hour 3 s slower. One
+/// decoder's context per thread, kept: making one per chunk was 5 % of a
+/// study report's time.
 fn native_decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    thread_local! {
+        static ZSTD: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> = const { std::cell::RefCell::new(None) };
+    }
     match compression {
-        "zstd" => zstd::bulk::decompress(data, size).map_err(|e| e.to_string()),
+        "zstd" => ZSTD.with_borrow_mut(|kept| {
+            let decompressor = match kept {
+                Some(d) => d,
+                None => kept.insert(zstd::bulk::Decompressor::new().map_err(|e| e.to_string())?),
+            };
+            decompressor.decompress(data, size).map_err(|e| e.to_string())
+        }),
         other => tandem_shared::session::file::decompress(other, data, size),
     }
 }

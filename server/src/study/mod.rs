@@ -26,7 +26,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use tandem_shared::protocol::study::Study;
 use tandem_shared::protocol::trial::{LoggedMark, MarkedTrial, marked_trials};
 use tandem_shared::robot::controller::System;
-use tandem_shared::session::metrics::{RecordedMetrics, SessionMeter};
+use tandem_shared::session::metrics::{PartStart, RecordedMetrics, SessionMeter};
 use tandem_shared::study::plan::Plan;
 use tandem_shared::study::progress::EndedTrial;
 
@@ -121,8 +121,16 @@ impl FileStamp {
 
 impl ReadCache {
     /// `session`'s meter, fed every message of `files` (its parts, in
-    /// order) and knowing `trials`, its marked trials.
-    fn meter(&mut self, session: &str, files: &[PathBuf], trials: Vec<MarkedTrial>) -> Result<&SessionMeter> {
+    /// order, each beginning `at` its [`PartStart`]) and knowing `trials`,
+    /// its marked trials. The files not read yet are read on a thread per
+    /// core, each on its own, and joined in order.
+    fn meter(
+        &mut self,
+        session: &str,
+        files: &[PathBuf],
+        at: &[PartStart],
+        trials: Vec<MarkedTrial>,
+    ) -> Result<&SessionMeter> {
         let stamps = files.iter().map(|f| FileStamp::of(f)).collect::<Result<Vec<_>>>()?;
         let metered = self
             .meters
@@ -131,14 +139,16 @@ impl ReadCache {
         if !stamps.starts_with(&metered.files) {
             *metered = Metered { files: Vec::new(), meter: SessionMeter::new(Vec::new()) };
         }
-        metered.meter.know(trials);
-        for stamp in &stamps[metered.files.len()..] {
-            if let Err(e) = feed(&mut metered.meter, &stamp.path) {
-                // Half a file read: the session is read again next time.
-                self.meters.remove(session);
-                return Err(e);
-            }
-            metered.files.push(stamp.clone());
+        metered.meter.know(trials.clone());
+        let new = metered.files.len()..stamps.len();
+        let read = read_parts(&stamps[new.clone()], &at[new], &trials, |k, part| {
+            metered.meter.absorb(part);
+            metered.files.push(stamps[k].clone());
+        });
+        if let Err(e) = read {
+            // A file that does not read: the session is read again next time.
+            self.meters.remove(session);
+            return Err(e);
         }
         Ok(&self.meters[session].meter)
     }
@@ -222,7 +232,10 @@ pub fn recorded_trials_with(dir: &Path, measure: Measure, cache: &mut ReadCache)
         let marked = marked_trials(&marks);
         let measured: Vec<(MarkedTrial, Option<RecordedMetrics>)> = match measure {
             Measure::Marks => marked.into_iter().map(|t| (t, None)).collect(),
-            Measure::Metrics => cache.meter(&session, &files, marked)?.metrics(system_of),
+            Measure::Metrics => {
+                let at = PartStart::of_parts(parts.iter().map(|p| p.index.trials.as_slice()));
+                cache.meter(&session, &files, &at, marked)?.metrics(system_of)
+            }
         };
         let mut last_end_ms = f64::MIN;
         for (trial, metrics) in measured {
@@ -252,6 +265,65 @@ pub fn recorded_trials_with(dir: &Path, measure: Measure, cache: &mut ReadCache)
     }
     trials.sort_by(|a, b| a.end_unix_ms.total_cmp(&b.end_unix_ms));
     Ok(RecordedTrials { trials, left_out })
+}
+
+/// Each file read by a meter of its own, on a thread per core (each file
+/// taken by the next free thread), and handed to `absorb` in the files'
+/// order as soon as it and those before it are read (a trial carried from
+/// one part into the next is then measured, and its samples dropped, as
+/// the reading goes: memory stays a few parts' worth). The first file that
+/// does not read stops the reading.
+fn read_parts(
+    files: &[FileStamp],
+    at: &[PartStart],
+    trials: &[MarkedTrial],
+    mut absorb: impl FnMut(usize, SessionMeter),
+) -> Result<()> {
+    let read = |k: usize| {
+        let mut part = SessionMeter::for_part(trials.to_vec(), at[k]);
+        feed(&mut part, &files[k].path).map(|()| part)
+    };
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(files.len());
+    if workers <= 1 {
+        for k in 0..files.len() {
+            absorb(k, read(k)?);
+        }
+        return Ok(());
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (done, arrived) = std::sync::mpsc::channel::<(usize, Result<SessionMeter>)>();
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            let done = done.clone();
+            let (next, stop, read) = (&next, &stop, &read);
+            scope.spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if k >= files.len() || done.send((k, read(k))).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(done);
+        let mut waiting = BTreeMap::new();
+        let mut wanted = 0;
+        for (k, part) in arrived {
+            waiting.insert(k, part);
+            while let Some(part) = waiting.remove(&wanted) {
+                match part {
+                    Ok(part) => absorb(wanted, part),
+                    Err(e) => {
+                        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                        return Err(e);
+                    }
+                }
+                wanted += 1;
+            }
+        }
+        Ok(())
+    })
 }
 
 /// Feeds `meter` every message of the file at `path`.
@@ -313,6 +385,7 @@ pub fn parse_plan(text: &str) -> Result<Plan> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
     use tandem_shared::study::plan::{NewPlan, Order};
 
     fn plan() -> Plan {
@@ -325,6 +398,100 @@ mod tests {
             questionnaires: Vec::new(),
         };
         Plan::new(&new).unwrap()
+    }
+
+    /// A session of three parts, its trials carried across them: each part
+    /// read by a meter of its own and joined in order gives the figures of
+    /// one meter fed every message in turn, to the bit.
+    #[test]
+    fn parts_read_apart_and_joined_measure_as_one_reading() {
+        use tandem_shared::protocol::trial::{LoggedMark, Mark, Outcome, TrialMark};
+        use tandem_shared::session::index::SessionPart;
+        use tandem_shared::session::topics::{self, JointStates, TimedPoint};
+
+        let config =
+            crate::record::session_config(&tandem_shared::robot::workcell::Workcell::default(), Default::default())
+                .unwrap();
+        let origin = 1_800_000_000_000_000_000u64;
+        let ns = |s: f64| origin + (s * 1e9) as u64;
+        let config_of = |number: u32, from_s: f64| {
+            let part = (number > 1).then(|| SessionPart {
+                session: "session-1".into(),
+                number,
+                previous: None,
+                origin_unix_ns: origin,
+                from_s,
+                trial_starts: Vec::new(),
+            });
+            serde_json::to_vec(&topics::SessionConfig { simulated: true, part, ..config.clone() }).unwrap()
+        };
+        let system = Some(System::HitItvt);
+        let mark = |t: f64, mark: Mark| TrialMark { t, mark, by: "operator@test".into() };
+        let start = |t| mark(t, Mark::Start { system, study: None });
+        let end = |t| mark(t, Mark::End { outcome: Outcome::Completed, reason: None });
+        // Part 1: trial 0 whole, trial 1 begun; part 2: trial 1 on; part 3:
+        // trial 1's end, trial 2 whole.
+        let spans = [(0.0, 0.0, 10.0), (1.0, 10.0, 20.0), (2.0, 20.0, 30.0)];
+        let mut files: Vec<Vec<(String, u64, Vec<u8>)>> = Vec::new();
+        let mut logged: Vec<Vec<LoggedMark>> = Vec::new();
+        for (k, (_, from, to)) in spans.iter().enumerate() {
+            let mut messages = vec![(topics::CONFIG.to_owned(), ns(*from), config_of(k as u32 + 1, *from))];
+            let mut marks = Vec::new();
+            let mut push_mark = |s: f64, m: TrialMark, messages: &mut Vec<(String, u64, Vec<u8>)>| {
+                marks.push(LoggedMark { session_s: s, mark: m.clone() });
+                messages.push((topics::TRIALS.to_owned(), ns(s), serde_json::to_vec(&m).unwrap()));
+            };
+            if k == 0 {
+                push_mark(1.0, start(0.0), &mut messages);
+            }
+            let mut t = *from + 0.5;
+            while t < *to {
+                let x = t / 7.0;
+                let q = JointStates { t, position: [x, -1.0 + x.sin(), 1.0, 0.2, x.cos(), 0.0], velocity: [0.0; 6] };
+                messages.push((topics::JOINT_STATES.to_owned(), ns(t), serde_json::to_vec(&q).unwrap()));
+                let wrist = TimedPoint { t, position: nalgebra::Point3::new(x.sin(), x.cos(), 0.1 * x) };
+                messages.push((topics::WRIST.to_owned(), ns(t), serde_json::to_vec(&wrist).unwrap()));
+                let wrench = json!({"samples": [{"t": t, "force_n": 3.0 + x.sin()}, {"t": t + 0.002, "force_n": 2.0}]});
+                messages.push((topics::WRENCH.to_owned(), ns(t), wrench.to_string().into_bytes()));
+                t += 0.5;
+                if (t - 5.0).abs() < 1e-9 && k == 0 {
+                    push_mark(5.0, end(5.0), &mut messages);
+                    push_mark(6.0, start(0.0), &mut messages);
+                }
+                if (t - 21.0).abs() < 1e-9 && k == 2 {
+                    push_mark(21.0, end(21.0), &mut messages);
+                }
+                if (t - 22.0).abs() < 1e-9 && k == 2 {
+                    push_mark(22.0, start(0.0), &mut messages);
+                }
+            }
+            if k == 2 {
+                push_mark(29.0, end(29.0), &mut messages);
+            }
+            files.push(messages);
+            logged.push(marks);
+        }
+        let trials = tandem_shared::protocol::trial::marked_trials(&logged.concat());
+        assert_eq!(trials.len(), 3);
+        let system_of = |t: &MarkedTrial| t.system.unwrap();
+
+        let mut one = SessionMeter::new(trials.clone());
+        for (topic, t, data) in files.iter().flatten() {
+            one.add(topic, *t, data).unwrap();
+        }
+        let at = PartStart::of_parts(logged.iter().map(Vec::as_slice));
+        assert_eq!(at[1], PartStart { starts: 2, open: Some(1) }, "trial 1 open across part 2");
+        let mut joined = SessionMeter::new(trials);
+        for (file, at) in files.iter().zip(&at) {
+            let mut part = SessionMeter::for_part(joined.metrics(system_of).into_iter().map(|(t, _)| t).collect(), *at);
+            for (topic, t, data) in file {
+                part.add(topic, *t, data).unwrap();
+            }
+            joined.absorb(part);
+        }
+        let (one, joined) = (one.metrics(system_of), joined.metrics(system_of));
+        assert!(one.iter().all(|(_, m)| m.as_ref().is_some_and(|m| m.robot_path_m > 0.0 && m.human_path_m > 0.0)));
+        assert_eq!(one, joined);
     }
 
     #[test]

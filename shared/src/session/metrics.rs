@@ -106,12 +106,64 @@ struct AskedTruth {
 struct Gathered {
     /// (session s, tool point).
     tool: Vec<(f64, Point3<f64>)>,
-    wrist: PathLength,
+    wrist: Vec<Point3<f64>>,
     /// (session s, sample).
     forces: Vec<(f64, ForceSample)>,
     events: Vec<(f64, Event)>,
     /// (session s, whether the human asks for help), simulated sessions only.
     asking: Vec<(f64, bool)>,
+}
+
+impl Gathered {
+    fn is_empty(&self) -> bool {
+        self.tool.is_empty()
+            && self.wrist.is_empty()
+            && self.forces.is_empty()
+            && self.events.is_empty()
+            && self.asking.is_empty()
+    }
+
+    /// What a later part gathered of the same trial, after this.
+    fn append(&mut self, mut later: Gathered) {
+        self.tool.append(&mut later.tool);
+        self.wrist.append(&mut later.wrist);
+        self.forces.append(&mut later.forces);
+        self.events.append(&mut later.events);
+        self.asking.append(&mut later.asking);
+    }
+}
+
+/// Where a session stands at the beginning of one of its parts: how many
+/// trials began before it, and the one open then (if any).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PartStart {
+    pub starts: usize,
+    pub open: Option<usize>,
+}
+
+impl PartStart {
+    /// Where each part begins, from each part's marks (its index's) in
+    /// order, by the rules [`SessionMeter::add`] follows.
+    pub fn of_parts<'a>(marks: impl IntoIterator<Item = &'a [crate::protocol::trial::LoggedMark]>) -> Vec<PartStart> {
+        let mut at = PartStart::default();
+        marks
+            .into_iter()
+            .map(|part| {
+                let start = at;
+                for logged in part {
+                    match logged.mark.mark {
+                        Mark::Start { .. } => {
+                            at.open = Some(at.starts);
+                            at.starts += 1;
+                        }
+                        Mark::End { .. } => at.open = None,
+                        Mark::Failure { .. } => {}
+                    }
+                }
+                start
+            })
+            .collect()
+    }
 }
 
 /// A trial's span being read, or its metrics once its end mark was.
@@ -128,7 +180,11 @@ enum Metering {
 /// and what its span gathered is dropped then: a meter holds one open
 /// trial's samples, however long the session. It can be fed a session's
 /// parts as they are finished ([`SessionMeter::know`], then the new part's
-/// messages), so that a live study's tables read each part once.
+/// messages), so that a live study's tables read each part once; and its
+/// parts can be read each on its own, on threads of their own
+/// ([`SessionMeter::for_part`]), and joined in order
+/// ([`SessionMeter::absorb`]): the figures are the same, to the bit, as
+/// those of one meter fed every part in turn.
 #[derive(Debug, Clone)]
 pub struct SessionMeter {
     trials: Vec<MarkedTrial>,
@@ -140,6 +196,11 @@ pub struct SessionMeter {
     /// The trial open now, and the starts read so far.
     open: Option<usize>,
     starts: usize,
+    /// A part's meter: the trial open at the part's beginning, which it
+    /// gathers a piece of and never measures.
+    carried: Option<usize>,
+    /// A part's meter: the trials whose end it read and did not measure.
+    ended: Vec<usize>,
 }
 
 impl SessionMeter {
@@ -154,9 +215,44 @@ impl SessionMeter {
             simulated: false,
             open: None,
             starts: 0,
+            carried: None,
+            ended: Vec::new(),
         };
         meter.know(trials);
         meter
+    }
+
+    /// A meter of one part of the session, read on its own: `trials` are
+    /// the session's, and `at` where the session stands at the part's
+    /// beginning ([`PartStart::of_parts`]).
+    pub fn for_part(trials: Vec<MarkedTrial>, at: PartStart) -> Self {
+        let mut meter = SessionMeter::new(trials);
+        meter.starts = at.starts;
+        meter.open = at.open;
+        meter.carried = at.open;
+        meter
+    }
+
+    /// Joins what `part`'s meter read (the part after those this meter
+    /// read) onto this meter, as if this one had read it.
+    pub fn absorb(&mut self, part: SessionMeter) {
+        self.metering
+            .resize_with(part.metering.len().max(self.metering.len()), || Metering::Gathering(Gathered::default()));
+        for (slot, piece) in self.metering.iter_mut().zip(part.metering) {
+            match (slot, piece) {
+                (slot, Metering::Measured(metrics)) => *slot = Metering::Measured(metrics),
+                (Metering::Gathering(mine), Metering::Gathering(theirs)) if !theirs.is_empty() => mine.append(theirs),
+                _ => {}
+            }
+        }
+        self.simulated |= part.simulated;
+        self.tcp_offset_m = part.tcp_offset_m.or(self.tcp_offset_m);
+        self.origin_ns = self.origin_ns.or(part.origin_ns);
+        self.open = part.open;
+        self.starts = part.starts;
+        for i in part.ended {
+            self.measure_at_end(i);
+        }
     }
 
     /// The session's marked trials, as its files read so far and the one
@@ -209,7 +305,7 @@ impl SessionMeter {
                 let tool = self.arm.forward_tcp(&q, self.tcp_offset_m.unwrap_or_default()).tool_position();
                 gathered.tool.push((s, tool));
             }
-            topics::WRIST => gathered.wrist.add(serde_json::from_slice::<TimedPoint>(data)?.position),
+            topics::WRIST => gathered.wrist.push(serde_json::from_slice::<TimedPoint>(data)?.position),
             topics::WRENCH => {
                 let samples = Wrench::samples_of(data)?;
                 let first_t = samples.first().map_or(0.0, |f| f.t);
@@ -229,6 +325,10 @@ impl SessionMeter {
 
     /// Measures trial `i` at its end mark, if its start recorded its system.
     fn measure_at_end(&mut self, i: usize) {
+        if self.carried == Some(i) {
+            self.ended.push(i);
+            return;
+        }
         let (Some(trial), Some(slot)) = (self.trials.get(i), self.metering.get_mut(i)) else { return };
         let (Some(end_s), Some(system), Metering::Gathering(gathered)) = (trial.end_s, trial.system, &mut *slot) else {
             return;
@@ -269,6 +369,10 @@ fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: 
     for (_, p) in &g.tool {
         robot_path.add(*p);
     }
+    let mut human_path = PathLength::default();
+    for p in &g.wrist {
+        human_path.add(*p);
+    }
     // The mode at each force sample, from the events; the tool's speed
     // from the joint samples around it.
     let mut effort = Effort::default();
@@ -292,7 +396,7 @@ fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: 
     RecordedMetrics {
         completion_s,
         robot_path_m: robot_path.length_m(),
-        human_path_m: g.wrist.length_m(),
+        human_path_m: human_path.length_m(),
         human_force_n: effort.mean_force_n(completion_s, CONTROL_PERIOD_S),
         human_energy_j: effort.energy_j(),
         failures: trial.failures.len() as u32,
