@@ -97,6 +97,7 @@ fn state() {
             activity: "aligning 1".into(),
             finished: false,
             unassembled: vec!["1".into(), "3".into()],
+            labels: Some(tandem_shared::sim::score::Labels { task: "1".into(), reach: "1".into(), cooperation: false }),
         }),
         system: System::HitItvt,
         trial_open: true,

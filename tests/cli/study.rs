@@ -99,6 +99,43 @@ fn a_simulated_study_runs_its_whole_plan_through_the_server_the_same_for_the_sam
     );
 }
 
+/// `--trial-s`: every trial held open to that much of its time, the
+/// recordings a study's real size; the report's completion times say so,
+/// and each trial's end began a part of the session of its own.
+#[test]
+fn trial_s_holds_each_simulated_trial_open_to_its_length() {
+    let scratch = support::Scratch::new();
+    let dir = scratch.path().join("long");
+    let plan = NewStudy { id: "long", participants: 1, trials: 2, systems: "cooperation", order: "fixed" };
+    support::new_study(&dir, plan);
+    let out = tandem(&[&"study", &"simulate", &dir, &"--trial-s", &"150"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let trials: Vec<&str> = out.stdout.lines().filter(|l| l.starts_with('P')).collect();
+    assert_eq!(
+        trials,
+        [
+            "P01 · 1st of 1 systems: Cooperation · trial 1 of 2: 150.0 s",
+            "P01 · 1st of 1 systems: Cooperation · trial 2 of 2: 150.0 s"
+        ],
+        "{}",
+        out.stdout
+    );
+    let report = tandem(&[&"study", &"report", &dir, &"--format", &"json"]);
+    assert_eq!(report.code, 0, "{}", report.stderr);
+    let report: serde_json::Value = serde_json::from_str(&report.stdout).unwrap();
+    for trial in report["trials"].as_array().unwrap() {
+        let completion = trial["metrics"]["completion_s"].as_f64().unwrap();
+        assert!((150.0..150.1).contains(&completion), "{trial}");
+    }
+    let files = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "mcap"))
+        .count();
+    assert_eq!(files, 3, "a part after each trial's end, and the one the server stopped in");
+    let refused = tandem(&[&"study", &"simulate", &dir, &"--trial-s", &"0.5"]);
+    assert!(refused.code == 2 && refused.stderr.contains("outside 1..=900 s"), "{}", refused.stderr);
+}
+
 /// `--repeat`: each repeat a study folder of its own with the next seed,
 /// the counts of significant comparisons equal to those of the repeats'
 /// own reports, the study's own folder untouched, and no repeat's folder
@@ -159,6 +196,10 @@ fn a_repeated_simulated_study_counts_the_significant_comparisons_of_its_repeats_
     assert_fails_clearly(&repeat("6"), "seed-6", &["never overwritten"]);
 }
 
+/// How far a frame-wise accuracy from a recording may lie from the
+/// simulator's own (`tandem_shared::session::metrics` says why).
+const ACCURACY_TOLERANCE: f64 = 0.02;
+
 /// Table I from the recordings of a simulated study, against `tandem
 /// eval`'s own figures for the same trials (the same participant's seed and
 /// person, the trial's index within its block), within the tolerances
@@ -202,6 +243,21 @@ fn a_simulated_studys_recorded_metrics_agree_with_the_simulators_own() {
         assert_eq!(count("abnormal"), eval.abnormal, "{trial}");
         assert_eq!(count("abnormal_detected"), eval.abnormal_detected, "{trial}");
         assert_eq!(m["truth"], true, "a simulated recording carries the truth; {trial}");
+        // The frame-wise accuracies: the recording's 30 Hz frames against
+        // the simulator's 30 Hz ticks (`tandem_shared::session::metrics`).
+        for (name, eval) in [
+            ("task_accuracy", eval.task_accuracy),
+            ("task_accuracy_reach", eval.task_accuracy_reach),
+            ("interaction_accuracy", eval.interaction_accuracy),
+            ("verification_accuracy", eval.verification_accuracy),
+        ] {
+            let recorded = m[name].as_f64();
+            assert_eq!(recorded.is_some(), eval.is_some(), "{name}; {trial}");
+            if let (Some(recorded), Some(eval)) = (recorded, eval) {
+                eprintln!("ACCURACY {name} {system:?}: {recorded:.4} against {eval:.4}, {:+.4}", recorded - eval);
+                assert!((recorded - eval).abs() <= ACCURACY_TOLERANCE, "{name} {recorded} against {eval}; {trial}");
+            }
+        }
         abnormal += eval.abnormal.unwrap_or(0);
         if system == System::Cooperation {
             assert!(eval.human_force_n > 1.0, "the hand guides every push; {trial}");

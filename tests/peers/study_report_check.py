@@ -76,6 +76,47 @@ def path(points):
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
+def leaves(spec):
+    """A tree's leaves in its storage order: breadth first."""
+    order, level = [], [spec]
+    while level:
+        order.extend(n for n in level if not n.get("children"))
+        level = [c for n in level for c in n.get("children", [])]
+    return [n["name"] for n in order]
+
+
+def score(frame, trees, tally):
+    """One state frame's frame-wise scores, as docs/protocol.md's `truth.labels` are meant."""
+    labels, posteriors = frame["truth"]["labels"], frame["posteriors"]
+    best, best_p = None, None
+    for leaf in leaves(trees[frame["tree"]]):
+        p = posteriors.get(leaf, 0.0)
+        if best_p is None or p >= best_p:  # the last of equals
+            best, best_p = leaf, p
+    tally["task"].append(best == labels["task"])
+    tally["task_reach"].append(best == labels["reach"])
+
+    def above(a, b):
+        return posteriors[a] > posteriors[b] if a in posteriors and b in posteriors else None
+
+    if frame["mode"] == "guidance":
+        cooperation = True
+    elif frame["tree"] == "it":
+        cooperation = above("cooperation", "coexistence")
+    else:
+        cooperation = above("normal", "abnormal")
+    if cooperation is not None:
+        tally["interaction"].append(cooperation == labels["cooperation"])
+    if frame["tree"] == "vt" and frame["mode"] == "approach":
+        normal = above("normal", "abnormal")
+        if normal is not None:
+            tally["verification"].append(normal == labels["cooperation"])
+
+
+def ratio(xs, has):
+    return sum(xs) / len(xs) if has and xs else None
+
+
 def measure(trial, tcp_offset):
     completion = trial["end_s"] - trial["start_s"]
     times = np.array([s for s, _ in trial["joints"]])
@@ -124,7 +165,13 @@ def measure(trial, tcp_offset):
         mode = MODE_AFTER.get(kind, mode)
     abnormal += bool(asking) and mode == "approach" and not asking[-1][1]
     hit = trial["system"] in ("hit-it", "hit-itvt")
+    tally, scored = trial["tally"], trial["scored"]
+    tracks = trial["system"] != "cooperation"
     return {
+        "task_accuracy": ratio(tally["task"], scored and tracks),
+        "task_accuracy_reach": ratio(tally["task_reach"], scored and tracks),
+        "interaction_accuracy": ratio(tally["interaction"], scored and hit),
+        "verification_accuracy": ratio(tally["verification"], scored and trial["system"] == "hit-itvt"),
         "completion_s": completion,
         "robot_path_m": path(points),
         "human_path_m": path(trial["wrist"]),
@@ -167,12 +214,15 @@ for session, parts in sorted(sessions.items()):
                 s = (message.log_time - origin) / 1e9
                 if topic == "/tandem/config":
                     tcp_offset = data["workcell"]["robot"]["motion"]["tcp_offset_m"]
+                    trees = data["trees"]
                 elif topic == "/tandem/trials":
                     if data["mark"] == "start":
                         open_trial = {"start_s": s, "system": data["system"],
                                       "participant": data["study"]["participant"],
                                       "joints": [], "wrist": [], "forces": [], "events": [], "asking": [],
-                                      "failures": 0, "origin": origin, "tcp": tcp_offset}
+                                      "failures": 0, "origin": origin, "tcp": tcp_offset,
+                                      "tally": {"task": [], "task_reach": [], "interaction": [], "verification": []},
+                                      "scored": False}
                         trials.append(open_trial)
                     elif data["mark"] == "failure" and open_trial:
                         open_trial["failures"] += 1
@@ -192,6 +242,11 @@ for session, parts in sorted(sessions.items()):
                     open_trial["events"].append((s, data["event"]))
                 elif topic == "/tandem/state" and data.get("truth"):
                     open_trial["asking"].append((s, data["truth"]["cooperation"]))
+                    truth = data["truth"]
+                    if (truth.get("labels") and data.get("trial_open") and not truth.get("finished")
+                            and data["posteriors"]):
+                        score(data, trees, open_trial["tally"])
+                        open_trial["scored"] = True
 ended = sorted((t for t in trials if "end_s" in t), key=lambda t: t["origin"] / 1e9 + t["end_s"])
 for t in ended:
     t["metrics"] = measure(t, t["tcp"])

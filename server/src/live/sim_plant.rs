@@ -140,6 +140,7 @@ impl Plant for SimPlant {
                 .filter(|(r, p)| r.is_task() && **p != PartState::Assembled)
                 .map(|(r, _)| r.name.clone())
                 .collect(),
+            labels: world.labels_now(),
         });
         let plant = PlantFrame {
             t: state.map_or(0.0, |s| s.t),

@@ -120,6 +120,21 @@ pub fn trial_columns() -> Vec<Column<TrialRow>> {
         column("abnormal_detected_count", Integer, "abnormal_detected events # (HIT-ITVT)", |r: &TrialRow| {
             r.metrics.abnormal_detected.map(|v| v.to_string())
         }),
+        column("task_accuracy", Number, "Frame-wise task accuracy, Fig. 8's labels (simulation)", |r: &TrialRow| {
+            r.metrics.task_accuracy.map(|v| v.to_string())
+        }),
+        column("task_accuracy_reach", Number, "Frame-wise task accuracy by reach (simulation)", |r: &TrialRow| {
+            r.metrics.task_accuracy_reach.map(|v| v.to_string())
+        }),
+        column("interaction_accuracy", Number, "Frame-wise interaction accuracy (simulation, HIT)", |r: &TrialRow| {
+            r.metrics.interaction_accuracy.map(|v| v.to_string())
+        }),
+        column(
+            "verification_accuracy",
+            Number,
+            "Frame-wise verification accuracy (simulation, HIT-ITVT)",
+            |r: &TrialRow| r.metrics.verification_accuracy.map(|v| v.to_string()),
+        ),
         column(
             "counts_from_truth",
             Boolean,

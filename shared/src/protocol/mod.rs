@@ -401,6 +401,10 @@ pub struct Truth {
     /// driver marks as failures (`mark_failure`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub unassembled: Vec<String>,
+    /// What the frame-wise accuracies score this moment against
+    /// (`crate::sim::score`; left out by sessions before 0.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub labels: Option<crate::sim::score::Labels>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]

@@ -25,6 +25,11 @@
 //!   its message's plus its own time less the message's first sample's,
 //!   `s + (t − t₀)`.
 //! - **failures**: the trial's failure marks.
+//! - **frame-wise accuracies** (simulated sessions from 0.2): each
+//!   `/tandem/state` frame while its trial is open and its human works
+//!   (`truth.finished` false), the flow's prediction from the frame's tree,
+//!   mode and posteriors against the frame's `truth.labels`
+//!   ([`crate::sim::score`]).
 //! - **failure recoveries and abnormal events**: from the flow's events.
 //!   A recovery is a guidance (a contact and its release) the human asked
 //!   for; an abnormal event is an approach that did not end in guidance
@@ -52,12 +57,22 @@
 //!   with the tool's speed from 30 Hz chords against its 500 Hz velocity,
 //!   within 1 % (measured up to 0.1 % and 0.7 %);
 //! - failures, recoveries and abnormal events: equal (the truth a frame
-//!   carries could, in principle, come a frame after its event).
+//!   carries could, in principle, come a frame after its event);
+//! - the frame-wise accuracies, within 0.02 (measured: 0 to 0.0085 lower,
+//!   on 8 trials): each state frame while the trial is open and the human
+//!   works, scored by `crate::sim::score` as the simulator scores its
+//!   ticks, against the labels the frame's `truth` carries. The frames
+//!   are not the ticks: a frame is published at the first 2 ms period
+//!   after each 1/30 s and a tick comes on the core's own 30 Hz schedule,
+//!   so the labels (which change at a period) and the posteriors are a
+//!   period apart around a change, and the first and last frames of a
+//!   trial are not its first and last ticks.
 
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::flow::itvt::{Event, EventKind, Mode};
+use crate::flow::itvt::{Event, EventKind, Mode, Tree};
+use crate::hit::tree::{IntentionTree, NodeId};
 use crate::protocol::ForceSample;
 use crate::protocol::trial::{Mark, MarkedTrial, TrialMark};
 use crate::robot::controller::System;
@@ -67,6 +82,7 @@ use crate::robot::ur5e::{Joints, Ur5e};
 use crate::session::index::SessionPart;
 use crate::session::replay::MessageError;
 use crate::session::topics::{self, JointStates, SessionConfig, TimedPoint, Wrench};
+use crate::sim::score::{Labels, Tallies, Tally, predict};
 
 /// One trial's Table I figures, from its recording.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -87,18 +103,41 @@ pub struct RecordedMetrics {
     /// Whether the recovery and abnormal counts knew what the human wanted
     /// (the simulated human's truth); see the module doc.
     pub truth: bool,
+    /// The frame-wise accuracies (`crate::sim::score`), where the frames
+    /// carry the simulated human's labels: task (Fig. 8's labels) and task
+    /// by reach for the systems with a flow, interaction for the HIT
+    /// systems, verification for HIT-ITVT.
+    #[serde(default)]
+    pub task_accuracy: Option<f64>,
+    #[serde(default)]
+    pub task_accuracy_reach: Option<f64>,
+    #[serde(default)]
+    pub interaction_accuracy: Option<f64>,
+    #[serde(default)]
+    pub verification_accuracy: Option<f64>,
 }
 
-/// A state frame's simulated truth, as far as the counts need it.
+/// A state frame's simulated truth, and what the flow predicted then, as
+/// far as the counts and the accuracies need them.
 #[derive(Debug, Deserialize)]
 struct FrameTruth {
     #[serde(default)]
     truth: Option<AskedTruth>,
+    tree: Tree,
+    mode: Mode,
+    #[serde(default, with = "crate::ordered_map")]
+    posteriors: Vec<(String, f64)>,
+    #[serde(default)]
+    trial_open: bool,
 }
 
 #[derive(Debug, Deserialize)]
 struct AskedTruth {
     cooperation: bool,
+    #[serde(default)]
+    finished: bool,
+    #[serde(default)]
+    labels: Option<Labels>,
 }
 
 /// What one trial's span gathered.
@@ -112,6 +151,10 @@ struct Gathered {
     events: Vec<(f64, Event)>,
     /// (session s, whether the human asks for help), simulated sessions only.
     asking: Vec<(f64, bool)>,
+    /// The frame-wise accuracies, simulated sessions from 0.2 only.
+    accuracy: Tallies,
+    /// Whether a frame had the labels to score.
+    labelled: bool,
 }
 
 impl Gathered {
@@ -121,6 +164,7 @@ impl Gathered {
             && self.forces.is_empty()
             && self.events.is_empty()
             && self.asking.is_empty()
+            && !self.labelled
     }
 
     /// What a later part gathered of the same trial, after this.
@@ -130,6 +174,8 @@ impl Gathered {
         self.forces.append(&mut later.forces);
         self.events.append(&mut later.events);
         self.asking.append(&mut later.asking);
+        self.accuracy.absorb(&later.accuracy);
+        self.labelled |= later.labelled;
     }
 }
 
@@ -190,6 +236,8 @@ pub struct SessionMeter {
     trials: Vec<MarkedTrial>,
     metering: Vec<Metering>,
     arm: Ur5e,
+    /// The IT and VT trees, from the config: the frames' predictions.
+    trees: Option<(IntentionTree, IntentionTree)>,
     tcp_offset_m: Option<f64>,
     origin_ns: Option<u64>,
     simulated: bool,
@@ -210,6 +258,7 @@ impl SessionMeter {
             trials: Vec::new(),
             metering: Vec::new(),
             arm: Ur5e::default(),
+            trees: None,
             tcp_offset_m: None,
             origin_ns: None,
             simulated: false,
@@ -291,6 +340,8 @@ impl SessionMeter {
             }
             self.tcp_offset_m = Some(config.workcell.robot.motion.tcp_offset_m);
             self.simulated |= config.simulated;
+            self.trees =
+                IntentionTree::from_spec(&config.trees.it).ok().zip(IntentionTree::from_spec(&config.trees.vt).ok());
             return Ok(());
         }
         let Some(origin) = self.origin_ns else { return Ok(()) };
@@ -314,8 +365,20 @@ impl SessionMeter {
             topics::EVENTS => gathered.events.push((s, serde_json::from_slice(data)?)),
             topics::STATE if self.simulated => {
                 let frame: FrameTruth = serde_json::from_slice(data)?;
-                if let Some(truth) = frame.truth {
-                    gathered.asking.push((s, truth.cooperation));
+                let Some(truth) = frame.truth else { return Ok(()) };
+                gathered.asking.push((s, truth.cooperation));
+                // Scored as the simulator scores its ticks: while the
+                // human works, with a flow (`crate::sim::score`).
+                let active = self.trees.as_ref().map(|(it, vt)| if frame.tree == Tree::It { it } else { vt });
+                if let (Some(labels), Some(tree), true, false, false) =
+                    (truth.labels, active, frame.trial_open, truth.finished, frame.posteriors.is_empty())
+                {
+                    let of = |id: NodeId| {
+                        let name = &tree.node(id).name;
+                        frame.posteriors.iter().find(|(n, _)| n == name).map_or(0.0, |(_, p)| *p)
+                    };
+                    gathered.accuracy.add(&predict(tree, of, frame.tree, frame.mode), &labels);
+                    gathered.labelled = true;
                 }
             }
             _ => {}
@@ -393,6 +456,8 @@ fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: 
     }
     let counts = Counts::of(&g.events, &g.asking, simulated);
     let hit = system.is_hit();
+    let scored = |tally: Tally, has: bool| if g.labelled && has { tally.ratio() } else { None };
+    let tracks = system.flow().is_some();
     RecordedMetrics {
         completion_s,
         robot_path_m: robot_path.length_m(),
@@ -404,6 +469,10 @@ fn measure(trial: &MarkedTrial, end_s: f64, system: System, simulated: bool, g: 
         abnormal: hit.then_some(counts.abnormal),
         abnormal_detected: (system == System::HitItvt).then_some(counts.abnormal_detected),
         truth: counts.truth,
+        task_accuracy: scored(g.accuracy.task, tracks),
+        task_accuracy_reach: scored(g.accuracy.task_reach, tracks),
+        interaction_accuracy: scored(g.accuracy.interaction, hit),
+        verification_accuracy: scored(g.accuracy.verification, system == System::HitItvt),
     }
 }
 

@@ -17,5 +17,6 @@ pub mod human;
 pub mod lab;
 pub mod noise;
 pub mod participant;
+pub mod score;
 pub mod trial;
 pub mod world;

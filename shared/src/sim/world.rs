@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::flow::calls::FlowInput;
 use crate::flow::cell::{Region, names};
-use crate::flow::itvt::{Event, EventKind, Itvt, Mode, Tree};
+use crate::flow::itvt::{Event, EventKind, Itvt, Mode};
 use crate::flow::thresholds::Thresholds;
 use crate::robot::camera::{CameraPoint, to_detection};
 use crate::robot::controller::System;
@@ -31,6 +31,7 @@ use crate::robot::workcell::{PushConfig, Workcell};
 use crate::sim::camera::SimCamera;
 use crate::sim::human::{Doing, Human, HumanSample, Intent, PartState, RobotView};
 use crate::sim::noise::gauss;
+use crate::sim::score::{Labels, Tallies, predict};
 use crate::sim::trial::{SimError, TraceFrame, Trial, TrialMetrics, TrialSpec};
 
 /// A seed for one stream of one trial (SplitMix64 of the three numbers).
@@ -39,24 +40,6 @@ pub(crate) fn stream_seed(seed: u64, index: u64, stream: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-/// Counts of right and total for an accuracy.
-#[derive(Debug, Clone, Copy, Default)]
-struct Tally {
-    right: u64,
-    total: u64,
-}
-
-impl Tally {
-    fn add(&mut self, right: bool) {
-        self.right += right as u64;
-        self.total += 1;
-    }
-
-    fn ratio(&self) -> Option<f64> {
-        (self.total > 0).then(|| self.right as f64 / self.total as f64)
-    }
 }
 
 /// What the metrics accumulate along the way.
@@ -81,12 +64,8 @@ struct Score {
     /// Every `abnormal_detected`, and those while the human did ask for help.
     abnormal_detected: u32,
     help_refused: u32,
-    /// Task accuracy with the paper's Fig. 8 labels, and with each reach
-    /// labelled by its destination.
-    task: Tally,
-    task_reach: Tally,
-    interaction: Tally,
-    verification: Tally,
+    /// The frame-wise accuracies (`crate::sim::score`).
+    accuracy: Tallies,
     fusion_error_sum: f64,
     fusion_frames: u64,
 }
@@ -379,23 +358,7 @@ impl World {
     }
 
     fn score_frame(&mut self, t: f64, tool: &Point3<f64>, sample: &HumanSample, sensed: &Vector3<f64>) -> TraceFrame {
-        let help_label = self.core.regions().len();
-        let prep = self.core.regions().iter().position(|r| !r.is_task()).unwrap_or(0);
-        // Fig. 8: a recovery runs from the help request until the release,
-        // the paper's (force under `release_force_n` for `release_dwell_s`
-        // after the hand lets go), in both layers.
-        let releasing = self.guided && self.core.mode() == Mode::Guidance;
-        let truth_task = match sample.doing {
-            _ if releasing => help_label,
-            Doing::At(r) => r,
-            Doing::Recovering => help_label,
-            Doing::Moving => prep,
-        };
-        let truth_reach = match sample.intent {
-            Intent::Region(r) => r,
-            Intent::Help => help_label,
-        };
-        let truth_cooperation = sample.intent == Intent::Help || releasing;
+        let (truth_task, truth_cooperation) = self.label_indices(sample);
         let mut frame = TraceFrame {
             t,
             wrist: sample.wrist,
@@ -412,36 +375,56 @@ impl World {
         };
         let Some(itvt) = self.core.flow() else { return frame };
         let filter = itvt.active_filter();
-        let tree = filter.tree();
-        let best_leaf = tree
-            .leaves()
-            .max_by(|a, b| filter.marginal(*a).total_cmp(&filter.marginal(*b)))
-            .expect("trees have leaves");
-        let best = &tree.node(best_leaf).name;
-        frame.predicted_task = if best == names::FAILURE_RECOVERY {
-            Some(help_label)
-        } else {
-            self.core.regions().iter().position(|r| &r.name == best)
-        };
-        self.score.task.add(frame.predicted_task == Some(truth_task));
-        self.score.task_reach.add(frame.predicted_task == Some(truth_reach));
-        let marginal = |name| tree.find(name).map(|id| filter.marginal(id));
-        let above = |a, b| marginal(a).zip(marginal(b)).map(|(a, b)| a > b);
-        frame.predicted_cooperation = match (itvt.mode(), itvt.tree()) {
-            (Mode::Guidance, _) => Some(true),
-            (_, Tree::It) => above(names::COOPERATION, names::COEXISTENCE),
-            (_, Tree::Vt) => above(names::NORMAL, names::ABNORMAL),
-        };
-        if let Some(p) = frame.predicted_cooperation {
-            self.score.interaction.add(p == truth_cooperation);
-        }
-        if itvt.tree() == Tree::Vt && itvt.mode() == Mode::Approach {
-            frame.predicted_normal = above(names::NORMAL, names::ABNORMAL);
-            if let Some(n) = frame.predicted_normal {
-                self.score.verification.add(n == truth_cooperation);
-            }
-        }
+        let predicted = predict(filter.tree(), |id| filter.marginal(id), itvt.tree(), itvt.mode());
+        let labels = self.labels(sample);
+        self.score.accuracy.add(&predicted, &labels);
+        frame.predicted_task = self.label_index(&predicted.task);
+        frame.predicted_cooperation = predicted.cooperation;
+        frame.predicted_normal = predicted.normal;
         frame
+    }
+
+    /// Fig. 8's task label (a region's index, or one past the last for
+    /// help) and whether the human wants cooperation (`crate::sim::score`).
+    fn label_indices(&self, sample: &HumanSample) -> (usize, bool) {
+        let help_label = self.core.regions().len();
+        let prep = self.core.regions().iter().position(|r| !r.is_task()).unwrap_or(0);
+        // Fig. 8: a recovery runs from the help request until the release,
+        // the paper's (force under `release_force_n` for `release_dwell_s`
+        // after the hand lets go), in both layers.
+        let releasing = self.guided && self.core.mode() == Mode::Guidance;
+        let task = match sample.doing {
+            _ if releasing => help_label,
+            Doing::At(r) => r,
+            Doing::Recovering => help_label,
+            Doing::Moving => prep,
+        };
+        (task, sample.intent == Intent::Help || releasing)
+    }
+
+    /// A label's index: a region's, or one past the last for help.
+    fn label_index(&self, name: &str) -> Option<usize> {
+        let regions = self.core.regions();
+        if name == names::FAILURE_RECOVERY { Some(regions.len()) } else { regions.iter().position(|r| r.name == name) }
+    }
+
+    /// What the human intends at `sample`, by name, as the frame-wise
+    /// accuracies score it.
+    fn labels(&self, sample: &HumanSample) -> Labels {
+        let regions = self.core.regions();
+        let name = |i: usize| regions.get(i).map_or(names::FAILURE_RECOVERY, |r| r.name.as_str()).to_owned();
+        let (task, cooperation) = self.label_indices(sample);
+        let reach = match sample.intent {
+            Intent::Region(r) => r,
+            Intent::Help => regions.len(),
+        };
+        Labels { task: name(task), reach: name(reach), cooperation }
+    }
+
+    /// What the human intends now, as the frame-wise accuracies score it
+    /// (`None` before the first step): a simulated frame's truth.
+    pub fn labels_now(&self) -> Option<Labels> {
+        self.state.as_ref().map(|s| self.labels(&s.human))
     }
 
     /// Hands this period's events to the controller, and counts them.
@@ -549,10 +532,10 @@ impl World {
             help_refused: itvt.then_some(s.help_refused),
             pushes: s.pushes,
             successful_pushes: s.successful_pushes,
-            task_accuracy: if tracks { s.task.ratio() } else { None },
-            task_accuracy_reach: if tracks { s.task_reach.ratio() } else { None },
-            interaction_accuracy: if hit { s.interaction.ratio() } else { None },
-            verification_accuracy: if itvt { s.verification.ratio() } else { None },
+            task_accuracy: if tracks { s.accuracy.task.ratio() } else { None },
+            task_accuracy_reach: if tracks { s.accuracy.task_reach.ratio() } else { None },
+            interaction_accuracy: if hit { s.accuracy.interaction.ratio() } else { None },
+            verification_accuracy: if itvt { s.accuracy.verification.ratio() } else { None },
             fusion_error_m: if s.fusion_frames > 0 { s.fusion_error_sum / s.fusion_frames as f64 } else { 0.0 },
         };
         let mut labels: Vec<String> = self.core.regions().iter().map(|r| r.name.clone()).collect();
