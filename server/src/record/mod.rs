@@ -97,6 +97,9 @@ mod tests {
 
     use super::*;
 
+    /// Parts of a second: the roll-over tests' sessions.
+    const EVERY_SECOND: Parts = Parts { every_s: Some(1.0), after_trial: false };
+
     #[test]
     fn a_full_disk_stops_the_recording_and_says_why_without_blocking_anyone() {
         // /dev/full accepts the file's creation and fails every write with
@@ -147,14 +150,7 @@ mod tests {
         }
         let (file, path) = create_new(&first, OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(
-            file,
-            &path,
-            1_800_000_000_000,
-            &config,
-            Parts { every_s: Some(1.0), after_trial: false },
-        )
-        .unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, EVERY_SECOND).unwrap();
         let (told, heard) = std::sync::mpsc::channel();
         recorder.on_stop(move |why| told.send(why).unwrap());
         let handle = recorder.handle();
@@ -228,14 +224,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(
-            file,
-            &path,
-            1_800_000_000_000,
-            &config,
-            Parts { every_s: Some(1.0), after_trial: false },
-        )
-        .unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, EVERY_SECOND).unwrap();
         let opened = recorder.status();
         let view = opened.views.latest().expect("a view before any frame");
         assert!(view.size() > 0, "with the config in it");
@@ -282,14 +271,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (file, path) = create_new(&dir.path().join("session-1.mcap"), OnCollision::Refuse).unwrap();
         let config = session_config(&Workcell::default(), Default::default()).unwrap();
-        let recorder = Recorder::start_into(
-            file,
-            &path,
-            1_800_000_000_000,
-            &config,
-            Parts { every_s: Some(1.0), after_trial: false },
-        )
-        .unwrap();
+        let recorder = Recorder::start_into(file, &path, 1_800_000_000_000, &config, EVERY_SECOND).unwrap();
         let handle = recorder.handle();
         let study = Study { participant: "P07".into(), condition: "hit_itvt".into(), trial: Some(3) };
         for k in 0..75 {
