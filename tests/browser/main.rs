@@ -232,6 +232,10 @@ async fn the_study_page_fills_its_tables_when_a_trial_ends_and_a_point_opens_its
     assert_eq!(browser.execute(tables, vec![]).await.unwrap(), 0, "an observer sees no tables");
     sign_in(&browser, &server).await;
     wait_for_text(&browser, "study-counts", "0 trials recorded, 0 valid").await;
+    let plan = "return document.querySelector(\"[data-title='The plan'] tbody\").textContent";
+    let plan = browser.execute(plan, vec![]).await.unwrap();
+    let plan = plan.as_str().unwrap();
+    assert!(plan.contains("P02") && plan.contains("Cooperation → HIT-IT"), "the plan's orders: {plan}");
 
     browser.find(Locator::Css(&by_test_id("study-next"))).await.unwrap().click().await.unwrap();
     wait_for_text(&browser, "trial-state", "trial open").await;

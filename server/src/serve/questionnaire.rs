@@ -45,9 +45,8 @@ use tandem_shared::study::questionnaire::{AnswerEntry, AnswerKey};
 
 use super::AppState;
 use super::api_error::{ApiError, Operator};
-use super::sessions::blocking;
 use super::study_run::StudyRun;
-use crate::study::answers::append_answers;
+use crate::study::answers::{AppendError, append_answers};
 
 /// How long a link stays open.
 pub const LINK_TTL: Duration = Duration::from_secs(2 * 3600);
@@ -258,10 +257,13 @@ async fn accept(state: &AppState, token: &str, answers: BTreeMap<String, i32>) -
 /// 400, a file that cannot be read or written a 500.
 async fn append(state: &AppState, run: &StudyRun, entries: Vec<AnswerEntry>) -> Result<(), ApiError> {
     let (dir, plan) = (run.dir.clone(), run.plan.clone());
-    for entry in &entries {
-        crate::study::answers::check_entry(&plan, entry).map_err(refused)?;
+    let appended = tokio::task::spawn_blocking(move || append_answers(&dir, &plan, &entries)).await;
+    match appended {
+        Ok(Ok(())) => {}
+        Ok(Err(AppendError::Refused(why))) => return Err(refused(why)),
+        Ok(Err(AppendError::File(e))) => return Err(ApiError::internal(format!("cannot record the answers: {e:#}"))),
+        Err(e) => return Err(ApiError::internal(format!("cannot record the answers: {e}"))),
     }
-    blocking("cannot record the answers", move || append_answers(&dir, &plan, &entries)).await?;
     state.tables.answers_written();
     Ok(())
 }

@@ -76,15 +76,29 @@ pub fn check_entry(plan: &Plan, entry: &AnswerEntry) -> Result<(), String> {
     Ok(())
 }
 
+/// Why answers were not appended; nothing was, either way.
+#[derive(Debug, thiserror::Error)]
+pub enum AppendError {
+    /// An entry the plan does not take ([`check_entry`]'s reason).
+    #[error("{0}")]
+    Refused(String),
+    /// The file does not read (a damaged line), or cannot be written.
+    #[error(transparent)]
+    File(#[from] anyhow::Error),
+}
+
 /// Appends `entries`, each checked against `plan`, after checking that the
 /// file reads: all of them or none.
-pub fn append_answers(dir: &Path, plan: &Plan, entries: &[AnswerEntry]) -> Result<()> {
+pub fn append_answers(dir: &Path, plan: &Plan, entries: &[AnswerEntry]) -> Result<(), AppendError> {
     for entry in entries {
-        if let Err(problem) = check_entry(plan, entry) {
-            bail!("{problem}");
-        }
+        check_entry(plan, entry).map_err(AppendError::Refused)?;
     }
     load_answers(dir)?;
+    append(dir, entries)?;
+    Ok(())
+}
+
+fn append(dir: &Path, entries: &[AnswerEntry]) -> Result<()> {
     let mut text = String::new();
     for entry in entries {
         text.push_str(&serde_json::to_string(entry)?);

@@ -162,12 +162,33 @@ pub fn study_tables(report: &Report) -> StudyTables {
             })
             .collect(),
     };
+    // The plan: each participant's order of systems, and their trials so far.
+    let plan = ReportTable {
+        title: "The plan".into(),
+        note: Some("Each participant's sequence and order of systems, and their trials so far.".into()),
+        columns: ["participant", "sequence", "order", "valid trials", "invalid trials"].map(String::from).into(),
+        rows: report
+            .participants
+            .iter()
+            .map(|p| {
+                row([
+                    p.participant.clone(),
+                    p.sequence.map_or("NA".into(), |s| s.to_string()),
+                    p.order.iter().map(|s| s.label()).collect::<Vec<_>>().join(" → "),
+                    p.valid_trials.to_string(),
+                    p.invalid_trials.to_string(),
+                ])
+            })
+            .collect(),
+    };
+    let mut tables = vec![plan];
+    tables.extend(report_tables(report, Beside::Nothing));
     StudyTables {
         study: report.study.clone(),
         trials: report.trials.len() as u32,
         valid: report.trials.iter().filter(|t| t.valid).count() as u32,
         error: None,
-        tables: report_tables(report, Beside::Nothing),
+        tables,
         plots: METRICS.iter().map(|metric| strip_plot(report, metric)).filter(|p| !p.points.is_empty()).collect(),
         trial_list,
     }

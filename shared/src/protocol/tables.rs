@@ -26,8 +26,9 @@ pub struct StudyTables {
     /// rest of the message is then the last tables that could.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
-    /// Tables I and II, the exclusions, the paired comparisons, Table III
-    /// and the presurveys, in the report's order.
+    /// The plan (each participant's order of systems and trials so far),
+    /// then Tables I and II, the exclusions, the paired comparisons, Table
+    /// III and the presurveys, in the report's order.
     pub tables: Vec<ReportTable>,
     /// Per metric of Table I that some valid trial has, every valid trial
     /// by system.
