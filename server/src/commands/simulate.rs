@@ -245,23 +245,12 @@ impl Driver {
     /// Steps the paused simulation on to the first frame at or after
     /// `trial_s` of the open trial's time.
     async fn until_trial_time(&mut self, trial_s: f64, label: &str) -> Result<StateFrame> {
-        let deadline = Instant::now() + TRIAL_LIMIT;
         let from = self.frame.as_ref().map_or(0.0, |f| f.t);
         // A frame period more: frames come at 30 Hz, the steps at 500 Hz.
         let periods = ((trial_s - from + TRACKING_PERIOD_S) / CONTROL_PERIOD_S).ceil().max(1.0) as u32;
         self.sim(SimAction::Step, Some(periods)).await?;
-        loop {
-            if let Some(frame) = &self.frame
-                && frame.trial_open
-                && frame.t + 1e-9 >= trial_s
-            {
-                return Ok(frame.clone());
-            }
-            if Instant::now() > deadline {
-                bail!("{label}: the simulation had not reached {trial_s} s after {TRIAL_LIMIT:?}");
-            }
-            self.next().await?;
-        }
+        let reached = format!("{label}: the simulation had not reached {trial_s} s");
+        self.until_frame(&reached, |frame| frame.t + 1e-9 >= trial_s).await
     }
 
     /// Runs the open trial to its end (`sim_control finish`); the frame
@@ -269,20 +258,27 @@ impl Driver {
     /// come after it: that trial's last was its finished frame, which was
     /// waited for, and nothing steps between.
     async fn until_finished(&mut self, label: &str) -> Result<StateFrame> {
-        let deadline = Instant::now() + TRIAL_LIMIT;
         // The trial before's finished frame is the newest seen until this
         // trial's first arrives.
         self.frame = None;
         self.sim(SimAction::Finish, None).await?;
+        let finished = format!("{label}: the simulated trial had not finished");
+        self.until_frame(&finished, |frame| frame.truth.as_ref().is_some_and(|t| t.finished)).await
+    }
+
+    /// The first frame of the open trial that is `wanted`, within
+    /// [`TRIAL_LIMIT`]; past it, `failed` and the limit are the error.
+    async fn until_frame(&mut self, failed: &str, wanted: impl Fn(&StateFrame) -> bool) -> Result<StateFrame> {
+        let deadline = Instant::now() + TRIAL_LIMIT;
         loop {
             if let Some(frame) = &self.frame
                 && frame.trial_open
-                && frame.truth.as_ref().is_some_and(|t| t.finished)
+                && wanted(frame)
             {
                 return Ok(frame.clone());
             }
             if Instant::now() > deadline {
-                bail!("{label}: the simulated trial had not finished after {TRIAL_LIMIT:?}");
+                bail!("{failed} after {TRIAL_LIMIT:?}");
             }
             self.next().await?;
         }
